@@ -1,0 +1,1 @@
+"""UnderwaterVLA services: one sub-package per process of the system diagram."""

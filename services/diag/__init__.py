@@ -1,0 +1,1 @@
+"""Bus diagnostics: an echo service that answers `diag/ping` with `diag/pong`."""

@@ -1,0 +1,55 @@
+"""Diag: echoes every Ping as a Pong, so `uvla ping` and the bench can time a bus round trip.
+
+Consumes `diag/ping` (queued); produces `diag/pong`. No other state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+from collections.abc import Sequence
+
+from prometheus_client import Counter
+
+from shared import keys
+from shared.bus import Bus
+from shared.clock import Clock
+from shared.config import ServiceConfig
+from shared.messages import Ping, Pong
+from shared.runtime import run_service
+
+ECHOED = Counter("uvla_diag_echoed_total", "Pings answered")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class DiagConfig(ServiceConfig):
+    responder: str = "diag"
+
+
+def answer(ping: Ping, responder: str) -> Pong:
+    return Pong(stamp_ns=ping.stamp_ns, seq=ping.seq, sent_ns=ping.sent_ns, payload=ping.payload, responder=responder)
+
+
+class Diag:
+    """Pings in, pongs out."""
+
+    def __init__(self, config: DiagConfig, bus: Bus, clock: Clock) -> None:
+        self.config = config
+        self.pings = bus.subscribe(keys.DIAG_PING)
+        self.pongs = bus.publisher(keys.DIAG_PONG)
+
+    def step(self, timeout_s: float, stop: threading.Event) -> bool:
+        ping = self.pings.wait(timeout_s, stop)
+        if ping is None:
+            return False
+        self.pongs.put(answer(ping, self.config.responder))
+        ECHOED.inc()
+        return True
+
+    def run(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            self.step(0.5, stop)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_service("diag", DiagConfig, Diag, argv)

@@ -1,0 +1,1 @@
+"""Zenoh router: a Python session in router mode (verified to route pub/sub, queries, liveliness)."""

@@ -1,0 +1,1 @@
+"""Contracts and plumbing that two or more UnderwaterVLA services agree on."""

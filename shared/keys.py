@@ -1,0 +1,142 @@
+"""Every key expression of the system, defined once and bound to its message type and delivery.
+
+`{v}` is the vehicle id, always a whole chunk so `uvla/*/nav/**` works. Services never spell a
+key by hand: they pass a `Topic` to the bus, which formats it with the configured vehicle id and
+optional prefix (a namespace for tests or for several stacks on one router).
+"""
+
+from __future__ import annotations
+
+import enum
+import functools
+from dataclasses import dataclass
+from typing import Generic, TypeVar
+
+import zenoh
+
+from shared import messages as m
+from shared.wire import Message
+
+M = TypeVar("M", bound=Message)
+
+
+class Delivery(enum.Enum):
+    LATEST = "latest"  # state and sensors: only the newest sample matters (ring of one)
+    QUEUED = "queued"  # commands, plans, events: every sample is processed in order
+
+
+class Side(enum.Enum):
+    VEHICLE = "vehicle"
+    SHORE = "shore"
+
+
+@dataclass(frozen=True)
+class Topic(Generic[M]):
+    template: str
+    msg: type[M]
+    delivery: Delivery
+    side: Side = Side.VEHICLE
+    doc: str = ""
+
+    def key(self, vehicle: str, prefix: str = "") -> str:
+        return format_key(self.template, vehicle, prefix)
+
+
+@functools.cache
+def format_key(template: str, vehicle: str, prefix: str = "") -> str:
+    """Fill in `{v}` and the prefix; the result is validated as a canonical zenoh key."""
+    if not vehicle or "/" in vehicle or any(c in vehicle for c in "*$?#@ "):
+        raise ValueError(f"invalid vehicle id {vehicle!r}: one chunk, no wildcards")
+    key = template.format(v=vehicle)
+    if prefix:
+        key = f"{prefix.strip('/')}/{key}"
+    return str(zenoh.KeyExpr(key))  # raises on an invalid key expression
+
+
+L, Q = Delivery.LATEST, Delivery.QUEUED
+V, S = Side.VEHICLE, Side.SHORE
+
+NAV_STATE = Topic("uvla/{v}/nav/state", m.NavState, L, doc="simulator or nav bridge -> MPC, cerebellum, camera")
+SIM_CLOCK = Topic("uvla/{v}/sim/clock", m.SimClock, L, doc="simulator -> all")
+SIM_EPISODE = Topic("uvla/{v}/sim/episode", m.Episode, Q, doc="simulator -> runner, recorder")
+SIM_HOLD = Topic("uvla/{v}/sim/hold", m.ClockHold, Q, doc="a thinking participant -> simulator (lockstep)")
+THRUSTERS_CMD = Topic("uvla/{v}/thrusters/cmd", m.ThrusterCmd, Q, doc="MPC -> simulator or actuators")
+CAMERA_RAW = Topic("uvla/{v}/camera/raw", m.CameraFrame, L, doc="camera -> enhance")
+CAMERA_ENHANCED = Topic("uvla/{v}/camera/enhanced", m.EnhancedFrame, L, doc="enhance -> cerebellum")
+MOTION_CMD = Topic("uvla/{v}/motion/cmd", m.MotionCmd, Q, doc="cerebellum -> MPC")
+MOTION_STATUS = Topic("uvla/{v}/motion/status", m.MotionStatus, Q, doc="MPC -> cerebellum")
+DECISION = Topic("uvla/{v}/decision", m.Decision, Q, doc="cerebellum -> recorder")
+LINK_STATE = Topic("uvla/{v}/link/state", m.LinkState, L, doc="link emulator -> all")
+MISSION = Topic("uvla/{v}/mission", m.Mission, Q, doc="local runner -> cerebellum")
+DIAG_PING = Topic("uvla/{v}/diag/ping", m.Ping, Q, doc="uvla ping -> diag")
+DIAG_PONG = Topic("uvla/{v}/diag/pong", m.Pong, Q, doc="diag -> uvla ping")
+
+# What crosses the link. The vehicle side publishes uplink/* and reads downlink/*; the shore side
+# reads shore/{v}/uplink/* and publishes shore/{v}/downlink/*. Only the link emulator joins them.
+UPLINK_PLAN_REQUEST = Topic("uvla/{v}/uplink/plan_request", m.PlanRequest, Q, doc="cerebellum -> link")
+UPLINK_TELEMETRY = Topic("uvla/{v}/uplink/telemetry", m.Telemetry, L, doc="cerebellum -> link")
+DOWNLINK_PLAN = Topic("uvla/{v}/downlink/plan", m.Plan, Q, doc="link -> cerebellum")
+DOWNLINK_MISSION = Topic("uvla/{v}/downlink/mission", m.Mission, Q, doc="link -> cerebellum")
+SHORE_PLAN_REQUEST = Topic("uvla/shore/{v}/uplink/plan_request", m.PlanRequest, Q, S, doc="link -> gateway")
+SHORE_TELEMETRY = Topic("uvla/shore/{v}/uplink/telemetry", m.Telemetry, L, S, doc="link -> shore")
+SHORE_PLAN = Topic("uvla/shore/{v}/downlink/plan", m.Plan, Q, S, doc="gateway -> link")
+SHORE_MISSION = Topic("uvla/shore/{v}/downlink/mission", m.Mission, Q, S, doc="operator/gateway -> link")
+
+# Wildcards the link emulator subscribes to (raw bytes, forwarded byte-exact).
+VEHICLE_UPLINK_WILDCARD = "uvla/{v}/uplink/**"
+SHORE_DOWNLINK_WILDCARD = "uvla/shore/{v}/downlink/**"
+
+
+@dataclass(frozen=True)
+class Route:
+    """One message kind crossing the link: from `src` on one side to `dst` on the other."""
+
+    src: Topic[Message]
+    dst: Topic[Message]
+    direction: str  # "up" (vehicle -> shore) or "down"
+    priority: int  # lower is sent first: commands and plans before telemetry
+
+
+LINK_ROUTES: tuple[Route, ...] = (
+    Route(UPLINK_PLAN_REQUEST, SHORE_PLAN_REQUEST, "up", 0),  # type: ignore[arg-type]
+    Route(UPLINK_TELEMETRY, SHORE_TELEMETRY, "up", 1),  # type: ignore[arg-type]
+    Route(SHORE_PLAN, DOWNLINK_PLAN, "down", 0),  # type: ignore[arg-type]
+    Route(SHORE_MISSION, DOWNLINK_MISSION, "down", 0),  # type: ignore[arg-type]
+)
+
+# Liveliness: one token per running service; its disappearance means the service is gone.
+HEALTH_TEMPLATE = "@uvla/health/{v}/{service}"
+HEALTH_WILDCARD = "@uvla/health/**"
+
+
+def health_key(vehicle: str, service: str, prefix: str = "") -> str:
+    if not service or any(c in service for c in "/*$?#@ "):
+        raise ValueError(f"invalid service name {service!r}")
+    return format_key(HEALTH_TEMPLATE.replace("{service}", service), vehicle, prefix)
+
+
+def health_wildcard(prefix: str = "") -> str:
+    return str(zenoh.KeyExpr(f"{prefix.strip('/')}/{HEALTH_WILDCARD}" if prefix else HEALTH_WILDCARD))
+
+
+def parse_health_key(key: str) -> tuple[str, str]:
+    """'[prefix/]@uvla/health/<v>/<service>' -> (vehicle, service)."""
+    parts = key.split("/")
+    if "@uvla" not in parts:
+        raise ValueError(f"not a health key: {key!r}")
+    i = parts.index("@uvla")
+    if len(parts) != i + 4 or parts[i + 1] != "health":
+        raise ValueError(f"not a health key: {key!r}")
+    return parts[i + 2], parts[i + 3]
+
+
+ALL_TOPICS: tuple[Topic[Message], ...] = (  # type: ignore[assignment]
+    NAV_STATE, SIM_CLOCK, SIM_EPISODE, SIM_HOLD, THRUSTERS_CMD, CAMERA_RAW, CAMERA_ENHANCED,
+    MOTION_CMD, MOTION_STATUS, DECISION, LINK_STATE, MISSION, DIAG_PING, DIAG_PONG,
+    UPLINK_PLAN_REQUEST, UPLINK_TELEMETRY, DOWNLINK_PLAN, DOWNLINK_MISSION,
+    SHORE_PLAN_REQUEST, SHORE_TELEMETRY, SHORE_PLAN, SHORE_MISSION,
+)  # fmt: skip
+
+
+def topics_for(msg: type[Message]) -> tuple[Topic[Message], ...]:
+    return tuple(t for t in ALL_TOPICS if t.msg is msg)

@@ -1,0 +1,301 @@
+"""Every message that crosses the bus, defined once: fields with units, frames and ranges.
+
+Conventions (as PX4's msg/ folder): positions in a local NED frame (x north, y east, z down, m);
+body velocities (u forward, v starboard, w down); angles in rad; `stamp_ns` is the system clock
+(sim time when a simulator drives the clock). A change of meaning is a new SCHEMA or VERSION.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+from shared.wire import Message, Struct, spec
+
+Vec3 = tuple[float, float, float]
+ZERO3: Vec3 = (0.0, 0.0, 0.0)
+
+Direction = Literal["forward", "backward", "left", "right", "hold"]
+VelocityLevel = Literal["low", "medium", "high"]
+DIRECTIONS: tuple[Direction, ...] = ("forward", "backward", "left", "right", "hold")
+VELOCITY_LEVELS: tuple[VelocityLevel, ...] = ("low", "medium", "high")
+
+# Text limits keep one message of model output within what an acoustic link can carry.
+MAX_TEXT = 4096
+MAX_MISSION_TEXT = 8192
+MAX_IMAGE_BYTES = 32 * 1024 * 1024
+BIG = 1e9
+
+frozen = dataclasses.dataclass(frozen=True, kw_only=True)
+
+
+# --- navigation and simulation -------------------------------------------------------------
+
+
+@frozen
+class NavState(Message):
+    """Vehicle state at 50 Hz from the simulator or, on a real vehicle, its navigation bridge."""
+
+    SCHEMA = "uvla.NavState"
+    seq: int = spec(ge=0, doc="state index; a lockstep controller answers with it")
+    position_ned_m: Vec3 = spec(unit="m", ge=-BIG, le=BIG)
+    euler_rad: Vec3 = spec(unit="rad", ge=-100.0, le=100.0, doc="roll, pitch, yaw")
+    velocity_body_mps: Vec3 = spec(unit="m/s", ge=-100.0, le=100.0, doc="u, v, w")
+    angular_velocity_body_radps: Vec3 = spec(unit="rad/s", ge=-100.0, le=100.0, doc="p, q, r")
+    acceleration_body_mps2: Vec3 = spec(ZERO3, unit="m/s^2", ge=-1e4, le=1e4, doc="d(u,v,w)/dt, gravity excluded")
+    angular_acceleration_body_radps2: Vec3 = spec(ZERO3, unit="rad/s^2", ge=-1e4, le=1e4)
+    depth_m: float = spec(unit="m", ge=-BIG, le=BIG)
+
+
+ClockMode = Literal["realtime", "lockstep"]
+
+
+@frozen
+class SimClock(Message):
+    """Sim time, published every step; services in sim-clock mode read time from it."""
+
+    SCHEMA = "uvla.SimClock"
+    step: int = spec(ge=0)
+    mode: ClockMode = "realtime"
+    paused: bool = spec(False, doc="a participant holds the clock")
+    rtf: float = spec(0.0, ge=0.0, le=1e6, doc="sim time / wall time over the last second")
+
+
+EpisodeStatus = Literal["running", "success", "failure"]
+
+
+@frozen
+class Episode(Message):
+    """Episode status as judged by the simulator against the scenario's success criterion."""
+
+    SCHEMA = "uvla.Episode"
+    scenario: str = spec("", max_len=256)
+    status: EpisodeStatus = "running"
+    reason: str = spec("", max_len=MAX_TEXT)
+    collisions: int = spec(0, ge=0)
+    elapsed_s: float = spec(0.0, unit="s", ge=0.0)
+    distance_to_goal_m: float | None = spec(None, unit="m", ge=0.0)
+    path_length_m: float = spec(0.0, unit="m", ge=0.0)
+
+
+@frozen
+class ClockHold(Message):
+    """Lockstep only: a participant stops sim time while it thinks (hold) and releases it."""
+
+    SCHEMA = "uvla.ClockHold"
+    participant: str = spec(max_len=64)
+    hold: bool = True
+    reason: str = spec("", max_len=256)
+
+
+@frozen
+class ThrusterCmd(Message):
+    """Per-thruster forces for the actuators. The simulator zeroes them when they go stale."""
+
+    SCHEMA = "uvla.ThrusterCmd"
+    forces_n: tuple[float, ...] = spec(unit="N", ge=-1e4, le=1e4, max_len=32)
+    state_seq: int = spec(-1, ge=-1, doc="NavState.seq this answers (lockstep), -1 if free-running")
+    source: str = spec("", max_len=32, doc="mpc, pid, brake, safety")
+
+
+# --- camera ---------------------------------------------------------------------------------
+
+ImageEncoding = Literal["jpeg", "png", "bgr8", "mono8"]
+
+
+@frozen
+class CameraFrame(Message):
+    """One camera frame: a small header plus the encoded image bytes (never base64)."""
+
+    SCHEMA = "uvla.CameraFrame"
+    seq: int = spec(ge=0)
+    state_seq: int = spec(-1, ge=-1, doc="NavState.seq the frame was rendered from, -1 for a real camera")
+    width: int = spec(ge=1, le=16384)
+    height: int = spec(ge=1, le=16384)
+    encoding: ImageEncoding = "jpeg"
+    data: bytes = spec(max_len=MAX_IMAGE_BYTES)
+    source: str = spec("", max_len=256)
+
+
+@frozen
+class EnhancedFrame(Message):
+    """An enhanced frame with image-quality metrics of the raw and the enhanced image."""
+
+    SCHEMA = "uvla.EnhancedFrame"
+    seq: int = spec(ge=0)
+    state_seq: int = spec(-1, ge=-1)
+    width: int = spec(ge=1, le=16384)
+    height: int = spec(ge=1, le=16384)
+    encoding: ImageEncoding = "jpeg"
+    data: bytes = spec(max_len=MAX_IMAGE_BYTES)
+    pipeline: str = spec("", max_len=256)
+    uiqm_raw: float = spec(0.0, ge=-1e6, le=1e6)
+    uciqe_raw: float = spec(0.0, ge=-1e6, le=1e6)
+    uiqm: float = spec(0.0, ge=-1e6, le=1e6)
+    uciqe: float = spec(0.0, ge=-1e6, le=1e6)
+    process_ms: float = spec(0.0, unit="ms", ge=0.0)
+    dropped_frames: int = spec(0, ge=0, doc="raw frames skipped since start (newest-only processing)")
+
+
+# --- motion interface between the cerebellum and the MPC ----------------------------------
+
+
+@frozen
+class MotionCmd(Message):
+    """One discrete decision to execute: exactly one second of motion, then braking."""
+
+    SCHEMA = "uvla.MotionCmd"
+    cmd_id: int = spec(ge=0)
+    direction: Direction = "hold"
+    velocity: VelocityLevel = "low"
+
+
+MotionPhase = Literal["idle", "accelerate", "cruise", "decelerate", "braking", "holding", "rejected", "fault"]
+
+
+@frozen
+class MotionStatus(Message):
+    """Progress of the running motion command, from the controller."""
+
+    SCHEMA = "uvla.MotionStatus"
+    cmd_id: int = spec(ge=-1)
+    phase: MotionPhase = "idle"
+    done: bool = False
+    residual_speed_mps: float = spec(0.0, unit="m/s", ge=0.0)
+    residual_yaw_rate_radps: float = spec(0.0, unit="rad/s", ge=0.0)
+    tracking_error: float = spec(0.0, ge=0.0, doc="m/s for translation, rad for rotation")
+    energy_j: float = spec(0.0, unit="J", ge=0.0, doc="thruster energy spent on this command")
+    reason: str = spec("", max_len=MAX_TEXT, doc="why a command was rejected or faulted")
+
+
+# --- the brains ---------------------------------------------------------------------------
+
+BrainMode = Literal["dbm", "sbm"]
+
+
+@frozen
+class Decision(Message):
+    """One step of the cerebellum: the model's JSON decision plus its context, for the record."""
+
+    SCHEMA = "uvla.Decision"
+    step: int = spec(ge=0)
+    mode: BrainMode = "dbm"
+    sub_task_index: int = spec(0, ge=-1)
+    sub_task: str = spec("", max_len=MAX_TEXT)
+    reasoning: str = spec("", max_len=MAX_TEXT)
+    decision: Direction = "hold"
+    velocity: VelocityLevel = "low"
+    sub_task_done: bool = False
+    mission_done: bool = False
+    answer: str = spec("", max_len=256, doc="what the mission asked to identify, e.g. a letter")
+    latency_ms: float = spec(0.0, unit="ms", ge=0.0)
+    model: str = spec("", max_len=256)
+    fallback: bool = spec(False, doc="the model failed and a safe hold replaced its decision")
+    fallback_reason: str = spec("", max_len=MAX_TEXT)
+    frame_seq: int = spec(-1, ge=-1)
+    cmd_id: int = spec(-1, ge=-1)
+
+
+@frozen
+class SubTask(Struct):
+    """One step of a plan: an instruction for the executor and how to tell it is done."""
+
+    instruction: str = spec(max_len=1024)
+    done_when: str = spec("", max_len=1024)
+
+
+@frozen
+class PlanRequest(Message):
+    """Vehicle -> shore: ask the cloud brain for a plan (crosses the link; keep it small)."""
+
+    SCHEMA = "uvla.PlanRequest"
+    request_id: int = spec(ge=0)
+    mission: str = spec(max_len=MAX_MISSION_TEXT)
+    reason: str = spec("start", max_len=256)
+    snapshot: bytes = spec(b"", max_len=MAX_IMAGE_BYTES, doc="JPEG sized for the link")
+    snapshot_width: int = spec(0, ge=0, le=16384)
+    snapshot_height: int = spec(0, ge=0, le=16384)
+    position_ned_m: Vec3 = spec(ZERO3, unit="m", ge=-BIG, le=BIG)
+    yaw_rad: float = spec(0.0, unit="rad", ge=-100.0, le=100.0)
+    progress: str = spec("", max_len=MAX_TEXT, doc="what the vehicle has done so far")
+
+
+@frozen
+class Plan(Message):
+    """Shore -> vehicle: the mission decomposed into ordered sub-tasks, with the reasoning."""
+
+    SCHEMA = "uvla.Plan"
+    request_id: int = spec(ge=0)
+    mission: str = spec(max_len=MAX_MISSION_TEXT)
+    sub_tasks: tuple[SubTask, ...] = spec((), max_len=64)
+    reasoning: str = spec("", max_len=MAX_TEXT)
+    model: str = spec("", max_len=256)
+    ok: bool = True
+    refusal: str = spec("", max_len=MAX_TEXT, doc="why no plan was made")
+
+
+@frozen
+class Mission(Message):
+    """A mission in plain language, from an operator on shore or the local runner."""
+
+    SCHEMA = "uvla.Mission"
+    mission_id: int = spec(ge=0)
+    text: str = spec(max_len=MAX_MISSION_TEXT)
+
+
+@frozen
+class Telemetry(Message):
+    """Vehicle -> shore: a compact status report (fits a few acoustic frames)."""
+
+    SCHEMA = "uvla.Telemetry"
+    position_ned_m: Vec3 = spec(ZERO3, unit="m", ge=-BIG, le=BIG)
+    yaw_rad: float = spec(0.0, unit="rad", ge=-100.0, le=100.0)
+    step: int = spec(0, ge=0)
+    sub_task_index: int = spec(0, ge=-1)
+    status: str = spec("", max_len=256)
+
+
+# --- link --------------------------------------------------------------------------------
+
+
+@frozen
+class LinkState(Message):
+    """State of the vehicle-shore link, from the link emulator."""
+
+    SCHEMA = "uvla.LinkState"
+    profile: str = spec(max_len=64)
+    surfaced: bool = False
+    up_queue_depth: int = spec(0, ge=0)
+    down_queue_depth: int = spec(0, ge=0)
+    bytes_in_flight: int = spec(0, ge=0)
+    next_window_s: float | None = spec(None, unit="s", ge=0.0, doc="sim seconds to the next surface window")
+    delivered_total: int = spec(0, ge=0)
+    dropped_total: int = spec(0, ge=0)
+
+
+# --- diagnostics ------------------------------------------------------------------------------
+
+
+@frozen
+class Ping(Message):
+    """Bus round-trip probe: `uvla ping` sends it, the diag service echoes it as a Pong."""
+
+    SCHEMA = "uvla.Ping"
+    seq: int = spec(ge=0)
+    sent_ns: int = spec(ge=0, unit="ns", doc="sender's wall clock")
+    payload: bytes = spec(b"", max_len=MAX_IMAGE_BYTES)
+
+
+@frozen
+class Pong(Message):
+    SCHEMA = "uvla.Pong"
+    seq: int = spec(ge=0)
+    sent_ns: int = spec(ge=0, unit="ns")
+    payload: bytes = spec(b"", max_len=MAX_IMAGE_BYTES)
+    responder: str = spec("", max_len=64)
+
+
+ALL_MESSAGES: tuple[type[Message], ...] = (
+    NavState, SimClock, Episode, ClockHold, ThrusterCmd, CameraFrame, EnhancedFrame, MotionCmd,
+    MotionStatus, Decision, PlanRequest, Plan, Mission, Telemetry, LinkState, Ping, Pong,
+)  # fmt: skip

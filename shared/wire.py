@@ -1,0 +1,307 @@
+"""Typed, versioned msgpack encoding for frozen message dataclasses, with validation on both ends.
+
+A message class declares its schema name and version and annotates each field; `spec()` adds a
+unit, a range and a length limit. `encode` refuses to put an invalid value on the wire and
+`decode` refuses to hand one to a service: both raise a typed error whose `reason` is a short,
+stable label used in the rejection metric.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import types
+import typing
+from collections.abc import Mapping
+from typing import Any, ClassVar, Literal, TypeVar, get_args, get_origin
+
+import msgpack
+
+# Wire keys reserved for the envelope; field names never start with an underscore.
+SCHEMA_KEY = "_s"
+VERSION_KEY = "_v"
+
+# A decoder never allocates more than this for one message (a 640x480 raw frame is 0.9 MiB).
+MAX_MESSAGE_BYTES = 64 * 1024 * 1024
+
+
+class WireError(ValueError):
+    """A message could not be encoded or decoded. `reason` is a short label for metrics."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+        self.detail = detail
+
+
+class DecodeError(WireError):
+    """Bytes from the bus are not a valid message of the expected type."""
+
+
+class EncodeError(WireError):
+    """A message built by a service is invalid (e.g. NaN in a physical field); it is not sent."""
+
+
+def spec(
+    default: Any = dataclasses.MISSING,
+    *,
+    unit: str = "",
+    ge: float | None = None,
+    le: float | None = None,
+    max_len: int | None = None,
+    finite: bool = True,
+    doc: str = "",
+) -> Any:
+    """A dataclass field with its unit, inclusive range, length limit and finiteness rule."""
+    meta = {"unit": unit, "ge": ge, "le": le, "max_len": max_len, "finite": finite, "doc": doc}
+    if isinstance(default, (list, dict, set)):
+        raise TypeError("mutable defaults are not allowed in messages; use a tuple")
+    return dataclasses.field(default=default, metadata=meta)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Struct:
+    """A frozen record that can appear inside a message (no envelope of its own)."""
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Message(Struct):
+    """Base of every bus message: schema name, version and a timestamp."""
+
+    SCHEMA: ClassVar[str] = ""
+    VERSION: ClassVar[int] = 1
+
+    stamp_ns: int = spec(0, unit="ns", ge=0, doc="time the message refers to, on the system clock")
+
+
+@dataclasses.dataclass(frozen=True)
+class _Field:
+    name: str
+    tp: Any
+    required: bool
+    unit: str
+    ge: float | None
+    le: float | None
+    max_len: int | None
+    finite: bool
+
+
+@functools.cache
+def _fields(cls: type) -> tuple[_Field, ...]:
+    hints = typing.get_type_hints(cls)
+    out = []
+    for f in dataclasses.fields(cls):
+        m = f.metadata
+        required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+        out.append(
+            _Field(
+                f.name,
+                hints[f.name],
+                required,
+                m.get("unit", ""),
+                m.get("ge"),
+                m.get("le"),
+                m.get("max_len"),
+                m.get("finite", True),
+            )
+        )
+    return tuple(out)
+
+
+def _check_scalar(path: str, tp: Any, f: _Field, value: Any, err: type[WireError]) -> Any:
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise err("wrong_type", f"{path}: expected bool, got {type(value).__name__}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise err("wrong_type", f"{path}: expected int, got {type(value).__name__}")
+        _check_range(path, f, value, err)
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise err("wrong_type", f"{path}: expected float, got {type(value).__name__}")
+        value = float(value)
+        if f.finite and not math.isfinite(value):
+            raise err("non_finite", f"{path}: {value!r} is not finite")
+        _check_range(path, f, value, err)
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise err("wrong_type", f"{path}: expected str, got {type(value).__name__}")
+        _check_len(path, f, value, err)
+        return value
+    if tp is bytes:
+        if not isinstance(value, (bytes, bytearray, memoryview)):
+            raise err("wrong_type", f"{path}: expected bytes, got {type(value).__name__}")
+        value = bytes(value)
+        _check_len(path, f, value, err)
+        return value
+    raise TypeError(f"unsupported field type {tp!r} at {path}")
+
+
+def _check_range(path: str, f: _Field, value: float, err: type[WireError]) -> None:
+    if (f.ge is not None and value < f.ge) or (f.le is not None and value > f.le):
+        raise err("out_of_range", f"{path}: {value!r} outside [{f.ge}, {f.le}] {f.unit}".rstrip())
+
+
+def _check_len(path: str, f: _Field, value: Any, err: type[WireError]) -> None:
+    if f.max_len is not None and len(value) > f.max_len:
+        raise err("too_long", f"{path}: length {len(value)} > {f.max_len}")
+
+
+def _convert(path: str, tp: Any, f: _Field, value: Any, err: type[WireError], to_wire: bool) -> Any:
+    """Validate `value` against `tp`; return it as a wire value (to_wire) or as a Python value."""
+    origin = get_origin(tp)
+    if origin is types.UnionType or origin is typing.Union:
+        args = [a for a in get_args(tp) if a is not type(None)]
+        if value is None:
+            if type(None) in get_args(tp):
+                return None
+            raise err("wrong_type", f"{path}: None not allowed")
+        return _convert(path, args[0], f, value, err, to_wire)
+    if origin is Literal:
+        allowed = get_args(tp)
+        if value not in allowed or type(value) is not type(allowed[0]):
+            raise err("bad_enum", f"{path}: {value!r} not one of {allowed}")
+        return value
+    if origin is tuple:
+        args = get_args(tp)
+        if not isinstance(value, (list, tuple)):
+            raise err("wrong_type", f"{path}: expected a sequence, got {type(value).__name__}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            _check_len(path, f, value, err)
+            elem_types = [args[0]] * len(value)
+        else:
+            if len(value) != len(args):
+                raise err("wrong_length", f"{path}: expected {len(args)} items, got {len(value)}")
+            elem_types = list(args)
+        items = [_convert(f"{path}[{i}]", t, f, v, err, to_wire) for i, (t, v) in enumerate(zip(elem_types, value))]
+        return items if to_wire else tuple(items)
+    if isinstance(tp, type) and issubclass(tp, Struct):
+        if to_wire:
+            if not isinstance(value, tp):
+                raise err("wrong_type", f"{path}: expected {tp.__name__}")
+            return _to_wire_map(tp, value, err, path)
+        if not isinstance(value, Mapping):
+            raise err("wrong_type", f"{path}: expected a map for {tp.__name__}")
+        return _from_wire_map(tp, value, path)
+    return _check_scalar(path, tp, f, value, err)
+
+
+def _to_wire_map(cls: type, msg: Any, err: type[WireError], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for f in _fields(cls):
+        out[f.name] = _convert(f"{prefix}{f.name}", f.tp, f, getattr(msg, f.name), err, True)
+    return out
+
+
+def _from_wire_map(cls: type[S], data: Mapping[str, Any], prefix: str = "") -> S:
+    known = _fields(cls)
+    names = {f.name for f in known}
+    for k in data:
+        if k in (SCHEMA_KEY, VERSION_KEY) and not prefix:
+            continue
+        if k not in names:
+            raise DecodeError("unknown_field", f"{prefix}{k!s}")
+    kwargs: dict[str, Any] = {}
+    for f in known:
+        if f.name not in data:
+            if f.required:
+                raise DecodeError("missing_field", f"{prefix}{f.name}")
+            continue
+        kwargs[f.name] = _convert(f"{prefix}{f.name}", f.tp, f, data[f.name], DecodeError, False)
+    return cls(**kwargs)
+
+
+M = TypeVar("M", bound=Message)
+S = TypeVar("S", bound=Struct)
+
+
+def encode(msg: Message) -> bytes:
+    """Validate and serialise a message: a msgpack map with the schema envelope."""
+    cls = type(msg)
+    body = _to_wire_map(cls, msg, EncodeError)
+    body[SCHEMA_KEY] = cls.SCHEMA
+    body[VERSION_KEY] = cls.VERSION
+    return msgpack.packb(body, use_bin_type=True)
+
+
+def unpack(data: bytes | bytearray | memoryview) -> Any:
+    """msgpack bytes -> Python objects, with every msgpack failure as a DecodeError."""
+    if len(data) > MAX_MESSAGE_BYTES:
+        raise DecodeError("too_large", f"{len(data)} bytes")
+    try:
+        return msgpack.unpackb(data, raw=False, strict_map_key=True)
+    except (ValueError, msgpack.UnpackException) as e:  # ExtraData, FormatError, StackError, utf-8
+        raise DecodeError("not_msgpack", f"{type(e).__name__}: {e}"[:200]) from None
+
+
+def decode(cls: type[M], data: bytes | bytearray | memoryview) -> M:
+    """Bytes -> a validated message of type `cls`, or DecodeError."""
+    obj = unpack(data)
+    if not isinstance(obj, dict):
+        raise DecodeError("not_a_map", f"top level is {type(obj).__name__}")
+    schema = obj.get(SCHEMA_KEY)
+    if schema != cls.SCHEMA:
+        raise DecodeError("wrong_schema", f"expected {cls.SCHEMA!r}, got {schema!r}"[:200])
+    version = obj.get(VERSION_KEY)
+    if version != cls.VERSION:
+        raise DecodeError("wrong_version", f"{cls.SCHEMA} expected v{cls.VERSION}, got {version!r}"[:200])
+    return _from_wire_map(cls, obj)
+
+
+def field_units(cls: type) -> dict[str, str]:
+    """Field name -> unit, for documentation and the recorder's JSON schemas."""
+    return {f.name: f.unit for f in _fields(cls)}
+
+
+def to_jsonable(msg: Struct) -> dict[str, Any]:
+    """A message as plain JSON types (bytes as their length), for logs and recordings."""
+    out: dict[str, Any] = {}
+    for f in _fields(type(msg)):
+        out[f.name] = _jsonable(getattr(msg, f.name))
+    return out
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, Struct):
+        return to_jsonable(v)
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, (bytes, bytearray)):
+        return {"bytes": len(v)}
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def json_schema(cls: type[Struct]) -> dict[str, Any]:
+    """A JSON Schema of `to_jsonable(cls(...))`, for MCAP channels and documentation."""
+    props = {f.name: _json_type(f.tp) for f in _fields(cls)}
+    for f in _fields(cls):
+        if f.unit:
+            props[f.name]["description"] = f.unit
+    return {"type": "object", "title": getattr(cls, "SCHEMA", "") or cls.__name__, "properties": props}
+
+
+def _json_type(tp: Any) -> dict[str, Any]:
+    origin = get_origin(tp)
+    if origin is types.UnionType or origin is typing.Union:
+        args = [a for a in get_args(tp) if a is not type(None)]
+        inner = _json_type(args[0])
+        return {"anyOf": [inner, {"type": "null"}]}
+    if origin is Literal:
+        return {"type": "string", "enum": list(get_args(tp))}
+    if origin is tuple:
+        args = get_args(tp)
+        return {"type": "array", "items": _json_type(args[0])}
+    if isinstance(tp, type) and issubclass(tp, Struct):
+        return json_schema(tp)
+    simple = {bool: "boolean", int: "integer", float: "number", str: "string"}
+    if tp in simple:
+        return {"type": simple[tp]}
+    if tp is bytes:
+        return {"type": "object", "properties": {"bytes": {"type": "integer"}}}
+    raise TypeError(f"unsupported field type {tp!r}")
