@@ -14,6 +14,7 @@ import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO
 
 from shared.bus import ZenohBus
 from shared.config import BusConfig
@@ -37,7 +38,11 @@ class Router:
     proc: subprocess.Popen[bytes]
 
     def stop(self) -> int:
-        return stop_process(self.proc)
+        try:
+            return stop_process(self.proc)
+        finally:
+            if self.proc.stdout is not None:
+                self.proc.stdout.close()
 
 
 def start_router(port: int | None = None, extra: Sequence[str] = ()) -> Router:
@@ -94,6 +99,7 @@ class ServiceProc:
     log_path: Path
     metrics_port: int | None = None
     extra: dict[str, str] = field(default_factory=dict)
+    log_file: IO[bytes] | None = None
 
     def log(self) -> str:
         return self.log_path.read_text(errors="replace")
@@ -104,7 +110,20 @@ class ServiceProc:
             return str(r.read().decode())
 
     def stop(self, sig: int = signal.SIGINT) -> int:
-        return stop_process(self.proc, sig)
+        try:
+            return stop_process(self.proc, sig)
+        finally:
+            self.close_log()
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(10)
+        self.close_log()
+
+    def close_log(self) -> None:
+        if self.log_file is not None and not self.log_file.closed:
+            self.log_file.close()
 
 
 def start_service(
@@ -129,8 +148,12 @@ def start_service(
         cwd=REPO,
         env={**os.environ, **(env or {})},
     )
-    sp = ServiceProc(name, proc, log_path)
-    wait_ready(sp, router, prefix, vehicle, timeout_s)
+    sp = ServiceProc(name, proc, log_path, log_file=fh)
+    try:
+        wait_ready(sp, router, prefix, vehicle, timeout_s)
+    except BaseException:
+        sp.kill()
+        raise
     return sp
 
 
@@ -146,8 +169,9 @@ def wait_ready(sp: ServiceProc, router: Router, prefix: str, vehicle: str, timeo
         else:
             sp.proc.kill()
             raise AssertionError(f"{sp.name} not ready within {timeout_s} s:\n{sp.log()[-3000:]}")
-    m = re.search(r'"metrics_port": (\d+)', sp.log())
-    sp.metrics_port = int(m.group(1)) if m else None
+    # The "starting" line carries the config (metrics_port 0 = pick one) and then the port picked.
+    ports = [int(p) for p in re.findall(r'"metrics_port": (\d+)', sp.log()) if p != "0"]
+    sp.metrics_port = ports[-1] if ports else None
 
 
 def metric_value(text: str, name: str, **labels: str) -> float:

@@ -176,6 +176,8 @@ class Launcher:
         child.started_at = time.monotonic()
         child.reader = threading.Thread(target=self._pump, args=(child, child.proc), daemon=True, name=f"log-{child.name}")
         child.reader.start()
+        if child is not self.router:
+            self.printer.say(f"{child.name} started (pid {child.proc.pid})")
 
     def _pump(self, child: Child, proc: subprocess.Popen[bytes]) -> None:
         assert proc.stdout is not None

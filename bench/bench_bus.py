@@ -1,0 +1,114 @@
+"""Bus hop: round trip through `shared.bus` (typed, validated) vs raw zenoh, same router, same run.
+
+Both echo servers are separate processes on loopback. `shared.bus` side: the diag service echoes
+a Ping as a Pong (decode + validate + encode on each end). Raw side: a zenoh subscriber that puts
+the payload back unchanged. Round trips are back to back; figures are medians and p99 in us.
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import zenoh
+
+from bench.common import median, percentile, record
+from shared import keys
+from shared.bus import ZenohBus
+from shared.clock import perf_ns
+from shared.messages import Ping
+from tests.support import bus_config, start_router, start_service, unique_prefix
+
+SIZES = {"64B": (64, 2000), "64KiB": (64 * 1024, 500)}
+
+
+def raw_echo(endpoint: str, prefix: str) -> None:
+    """Child process: echo `<prefix>/raw/ping` to `<prefix>/raw/pong`, byte for byte."""
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"client"')
+    cfg.insert_json5("connect/endpoints", f'["{endpoint}"]')
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    with zenoh.open(cfg) as s:
+        pub = s.declare_publisher(f"{prefix}/raw/pong")
+        s.declare_subscriber(f"{prefix}/raw/ping", lambda sample: pub.put(sample.payload))
+        s.liveliness().declare_token(f"{prefix}/@uvla/health/auv0/raw_echo")
+        print("RAW_ECHO_READY", flush=True)
+        sys.stdin.read()  # until the parent closes our stdin
+
+
+def bus_rtts(bus: ZenohBus, size: int, n: int) -> list[float]:
+    pongs = bus.subscribe(keys.DIAG_PONG)
+    pub = bus.publisher(keys.DIAG_PING)
+    time.sleep(0.3)
+    payload = b"\x55" * size
+    out = []
+    for seq in range(n + 50):
+        t0 = perf_ns()
+        pub.put(Ping(seq=seq, sent_ns=t0, payload=payload))
+        pong = pongs.wait(2.0)
+        if pong is None:
+            raise RuntimeError("diag did not answer")
+        if seq >= 50:  # warm-up
+            out.append((perf_ns() - t0) / 1e3)
+    return out
+
+
+def raw_rtts(session: zenoh.Session, prefix: str, size: int, n: int) -> list[float]:
+    got = threading.Event()
+    session_sub = session.declare_subscriber(f"{prefix}/raw/pong", lambda s: got.set())
+    pub = session.declare_publisher(f"{prefix}/raw/ping")
+    time.sleep(0.3)
+    payload = b"\x55" * size
+    out = []
+    for i in range(n + 50):
+        got.clear()
+        t0 = perf_ns()
+        pub.put(payload)
+        if not got.wait(2.0):
+            raise RuntimeError("raw echo did not answer")
+        if i >= 50:
+            out.append((perf_ns() - t0) / 1e3)
+    session_sub.undeclare()
+    pub.undeclare()
+    return out
+
+
+def main() -> None:
+    import subprocess
+
+    router = start_router()
+    prefix = unique_prefix()
+    tmp = Path(tempfile.mkdtemp(prefix="uvla-bench-bus-"))
+    diag = start_service("services.diag", router, prefix, tmp)
+    echo = subprocess.Popen(
+        [sys.executable, "-c", f"from bench.bench_bus import raw_echo; raw_echo({router.endpoint!r}, {prefix!r})"],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, cwd=Path(__file__).resolve().parents[1],
+    )  # fmt: skip
+    try:
+        assert echo.stdout is not None and b"RAW_ECHO_READY" in echo.stdout.readline()
+        figures: dict[str, tuple[float, str]] = {}
+        with ZenohBus.open(bus_config(router, prefix)) as bus:
+            for label, (size, n) in SIZES.items():
+                b = bus_rtts(bus, size, n)
+                r = raw_rtts(bus.session, prefix, size, n)
+                figures[f"bus_hop_us_p50_{label}"] = (median(b), "us")
+                figures[f"bus_hop_us_p99_{label}"] = (percentile(b, 99), "us")
+                figures[f"raw_zenoh_hop_us_p50_{label}"] = (median(r), "us")
+                figures[f"raw_zenoh_hop_us_p99_{label}"] = (percentile(r, 99), "us")
+                figures[f"bus_vs_raw_p50_ratio_{label}"] = (median(b) / median(r), "x")
+        record(figures)
+    finally:
+        assert echo.stdin is not None
+        echo.stdin.close()
+        echo.wait(10)
+        if echo.stdout:
+            echo.stdout.close()
+        diag.stop()
+        router.stop()
+
+
+if __name__ == "__main__":
+    main()
