@@ -1,0 +1,285 @@
+"""The mission report, rebuilt from a recording alone (so `uvla replay` gives the same page).
+
+Sections: outcome and why; top-down trajectory over the scenario map with each step's decision;
+first-person frames (raw and enhanced) at decision points, as the paper's Fig. 3 (A)-(D); the
+plan with its chain-of-thought and every step's reasoning; velocity against the reference
+profile; link events.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from services.mpc.profiles import CYCLE_S, make_profile  # noqa: E402
+from services.recorder.mcap_log import Record, read_mcap  # noqa: E402
+from shared.scenario import Scenario, ScenarioError, load_scenario  # noqa: E402
+
+ARROWS = {"forward": "^", "backward": "v", "left": "<", "right": ">", "hold": "o"}
+
+
+@dataclass
+class MissionData:
+    nav: list[dict[str, Any]] = field(default_factory=list)
+    decisions: list[dict[str, Any]] = field(default_factory=list)
+    motion_cmds: list[tuple[int, dict[str, Any]]] = field(default_factory=list)  # (stamp_ns, cmd)
+    episodes: list[dict[str, Any]] = field(default_factory=list)
+    plans: list[dict[str, Any]] = field(default_factory=list)
+    plan_requests: list[tuple[int, dict[str, Any]]] = field(default_factory=list)
+    link: list[dict[str, Any]] = field(default_factory=list)
+    raw_frames: dict[int, bytes] = field(default_factory=dict)
+    enhanced_frames: dict[int, bytes] = field(default_factory=dict)
+    enhanced_meta: dict[int, dict[str, Any]] = field(default_factory=dict)
+
+    @property
+    def episode(self) -> dict[str, Any] | None:
+        return self.episodes[-1] if self.episodes else None
+
+
+def collect(records: list[Record]) -> MissionData:
+    d = MissionData()
+    for r in records:
+        t = r.topic
+        if t.endswith("/nav/state"):
+            d.nav.append(r.data)
+        elif t.endswith("/decision"):
+            d.decisions.append(r.data)
+        elif t.endswith("/motion/cmd"):
+            d.motion_cmds.append((r.stamp_ns, r.data))
+        elif t.endswith("/sim/episode"):
+            d.episodes.append(r.data)
+        elif t.endswith("/downlink/plan") and "/shore/" not in t:
+            d.plans.append(r.data)
+        elif t.endswith("/uplink/plan_request") and "/shore/" not in t:
+            d.plan_requests.append((r.stamp_ns, r.data))
+        elif t.endswith("/link/state"):
+            if not d.link or (d.link[-1]["profile"], d.link[-1]["surfaced"]) != (r.data["profile"], r.data["surfaced"]):
+                d.link.append(r.data)
+        elif t.endswith("/camera/raw/image"):
+            d.raw_frames[_seq(r.data)] = base64.b64decode(r.data["data"])
+        elif t.endswith("/camera/enhanced/image"):
+            d.enhanced_frames[_seq(r.data)] = base64.b64decode(r.data["data"])
+        elif t.endswith("/camera/enhanced"):
+            d.enhanced_meta[int(r.data["seq"])] = r.data
+    return d
+
+
+def _seq(image_record: dict[str, Any]) -> int:
+    return int(str(image_record.get("frame_id", "#-1")).rsplit("#", 1)[-1])
+
+
+def _pose_at(nav: list[dict[str, Any]], stamp_ns: int) -> dict[str, Any] | None:
+    best = None
+    for n in nav:
+        if n["stamp_ns"] > stamp_ns:
+            break
+        best = n
+    return best or (nav[0] if nav else None)
+
+
+def _decode(jpeg: bytes | None) -> np.ndarray | None:
+    if not jpeg:
+        return None
+    img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+    return None if img is None else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def plot_trajectory(d: MissionData, scenario: Scenario | None, path: Path) -> None:
+    fig, ax = plt.subplots(figsize=(7, 6))
+    if scenario is not None:
+        t = scenario.tank
+        if not t.open_water:
+            ax.add_patch(plt.Rectangle((t.y_min_m, t.x_min_m), t.y_max_m - t.y_min_m, t.x_max_m - t.x_min_m,
+                                       fill=False, lw=1.5, color="0.3"))  # fmt: skip
+        for o in scenario.objects:
+            x, y = o.position_m
+            color = np.array(o.color_rgb) / 255.0
+            if o.kind in ("pillar", "buoy"):
+                ax.add_patch(plt.Circle((y, x), o.radius_m, color=color, ec="k"))
+            elif o.kind == "wall" and o.end_m is not None:
+                ax.plot([y, o.end_m[1]], [x, o.end_m[0]], color="0.2", lw=3)
+            elif o.kind == "board":
+                hx, hy = -math.sin(o.facing_rad), math.cos(o.facing_rad)
+                ax.plot([y - hy * o.width_m / 2, y + hy * o.width_m / 2], [x - hx * o.width_m / 2, x + hx * o.width_m / 2],
+                        color=color, lw=4)  # fmt: skip
+            label = o.id + (f" '{o.letter}'" if o.letter else "")
+            if o.id == scenario.success.goal:
+                label += " (goal)"
+                ax.add_patch(plt.Circle((y, x), o.radius_m + scenario.success.goal_radius_m, fill=False, ls="--", color="g"))
+            if o.id in scenario.success.avoid:
+                label += " (avoid)"
+            ax.annotate(label, (y, x), textcoords="offset points", xytext=(6, 6), fontsize=8)
+    if d.nav:
+        xs = [n["position_ned_m"][0] for n in d.nav]
+        ys = [n["position_ned_m"][1] for n in d.nav]
+        ax.plot(ys, xs, "b-", lw=1.5, label="trajectory")
+        ax.plot(ys[0], xs[0], "ks", label="start")
+        ax.plot(ys[-1], xs[-1], "r*", ms=12, label="end")
+    for dec in d.decisions:
+        pose = _pose_at(d.nav, dec["stamp_ns"])
+        if pose is None:
+            continue
+        x, y = pose["position_ned_m"][:2]
+        ax.plot(y, x, marker=ARROWS.get(dec["decision"], "."), color="m", ms=6, ls="none")
+        ax.annotate(str(dec["step"]), (y, x), fontsize=6, color="m", xytext=(3, -8), textcoords="offset points")
+    ax.set_xlabel("east y (m)")
+    ax.set_ylabel("north x (m)")
+    ax.set_aspect("equal")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+    ax.set_title("Top-down trajectory and decisions (markers: ^ forward, v backward, < left, > right, o hold)",
+                 fontsize=8)  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def key_decisions(decisions: list[dict[str, Any]], n: int = 4) -> list[dict[str, Any]]:
+    """Up to n decision points spread over the mission (first, last and evenly between)."""
+    with_frames = [x for x in decisions if x.get("frame_seq", -1) >= 0] or decisions
+    if len(with_frames) <= n:
+        return with_frames
+    idx = sorted({round(i * (len(with_frames) - 1) / (n - 1)) for i in range(n)})
+    return [with_frames[i] for i in idx]
+
+
+def plot_frames(d: MissionData, path: Path) -> list[dict[str, Any]]:
+    chosen = key_decisions(d.decisions)
+    if not chosen:
+        return []
+    fig, axes = plt.subplots(2, len(chosen), figsize=(3.2 * len(chosen), 5.2), squeeze=False)
+    for i, dec in enumerate(chosen):
+        seq = int(dec.get("frame_seq", -1))
+        for row, (frames, label) in enumerate(((d.raw_frames, "raw"), (d.enhanced_frames, "enhanced"))):
+            ax = axes[row][i]
+            img = _decode(frames.get(seq))
+            if img is not None:
+                ax.imshow(img)
+            else:
+                ax.text(0.5, 0.5, "no frame", ha="center", va="center")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if row == 0:
+                ax.set_title(f"({chr(65 + i)}) step {dec['step']}: {dec['decision']} {dec['velocity']}", fontsize=9)
+            if i == 0:
+                ax.set_ylabel(label)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return chosen
+
+
+def plot_velocity(d: MissionData, path: Path) -> None:
+    if not d.nav:
+        return
+    t0 = d.nav[0]["stamp_ns"]
+    ts = np.array([(n["stamp_ns"] - t0) / 1e9 for n in d.nav])
+    u = np.array([n["velocity_body_mps"][0] for n in d.nav])
+    r = np.array([n["angular_velocity_body_radps"][2] for n in d.nav])
+    u_ref = np.zeros_like(ts)
+    r_ref = np.zeros_like(ts)
+    for stamp, cmd in d.motion_cmds:
+        prof = make_profile(cmd["direction"], cmd["velocity"])
+        start = (stamp - t0) / 1e9
+        mask = (ts >= start) & (ts < start + CYCLE_S)
+        ref = np.array([prof.rate(t - start) for t in ts[mask]])
+        if prof.axis == "surge":
+            u_ref[mask] = ref
+        elif prof.axis == "yaw":
+            r_ref[mask] = ref
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
+    a1.plot(ts, u, label="surge u (m/s)")
+    a1.plot(ts, u_ref, "--", label="reference")
+    a1.legend(fontsize=8)
+    a1.grid(alpha=0.3)
+    a2.plot(ts, r, label="yaw rate r (rad/s)")
+    a2.plot(ts, r_ref, "--", label="reference")
+    a2.set_xlabel("sim time (s)")
+    a2.legend(fontsize=8)
+    a2.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _scenario(d: MissionData, hint: str) -> Scenario | None:
+    name = hint or (d.episode or {}).get("scenario", "")
+    if not name:
+        return None
+    try:
+        return load_scenario(name)
+    except ScenarioError:
+        return None
+
+
+def write_report(mcap_path: Path, out_dir: Path, scenario: str = "", title: str = "") -> Path:
+    """Build the report for a recording; returns the HTML path."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    d = collect(read_mcap(mcap_path))
+    sc = _scenario(d, scenario)
+    plot_trajectory(d, sc, out_dir / "trajectory.png")
+    chosen = plot_frames(d, out_dir / "frames.png")
+    plot_velocity(d, out_dir / "velocity.png")
+    ep = d.episode or {}
+    e = html.escape
+    parts = [
+        "<!doctype html><meta charset='utf-8'><title>UnderwaterVLA mission report</title>",
+        "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}td,th{border:1px solid #ccc;padding:3px;"
+        "font-size:13px;vertical-align:top}table{border-collapse:collapse}.ok{color:green}.bad{color:#b00}</style>",
+        f"<h1>{e(title or 'Mission report')}</h1>",
+        f"<p>Scenario <b>{e(str(ep.get('scenario', scenario)))}</b>; recording <code>{e(str(mcap_path))}</code>.</p>",
+        f"<h2>Outcome: <span class='{'ok' if ep.get('status') == 'success' else 'bad'}'>"
+        f"{e(str(ep.get('status', 'unknown')))}</span></h2>",
+        f"<p>{e(str(ep.get('reason', 'the recording holds no episode status')))}</p>",
+        f"<p>sim time {ep.get('elapsed_s', 0):.1f} s, path {ep.get('path_length_m', 0):.2f} m, collisions "
+        f"{ep.get('collisions', 0)}, distance to goal {_fmt(ep.get('distance_to_goal_m'))} m, "
+        f"{len(d.decisions)} decisions ({sum(1 for x in d.decisions if x.get('fallback'))} fallbacks)</p>",
+        "<h2>Trajectory</h2><img src='trajectory.png'>",
+        "<h2>First-person view at decision points (raw above, enhanced below)</h2><img src='frames.png' width='100%'>",
+        "<ol type='A'>" + "".join(f"<li>step {c['step']}: {e(c['reasoning'])}</li>" for c in chosen) + "</ol>",
+        "<h2>Plan</h2>",
+    ]
+    if d.plans:
+        p = d.plans[-1]
+        parts.append(f"<p>from {e(p.get('model', ''))}; ok={p.get('ok')} {e(p.get('refusal', ''))}</p><ol>")
+        parts += [f"<li>{e(s['instruction'])} <i>(done when: {e(s.get('done_when', ''))})</i></li>" for s in p["sub_tasks"]]
+        parts.append(f"</ol><details><summary>chain-of-thought</summary><pre>{e(p.get('reasoning', ''))}</pre></details>")
+    else:
+        parts.append("<p>No plan was received (single-brain mode, or the link never delivered one).</p>")
+    parts.append("<h2>Steps</h2><table><tr><th>step</th><th>sub-task</th><th>decision</th><th>done</th>"
+                 "<th>latency ms</th><th>reasoning</th></tr>")  # fmt: skip
+    for x in d.decisions:
+        flag = " (fallback: " + e(x.get("fallback_reason", "")) + ")" if x.get("fallback") else ""
+        parts.append(
+            f"<tr><td>{x['step']}</td><td>{x['sub_task_index']}: {e(x['sub_task'])}</td>"
+            f"<td>{x['decision']} {x['velocity']}{flag}</td><td>{'sub-task ' if x['sub_task_done'] else ''}"
+            f"{'mission' if x['mission_done'] else ''}</td><td>{x['latency_ms']:.0f}</td><td>{e(x['reasoning'])}</td></tr>"
+        )
+    parts.append("</table><h2>Velocity against the reference</h2><img src='velocity.png' width='100%'>")
+    parts.append("<h2>Link events</h2><ul>")
+    for stamp, req in d.plan_requests:
+        parts.append(f"<li>t={stamp / 1e9:.1f} s plan request {req['request_id']} ({e(req['reason'])})</li>")
+    for ls in d.link:
+        parts.append(f"<li>t={ls['stamp_ns'] / 1e9:.1f} s link {e(ls['profile'])}, surfaced={ls['surfaced']}, "
+                     f"delivered {ls['delivered_total']}, dropped {ls['dropped_total']}</li>")  # fmt: skip
+    parts.append("</ul>")
+    html_path = out_dir / "report.html"
+    html_path.write_text("\n".join(parts))
+    (out_dir / "summary.json").write_text(json.dumps({"episode": ep, "decisions": len(d.decisions)}, indent=2))
+    return html_path
+
+
+def _fmt(v: Any) -> str:
+    return "n/a" if v is None else f"{float(v):.2f}"

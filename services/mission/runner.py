@@ -1,0 +1,256 @@
+"""`uvla mission`: start the whole stack locally, run one mission to its end, stop, report.
+
+The runner is a bus participant like any other: it publishes the mission on `mission`, watches
+`sim/episode`, `decision`, `link/state` and `nav/state` for the progress view, and ends when the
+simulator judges the episode (or the wall-clock limit passes). Exit codes: 0 success, 1 mission
+failure, 2 an error (the stack did not start, a bad option).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+import uuid
+from pathlib import Path
+from typing import IO
+
+from services.launcher.stack import DEFAULT_STACK, Stack, load_stack
+from services.launcher.supervisor import Launcher, LaunchOptions
+from shared import keys
+from shared.bus import ZenohBus
+from shared.config import BusConfig
+from shared.messages import Decision, Episode, LinkState, Mission, NavState, Plan
+from shared.runtime import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK
+from shared.scenario import Scenario, load_scenario
+
+
+@dataclasses.dataclass(kw_only=True)
+class MissionOptions:
+    text: str
+    scenario: str = "case_study"
+    mode: str = "dbm"  # dbm | sbm
+    controller: str = "mpc"  # mpc | pid
+    enhance: bool = True
+    turbidity_ntu: float = -1.0  # -1: the scenario's
+    link: str = ""  # underwater link profile; "" = the stack's default
+    seed: int = -1
+    lockstep: bool = True
+    report_dir: str = "out/mission"
+    local_url: str = ""
+    local_model: str = ""
+    cloud_url: str = ""
+    cloud_model: str = ""
+    think_latency_s: float = -1.0
+    wall_limit_s: float = 600.0
+    stack_file: str = str(DEFAULT_STACK)
+    vehicle: str = "auv0"
+    extra: dict[str, list[str]] = dataclasses.field(default_factory=dict)
+
+    def validate(self) -> None:
+        if not self.text.strip():
+            raise ValueError("the mission text is empty")
+        if len(self.text.encode()) > 8192:
+            raise ValueError(f"the mission text is {len(self.text.encode())} bytes; at most 8192")
+        if self.mode not in ("dbm", "sbm"):
+            raise ValueError(f"--mode must be dbm or sbm, not {self.mode!r}")
+        if self.controller not in ("mpc", "pid"):
+            raise ValueError(f"--controller must be mpc or pid, not {self.controller!r}")
+        if not (self.turbidity_ntu == -1.0 or 0 <= self.turbidity_ntu <= 1000):
+            raise ValueError("--turbidity must be in [0, 1000] NTU")
+
+
+def _q(v: str) -> str:
+    return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def overrides(o: MissionOptions) -> dict[str, list[str]]:
+    """Per-service `--set` overrides that realise the mission's options."""
+    mode = "lockstep" if o.lockstep else "realtime"
+    clock = "sim"
+    out: dict[str, list[str]] = {
+        "sim": [f"scenario={_q(o.scenario)}", f"mode={_q(mode)}", f"seed={o.seed}"],
+        "camera": [f"scenario={_q(o.scenario)}", f"turbidity_ntu={o.turbidity_ntu}", f"seed={o.seed}", f"clock={_q(clock)}"],
+        "mpc": [f"controller={_q(o.controller)}", f"clock={_q(clock)}"],
+        "enhance": [] if o.enhance else ["stages=[]"],
+        "cerebellum": [f"mode={_q(o.mode)}", f"lockstep={'true' if o.lockstep else 'false'}", f"clock={_q(clock)}"],
+        "link_emu": [f"scenario={_q(o.scenario)}", f"clock={_q(clock)}"],
+        "brain_gateway": [],
+        "recorder": [f"out_dir={_q(str(Path(o.report_dir).resolve()))}", 'name="mission"'],
+    }
+    if o.turbidity_ntu >= 0:
+        out["sim"].append(f"turbidity_ntu={o.turbidity_ntu}")
+    if o.link:
+        out["link_emu"].append(f"underwater_profile={_q(o.link)}")
+    if o.local_url:
+        out["cerebellum"].append(f"vlm.base_url={_q(o.local_url)}")
+    if o.local_model:
+        out["cerebellum"].append(f"vlm.model={_q(o.local_model)}")
+    if o.cloud_url:
+        out["brain_gateway"].append(f"vlm.base_url={_q(o.cloud_url)}")
+    if o.cloud_model:
+        out["brain_gateway"].append(f"vlm.model={_q(o.cloud_model)}")
+    if o.think_latency_s >= 0:
+        out["cerebellum"].append(f"think_latency_s={o.think_latency_s}")
+    for svc, items in o.extra.items():
+        out.setdefault(svc, []).extend(items)
+    return out
+
+
+@dataclasses.dataclass
+class MissionResult:
+    code: int
+    status: str
+    reason: str
+    wall_s: float
+    sim_s: float = 0.0
+    decisions: int = 0
+    report: Path | None = None
+    recording: Path | None = None
+
+
+class Progress:
+    """What a person watching the mission sees: one line per decision and per link change; on a
+    terminal also a live status line (sim time, sub-task, distance to goal)."""
+
+    def __init__(self, out: IO[str], scenario: Scenario) -> None:
+        self.out = out
+        self.tty = out.isatty()
+        self.scenario = scenario
+        self.status = ""
+        self.last_link: tuple[str, bool] | None = None
+
+    def line(self, text: str) -> None:
+        if self.tty:
+            self.out.write("\r\x1b[2K")
+        self.out.write(text + "\n")
+        if self.tty and self.status:
+            self.out.write(self.status)
+        self.out.flush()
+
+    def decision(self, d: Decision) -> None:
+        flags = " [sub-task done]" if d.sub_task_done else ""
+        flags += " [MISSION DONE]" if d.mission_done else ""
+        flags += f" [fallback: {d.fallback_reason}]" if d.fallback else ""
+        self.line(f"step {d.step:3d} | task {d.sub_task_index}: {d.sub_task[:60]} | {d.decision} {d.velocity}{flags}")
+        self.line(f"         | {d.reasoning[:200]}")
+
+    def plan(self, p: Plan) -> None:
+        if not p.ok:
+            self.line(f"plan refused: {p.refusal}")
+            return
+        self.line(f"plan from {p.model or 'cloud brain'} ({len(p.sub_tasks)} sub-tasks):")
+        for i, s in enumerate(p.sub_tasks):
+            self.line(f"  {i}. {s.instruction}")
+
+    def link(self, s: LinkState) -> None:
+        if (s.profile, s.surfaced) != self.last_link:
+            self.last_link = (s.profile, s.surfaced)
+            self.line(f"link: {s.profile} ({'surfaced' if s.surfaced else 'submerged'})")
+
+    def tick(self, nav: NavState | None, ep: Episode | None) -> None:
+        if not self.tty or nav is None:
+            return
+        x, y, _ = nav.position_ned_m
+        dist = self.scenario.goal_distance_m(x, y, nav.position_ned_m[2])
+        self.status = (
+            f"t={nav.stamp_ns / 1e9:6.1f} s  pos=({x:5.2f},{y:5.2f})  yaw={math.degrees(nav.euler_rad[2]):6.1f} deg"
+            + (f"  goal {dist:5.2f} m" if dist is not None else "")
+            + (f"  collisions {ep.collisions}" if ep else "")
+        )
+        self.out.write("\r\x1b[2K" + self.status)
+        self.out.flush()
+
+
+def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | None = None) -> MissionResult:
+    t_start = time.monotonic()
+    try:
+        o.validate()
+        scenario = load_scenario(o.scenario)
+        stack = stack or load_stack(o.stack_file)
+    except ValueError as e:  # ScenarioError, StackError are ValueErrors
+        print(f"uvla mission: {e}", file=sys.stderr)
+        return MissionResult(EXIT_CONFIG, "error", str(e), 0.0)
+    report_dir = Path(o.report_dir)
+    report_dir.mkdir(parents=True, exist_ok=True)
+    prefix = "m" + uuid.uuid4().hex[:8]
+    log_file = open(report_dir / "services.log", "w", encoding="utf-8")  # noqa: SIM115 - closed below
+    launcher = Launcher(
+        stack,
+        LaunchOptions(vehicle_id=o.vehicle, key_prefix=prefix, router_listen="tcp/127.0.0.1:0",
+                      overrides=overrides(o), log_format="pretty"),  # fmt: skip
+        out=log_file,
+    )
+    progress = Progress(out, scenario)
+    result = MissionResult(EXIT_FAILURE, "failure", "", 0.0)
+    try:
+        progress.line(f"starting the stack ({', '.join(stack.names())}); service logs: {log_file.name}")
+        try:
+            launcher.start()
+        except RuntimeError as e:
+            result = MissionResult(EXIT_CONFIG, "error", f"the stack did not start: {e}", time.monotonic() - t_start)
+            return result
+        progress.line(f"mission: {o.text!r} in scenario {scenario.name} ({'lockstep' if o.lockstep else 'real time'},"
+                      f" {o.mode}, {o.controller}, enhance {'on' if o.enhance else 'off'})")  # fmt: skip
+        cfg = BusConfig(connect=(launcher.endpoint,), vehicle_id=o.vehicle, key_prefix=prefix)
+        with ZenohBus.open(cfg) as bus:
+            result = _watch(bus, o, progress, t_start)
+    finally:
+        launcher.stop()
+        log_file.close()
+    recording = report_dir / "mission.mcap"
+    if recording.exists():
+        from services.mission.report import write_report
+
+        result.recording = recording
+        result.report = write_report(recording, report_dir, scenario=o.scenario, title=o.text)
+    result.wall_s = time.monotonic() - t_start
+    progress.line(f"outcome: {result.status.upper()} - {result.reason} (sim {result.sim_s:.1f} s, wall "
+                  f"{result.wall_s:.1f} s, {result.decisions} decisions)")  # fmt: skip
+    if result.report:
+        progress.line(f"report: {result.report}")
+    return result
+
+
+def _watch(bus: ZenohBus, o: MissionOptions, progress: Progress, t_start: float) -> MissionResult:
+    episodes = bus.subscribe(keys.SIM_EPISODE)
+    decisions = bus.subscribe(keys.DECISION)
+    plans = bus.subscribe(keys.DOWNLINK_PLAN)
+    links = bus.subscribe(keys.LINK_STATE)
+    nav = bus.subscribe(keys.NAV_STATE)
+    mission = bus.publisher(keys.MISSION)
+    time.sleep(0.2)
+    mission.put(Mission(mission_id=1, text=o.text))
+    n_decisions = 0
+    last_ep: Episode | None = None
+    done_at: float | None = None
+    last_tick = 0.0
+    while True:
+        now = time.monotonic()
+        for ep in episodes.drain():
+            last_ep = ep
+            if ep.status != "running":
+                return MissionResult(EXIT_OK if ep.status == "success" else EXIT_FAILURE, ep.status, ep.reason,
+                                     now - t_start, ep.elapsed_s, n_decisions)  # fmt: skip
+        for d in decisions.drain():
+            n_decisions += 1
+            progress.decision(d)
+            if d.mission_done and done_at is None:
+                done_at = now
+        for p in plans.drain():
+            progress.plan(p)
+        link = links.take()
+        if link is not None:
+            progress.link(link)
+        if now - last_tick > 0.25:
+            progress.tick(nav.last(), last_ep)
+            last_tick = now
+        sim_s = last_ep.elapsed_s if last_ep else 0.0
+        if done_at is not None and now - done_at > 5.0:
+            return MissionResult(EXIT_FAILURE, "failure", "the vehicle declared the mission done, but the success "
+                                 "criterion is not met", now - t_start, sim_s, n_decisions)  # fmt: skip
+        if now - t_start > o.wall_limit_s:
+            return MissionResult(EXIT_FAILURE, "failure", f"wall-clock limit of {o.wall_limit_s:.0f} s reached",
+                                 now - t_start, sim_s, n_decisions)  # fmt: skip
+        bus.wait_activity(0.05)

@@ -1,0 +1,1 @@
+"""Recorder: every message of a mission into an MCAP file, decisions into a JSONL log."""
