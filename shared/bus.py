@@ -173,7 +173,7 @@ class Bus(abc.ABC):
                 pub = Publisher(self, topic, key)
                 self._declare_publisher(key, topic.delivery)
                 self._publishers[key] = pub
-        return pub  # type: ignore[return-value]
+        return pub
 
     def publish(self, topic: Topic[M], msg: M) -> None:
         self.publisher(topic).put(msg)

@@ -10,7 +10,6 @@ config values: a config names the environment variable or file that holds one (`
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import math
 import tomllib
@@ -138,9 +137,13 @@ def _coerce(path: str, tp: Any, value: Any) -> Any:
     raise ConfigError(f"{path}: unsupported config type {tp!r}")
 
 
-@functools.cache
+_HINTS: dict[type, dict[str, Any]] = {}
+
+
 def _hints(cls: type) -> dict[str, Any]:
-    return typing.get_type_hints(cls)
+    if cls not in _HINTS:
+        _HINTS[cls] = typing.get_type_hints(cls)
+    return _HINTS[cls]
 
 
 def build(cls: type[C], values: Mapping[str, Any], prefix: str = "") -> C:
@@ -247,7 +250,8 @@ def redacted(cfg: Any) -> dict[str, Any]:
             return {k: ("***" if is_secret_name(str(k)) else conv(v)) for k, v in obj.items()}
         return obj
 
-    return conv(cfg)  # type: ignore[no-any-return]
+    out: dict[str, Any] = conv(cfg)
+    return out
 
 
 def read_secret(env_var: str, file: str, env: Mapping[str, str]) -> str:

@@ -26,13 +26,12 @@ MAX_MISSION_TEXT = 8192
 MAX_IMAGE_BYTES = 32 * 1024 * 1024
 BIG = 1e9
 
-frozen = dataclasses.dataclass(frozen=True, kw_only=True)
 
 
 # --- navigation and simulation -------------------------------------------------------------
 
 
-@frozen
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class NavState(Message):
     """Vehicle state at 50 Hz from the simulator or, on a real vehicle, its navigation bridge."""
 
@@ -50,7 +49,7 @@ class NavState(Message):
 ClockMode = Literal["realtime", "lockstep"]
 
 
-@frozen
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class SimClock(Message):
     """Sim time, published every step; services in sim-clock mode read time from it."""
 
@@ -64,7 +63,7 @@ class SimClock(Message):
 EpisodeStatus = Literal["running", "success", "failure"]
 
 
-@frozen
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Episode(Message):
     """Episode status as judged by the simulator against the scenario's success criterion."""
 
@@ -78,7 +77,7 @@ class Episode(Message):
     path_length_m: float = spec(0.0, unit="m", ge=0.0)
 
 
-@frozen
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class ClockHold(Message):
     """Lockstep only: a participant stops sim time while it thinks (hold) and releases it."""
 
@@ -88,7 +87,7 @@ class ClockHold(Message):
     reason: str = spec("", max_len=256)
 
 
-@frozen
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class ThrusterCmd(Message):
     """Per-thruster forces for the actuators. The simulator zeroes them when they go stale."""
 
@@ -103,7 +102,7 @@ class ThrusterCmd(Message):
 ImageEncoding = Literal["jpeg", "png", "bgr8", "mono8"]
 
 
-@frozen
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class CameraFrame(Message):
     """One camera frame: a small header plus the encoded image bytes (never base64)."""
 
@@ -117,7 +116,7 @@ class CameraFrame(Message):
     source: str = spec("", max_len=256)
 
 
-@frozen
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class EnhancedFrame(Message):
     """An enhanced frame with image-quality metrics of the raw and the enhanced image."""
 
@@ -140,7 +139,7 @@ class EnhancedFrame(Message):
 # --- motion interface between the cerebellum and the MPC ----------------------------------
 
 
-@frozen
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class MotionCmd(Message):
     """One discrete decision to execute: exactly one second of motion, then braking."""
 
@@ -153,7 +152,7 @@ class MotionCmd(Message):
 MotionPhase = Literal["idle", "accelerate", "cruise", "decelerate", "braking", "holding", "rejected", "fault"]
 
 
-@frozen
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class MotionStatus(Message):
     """Progress of the running motion command, from the controller."""
 
@@ -173,7 +172,7 @@ class MotionStatus(Message):
 BrainMode = Literal["dbm", "sbm"]
 
 
-@frozen
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Decision(Message):
     """One step of the cerebellum: the model's JSON decision plus its context, for the record."""
 
@@ -196,7 +195,7 @@ class Decision(Message):
     cmd_id: int = spec(-1, ge=-1)
 
 
-@frozen
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class SubTask(Struct):
     """One step of a plan: an instruction for the executor and how to tell it is done."""
 
@@ -204,7 +203,7 @@ class SubTask(Struct):
     done_when: str = spec("", max_len=1024)
 
 
-@frozen
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class PlanRequest(Message):
     """Vehicle -> shore: ask the cloud brain for a plan (crosses the link; keep it small)."""
 
@@ -220,7 +219,7 @@ class PlanRequest(Message):
     progress: str = spec("", max_len=MAX_TEXT, doc="what the vehicle has done so far")
 
 
-@frozen
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Plan(Message):
     """Shore -> vehicle: the mission decomposed into ordered sub-tasks, with the reasoning."""
 
@@ -234,7 +233,7 @@ class Plan(Message):
     refusal: str = spec("", max_len=MAX_TEXT, doc="why no plan was made")
 
 
-@frozen
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Mission(Message):
     """A mission in plain language, from an operator on shore or the local runner."""
 
@@ -243,7 +242,7 @@ class Mission(Message):
     text: str = spec(max_len=MAX_MISSION_TEXT)
 
 
-@frozen
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Telemetry(Message):
     """Vehicle -> shore: a compact status report (fits a few acoustic frames)."""
 
@@ -258,7 +257,7 @@ class Telemetry(Message):
 # --- link --------------------------------------------------------------------------------
 
 
-@frozen
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class LinkState(Message):
     """State of the vehicle-shore link, from the link emulator."""
 
@@ -276,7 +275,7 @@ class LinkState(Message):
 # --- diagnostics ------------------------------------------------------------------------------
 
 
-@frozen
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Ping(Message):
     """Bus round-trip probe: `uvla ping` sends it, the diag service echoes it as a Pong."""
 
@@ -286,7 +285,7 @@ class Ping(Message):
     payload: bytes = spec(b"", max_len=MAX_IMAGE_BYTES)
 
 
-@frozen
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Pong(Message):
     SCHEMA = "uvla.Pong"
     seq: int = spec(ge=0)

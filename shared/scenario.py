@@ -32,10 +32,9 @@ class ScenarioError(ValueError):
     """A scenario file is missing, unreadable or invalid; the message names the field."""
 
 
-frozen = dataclasses.dataclass(frozen=True, kw_only=True)
 
 
-@frozen
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class WorldObject:
     """Something in the water the vehicle can see and hit.
 
@@ -102,7 +101,7 @@ def _segment_distance(x: float, y: float, a: Vec2, b: Vec2) -> float:
     return math.hypot(x - (ax + t * dx), y - (ay + t * dy))
 
 
-@frozen
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Tank:
     """Rectangular tank (walls at the bounds) with a floor; `open_water` has no walls."""
 
@@ -127,7 +126,7 @@ class Tank:
         return min(x - self.x_min_m, self.x_max_m - x, y - self.y_min_m, self.y_max_m - y)
 
 
-@frozen
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Water:
     """Optical and current conditions. NTU drives the camera's attenuation and backscatter."""
 
@@ -147,13 +146,13 @@ class Water:
             raise ConfigError("surface_irradiance: must be in [0, 10]")
 
 
-@frozen
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Start:
     position_m: Vec3 = (0.0, 0.0, 1.5)  # x, y, depth
     yaw_rad: float = 0.0
 
 
-@frozen
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Success:
     """How the simulator judges the episode.
 
@@ -177,7 +176,7 @@ class Success:
             raise ConfigError("goal_radius_m and time_limit_s: must be > 0")
 
 
-@frozen
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Scenario:
     name: str
     description: str = ""

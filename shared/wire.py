@@ -9,7 +9,6 @@ stable label used in the rejection metric.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 import types
 import typing
@@ -87,8 +86,13 @@ class _Field:
     finite: bool
 
 
-@functools.cache
+_FIELDS: dict[type, tuple[_Field, ...]] = {}
+
+
 def _fields(cls: type) -> tuple[_Field, ...]:
+    cached = _FIELDS.get(cls)
+    if cached is not None:
+        return cached
     hints = typing.get_type_hints(cls)
     out = []
     for f in dataclasses.fields(cls):
@@ -106,7 +110,8 @@ def _fields(cls: type) -> tuple[_Field, ...]:
                 m.get("finite", True),
             )
         )
-    return tuple(out)
+    _FIELDS[cls] = tuple(out)
+    return _FIELDS[cls]
 
 
 def _check_scalar(path: str, tp: Any, f: _Field, value: Any, err: type[WireError]) -> Any:
@@ -167,16 +172,16 @@ def _convert(path: str, tp: Any, f: _Field, value: Any, err: type[WireError], to
             raise err("bad_enum", f"{path}: {value!r} not one of {allowed}")
         return value
     if origin is tuple:
-        args = get_args(tp)
+        targs = get_args(tp)
         if not isinstance(value, (list, tuple)):
             raise err("wrong_type", f"{path}: expected a sequence, got {type(value).__name__}")
-        if len(args) == 2 and args[1] is Ellipsis:
+        if len(targs) == 2 and targs[1] is Ellipsis:
             _check_len(path, f, value, err)
-            elem_types = [args[0]] * len(value)
+            elem_types = [targs[0]] * len(value)
         else:
-            if len(value) != len(args):
-                raise err("wrong_length", f"{path}: expected {len(args)} items, got {len(value)}")
-            elem_types = list(args)
+            if len(value) != len(targs):
+                raise err("wrong_length", f"{path}: expected {len(targs)} items, got {len(value)}")
+            elem_types = list(targs)
         items = [_convert(f"{path}[{i}]", t, f, v, err, to_wire) for i, (t, v) in enumerate(zip(elem_types, value))]
         return items if to_wire else tuple(items)
     if isinstance(tp, type) and issubclass(tp, Struct):
@@ -295,8 +300,8 @@ def _json_type(tp: Any) -> dict[str, Any]:
     if origin is Literal:
         return {"type": "string", "enum": list(get_args(tp))}
     if origin is tuple:
-        args = get_args(tp)
-        return {"type": "array", "items": _json_type(args[0])}
+        elems = get_args(tp)
+        return {"type": "array", "items": _json_type(elems[0])}
     if isinstance(tp, type) and issubclass(tp, Struct):
         return json_schema(tp)
     simple = {bool: "boolean", int: "integer", float: "number", str: "string"}
