@@ -1,0 +1,394 @@
+"""Sim service: runs the pure `Simulator` on the bus, in real time or in lockstep.
+
+Consumes `thrusters/cmd` (ThrusterCmd, one force per thruster), `sim/hold` (ClockHold),
+`decision` (Decision: the executor's mission_done + answer, for `identify` missions) and, with
+`wait_for_camera`, `camera/raw` (CameraFrame.state_seq). Produces `sim/clock` (SimClock, every
+step), `nav/state` (NavState, 50 Hz) and `sim/episode` (Episode, on change and every
+`episode_period_s` of sim time).
+
+Lockstep: publish NavState k, then advance only when a ThrusterCmd with state_seq == k is in,
+no participant holds the clock and (with `wait_for_camera`, on steps k % camera_decimation == 0)
+the frame of step k has arrived. While waiting, NavState k is re-sent every `resend_s` (a
+controller that started late still gets it) and a wait longer than `stall_timeout_s` is logged
+and counted as a stall. Real time: step on the wall clock, hold the newest command, and zero the
+thrusters when it is older than `staleness_timeout_s` (a watchdog: never run on stale commands).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+from collections.abc import Sequence
+from typing import Literal
+
+import numpy as np
+from prometheus_client import Counter, Gauge
+
+from services.sim.simulator import SimState, Simulator
+from shared import keys
+from shared.bus import Bus
+from shared.clock import Clock
+from shared.config import ConfigError, ServiceConfig
+from shared.messages import ClockHold, Episode, NavState, SimClock
+from shared.runtime import run_service
+from shared.scenario import Scenario, ScenarioError, load_scenario
+from shared.vehicle import VehicleError, load_vehicle
+from shared.wire import EncodeError
+
+log = logging.getLogger("uvla.sim")
+
+STEPS = Counter("uvla_sim_steps_total", "Control periods integrated")
+STALLS = Counter("uvla_sim_stalls_total", "Lockstep waits longer than stall_timeout_s", ["waiting_for"])
+COLLISIONS = Counter("uvla_sim_collisions_total", "Contacts with an obstacle", ["obstacle"])
+CMD_REJECTED = Counter("uvla_sim_commands_rejected_total", "Thruster commands not applied", ["reason"])
+STALE = Counter("uvla_sim_stale_commands_total", "Times the watchdog zeroed the thrusters (real time)")
+HOLDS = Counter("uvla_sim_holds_total", "Clock holds taken, per participant", ["participant"])
+HOLD_TIMEOUTS = Counter("uvla_sim_hold_timeouts_total", "Holds dropped after hold_timeout_s", ["participant"])
+PAUSED = Gauge("uvla_sim_paused", "1 while a participant holds the clock")
+RTF = Gauge("uvla_sim_rtf", "Sim time / wall time over the last second")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SimConfig(ServiceConfig):
+    scenario: str = "case_study"  # built-in name or path to a TOML file
+    seed: int = -1  # -1: the scenario's seed
+    mode: Literal["realtime", "lockstep"] = "realtime"
+    vehicle: str = "bluerov2_heavy"  # built-in name or path to a vehicle TOML file
+    period_s: float = 0.02  # control period: one NavState per period
+    internal_dt_s: float = 0.005  # RK4 step (substeps per period = period_s / internal_dt_s)
+    autopilot: bool = True  # depth + attitude hold on the vertical thrusters (ArduSub-like)
+    vehicle_radius_m: float = 0.3  # hull as a vertical cylinder, for collisions
+    vehicle_half_height_m: float = 0.13
+    staleness_timeout_s: float = 0.2  # real time: zero the thrusters after this without a command
+    stall_timeout_s: float = 5.0  # lockstep: wall seconds of waiting reported as a stall
+    stall_fail_s: float = 0.0  # lockstep: fail the episode after this long a stall (0: wait for ever)
+    resend_s: float = 1.0  # lockstep: re-send the waiting NavState this often (wall s)
+    hold_timeout_s: float = 300.0  # a hold older than this (wall s) is dropped: a dead thinker cannot freeze time
+    wait_for_camera: bool = False
+    camera_decimation: int = 5
+    episode_period_s: float = 1.0  # sim seconds between periodic Episode updates
+
+    def __post_init__(self) -> None:
+        if not self.period_s > 0:
+            raise ConfigError("period_s: must be > 0")
+        if not 0 < self.internal_dt_s <= min(0.01, self.period_s):
+            raise ConfigError("internal_dt_s: must be in (0, min(0.01, period_s)]")
+        for name in ("staleness_timeout_s", "stall_timeout_s", "resend_s", "hold_timeout_s", "episode_period_s"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name}: must be > 0")
+        if self.stall_fail_s < 0:
+            raise ConfigError("stall_fail_s: must be >= 0")
+        if self.camera_decimation < 1:
+            raise ConfigError("camera_decimation: must be >= 1")
+        if self.vehicle_radius_m <= 0 or self.vehicle_half_height_m <= 0:
+            raise ConfigError("vehicle_radius_m, vehicle_half_height_m: must be > 0")
+        if self.clock != "wall":
+            raise ConfigError("clock: the simulator is the source of sim time; it runs on the wall clock")
+
+
+def _ns(s: float) -> int:
+    return int(round(s * 1e9))
+
+
+class SimService:
+    """The simulator on the bus. `poll()` never blocks: it handles inputs and advances if allowed."""
+
+    def __init__(self, config: SimConfig, bus: Bus, clock: Clock) -> None:
+        self.config = config
+        self.bus = bus
+        self.clock = clock
+        try:
+            vehicle = load_vehicle(config.vehicle)
+            scenario = load_scenario(config.scenario)
+        except (ScenarioError, VehicleError) as e:
+            raise ConfigError(str(e)) from None
+        self.scenario: Scenario = scenario
+        self.sim = Simulator(
+            vehicle,
+            internal_dt_s=config.internal_dt_s,
+            radius_m=config.vehicle_radius_m,
+            half_height_m=config.vehicle_half_height_m,
+            autopilot=config.autopilot,
+        )
+        self.n = vehicle.n_thrusters
+        self.state: SimState = self.sim.reset(scenario, None if config.seed < 0 else config.seed)
+        self.lockstep = config.mode == "lockstep"
+        self.period_ns = _ns(config.period_s)
+        self.cmd_key = bus.key(keys.THRUSTERS_CMD)
+        self.cmds = bus.subscribe(keys.THRUSTERS_CMD)
+        self.holds = bus.subscribe(keys.SIM_HOLD)
+        self.decisions = bus.subscribe(keys.DECISION)
+        self.frames = bus.subscribe(keys.CAMERA_RAW) if config.wait_for_camera else None
+        self.nav_pub = bus.publisher(keys.NAV_STATE)
+        self.clock_pub = bus.publisher(keys.SIM_CLOCK)
+        self.episode_pub = bus.publisher(keys.SIM_EPISODE)
+        self.episode_every = max(1, round(config.episode_period_s / config.period_s))
+        # Lockstep bookkeeping.
+        self.cmd_for_k: np.ndarray | None = None
+        self.frame_seq = -1
+        self.held: dict[str, tuple[str, int]] = {}  # participant -> (reason, since wall ns)
+        self.paused_sent = False
+        self.wait_since_ns = 0
+        self.last_sent_ns = 0
+        self.stalls_this_wait = 0
+        # Real-time bookkeeping.
+        self.last_cmd = np.zeros(self.n)
+        self.last_cmd_ns: int | None = None
+        self.stale = True
+        self.next_step_ns: int | None = None
+        self.overruns = 0
+        # Counters a test (or the log) can read without scraping metrics.
+        self.stalls = 0
+        self.rejected = 0
+        self.started = False
+        self._episode_key: tuple[str, int] | None = None
+        self._rtf_mark: tuple[int, int] | None = None
+        self.rtf = 0.0
+        log.info(
+            "scenario loaded",
+            extra={"scenario": scenario.name, "seed": self.sim.seed, "mode": config.mode, "vehicle": vehicle.name},
+        )
+
+    # --- inputs ----------------------------------------------------------------------------
+
+    def _reject(self, reason: str, detail: str) -> None:
+        self.rejected += 1
+        CMD_REJECTED.labels(reason).inc()
+        self.bus.reject(self.cmd_key, reason, detail)
+
+    def _take_commands(self, now_ns: int) -> None:
+        for cmd in self.cmds.drain():
+            f = np.asarray(cmd.forces_n, dtype=float)
+            if f.shape != (self.n,):
+                self._reject("wrong_length", f"{len(cmd.forces_n)} forces for {self.n} thrusters from {cmd.source!r}")
+                continue
+            if not np.all(np.isfinite(f)):
+                self._reject("not_finite", f"from {cmd.source!r}")
+                continue
+            if not self.lockstep:
+                self.last_cmd, self.last_cmd_ns = f, now_ns
+                continue
+            k = self.state.step
+            if cmd.state_seq == k:
+                if self.cmd_for_k is None:
+                    self.cmd_for_k = f
+                else:
+                    CMD_REJECTED.labels("duplicate").inc()
+            elif cmd.state_seq > k:
+                self._reject("future_state_seq", f"state_seq {cmd.state_seq} while at step {k}")
+            else:
+                # An answer to a re-sent or older state: harmless, but not this step's command.
+                CMD_REJECTED.labels("late").inc()
+
+    def _take_holds(self, now_ns: int) -> None:
+        for h in self.holds.drain():
+            self._apply_hold(h, now_ns)
+        for name, (_, since) in list(self.held.items()):
+            if now_ns - since > _ns(self.config.hold_timeout_s):
+                del self.held[name]
+                HOLD_TIMEOUTS.labels(name).inc()
+                log.warning("hold timed out; releasing", extra={"participant": name, "step": self.state.step})
+
+    def _apply_hold(self, h: ClockHold, now_ns: int) -> None:
+        if not self.lockstep:
+            if h.hold:
+                log.debug("clock hold ignored in real time", extra={"participant": h.participant})
+            return
+        if h.hold:
+            if h.participant not in self.held:
+                HOLDS.labels(h.participant).inc()
+                log.info(
+                    "clock held", extra={"participant": h.participant, "reason": h.reason, "step": self.state.step}
+                )
+            self.held[h.participant] = (h.reason, now_ns)
+        elif self.held.pop(h.participant, None) is not None:
+            log.info("clock released", extra={"participant": h.participant, "step": self.state.step})
+
+    def _take_other(self) -> None:
+        for d in self.decisions.drain():
+            if d.mission_done:
+                self.sim.declare(True, d.answer)
+        if self.frames is not None:
+            f = self.frames.take()
+            if f is not None and f.state_seq > self.frame_seq:
+                self.frame_seq = f.state_seq
+
+    # --- outputs ---------------------------------------------------------------------------
+
+    def _publish_state(self, now_ns: int) -> None:
+        st = self.state
+        stamp = self.sim.time_ns
+        try:
+            self.clock_pub.put(SimClock(stamp_ns=stamp, step=st.step, mode=self.config.mode, rtf=self.rtf))
+            self.nav_pub.put(
+                NavState(
+                    stamp_ns=stamp,
+                    seq=st.step,
+                    position_ned_m=st.position_m,
+                    euler_rad=st.euler_rad,
+                    velocity_body_mps=st.velocity_body_mps,
+                    angular_velocity_body_radps=st.angular_velocity_body_radps,
+                    acceleration_body_mps2=st.acceleration_body_mps2,
+                    angular_acceleration_body_radps2=st.angular_acceleration_body_radps2,
+                    depth_m=st.position_m[2],
+                )
+            )
+        except EncodeError as e:
+            # Only a numerically broken state gets here; end the episode rather than publish garbage.
+            log.error("state does not encode", extra={"error": str(e), "step": st.step})
+            self.sim.fail(f"numerical failure at step {st.step}")
+        self.last_sent_ns = now_ns
+
+    def episode(self) -> Episode:
+        v = self.sim.verdict
+        return Episode(
+            stamp_ns=self.sim.time_ns,
+            scenario=self.scenario.name,
+            status=v.status,
+            reason=v.reason,
+            collisions=self.sim.world.collisions,
+            elapsed_s=self.sim.time_s,
+            distance_to_goal_m=v.distance_to_goal_m,
+            path_length_m=self.sim.path_length_m,
+        )
+
+    def _publish_episode(self, force: bool = False) -> None:
+        v = self.sim.verdict
+        key = (v.status, self.sim.world.collisions)
+        if not force and key == self._episode_key and self.state.step % self.episode_every:
+            return
+        if key != self._episode_key and v.status != "running":
+            log.info("episode ended", extra={"status": v.status, "reason": v.reason, "step": self.state.step})
+        self._episode_key = key
+        self.episode_pub.put(self.episode())
+
+    def _publish_clock_only(self, paused: bool) -> None:
+        self.clock_pub.put(
+            SimClock(stamp_ns=self.sim.time_ns, step=self.state.step, mode=self.config.mode, paused=paused, rtf=0.0)
+        )
+        PAUSED.set(1 if paused else 0)
+
+    # --- stepping --------------------------------------------------------------------------
+
+    def _advance(self, forces: np.ndarray, now_ns: int) -> None:
+        self.state = self.sim.step(forces, self.config.period_s)
+        STEPS.inc()
+        for hit in self.sim.last_hits:
+            COLLISIONS.labels(hit).inc()
+            log.warning(
+                "collision", extra={"obstacle": hit, "step": self.state.step, "total": self.sim.world.collisions}
+            )
+        self._update_rtf(now_ns)
+        self._publish_state(now_ns)
+        self._publish_episode()
+
+    def _update_rtf(self, now_ns: int) -> None:
+        if self._rtf_mark is None:
+            self._rtf_mark = (now_ns, self.sim.time_ns)
+            return
+        w0, s0 = self._rtf_mark
+        if now_ns - w0 >= 1_000_000_000:
+            self.rtf = (self.sim.time_ns - s0) / (now_ns - w0)
+            RTF.set(self.rtf)
+            self._rtf_mark = (now_ns, self.sim.time_ns)
+
+    def _start(self, now_ns: int) -> None:
+        self.started = True
+        self.wait_since_ns = now_ns
+        self.next_step_ns = now_ns + self.period_ns
+        self._publish_state(now_ns)
+        self._publish_episode(force=True)
+
+    def poll(self) -> bool:
+        """Handle what is in the inboxes; advance one period if allowed. True if it advanced."""
+        now = self.clock.now_ns()
+        self._take_commands(now)
+        self._take_holds(now)
+        self._take_other()
+        if not self.started:
+            self._start(now)
+            return False
+        return self._poll_lockstep(now) if self.lockstep else self._poll_realtime(now)
+
+    def _poll_lockstep(self, now: int) -> bool:
+        cfg = self.config
+        if self.held:
+            if not self.paused_sent or now - self.last_sent_ns >= _ns(cfg.resend_s):
+                self._publish_clock_only(paused=True)
+                self.paused_sent = True
+                self.last_sent_ns = now
+            return False
+        if self.paused_sent:
+            self.paused_sent = False
+            self._publish_clock_only(paused=False)
+            # Time spent held is thinking, not a stall.
+            self.wait_since_ns = now
+            self.stalls_this_wait = 0
+        k = self.state.step
+        need_frame = cfg.wait_for_camera and k % cfg.camera_decimation == 0 and self.frame_seq < k
+        if self.cmd_for_k is None or need_frame:
+            waited = now - self.wait_since_ns
+            if waited >= _ns(cfg.stall_timeout_s) * (self.stalls_this_wait + 1):
+                what = "thruster_cmd" if self.cmd_for_k is None else "camera_frame"
+                self.stalls_this_wait += 1
+                self.stalls += 1
+                STALLS.labels(what).inc()
+                log.warning("stall", extra={"step": k, "waiting_for": what, "waited_s": round(waited / 1e9, 2)})
+            if cfg.stall_fail_s > 0 and waited >= _ns(cfg.stall_fail_s) and self.sim.verdict.status == "running":
+                self.sim.fail(f"lockstep stalled at step {k} for {waited / 1e9:.1f} s")
+                self._publish_episode(force=True)
+            if now - self.last_sent_ns >= _ns(cfg.resend_s):
+                self._publish_state(now)
+            return False
+        forces, self.cmd_for_k = self.cmd_for_k, None
+        self._advance(forces, now)
+        self.wait_since_ns = now
+        self.stalls_this_wait = 0
+        return True
+
+    def _poll_realtime(self, now: int) -> bool:
+        assert self.next_step_ns is not None
+        if now < self.next_step_ns:
+            return False
+        fresh = self.last_cmd_ns is not None and now - self.last_cmd_ns < _ns(self.config.staleness_timeout_s)
+        if not fresh and not self.stale and self.last_cmd_ns is not None:
+            STALE.inc()
+            log.warning("thruster command stale; zeroing", extra={"age_s": round((now - self.last_cmd_ns) / 1e9, 3)})
+        self.stale = not fresh
+        self._advance(self.last_cmd if fresh else np.zeros(self.n), now)
+        self.next_step_ns += self.period_ns
+        if now - self.next_step_ns > self.period_ns:
+            # Skip missed periods rather than bursting to catch up (sim time then lags wall time).
+            self.overruns += 1
+            self.next_step_ns = now + self.period_ns
+        return True
+
+    @property
+    def applied_command(self) -> np.ndarray:
+        """The per-thruster command (saturated, before the autopilot) used in the last step."""
+        return self.sim.last_command
+
+    def time_to_next_ns(self) -> int:
+        if self.next_step_ns is None:
+            return 0
+        return max(0, self.next_step_ns - self.clock.now_ns())
+
+    def run(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            if self.poll():
+                continue
+            # Wake on any input (so command arrival times are exact) or at the next period.
+            wait_ns = 50_000_000 if self.lockstep else min(self.time_to_next_ns(), 50_000_000)
+            if wait_ns > 0:
+                self.bus.wait_activity(wait_ns / 1e9)
+
+    def close(self) -> None:
+        try:
+            self._publish_episode(force=True)
+        except Exception:
+            log.exception("final episode update failed")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_service("sim", SimConfig, SimService, argv)

@@ -1,0 +1,188 @@
+"""The pure simulator: vehicle dynamics + world + judge, stepped by the caller (no I/O, no clock).
+
+`Simulator.reset(scenario, seed)` then `step(forces_n, dt_s)` per control period; everything is
+a function of (scenario, seed, command sequence), so the same inputs give a bit-identical
+trajectory on any run.
+
+The optional autopilot stands in for what the vehicle's own flight controller does on a real
+BlueROV2 (ArduSub's depth-hold and stabilise modes): it drives the vertical thrusters to hold the
+start depth and level attitude, so a planar controller (the MPC) can own surge, sway and yaw.
+Without it this vehicle sinks (W > B by ~1 N) and its 1 cm CG-CB arm cannot resist the pitch
+moment of the horizontal thrusters, which sit 8.5 cm below the CG.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from services.sim.dynamics import NU, POS, QUAT, Dynamics, quat_to_euler, quat_to_rot
+from services.sim.world import CollisionWorld, EpisodeJudge, GaussMarkovCurrent, Verdict
+from shared.scenario import Scenario
+from shared.vehicle import VehicleParams
+
+# Autopilot gains (heave mass ~32 kg, roll/pitch inertia ~0.4 kg m^2): about 1.4 rad/s in depth
+# and 4 rad/s in attitude, well damped, slow against the 50 ms thruster lag.
+KP_DEPTH_NPM, KD_DEPTH_NSPM = 60.0, 40.0
+KP_ATT_NMPRAD, KD_ATT_NMSPRAD = 8.0, 2.0
+
+
+@dataclasses.dataclass(frozen=True)
+class SimState:
+    """A snapshot after a step: NED position, Euler angles, body velocities and their derivatives."""
+
+    step: int
+    time_s: float
+    position_m: tuple[float, float, float]
+    euler_rad: tuple[float, float, float]
+    velocity_body_mps: tuple[float, float, float]
+    angular_velocity_body_radps: tuple[float, float, float]
+    acceleration_body_mps2: tuple[float, float, float]
+    angular_acceleration_body_radps2: tuple[float, float, float]
+    thruster_forces_n: tuple[float, ...]
+    current_ned_mps: tuple[float, float, float]
+    collisions: int
+    path_length_m: float
+
+
+def _t3(a: np.ndarray) -> tuple[float, float, float]:
+    return (float(a[0]), float(a[1]), float(a[2]))
+
+
+class Simulator:
+    """6-DOF vehicle in a scenario world. `step` integrates one control period with RK4 substeps."""
+
+    def __init__(
+        self,
+        vehicle: VehicleParams,
+        *,
+        internal_dt_s: float = 0.005,
+        radius_m: float = 0.3,
+        half_height_m: float = 0.13,
+        autopilot: bool = True,
+    ) -> None:
+        if not 0 < internal_dt_s <= 0.01:
+            raise ValueError(f"internal_dt_s must be in (0, 0.01] s, got {internal_dt_s}")
+        self.vehicle = vehicle
+        self.dyn = Dynamics(vehicle)
+        self.internal_dt_s = internal_dt_s
+        self.radius_m = radius_m
+        self.half_height_m = half_height_m
+        self.autopilot = autopilot
+        dirs = np.array([t.direction for t in vehicle.thrusters])
+        self.vertical = np.flatnonzero(np.abs(dirs[:, 2]) > 0.9)
+        self._bv_pinv = np.linalg.pinv(self.dyn.B[2:5][:, self.vertical]) if len(self.vertical) else None
+        self.scenario: Scenario | None = None
+
+    # --- episode ---------------------------------------------------------------------------
+
+    def reset(self, scenario: Scenario, seed: int | None = None) -> SimState:
+        self.scenario = scenario
+        self.seed = scenario.seed if seed is None else seed
+        st = scenario.start
+        self.x = self.dyn.initial_state(st.position_m, st.yaw_rad)
+        self.depth_ref_m = float(st.position_m[2])
+        w = scenario.water
+        self.current = GaussMarkovCurrent(w.current_mps, w.gauss_markov_sigma_mps, w.gauss_markov_tau_s, self.seed)
+        self.world = CollisionWorld(scenario, self.radius_m, self.half_height_m)
+        self.judge = EpisodeJudge(scenario)
+        self.step_index = 0
+        self.time_ns = 0
+        self.time_s = 0.0
+        self.path_length_m = 0.0
+        self.last_command = np.zeros(self.dyn.n)
+        self.last_hits: list[str] = []
+        self._xdot = self.dyn.deriv(self.x, self.x[13:], self.current.value())
+        return self.state()
+
+    def state(self) -> SimState:
+        q = self.x[QUAT]
+        nu = self.x[NU]
+        return SimState(
+            step=self.step_index,
+            time_s=self.time_s,
+            position_m=_t3(self.x[POS]),
+            euler_rad=quat_to_euler(q),
+            velocity_body_mps=_t3(nu[:3]),
+            angular_velocity_body_radps=_t3(nu[3:]),
+            acceleration_body_mps2=_t3(self._xdot[7:10]),
+            angular_acceleration_body_radps2=_t3(self._xdot[10:13]),
+            thruster_forces_n=tuple(float(f) for f in self.x[13:]),
+            current_ned_mps=_t3(self.current.value()),
+            collisions=self.world.collisions,
+            path_length_m=self.path_length_m,
+        )
+
+    @property
+    def verdict(self) -> Verdict:
+        return self.judge.verdict
+
+    # --- stepping --------------------------------------------------------------------------
+
+    def autopilot_forces(self, f_cmd: np.ndarray) -> np.ndarray:
+        """Vertical-thruster forces that make total heave force, roll and pitch moment what depth/attitude hold wants."""
+        out = np.zeros(self.dyn.n)
+        if self._bv_pinv is None:
+            return out
+        rot = quat_to_rot(self.x[QUAT])
+        roll, pitch, _ = quat_to_euler(self.x[QUAT])
+        nu = self.x[NU]
+        z_dot = float(rot[2] @ nu[:3])
+        fz_ned = KP_DEPTH_NPM * (self.depth_ref_m - self.x[2]) - KD_DEPTH_NSPM * z_dot - (self.dyn.W - self.dyn.Bu)
+        want = np.array(
+            [
+                fz_ned / max(0.5, float(rot[2, 2])),
+                -KP_ATT_NMPRAD * roll - KD_ATT_NMSPRAD * nu[3],
+                -KP_ATT_NMPRAD * pitch - KD_ATT_NMSPRAD * nu[4],
+            ]
+        )
+        have = (self.dyn.B @ f_cmd)[2:5]
+        out[self.vertical] = self._bv_pinv @ (want - have)
+        return out
+
+    def step(self, forces_n: np.ndarray | tuple[float, ...], dt_s: float = 0.02) -> SimState:
+        """Integrate dt_s with the commanded per-thruster forces (saturated, lagged) held."""
+        if self.scenario is None:
+            raise RuntimeError("reset() first")
+        f_cmd = np.asarray(forces_n, dtype=float)
+        if f_cmd.shape != (self.dyn.n,) or not np.all(np.isfinite(f_cmd)):
+            raise ValueError(f"forces_n: expected {self.dyn.n} finite numbers")
+        if not dt_s > 0:
+            raise ValueError("dt_s must be > 0")
+        self.last_command = self.dyn.saturate(f_cmd)
+        if self.autopilot:
+            f_cmd = f_cmd + self.autopilot_forces(self.dyn.saturate(f_cmd))
+        f_cmd = self.dyn.saturate(f_cmd)
+        current = self.current.value()
+        n_sub = max(1, math.ceil(dt_s / self.internal_dt_s - 1e-9))
+        h = dt_s / n_sub
+        start = self.x[POS].copy()
+        for _ in range(n_sub):
+            self.x = self.dyn.rk4(self.x, f_cmd, current, h)
+            self._collide()
+        self._xdot = self.dyn.deriv(self.x, f_cmd, current)
+        self.current.advance(dt_s)
+        self.step_index += 1
+        # Integer ns so sim time never drifts from step * period by float rounding.
+        self.time_ns += round(dt_s * 1e9)
+        self.time_s = self.time_ns / 1e9
+        self.path_length_m += float(np.linalg.norm(self.x[POS] - start))
+        self.last_hits = self.world.take_events()
+        self.judge.update(self.x[POS], self.world.collisions, self.last_hits, self.time_s)
+        return self.state()
+
+    def _collide(self) -> None:
+        rot = quat_to_rot(self.x[QUAT])
+        vel_ned = rot @ self.x[7:10]
+        pos, vel, touched = self.world.resolve(self.x[POS], vel_ned)
+        if touched:
+            self.x[POS] = pos
+            self.x[7:10] = rot.T @ vel
+
+    def declare(self, mission_done: bool, answer: str) -> None:
+        self.judge.declare(mission_done, answer)
+
+    def fail(self, reason: str) -> Verdict:
+        return self.judge.fail(reason)

@@ -1,0 +1,272 @@
+"""The sim service's step logic on an in-memory bus with a fake wall clock (deterministic)."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+from services.sim.service import SimConfig, SimService
+from shared import keys
+from shared.bus import MemoryBus
+from shared.config import ConfigError
+from shared.messages import CameraFrame, ClockHold, Decision, NavState, ThrusterCmd
+
+FWD = (20.0, 20.0, -20.0, -20.0, 0.0, 0.0, 0.0, 0.0)
+
+
+class FakeClock:
+    """Wall time that moves only when the test says so."""
+
+    def __init__(self) -> None:
+        self.t_ns = 1_000_000_000
+
+    def now_ns(self) -> int:
+        return self.t_ns
+
+    def advance_s(self, dt_s: float) -> None:
+        self.t_ns += int(round(dt_s * 1e9))
+
+    def sleep_until_ns(self, t_ns: int, stop: threading.Event | None = None) -> bool:
+        self.t_ns = max(self.t_ns, t_ns)
+        return True
+
+    def is_sim(self) -> bool:
+        return False
+
+
+class StandIn:
+    """A stand-in controller: answers every new NavState with one ThrusterCmd (as the MPC does)."""
+
+    def __init__(self, bus: MemoryBus, forces: tuple[float, ...] = FWD) -> None:
+        self.states = bus.subscribe(keys.NAV_STATE)
+        self.cmd = bus.publisher(keys.THRUSTERS_CMD)
+        self.forces = forces
+        self.answered = -1
+        self.trajectory: list[NavState] = []
+
+    def step(self) -> bool:
+        s = self.states.take()
+        if s is None or s.seq <= self.answered:
+            return False
+        self.answered = s.seq
+        self.trajectory.append(s)
+        self.cmd.put(ThrusterCmd(stamp_ns=s.stamp_ns, forces_n=self.forces, state_seq=s.seq, source="test"))
+        return True
+
+
+def make(mode: str = "lockstep", **kw: object) -> tuple[SimService, MemoryBus, FakeClock]:
+    bus = MemoryBus()
+    clock = FakeClock()
+    cfg = SimConfig(mode=mode, **kw)  # type: ignore[arg-type]
+    return SimService(cfg, bus, clock), bus, clock
+
+
+def test_lockstep_advances_only_when_answered() -> None:
+    sim, bus, clock = make()
+    ctl = StandIn(bus)
+    sim.poll()  # publishes state 0
+    for _ in range(5):
+        clock.advance_s(0.1)
+        assert not sim.poll()
+    assert sim.state.step == 0
+    for k in range(1, 51):
+        assert ctl.step()
+        assert sim.poll()
+        assert sim.state.step == k
+        assert not sim.poll()  # one answer, one step
+    clocks = bus.sent_on(keys.SIM_CLOCK)
+    assert [c.step for c in clocks[-3:]] == [48, 49, 50]
+    assert clocks[-1].stamp_ns == 50 * 20_000_000
+    nav = bus.sent_on(keys.NAV_STATE)[-1]
+    assert nav.seq == 50 and nav.stamp_ns == clocks[-1].stamp_ns
+    assert nav.velocity_body_mps[0] > 0.1 and nav.acceleration_body_mps2[0] > 0
+
+
+def test_lockstep_composition_is_bit_identical() -> None:
+    def trajectory() -> list[bytes]:
+        sim, bus, _ = make(scenario="pillars_current")
+        ctl = StandIn(bus)
+        sim.poll()
+        for _ in range(200):
+            ctl.step()
+            sim.poll()
+        return [d for k, d in bus.sent if k == bus.key(keys.NAV_STATE)]
+
+    a, b = trajectory(), trajectory()
+    assert len(a) == 201 and a == b
+
+
+def test_clock_hold_pauses_until_every_participant_releases() -> None:
+    sim, bus, clock = make()
+    ctl = StandIn(bus)
+    hold = bus.publisher(keys.SIM_HOLD)
+    sim.poll()
+    ctl.step()
+    sim.poll()
+    assert sim.state.step == 1
+    hold.put(ClockHold(participant="cerebellum", hold=True, reason="thinking"))
+    hold.put(ClockHold(participant="planner", hold=True))
+    ctl.step()  # the answer for step 1 is in, but the clock is held
+    for _ in range(3):
+        clock.advance_s(2.0)
+        assert not sim.poll()
+    assert sim.stalls == 0  # holding is thinking, not a stall
+    last_clock = bus.sent_on(keys.SIM_CLOCK)[-1]
+    assert last_clock.paused and last_clock.step == 1
+    hold.put(ClockHold(participant="cerebellum", hold=False))
+    assert not sim.poll()
+    assert bus.sent_on(keys.SIM_CLOCK)[-1].paused
+    hold.put(ClockHold(participant="planner", hold=False))
+    assert sim.poll()
+    assert sim.state.step == 2
+    clocks = bus.sent_on(keys.SIM_CLOCK)
+    assert not clocks[-1].paused and clocks[-1].step == 2
+
+
+def test_a_dead_thinker_cannot_hold_the_clock_for_ever() -> None:
+    sim, bus, clock = make(hold_timeout_s=30.0)
+    ctl = StandIn(bus)
+    sim.poll()
+    bus.publish(keys.SIM_HOLD, ClockHold(participant="crashed", hold=True))
+    ctl.step()
+    assert not sim.poll()  # the run loop wakes on arrival: the hold starts now
+    clock.advance_s(29.0)
+    assert not sim.poll()
+    clock.advance_s(2.0)
+    assert sim.poll() and sim.state.step == 1
+    assert not bus.sent_on(keys.SIM_CLOCK)[-1].paused
+
+
+def test_stall_is_counted_and_state_resent() -> None:
+    sim, bus, clock = make(stall_timeout_s=5.0, resend_s=1.0, stall_fail_s=12.0)
+    sim.poll()
+    n0 = len(bus.sent_on(keys.NAV_STATE))
+    for _ in range(60):
+        clock.advance_s(0.1)
+        sim.poll()
+    assert sim.stalls == 1
+    assert len(bus.sent_on(keys.NAV_STATE)) >= n0 + 5  # re-sent for a late controller
+    assert all(s.seq == 0 for s in bus.sent_on(keys.NAV_STATE))
+    for _ in range(70):
+        clock.advance_s(0.1)
+        sim.poll()
+    assert sim.stalls == 2
+    ep = bus.sent_on(keys.SIM_EPISODE)[-1]
+    assert ep.status == "failure" and "stalled" in ep.reason
+
+
+def test_lockstep_waits_for_the_camera_frame_on_decimated_steps() -> None:
+    sim, bus, clock = make(wait_for_camera=True, camera_decimation=5)
+    ctl = StandIn(bus)
+    cam = bus.publisher(keys.CAMERA_RAW)
+    sim.poll()
+    ctl.step()
+    assert not sim.poll()  # step 0 needs a frame
+    cam.put(CameraFrame(seq=0, state_seq=0, width=1, height=1, encoding="mono8", data=b"\x00"))
+    assert sim.poll()
+    for k in range(1, 5):  # steps 1..4 need none
+        ctl.step()
+        assert sim.poll() and sim.state.step == k + 1
+    ctl.step()
+    assert not sim.poll() and sim.state.step == 5
+    cam.put(CameraFrame(seq=1, state_seq=5, width=1, height=1, encoding="mono8", data=b"\x00"))
+    assert sim.poll() and sim.state.step == 6
+
+
+def test_realtime_watchdog_zeroes_stale_commands() -> None:
+    sim, bus, clock = make("realtime", staleness_timeout_s=0.2)
+    cmd = bus.publisher(keys.THRUSTERS_CMD)
+    sim.poll()
+    cmd.put(ThrusterCmd(forces_n=FWD, source="test"))
+    assert not sim.poll()  # the run loop wakes on arrival: the command is stamped now, no step yet
+    t_cmd = clock.now_ns()
+    applied = []
+    for _ in range(20):
+        clock.advance_s(0.02)
+        assert sim.poll()
+        applied.append(((clock.now_ns() - t_cmd) / 1e9, float(np.abs(sim.applied_command).sum())))
+    for age_s, total in applied:
+        if age_s < 0.2 - 1e-9:
+            assert total > 0
+        else:
+            assert total == 0.0, age_s
+    # Real time steps on the wall clock only: no step before the period is up.
+    clock.advance_s(0.005)
+    assert not sim.poll()
+
+
+def test_realtime_holds_last_command_and_ignores_holds() -> None:
+    sim, bus, clock = make("realtime")
+    cmd = bus.publisher(keys.THRUSTERS_CMD)
+    bus.publish(keys.SIM_HOLD, ClockHold(participant="x", hold=True))
+    sim.poll()
+    for i in range(10):
+        cmd.put(ThrusterCmd(forces_n=tuple(f * (1 + i % 2) for f in FWD), source="test"))
+        clock.advance_s(0.02)
+        assert sim.poll()
+    assert sim.applied_command[0] == pytest.approx(2 * FWD[0])
+    assert sim.state.step == 10
+
+
+def test_bad_commands_are_rejected_and_counted() -> None:
+    sim, bus, clock = make()
+    ctl = StandIn(bus)
+    cmd = bus.publisher(keys.THRUSTERS_CMD)
+    sim.poll()
+    cmd.put(ThrusterCmd(forces_n=(1.0, 2.0), state_seq=0, source="bad"))
+    cmd.put(ThrusterCmd(forces_n=FWD, state_seq=7, source="future"))
+    bus.publish_raw(bus.key(keys.THRUSTERS_CMD), b"\xc1garbage")
+    assert not sim.poll()
+    assert sim.rejected == 2
+    assert bus.rejected >= 3  # wrong length and future seq here, undecodable bytes in the bus
+    ctl.step()
+    assert sim.poll() and sim.state.step == 1
+
+
+def test_identify_success_from_the_decision() -> None:
+    sim, bus, clock = make(scenario="board_letter")
+    ctl = StandIn(bus, forces=(15.0, 15.0, -15.0, -15.0, 0, 0, 0, 0))
+    sim.poll()
+    for _ in range(3000):
+        ctl.step()
+        sim.poll()
+        d = sim.sim.verdict.distance_to_goal_m
+        if d is not None and d < 1.2:
+            break
+    assert bus.sent_on(keys.SIM_EPISODE)[-1].status == "running"
+    bus.publish(keys.DECISION, Decision(step=1, mission_done=True, answer="K"))
+    ctl.step()
+    sim.poll()
+    ep = bus.sent_on(keys.SIM_EPISODE)[-1]
+    assert ep.status == "success" and ep.scenario == "board_letter"
+    assert ep.distance_to_goal_m is not None and ep.distance_to_goal_m < 1.5
+    assert ep.path_length_m > 2.0 and ep.elapsed_s > 1.0
+
+
+def test_collision_published_as_episode_update() -> None:
+    sim, bus, clock = make(scenario="case_study")
+    ctl = StandIn(bus, forces=(51.5, 51.5, -40.2, -40.2, 0, 0, 0, 0))
+    sim.poll()
+    for _ in range(400):
+        ctl.step()
+        sim.poll()
+    eps = bus.sent_on(keys.SIM_EPISODE)
+    hit = [e for e in eps if e.collisions > 0]
+    assert hit and hit[0].status == "failure" and "middle_pillar" in hit[0].reason
+
+
+@pytest.mark.parametrize(
+    ("kw", "field"),
+    [
+        ({"scenario": "no_such_place"}, "no_such_place"),
+        ({"vehicle": "submarine9"}, "submarine9"),
+        ({"clock": "sim"}, "clock"),
+        ({"internal_dt_s": 0.05}, "internal_dt_s"),
+        ({"camera_decimation": 0}, "camera_decimation"),
+    ],
+)
+def test_bad_config_is_a_config_error(kw: dict[str, object], field: str) -> None:
+    with pytest.raises(ConfigError, match=field):
+        make(**kw)
