@@ -66,6 +66,9 @@ class SimConfig(ServiceConfig):
     resend_s: float = 1.0  # lockstep: re-send the waiting NavState this often (wall s)
     hold_timeout_s: float = 300.0  # a hold older than this (wall s) is dropped: a dead thinker cannot freeze time
     wait_for_camera: bool = False
+    # Lockstep: start as if these participants held the clock, so sim time starts only when the
+    # thinker releases it (the mission's first step is then at step 0 whatever the start-up timing).
+    start_held_by: tuple[str, ...] = ()
     camera_decimation: int = 5
     episode_period_s: float = 1.0  # sim seconds between periodic Episode updates
 
@@ -136,6 +139,9 @@ class SimService:
         self.last_cmd = np.zeros(self.n)
         self.last_cmd_ns: int | None = None
         self.stale = True
+        if self.lockstep:
+            for name in config.start_held_by:
+                self.held[name] = ("start", clock.now_ns())
         self.next_step_ns: int | None = None
         self.overruns = 0
         # Counters a test (or the log) can read without scraping metrics.

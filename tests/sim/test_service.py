@@ -270,3 +270,20 @@ def test_collision_published_as_episode_update() -> None:
 def test_bad_config_is_a_config_error(kw: dict[str, object], field: str) -> None:
     with pytest.raises(ConfigError, match=field):
         make(**kw)
+
+
+def test_start_held_by_waits_for_the_thinker_at_step_zero() -> None:
+    sim, bus, clock = make(start_held_by=("cerebellum",))
+    ctl = StandIn(bus)
+    sim.poll()
+    for _ in range(5):
+        ctl.step()
+        clock.advance_s(0.1)
+        sim.poll()
+    assert sim.state.step == 0
+    assert bus.sent_on(keys.SIM_CLOCK)[-1].paused
+    bus.publish(keys.SIM_HOLD, ClockHold(participant="cerebellum", hold=False))
+    for _ in range(3):
+        ctl.step()
+        sim.poll()
+    assert sim.state.step >= 1
