@@ -1,0 +1,1 @@
+"""Hydrodynamics-informed MPC (and PID baseline): motion commands in, thruster forces out."""

@@ -1,0 +1,276 @@
+"""MPC service: answers every `nav/state` with one `thrusters/cmd` and one `motion/status`.
+
+Consumes `nav/state` (every sample, in order: the lockstep handshake needs an answer per seq),
+`motion/cmd` (queued; a new command pre-empts the running one) and `sim/clock` (latest, only to
+know whether the source is lockstep, where a silent `nav/state` is a paused clock, not a fault).
+Produces `thrusters/cmd` (state_seq = the NavState's seq; source mpc/pid/brake, safety when
+the watchdog zeroes them) and `motion/status` every step. Time is the NavState stamp.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Sequence
+from typing import Literal
+
+from prometheus_client import Counter, Gauge, Histogram
+
+from services.mpc.controller import ControllerKind, ControllerSettings, MotionController, StepOutput
+from shared import keys
+from shared.bus import Bus
+from shared.clock import Clock
+from shared.config import ConfigError, ServiceConfig
+from shared.messages import MotionCmd, MotionPhase, MotionStatus, NavState, ThrusterCmd
+from shared.runtime import run_service
+from shared.vehicle import VehicleError, load_vehicle
+from shared.wire import DecodeError, EncodeError, decode
+
+log = logging.getLogger("uvla.mpc")
+
+STEPS = Counter("uvla_mpc_steps_total", "NavStates answered with a ThrusterCmd", ["source"])
+SOLVE_SECONDS = Histogram(
+    "uvla_mpc_solve_seconds", "Wall time of one MPC solve",
+    buckets=(0.0002, 0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1),
+)  # fmt: skip
+SOLVER_FAILURES = Counter("uvla_mpc_solver_failures_total", "MPC solves that failed (fallback used)")
+SATURATED = Counter("uvla_mpc_saturated_steps_total", "Steps whose wrench was scaled to fit the thrust bounds")
+COMMANDS = Counter("uvla_mpc_commands_total", "Motion commands by outcome", ["result"])
+REJECTED = Counter("uvla_mpc_rejected_inputs_total", "Inputs the MPC refused", ["reason"])
+WATCHDOG = Counter("uvla_mpc_watchdog_trips_total", "Times nav/state went stale and thrust was zeroed")
+DRAG = Gauge("uvla_mpc_drag_estimate", "Estimated quadratic drag coefficient", ["axis"])
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class MpcConfig(ServiceConfig):
+    vehicle: str = "bluerov2_heavy"
+    controller: ControllerKind = "mpc"
+    dt_s: float = 0.02  # control period = the simulator's step
+    horizon_steps: int = 20
+    sqp_max_iter: int = 1  # 1: real-time iteration; more: iterate towards convergence
+    solver: Literal["sqp", "ipopt"] = "sqp"  # ipopt: Opti + IPOPT on the same problem (~10x slower)
+    drag_estimation: bool = True
+    drag_min_speed_mps: float = 0.15
+    drag_min_yaw_rate_radps: float = 0.3
+    drag_forgetting: float = 0.99
+    drag_bounds: tuple[float, float] = (0.25, 4.0)
+    brake_speed_mps: float = 0.01
+    brake_yaw_rate_radps: float = 0.01
+    brake_timeout_s: float = 5.0
+    hold_duration_s: float = 1.0
+    station_keep_idle: bool = True
+    depth_hold_m: float | None = None
+    watchdog_s: float = 0.2  # realtime only: zero thrust when nav/state is older than this (wall)
+    nav_queue_depth: int = 256
+    poll_s: float = 0.005
+
+    def __post_init__(self) -> None:
+        checks = [
+            ("dt_s", self.dt_s > 0), ("horizon_steps", self.horizon_steps >= 2),
+            ("sqp_max_iter", self.sqp_max_iter >= 1), ("drag_min_speed_mps", self.drag_min_speed_mps > 0),
+            ("drag_min_yaw_rate_radps", self.drag_min_yaw_rate_radps > 0),
+            ("drag_forgetting", 0 < self.drag_forgetting <= 1),
+            ("drag_bounds", 0 < self.drag_bounds[0] <= 1 <= self.drag_bounds[1]),
+            ("brake_speed_mps", self.brake_speed_mps > 0), ("brake_yaw_rate_radps", self.brake_yaw_rate_radps > 0),
+            ("brake_timeout_s", self.brake_timeout_s > 0), ("hold_duration_s", self.hold_duration_s > 0),
+            ("watchdog_s", self.watchdog_s > 0), ("nav_queue_depth", self.nav_queue_depth >= 1),
+            ("poll_s", self.poll_s > 0),
+        ]  # fmt: skip
+        for name, ok in checks:
+            if not ok:
+                raise ConfigError(f"{name}: invalid value {getattr(self, name)!r}")
+
+    def settings(self) -> ControllerSettings:
+        names = {f.name for f in dataclasses.fields(ControllerSettings)}
+        return ControllerSettings(**{n: getattr(self, n) for n in names})
+
+
+class MpcService:
+    """NavState in -> ThrusterCmd + MotionStatus out, one of each per state; MotionCmd pre-empts."""
+
+    def __init__(self, config: MpcConfig, bus: Bus, clock: Clock) -> None:
+        self.config = config
+        self.bus = bus
+        self.clock = clock
+        try:
+            vehicle = load_vehicle(config.vehicle)
+        except VehicleError as e:
+            raise ConfigError(f"vehicle: {e}") from None
+        self.ctrl = MotionController(vehicle, config.settings())
+        self.n_thrusters = vehicle.n_thrusters
+        self._navs: deque[NavState] = deque()
+        self._wake = threading.Event()
+        self.nav_dropped = 0
+        bus.on_message(keys.NAV_STATE, self._on_nav)  # the callback only hands the state over
+        self._cmds = bus.subscribe_raw(bus.key(keys.MOTION_CMD))
+        self._cmd_key = bus.key(keys.MOTION_CMD)
+        self._sim_clock = bus.subscribe(keys.SIM_CLOCK)
+        self._thr = bus.publisher(keys.THRUSTERS_CMD)
+        self._status = bus.publisher(keys.MOTION_STATUS)
+        self.last_seq = -1
+        self.last_cmd_id: int | None = None
+        self.answered = 0
+        self.rejected: dict[str, int] = {}
+        self.faulted = False
+        self._last_nav_wall: float | None = None
+        self._last_safety_wall = 0.0
+        self._failures_seen = 0
+        self._saturations_seen = 0
+        self._fault_cmd_id = -1
+        self._last_answer: ThrusterCmd | None = None
+
+    # -- inputs
+    def _on_nav(self, nav: NavState) -> None:
+        if len(self._navs) >= self.config.nav_queue_depth:
+            self.nav_dropped += 1  # the consumer is far behind; the answer for that seq is lost
+            return
+        self._navs.append(nav)
+        self._wake.set()
+
+    def _reject(self, reason: str, detail: str) -> None:
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+        REJECTED.labels(reason).inc()
+        log.warning("input rejected", extra={"reason": reason, "detail": detail[:300]})
+
+    def _publish_status(self, stamp_ns: int, **fields: object) -> None:
+        self._status.put(MotionStatus(stamp_ns=stamp_ns, **fields))  # type: ignore[arg-type]
+
+    def _take_commands(self) -> None:
+        while (item := self._cmds.take()) is not None:
+            key, data = item
+            now = max(self.clock.now_ns(), 0)
+            try:
+                cmd = decode(MotionCmd, data)
+            except DecodeError as e:
+                self.bus.reject(key, e.reason, e.detail)
+                self._reject("bad_command", e.reason)
+                COMMANDS.labels("rejected").inc()
+                self._publish_status(now, cmd_id=-1, phase="rejected", reason=f"undecodable motion command: {e}"[:4096])
+                continue
+            if cmd.cmd_id == self.last_cmd_id:
+                self._reject("duplicate_command", f"cmd_id {cmd.cmd_id}")
+                COMMANDS.labels("rejected").inc()
+                self._publish_status(now, cmd_id=cmd.cmd_id, phase="rejected",
+                                     reason=f"cmd_id {cmd.cmd_id} is the command already accepted")  # fmt: skip
+                continue
+            self.last_cmd_id = cmd.cmd_id
+            self.ctrl.command(cmd)
+            COMMANDS.labels("accepted").inc()
+            log.info("command", extra={"cmd_id": cmd.cmd_id, "direction": cmd.direction, "velocity": cmd.velocity})
+
+    # -- one state
+    def _handle_nav(self, nav: NavState) -> None:
+        if nav.seq == self.last_seq:
+            # A lockstep simulator re-sends a state whose answer it did not get: repeat that answer
+            # (never a second, different command for the same seq).
+            self._reject("duplicate_state", f"seq {nav.seq} already answered")
+            if self._last_answer is not None and self._last_answer.state_seq == nav.seq:
+                self._thr.put(self._last_answer)
+            return
+        if nav.seq < self.last_seq:
+            self._reject("state_seq_reset", f"seq {nav.seq} after {self.last_seq}")
+            self.ctrl.abort("nav/state sequence went back (source restarted)")
+        self.last_seq = nav.seq
+        self._last_nav_wall = time.monotonic()
+        if self.faulted:
+            self.faulted = False
+            log.info("nav/state resumed", extra={"seq": nav.seq})
+        try:
+            out = self.ctrl.step(nav)
+        except Exception:  # the controller must never take the service (and the vehicle) down
+            log.exception("controller step failed; zero thrust for this step")
+            self._reject("controller_error", f"seq {nav.seq}")
+            self._answer(nav, (0.0,) * self.n_thrusters, "safety")
+            self._publish_status(nav.stamp_ns, cmd_id=-1, phase="fault", reason="controller error")
+            return
+        self._account(out)
+        self._answer(nav, out.forces_n, out.source)
+        self._publish_step_status(nav.stamp_ns, out)
+
+    def _answer(self, nav: NavState, forces: tuple[float, ...], source: str) -> None:
+        msg = ThrusterCmd(stamp_ns=nav.stamp_ns, forces_n=forces, state_seq=nav.seq, source=source)
+        try:
+            self._thr.put(msg)
+        except EncodeError as e:  # NaN or out of range: never on the wire; zero instead, still one answer
+            self._reject("bad_output", e.reason)
+            source = "safety"
+            msg = ThrusterCmd(stamp_ns=nav.stamp_ns, forces_n=(0.0,) * self.n_thrusters, state_seq=nav.seq,
+                              source=source)  # fmt: skip
+            self._thr.put(msg)
+        self._last_answer = msg
+        self.answered += 1
+        STEPS.labels(source).inc()
+
+    def _publish_step_status(self, stamp_ns: int, out: StepOutput) -> None:
+        try:
+            self._publish_status(
+                stamp_ns, cmd_id=out.cmd_id, phase=out.phase, done=out.done,
+                residual_speed_mps=out.residual_speed_mps, residual_yaw_rate_radps=out.residual_yaw_rate_radps,
+                tracking_error=out.tracking_error, energy_j=out.energy_j, reason=out.reason,
+            )  # fmt: skip
+        except EncodeError as e:
+            self._reject("bad_status", e.reason)
+
+    def _account(self, out: StepOutput) -> None:
+        if out.solve_s > 0:
+            SOLVE_SECONDS.observe(out.solve_s)
+        if self.ctrl.solver_failures > self._failures_seen:
+            SOLVER_FAILURES.inc(self.ctrl.solver_failures - self._failures_seen)
+            self._failures_seen = self.ctrl.solver_failures
+        if self.ctrl.saturations > self._saturations_seen:
+            SATURATED.inc(self.ctrl.saturations - self._saturations_seen)
+            self._saturations_seen = self.ctrl.saturations
+        for axis, value in zip(("surge", "sway", "yaw"), self.ctrl.drag.estimate, strict=True):
+            DRAG.labels(axis).set(float(value))
+
+    # -- watchdog
+    def _source_is_lockstep(self) -> bool:
+        clk = self._sim_clock.last()
+        return clk is not None and (clk.mode == "lockstep" or clk.paused)
+
+    def _check_watchdog(self) -> None:
+        if self._last_nav_wall is None or self._source_is_lockstep():
+            return
+        now = time.monotonic()
+        age = now - self._last_nav_wall
+        if age <= self.config.watchdog_s:
+            return
+        if not self.faulted:
+            self.faulted = True
+            WATCHDOG.inc()
+            cmd_id = self.ctrl.seg.cmd_id if self.ctrl.seg is not None else -1
+            self.ctrl.abort("nav/state stale")
+            self._fault_cmd_id = cmd_id
+            log.error("nav/state stale: thrust zeroed", extra={"age_s": round(age, 3)})
+        elif now - self._last_safety_wall < self.config.watchdog_s:
+            return  # repeat the zero command at the watchdog period, not every poll
+        self._last_safety_wall = now
+        stamp = max(self.clock.now_ns(), 0)
+        self._thr.put(ThrusterCmd(stamp_ns=stamp, forces_n=(0.0,) * self.n_thrusters, state_seq=-1, source="safety"))
+        phase: MotionPhase = "fault"
+        self._publish_status(stamp, cmd_id=self._fault_cmd_id, phase=phase,
+                             reason=f"nav/state stale for {age:.2f} s: thrusters zeroed")  # fmt: skip
+
+    # -- loop
+    def poll(self) -> int:
+        """Process what is in the inboxes now (never blocks); returns the number of states answered."""
+        self._take_commands()
+        n = 0
+        while self._navs:
+            self._handle_nav(self._navs.popleft())
+            n += 1
+        self._check_watchdog()
+        return n
+
+    def run(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            self._wake.wait(self.config.poll_s)
+            self._wake.clear()
+            self.poll()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_service("mpc", MpcConfig, MpcService, argv)
