@@ -24,7 +24,7 @@ from shared import keys
 from shared.bus import Bus
 from shared.clock import Clock
 from shared.config import ConfigError, ServiceConfig
-from shared.messages import MotionCmd, MotionPhase, MotionStatus, NavState, ThrusterCmd
+from shared.messages import ClockHold, MotionCmd, MotionPhase, MotionStatus, NavState, ThrusterCmd
 from shared.runtime import run_service
 from shared.vehicle import VehicleError, load_vehicle
 from shared.wire import DecodeError, EncodeError, decode
@@ -66,6 +66,10 @@ class MpcConfig(ServiceConfig):
     watchdog_s: float = 0.2  # realtime only: zero thrust when nav/state is older than this (wall)
     nav_queue_depth: int = 256
     poll_s: float = 0.005
+    # Lockstep: when a command is done, hold the sim clock on behalf of this participant (the
+    # thinker, which releases it after deciding). Sent before the step's answer, so the sim stops
+    # exactly at the step the motion ended, whatever the bus timing.
+    hold_on_done: str = ""
 
     def __post_init__(self) -> None:
         checks = [
@@ -110,6 +114,8 @@ class MpcService:
         self._sim_clock = bus.subscribe(keys.SIM_CLOCK)
         self._thr = bus.publisher(keys.THRUSTERS_CMD)
         self._status = bus.publisher(keys.MOTION_STATUS)
+        self._hold = bus.publisher(keys.SIM_HOLD)
+        self._held_for = -1
         self.last_seq = -1
         self.last_cmd_id: int | None = None
         self.answered = 0
@@ -187,6 +193,10 @@ class MpcService:
             self._publish_status(nav.stamp_ns, cmd_id=-1, phase="fault", reason="controller error")
             return
         self._account(out)
+        if self.config.hold_on_done and out.done and out.cmd_id >= 0 and out.cmd_id != self._held_for:
+            self._held_for = out.cmd_id
+            self._hold.put(ClockHold(stamp_ns=nav.stamp_ns, participant=self.config.hold_on_done, hold=True,
+                                     reason=f"motion {out.cmd_id} done"))  # fmt: skip
         self._answer(nav, out.forces_n, out.source)
         self._publish_step_status(nav.stamp_ns, out)
 

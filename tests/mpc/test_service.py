@@ -170,3 +170,26 @@ def test_service_process_over_router(router: Router, prefix: str, tmp_path: Path
             assert metric_value(text, "uvla_mpc_solve_seconds_count") == len(answers)
     finally:
         assert sp.stop() == 0
+
+
+def test_hold_on_done_holds_the_clock_once_before_the_answer() -> None:
+    from shared.messages import ClockHold
+
+    bus, svc = make(hold_on_done="cerebellum")
+    plant = Plant(VEHICLE)
+    order: list[str] = []
+    bus.on_message(keys.SIM_HOLD, lambda h: order.append(f"hold:{h.participant}"))
+    bus.on_message(keys.THRUSTERS_CMD, lambda c: order.append(f"cmd:{c.state_seq}"))
+    bus.publish(keys.MOTION_CMD, MotionCmd(cmd_id=3, direction="right", velocity="low"))
+    done_seq = -1
+    for _ in range(120):
+        nav = plant.state()
+        bus.publish(keys.NAV_STATE, nav)
+        svc.poll()
+        if done_seq < 0 and bus.sent_on(keys.MOTION_STATUS)[-1].done:
+            done_seq = nav.seq
+        plant.step(bus.sent_on(keys.THRUSTERS_CMD)[-1].forces_n)
+    holds = bus.sent_on(keys.SIM_HOLD)
+    assert len(holds) == 1 and isinstance(holds[0], ClockHold) and holds[0].hold
+    i = order.index("hold:cerebellum")
+    assert order[i + 1] == f"cmd:{done_seq}"
