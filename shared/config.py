@@ -21,7 +21,7 @@ from typing import Any, Literal, TypeVar, get_args, get_origin
 
 C = TypeVar("C")
 
-SECRET_MARKERS = ("password", "secret", "api_key", "token")
+SECRET_MARKERS = ("password", "passwd", "secret", "token", "apikey", "credential")
 
 
 class ConfigError(ValueError):
@@ -232,7 +232,9 @@ def is_secret_name(name: str) -> bool:
     n = name.lower()
     if n.endswith("_env") or n.endswith("_file"):
         return False  # the *name* of a variable or file is not the secret itself
-    return any(s in n for s in SECRET_MARKERS)
+    # Whole name parts, so `max_tokens` is not a secret but `api_key` and `auth_token` are.
+    parts = set(n.replace("-", "_").split("_"))
+    return "api_key" in n or bool(parts & set(SECRET_MARKERS))
 
 
 def redacted(cfg: Any) -> dict[str, Any]:
