@@ -1,0 +1,1 @@
+"""Underwater image enhancement service (issue 5)."""

@@ -1,0 +1,230 @@
+"""Enhance: camera/raw frames in, enhanced JPEG frames with quality metrics out.
+
+Consumes `camera/raw` (latest-only: a slow stage never builds a backlog; frames superseded before
+they are processed are counted as dropped) and publishes `camera/enhanced` with UIQM/UCIQE before
+and after enhancement (computed on a copy downscaled to `metric_width_px`, for speed) and the
+processing time. Bad frames (empty, undecodable, wrong size for their encoding) are counted in
+`uvla_enhance_frames_rejected_total{reason}` and skipped; single-colour frames, and any frame a stage
+fails on, are passed through unenhanced and counted in `uvla_enhance_frames_passthrough_total{reason}`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import threading
+import time
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+from prometheus_client import Counter, Histogram
+
+from services.enhance import metrics
+from services.enhance.pipeline import DEFAULT_STAGES, PipelineParams, enhance, pipeline_name, validate_stages
+from shared import keys
+from shared.bus import Bus
+from shared.clock import Clock
+from shared.config import ConfigError, ServiceConfig
+from shared.messages import CameraFrame, EnhancedFrame
+from shared.runtime import run_service
+
+log = logging.getLogger("uvla.enhance")
+
+FRAMES = Counter("uvla_enhance_frames_total", "Frames published on camera/enhanced")
+REJECTED = Counter("uvla_enhance_frames_rejected_total", "Raw frames rejected (not published)", ["reason"])
+PASSTHROUGH = Counter("uvla_enhance_frames_passthrough_total", "Frames published unenhanced", ["reason"])
+DROPPED = Counter("uvla_enhance_frames_dropped_total", "Raw frames superseded before they were processed")
+PROCESS_SECONDS = Histogram(
+    "uvla_enhance_process_seconds",
+    "Decode + enhance + metrics + encode time of one frame",
+    buckets=(0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0),
+)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class EnhanceConfig(ServiceConfig):
+    stages: tuple[str, ...] = DEFAULT_STAGES  # in order; empty = off (pass frames through)
+    params: PipelineParams = dataclasses.field(default_factory=PipelineParams)
+    jpeg_quality: int = 90
+    quality_metrics: bool = True  # UIQM/UCIQE before and after (0.0 when off)
+    metric_width_px: int = 320  # metrics run on a copy this wide (area-downscaled); <= 0: full size
+    flat_range_dn: int = 2  # a frame whose values span at most this is a single colour: passed through
+    max_pixels: int = 4096 * 4096
+
+    def __post_init__(self) -> None:
+        validate_stages(self.stages)
+        if not 1 <= self.jpeg_quality <= 100:
+            raise ConfigError("jpeg_quality: must be in 1..100")
+        if self.flat_range_dn < 0:
+            raise ConfigError("flat_range_dn: must be >= 0")
+        if self.max_pixels < 1:
+            raise ConfigError("max_pixels: must be >= 1")
+
+
+class Rejected(Exception):
+    """A raw frame that cannot be processed; `reason` is the counter label."""
+
+    def __init__(self, reason: str, detail: str = "") -> None:
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+
+
+def decode_frame(frame: CameraFrame, max_pixels: int) -> np.ndarray:
+    """HxWx3 uint8 BGR of a CameraFrame, checked against its declared size; raises Rejected."""
+    if not frame.data:
+        raise Rejected("empty", "no image bytes")
+    if frame.width * frame.height > max_pixels:
+        raise Rejected("too_large", f"{frame.width}x{frame.height}")
+    buf = np.frombuffer(frame.data, dtype=np.uint8)
+    img: np.ndarray | None
+    if frame.encoding in ("jpeg", "png"):
+        try:
+            img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+        except cv2.error as e:
+            raise Rejected("undecodable", str(e)) from None
+        if img is None or img.size == 0:
+            raise Rejected("undecodable", f"{len(frame.data)} bytes are not a {frame.encoding} image")
+    elif frame.encoding == "bgr8":
+        if buf.size != frame.width * frame.height * 3:
+            raise Rejected("shape_mismatch", f"{buf.size} bytes for bgr8 {frame.width}x{frame.height}")
+        img = buf.reshape(frame.height, frame.width, 3)
+    elif frame.encoding == "mono8":
+        if buf.size != frame.width * frame.height:
+            raise Rejected("shape_mismatch", f"{buf.size} bytes for mono8 {frame.width}x{frame.height}")
+        img = cv2.cvtColor(buf.reshape(frame.height, frame.width), cv2.COLOR_GRAY2BGR)
+    else:
+        raise Rejected("encoding", frame.encoding)
+    if img.shape[:2] != (frame.height, frame.width):
+        raise Rejected(
+            "shape_mismatch", f"decoded {img.shape[1]}x{img.shape[0]}, declared {frame.width}x{frame.height}"
+        )
+    return img
+
+
+def quality(bgr: np.ndarray, metric_width_px: int) -> tuple[float, float]:
+    """(UIQM, UCIQE) on the downscaled copy; finite by construction, 0.0 as a last resort."""
+    small = metrics.downscale(bgr, metric_width_px)
+
+    def safe(v: float) -> float:
+        return v if math.isfinite(v) and abs(v) < 1e6 else 0.0
+
+    return safe(metrics.uiqm(small)), safe(metrics.uciqe(small))
+
+
+class Enhancer:
+    """Frame logic without bus I/O: one CameraFrame in, one EnhancedFrame out (or Rejected)."""
+
+    def __init__(self, config: EnhanceConfig) -> None:
+        self.config = config
+        self.name = pipeline_name(config.stages)
+        self._logged: set[tuple[str, str]] = set()
+
+    def note(self, kind: str, reason: str, detail: str) -> None:
+        # Log the first occurrence of each reason; the counters carry the rest.
+        if (kind, reason) not in self._logged:
+            self._logged.add((kind, reason))
+            log.warning(f"frame {kind}", extra={"reason": reason, "detail": detail[:300]})
+
+    def process(self, frame: CameraFrame, dropped_frames: int) -> EnhancedFrame:
+        t0 = time.perf_counter()
+        cfg = self.config
+        raw = decode_frame(frame, cfg.max_pixels)
+        name = self.name
+        if int(raw.max()) - int(raw.min()) <= cfg.flat_range_dn:
+            out, name = raw, "passthrough:flat"
+            PASSTHROUGH.labels("flat").inc()
+        elif not cfg.stages:
+            out = raw
+        else:
+            try:
+                out = enhance(raw, cfg.stages, cfg.params)
+            except (cv2.error, ValueError, ArithmeticError) as e:
+                out, name = raw, "passthrough:error"
+                PASSTHROUGH.labels("error").inc()
+                self.note("passthrough", "error", repr(e))
+        if out is raw and frame.encoding == "jpeg":
+            data = frame.data  # unchanged frame: forward the camera's JPEG as is
+        else:
+            ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
+            if not ok:
+                raise Rejected("encode_failed", f"{out.shape}")
+            data = buf.tobytes()
+        uiqm_raw = uciqe_raw = uiqm = uciqe = 0.0
+        if cfg.quality_metrics:
+            uiqm_raw, uciqe_raw = quality(raw, cfg.metric_width_px)
+            uiqm, uciqe = (uiqm_raw, uciqe_raw) if out is raw else quality(out, cfg.metric_width_px)
+        process_s = time.perf_counter() - t0
+        PROCESS_SECONDS.observe(process_s)
+        return EnhancedFrame(
+            stamp_ns=frame.stamp_ns,
+            seq=frame.seq,
+            state_seq=frame.state_seq,
+            width=out.shape[1],
+            height=out.shape[0],
+            encoding="jpeg",
+            data=data,
+            pipeline=name,
+            uiqm_raw=uiqm_raw,
+            uciqe_raw=uciqe_raw,
+            uiqm=uiqm,
+            uciqe=uciqe,
+            process_ms=process_s * 1e3,
+            dropped_frames=dropped_frames,
+        )
+
+
+class EnhanceService:
+    """camera/raw -> camera/enhanced, newest frame only. `poll()` never blocks."""
+
+    def __init__(self, config: EnhanceConfig, bus: Bus, clock: Clock) -> None:
+        self.config = config
+        self.enhancer = Enhancer(config)
+        self.raw = bus.subscribe(keys.CAMERA_RAW)
+        self.out = bus.publisher(keys.CAMERA_ENHANCED)
+        self.taken = 0
+        self.rejected = 0
+        self.published = 0
+        self._dropped_seen = 0
+
+    @property
+    def dropped_frames(self) -> int:
+        """Raw frames received but overwritten in the latest-only inbox before they were taken."""
+        return max(0, self.raw.received - self.taken - len(self.raw))
+
+    def handle(self, frame: CameraFrame) -> EnhancedFrame | None:
+        self.taken += 1
+        dropped = self.dropped_frames
+        if dropped > self._dropped_seen:
+            DROPPED.inc(dropped - self._dropped_seen)
+            self._dropped_seen = dropped
+        try:
+            msg = self.enhancer.process(frame, dropped)
+        except Rejected as e:
+            self.rejected += 1
+            REJECTED.labels(e.reason).inc()
+            self.enhancer.note("rejected", e.reason, str(e))
+            return None
+        self.out.put(msg)
+        self.published += 1
+        FRAMES.inc()
+        return msg
+
+    def poll(self) -> EnhancedFrame | None:
+        """Process the newest waiting raw frame, if any; returns what was published."""
+        frame = self.raw.take()
+        return None if frame is None else self.handle(frame)
+
+    def step(self) -> bool:
+        return self.poll() is not None
+
+    def run(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            frame = self.raw.wait(0.5, stop)
+            if frame is not None:
+                self.handle(frame)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_service("enhance", EnhanceConfig, EnhanceService, argv)
