@@ -1,0 +1,1 @@
+"""The cloud-brain gateway: shore-side planner behind the link."""

@@ -1,0 +1,1 @@
+"""The cerebellum: the vehicle-side executor brain (and the single-brain baseline)."""
