@@ -212,7 +212,9 @@ class Cerebellum:
         return self.cmd_id
 
     def _hold_clock(self, hold: bool, reason: str) -> None:
-        if not self.config.lockstep or self.holding_clock == hold:
+        # A release is always sent: the clock may be held on our behalf by others (the simulator
+        # starts held for us, the MPC holds when a motion ends), not only by our own hold.
+        if not self.config.lockstep or (hold and self.holding_clock):
             return
         self.pub_hold.put(ClockHold(stamp_ns=self._now(), participant=self.config.participant, hold=hold, reason=reason))
         self.holding_clock = hold

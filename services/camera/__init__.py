@@ -1,0 +1,1 @@
+"""Camera service: rendered underwater camera (scenario + pose) or a real OpenCV source."""

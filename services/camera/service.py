@@ -1,0 +1,262 @@
+"""Camera: renders the forward camera from the scenario and the vehicle state, or relays a real camera.
+
+Consumes `nav/state` (rendered source); produces `camera/raw` (CameraFrame, JPEG by default).
+Rendered frames: on every NavState with seq % decimation == 0 (10 Hz at 50 Hz state with the
+default 5), stamped with the state's sim time and `state_seq = seq`, published as soon as the
+render is done (a lockstep simulator may wait for it). In real time, when the newest state has
+already passed a decimation boundary that was not rendered, the newest state is rendered instead
+(counted as a skip). A re-sent state (same seq as the last render) gets the same frame again, so
+a simulator that re-sends after a lost message does not stall. Real sources (device, file, URL
+through OpenCV) publish at `fps` with `state_seq = -1`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Literal
+
+import cv2
+import numpy as np
+from prometheus_client import Counter, Histogram
+
+from services.camera.render import Renderer, RenderParams
+from services.camera.sources import SourceError, VideoSource, parse_source
+from shared import keys
+from shared.bus import Bus
+from shared.clock import Clock
+from shared.config import ConfigError, ServiceConfig
+from shared.messages import CameraFrame, NavState
+from shared.runtime import RateLoop, run_service
+from shared.scenario import ScenarioError, load_scenario
+
+log = logging.getLogger("uvla.camera")
+
+FRAMES = Counter("uvla_camera_frames_total", "Camera frames published", ["source"])
+SOURCE_ERRORS = Counter("uvla_camera_source_errors_total", "Real sources that stopped delivering frames")
+REPUBLISHED = Counter("uvla_camera_republished_total", "Frames sent again for a re-sent NavState")
+SKIPPED = Counter("uvla_camera_skipped_total", "Decimation boundaries passed without a render (real time)")
+RENDER_SECONDS = Histogram(
+    "uvla_camera_render_seconds",
+    "Time to render one frame",
+    buckets=(0.005, 0.01, 0.02, 0.04, 0.08, 0.16, 0.32),
+)
+ENCODE_SECONDS = Histogram(
+    "uvla_camera_encode_seconds", "Time to encode one frame", buckets=(0.001, 0.002, 0.005, 0.01, 0.02, 0.05)
+)
+
+Encoding = Literal["jpeg", "png", "bgr8"]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class CameraConfig(ServiceConfig):
+    scenario: str = "case_study"  # built-in name or path to a TOML file
+    source: str = "render"  # "render" | "device:N" | "file:PATH" | rtsp/http URL
+    turbidity_ntu: float = -1.0  # -1: the scenario's water
+    width: int = 640
+    height: int = 480
+    fov_deg: float = 80.0
+    max_render_width: int = 320  # ray-cast at most this wide, then upscale
+    decimation: int = 5  # render on NavState seq % decimation == 0
+    encoding: Encoding = "jpeg"
+    jpeg_quality: int = 85
+    seed: int = -1  # sensor noise seed; -1: the scenario's seed
+    noise: bool = True
+    fps: float = 10.0  # real sources: publish rate
+    loop: bool = False  # file source: start again at the end instead of stopping
+    motion_blur: bool = True  # blur rendered frames by the vehicle's turn rates over the exposure
+
+    def __post_init__(self) -> None:
+        kind, arg = parse_source(self.source)
+        if kind == "file" and not Path(arg).is_file():
+            raise ConfigError(f"source: no such video file {arg!r}")
+        if not (16 <= self.width <= 8192 and 16 <= self.height <= 8192):
+            raise ConfigError("width/height: must be in [16, 8192]")
+        if not 10.0 <= self.fov_deg <= 170.0:
+            raise ConfigError("fov_deg: must be in [10, 170]")
+        if self.decimation < 1:
+            raise ConfigError("decimation: must be >= 1")
+        if not 1 <= self.jpeg_quality <= 100:
+            raise ConfigError("jpeg_quality: must be in [1, 100]")
+        if self.turbidity_ntu != -1.0 and not 0.0 <= self.turbidity_ntu <= 1000.0:
+            raise ConfigError("turbidity_ntu: -1 (scenario's) or in [0, 1000]")
+        if not 0.1 <= self.fps <= 1000.0:
+            raise ConfigError("fps: must be in [0.1, 1000]")
+        if self.max_render_width < 16:
+            raise ConfigError("max_render_width: must be >= 16")
+
+
+def encode_image(img: np.ndarray, encoding: Encoding, jpeg_quality: int = 85) -> bytes:
+    """BGR uint8 -> bytes in the CameraFrame encoding."""
+    if encoding == "bgr8":
+        return np.ascontiguousarray(img, np.uint8).tobytes()
+    if encoding == "png":
+        ok, buf = cv2.imencode(".png", img)
+    else:
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
+    if not ok:
+        raise ValueError(f"cannot encode a {img.shape} image as {encoding}")
+    return buf.tobytes()
+
+
+def decode_frame(frame: CameraFrame) -> np.ndarray:
+    """CameraFrame -> BGR uint8 (H, W, 3); ValueError when the payload does not match the header."""
+    if frame.encoding == "bgr8":
+        if len(frame.data) != frame.width * frame.height * 3:
+            raise ValueError("bgr8 payload size does not match width x height x 3")
+        return np.frombuffer(frame.data, np.uint8).reshape(frame.height, frame.width, 3)
+    img = cv2.imdecode(np.frombuffer(frame.data, np.uint8), cv2.IMREAD_COLOR)
+    if img is None or img.shape[:2] != (frame.height, frame.width):
+        raise ValueError(f"cannot decode a {frame.width}x{frame.height} {frame.encoding} frame")
+    return img
+
+
+def render_params(cfg: CameraConfig, scenario_seed: int) -> RenderParams:
+    return RenderParams(
+        width=cfg.width,
+        height=cfg.height,
+        fov_deg=cfg.fov_deg,
+        max_render_width=cfg.max_render_width,
+        turbidity_ntu=cfg.turbidity_ntu,
+        seed=scenario_seed if cfg.seed < 0 else cfg.seed,
+        noise=cfg.noise,
+    )
+
+
+def is_due(seq: int, last_seq: int, decimation: int) -> bool:
+    """Render this state? On a decimation boundary, or when one was passed since the last render."""
+    if seq <= last_seq:
+        return seq < last_seq and seq % decimation == 0  # a restarted simulator counts from 0 again
+    return seq % decimation == 0 or (last_seq >= 0 and seq // decimation > last_seq // decimation)
+
+
+class Camera:
+    """Renders (or relays) frames; `poll()` is the non-blocking step, `run()` the process loop."""
+
+    def __init__(self, config: CameraConfig, bus: Bus, clock: Clock) -> None:
+        self.config = config
+        self.clock = clock
+        self.kind, _ = parse_source(config.source)
+        self.frames = bus.publisher(keys.CAMERA_RAW)
+        self.seq = 0
+        self.last_state_seq = -1
+        self.last_frame: CameraFrame | None = None
+        self.video: VideoSource | None = None
+        self.renderer: Renderer | None = None
+        self._next_ns = 0
+        self._period_ns = int(1e9 / config.fps)
+        if self.kind == "render":
+            try:
+                scenario = load_scenario(config.scenario)
+            except ScenarioError as e:
+                raise ConfigError(f"scenario: {e}") from None
+            self.renderer = Renderer(scenario, render_params(config, scenario.seed))
+            self.states = bus.subscribe(keys.NAV_STATE)
+            self.source_name = f"render:{scenario.name}"
+        else:
+            self.video = VideoSource(config.source, loop=config.loop)
+            self.source_name = config.source[:256]
+
+    # rendered source ----------------------------------------------------------------------------------
+
+    def handle_state(self, state: NavState) -> CameraFrame | None:
+        """Render and publish for this state if it is due; returns the published frame."""
+        if state.seq == self.last_state_seq and self.last_frame is not None:
+            # The simulator re-sent a state it is still waiting on: the frame may have been lost.
+            self.frames.put(self.last_frame)
+            REPUBLISHED.inc()
+            return self.last_frame
+        if not is_due(state.seq, self.last_state_seq, self.config.decimation):
+            return None
+        if state.seq % self.config.decimation != 0:
+            SKIPPED.inc()
+        assert self.renderer is not None
+        t0 = time.perf_counter()
+        img = self.renderer.render(
+            state.position_ned_m,
+            state.euler_rad,
+            state.seq,
+            angular_velocity_body_radps=state.angular_velocity_body_radps
+            if self.config.motion_blur
+            else None,
+        )
+        RENDER_SECONDS.observe(time.perf_counter() - t0)
+        self.last_state_seq = state.seq
+        self.last_frame = self._publish(img, state.seq, state.stamp_ns)
+        return self.last_frame
+
+    def _publish(self, img: np.ndarray, state_seq: int, stamp_ns: int) -> CameraFrame:
+        cfg = self.config
+        t0 = time.perf_counter()
+        data = encode_image(img, cfg.encoding, cfg.jpeg_quality)
+        ENCODE_SECONDS.observe(time.perf_counter() - t0)
+        h, w = img.shape[:2]
+        frame = CameraFrame(
+            stamp_ns=stamp_ns, seq=self.seq, state_seq=state_seq, width=w, height=h,
+            encoding=cfg.encoding, data=data, source=self.source_name,
+        )  # fmt: skip
+        self.frames.put(frame)
+        self.seq += 1
+        FRAMES.labels(self.kind).inc()
+        return frame
+
+    # real source ---------------------------------------------------------------------------------------
+
+    def read_real(self) -> CameraFrame:
+        """Read, resize to the configured size and publish one frame from the real source."""
+        assert self.video is not None
+        img = self.video.read()
+        if img.ndim == 2:
+            img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+        if img.shape[:2] != (self.config.height, self.config.width):
+            img = cv2.resize(img, (self.config.width, self.config.height), interpolation=cv2.INTER_AREA)
+        return self._publish(img, -1, self.clock.now_ns())
+
+    # steps ------------------------------------------------------------------------------------------------
+
+    def poll(self) -> CameraFrame | None:
+        """Non-blocking: handle the newest state (rendered) or a frame that is due (real); never waits."""
+        if self.video is not None:
+            now = self.clock.now_ns()
+            if now < self._next_ns:
+                return None
+            self._next_ns = (
+                max(self._next_ns + self._period_ns, now) if self._next_ns else now + self._period_ns
+            )
+            return self.read_real()
+        state = self.states.take()
+        return None if state is None else self.handle_state(state)
+
+    def _relay_one(self) -> None:
+        self.read_real()
+
+    def step(self, timeout_s: float, stop: threading.Event) -> CameraFrame | None:
+        """Wait up to `timeout_s` for a state, then handle it (rendered source)."""
+        state = self.states.wait(timeout_s, stop)
+        return None if state is None else self.handle_state(state)
+
+    def run(self, stop: threading.Event) -> None:
+        if self.video is not None:
+            log.info("relaying a real source", extra={"source": self.config.source, "fps": self.config.fps})
+            try:
+                RateLoop("camera", self.config.fps, self.clock).run(self._relay_one, stop)
+            except SourceError as e:
+                # The process exits non-zero, so its liveliness token goes and the launcher sees it.
+                SOURCE_ERRORS.inc()
+                log.error("real source stopped", extra={"source": self.config.source, "error": str(e)})
+                raise
+            return
+        while not stop.is_set():
+            self.step(0.5, stop)
+
+    def close(self) -> None:
+        if self.video is not None:
+            self.video.close()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_service("camera", CameraConfig, Camera, argv)
