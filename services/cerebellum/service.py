@@ -584,6 +584,9 @@ class Cerebellum:
         self._take_inputs()
         self._take_plans()
         now = self._now()
+        if self.phase in (Phase.PLAN_WAIT, Phase.DONE, Phase.IDLE) and any(s.done for s in self.statuses.drain()):
+            # The MPC holds the clock for us when a motion ends; we are not deciding now, so let it run.
+            self._hold_clock(False, "not deciding")
         if self.current is not None:
             if self.phase is Phase.PLAN_WAIT:
                 self._poll_plan_wait(now)

@@ -147,7 +147,9 @@ def test_dbm_cycle_plan_steps_closure() -> None:
                        SubTask(instruction="go to it", done_when="it fills the view")),
         ))  # fmt: skip
         assert c.poll() is Phase.LATENCY  # plan taken, clock held, model asked, clock released
-        assert [h.hold for h in peer.holds] == [True, False]
+        # Releases are always sent (the clock may be held on our behalf); one hold, then its release.
+        holds = [h.hold for h in peer.holds]
+        assert holds.count(True) == 1 and holds[holds.index(True) + 1] is False
         assert bus.sent_on(keys.DECISION) == []  # think latency not charged yet
         clock.advance(400_000_000)
         assert c.poll() is Phase.LATENCY
