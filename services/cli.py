@@ -8,6 +8,7 @@
     uvla mission "<text>" [options]       run a mission end to end (see `uvla mission -h`)
     uvla demo                             the paper's case study on the embedded default
     uvla replay <file.mcap>               rebuild a mission report from a recording
+    uvla bench success [options]          the success-rate benchmark (see `uvla bench success -h`)
 """
 
 from __future__ import annotations
@@ -182,6 +183,7 @@ COMMANDS: dict[str, Callable[[Sequence[str]], int]] = {
     "mission": _lazy("services.mission.cli", "cmd_mission"),
     "demo": _lazy("services.mission.cli", "cmd_demo"),
     "replay": _lazy("services.mission.cli", "cmd_replay"),
+    "bench": _lazy("services.mission.cli", "cmd_bench"),
 }
 
 

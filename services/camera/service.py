@@ -69,6 +69,7 @@ class CameraConfig(ServiceConfig):
     fps: float = 10.0  # real sources: publish rate
     loop: bool = False  # file source: start again at the end instead of stopping
     motion_blur: bool = True  # blur rendered frames by the vehicle's turn rates over the exposure
+    irradiance_scale: float = 1.0  # scales the scenario's daylight (< 1: dusk, a covered tank; the benchmark's low light)
 
     def __post_init__(self) -> None:
         kind, arg = parse_source(self.source)
@@ -80,6 +81,8 @@ class CameraConfig(ServiceConfig):
             raise ConfigError("fov_deg: must be in [10, 170]")
         if self.decimation < 1:
             raise ConfigError("decimation: must be >= 1")
+        if not 0.0 <= self.irradiance_scale <= 10.0:
+            raise ConfigError("irradiance_scale: must be in [0, 10]")
         if not 1 <= self.jpeg_quality <= 100:
             raise ConfigError("jpeg_quality: must be in [1, 100]")
         if self.turbidity_ntu != -1.0 and not 0.0 <= self.turbidity_ntu <= 1000.0:
@@ -154,6 +157,11 @@ class Camera:
                 scenario = load_scenario(config.scenario)
             except ScenarioError as e:
                 raise ConfigError(f"scenario: {e}") from None
+            if config.irradiance_scale != 1.0:
+                water = dataclasses.replace(
+                    scenario.water, surface_irradiance=scenario.water.surface_irradiance * config.irradiance_scale
+                )
+                scenario = dataclasses.replace(scenario, water=water)
             self.renderer = Renderer(scenario, render_params(config, scenario.seed))
             self.states = bus.subscribe(keys.NAV_STATE)
             self.source_name = f"render:{scenario.name}"

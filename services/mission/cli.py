@@ -83,3 +83,12 @@ def cmd_replay(argv: Sequence[str]) -> int:
     out = Path(args.out) if args.out else path.parent / "replay"
     print(write_report(path, out, scenario=args.scenario))
     return EXIT_OK
+
+
+def cmd_bench(argv: Sequence[str]) -> int:
+    if not argv or argv[0] != "success":
+        print("usage: uvla bench success [options]   (the micro-benchmarks are `make bench`)", file=sys.stderr)
+        return EXIT_CONFIG
+    from services.mission.benchmark import main
+
+    return main(list(argv[1:]))

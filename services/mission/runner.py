@@ -79,8 +79,6 @@ def overrides(o: MissionOptions) -> dict[str, list[str]]:
         "brain_gateway": [],
         "recorder": [f"out_dir={_q(str(Path(o.report_dir).resolve()))}", 'name="mission"'],
     }
-    if o.turbidity_ntu >= 0:
-        out["sim"].append(f"turbidity_ntu={o.turbidity_ntu}")
     if o.link:
         out["link_emu"].append(f"underwater_profile={_q(o.link)}")
     if o.local_url:

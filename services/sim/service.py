@@ -208,6 +208,7 @@ class SimService:
                     "clock held", extra={"participant": h.participant, "reason": h.reason, "step": self.state.step}
                 )
             self.held[h.participant] = (h.reason, now_ns)
+            self.paused_sent = False  # every hold request gets its own pause ack, even when already held
         elif self.held.pop(h.participant, None) is not None:
             log.info("clock released", extra={"participant": h.participant, "step": self.state.step})
 
