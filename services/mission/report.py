@@ -24,7 +24,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from services.mpc.profiles import CYCLE_S, make_profile  # noqa: E402
-from services.recorder.mcap_log import Record, read_mcap  # noqa: E402
+from services.recorder.mcap_log import Record, read_recording  # noqa: E402
 from shared.scenario import Scenario, ScenarioError, load_scenario  # noqa: E402
 
 ARROWS = {"forward": "^", "backward": "v", "left": "<", "right": ">", "hold": "o"}
@@ -227,7 +227,7 @@ def _scenario(d: MissionData, hint: str) -> Scenario | None:
 def write_report(mcap_path: Path, out_dir: Path, scenario: str = "", title: str = "") -> Path:
     """Build the report for a recording; returns the HTML path."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    d = collect(read_mcap(mcap_path))
+    d = collect(read_recording(mcap_path))
     sc = _scenario(d, scenario)
     plot_trajectory(d, sc, out_dir / "trajectory.png")
     chosen = plot_frames(d, out_dir / "frames.png")

@@ -140,6 +140,23 @@ def read_mcap(path: Path) -> list[Record]:
     return out
 
 
+def segments(path: Path) -> list[Path]:
+    """A recording and the segments a restarted recorder added (name.1.mcap, name.2.mcap, ...)."""
+    out = [path] if path.exists() else []
+    n = 1
+    while (p := path.with_name(f"{path.stem}.{n}.mcap")).exists():
+        out.append(p)
+        n += 1
+    return out
+
+
+def read_recording(path: Path) -> list[Record]:
+    """Every segment of a recording, merged in log-time order."""
+    records = [r for seg in segments(path) for r in read_mcap(seg)]
+    records.sort(key=lambda r: r.log_ns)
+    return records
+
+
 def _read(reader: Any, out: list[Record] | None = None) -> list[Record]:
     out = [] if out is None else out
     for schema, channel, message in reader.iter_messages(log_time_order=False):

@@ -59,7 +59,13 @@ class Recorder:
         self.bus = bus
         out = Path(config.out_dir)
         stem = config.name or time.strftime("mission-%Y%m%dT%H%M%SZ", time.gmtime())
+        # A restarted recorder never overwrites: it starts the next segment (stem.1.mcap, ...);
+        # the decision log is appended to.
         self.path = out / f"{stem}.mcap"
+        n = 0
+        while self.path.exists():
+            n += 1
+            self.path = out / f"{stem}.{n}.mcap"
         self.jsonl_path = out / f"{stem}.decisions.jsonl"
         self.mcap = McapLog(self.path, {"vehicle": bus.vehicle_id, "prefix": bus.key_prefix})
         out.mkdir(parents=True, exist_ok=True)

@@ -94,3 +94,18 @@ def test_sigkill_loses_at_most_the_last_flush(router: Router, prefix: str, tmp_p
     assert sum(r.topic.endswith("/decision") for r in records) == 30
     jsonl = (tmp_path / "m2.decisions.jsonl").read_text().splitlines()
     assert len(jsonl) == 30
+
+
+def test_a_restarted_recorder_starts_a_new_segment(router: Router, prefix: str, tmp_path: Path) -> None:
+    from services.recorder.mcap_log import read_recording, segments
+
+    args = ["--set", f'out_dir="{tmp_path}"', "--set", 'name="m3"']
+    for run in range(2):
+        rec = start_service("services.recorder", router, prefix, tmp_path, args=args)
+        with ZenohBus.open(bus_config(router, prefix)) as bus:
+            time.sleep(0.5)
+            publish_mission(bus, 5)
+            wait_count(tmp_path / "m3.decisions.jsonl", "decision", 5 * (run + 1))
+        assert rec.stop() == 0
+    assert [p.name for p in segments(tmp_path / "m3.mcap")] == ["m3.mcap", "m3.1.mcap"]
+    assert sum(r.topic.endswith("/decision") for r in read_recording(tmp_path / "m3.mcap")) == 10
