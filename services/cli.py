@@ -9,6 +9,7 @@
     uvla demo                             the paper's case study on the embedded default
     uvla replay <file.mcap>               rebuild a mission report from a recording
     uvla bench success [options]          the success-rate benchmark (see `uvla bench success -h`)
+    uvla faults [--faults kill_mpc,...]   fault injection on real missions, with a table of outcomes
 """
 
 from __future__ import annotations
@@ -184,6 +185,7 @@ COMMANDS: dict[str, Callable[[Sequence[str]], int]] = {
     "demo": _lazy("services.mission.cli", "cmd_demo"),
     "replay": _lazy("services.mission.cli", "cmd_replay"),
     "bench": _lazy("services.mission.cli", "cmd_bench"),
+    "faults": _lazy("services.mission.faults", "main"),
 }
 
 

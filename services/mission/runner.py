@@ -14,6 +14,7 @@ import sys
 import time
 import uuid
 from pathlib import Path
+from collections.abc import Callable
 from typing import IO
 
 from services.launcher.stack import DEFAULT_STACK, Stack, load_stack
@@ -161,7 +162,22 @@ class Progress:
         self.out.flush()
 
 
-def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | None = None) -> MissionResult:
+@dataclasses.dataclass
+class Watch:
+    """What the runner has seen so far; handed to an `on_tick` hook (the fault injector uses it)."""
+
+    launcher: Launcher
+    bus: ZenohBus
+    decisions: list[Decision] = dataclasses.field(default_factory=list)
+    episode: Episode | None = None
+    nav: NavState | None = None
+
+
+Hook = Callable[[Watch], None]
+
+
+def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | None = None,
+                on_tick: Hook | None = None) -> MissionResult:  # fmt: skip
     t_start = time.monotonic()
     try:
         o.validate()
@@ -193,7 +209,7 @@ def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | Non
                       f" {o.mode}, {o.controller}, enhance {'on' if o.enhance else 'off'})")  # fmt: skip
         cfg = BusConfig(connect=(launcher.endpoint,), vehicle_id=o.vehicle, key_prefix=prefix)
         with ZenohBus.open(cfg) as bus:
-            result = _watch(bus, o, progress, t_start)
+            result = _watch(Watch(launcher, bus), o, progress, t_start, on_tick)
     finally:
         launcher.stop()
         log_file.close()
@@ -211,7 +227,8 @@ def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | Non
     return result
 
 
-def _watch(bus: ZenohBus, o: MissionOptions, progress: Progress, t_start: float) -> MissionResult:
+def _watch(w: Watch, o: MissionOptions, progress: Progress, t_start: float, on_tick: Hook | None) -> MissionResult:
+    bus = w.bus
     episodes = bus.subscribe(keys.SIM_EPISODE)
     decisions = bus.subscribe(keys.DECISION)
     plans = bus.subscribe(keys.DOWNLINK_PLAN)
@@ -220,19 +237,17 @@ def _watch(bus: ZenohBus, o: MissionOptions, progress: Progress, t_start: float)
     mission = bus.publisher(keys.MISSION)
     time.sleep(0.2)
     mission.put(Mission(mission_id=1, text=o.text))
-    n_decisions = 0
-    last_ep: Episode | None = None
     done_at: float | None = None
     last_tick = 0.0
     while True:
         now = time.monotonic()
         for ep in episodes.drain():
-            last_ep = ep
+            w.episode = ep
             if ep.status != "running":
                 return MissionResult(EXIT_OK if ep.status == "success" else EXIT_FAILURE, ep.status, ep.reason,
-                                     now - t_start, ep.elapsed_s, n_decisions)  # fmt: skip
+                                     now - t_start, ep.elapsed_s, len(w.decisions))  # fmt: skip
         for d in decisions.drain():
-            n_decisions += 1
+            w.decisions.append(d)
             progress.decision(d)
             if d.mission_done and done_at is None:
                 done_at = now
@@ -241,10 +256,14 @@ def _watch(bus: ZenohBus, o: MissionOptions, progress: Progress, t_start: float)
         link = links.take()
         if link is not None:
             progress.link(link)
+        w.nav = nav.last() or w.nav
         if now - last_tick > 0.25:
-            progress.tick(nav.last(), last_ep)
+            progress.tick(w.nav, w.episode)
             last_tick = now
-        sim_s = last_ep.elapsed_s if last_ep else 0.0
+        if on_tick is not None:
+            on_tick(w)
+        sim_s = w.episode.elapsed_s if w.episode else 0.0
+        n_decisions = len(w.decisions)
         if done_at is not None and now - done_at > 5.0:
             return MissionResult(EXIT_FAILURE, "failure", "the vehicle declared the mission done, but the success "
                                  "criterion is not met", now - t_start, sim_s, n_decisions)  # fmt: skip

@@ -157,7 +157,7 @@ def test_service_process_over_router(router: Router, prefix: str, tmp_path: Path
                 answers.append(cmd)
                 plant.step(cmd.forces_n)
                 for s in status.drain():
-                    if s.done and s.cmd_id == 1:
+                    if s.done and s.cmd_id == 1 and done is None:  # the first done (statuses may batch up)
                         done = s
                 if done:
                     break
