@@ -1,0 +1,130 @@
+"""heuristic_vlm: serves the rule-based model over HTTP (OpenAI-compatible) for both brains.
+
+Consumes and produces nothing on the bus (it declares its liveliness token like every service);
+its interface is `http://<host>:<port>/v1/chat/completions`. It never reads the scenario or the
+simulator: what it knows comes from each request's text and image.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import socketserver
+import threading
+from collections.abc import Sequence
+from wsgiref.simple_server import WSGIRequestHandler, WSGIServer, make_server
+
+from services.heuristic_vlm.app import App, Faults
+from services.heuristic_vlm.policy import PolicyParams
+from services.heuristic_vlm.vision import CameraModel
+from shared.bus import Bus
+from shared.clock import Clock
+from shared.config import ConfigError, ServiceConfig
+from shared.runtime import run_service
+
+log = logging.getLogger("uvla.heuristic_vlm")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class HeuristicVlmConfig(ServiceConfig):
+    host: str = "127.0.0.1"
+    port: int = 8100  # 0: pick a free port (logged as "listening")
+    model_id: str = "uvla-heuristic"
+    # What the policy knows about its camera and the mission's objects (not the scenario).
+    hfov_deg: float = 80.0
+    pillar_radius_m: float = 0.25
+    camera_ahead_m: float = 0.2
+    stop_surface_m: float = 0.5
+    pass_margin_m: float = 0.3
+    # Fault injection, for tests of the clients' fallbacks against a real server.
+    fail_rate: float = 0.0
+    error_status: int = 500
+    delay_s: float = 0.0
+    garbage_rate: float = 0.0
+    fault_seed: int = 0
+    reject_response_format: bool = False
+    stream_only: bool = False
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.port <= 65535:
+            raise ConfigError("port: must be in 0..65535")
+        for name in ("fail_rate", "garbage_rate"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"{name}: must be in [0, 1]")
+        if not 400 <= self.error_status <= 599:
+            raise ConfigError("error_status: must be an HTTP error status (400..599)")
+        if self.delay_s < 0:
+            raise ConfigError("delay_s: must be >= 0")
+        if not 10.0 <= self.hfov_deg <= 170.0:
+            raise ConfigError("hfov_deg: must be in [10, 170]")
+        if self.pillar_radius_m <= 0:
+            raise ConfigError("pillar_radius_m: must be > 0")
+
+    def policy_params(self) -> PolicyParams:
+        cam = CameraModel(hfov_deg=self.hfov_deg, pillar_radius_m=self.pillar_radius_m, camera_ahead_m=self.camera_ahead_m)
+        return PolicyParams(camera=cam, stop_surface_m=self.stop_surface_m, pass_margin_m=self.pass_margin_m)
+
+    def faults(self) -> Faults:
+        return Faults(
+            fail_rate=self.fail_rate,
+            error_status=self.error_status,
+            delay_s=self.delay_s,
+            garbage_rate=self.garbage_rate,
+            seed=self.fault_seed,
+            reject_response_format=self.reject_response_format,
+            stream_only=self.stream_only,
+        )
+
+
+class _ThreadingWSGIServer(socketserver.ThreadingMixIn, WSGIServer):
+    daemon_threads = True  # a request stuck in an injected delay must not block shutdown
+    allow_reuse_address = True
+
+
+class _QuietHandler(WSGIRequestHandler):
+    def log_message(self, format: str, *args: object) -> None:  # noqa: A002 - stdlib signature
+        log.debug("http " + format % args)
+
+
+class HttpServer:
+    """A WSGI app on a threading HTTP server; `port` is the bound port (0 in config = free)."""
+
+    def __init__(self, app: App, host: str, port: int) -> None:
+        self._server = make_server(host, port, app, server_class=_ThreadingWSGIServer, handler_class=_QuietHandler)
+        self.host = host
+        self.port: int = self._server.server_port
+        self._thread = threading.Thread(target=self._server.serve_forever, kwargs={"poll_interval": 0.2}, daemon=True,
+                                        name="heuristic-vlm-http")  # fmt: skip
+        self._thread.start()
+
+    @property
+    def base_url(self) -> str:
+        return f"http://{self.host}:{self.port}/v1"
+
+    def close(self) -> None:
+        self._server.shutdown()
+        self._server.server_close()
+        self._thread.join(5)
+
+
+class HeuristicVlm:
+    """The service: an HTTP server for the heuristic model, up while the process runs."""
+
+    def __init__(self, config: HeuristicVlmConfig, bus: Bus, clock: Clock) -> None:
+        self.config = config
+        self.app = App(config.model_id, config.faults(), config.policy_params())
+        try:
+            self.http = HttpServer(self.app, config.host, config.port)
+        except OSError as e:
+            raise ConfigError(f"port: cannot listen on {config.host}:{config.port}: {e.strerror}") from None
+        log.info("listening", extra={"url": self.http.base_url, "http_port": self.http.port, "model": config.model_id})
+
+    def run(self, stop: threading.Event) -> None:
+        stop.wait()
+
+    def close(self) -> None:
+        self.http.close()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_service("heuristic_vlm", HeuristicVlmConfig, HeuristicVlm, argv)

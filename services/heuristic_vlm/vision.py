@@ -1,0 +1,309 @@
+"""What the rule-based model sees in one camera image: pillars (and round blobs) by colour (OpenCV, no I/O).
+
+Pillars are vertical bands that stand out from the water in a colour score (yellowness
+(R+G)/2 - B by default; red, orange, blue or green when the mission names them), found on a column
+profile (median over rows, so sensor noise does not matter) above a local water baseline, with
+their edges where the band falls to a share of its contrast. Range comes from the apparent angular
+width of a cylinder of known radius: D = r / sin(half angle). Only the image and the camera's field
+of view are used: no scenario, no simulator state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Literal
+
+import cv2
+import numpy as np
+
+Kind = Literal["pillar", "board", "buoy"]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class CameraModel:
+    hfov_deg: float = 80.0  # horizontal field of view of the forward camera
+    pillar_radius_m: float = 0.25  # known size of the mission's pillars
+    buoy_radius_m: float = 0.2
+    camera_ahead_m: float = 0.2  # camera in front of the body origin
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Detection:
+    kind: Kind
+    x0_px: float  # left edge, in pixels of the analysed image
+    x1_px: float  # right edge
+    width_px: int  # image width the columns refer to
+    bearing_rad: float  # of the centre; positive = right of the camera axis
+    half_angle_rad: float
+    range_m: float  # camera to the object's centre
+    surface_m: float  # camera to the object's surface
+    contrast: float  # peak yellowness over the water
+    clipped: bool  # touches the image border: the width (so the range) is a bound
+    occluded: bool  # shares an edge with a nearer object
+    letter: str = ""
+    colour: str = "yellow"
+
+    @property
+    def centre_frac(self) -> float:
+        """Horizontal position, -1 (left edge) .. +1 (right edge)."""
+        return ((self.x0_px + self.x1_px) / 2.0) / self.width_px * 2.0 - 1.0
+
+    def body_xy(self, cam: CameraModel) -> tuple[float, float]:
+        """Centre in the body frame (x forward, y right), m."""
+        return (
+            cam.camera_ahead_m + self.range_m * math.cos(self.bearing_rad),
+            self.range_m * math.sin(self.bearing_rad),
+        )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Scene:
+    detections: tuple[Detection, ...]
+    width_px: int
+    height_px: int
+    background: float  # yellowness of the water
+    noise: float
+    filled: bool  # a yellow surface fills the view: something is right in front of the camera
+
+    def pillars(self) -> list[Detection]:
+        return [d for d in self.detections if d.kind == "pillar"]
+
+
+ANALYSIS_WIDTH_PX = 320
+MIN_CONTRAST = 9.0  # yellowness units (8-bit), below which a band is water texture
+MAX_RANGE_M = 12.0
+MIN_HUE_SCORE = 10.0  # red/blue/...: the band must really be that hue, not just less water-coloured
+EDGE_FRACTION = 0.35  # edges where the band falls to this share of its contrast (lower: ranges err short, the safe side)
+PEAKED_EDGE_FRACTION = 0.12
+
+
+def decode_image(data: bytes) -> np.ndarray | None:
+    """BGR image from JPEG/PNG bytes, None if it does not decode."""
+    if not data:
+        return None
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    return img if img is not None and img.size else None
+
+
+def yellowness(bgr: np.ndarray) -> np.ndarray:
+    f = bgr.astype(np.float32)
+    return (f[..., 2] + f[..., 1]) * 0.5 - f[..., 0]
+
+
+def colour_score(bgr: np.ndarray, colour: str) -> np.ndarray:
+    """How much each pixel looks like `colour` rather than blue-green water (8-bit units)."""
+    if colour == "yellow":
+        return yellowness(bgr)
+    f = bgr.astype(np.float32)
+    b, g, r = f[..., 0], f[..., 1], f[..., 2]
+    if colour == "red":
+        return r - np.maximum(g, b)
+    if colour == "orange":
+        return r - b
+    if colour == "blue":
+        return b - np.maximum(r, g)
+    if colour == "green":
+        return g - np.maximum(r, b)
+    raise ValueError(f"no colour score for {colour!r}")
+
+
+COLOURS = ("yellow", "red", "orange", "blue", "green")
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, end) of each run of True."""
+    d = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
+    starts = np.flatnonzero(d == 1)
+    ends = np.flatnonzero(d == -1)
+    return list(zip(starts.tolist(), ends.tolist(), strict=True))
+
+
+def _split_run(prof: np.ndarray, a: int, b: int, bg: float, min_dip: float) -> list[tuple[int, int]]:
+    """Split a band where two objects sit side by side in the image: a dip between two peaks,
+    or a sharp step from a bright (near) object to a dim (far) one."""
+    if b - a < 6:
+        return [(a, b)]
+    seg = prof[a:b]
+    best_k, best_depth = -1, 0.0
+    for k in range(2, len(seg) - 2):
+        left_peak = float(seg[:k].max())
+        right_peak = float(seg[k + 1 :].max())
+        depth = min(left_peak, right_peak) - float(seg[k])
+        # A dip counts relative to the dimmer of the two peaks (a far pillar is dim).
+        # Two objects side by side show water (or nearly) between them; a dip that stays high is the
+        # lamp's washed-out centre on one near pillar.
+        if depth > best_depth and depth >= max(min_dip, 0.45 * (min(left_peak, right_peak) - bg)):
+            best_k, best_depth = k, depth
+    if best_k < 0:
+        grad = np.abs(np.diff(seg))
+        inner = grad[2:-2]
+        if inner.size == 0:
+            return [(a, b)]
+        k = int(np.argmax(inner)) + 2
+        if grad[k] < max(min_dip * 2.0, 0.3 * (float(seg.max()) - bg)):
+            return [(a, b)]
+        best_k = k + 1
+    cut = a + best_k
+    return _split_run(prof, a, cut, bg, min_dip) + _split_run(prof, cut, b, bg, min_dip)
+
+
+DEFAULT_CAMERA = CameraModel()
+
+
+def _baseline(prof: np.ndarray) -> np.ndarray:
+    """The water's yellowness under each column: a wide grey opening of the profile (objects
+    narrower than half the image are removed), so an uneven background (vignetting, the lamp,
+    an enhancer's colour cast) does not read as objects."""
+    w = prof.size
+    k = max(3, int(w * 0.8) | 1)
+    pad = np.pad(prof.astype(np.float32), (k, k), mode="edge").reshape(1, -1)
+    kernel = np.ones((1, k), np.uint8)
+    opened = cv2.dilate(cv2.erode(pad, kernel), kernel).ravel()[k:-k]
+    return np.minimum(opened, float(np.percentile(prof, 50)))
+
+
+def _edge(prof: np.ndarray, i_in: int, i_out: int, half: float) -> float:
+    """Sub-pixel position (column boundaries at integers) where the profile crosses `half`
+    between column i_in (>= half) and its neighbour i_out (< half)."""
+    a, b = float(prof[i_in]), float(prof[i_out])
+    frac = 0.5 if a == b else (a - half) / (a - b)
+    centre_in = i_in + 0.5
+    return centre_in + (frac if i_out > i_in else -frac)
+
+
+def _edges(rel: np.ndarray, a: int, b: int, w: int, level: float) -> tuple[float, float, int, int]:
+    """Sub-pixel left/right edges of the piece [a, b) where it falls to `level`, searched within the
+    piece (a neighbour may touch it); also the first/last column at or above the level."""
+    pk = a + int(np.argmax(rel[a:b]))
+    lo = pk
+    while lo > a and rel[lo - 1] >= level:
+        lo -= 1
+    hi = pk
+    while hi < b - 1 and rel[hi + 1] >= level:
+        hi += 1
+    if lo == a and a > 0 and rel[a - 1] >= level:
+        left = float(a)  # the split point with a neighbour
+    elif lo > 0:
+        left = _edge(rel, lo, lo - 1, level)
+    else:
+        left = 0.0
+    if hi == b - 1 and b < w and rel[b] >= level:
+        right = float(b)
+    elif hi < w - 1:
+        right = _edge(rel, hi, hi + 1, level)
+    else:
+        right = float(w)
+    return left, right, lo, hi
+
+
+def detect(bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, colours: tuple[str, ...] = ("yellow",)) -> Scene:
+    """Objects of the given colours (the mission's; yellow when it names none)."""
+    h0, w0 = bgr.shape[:2]
+    if w0 > ANALYSIS_WIDTH_PX:
+        scale = ANALYSIS_WIDTH_PX / w0
+        bgr = cv2.resize(bgr, (ANALYSIS_WIDTH_PX, max(8, round(h0 * scale))), interpolation=cv2.INTER_AREA)
+    scenes = [_detect_colour(bgr, cam, c) for c in dict.fromkeys(colours or ("yellow",))]
+    first = scenes[0]
+    if len(scenes) == 1:
+        return first
+    # One band can score for two colours (yellow is also reddish): the stronger reading wins.
+    merged: list[Detection] = []
+    for d in sorted((d for sc in scenes for d in sc.detections), key=lambda d: -d.contrast):
+        overlap = any(min(d.x1_px, o.x1_px) - max(d.x0_px, o.x0_px) > 0.5 * min(d.x1_px - d.x0_px, o.x1_px - o.x0_px)
+                      for o in merged)  # fmt: skip
+        if not overlap:
+            merged.append(d)
+    merged.sort(key=lambda d: d.x0_px)
+    return dataclasses.replace(first, detections=tuple(merged), filled=any(sc.filled for sc in scenes))
+
+
+def _detect_colour(bgr: np.ndarray, cam: CameraModel, colour: str) -> Scene:
+    h, w = bgr.shape[:2]
+    y = colour_score(bgr, colour)
+    band = y[int(0.1 * h) : max(int(0.9 * h), int(0.1 * h) + 1)]
+    prof = np.median(band, axis=0)
+    prof = cv2.GaussianBlur(prof.reshape(1, -1).astype(np.float32), (3, 1), 0).ravel()
+    # Things of the opposite hue (a blue pillar on a red score) dip far below the water; they must
+    # not drag the water level down, or the water itself would read as an object.
+    base = _baseline(np.maximum(prof, np.float32(np.percentile(prof, 25))))
+    rel = prof - base  # score above the local water
+    bg = float(np.median(base))
+    noise = float(np.median(np.abs(np.diff(prof)))) * 1.5 + 1e-3
+    thresh = max(MIN_CONTRAST, 6.0 * noise, 0.12 * float(rel.max()))
+    f_px = (w / 2.0) / math.tan(math.radians(cam.hfov_deg) / 2.0)
+
+    # A yellow surface filling the view: nothing water-like left to compare with.
+    filled = bool(float(np.percentile(prof, 10)) > 25.0 and float(rel.max()) < MIN_CONTRAST * 3)
+
+    pieces: list[tuple[int, int]] = []
+    for a, b in _runs(rel > thresh):
+        pieces.extend(_split_run(rel, a, b, 0.0, max(4.0, 4.0 * noise)))
+    pieces.sort()
+    dets: list[Detection] = []
+    for i, (a, b) in enumerate(pieces):
+        seg = rel[a:b]
+        contrast = float(seg.max())
+        if contrast < MIN_CONTRAST or b - a < 3:
+            continue  # a band of one or two columns is noise or a wall seam
+        if colour != "yellow" and (contrast < 2.0 * MIN_CONTRAST or float(prof[a:b].max()) < MIN_HUE_SCORE):
+            # An enhancer's colour cast makes soft humps in the other hues over water that is still
+            # not that colour; an object of the colour scores positive in absolute terms.
+            continue
+        left, right, lo, hi = _edges(rel, a, b, w, EDGE_FRACTION * contrast)
+        l2, r2, lo2, hi2 = _edges(rel, a, b, w, PEAKED_EDGE_FRACTION * contrast)
+        if (r2 - l2) > 1.4 * (right - left):
+            # A peaked band (the lamp's hot spot on a near pillar in murky water): its flanks are
+            # the pillar's edges; taking the narrow lit part would put the pillar farther than it is.
+            left, right, lo, hi = l2, r2, lo2, hi2
+        half = EDGE_FRACTION * contrast
+        mid = (lo + hi) // 2
+        cols = slice(max(lo, mid - 1), min(hi + 1, mid + 2))
+        column = np.median(y[:, cols], axis=1) - float(base[mid])
+        vertical = float(np.mean(column > half))
+        clipped = left <= 0.5 or right >= w - 0.5
+        kind: Kind = "pillar" if vertical >= 0.5 else "buoy"
+        touching = (i > 0 and pieces[i - 1][1] >= a) or (i + 1 < len(pieces) and pieces[i + 1][0] <= b)
+        th_l = math.atan((left - w / 2.0) / f_px)
+        th_r = math.atan((right - w / 2.0) / f_px)
+        half_angle = max((th_r - th_l) / 2.0, 1e-3)
+        radius = cam.pillar_radius_m if kind == "pillar" else cam.buoy_radius_m
+        rng = radius / math.sin(min(half_angle, 1.5))
+        if rng > MAX_RANGE_M:
+            continue  # too thin to be an object of the known size at any range we can see through
+        dets.append(
+            Detection(
+                kind=kind,
+                x0_px=left,
+                x1_px=right,
+                width_px=w,
+                bearing_rad=(th_l + th_r) / 2.0,
+                half_angle_rad=half_angle,
+                range_m=rng,
+                surface_m=max(rng - radius, 0.0),
+                contrast=contrast,
+                clipped=clipped,
+                occluded=touching,
+                colour=colour,
+            )
+        )
+    # A band that shares an edge with a nearer band is the occluded one.
+    out: list[Detection] = []
+    for d in dets:
+        if d.occluded:
+            nearer = any(
+                o is not d and o.range_m < d.range_m and min(abs(o.x1_px - d.x0_px), abs(o.x0_px - d.x1_px)) < 3
+                for o in dets
+            )
+            d = dataclasses.replace(d, occluded=nearer)
+        out.append(d)
+    return Scene(detections=tuple(out), width_px=w, height_px=h, background=bg, noise=noise, filled=filled)
+
+
+def describe(det: Detection) -> str:
+    side = "ahead" if abs(det.bearing_rad) < math.radians(4) else ("right" if det.bearing_rad > 0 else "left")
+    ang = abs(math.degrees(det.bearing_rad))
+    where = "straight ahead" if side == "ahead" else f"{ang:.0f} deg {side}"
+    extra = " (cut by the image edge)" if det.clipped else (" (partly hidden)" if det.occluded else "")
+    name = det.kind if det.colour == "yellow" else f"{det.colour} {det.kind}"
+    return f"a {name} {where}, about {det.surface_m:.1f} m away{extra}"

@@ -1,0 +1,199 @@
+"""The two model roles on top of the client: the executor (cerebellum) and the planner (cloud brain).
+
+Each call renders the versioned prompts, asks for the schema as structured output, parses the
+reply, and on a bad reply asks once more with the validation error fed back. A second bad reply
+raises `BadReply`, a transport failure `VlmError`; the caller applies its safe fallback (hold).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from collections.abc import Callable, Sequence
+from typing import Literal, TypeVar
+
+from prometheus_client import Counter
+
+from shared.messages import SubTask
+from shared.vlm.client import ChatResult, VlmClient, VlmError
+from shared.vlm.prompts import load_template
+from shared.vlm.replies import (
+    DECISION_SCHEMA,
+    PLAN_SCHEMA,
+    BadReply,
+    DecisionReply,
+    PlanReply,
+    parse_decision,
+    parse_plan,
+)
+
+log = logging.getLogger("uvla.vlm.brains")
+
+BAD_REPLIES = Counter("uvla_vlm_bad_replies_total", "Model replies that did not parse or validate", ["role", "kind"])
+REPAIRS = Counter("uvla_vlm_repair_retries_total", "Second calls made with the validation error fed back", ["role"])
+
+R = TypeVar("R")
+_REPLY_ECHO_MAX = 1500
+MAX_HISTORY = 8
+
+
+def _merge(a: ChatResult, b: ChatResult) -> ChatResult:
+    """Both calls of a repaired step as one result: times and tokens add up."""
+    return dataclasses.replace(
+        b,
+        latency_s=a.latency_s + b.latency_s,
+        prompt_tokens=a.prompt_tokens + b.prompt_tokens,
+        completion_tokens=a.completion_tokens + b.completion_tokens,
+        retries=a.retries + b.retries + 1,
+        server_s=a.server_s + b.server_s,
+        reasoning=b.reasoning or a.reasoning,
+    )
+
+
+def _ask(
+    client: VlmClient,
+    role: str,
+    system: str,
+    user: str,
+    images: Sequence[bytes],
+    schema: dict[str, object],
+    parse: Callable[[str], R],
+) -> tuple[R, ChatResult]:
+    first = client.chat(system, user, images, schema)
+    try:
+        return parse(first.content), first
+    except BadReply as e:
+        BAD_REPLIES.labels(role, e.kind).inc()
+        REPAIRS.labels(role).inc()
+        log.info("bad reply, asking again", extra={"role": role, "kind": e.kind, "error": e.message})
+        repair = load_template("repair_user").render(error=str(e), reply=first.content[:_REPLY_ECHO_MAX])
+        second = client.chat(system, user + "\n\n" + repair, images, schema)
+        merged = _merge(first, second)
+        try:
+            return parse(second.content), merged
+        except BadReply as e2:
+            BAD_REPLIES.labels(role, e2.kind).inc()
+            raise
+
+
+def _plan_text(plan: Sequence[SubTask], current: int) -> str:
+    if not plan:
+        return "(no plan)"
+    lines = []
+    for i, s in enumerate(plan):
+        mark = "->" if i == current else ("ok" if i < current else "  ")
+        done = f" (done when: {s.done_when})" if s.done_when else ""
+        lines.append(f"{mark} {i + 1}. {s.instruction}{done}")
+    return "\n".join(lines)
+
+
+def _history_text(history: Sequence[str]) -> str:
+    recent = list(history)[-MAX_HISTORY:]
+    return "\n".join(f"- {h}" for h in recent) if recent else "(none yet)"
+
+
+class Executor:
+    """One decision per call from the current image. mode dbm: the current sub-task of a plan;
+    sbm (single-brain baseline): the whole mission, no plan and no sub-task state."""
+
+    def __init__(self, client: VlmClient, mode: Literal["dbm", "sbm"] = "dbm") -> None:
+        if mode not in ("dbm", "sbm"):
+            raise ValueError(f"mode must be dbm or sbm, got {mode!r}")
+        self.client = client
+        self.mode = mode
+        prefix = "executor" if mode == "dbm" else "sbm"
+        self.system_template = load_template(f"{prefix}_system")
+        self.user_template = load_template(f"{prefix}_user")
+        # The model's own last reply goes back into the next prompt (its short-term memory).
+        self._last = ""
+        self._mission = ""
+
+    def reset(self) -> None:
+        """Forget the last reply (a new mission or a new plan from scratch)."""
+        self._last = ""
+
+    @property
+    def prompt_id(self) -> str:
+        return f"{self.system_template.id}+{self.user_template.id}"
+
+    def user_prompt(
+        self,
+        mission: str,
+        sub_task: SubTask | None,
+        sub_task_index: int,
+        plan: Sequence[SubTask],
+        history: Sequence[str],
+        state_text: str,
+    ) -> str:
+        last = self._last or "(none yet)"
+        if self.mode == "sbm":
+            return self.user_template.render(
+                mission=mission, history=_history_text(history), state=state_text or "(unknown)", last=last
+            )
+        task = sub_task or SubTask(instruction=mission, done_when="the mission is accomplished")
+        return self.user_template.render(
+            mission=mission,
+            plan=_plan_text(plan, sub_task_index),
+            number=sub_task_index + 1,
+            count=max(len(plan), sub_task_index + 1),
+            sub_task=task.instruction,
+            done_when=task.done_when or "(not given)",
+            history=_history_text(history),
+            state=state_text or "(unknown)",
+            last=last,
+        )
+
+    def decide(
+        self,
+        mission: str,
+        sub_task: SubTask | None,
+        sub_task_index: int,
+        plan: Sequence[SubTask],
+        history: Sequence[str],
+        state_text: str,
+        image_jpeg: bytes,
+    ) -> tuple[DecisionReply, ChatResult]:
+        if mission != self._mission:
+            self._mission = mission
+            self._last = ""
+        user = self.user_prompt(mission, sub_task, sub_task_index, plan, history, state_text)
+        images = (image_jpeg,) if image_jpeg else ()
+        try:
+            reply, result = _ask(
+                self.client, f"executor_{self.mode}", self.system_template.render(), user, images,
+                DECISION_SCHEMA, parse_decision,
+            )  # fmt: skip
+        except (BadReply, VlmError):
+            # The caller holds the vehicle: the model's memory must say so, not repeat the last motion.
+            if self._last:
+                self._last = "hold low: " + self._last.split(": ", 1)[-1]
+            raise
+        self._last = f"{reply.decision} {reply.velocity}: {' '.join(reply.reasoning.split())}"
+        return reply, result
+
+
+class Planner:
+    """Mission + snapshot -> ordered sub-tasks with the chain-of-thought (or a refusal)."""
+
+    def __init__(self, client: VlmClient) -> None:
+        self.client = client
+        self.system_template = load_template("planner_system")
+        self.user_template = load_template("planner_user")
+
+    @property
+    def prompt_id(self) -> str:
+        return f"{self.system_template.id}+{self.user_template.id}"
+
+    def plan(self, mission: str, snapshot_jpeg: bytes, progress: str) -> tuple[PlanReply, ChatResult]:
+        note = (
+            "The attached image is the vehicle's current forward camera snapshot."
+            if snapshot_jpeg
+            else "No camera snapshot is available."
+        )
+        user = self.user_template.render(mission=mission, progress=progress or "(just started)", snapshot_note=note)
+        images = (snapshot_jpeg,) if snapshot_jpeg else ()
+        reply, result = _ask(self.client, "planner", self.system_template.render(), user, images, PLAN_SCHEMA, parse_plan)
+        if not reply.reasoning and result.reasoning:
+            # Streaming models (QVQ-Max) send the chain-of-thought apart from the answer.
+            reply = dataclasses.replace(reply, reasoning=result.reasoning[-4096:])
+        return reply, result

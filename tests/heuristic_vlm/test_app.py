@@ -1,0 +1,138 @@
+"""The embedded server's HTTP API: routes, errors, streaming, faults, and the official openai SDK."""
+
+from __future__ import annotations
+
+import base64
+import json
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import httpx
+import openai
+import pytest
+
+from services.heuristic_vlm.app import App, Faults
+from services.heuristic_vlm.service import HttpServer
+from shared.vlm.prompts import render
+from shared.vlm.replies import DECISION_SCHEMA, parse_decision, parse_plan
+from tests.vlm.helpers import MISSION, synthetic_view
+
+
+@pytest.fixture
+def server() -> Iterator[Callable[..., HttpServer]]:
+    started: list[HttpServer] = []
+
+    def start(**faults: Any) -> HttpServer:
+        s = HttpServer(App(faults=Faults(**faults)), "127.0.0.1", 0)
+        started.append(s)
+        return s
+
+    yield start
+    for s in started:
+        s.close()
+
+
+def executor_messages(image: bytes) -> list[dict[str, Any]]:
+    user = render("executor_user", mission=MISSION, plan="(no plan)", number=1, count=1, sub_task=MISSION,
+                  done_when="there", history="(none yet)", state="depth 1.5 m", last="(none yet)")  # fmt: skip
+    url = "data:image/jpeg;base64," + base64.b64encode(image).decode()
+    return [
+        {"role": "system", "content": render("executor_system")},
+        {"role": "user", "content": [{"type": "text", "text": user}, {"type": "image_url", "image_url": {"url": url}}]},
+    ]
+
+
+def test_openai_sdk_plain_and_streamed(server: Callable[..., HttpServer]) -> None:
+    s = server()
+    with openai.OpenAI(base_url=s.base_url, api_key="unused", max_retries=0) as client:
+        models = client.models.list()
+        assert [m.id for m in models.data] == ["uvla-heuristic"]
+        img = synthetic_view([(140, 180, 220)])
+        r = client.chat.completions.create(
+            model="uvla-heuristic",
+            messages=executor_messages(img),  # type: ignore[arg-type]
+            response_format={"type": "json_schema", "json_schema": {"name": "decision", "schema": DECISION_SCHEMA}},
+        )
+        assert r.choices[0].finish_reason == "stop" and r.usage is not None and r.usage.prompt_tokens > 256
+        d = parse_decision(r.choices[0].message.content or "")
+        stream = client.chat.completions.create(
+            model="uvla-heuristic", messages=executor_messages(img), stream=True,  # type: ignore[arg-type]
+            stream_options={"include_usage": True},
+        )  # fmt: skip
+        content, reasoning, usage = [], [], None
+        for chunk in stream:
+            if chunk.usage:
+                usage = chunk.usage
+            for ch in chunk.choices:
+                content.append(ch.delta.content or "")
+                reasoning.append(getattr(ch.delta, "reasoning_content", None) or "")
+        assert parse_decision("".join(content)) == d
+        assert "".join(reasoning) == d.reasoning and usage is not None
+        plan = client.chat.completions.create(
+            model="uvla-heuristic",
+            messages=[{"role": "system", "content": render("planner_system")},
+                      {"role": "user", "content": render("planner_user", mission=MISSION, progress="", snapshot_note="")}],
+        )  # fmt: skip
+        assert len(parse_plan(plan.choices[0].message.content or "").sub_tasks) == 3
+        with pytest.raises(openai.NotFoundError):
+            client.chat.completions.create(model="gpt-4o", messages=[{"role": "user", "content": "hi"}])
+
+
+@pytest.mark.parametrize(
+    ("method", "path", "body", "status", "fragment"),
+    [
+        ("GET", "/health", None, 200, '"ok"'),
+        ("GET", "/nope", None, 404, "no route"),
+        ("GET", "/v1/chat/completions", None, 405, "POST"),
+        ("POST", "/v1/chat/completions", b"{not json", 400, "not valid JSON"),
+        ("POST", "/v1/chat/completions", b"[]", 400, "JSON object"),
+        ("POST", "/v1/chat/completions", json.dumps({"model": "uvla-heuristic"}).encode(), 400, "messages"),
+        ("POST", "/v1/chat/completions", json.dumps({"model": "uvla-heuristic", "messages": [{"role": "user", "content": [
+            {"type": "image_url", "image_url": {"url": "http://example.com/a.jpg"}}]}]}).encode(), 400, "data URLs"),
+        ("POST", "/v1/chat/completions", json.dumps({"model": "uvla-heuristic", "messages": [{"role": "user", "content": [
+            {"type": "image_url", "image_url": {"url": "data:image/jpeg;base64,!!!"}}]}]}).encode(), 400, "base64"),
+        ("POST", "/v1/chat/completions", json.dumps({"model": "uvla-heuristic", "messages": [{"role": "robot",
+            "content": "x"}]}).encode(), 400, "role"),
+        ("POST", "/v1/chat/completions", json.dumps({"model": "uvla-heuristic", "stream": "yes", "messages": [{"role": "user",
+            "content": "x"}]}).encode(), 400, "stream"),
+    ],
+)  # fmt: skip
+def test_routes_and_bad_requests(server: Callable[..., HttpServer], method: str, path: str, body: bytes | None,
+                                 status: int, fragment: str) -> None:  # fmt: skip
+    s = server()
+    r = httpx.request(method, f"http://127.0.0.1:{s.port}{path}", content=body, timeout=5)
+    assert r.status_code == status and fragment in r.text
+
+
+def test_undecodable_image_is_an_answer_not_a_crash(server: Callable[..., HttpServer]) -> None:
+    s = server()
+    body = {"model": "uvla-heuristic", "messages": executor_messages(b"\xff\xd8 broken jpeg")}
+    r = httpx.post(s.base_url + "/chat/completions", json=body, timeout=5)
+    assert r.status_code == 200
+    d = parse_decision(r.json()["choices"][0]["message"]["content"])
+    assert "does not decode" in d.reasoning and not d.mission_done
+
+
+def test_fault_injection_is_seeded(server: Callable[..., HttpServer]) -> None:
+    def statuses(seed: int) -> list[int]:
+        s = server(fail_rate=0.5, error_status=503, seed=seed)
+        body = {"model": "uvla-heuristic", "messages": [{"role": "user", "content": "hi"}]}
+        return [httpx.post(s.base_url + "/chat/completions", json=body, timeout=5).status_code for _ in range(12)]
+
+    a, b = statuses(7), statuses(7)
+    assert a == b and set(a) == {200, 503}
+
+
+def test_garbage_replies_are_malformed(server: Callable[..., HttpServer]) -> None:
+    s = server(garbage_rate=1.0, seed=1)
+    from shared.vlm.replies import BadReply
+
+    bad = 0
+    for _ in range(6):
+        r = httpx.post(s.base_url + "/chat/completions", json={"model": "uvla-heuristic",
+                       "messages": executor_messages(synthetic_view([]))}, timeout=5)  # fmt: skip
+        try:
+            parse_decision(r.json()["choices"][0]["message"]["content"])
+        except BadReply:
+            bad += 1
+    assert bad == 6

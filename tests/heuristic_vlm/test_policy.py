@@ -1,0 +1,190 @@
+"""The rule-based executor: single decisions on rendered views, memory, and the closed loop.
+
+The closed loop here is kinematic (each decision moves the pose by its nominal 1-second motion:
+forward 0.13/0.33/0.52 m, turns 19/37/56 deg) with the real renderer in the loop and every
+decision going through the VLM client, the prompts and the HTTP API of the embedded server.
+"""
+
+from __future__ import annotations
+
+import ast
+import math
+from pathlib import Path
+
+import cv2
+import httpx
+import numpy as np
+import pytest
+
+from services.camera.render import Renderer, RenderParams
+from services.enhance.pipeline import DEFAULT_STAGES, PipelineParams, enhance
+from services.heuristic_vlm.app import App
+from services.heuristic_vlm.policy import (
+    Landmark,
+    PolicyParams,
+    PromptView,
+    decide,
+    propagate,
+    read_map,
+    write_map,
+)
+from shared.messages import SubTask
+from shared.scenario import load_scenario
+from shared.vlm.brains import Executor, Planner
+from shared.vlm.client import VlmClient
+from shared.vlm.config import VlmConfig
+
+SC = load_scenario("case_study")
+MISSION = SC.mission
+P = PolicyParams()
+FWD = dict(zip(("low", "medium", "high"), P.forward_m, strict=True))
+TURN = dict(zip(("low", "medium", "high"), P.turn_deg, strict=True))
+
+
+def render(x: float, y: float, yaw_deg: float, ntu: float = -1.0) -> np.ndarray:
+    return Renderer(SC, RenderParams(width=320, height=240, turbidity_ntu=ntu)).render(
+        (x, y, 1.5), (0.0, 0.0, math.radians(yaw_deg)), 0
+    )
+
+
+def view(last: str = "", mission: str = MISSION) -> PromptView:
+    dec, vel, why = "", "", ""
+    if last:
+        head, why = last.split(": ", 1)
+        dec, vel = head.split()
+    return PromptView(mission=mission, sub_task="", done_when="", last_decision=dec, last_velocity=vel,
+                      last_reasoning=why, mode="sbm")  # fmt: skip
+
+
+def test_start_view_detours_instead_of_driving_at_the_middle_pillar() -> None:
+    r = decide(view(), render(0.0, 0.0, 0.0), P)
+    # The middle pillar is dead ahead; the way round it is to its right (the near one is left).
+    assert r.decision in ("forward", "right") and "on its right side" in r.reasoning
+    assert "straight ahead" in r.reasoning and "24 deg left" in r.reasoning
+    assert "hidden behind" in r.reasoning and "Map:" in r.reasoning
+    assert not r.mission_done
+    # Two steps on, turned right, the middle pillar is on the left: not towards it.
+    r2 = decide(view(f"{r.decision} {r.velocity}: {r.reasoning}"), render(0.52, 0.0, 0.0), P)
+    assert r2.decision != "left"
+
+
+def test_searches_when_nothing_is_visible() -> None:
+    r = decide(view(), render(0.0, 0.0, 180.0), P)
+    assert r.decision in ("left", "right") and "rotating to search" in r.reasoning
+    r2 = decide(view(f"left medium: {r.reasoning}"), render(0.0, 0.0, 180.0), P)
+    assert r2.decision == "left"  # keeps sweeping the same way
+
+
+def test_never_drives_into_a_pillar_filling_the_centre() -> None:
+    # 0.5 m from the far pillar's surface, facing it: no forward.
+    r = decide(view(), render(4.55, 0.3, 0.0), P)
+    assert r.decision != "forward"
+    img = np.zeros((240, 320, 3), np.uint8)
+    img[:] = (60, 190, 220)  # a yellow surface right in front of the lens
+    assert decide(view(), img, P).decision == "backward"
+
+
+def test_reached_goal_holds_and_declares_done() -> None:
+    # Approaching the far pillar with the middle one behind: the memory knows which is which.
+    last = "forward low: I see a pillar. Map: A(1.03,0.0,far) B(-0.97,-0.3,middle) C(-2.67,-1.0,) Z(-4.47,-0.3,start)"
+    r = decide(view(last), render(4.6, 0.3, 0.0), P)
+    assert (r.decision, r.mission_done, r.sub_task_done) == ("hold", True, True)
+
+
+def test_no_image_means_no_progress_claims() -> None:
+    r = decide(view(), None, P)
+    assert r.decision in ("left", "right", "hold") and not r.mission_done
+
+
+def test_unknown_mission_holds() -> None:
+    r = decide(view(mission="Sing a song."), render(0.0, 0.0, 0.0), P)
+    assert r.decision == "hold" and "cannot act" in r.reasoning
+
+
+def test_map_round_trip_and_motion_propagation() -> None:
+    marks = [Landmark("A", 2.0, 0.0, "middle"), Landmark("B", 1.0, -1.0, "", 1)]
+    assert read_map("blah. " + write_map(marks)) == marks
+    propagate(marks, "forward", "high", P)
+    assert marks[0].x == pytest.approx(2.0 - 0.52)
+    propagate(marks, "right", "low", P)  # turning right puts what was ahead on the left
+    assert marks[0].y < 0 and marks[0].bearing() == pytest.approx(-math.radians(19.0))
+
+
+def _closed_loop(mode: str, ntu: float = -1.0, enhanced: bool = False, steps: int = 45) -> tuple[str, list[str]]:
+    rend = Renderer(SC, RenderParams(width=320, height=240, turbidity_ntu=ntu))
+    far, mid = SC.object("far_pillar"), SC.object("middle_pillar")
+    x = y = yaw = 0.0
+    log: list[str] = []
+    with VlmClient(VlmConfig(), transport=httpx.WSGITransport(app=App()), env={}) as client:
+        def frame() -> bytes:
+            img = rend.render((x, y, 1.5), (0.0, 0.0, yaw), len(log))
+            if enhanced:
+                img = enhance(img, DEFAULT_STAGES, PipelineParams())
+            return bytes(cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 85])[1].tobytes())
+
+        plan: list[SubTask] = []
+        if mode == "dbm":
+            reply, _ = Planner(client).plan(MISSION, frame(), "")
+            plan = list(reply.sub_tasks)
+        ex = Executor(client, mode)  # type: ignore[arg-type]
+        idx = 0
+        for _ in range(steps):
+            sub = plan[idx] if plan else None
+            d, _ = ex.decide(MISSION, sub, idx, plan, log[-5:], "depth 1.50 m", frame())
+            log.append(f"{d.decision} {d.velocity}: {d.reasoning}")
+            if d.decision == "forward":
+                x += FWD[d.velocity] * math.cos(yaw)
+                y += FWD[d.velocity] * math.sin(yaw)
+            elif d.decision == "backward":
+                x -= FWD[d.velocity] * math.cos(yaw)
+                y -= FWD[d.velocity] * math.sin(yaw)
+            elif d.decision in ("left", "right"):
+                yaw += math.radians(TURN[d.velocity]) * (1 if d.decision == "right" else -1)
+            if any(o.distance_m(x, y) < 0.3 for o in SC.objects):
+                return "collision", log
+            if mid.distance_m(x, y) < SC.success.clearance_m:
+                return "too close to the middle pillar", log
+            if far.distance_m(x, y) <= SC.success.goal_radius_m:
+                return "success", log
+            if d.mission_done:
+                return "declared done too early", log
+            if plan and d.sub_task_done and idx < len(plan) - 1:
+                idx += 1
+    return "timeout", log
+
+
+@pytest.mark.parametrize(("mode", "enhanced"), [("dbm", False), ("sbm", False), ("dbm", True)])
+def test_case_study_closed_loop_succeeds(mode: str, enhanced: bool) -> None:
+    outcome, log = _closed_loop(mode, enhanced=enhanced)
+    assert outcome == "success", "\n".join(log)
+    assert len(log) < 30
+    assert all("I see" in line for line in log)  # every step states what it saw
+
+
+def test_murky_water_never_collides() -> None:
+    outcome, log = _closed_loop("dbm", ntu=6.0, steps=25)
+    assert outcome in ("success", "timeout"), "\n".join(log)
+
+
+def test_policy_reads_no_ground_truth() -> None:
+    """The model's modules import nothing that knows the world: no scenario, simulator or renderer."""
+    pkg = Path(__file__).resolve().parents[2] / "services" / "heuristic_vlm"
+    for path in pkg.glob("*.py"):
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            if isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            for n in names:
+                assert not n.startswith(("shared.scenario", "services.sim", "services.camera")), (path.name, n)
+
+
+def test_same_image_and_text_same_answer_whatever_the_world() -> None:
+    """The answer is a function of the request alone: the same frame shown in another world gives it."""
+    img = render(0.0, 0.0, 0.0)
+    a = decide(view(), img, P)
+    b = decide(view(), img.copy(), P)
+    assert a == b
+    # Shown a frame with the pillars moved (another world), it answers differently: it looks.
+    other = render(0.0, 0.0, 25.0)
+    assert decide(view(), other, P).reasoning != a.reasoning

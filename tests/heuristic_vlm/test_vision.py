@@ -1,0 +1,117 @@
+"""The detector on views rendered by the camera renderer (case study) and on synthetic frames."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from services.camera.render import RenderParams, render_view
+from services.enhance.pipeline import DEFAULT_STAGES, PipelineParams, enhance
+from services.heuristic_vlm.vision import CameraModel, decode_image, detect
+from shared.scenario import load_scenario
+
+SCENARIO = load_scenario("case_study")
+PARAMS = RenderParams(width=320, height=240)
+
+
+def truth(x: float, y: float, yaw_deg: float) -> list[tuple[str, float, float]]:
+    """(id, range from the camera to the pillar centre, bearing deg, + right), for pillars in view."""
+    yaw = math.radians(yaw_deg)
+    cx, cy = x + 0.2 * math.cos(yaw), y + 0.2 * math.sin(yaw)
+    out = []
+    for o in SCENARIO.objects:
+        dx, dy = o.position_m[0] - cx, o.position_m[1] - cy
+        b = math.degrees(math.atan2(dy, dx)) - yaw_deg
+        b = (b + 180) % 360 - 180
+        if abs(b) < 40:
+            out.append((o.id, math.hypot(dx, dy), b))
+    return out
+
+
+def view(x: float, y: float, yaw_deg: float, **kw: float) -> np.ndarray:
+    p = RenderParams(width=320, height=240, **kw) if kw else PARAMS
+    return render_view(SCENARIO, (x, y, 1.5), (0.0, 0.0, math.radians(yaw_deg)), p)
+
+
+@pytest.mark.parametrize(
+    ("pose", "expect"),
+    [
+        ((0.0, 0.0, 0.0), ["near_pillar", "middle_pillar"]),  # the far one hides behind the middle one
+        ((1.48, 0.51, 0.0), ["middle_pillar", "far_pillar"]),  # side by side: must be split
+        ((2.0, 0.51, 0.0), ["middle_pillar", "far_pillar"]),
+        ((3.5, -1.0, 17.0), ["far_pillar"]),
+        ((4.6, 0.2, 0.0), ["far_pillar"]),
+    ],
+)
+def test_rendered_case_study_views(pose: tuple[float, float, float], expect: list[str]) -> None:
+    scene = detect(view(*pose))
+    dets = sorted(scene.pillars(), key=lambda d: d.bearing_rad)
+    gt = {t[0]: t for t in truth(*pose)}
+    assert len(dets) == len(expect), [(round(d.range_m, 2), round(math.degrees(d.bearing_rad), 1)) for d in dets]
+    for d, name in zip(dets, sorted(expect, key=lambda n: gt[n][2]), strict=True):
+        _, rng, bearing = gt[name]
+        assert abs(math.degrees(d.bearing_rad) - bearing) < 2.5, (name, d)
+        assert abs(d.range_m - rng) < 0.15 * rng + 0.05, (name, d.range_m, rng)
+
+
+def test_clipped_pillar_is_flagged() -> None:
+    scene = detect(view(0.0, 0.0, 19.0))
+    edge = [d for d in scene.pillars() if d.x0_px <= 0]
+    assert edge and all(d.clipped for d in edge)
+
+
+def test_enhanced_frames_still_detected() -> None:
+    raw = view(0.0, 0.0, 0.0)
+    enhanced = enhance(raw, DEFAULT_STAGES, PipelineParams())
+    dets = sorted(detect(enhanced).pillars(), key=lambda d: d.bearing_rad)
+    assert len(dets) == 2
+    assert abs(math.degrees(dets[1].bearing_rad)) < 3 and abs(dets[1].range_m - 3.3) < 0.6
+
+
+def test_nothing_in_murky_water_or_open_water() -> None:
+    assert detect(view(0.0, 0.0, 180.0)).pillars() == []  # facing away
+    assert detect(view(0.0, 0.0, 0.0, turbidity_ntu=8.0)).pillars() == []  # too murky to see 1.7 m
+
+
+def test_turbidity_shortens_what_is_seen() -> None:
+    clear = len(detect(view(0.0, 0.0, 0.0)).pillars())
+    murky = len(detect(view(0.0, 0.0, 0.0, turbidity_ntu=3.0)).pillars())
+    assert clear == 2 and murky <= clear
+
+
+def test_synthetic_bands_and_filled_view() -> None:
+    img = np.zeros((240, 320, 3), np.uint8)
+    img[:] = (105, 115, 75)
+    img[:, 100:140] = (60, 190, 220)
+    scene = detect(img, CameraModel(hfov_deg=80.0))
+    (d,) = scene.pillars()
+    f = 160 / math.tan(math.radians(40))
+    expected_half = (math.atan((140 - 160) / f) - math.atan((100 - 160) / f)) / 2
+    assert abs(d.half_angle_rad - expected_half) < 0.01
+    assert abs(d.range_m - 0.25 / math.sin(expected_half)) < 0.1
+    full = np.zeros((240, 320, 3), np.uint8)
+    full[:] = (60, 190, 220)
+    assert detect(full).filled
+
+
+def test_decode_rejects_garbage() -> None:
+    assert decode_image(b"") is None
+    assert decode_image(b"not an image") is None
+    ok, buf = cv2.imencode(".png", np.zeros((8, 8, 3), np.uint8))
+    assert decode_image(buf.tobytes()) is not None
+
+
+def test_coloured_pillars_by_the_missions_colours() -> None:
+    sc = load_scenario("obstacle_target")  # blue pillar at 2.6 m straight ahead, red one behind it
+    img = render_view(sc, (0.0, 0.0, 1.5), (0.0, 0.0, 0.0), PARAMS)
+    for frame in (img, enhance(img, DEFAULT_STAGES, PipelineParams())):
+        dets = detect(frame, colours=("red", "blue")).pillars()
+        blue = [d for d in dets if d.colour == "blue"]
+        assert len(blue) == 1 and abs(math.degrees(blue[0].bearing_rad)) < 3
+        assert 1.7 < blue[0].range_m < 2.6  # 2.4 m; its 0.3 m radius reads as the assumed 0.25 (short: safe)
+        assert not [d for d in dets if d.colour == "red" and d.range_m < 3.0]  # the red one is hidden, far
+    # A yellow-only search does not report the blue pillar as yellow.
+    assert all(d.colour == "yellow" for d in detect(img).detections)

@@ -1,0 +1,134 @@
+"""Model reply -> typed decision/plan: extraction, unambiguous repair, schema validation."""
+
+from __future__ import annotations
+
+import json
+
+import jsonschema
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from shared.messages import SubTask
+from shared.vlm.replies import DECISION_SCHEMA, PLAN_SCHEMA, BadReply, parse_decision, parse_plan
+
+GOOD = {"reasoning": "pillar ahead", "decision": "forward", "velocity": "low", "sub_task_done": False, "mission_done": False}
+
+
+def test_plain_json() -> None:
+    d = parse_decision(json.dumps(GOOD))
+    assert (d.decision, d.velocity, d.sub_task_done, d.mission_done, d.answer) == ("forward", "low", False, False, "")
+    assert d.reasoning == "pillar ahead"
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "Sure, here is my decision:\n```json\n" + json.dumps(GOOD) + "\n```\nGood luck!",
+        "```\n" + json.dumps(GOOD) + "\n```",
+        "I looked carefully. " + json.dumps(GOOD) + " That is all.",
+        json.dumps(GOOD)[:-1] + ",}",  # trailing comma
+        "{'reasoning': 'pillar ahead', 'decision': 'forward', 'velocity': 'low', 'sub_task_done': False, 'mission_done': False}",
+        json.dumps({**GOOD, "decision": "Forward", "velocity": "LOW"}),
+        json.dumps({**GOOD, "decision": "move forward", "velocity": "slow"}),
+        json.dumps({**GOOD, "sub_task_done": "false", "mission_done": 0}),
+        json.dumps({**GOOD, "confidence": 0.9}),  # extra keys are dropped
+        json.dumps({"Reasoning": "pillar ahead", "Decision": "forward", "Velocity": "low", "Sub_Task_Done": False,
+                    "mission done": False}),  # fmt: skip
+    ],
+)
+def test_repairs_unambiguous(text: str) -> None:
+    d = parse_decision(text)
+    assert d.decision == "forward" and d.velocity == "low" and d.sub_task_done is False and d.mission_done is False
+
+
+def test_rotation_synonyms() -> None:
+    assert parse_decision(json.dumps({**GOOD, "decision": "turn left"})).decision == "left"
+    assert parse_decision(json.dumps({**GOOD, "decision": "Rotate Right"})).decision == "right"
+    assert parse_decision(json.dumps({**GOOD, "decision": "stop"})).decision == "hold"
+
+
+@pytest.mark.parametrize(
+    ("text", "kind", "fragment"),
+    [
+        ("", "no_json", "empty"),
+        ("I would go forward slowly.", "no_json", "no JSON"),
+        ('{"reasoning": "x", "decision": "forw', "invalid_json", "never closes"),
+        ('{"reasoning": "x" "decision": "forward"}', "invalid_json", "does not parse"),
+        (json.dumps({**GOOD, "decision": "sideways"}), "schema", "decision"),
+        (json.dumps({**GOOD, "velocity": "warp"}), "schema", "velocity"),
+        (json.dumps({k: v for k, v in GOOD.items() if k != "mission_done"}), "schema", "mission_done"),
+        (json.dumps({**GOOD, "sub_task_done": "maybe"}), "schema", "sub_task_done"),
+        ("[1, 2, 3]", "no_json", "no JSON"),
+        (json.dumps(GOOD) + " or maybe " + json.dumps({**GOOD, "decision": "left"}), "schema", "different"),
+    ],
+)
+def test_bad_replies_are_typed(text: str, kind: str, fragment: str) -> None:
+    with pytest.raises(BadReply) as e:
+        parse_decision(text)
+    assert e.value.kind == kind
+    assert fragment in e.value.message
+
+
+def test_same_object_twice_is_not_ambiguous() -> None:
+    assert parse_decision(json.dumps(GOOD) + "\nagain: " + json.dumps(GOOD)).decision == "forward"
+
+
+def test_answer_field_kept() -> None:
+    assert parse_decision(json.dumps({**GOOD, "answer": " B "})).answer == "B"
+
+
+def test_long_reasoning_truncated_to_message_limit() -> None:
+    d = parse_decision(json.dumps({**GOOD, "reasoning": "x" * 10000}))
+    assert len(d.reasoning) == 4096
+
+
+def test_plan_parsing() -> None:
+    text = "Plan:\n```json\n" + json.dumps(
+        {"reasoning": "think", "sub_tasks": [{"instruction": "find it", "done_when": "seen"}, "approach it"]}
+    ) + "\n```"  # fmt: skip
+    p = parse_plan(text)
+    assert p.sub_tasks == (SubTask(instruction="find it", done_when="seen"), SubTask(instruction="approach it", done_when=""))
+    assert p.refusal == "" and p.reasoning == "think"
+
+
+def test_plan_refusal_and_invalid_plans() -> None:
+    p = parse_plan(json.dumps({"reasoning": "unclear", "sub_tasks": [], "refusal": "I cannot parse it"}))
+    assert p.sub_tasks == () and p.refusal == "I cannot parse it"
+    with pytest.raises(BadReply) as e:
+        parse_plan(json.dumps({"reasoning": "r", "sub_tasks": []}))
+    assert e.value.kind == "schema"
+    with pytest.raises(BadReply) as e:
+        parse_plan(json.dumps({"reasoning": "r", "sub_tasks": [{"instruction": ""}]}))
+    assert e.value.kind == "schema"
+    with pytest.raises(BadReply) as e:
+        parse_plan(json.dumps({"reasoning": "r", "sub_tasks": 7}))
+    assert e.value.kind == "schema"
+
+
+def test_schemas_are_valid_json_schema() -> None:
+    jsonschema.Draft202012Validator.check_schema(DECISION_SCHEMA)
+    jsonschema.Draft202012Validator.check_schema(PLAN_SCHEMA)
+    jsonschema.validate(GOOD, DECISION_SCHEMA)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.text(max_size=300))
+def test_random_text_never_crashes(text: str) -> None:
+    for parse in (parse_decision, parse_plan):
+        try:
+            parse(text)
+        except BadReply as e:
+            assert e.kind in ("no_json", "invalid_json", "schema")
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.dictionaries(st.sampled_from(list(GOOD) + ["x", "answer"]), st.one_of(st.text(max_size=8), st.booleans(),
+       st.integers(), st.none()), max_size=7))  # fmt: skip
+def test_random_objects_never_crash(obj: dict[str, object]) -> None:
+    try:
+        d = parse_decision(json.dumps(obj))
+    except BadReply as e:
+        assert e.kind == "schema"
+    else:
+        assert d.decision in ("forward", "backward", "left", "right", "hold")
