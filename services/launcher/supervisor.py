@@ -21,10 +21,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import IO
 
+from services.launcher.stack import REPO, ServiceSpec, Stack, StackError
 from shared.bus import ZenohBus
 from shared.config import BusConfig
 from shared.keys import health_wildcard, parse_health_key
-from services.launcher.stack import REPO, ServiceSpec, Stack, StackError
 
 RESTART_BACKOFF_S = (0.5, 1.0, 2.0, 4.0, 8.0)
 

@@ -12,7 +12,16 @@ import zenoh
 from hypothesis import HealthCheck, given, settings
 
 from shared import keys, messages
-from shared.wire import SCHEMA_KEY, VERSION_KEY, DecodeError, EncodeError, decode, encode, json_schema, to_jsonable
+from shared.wire import (
+    SCHEMA_KEY,
+    VERSION_KEY,
+    DecodeError,
+    EncodeError,
+    decode,
+    encode,
+    json_schema,
+    to_jsonable,
+)
 from tests.strategies import valid, wire_garbage
 
 FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -1,0 +1,183 @@
+"""Writes dashboards/uvla.json, the Grafana dashboard a vehicle team watches.
+
+`python deploy/grafana/build_dashboard.py` regenerates it after a panel changes here. Every
+metric a panel queries is listed in docs/metrics.md (checked by tests/deploy).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+DS = {"type": "prometheus", "uid": "uvla-prometheus"}
+OUT = Path(__file__).resolve().parent / "dashboards" / "uvla.json"
+REPO = Path(__file__).resolve().parents[2]
+
+
+def q(expr: str, legend: str = "") -> dict:
+    return {"expr": expr, "legendFormat": legend, "datasource": DS}
+
+
+def p50_p95(metric: str, by: str = "") -> list[dict]:
+    grp = f"le{', ' + by if by else ''}"
+    tag = f"{{{{{by}}}}} " if by else ""
+    return [
+        q(f"histogram_quantile(0.5, sum by ({grp}) (rate({metric}_bucket[$__rate_interval])))", f"{tag}p50"),
+        q(f"histogram_quantile(0.95, sum by ({grp}) (rate({metric}_bucket[$__rate_interval])))", f"{tag}p95"),
+    ]
+
+
+# (title, kind, unit, targets, width): rows of 24 columns
+ROWS: list[tuple[str, list[tuple[str, str, str, list[dict], int]]]] = [
+    ("Mission", [
+        ("Mission step", "stat", "none", [q("uvla_cerebellum_step", "step")], 4),
+        ("Missions ended", "stat", "none", [q("sum by (outcome) (uvla_cerebellum_missions_total)", "{{outcome}}")], 6),
+        ("Plans (shore brain)", "timeseries", "none",
+         [q("sum by (outcome) (increase(uvla_cerebellum_plans_total[$__rate_interval]))", "received {{outcome}}"),
+          q("sum by (reason) (increase(uvla_cerebellum_plan_requests_total[$__rate_interval]))", "requested {{reason}}")], 7),
+        ("Motion commands", "timeseries", "none",
+         [q("sum by (result) (increase(uvla_mpc_commands_total[$__rate_interval]))", "{{result}}"),
+          q("sum(increase(uvla_cerebellum_motion_timeouts_total[$__rate_interval]))", "timed out")], 7),
+    ]),
+    ("Decisions and models", [
+        ("Decision rate", "timeseries", "ops",
+         [q("sum by (decision) (rate(uvla_cerebellum_decisions_total[$__rate_interval]))", "{{decision}}")], 6),
+        ("Executor model latency", "timeseries", "s", p50_p95("uvla_cerebellum_model_seconds"), 6),
+        ("Cloud brain plan latency", "timeseries", "s", p50_p95("uvla_brain_gateway_plan_seconds"), 6),
+        ("Bad replies and fallbacks", "timeseries", "ops",
+         [q("sum by (role, kind) (rate(uvla_vlm_bad_replies_total[$__rate_interval]))", "bad {{role}} {{kind}}"),
+          q("sum by (reason) (rate(uvla_cerebellum_fallbacks_total[$__rate_interval]))", "fallback {{reason}}"),
+          q("sum by (kind) (rate(uvla_vlm_failures_total[$__rate_interval]))", "failed {{kind}}")], 6),
+    ]),
+    ("Control", [
+        ("MPC solve time", "timeseries", "s", p50_p95("uvla_mpc_solve_seconds"), 8),
+        ("MPC health", "timeseries", "ops",
+         [q("rate(uvla_mpc_solver_failures_total[$__rate_interval])", "solver failures"),
+          q("rate(uvla_mpc_saturated_steps_total[$__rate_interval])", "saturated steps (thrust limit)"),
+          q("rate(uvla_mpc_watchdog_trips_total[$__rate_interval])", "watchdog trips")], 8),
+        ("Control loop", "timeseries", "ops",
+         [q("sum by (source) (rate(uvla_mpc_steps_total[$__rate_interval]))", "mpc answers {{source}}"),
+          q("rate(uvla_sim_steps_total[$__rate_interval])", "sim steps"),
+          q("uvla_sim_rtf", "real-time factor")], 8),
+    ]),
+    ("Link", [
+        ("Surfaced", "stat", "none", [q("uvla_link_surfaced", "surfaced")], 4),
+        ("Link queue", "timeseries", "none", [q("uvla_link_queue_depth", "{{direction}}")], 7),
+        ("Link drops", "timeseries", "ops",
+         [q("sum by (direction, reason) (rate(uvla_link_dropped_total[$__rate_interval]))", "{{direction}} {{reason}}")], 6),
+        ("Link latency", "timeseries", "s", p50_p95("uvla_link_latency_seconds", "direction"), 7),
+    ]),
+    ("Vision", [
+        ("Frame rate", "timeseries", "fps",
+         [q("sum(rate(uvla_camera_frames_total[$__rate_interval]))", "camera"),
+          q("rate(uvla_enhance_frames_total[$__rate_interval])", "enhanced"),
+          q("rate(uvla_enhance_frames_dropped_total[$__rate_interval])", "enhance dropped")], 8),
+        ("Frame processing time", "timeseries", "s",
+         p50_p95("uvla_camera_render_seconds") + p50_p95("uvla_enhance_process_seconds"), 8),
+        ("Frame problems", "timeseries", "ops",
+         [q("sum by (reason) (rate(uvla_enhance_frames_rejected_total[$__rate_interval]))", "rejected {{reason}}"),
+          q("rate(uvla_cerebellum_stale_frames_total[$__rate_interval])", "decided on a stale frame")], 8),
+    ]),
+    ("Services", [
+        ("Service up", "stat", "none", [q('up{job!="prometheus"}', "{{job}}")], 12),
+        ("Bus rejects and drops", "timeseries", "ops",
+         [q("sum by (key, reason) (rate(uvla_messages_rejected_total[$__rate_interval]))", "rejected {{key}} {{reason}}"),
+          q("sum by (key) (rate(uvla_messages_dropped_total[$__rate_interval]))", "dropped {{key}}")], 12),
+    ]),
+]  # fmt: skip
+
+
+# Panels for metrics that the services may not define yet: each is added to its row once the code
+# defines every metric it queries (regenerate the dashboard after adding one).
+OPTIONAL: dict[str, list[tuple[tuple[str, ...], tuple[str, str, str, list[dict], int]]]] = {
+    "Mission": [
+        (("uvla_cerebellum_sub_task_index",),
+         ("Sub-task", "stat", "none", [q("uvla_cerebellum_sub_task_index", "sub-task")], 4)),
+    ],
+    "Control": [
+        (("uvla_mpc_tracking_error",),
+         ("MPC tracking error", "timeseries", "none", [q("uvla_mpc_tracking_error", "tracking error")], 8)),
+        (("uvla_mpc_thrust_effort_ratio",),
+         ("Thruster effort", "timeseries", "percentunit", [q("uvla_mpc_thrust_effort_ratio", "effort")], 8)),
+    ],
+    "Link": [
+        (("uvla_link_profile_info",),
+         ("Link profile", "stat", "none", [q("uvla_link_profile_info == 1", "{{profile}}")], 4)),
+    ],
+    "Vision": [
+        (("uvla_enhance_uiqm", "uvla_enhance_uciqe"),
+         ("Image quality", "timeseries", "none",
+          [q("uvla_enhance_uiqm", "UIQM"), q("uvla_enhance_uciqe", "UCIQE")], 8)),
+    ],
+}  # fmt: skip
+
+
+def defined_metrics() -> set[str]:
+    """Metric names the code defines (string literals passed to a prometheus_client constructor)."""
+    pat = re.compile(r"\b(?:Counter|Gauge|Histogram|Summary)\(\s*\"(uvla_[a-z0-9_]+)\"")
+    names: set[str] = set()
+    for root in ("services", "shared"):
+        for path in (REPO / root).rglob("*.py"):
+            names.update(pat.findall(path.read_text(errors="replace")))
+    return names
+
+
+def panel(pid: int, title: str, kind: str, unit: str, targets: list[dict], x: int, y: int, w: int) -> dict:
+    out: dict = {
+        "id": pid,
+        "type": kind,
+        "title": title,
+        "datasource": DS,
+        "gridPos": {"x": x, "y": y, "w": w, "h": 7},
+        "fieldConfig": {"defaults": {"unit": unit}, "overrides": []},
+        "targets": [dict(t, refId=chr(ord("A") + i)) for i, t in enumerate(targets)],
+        "options": {},
+    }
+    if kind == "stat" and title == "Service up":
+        out["fieldConfig"]["defaults"]["mappings"] = [
+            {
+                "type": "value",
+                "options": {"0": {"text": "DOWN", "color": "red"}, "1": {"text": "UP", "color": "green"}},
+            }
+        ]
+        out["fieldConfig"]["defaults"]["color"] = {"mode": "thresholds"}
+        out["fieldConfig"]["defaults"]["thresholds"] = {
+            "mode": "absolute",
+            "steps": [{"color": "red", "value": None}, {"color": "green", "value": 1}],
+        }
+    return out
+
+
+def dashboard(defined: set[str] | None = None) -> dict:
+    defined = defined_metrics() if defined is None else defined
+    panels, pid, y = [], 1, 0
+    for row_title, base_row in ROWS:
+        row = list(base_row) + [p for needs, p in OPTIONAL.get(row_title, []) if set(needs) <= defined]
+        panels.append({"id": pid, "type": "row", "title": row_title, "collapsed": False,
+                       "gridPos": {"x": 0, "y": y, "w": 24, "h": 1}, "panels": []})  # fmt: skip
+        pid, y, x = pid + 1, y + 1, 0
+        for title, kind, unit, targets, w in row:
+            if x + w > 24:  # wrap onto a new line of the row
+                x, y = 0, y + 7
+            panels.append(panel(pid, title, kind, unit, targets, x, y, w))
+            pid, x = pid + 1, x + w
+        y += 7
+    return {
+        "uid": "uvla-vehicle",
+        "title": "UnderwaterVLA — vehicle",
+        "tags": ["uvla"],
+        "timezone": "utc",
+        "schemaVersion": 39,
+        "version": 1,
+        "refresh": "5s",
+        "time": {"from": "now-30m", "to": "now"},
+        "templating": {"list": []},
+        "annotations": {"list": []},
+        "panels": panels,
+    }
+
+
+if __name__ == "__main__":
+    OUT.write_text(json.dumps(dashboard(), indent=2) + "\n")
+    print(f"wrote {OUT}")
