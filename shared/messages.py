@@ -85,6 +85,8 @@ class ClockHold(Message):
     participant: str = spec(max_len=64)
     hold: bool = True
     reason: str = spec("", max_len=256)
+    at_step: int = spec(-1, ge=-1, doc="hold once the simulator reaches this step (-1: now); replaces this "
+                        "participant's earlier hold")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

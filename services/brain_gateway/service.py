@@ -23,7 +23,7 @@ from shared import keys
 from shared.bus import Bus
 from shared.clock import Clock, perf_ns
 from shared.config import ConfigError, ServiceConfig
-from shared.messages import PlanRequest
+from shared.messages import ClockHold, Plan, PlanRequest
 from shared.runtime import run_service
 from shared.vlm.brains import Planner
 from shared.vlm.client import VlmClient, VlmError
@@ -54,6 +54,11 @@ class BrainGatewayConfig(ServiceConfig):
     limits: PlanLimits = dataclasses.field(default_factory=PlanLimits)
     cache_size: int = 64
     poll_timeout_s: float = 0.5
+    # Simulation in lockstep only (the local stack): the link emulator holds the sim clock for us
+    # (`participant`) while the cloud model plans; we hand it back to the link (`link_participant`)
+    # with the plan, so planning time never becomes sim time.
+    participant: str = ""
+    link_participant: str = ""
 
     def __post_init__(self) -> None:
         lim = self.limits
@@ -81,15 +86,30 @@ class BrainGateway:
         self.planner = planner
         self.requests = bus.subscribe(keys.SHORE_PLAN_REQUEST)
         self.pub_plan = bus.publisher(keys.SHORE_PLAN)
+        self.pub_hold = bus.publisher(keys.SIM_HOLD)
         self.cache = AnsweredCache(config.cache_size)
         self.last_plan_bytes = 0
         self.answered = 0
 
     def handle(self, req: PlanRequest) -> None:
+        try:
+            self._handle(req)
+        finally:
+            if self.config.participant:
+                self.pub_hold.put(ClockHold(stamp_ns=self.clock.now_ns(), participant=self.config.participant,
+                                            hold=False, reason="planned"))  # fmt: skip
+
+    def _publish(self, plan: Plan) -> None:
+        if self.config.link_participant:
+            self.pub_hold.put(ClockHold(stamp_ns=self.clock.now_ns(), participant=self.config.link_participant,
+                                        hold=True, reason="downlink message"))  # fmt: skip
+        self.pub_plan.put(plan)
+
+    def _handle(self, req: PlanRequest) -> None:
         t0 = perf_ns()
         cached = self.cache.get(req)
         if cached is not None:
-            self.pub_plan.put(dataclasses.replace(cached, stamp_ns=self.clock.now_ns()))
+            self._publish(dataclasses.replace(cached, stamp_ns=self.clock.now_ns()))
             PLANS.labels("repeat").inc()
             log.info("repeated plan request answered from cache", extra={"request_id": req.request_id})
             return
@@ -115,7 +135,7 @@ class BrainGateway:
         if fitted != plan:
             TRIMMED.inc()
         size = len(encode(fitted))
-        self.pub_plan.put(fitted)
+        self._publish(fitted)
         self.last_plan_bytes = size
         self.answered += 1
         if not outcome.startswith("error"):

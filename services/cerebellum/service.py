@@ -82,6 +82,14 @@ class CerebellumConfig(ServiceConfig):
     mode: BrainMode = "dbm"  # dbm: plan from the cloud brain + executor; sbm: the single-brain baseline
     vlm: VlmConfig = dataclasses.field(default_factory=VlmConfig)
     participant: str = "cerebellum"  # name in ClockHold
+    # Lockstep with the link emulator gating the clock: hold the clock for it before each uplink
+    # message, so it schedules the delivery at the exact sim step (see services/link_emu).
+    link_participant: str = ""
+    # Lockstep: charge the think time as a clock hold at (paused step + think_latency_s / step_s),
+    # so the command goes out on an exact step; off: release, then wait think_latency_s of clock time.
+    exact_latency: bool = False
+    step_s: float = 0.02  # the simulator's step
+    snapshot_wait_wall_s: float = 15.0  # lockstep, clock held at the start: wall time to wait for the first frame
     lockstep: bool = True  # hold the sim clock while the model thinks
     frame_topic: Literal["enhanced", "raw"] = "enhanced"
     frame_decimation_steps: int = 0  # the camera's decimation; > 0 makes the wanted frame exact (determinism)
@@ -181,6 +189,8 @@ class Cerebellum:
         self.recent_frames: deque[AnyFrame] = deque(maxlen=config.frames_kept)
         self.nav: NavState | None = None
         self.holding_clock = False
+        self.mission_wall_ns = 0
+        self.latency_target_step = -1
         self.cmd_id = 0
         self.request_id = 0
         self.pending_request: int | None = None  # request_id of the plan we wait for
@@ -219,6 +229,11 @@ class Cerebellum:
         self.pub_hold.put(ClockHold(stamp_ns=self._now(), participant=self.config.participant, hold=hold, reason=reason))
         self.holding_clock = hold
 
+    def _hand_to_link(self) -> None:
+        if self.config.lockstep and self.config.link_participant:
+            self.pub_hold.put(ClockHold(stamp_ns=self._now(), participant=self.config.link_participant, hold=True,
+                                        reason="uplink message"))  # fmt: skip
+
     def _send_hold_motion(self) -> None:
         self.pub_motion.put(MotionCmd(stamp_ns=self._now(), cmd_id=self._next_cmd_id(), direction="hold", velocity="low"))
 
@@ -244,7 +259,13 @@ class Cerebellum:
     def _start_mission(self, mission: Mission) -> None:
         if self.current is not None and not self.current.ended:
             self._end_run("failure", f"replaced by mission {mission.mission_id}")
-        self._hold_clock(False, "new mission")
+        if not (self.config.link_participant and self.config.mode == "dbm"):
+            self._hold_clock(False, "new mission")
+        else:
+            # The simulator started held for us: the first plan request (with the step-0 snapshot)
+            # goes out before time runs. A release follows it, or the frame wait below gives up.
+            self.holding_clock = True
+            self.mission_wall_ns = perf_ns()
         self.current = MissionRun(mission, self.config.rules())
         self.accept_from_id = self.request_id + 1
         self.mission_started_ns = self._now()
@@ -294,7 +315,10 @@ class Cerebellum:
             yaw_rad=logic.yaw_of(nav) if nav else 0.0,
             progress=self.current.progress_text(),
         )
+        self._hand_to_link()
         self.pub_plan_request.put(req)
+        if self.plan_attempts == 0:
+            self._hold_clock(False, "plan requested")  # the link emulator holds it now
         self.pending_request = self.request_id
         PLAN_REQUESTS.labels(reason).inc()
         log.info("plan requested", extra={"request_id": self.request_id, "reason": reason, "snapshot_bytes": len(snapshot)})
@@ -350,6 +374,9 @@ class Cerebellum:
         if now - self.plan_started_ns >= s_to_ns(self.config.plan_timeout_s):
             self._plan_fallback("timeout")
             return
+        if (self.plan_attempts == 0 and self.holding_clock and not self.recent_frames
+                and perf_ns() - self.mission_wall_ns > s_to_ns(self.config.snapshot_wait_wall_s)):  # fmt: skip
+            self._hold_clock(False, "no frame for the snapshot")  # let time run; plan without waiting for ever
         if now >= self.next_plan_request_ns:
             # The first request waits a little for a frame: the cloud brain plans better from a snapshot.
             if self.plan_attempts == 0 and not self.recent_frames and now - self.plan_started_ns < s_to_ns(
@@ -436,7 +463,18 @@ class Cerebellum:
         else:
             result = self._ask_model(run, frame[0], frame[1], now, cmd_id)
             model_s = result.decision.latency_ms / 1000.0
-        self._hold_clock(False, "decided")
+        self.latency_target_step = -1
+        latency_steps = round(self.config.think_latency_s / self.config.step_s)
+        if self.config.lockstep and self.config.exact_latency and self.paused_step >= 0 and latency_steps > 0:
+            # Charge the think time exactly: time runs for `latency_steps` steps and stops again,
+            # then the command goes out (a release followed by a timed wait would land on any step).
+            self.latency_target_step = self.paused_step + latency_steps
+            self.wait_started_wall_ns = perf_ns()
+            self.sim_clock.drain()
+            self.pub_hold.put(ClockHold(stamp_ns=now, participant=self.config.participant, hold=True,
+                                        at_step=self.latency_target_step, reason="think latency"))  # fmt: skip
+        else:
+            self._hold_clock(False, "decided")
         step_s = (perf_ns() - t0) / 1e9
         STEP_SECONDS.observe(step_s)
         OVERHEAD_SECONDS.observe(max(0.0, step_s - model_s))
@@ -487,8 +525,24 @@ class Cerebellum:
         return run.on_model(md, ctx)
 
     def _poll_latency(self, now: int) -> None:
-        if now < self.send_at_ns or self.pending is None:
+        if self.pending is None:
             return
+        if self.latency_target_step >= 0:
+            if not any(c.paused and c.step >= self.latency_target_step for c in self.sim_clock.drain()):
+                if perf_ns() - self.wait_started_wall_ns < s_to_ns(self.config.pause_ack_timeout_s):
+                    return
+                PAUSE_TIMEOUTS.inc()
+                log.warning("no pause ack at the end of the think time; sending anyway")
+            self.latency_target_step = -1
+            self._send_decision(now)
+            self._hold_clock(False, "think time charged")
+            return
+        if now < self.send_at_ns:
+            return
+        self._send_decision(now)
+
+    def _send_decision(self, now: int) -> None:
+        assert self.pending is not None
         result = self.pending
         self.pending = None
         stamp = self._now()
@@ -574,6 +628,7 @@ class Cerebellum:
             status=logic.clip(status, 256),
         )
         try:
+            self._hand_to_link()
             self.pub_telemetry.put(msg)
         except EncodeError as e:  # telemetry is best effort; never a reason to stop
             log.warning("telemetry not sent", extra={"reason": e.reason, "detail": e.detail[:200]})

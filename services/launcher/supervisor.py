@@ -181,12 +181,13 @@ class Launcher:
 
     def _pump(self, child: Child, proc: subprocess.Popen[bytes]) -> None:
         assert proc.stdout is not None
-        for raw in iter(proc.stdout.readline, b""):
-            if child is self.router and b"ROUTER_READY" in raw:
-                with self._alive_cond:
-                    self.alive.add("@router")
-                    self._alive_cond.notify_all()
-            self.printer.child_line(child.name, raw)
+        with proc.stdout:  # closed when the child's output ends (it exited)
+            for raw in iter(proc.stdout.readline, b""):
+                if child is self.router and b"ROUTER_READY" in raw:
+                    with self._alive_cond:
+                        self.alive.add("@router")
+                        self._alive_cond.notify_all()
+                self.printer.child_line(child.name, raw)
 
     def _wait_router_ready(self) -> None:
         deadline = time.monotonic() + self.opts.ready_timeout_s

@@ -29,7 +29,7 @@ from shared.bus import Bus, RawInbox, ZenohBus
 from shared.clock import Clock, perf_ns
 from shared.config import BusConfig, ConfigError, ServiceConfig
 from shared.keys import Delivery, Route
-from shared.messages import LinkState
+from shared.messages import ClockHold, LinkState
 from shared.runtime import run_service
 from shared.scenario import ScenarioError, load_scenario
 from shared.wire import DecodeError, decode
@@ -70,6 +70,15 @@ class LinkEmuConfig(ServiceConfig):
     state_min_interval_s: float = 0.1  # on-change publications are at most this often
     poll_period_s: float = 0.002
     ingress_depth: int = 65536  # raw samples buffered between the Zenoh callback and poll()
+    # Lockstep gate (simulation): while anything is in flight, hold the sim clock at the step of
+    # the next delivery, deliver there, and hand the clock to the receiver of a plan request
+    # (`hand_over_up`) or a plan/mission (`hand_over_down`), so deliveries fall on the same step
+    # in every run however the processes are scheduled. Senders hold the clock for `participant`.
+    clock_gate: bool = False
+    participant: str = "link_emu"
+    hand_over_up: str = ""
+    hand_over_down: str = ""
+    step_s: float = 0.02  # the simulator's step, to turn a delivery time into a step
 
     def __post_init__(self) -> None:
         if not self.state_rate_hz > 0:
@@ -145,6 +154,9 @@ class LinkEmu:
         self._inbox_dropped = {"up": 0, "down": 0}
         self.nav = v.subscribe(keys.NAV_STATE) if self.depth is not None else None
         self.state_pub = v.publisher(keys.LINK_STATE)
+        self.hold_pub = v.publisher(keys.SIM_HOLD)
+        self._gate: int | None = None  # the step our hold is set for (None: not holding)
+        self._gate_dirty = False
         self.t0_ns = 0 if self.clock.is_sim() else self.clock.now_ns()
         now = self.clock.now_ns()
         # Window edges in clock ns: the link switches at the edge itself, not when a poll notices it.
@@ -222,6 +234,7 @@ class LinkEmu:
             self.shaper.offer(
                 leg.direction, leg.dst_key, data, t, priority=leg.route.priority, latest=leg.latest
             )
+            self._gate_dirty = True  # the sender held the clock for us: always answer with our gate
         lost = inbox.dropped - self._inbox_dropped[side]
         if lost:
             self._inbox_dropped[side] = inbox.dropped
@@ -257,7 +270,11 @@ class LinkEmu:
         work = self._ingest(self.uplink, "up", self.vehicle, now, out)
         work += self._ingest(self.downlink, "down", self.shore, now, out)
         out += self.shaper.advance(now)
+        gating = self.config.clock_gate and self.clock.is_sim()
         for d in out:
+            receiver = self.config.hand_over_up if d.direction == "up" else self.config.hand_over_down
+            if gating and receiver and not self._is_latest(d.key):
+                self.hold_pub.put(ClockHold(stamp_ns=now, participant=receiver, hold=True, reason="link delivery"))
             (self.shore if d.direction == "up" else self.vehicle).publish_raw(d.key, d.payload)
             BYTES.labels(d.direction, "delivered").inc(len(d.payload))
             MESSAGES.labels(d.direction, "delivered").inc()
@@ -271,10 +288,30 @@ class LinkEmu:
             self._logged_drops.add((drop.direction, drop.reason))
             log.log(logging.INFO if first else logging.DEBUG, "dropped",
                     extra={"direction": drop.direction, "key": drop.key, "reason": drop.reason})  # fmt: skip
+        if gating:
+            self._update_gate(now)
         for dname in DIRECTIONS:
             QUEUE_DEPTH.labels(dname).set(self.shaper.queue_depth(dname))
         self._publish_state(now)
         return work + len(out)
+
+    def _is_latest(self, dst_key: str) -> bool:
+        return any(leg.dst_key == dst_key and leg.latest for leg in self.legs.values())
+
+    def _update_gate(self, now_ns: int) -> None:
+        """Hold the clock at the step of the next delivery (or window edge); release when idle."""
+        nxt = self.shaper.next_event_ns() if self.shaper.pending() else None
+        if nxt is None and self.shaper.pending() and self._edges:
+            nxt = self._edges[0][0]  # queued for a window: time runs to its edge
+        step_ns = round(self.config.step_s * NS)
+        want = None if nxt is None else max(0, -(-(nxt - self.t0_ns) // step_ns))
+        if want == self._gate and not self._gate_dirty:
+            return
+        self._gate, self._gate_dirty = want, False
+        log.debug("clock gate", extra={"at_step": want, "pending": self.shaper.pending(), "now_ns": now_ns,
+                                       "next_ns": nxt})  # fmt: skip
+        self.hold_pub.put(ClockHold(stamp_ns=now_ns, participant=self.config.participant, hold=want is not None,
+                                    at_step=-1 if want is None else want, reason="next link event"))  # fmt: skip
 
     def link_state(self, now_ns: int) -> LinkState:
         return LinkState(

@@ -257,6 +257,7 @@ def _watch(w: Watch, o: MissionOptions, progress: Progress, t_start: float, on_t
         if link is not None:
             progress.link(link)
         w.nav = nav.last() or w.nav
+        w.launcher.supervise_once()  # restart a service that died (with backoff), as `uvla up` does
         if now - last_tick > 0.25:
             progress.tick(w.nav, w.episode)
             last_tick = now

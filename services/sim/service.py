@@ -131,6 +131,7 @@ class SimService:
         self.cmd_for_k: np.ndarray | None = None
         self.frame_seq = -1
         self.held: dict[str, tuple[str, int]] = {}  # participant -> (reason, since wall ns)
+        self.pending_holds: dict[str, tuple[int, str]] = {}  # participant -> (hold at this step, reason)
         self.paused_sent = False
         self.wait_since_ns = 0
         self.last_sent_ns = 0
@@ -201,7 +202,13 @@ class SimService:
             if h.hold:
                 log.debug("clock hold ignored in real time", extra={"participant": h.participant})
             return
-        if h.hold:
+        self.pending_holds.pop(h.participant, None)
+        if h.hold and h.at_step > self.state.step:
+            # A hold for later (the link emulator's next delivery): time runs until that step.
+            self.pending_holds[h.participant] = (h.at_step, h.reason)
+            if self.held.pop(h.participant, None) is not None:
+                log.debug("clock hold deferred", extra={"participant": h.participant, "at_step": h.at_step})
+        elif h.hold:
             if h.participant not in self.held:
                 HOLDS.labels(h.participant).inc()
                 log.info(
@@ -321,7 +328,12 @@ class SimService:
     def _poll_lockstep(self, now: int) -> bool:
         cfg = self.config
         if self.held:
-            if not self.paused_sent or now - self.last_sent_ns >= _ns(cfg.resend_s):
+            if self.paused_sent and now - self.last_sent_ns >= _ns(cfg.resend_s):
+                # Re-send the state too: a participant that started after it (the camera of the
+                # first frame) still gets it while the clock is held.
+                self._publish_state(now)
+                self._publish_clock_only(paused=True)
+            elif not self.paused_sent:
                 self._publish_clock_only(paused=True)
                 self.paused_sent = True
                 self.last_sent_ns = now
@@ -347,6 +359,14 @@ class SimService:
                 self._publish_episode(force=True)
             if now - self.last_sent_ns >= _ns(cfg.resend_s):
                 self._publish_state(now)
+            return False
+        # A hold for this step applies once the step is answered: whoever resumes from it acts
+        # after the controller's answer, never racing it.
+        due = [name for name, (at_step, _) in self.pending_holds.items() if self.state.step >= at_step]
+        if due:
+            for name in due:
+                self.held[name] = (self.pending_holds.pop(name)[1], now)
+            self.paused_sent = False
             return False
         forces, self.cmd_for_k = self.cmd_for_k, None
         self._advance(forces, now)

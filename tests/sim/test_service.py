@@ -287,3 +287,26 @@ def test_start_held_by_waits_for_the_thinker_at_step_zero() -> None:
         ctl.step()
         sim.poll()
     assert sim.state.step >= 1
+
+
+def test_a_hold_at_a_later_step_stops_exactly_there() -> None:
+    sim, bus, clock = make()
+    ctl = StandIn(bus)
+    sim.poll()
+    bus.publish(keys.SIM_HOLD, ClockHold(participant="link_emu", hold=True, at_step=7))
+    for _ in range(20):
+        ctl.step()
+        sim.poll()
+    assert sim.state.step == 7
+    assert bus.sent_on(keys.SIM_CLOCK)[-1].paused and bus.sent_on(keys.SIM_CLOCK)[-1].step == 7
+    # A later hold from the same participant replaces the current one: time runs on to step 9.
+    bus.publish(keys.SIM_HOLD, ClockHold(participant="link_emu", hold=True, at_step=9))
+    for _ in range(20):
+        ctl.step()
+        sim.poll()
+    assert sim.state.step == 9
+    bus.publish(keys.SIM_HOLD, ClockHold(participant="link_emu", hold=False))
+    for _ in range(5):
+        ctl.step()
+        sim.poll()
+    assert sim.state.step > 9

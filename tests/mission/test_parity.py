@@ -1,0 +1,59 @@
+"""Parity: the in-process composition (the benchmark's fast path) and the multi-process Zenoh
+stack in lockstep give the same outcome and the same trajectory for the same scenario and seed.
+
+Tolerance, stated: the trajectories agree within 0.10 m at every common step of the first 20 s of
+sim time (they are bit-identical for the first several hundred steps; later, microsecond
+differences in when a process sees a message can shift a braking end by a step, which leaves
+centimetres), and the outcome is the same.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from services.mission.benchmark import EpisodeSpec
+from services.mission.inprocess import options_for, run_composed
+from services.mission.runner import overrides, run_mission
+from services.recorder.mcap_log import read_recording
+from shared.messages import NavState
+
+pytestmark = pytest.mark.integration
+TOLERANCE_M = 0.10
+WINDOW_STEPS = 1000  # 20 s at 50 Hz
+
+
+def test_inprocess_is_exactly_repeatable() -> None:
+    spec = EpisodeSpec("case_study", 0.5, seed=-1)
+    runs = []
+    for _ in range(2):
+        traj: list[NavState] = []
+        opts = options_for(spec)
+        row = run_composed(opts, overrides(opts), trajectory=traj)
+        runs.append((row, [(n.seq, n.position_ned_m, n.euler_rad) for n in traj]))
+    assert runs[0][0]["outcome"] == "success"
+    assert runs[0] == runs[1]
+
+
+def test_inprocess_and_zenoh_agree(tmp_path: Path) -> None:
+    spec = EpisodeSpec("case_study", 0.5, seed=-1)
+    opts = options_for(spec)
+    traj: list[NavState] = []
+    fast = run_composed(opts, overrides(opts), trajectory=traj)
+    opts.report_dir = str(tmp_path / "zenoh")
+    with open(tmp_path / "progress.txt", "w") as out:
+        slow = run_mission(opts, out=out)
+    assert slow.recording is not None
+    zen: dict[int, tuple[float, ...]] = {}
+    for r in read_recording(slow.recording):
+        if r.topic.endswith("/nav/state"):
+            zen.setdefault(int(r.data["seq"]), tuple(r.data["position_ned_m"]))
+    ip = {n.seq: n.position_ned_m for n in traj}
+    common = sorted(k for k in set(ip) & set(zen) if k <= WINDOW_STEPS)
+    assert len(common) > 0.9 * WINDOW_STEPS
+    worst = max(max(abs(a - b) for a, b in zip(ip[k], zen[k])) for k in common)
+    print(f"parity: {len(common)} common steps, worst deviation {worst:.2e} m; "
+          f"outcomes {fast['outcome']} / {slow.status}")  # fmt: skip
+    assert worst <= TOLERANCE_M
+    assert fast["outcome"] == slow.status == "success"
