@@ -1,0 +1,59 @@
+"""`uvla mission` end to end on the embedded default: outcome, exit code, recording and report."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from services.mission.report import write_report
+from services.mission.runner import MissionOptions, run_mission
+from services.recorder.mcap_log import read_recording
+from tests.support import REPO
+
+pytestmark = pytest.mark.integration
+
+
+def test_a_mission_that_cannot_succeed_ends_as_a_failure_with_its_reason(tmp_path: Path) -> None:
+    opts = MissionOptions(text="Go to the farthest pillar while avoiding the middle one.",
+                          scenario=str(REPO / "tests/data/target_absent.toml"), report_dir=str(tmp_path),
+                          wall_limit_s=240.0)  # fmt: skip
+    with open(tmp_path / "progress.txt", "w") as out:
+        r = run_mission(opts, out=out)
+    assert r.code == 1 and r.status == "failure"
+    assert any(why in r.reason for why in ("time limit", "collision", "declared done")), r.reason
+    assert r.sim_s <= 31.0
+    assert r.report is not None and (tmp_path / "trajectory.png").stat().st_size > 10_000
+
+
+def test_cli_mission_exit_codes_and_replay(tmp_path: Path) -> None:
+    bad = subprocess.run([sys.executable, "-m", "services.cli", "mission", "go", "--scenario", "no_such_world"],
+                         cwd=REPO, capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert bad.returncode == 2 and "unknown scenario" in bad.stderr
+    empty = subprocess.run([sys.executable, "-m", "services.cli", "mission", "  "], cwd=REPO, capture_output=True,
+                           text=True, timeout=60)  # fmt: skip
+    assert empty.returncode == 2 and "empty" in empty.stderr
+    huge = subprocess.run([sys.executable, "-m", "services.cli", "mission", "x" * 100_000], cwd=REPO,
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert huge.returncode == 2 and "8192" in huge.stderr
+
+
+def test_demo_succeeds_and_the_report_is_rebuilt_from_the_recording(tmp_path: Path) -> None:
+    out = tmp_path / "demo"
+    r = subprocess.run([sys.executable, "-m", "services.cli", "demo", "--report", str(out)], cwd=REPO,
+                       capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "outcome: SUCCESS" in r.stdout
+    records = read_recording(out / "mission.mcap")
+    topics = {x.topic for x in records}
+    assert {"/uvla/auv0/decision", "/uvla/auv0/nav/state", "/uvla/auv0/camera/raw/image",
+            "/uvla/auv0/camera/enhanced/image", "/uvla/auv0/downlink/plan"} <= topics  # fmt: skip
+    decisions = [x for x in records if x.topic.endswith("/decision")]
+    assert len(decisions) == len((out / "mission.decisions.jsonl").read_text().splitlines()) > 5
+    html = (out / "report.html").read_text()
+    assert "success" in html and "chain-of-thought" in html
+    replay = write_report(out / "mission.mcap", tmp_path / "replay")
+    assert "success" in replay.read_text()
+    assert (tmp_path / "replay" / "frames.png").stat().st_size > 20_000
