@@ -72,6 +72,12 @@ class CameraConfig(ServiceConfig):
     irradiance_scale: float = 1.0  # scales the scenario's daylight (< 1: dusk, a covered tank; the benchmark's low light)
 
     def __post_init__(self) -> None:
+        # Checked here, before the service connects: a bad file is exit code 2 at once.
+        if self.source == "render":
+            try:
+                load_scenario(self.scenario)
+            except ScenarioError as e:
+                raise ConfigError(f"scenario: {e}") from None
         kind, arg = parse_source(self.source)
         if kind == "file" and not Path(arg).is_file():
             raise ConfigError(f"source: no such video file {arg!r}")

@@ -81,6 +81,12 @@ class LinkEmuConfig(ServiceConfig):
     step_s: float = 0.02  # the simulator's step, to turn a delivery time into a step
 
     def __post_init__(self) -> None:
+        # Checked here, before the service connects: a bad file is exit code 2 at once.
+        if self.surfacing == "scenario":
+            try:
+                load_scenario(self.scenario)
+            except ScenarioError as e:
+                raise ConfigError(f"scenario: {e}") from None
         if not self.state_rate_hz > 0:
             raise ConfigError("state_rate_hz: must be > 0")
         if not 0 < self.poll_period_s <= 1:

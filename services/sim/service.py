@@ -73,6 +73,12 @@ class SimConfig(ServiceConfig):
     episode_period_s: float = 1.0  # sim seconds between periodic Episode updates
 
     def __post_init__(self) -> None:
+        # Checked here, before the service connects: a bad file is exit code 2 at once.
+        try:
+            load_scenario(self.scenario)
+            load_vehicle(self.vehicle)
+        except (ScenarioError, VehicleError) as e:
+            raise ConfigError(str(e)) from None
         if not self.period_s > 0:
             raise ConfigError("period_s: must be > 0")
         if not 0 < self.internal_dt_s <= min(0.01, self.period_s):
