@@ -207,7 +207,7 @@ def plot(rows: Sequence[dict[str, str]], path: Path) -> None:
     r = rates(rows)
     tasks = [t for t in TASKS if any(k[0] == t for k in r)]
     fig, axes = plt.subplots(1, len(tasks), figsize=(3.2 * len(tasks), 3.2), sharey=True, squeeze=False)
-    for ax, t in zip(axes[0], tasks):
+    for ax, t in zip(axes[0], tasks, strict=True):
         for mode, style in (("dbm", "o-"), ("sbm", "s--")):
             pts = sorted((float(k[1]), v) for k, v in r.items() if k[0] == t and k[2] == mode and k[3:] == ("mpc", "on"))
             if not pts:

@@ -13,8 +13,8 @@ import math
 import sys
 import time
 import uuid
-from pathlib import Path
 from collections.abc import Callable
+from pathlib import Path
 from typing import IO
 
 from services.launcher.stack import DEFAULT_STACK, Stack, load_stack
@@ -22,7 +22,7 @@ from services.launcher.supervisor import Launcher, LaunchOptions
 from shared import keys
 from shared.bus import ZenohBus
 from shared.config import BusConfig
-from shared.messages import Decision, Episode, LinkState, Mission, NavState, Plan
+from shared.messages import ClockHold, Decision, Episode, LinkState, Mission, NavState, Plan
 from shared.runtime import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK
 from shared.scenario import Scenario, load_scenario
 
@@ -119,6 +119,7 @@ class Progress:
         self.scenario = scenario
         self.status = ""
         self.last_link: tuple[str, bool] | None = None
+        self.started = False  # the mission has been handed out
 
     def line(self, text: str) -> None:
         if self.tty:
@@ -209,7 +210,11 @@ def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | Non
                       f" {o.mode}, {o.controller}, enhance {'on' if o.enhance else 'off'})")  # fmt: skip
         cfg = BusConfig(connect=(launcher.endpoint,), vehicle_id=o.vehicle, key_prefix=prefix)
         with ZenohBus.open(cfg) as bus:
-            result = _watch(Watch(launcher, bus), o, progress, t_start, on_tick)
+            launcher.on_event = _recovery(bus, o, progress)
+            try:
+                result = _watch(Watch(launcher, bus), o, progress, t_start, on_tick)
+            finally:
+                launcher.on_event = None
     finally:
         launcher.stop()
         log_file.close()
@@ -227,6 +232,29 @@ def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | Non
     return result
 
 
+THINKERS = ("cerebellum", "link_emu", "brain_gateway")  # the participants that hold the sim clock
+
+
+def _recovery(bus: ZenohBus, o: MissionOptions, progress: Progress) -> Callable[[str, str], None]:
+    """What the runner does when a service goes or comes back (liveliness, from the launcher).
+
+    A participant that died cannot release the sim clock it held: release it on its behalf. A
+    restarted cerebellum has lost its mission: give it the mission again (it plans anew).
+    """
+    hold = bus.publisher(keys.SIM_HOLD)
+    mission = bus.publisher(keys.MISSION)
+
+    def on_event(event: str, service: str) -> None:
+        if event == "down" and service in THINKERS:
+            hold.put(ClockHold(participant=service, hold=False, reason=f"{service} is gone"))
+            progress.line(f"{service} is gone: its clock hold released; the launcher restarts it")
+        elif event == "up" and service == "cerebellum" and progress.started:
+            mission.put(Mission(mission_id=2, text=o.text))
+            progress.line("cerebellum is back: mission sent again")
+
+    return on_event
+
+
 def _watch(w: Watch, o: MissionOptions, progress: Progress, t_start: float, on_tick: Hook | None) -> MissionResult:
     bus = w.bus
     episodes = bus.subscribe(keys.SIM_EPISODE)
@@ -237,6 +265,7 @@ def _watch(w: Watch, o: MissionOptions, progress: Progress, t_start: float, on_t
     mission = bus.publisher(keys.MISSION)
     time.sleep(0.2)
     mission.put(Mission(mission_id=1, text=o.text))
+    progress.started = True
     done_at: float | None = None
     last_tick = 0.0
     while True:

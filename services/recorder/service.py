@@ -18,6 +18,7 @@ from pathlib import Path
 
 from prometheus_client import Counter, Gauge
 
+from services.recorder.mcap_log import McapLog
 from shared import keys
 from shared.bus import Bus
 from shared.clock import Clock, wall_ns
@@ -25,7 +26,6 @@ from shared.config import ConfigError, ServiceConfig
 from shared.messages import Decision, Episode
 from shared.runtime import run_service
 from shared.wire import DecodeError, Message, decode, to_jsonable
-from services.recorder.mcap_log import McapLog
 
 log = logging.getLogger("uvla.recorder")
 
