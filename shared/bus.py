@@ -273,8 +273,8 @@ class Bus(abc.ABC):
     def _liveliness_get(self, key_expr: str, timeout_s: float) -> list[str]:
         """Transport hook."""
 
-    def close(self) -> None:
-        pass
+    def close(self) -> None:  # noqa: B027 - a transport with nothing to release keeps this
+        """Release the transport (the Zenoh session); a MemoryBus has nothing to release."""
 
     def __enter__(self) -> Bus:
         return self

@@ -182,7 +182,7 @@ def _convert(path: str, tp: Any, f: _Field, value: Any, err: type[WireError], to
             if len(value) != len(targs):
                 raise err("wrong_length", f"{path}: expected {len(targs)} items, got {len(value)}")
             elem_types = list(targs)
-        items = [_convert(f"{path}[{i}]", t, f, v, err, to_wire) for i, (t, v) in enumerate(zip(elem_types, value))]
+        items = [_convert(f"{path}[{i}]", t, f, v, err, to_wire) for i, (t, v) in enumerate(zip(elem_types, value, strict=True))]
         return items if to_wire else tuple(items)
     if isinstance(tp, type) and issubclass(tp, Struct):
         if to_wire:

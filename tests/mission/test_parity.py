@@ -52,7 +52,7 @@ def test_inprocess_and_zenoh_agree(tmp_path: Path) -> None:
     ip = {n.seq: n.position_ned_m for n in traj}
     common = sorted(k for k in set(ip) & set(zen) if k <= WINDOW_STEPS)
     assert len(common) > 0.9 * WINDOW_STEPS
-    worst = max(max(abs(a - b) for a, b in zip(ip[k], zen[k])) for k in common)
+    worst = max(max(abs(a - b) for a, b in zip(ip[k], zen[k], strict=True)) for k in common)
     print(f"parity: {len(common)} common steps, worst deviation {worst:.2e} m; "
           f"outcomes {fast['outcome']} / {slow.status}")  # fmt: skip
     assert worst <= TOLERANCE_M
