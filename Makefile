@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 PYTEST_ARGS ?=
 
-.PHONY: setup test test-all test-slow test-faults lint demo bench clean
+.PHONY: setup test test-all test-slow test-faults test-fuzz lint demo bench clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -23,6 +23,14 @@ test: $(STAMP)
 # Longer suites (fault injection, long fuzzing, full benchmark parity) on top of `make test`.
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow $(PYTEST_ARGS)
+
+# Fault injection on real missions: every fault of `uvla faults` (the quick ones are in `make test`).
+test-faults: $(STAMP)
+	$(PY) -m pytest -q tests/faults $(PYTEST_ARGS)
+
+# Fuzzing at length (20x the examples of the CI budget).
+test-fuzz: $(STAMP)
+	HYPOTHESIS_PROFILE=long $(PY) -m pytest -q tests/faults/test_fuzz_services.py tests/foundation/test_contracts.py $(PYTEST_ARGS)
 
 test-all: $(STAMP)
 	$(PY) -m pytest -q $(PYTEST_ARGS)

@@ -110,7 +110,7 @@ def run_fault(name: str, seed: int, out_dir: Path) -> FaultOutcome:
     at_step = rng.randint(2, 6)
     sc = load_scenario("case_study")
     report_dir = out_dir / name
-    extra: dict[str, list[str]] = {"sim": ["stall_fail_s=60.0"]}
+    extra: dict[str, list[str]] = {"sim": ["stall_fail_s=30.0"]}
     if action == "config":
         for item in target.split(","):
             svc, kv = item.split(".", 1)
@@ -118,7 +118,7 @@ def run_fault(name: str, seed: int, out_dir: Path) -> FaultOutcome:
         extra.setdefault("heuristic_vlm", []).append(f"fault_seed={seed}")
         at_step = 0
     opts = MissionOptions(text=sc.mission, report_dir=str(report_dir), lockstep=not name.startswith("realtime"),
-                          wall_limit_s=240.0, extra=extra)  # fmt: skip
+                          wall_limit_s=150.0, extra=extra)  # fmt: skip
     injector = Injector(action, target, at_step)
     with open(os.devnull, "w") as quiet:
         result = run_mission(opts, out=quiet, on_tick=injector)

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import IO
 
 from services.launcher.stack import DEFAULT_STACK, Stack, load_stack
-from services.launcher.supervisor import Launcher, LaunchOptions
+from services.launcher.supervisor import Launcher, LaunchOptions, free_port
 from shared import keys
 from shared.bus import ZenohBus
 from shared.config import BusConfig
@@ -190,11 +190,21 @@ def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | Non
     report_dir = Path(o.report_dir)
     report_dir.mkdir(parents=True, exist_ok=True)
     prefix = "m" + uuid.uuid4().hex[:8]
+    sets = overrides(o)
+    if "heuristic_vlm" in stack.names():
+        # The embedded model server on a free port, so missions (and tests) can run side by side.
+        port = free_port()
+        url = f"http://127.0.0.1:{port}/v1"
+        sets.setdefault("heuristic_vlm", []).append(f"port={port}")
+        if not o.local_url:
+            sets["cerebellum"].append(f"vlm.base_url={_q(url)}")
+        if not o.cloud_url:
+            sets["brain_gateway"].append(f"vlm.base_url={_q(url)}")
     log_file = open(report_dir / "services.log", "w", encoding="utf-8")  # noqa: SIM115 - closed below
     launcher = Launcher(
         stack,
         LaunchOptions(vehicle_id=o.vehicle, key_prefix=prefix, router_listen="tcp/127.0.0.1:0",
-                      overrides=overrides(o), log_format="pretty"),  # fmt: skip
+                      overrides=sets, log_format="pretty"),  # fmt: skip
         out=log_file,
     )
     progress = Progress(out, scenario)

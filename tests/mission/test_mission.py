@@ -57,3 +57,18 @@ def test_demo_succeeds_and_the_report_is_rebuilt_from_the_recording(tmp_path: Pa
     replay = write_report(out / "mission.mcap", tmp_path / "replay")
     assert "success" in replay.read_text()
     assert (tmp_path / "replay" / "frames.png").stat().st_size > 20_000
+
+
+def test_single_brain_baseline_runs_the_case_study_through_zenoh(tmp_path: Path) -> None:
+    # The rule-based executor without a plan may or may not reach the goal; what must hold is that
+    # the baseline runs the same scenario to a verdict, one model call a step, with no cloud brain.
+    opts = MissionOptions(text="Go to the farthest pillar while avoiding the middle one.", mode="sbm",
+                          report_dir=str(tmp_path), wall_limit_s=240.0,
+                          extra={"cerebellum": ["max_steps=30"]})  # fmt: skip
+    with open(tmp_path / "progress.txt", "w") as out:
+        r = run_mission(opts, out=out)
+    assert r.status in ("success", "failure") and r.reason and r.decisions <= 30
+    records = read_recording(tmp_path / "mission.mcap")
+    decisions = [x.data for x in records if x.topic.endswith("/decision")]
+    assert decisions and all(d["mode"] == "sbm" and d["reasoning"] for d in decisions)
+    assert not any(x.topic.endswith("/downlink/plan") for x in records)  # no cloud brain in SBM
