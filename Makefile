@@ -30,7 +30,7 @@ test-faults: $(STAMP)
 
 # Fuzzing at length (20x the examples of the CI budget).
 test-fuzz: $(STAMP)
-	HYPOTHESIS_PROFILE=long $(PY) -m pytest -q tests/faults/test_fuzz_services.py tests/foundation/test_contracts.py $(PYTEST_ARGS)
+	HYPOTHESIS_PROFILE=long UVLA_FUZZ_EXAMPLES=2000 $(PY) -m pytest -q tests/faults/test_fuzz_services.py tests/foundation/test_contracts.py $(PYTEST_ARGS)
 
 test-all: $(STAMP)
 	$(PY) -m pytest -q $(PYTEST_ARGS)

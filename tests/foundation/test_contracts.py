@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 
 import msgpack
 import pytest
@@ -24,7 +25,9 @@ from shared.wire import (
 )
 from tests.strategies import valid, wire_garbage
 
-FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# CI budget: 60 examples per decoder; `make test-fuzz` runs UVLA_FUZZ_EXAMPLES=2000.
+FUZZ = settings(max_examples=int(os.environ.get("UVLA_FUZZ_EXAMPLES", "60")), deadline=None,
+                suppress_health_check=[HealthCheck.too_slow])  # fmt: skip
 
 
 def test_every_topic_is_a_valid_key_bound_to_a_message() -> None:
