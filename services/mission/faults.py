@@ -154,7 +154,9 @@ def _thrust_figures(name: str, records: list, report_dir: Path) -> tuple[float |
     seqs = sorted({r.data["seq"] for r in records if r.topic.endswith("/nav/state")})
     if not seqs or not answered:
         return None, None
-    without = sum(1 for k in seqs[1:] if (k - 1) not in answered)
+    # Only where the recording holds the previous state (a restarting recorder leaves gaps).
+    have = set(seqs)
+    without = sum(1 for k in seqs[1:] if (k - 1) in have and (k - 1) not in answered)
     return 0.0, without
 
 
