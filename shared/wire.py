@@ -9,6 +9,7 @@ stable label used in the rejection metric.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 import typing
@@ -156,23 +157,29 @@ def _check_len(path: str, f: _Field, value: Any, err: type[WireError]) -> None:
         raise err("too_long", f"{path}: length {len(value)} > {f.max_len}")
 
 
+@functools.lru_cache(maxsize=None)
+def _shape(tp: Any) -> tuple[Any, tuple[Any, ...]]:
+    """(origin, args) of a field type, computed once per type: this runs for every field of every message."""
+    return get_origin(tp), get_args(tp)
+
+
 def _convert(path: str, tp: Any, f: _Field, value: Any, err: type[WireError], to_wire: bool) -> Any:
     """Validate `value` against `tp`; return it as a wire value (to_wire) or as a Python value."""
-    origin = get_origin(tp)
+    origin, tp_args = _shape(tp)
     if origin is types.UnionType or origin is typing.Union:
-        args = [a for a in get_args(tp) if a is not type(None)]
+        args = [a for a in tp_args if a is not type(None)]
         if value is None:
-            if type(None) in get_args(tp):
+            if type(None) in tp_args:
                 return None
             raise err("wrong_type", f"{path}: None not allowed")
         return _convert(path, args[0], f, value, err, to_wire)
     if origin is Literal:
-        allowed = get_args(tp)
+        allowed = tp_args
         if value not in allowed or type(value) is not type(allowed[0]):
             raise err("bad_enum", f"{path}: {value!r} not one of {allowed}")
         return value
     if origin is tuple:
-        targs = get_args(tp)
+        targs = tp_args
         if not isinstance(value, (list, tuple)):
             raise err("wrong_type", f"{path}: expected a sequence, got {type(value).__name__}")
         if len(targs) == 2 and targs[1] is Ellipsis:

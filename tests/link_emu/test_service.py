@@ -156,7 +156,10 @@ def test_two_routers_plan_request_up_and_plan_down(router: Router, shore_router:
             at_shore = sbus.subscribe_raw(sbus.key(keys.SHORE_PLAN_REQUEST))
             at_vehicle = vbus.subscribe_raw(vbus.key(keys.DOWNLINK_PLAN))
             states = vbus.subscribe(keys.LINK_STATE)
+            # The shore cannot read the vehicle's camera (or anything but the link's routes).
+            spy = sbus.subscribe_raw(sbus.key_of("**"))
             time.sleep(0.5)
+            vbus.publish_raw(vbus.key(keys.CAMERA_RAW), b"a camera frame")
             data = encode(REQ)
             t0 = time.monotonic()
             vbus.publish_raw(vbus.key(keys.UPLINK_PLAN_REQUEST), data)
@@ -176,6 +179,8 @@ def test_two_routers_plan_request_up_and_plan_down(router: Router, shore_router:
             assert expect_down - 0.005 <= down_s <= expect_down + 0.3 + p.turnaround_s, (down_s, expect_down)
             state = states.wait(2.0)
             assert isinstance(state, LinkState) and state.profile == "modem" and not state.surfaced
+            seen = {k for k, _ in iter(spy.take, None)}
+            assert seen <= {sbus.key(keys.SHORE_PLAN_REQUEST), sbus.key(keys.SHORE_PLAN)}, seen
         text = sp.metrics()
         assert metric_value(text, "uvla_link_messages_total", direction="up", outcome="delivered") == 1
         assert metric_value(text, "uvla_link_messages_total", direction="down", outcome="delivered") == 1

@@ -59,7 +59,14 @@ def test_demo_succeeds_and_the_report_is_rebuilt_from_the_recording(tmp_path: Pa
     assert (tmp_path / "replay" / "frames.png").stat().st_size > 20_000
 
 
-def test_single_brain_baseline_runs_the_case_study_through_zenoh(tmp_path: Path) -> None:
+SENTINEL = "sk-SENTINEL-d41d8cd98f00b204"
+
+
+def test_single_brain_baseline_runs_the_case_study_through_zenoh(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The API key every model client sends must never be written anywhere (logs, recording, report).
+    monkeypatch.setenv("UVLA_VLM_API_KEY", SENTINEL)
     # The rule-based executor without a plan may or may not reach the goal; what must hold is that
     # the baseline runs the same scenario to a verdict, one model call a step, with no cloud brain.
     opts = MissionOptions(text="Go to the farthest pillar while avoiding the middle one.", mode="sbm",
@@ -72,3 +79,9 @@ def test_single_brain_baseline_runs_the_case_study_through_zenoh(tmp_path: Path)
     decisions = [x.data for x in records if x.topic.endswith("/decision")]
     assert decisions and all(d["mode"] == "sbm" and d["reasoning"] for d in decisions)
     assert not any(x.topic.endswith("/downlink/plan") for x in records)  # no cloud brain in SBM
+    written = [p for p in tmp_path.rglob("*") if p.is_file()]
+    assert len(written) >= 5
+    for p in written:
+        assert SENTINEL.encode() not in p.read_bytes(), f"the API key leaked into {p}"
+    # The recording is compressed: search what it holds, decoded.
+    assert all(SENTINEL not in str(x.data) for x in records)
