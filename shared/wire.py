@@ -157,7 +157,7 @@ def _check_len(path: str, f: _Field, value: Any, err: type[WireError]) -> None:
         raise err("too_long", f"{path}: length {len(value)} > {f.max_len}")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _shape(tp: Any) -> tuple[Any, tuple[Any, ...]]:
     """(origin, args) of a field type, computed once per type: this runs for every field of every message."""
     return get_origin(tp), get_args(tp)
