@@ -24,7 +24,7 @@ from shared.messages import CameraFrame, ClockHold, Mission
 from tests.deploy.test_observability import dashboard_exprs
 from tests.support import REPO, free_port, stop_process
 
-pytestmark = [pytest.mark.slow, pytest.mark.integration]
+pytestmark = pytest.mark.integration  # in `make test`: CI installs Debian's prometheus for it
 RATE_WINDOW = "20s"  # what $__rate_interval becomes (4 x the 1 s scrape interval, plus margin)
 
 
