@@ -40,13 +40,7 @@ class SimLoop:
         self.true_quad = true.planar_damping()[1]
 
     def nav(self) -> NavState:
-        st = self.st
-        return NavState(
-            stamp_ns=self.sim.time_ns, seq=st.step, position_ned_m=st.position_m, euler_rad=st.euler_rad,
-            velocity_body_mps=st.velocity_body_mps, angular_velocity_body_radps=st.angular_velocity_body_radps,
-            acceleration_body_mps2=st.acceleration_body_mps2,
-            angular_acceleration_body_radps2=st.angular_acceleration_body_radps2, depth_m=st.position_m[2],
-        )  # fmt: skip
+        return self.st.nav_state(self.sim.time_ns)
 
     def run(self, ctrl: MotionController, cmd: MotionCmd, max_steps: int = 400) -> dict[str, Any]:
         start = self.nav()

@@ -30,7 +30,7 @@ from shared import keys
 from shared.bus import Bus
 from shared.clock import Clock
 from shared.config import ConfigError, ServiceConfig
-from shared.messages import ClockHold, Episode, NavState, SimClock
+from shared.messages import ClockHold, Episode, SimClock
 from shared.runtime import run_service
 from shared.scenario import Scenario, ScenarioError, load_scenario
 from shared.vehicle import VehicleError, load_vehicle
@@ -241,19 +241,7 @@ class SimService:
         stamp = self.sim.time_ns
         try:
             self.clock_pub.put(SimClock(stamp_ns=stamp, step=st.step, mode=self.config.mode, rtf=self.rtf))
-            self.nav_pub.put(
-                NavState(
-                    stamp_ns=stamp,
-                    seq=st.step,
-                    position_ned_m=st.position_m,
-                    euler_rad=st.euler_rad,
-                    velocity_body_mps=st.velocity_body_mps,
-                    angular_velocity_body_radps=st.angular_velocity_body_radps,
-                    acceleration_body_mps2=st.acceleration_body_mps2,
-                    angular_acceleration_body_radps2=st.angular_acceleration_body_radps2,
-                    depth_m=st.position_m[2],
-                )
-            )
+            self.nav_pub.put(st.nav_state(stamp))
         except EncodeError as e:
             # Only a numerically broken state gets here; end the episode rather than publish garbage.
             log.error("state does not encode", extra={"error": str(e), "step": st.step})

@@ -20,6 +20,7 @@ import numpy as np
 
 from services.sim.dynamics import NU, POS, QUAT, Dynamics, quat_to_euler, quat_to_rot
 from services.sim.world import CollisionWorld, EpisodeJudge, GaussMarkovCurrent, Verdict
+from shared.messages import NavState
 from shared.scenario import Scenario
 from shared.vehicle import VehicleParams
 
@@ -45,6 +46,15 @@ class SimState:
     current_ned_mps: tuple[float, float, float]
     collisions: int
     path_length_m: float
+
+    def nav_state(self, stamp_ns: int) -> NavState:
+        """The state as the vehicle's navigation reports it on `nav/state`."""
+        return NavState(
+            stamp_ns=stamp_ns, seq=self.step, position_ned_m=self.position_m, euler_rad=self.euler_rad,
+            velocity_body_mps=self.velocity_body_mps, angular_velocity_body_radps=self.angular_velocity_body_radps,
+            acceleration_body_mps2=self.acceleration_body_mps2,
+            angular_acceleration_body_radps2=self.angular_acceleration_body_radps2, depth_m=self.position_m[2],
+        )  # fmt: skip
 
 
 def _t3(a: np.ndarray) -> tuple[float, float, float]:

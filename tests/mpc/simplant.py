@@ -25,13 +25,7 @@ class SimPlant:
         self.min_force = 0.0
 
     def state(self) -> NavState:
-        st = self.st
-        return NavState(
-            stamp_ns=self.sim.time_ns, seq=st.step, position_ned_m=st.position_m, euler_rad=st.euler_rad,
-            velocity_body_mps=st.velocity_body_mps, angular_velocity_body_radps=st.angular_velocity_body_radps,
-            acceleration_body_mps2=st.acceleration_body_mps2,
-            angular_acceleration_body_radps2=st.angular_acceleration_body_radps2, depth_m=st.position_m[2],
-        )  # fmt: skip
+        return self.st.nav_state(self.sim.time_ns)
 
     def step(self, forces: tuple[float, ...] | np.ndarray) -> NavState:
         f = np.asarray(forces, float)
