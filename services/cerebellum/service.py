@@ -444,6 +444,8 @@ class Cerebellum:
             self.paused_step, self.config.frame_decimation_steps, self.config.frame_max_age_steps
         )
         fresh = frame is not None and (self.paused_step < 0 or frame.state_seq < 0 or frame.state_seq >= want)
+        # The state text must be the paused step's too (nav/state may trail the motion status).
+        fresh = fresh and (self.nav is None or self.paused_step < 0 or self.nav.seq >= self.paused_step)
         waited = perf_ns() - self.wait_started_wall_ns >= s_to_ns(self.config.frame_wait_s)
         if not fresh and not waited:
             return

@@ -270,7 +270,11 @@ class MpcService:
         self._take_commands()
         n = 0
         while self._navs:
-            self._handle_nav(self._navs.popleft())
+            nav = self._navs.popleft()
+            # Commands are taken after the state is popped: a command that reached us before this
+            # state is then certainly applied to it (the receive thread delivers in arrival order).
+            self._take_commands()
+            self._handle_nav(nav)
             n += 1
         self._check_watchdog()
         return n

@@ -273,6 +273,18 @@ def _allowed_puts(config: Path) -> dict[str, list[zenoh.KeyExpr]]:
     return out
 
 
+# The lockstep hand-over of the sim clock from the shore gateway exists only in the single-router
+# local stack (deploy/local/brain_gateway.toml); the split deployment leaves it off (checked below).
+LOCAL_STACK_ONLY = {("brain_gateway", "SIM_HOLD")}
+
+
+def test_the_split_gateway_never_holds_the_sim_clock() -> None:
+    from tests.deploy.conftest import DEPLOY
+
+    text = "".join(p.read_text() for p in (DEPLOY / "shore").rglob("*") if p.is_file() and p.suffix in (".toml", ".env", ".yaml"))
+    assert "participant" not in text
+
+
 def test_the_policy_lets_every_service_publish_what_its_code_publishes() -> None:
     """Cross-check with the code: each `publish(keys.X)` / `publisher(keys.X)` of a service is an
     allowed put for that service's user on its side's router (the link emulator's forwarded keys
@@ -288,6 +300,8 @@ def test_the_policy_lets_every_service_publish_what_its_code_publishes() -> None
         for py in svc_dir.glob("*.py"):
             names.update(pat.findall(py.read_text()))
         for name in sorted(names):
+            if (svc_dir.name, name) in LOCAL_STACK_ONLY:
+                continue
             topic = getattr(keys, name)
             side = "shore" if topic.side is keys.Side.SHORE else "vehicle"
             key = zenoh.KeyExpr(topic.key("auv0"))
