@@ -37,6 +37,8 @@ def main() -> None:
         figures["demo_wall_s"] = (time.perf_counter() - t0, "s")
         figures["demo_success"] = (1.0 if demo.status == "success" else 0.0, "bool")
         figures["episode_wall_s_per_sim_min_zenoh"] = (per_sim_minute(demo.wall_s, demo.sim_s), "s")
+        # The same run without starting and stopping the ten processes: the steady-state figure.
+        figures["episode_wall_s_per_sim_min_zenoh_running"] = (per_sim_minute(demo.run_wall_s, demo.sim_s), "s")
         spec = EpisodeSpec("case_study", sc.water.turbidity_ntu, seed=sc.seed)
         t0 = time.perf_counter()
         r = run_episode(spec)

@@ -105,6 +105,7 @@ class MissionResult:
     wall_s: float
     sim_s: float = 0.0
     decisions: int = 0
+    run_wall_s: float = 0.0  # from the mission's hand-out to the verdict (no stack start or stop)
     report: Path | None = None
     recording: Path | None = None
 
@@ -172,6 +173,7 @@ class Watch:
     decisions: list[Decision] = dataclasses.field(default_factory=list)
     episode: Episode | None = None
     nav: NavState | None = None
+    handed_out: float = 0.0  # monotonic time the mission was published
 
 
 Hook = Callable[[Watch], None]
@@ -221,8 +223,10 @@ def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | Non
         cfg = BusConfig(connect=(launcher.endpoint,), vehicle_id=o.vehicle, key_prefix=prefix)
         with ZenohBus.open(cfg) as bus:
             launcher.on_event = _recovery(bus, o, progress)
+            watch = Watch(launcher, bus)
             try:
-                result = _watch(Watch(launcher, bus), o, progress, t_start, on_tick)
+                result = _watch(watch, o, progress, t_start, on_tick)
+                result.run_wall_s = time.monotonic() - watch.handed_out
             finally:
                 launcher.on_event = None
     finally:
@@ -275,6 +279,7 @@ def _watch(w: Watch, o: MissionOptions, progress: Progress, t_start: float, on_t
     mission = bus.publisher(keys.MISSION)
     time.sleep(0.2)
     mission.put(Mission(mission_id=1, text=o.text))
+    w.handed_out = time.monotonic()
     progress.started = True
     done_at: float | None = None
     last_tick = 0.0
