@@ -102,8 +102,8 @@ OPTIONAL: dict[str, list[tuple[tuple[str, ...], tuple[str, str, str, list[dict],
          ("Thruster effort", "timeseries", "percentunit", [q("uvla_mpc_thrust_effort_ratio", "effort")], 8)),
     ],
     "Link": [
-        (("uvla_link_profile_info",),
-         ("Link profile", "stat", "none", [q("uvla_link_profile_info == 1", "{{profile}}")], 4)),
+        (("uvla_link_profile",),
+         ("Link profile", "stat", "none", [q("uvla_link_profile == 1", "{{profile}}")], 4)),
     ],
     "Vision": [
         (("uvla_enhance_uiqm", "uvla_enhance_uciqe"),

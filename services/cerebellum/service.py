@@ -75,6 +75,7 @@ PAUSE_TIMEOUTS = Counter("uvla_cerebellum_pause_ack_timeouts_total", "Lockstep h
 MOTION_TIMEOUTS = Counter("uvla_cerebellum_motion_timeouts_total", "Motion commands not reported done in time")
 MOTION_ABORTED = Counter("uvla_cerebellum_motion_aborted_total", "Motion commands rejected or faulted", ["phase"])
 STEP_GAUGE = Gauge("uvla_cerebellum_step", "Steps taken in the current mission")
+SUB_TASK_GAUGE = Gauge("uvla_cerebellum_sub_task_index", "Index of the sub-task being executed (-1: none)")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -558,6 +559,7 @@ class Cerebellum:
             FALLBACKS.labels(decision.fallback_reason.split(":", 1)[0][:64]).inc()
         self.decisions_sent += 1
         STEP_GAUGE.set(decision.step)
+        SUB_TASK_GAUGE.set(decision.sub_task_index)
         self.statuses.drain()  # statuses of earlier commands are of no interest now
         self.pub_motion.put(dataclasses.replace(result.motion, stamp_ns=stamp))
         log.info(

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 
 import cv2
 import numpy as np
-from prometheus_client import Counter, Histogram
+from prometheus_client import Counter, Gauge, Histogram
 
 from services.enhance import metrics
 from services.enhance.pipeline import DEFAULT_STAGES, PipelineParams, enhance, pipeline_name, validate_stages
@@ -33,6 +33,8 @@ from shared.runtime import run_service
 log = logging.getLogger("uvla.enhance")
 
 FRAMES = Counter("uvla_enhance_frames_total", "Frames published on camera/enhanced")
+UIQM = Gauge("uvla_enhance_uiqm", "UIQM of the last enhanced frame")
+UCIQE = Gauge("uvla_enhance_uciqe", "UCIQE of the last enhanced frame")
 REJECTED = Counter("uvla_enhance_frames_rejected_total", "Raw frames rejected (not published)", ["reason"])
 PASSTHROUGH = Counter("uvla_enhance_frames_passthrough_total", "Frames published unenhanced", ["reason"])
 DROPPED = Counter("uvla_enhance_frames_dropped_total", "Raw frames superseded before they were processed")
@@ -209,6 +211,8 @@ class EnhanceService:
         self.out.put(msg)
         self.published += 1
         FRAMES.inc()
+        UIQM.set(msg.uiqm)
+        UCIQE.set(msg.uciqe)
         return msg
 
     def poll(self) -> EnhancedFrame | None:

@@ -50,6 +50,7 @@ LATENCY = Histogram(
 )
 RETRANSMITS = Counter("uvla_link_retransmits_total", "Fragments sent again by ARQ", ["direction"])
 SURFACED = Gauge("uvla_link_surfaced", "1 while the surface profile is active")
+PROFILE_INFO = Gauge("uvla_link_profile", "1 for the active link profile, 0 for the other", ["profile"])
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -184,10 +185,15 @@ class LinkEmu:
         self._last_state: tuple[object, ...] | None = None
         self._logged_drops: set[tuple[str, str]] = set()
         self._last_state_ns = 0
-        SURFACED.set(int(self.surfaced))
+        self._show_profile()
         log.info("link up", extra={"profile": self.shaper.profile.name, "surfaced": self.surfaced})
 
     # -- surfacing
+    def _show_profile(self) -> None:
+        SURFACED.set(int(self.surfaced))
+        for p in {self.surface.name, self.underwater.name}:
+            PROFILE_INFO.labels(p).set(int(p == self.shaper.profile.name))
+
     def _profile_for(self, surfaced: bool) -> LinkProfile:
         return self.surface if surfaced else self.underwater
 
@@ -261,7 +267,7 @@ class LinkEmu:
         out += self.shaper.advance(at_ns)
         self.surfaced = surfaced
         self.shaper.set_profile(self._profile_for(surfaced), at_ns)
-        SURFACED.set(int(surfaced))
+        self._show_profile()
         log.info("link changed", extra={"profile": self.shaper.profile.name, "surfaced": surfaced})
 
     def poll(self) -> int:

@@ -42,6 +42,8 @@ COMMANDS = Counter("uvla_mpc_commands_total", "Motion commands by outcome", ["re
 REJECTED = Counter("uvla_mpc_rejected_inputs_total", "Inputs the MPC refused", ["reason"])
 WATCHDOG = Counter("uvla_mpc_watchdog_trips_total", "Times nav/state went stale and thrust was zeroed")
 DRAG = Gauge("uvla_mpc_drag_estimate", "Estimated quadratic drag coefficient", ["axis"])
+TRACKING = Gauge("uvla_mpc_tracking_error", "Tracking error of the running command (m/s, rad, or m for hold)")
+EFFORT = Gauge("uvla_mpc_thrust_effort_ratio", "Largest thruster force of the step over its bound (0..1)")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -105,6 +107,7 @@ class MpcService:
             raise ConfigError(f"vehicle: {e}") from None
         self.ctrl = MotionController(vehicle, config.settings())
         self.n_thrusters = vehicle.n_thrusters
+        self._thrust_bound_n = max(vehicle.thrust_max_n, -vehicle.thrust_min_n)
         self._navs: deque[NavState] = deque()
         self._wake = threading.Event()
         self.nav_dropped = 0
@@ -215,6 +218,8 @@ class MpcService:
         STEPS.labels(source).inc()
 
     def _publish_step_status(self, stamp_ns: int, out: StepOutput) -> None:
+        TRACKING.set(out.tracking_error)
+        EFFORT.set(max((abs(f) for f in out.forces_n), default=0.0) / self._thrust_bound_n)
         try:
             self._publish_status(
                 stamp_ns, cmd_id=out.cmd_id, phase=out.phase, done=out.done,
