@@ -97,6 +97,8 @@ class ThrusterCmd(Message):
     forces_n: tuple[float, ...] = spec(unit="N", ge=-1e4, le=1e4, max_len=32)
     state_seq: int = spec(-1, ge=-1, doc="NavState.seq this answers (lockstep), -1 if free-running")
     source: str = spec("", max_len=32, doc="mpc, pid, brake, safety")
+    hold_for: str = spec("", max_len=64, doc="lockstep: hold the sim clock for this participant once this "
+                         "step is taken (the controller's motion ended; the thinker decides next)")
 
 
 # --- camera ---------------------------------------------------------------------------------

@@ -24,7 +24,7 @@ from shared import keys
 from shared.bus import Bus
 from shared.clock import Clock
 from shared.config import ConfigError, ServiceConfig
-from shared.messages import ClockHold, MotionCmd, MotionPhase, MotionStatus, NavState, ThrusterCmd
+from shared.messages import MotionCmd, MotionPhase, MotionStatus, NavState, ThrusterCmd
 from shared.runtime import run_service
 from shared.vehicle import VehicleError, load_vehicle
 from shared.wire import DecodeError, EncodeError, decode
@@ -69,8 +69,8 @@ class MpcConfig(ServiceConfig):
     nav_queue_depth: int = 256
     poll_s: float = 0.005
     # Lockstep: when a command is done, hold the sim clock on behalf of this participant (the
-    # thinker, which releases it after deciding). Sent before the step's answer, so the sim stops
-    # exactly at the step the motion ended, whatever the bus timing.
+    # thinker, which releases it after deciding). Carried in that step's answer (ThrusterCmd.hold_for),
+    # so the sim stops exactly at the step the motion ended, whatever the bus timing.
     hold_on_done: str = ""
 
     def __post_init__(self) -> None:
@@ -117,7 +117,6 @@ class MpcService:
         self._sim_clock = bus.subscribe(keys.SIM_CLOCK)
         self._thr = bus.publisher(keys.THRUSTERS_CMD)
         self._status = bus.publisher(keys.MOTION_STATUS)
-        self._hold = bus.publisher(keys.SIM_HOLD)
         self._held_for = -1
         self.last_seq = -1
         self.last_cmd_id: int | None = None
@@ -196,22 +195,22 @@ class MpcService:
             self._publish_status(nav.stamp_ns, cmd_id=-1, phase="fault", reason="controller error")
             return
         self._account(out)
+        hold_for = ""
         if self.config.hold_on_done and out.done and out.cmd_id >= 0 and out.cmd_id != self._held_for:
             self._held_for = out.cmd_id
-            self._hold.put(ClockHold(stamp_ns=nav.stamp_ns, participant=self.config.hold_on_done, hold=True,
-                                     reason=f"motion {out.cmd_id} done"))  # fmt: skip
-        self._answer(nav, out.forces_n, out.source)
+            hold_for = self.config.hold_on_done
+        self._answer(nav, out.forces_n, out.source, hold_for)
         self._publish_step_status(nav.stamp_ns, out)
 
-    def _answer(self, nav: NavState, forces: tuple[float, ...], source: str) -> None:
-        msg = ThrusterCmd(stamp_ns=nav.stamp_ns, forces_n=forces, state_seq=nav.seq, source=source)
+    def _answer(self, nav: NavState, forces: tuple[float, ...], source: str, hold_for: str = "") -> None:
+        msg = ThrusterCmd(stamp_ns=nav.stamp_ns, forces_n=forces, state_seq=nav.seq, source=source, hold_for=hold_for)
         try:
             self._thr.put(msg)
         except EncodeError as e:  # NaN or out of range: never on the wire; zero instead, still one answer
             self._reject("bad_output", e.reason)
             source = "safety"
             msg = ThrusterCmd(stamp_ns=nav.stamp_ns, forces_n=(0.0,) * self.n_thrusters, state_seq=nav.seq,
-                              source=source)  # fmt: skip
+                              source=source, hold_for=hold_for)  # fmt: skip
             self._thr.put(msg)
         self._last_answer = msg
         self.answered += 1

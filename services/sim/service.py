@@ -186,6 +186,9 @@ class SimService:
             if cmd.state_seq == k:
                 if self.cmd_for_k is None:
                     self.cmd_for_k = f
+                    if cmd.hold_for:
+                        # Carried in the answer itself, so no other message can overtake it.
+                        self.pending_holds[cmd.hold_for] = (k, f"{cmd.source}: motion done")
                 else:
                     CMD_REJECTED.labels("duplicate").inc()
             elif cmd.state_seq > k:

@@ -1,10 +1,10 @@
 """Parity: the in-process composition (the benchmark's fast path) and the multi-process Zenoh
 stack in lockstep give the same outcome and the same trajectory for the same scenario and seed.
 
-Tolerance, stated: the trajectories agree within 1.0 m at every common step of the first 20 s of
-sim time, and the outcome is the same. They agree to 1e-9 m for the first hundreds of steps;
-then a braking end can fall one 20 ms step later across processes than in one process, and the
-rest of the run is shifted by that step (measured: 0.05 to 0.6 m at worst over 20 s).
+Tolerance, stated: the outcome is the same and the trajectories agree within 1e-6 m at every
+common step of the whole episode (measured: about 2e-15 m, float rounding). Every clock hold that
+decides a step travels on a path that no other message can overtake (see the lockstep protocol in
+services/sim), so the multi-process run is as reproducible as the in-process one.
 """
 
 from __future__ import annotations
@@ -20,8 +20,7 @@ from services.recorder.mcap_log import read_recording
 from shared.messages import NavState
 
 pytestmark = pytest.mark.integration
-TOLERANCE_M = 1.0
-WINDOW_STEPS = 1000  # 20 s at 50 Hz
+TOLERANCE_M = 1e-6
 
 
 def test_inprocess_is_exactly_repeatable() -> None:
@@ -50,12 +49,12 @@ def test_inprocess_and_zenoh_agree(tmp_path: Path) -> None:
         if r.topic.endswith("/nav/state"):
             zen.setdefault(int(r.data["seq"]), tuple(r.data["position_ned_m"]))
     ip = {n.seq: n.position_ned_m for n in traj}
-    common = sorted(k for k in set(ip) & set(zen) if k <= WINDOW_STEPS)
-    assert len(common) > 0.9 * WINDOW_STEPS
+    common = sorted(set(ip) & set(zen))
+    assert len(common) > 0.9 * min(len(ip), len(zen))
     first = next((k for k in common if max(abs(a - b) for a, b in zip(ip[k], zen[k], strict=True)) > 1e-9), None)
-    assert first is None or first > 100, f"the runs part at step {first}: not a one-step shift but a different start"
     worst = max(max(abs(a - b) for a, b in zip(ip[k], zen[k], strict=True)) for k in common)
     print(f"parity: {len(common)} common steps, identical to step {first}, worst deviation {worst:.2e} m; "
           f"outcomes {fast['outcome']} / {slow.status}")  # fmt: skip
     assert worst <= TOLERANCE_M
     assert fast["outcome"] == slow.status == "success"
+    assert fast["steps"] == slow.decisions

@@ -172,14 +172,9 @@ def test_service_process_over_router(router: Router, prefix: str, tmp_path: Path
         assert sp.stop() == 0
 
 
-def test_hold_on_done_holds_the_clock_once_before_the_answer() -> None:
-    from shared.messages import ClockHold
-
+def test_hold_on_done_rides_on_the_answer_of_the_done_step() -> None:
     bus, svc = make(hold_on_done="cerebellum")
     plant = Plant(VEHICLE)
-    order: list[str] = []
-    bus.on_message(keys.SIM_HOLD, lambda h: order.append(f"hold:{h.participant}"))
-    bus.on_message(keys.THRUSTERS_CMD, lambda c: order.append(f"cmd:{c.state_seq}"))
     bus.publish(keys.MOTION_CMD, MotionCmd(cmd_id=3, direction="right", velocity="low"))
     done_seq = -1
     for _ in range(120):
@@ -189,7 +184,6 @@ def test_hold_on_done_holds_the_clock_once_before_the_answer() -> None:
         if done_seq < 0 and bus.sent_on(keys.MOTION_STATUS)[-1].done:
             done_seq = nav.seq
         plant.step(bus.sent_on(keys.THRUSTERS_CMD)[-1].forces_n)
-    holds = bus.sent_on(keys.SIM_HOLD)
-    assert len(holds) == 1 and isinstance(holds[0], ClockHold) and holds[0].hold
-    i = order.index("hold:cerebellum")
-    assert order[i + 1] == f"cmd:{done_seq}"
+    held = [c for c in bus.sent_on(keys.THRUSTERS_CMD) if c.hold_for]
+    assert len(held) == 1 and held[0].hold_for == "cerebellum" and held[0].state_seq == done_seq >= 50
+    assert bus.sent_on(keys.SIM_HOLD) == []
