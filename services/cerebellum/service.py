@@ -94,7 +94,7 @@ class CerebellumConfig(ServiceConfig):
     lockstep: bool = True  # hold the sim clock while the model thinks
     frame_topic: Literal["enhanced", "raw"] = "enhanced"
     frame_decimation_steps: int = 0  # the camera's decimation; > 0 makes the wanted frame exact (determinism)
-    frame_max_age_steps: int = 25  # with decimation 0: a frame older than this counts as stale
+    frame_max_age_steps: int = 25  # a frame older than this is stale (decimation 0) and, past the wait, not used
     frame_wait_s: float = 1.0  # wall: how long to wait for a fresh frame before using an older one
     frames_kept: int = 8
     pause_ack_timeout_s: float = 5.0  # wall: give up waiting for SimClock(paused) and think anyway
@@ -452,6 +452,12 @@ class Cerebellum:
             return
         if frame is not None and not fresh:
             STALE_FRAMES.inc()
+            too_old = 0 <= frame.state_seq < self.paused_step - self.config.frame_max_age_steps
+            if too_old:
+                # Never act on an old view of the world (the camera or enhance is down): hold instead.
+                log.warning("newest frame too old; holding", extra={"frame_step": frame.state_seq,
+                                                                     "paused_step": self.paused_step})  # fmt: skip
+                frame = None
         self._think(now, None if frame is None else (frame, image), prep_ns=perf_ns() - t0)
 
     def _think(self, now: int, frame: tuple[AnyFrame, bytes] | None, prep_ns: int = 0) -> None:
