@@ -413,22 +413,65 @@ class MemoryBus(Bus):
 
     def __init__(self, vehicle_id: str = "auv0", key_prefix: str = "", queue_depth: int = 1024) -> None:
         super().__init__(vehicle_id, key_prefix, queue_depth)
-        self._subs: list[tuple[zenoh.KeyExpr, RawHandler]] = []
+        # (key expression, raw handler, None) or (key expression, None, (message class, typed handler))
+        self._subs: list[tuple[zenoh.KeyExpr, RawHandler | None, tuple[type[Message], Callable[[Any], None]] | None]] = []
+        self._matching: dict[str, list[Any]] = {}  # key -> its subscribers, rebuilt when one is added
         self._tokens: set[str] = set()
         self.sent: list[tuple[str, bytes]] = []
+
+    def subscribe(self, topic: Topic[M], depth: int | None = None) -> Inbox[M]:
+        key = self.key(topic)
+        inbox: Inbox[M] = Inbox(topic, key, depth or self.queue_depth, self.activity)
+        self._subscribe_typed(key, topic.msg, inbox._push)
+        return inbox
+
+    def on_message(self, topic: Topic[M], handler: Callable[[M], None]) -> None:
+        self._subscribe_typed(self.key(topic), topic.msg, handler)
+
+    def _subscribe_typed(self, key: str, cls: type[Message], deliver: Callable[[Any], None]) -> None:
+        # Same behaviour as Bus.subscribe / on_message (decode, count, reject per subscriber), but a
+        # payload is decoded once per class and the (frozen) message is shared by its subscribers.
+        received = metrics.MESSAGES_RECEIVED.labels(key)
+
+        def counted(msg: Any) -> None:
+            received.inc()
+            deliver(msg)
+
+        self._add_sub(key, None, (cls, counted))
 
     def _declare_publisher(self, key: str, delivery: Delivery) -> None:
         pass
 
     def _put_raw(self, key: str, data: bytes, delivery: Delivery) -> None:
         self.sent.append((key, data))
-        ke = zenoh.KeyExpr(key)
-        for expr, handler in list(self._subs):
-            if expr.intersects(ke):
+        subs = self._matching.get(key)
+        if subs is None:
+            ke = zenoh.KeyExpr(key)
+            subs = self._matching[key] = [(h, t) for expr, h, t in self._subs if expr.intersects(ke)]
+        decoded: dict[type[Message], Any] = {}  # class -> message, or the DecodeError it raised
+        for handler, typed in subs:
+            if handler is not None:
                 handler(key, data)
+                continue
+            cls, deliver = typed
+            msg = decoded.get(cls)
+            if msg is None:
+                try:
+                    msg = decode(cls, data)
+                except DecodeError as e:
+                    msg = e
+                decoded[cls] = msg
+            if isinstance(msg, DecodeError):
+                self.reject(key, msg.reason, msg.detail)
+            else:
+                deliver(msg)
 
     def _subscribe_raw(self, key_expr: str, handler: RawHandler) -> None:
-        self._subs.append((zenoh.KeyExpr(key_expr), handler))
+        self._add_sub(key_expr, handler, None)
+
+    def _add_sub(self, key_expr: str, handler: RawHandler | None, typed: Any) -> None:
+        self._subs.append((zenoh.KeyExpr(key_expr), handler, typed))
+        self._matching.clear()
 
     def _declare_token(self, key: str) -> Any:
         self._tokens.add(key)

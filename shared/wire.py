@@ -13,7 +13,7 @@ import functools
 import math
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, ClassVar, Literal, TypeVar, get_args, get_origin
 
 import msgpack
@@ -227,6 +227,220 @@ def _from_wire_map(cls: type[S], data: Mapping[str, Any], prefix: str = "") -> S
     return cls(**kwargs)
 
 
+# -- compiled fast path
+# `_convert` above is the reference: it defines every accepted value and every error. The fast path
+# below is compiled once per class into closures that accept only the common, plainly valid values
+# (exact types, in range) and produce the very same output; anything else raises `_Slow` and that
+# field goes through `_convert`, so errors, their reasons and details are the reference ones.
+
+
+T = TypeVar("T")
+
+
+def _per_class(build: Callable[[type], T]) -> Callable[[type], T]:
+    """Memoise a compiler by class (functools.cache, typed for classes)."""
+    built: dict[type, T] = {}
+
+    def get(cls: type) -> T:
+        out = built.get(cls)
+        if out is None:
+            out = built[cls] = build(cls)
+        return out
+
+    return get
+
+
+class _Slow(Exception):
+    """The fast path cannot decide this value; the reference path handles it."""
+
+
+Conv = Callable[[Any], Any]
+
+
+def _fast_scalar(tp: Any, f: _Field) -> Conv:
+    lo = -math.inf if f.ge is None else f.ge
+    hi = math.inf if f.le is None else f.le
+    max_len = f.max_len
+    isfinite = math.isfinite
+    if tp is float:
+        finite = f.finite
+
+        def conv_float(v: Any) -> Any:
+            t = type(v)
+            if t is not float:
+                if t is not int:
+                    raise _Slow
+                v = float(v)
+            if (finite and not isfinite(v)) or not lo <= v <= hi:
+                raise _Slow
+            return v
+
+        return conv_float
+    if tp is int:
+
+        def conv_int(v: Any) -> Any:
+            if type(v) is not int or not lo <= v <= hi:
+                raise _Slow
+            return v
+
+        return conv_int
+    if tp is bool:
+
+        def conv_bool(v: Any) -> Any:
+            if type(v) is not bool:
+                raise _Slow
+            return v
+
+        return conv_bool
+    if tp is str or tp is bytes:
+
+        def conv_seq(v: Any) -> Any:
+            if type(v) is not tp or (max_len is not None and len(v) > max_len):
+                raise _Slow
+            return v
+
+        return conv_seq
+
+    def conv_unsupported(v: Any) -> Any:
+        raise _Slow
+
+    return conv_unsupported
+
+
+def _fast(tp: Any, f: _Field, to_wire: bool) -> Conv:
+    """A strict converter for `tp`: the reference result, or `_Slow`."""
+    origin, tp_args = _shape(tp)
+    if origin is types.UnionType or origin is typing.Union:
+        inner = _fast([a for a in tp_args if a is not type(None)][0], f, to_wire)
+        none_ok = type(None) in tp_args
+
+        def conv_optional(v: Any) -> Any:
+            if v is None:
+                if none_ok:
+                    return None
+                raise _Slow
+            return inner(v)
+
+        return conv_optional
+    if origin is Literal:
+        allowed = frozenset(tp_args)
+        kind = type(tp_args[0])
+
+        def conv_literal(v: Any) -> Any:
+            if type(v) is not kind or v not in allowed:
+                raise _Slow
+            return v
+
+        return conv_literal
+    if origin is tuple:
+        max_len = f.max_len
+        if len(tp_args) == 2 and tp_args[1] is Ellipsis:
+            elem = _fast(tp_args[0], f, to_wire)
+
+            def conv_var(v: Any) -> Any:
+                t = type(v)
+                if (t is not tuple and t is not list) or (max_len is not None and len(v) > max_len):
+                    raise _Slow
+                items = [elem(x) for x in v]
+                return items if to_wire else tuple(items)
+
+            return conv_var
+        elems = tuple(_fast(a, f, to_wire) for a in tp_args)
+        n = len(elems)
+
+        def conv_fixed(v: Any) -> Any:
+            t = type(v)
+            if (t is not tuple and t is not list) or len(v) != n:
+                raise _Slow
+            items = [c(x) for c, x in zip(elems, v, strict=True)]
+            return items if to_wire else tuple(items)
+
+        return conv_fixed
+    if isinstance(tp, type) and issubclass(tp, Struct):
+        if to_wire:
+            return _fast_encoder(tp)
+        return _fast_decoder(tp)
+    return _fast_scalar(tp, f)
+
+
+@_per_class
+def _fast_encoder(cls: type) -> Conv:
+    fields = tuple((f.name, _fast(f.tp, f, True)) for f in _fields(cls))
+
+    def enc(msg: Any) -> dict[str, Any]:
+        if not isinstance(msg, cls):
+            raise _Slow
+        return {name: conv(getattr(msg, name)) for name, conv in fields}
+
+    return enc
+
+
+@_per_class
+def _fast_decoder(cls: type) -> Conv:
+    fields = tuple((f.name, f.required, _fast(f.tp, f, False)) for f in _fields(cls))
+    names = frozenset(f.name for f in _fields(cls))
+
+    def dec(data: Any) -> Any:
+        if type(data) is not dict:
+            raise _Slow
+        for k in data:
+            if k not in names:
+                raise _Slow
+        kwargs: dict[str, Any] = {}
+        for name, required, conv in fields:
+            if name in data:
+                kwargs[name] = conv(data[name])
+            elif required:
+                raise _Slow
+        return cls(**kwargs)
+
+    return dec
+
+
+@_per_class
+def _top_encoder(cls: type) -> Callable[[Any, type[WireError]], dict[str, Any]]:
+    """Message -> wire map, field by field: a field the fast path declines takes the reference path."""
+    fields = tuple((f.name, f, _fast(f.tp, f, True)) for f in _fields(cls))
+
+    def enc(msg: Any, err: type[WireError]) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for name, f, conv in fields:
+            value = getattr(msg, name)
+            try:
+                out[name] = conv(value)
+            except _Slow:
+                out[name] = _convert(name, f.tp, f, value, err, True)
+        return out
+
+    return enc
+
+
+@_per_class
+def _top_decoder(cls: type) -> Callable[[Mapping[str, Any]], Any]:
+    """Wire map (envelope included) -> message, with the reference checks in the reference order."""
+    fields = tuple((f.name, f, _fast(f.tp, f, False)) for f in _fields(cls))
+    allowed = frozenset(f.name for f in _fields(cls)) | {SCHEMA_KEY, VERSION_KEY}
+
+    def dec(data: Mapping[str, Any]) -> Any:
+        for k in data:
+            if k not in allowed:
+                raise DecodeError("unknown_field", f"{k!s}")
+        kwargs: dict[str, Any] = {}
+        for name, f, conv in fields:
+            if name not in data:
+                if f.required:
+                    raise DecodeError("missing_field", name)
+                continue
+            value = data[name]
+            try:
+                kwargs[name] = conv(value)
+            except _Slow:
+                kwargs[name] = _convert(name, f.tp, f, value, DecodeError, False)
+        return cls(**kwargs)
+
+    return dec
+
+
 M = TypeVar("M", bound=Message)
 S = TypeVar("S", bound=Struct)
 
@@ -234,7 +448,7 @@ S = TypeVar("S", bound=Struct)
 def encode(msg: Message) -> bytes:
     """Validate and serialise a message: a msgpack map with the schema envelope."""
     cls = type(msg)
-    body = _to_wire_map(cls, msg, EncodeError)
+    body = _top_encoder(cls)(msg, EncodeError)
     body[SCHEMA_KEY] = cls.SCHEMA
     body[VERSION_KEY] = cls.VERSION
     return msgpack.packb(body, use_bin_type=True)
@@ -261,7 +475,7 @@ def decode(cls: type[M], data: bytes | bytearray | memoryview) -> M:
     version = obj.get(VERSION_KEY)
     if version != cls.VERSION:
         raise DecodeError("wrong_version", f"{cls.SCHEMA} expected v{cls.VERSION}, got {version!r}"[:200])
-    return _from_wire_map(cls, obj)
+    return _top_decoder(cls)(obj)
 
 
 def field_units(cls: type) -> dict[str, str]:

@@ -76,7 +76,8 @@ def run_composed(opts: MissionOptions, sets: dict[str, list[str]], max_wall_s: f
     sim = SimService(_cfg(SimConfig, "sim", [*sets["sim"], "wait_for_camera=false"]), bus, WallClock())
     cam_cfg = _cfg(CameraConfig, "camera", sets["camera"])
     camera = Camera(cam_cfg, bus, clock)
-    enhance = EnhanceService(_cfg(EnhanceConfig, "enhance", sets["enhance"]), bus, clock)
+    # Image-quality metrics are for people watching, not for the decisions: skipped here (~10 % of the time).
+    enhance = EnhanceService(_cfg(EnhanceConfig, "enhance", [*sets["enhance"], "quality_metrics=false"]), bus, clock)
     mpc = MpcService(_cfg(MpcConfig, "mpc", sets["mpc"]), bus, clock)
     link = LinkEmu(_cfg(LinkEmuConfig, "link_emu", sets["link_emu"]), bus, clock, shore_bus=bus)
     app = App()

@@ -115,7 +115,8 @@ class Dynamics:
         return x
 
     def saturate(self, f: np.ndarray) -> np.ndarray:
-        return np.clip(f, self.f_min, self.f_max)
+        # = np.clip(f, f_min, f_max), bit for bit (NaN stays NaN), at half of np.clip's call overhead.
+        return np.minimum(np.maximum(f, self.f_min), self.f_max)
 
     # --- model terms -----------------------------------------------------------------------
 
@@ -161,44 +162,52 @@ class Dynamics:
         gx, gy, gz = self._rg
         ibx, iby, ibz = self._ib_rows
         a0, a1, a2, a3, a4, a5 = self._added
-        # C_RB(nu_r) nu_r (angular part of nu_r is omega)
-        wxv = _cross(p, q, r, ur, vr, wr)
-        wxrgxw = _cross(p, q, r, *_cross(gx, gy, gz, p, q, r))
-        ibw = (
-            ibx[0] * p + ibx[1] * q + ibx[2] * r,
-            iby[0] * p + iby[1] * q + iby[2] * r,
-            ibz[0] * p + ibz[1] * q + ibz[2] * r,
-        )
-        rgx_wxv = _cross(gx, gy, gz, *wxv)
-        wxibw = _cross(p, q, r, *ibw)
+        # C_RB(nu_r) nu_r (angular part of nu_r is omega). The cross products are written out (the
+        # same expressions as `_cross`, so the same floats): a call per product cost a third of the time.
+        wxv0, wxv1, wxv2 = q * wr - r * vr, r * ur - p * wr, p * vr - q * ur
+        rw0, rw1, rw2 = gy * r - gz * q, gz * p - gx * r, gx * q - gy * p  # r_g x omega
+        wxrgxw0, wxrgxw1, wxrgxw2 = q * rw2 - r * rw1, r * rw0 - p * rw2, p * rw1 - q * rw0
+        ib0 = ibx[0] * p + ibx[1] * q + ibx[2] * r
+        ib1 = iby[0] * p + iby[1] * q + iby[2] * r
+        ib2 = ibz[0] * p + ibz[1] * q + ibz[2] * r
+        rgx_wxv0, rgx_wxv1, rgx_wxv2 = gy * wxv2 - gz * wxv1, gz * wxv0 - gx * wxv2, gx * wxv1 - gy * wxv0
+        wxibw0, wxibw1, wxibw2 = q * ib2 - r * ib1, r * ib0 - p * ib2, p * ib1 - q * ib0
         # C_A(nu_r) nu_r, diagonal M_A
-        la = (a0 * ur, a1 * vr, a2 * wr)
-        wxla = _cross(p, q, r, *la)
-        vxla = _cross(ur, vr, wr, *la)
-        wxaw = _cross(p, q, r, a3 * p, a4 * q, a5 * r)
+        la0, la1, la2 = a0 * ur, a1 * vr, a2 * wr
+        wxla0, wxla1, wxla2 = q * la2 - r * la1, r * la0 - p * la2, p * la1 - q * la0
+        vxla0, vxla1, vxla2 = vr * la2 - wr * la1, wr * la0 - ur * la2, ur * la1 - vr * la0
+        aw0, aw1, aw2 = a3 * p, a4 * q, a5 * r
+        wxaw0, wxaw1, wxaw2 = q * aw2 - r * aw1, r * aw0 - p * aw2, p * aw1 - q * aw0
         # Restoring: weight at CG, buoyancy at CB, NED down axis in body = (r20, r21, r22).
         W, Bu = self.W, self.Bu
         net = W - Bu
         bx, by, bz = self._rb
-        fgb = (W * r20, W * r21, W * r22)
-        ffb = (-Bu * r20, -Bu * r21, -Bu * r22)
-        mg = _cross(gx, gy, gz, *fgb)
-        mb = _cross(bx, by, bz, *ffb)
-        dl, dq = self._dl, self._dq
-        nr = (ur, vr, wr, p, q, r)
-        c = (
-            m * (wxv[0] - wxrgxw[0]) + wxla[0],
-            m * (wxv[1] - wxrgxw[1]) + wxla[1],
-            m * (wxv[2] - wxrgxw[2]) + wxla[2],
-            m * rgx_wxv[0] + wxibw[0] + vxla[0] + wxaw[0],
-            m * rgx_wxv[1] + wxibw[1] + vxla[1] + wxaw[1],
-            m * rgx_wxv[2] + wxibw[2] + vxla[2] + wxaw[2],
+        fg0, fg1, fg2 = W * r20, W * r21, W * r22
+        fb0, fb1, fb2 = -Bu * r20, -Bu * r21, -Bu * r22
+        mg = (gy * fg2 - gz * fg1, gz * fg0 - gx * fg2, gx * fg1 - gy * fg0)
+        mb = (by * fb2 - bz * fb1, bz * fb0 - bx * fb2, bx * fb1 - by * fb0)
+        dl0, dl1, dl2, dl3, dl4, dl5 = self._dl
+        dq0, dq1, dq2, dq3, dq4, dq5 = self._dq
+        c0 = m * (wxv0 - wxrgxw0) + wxla0
+        c1 = m * (wxv1 - wxrgxw1) + wxla1
+        c2 = m * (wxv2 - wxrgxw2) + wxla2
+        c3 = m * rgx_wxv0 + wxibw0 + vxla0 + wxaw0
+        c4 = m * rgx_wxv1 + wxibw1 + vxla1 + wxaw1
+        c5 = m * rgx_wxv2 + wxibw2 + vxla2 + wxaw2
+        t0, t1, t2, t3, t4, t5 = (self.B @ x[N_RIGID:]).tolist()
+        # tau - C nu_r - D nu_r - g, component by component (unrolled: same operations, same order).
+        rhs = np.array(
+            [
+                t0 - c0 - (dl0 + dq0 * abs(ur)) * ur - -net * r20,
+                t1 - c1 - (dl1 + dq1 * abs(vr)) * vr - -net * r21,
+                t2 - c2 - (dl2 + dq2 * abs(wr)) * wr - -net * r22,
+                t3 - c3 - (dl3 + dq3 * abs(p)) * p - -(mg[0] + mb[0]),
+                t4 - c4 - (dl4 + dq4 * abs(q)) * q - -(mg[1] + mb[1]),
+                t5 - c5 - (dl5 + dq5 * abs(r)) * r - -(mg[2] + mb[2]),
+            ]
         )
-        g = (-net * r20, -net * r21, -net * r22, -(mg[0] + mb[0]), -(mg[1] + mb[1]), -(mg[2] + mb[2]))
-        tau = (self.B @ x[N_RIGID:]).tolist()
-        rhs = np.array([tau[i] - c[i] - (dl[i] + dq[i] * abs(nr[i])) * nr[i] - g[i] for i in range(6)])
         nrd = (self.M_inv @ rhs).tolist()
-        wxcb = _cross(p, q, r, cb0, cb1, cb2)
+        wxcb = (q * cb2 - r * cb1, r * cb0 - p * cb2, p * cb1 - q * cb0)
         dx = np.empty_like(x)
         dx[:N_RIGID] = (
             r00 * u + r01 * v + r02 * w,
@@ -255,7 +264,8 @@ class Dynamics:
         k3 = self.deriv(x + 0.5 * h * k2, f_cmd, current_ned_mps)
         k4 = self.deriv(x + h * k3, f_cmd, current_ned_mps)
         out = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        out[QUAT] /= np.linalg.norm(out[QUAT])
+        quat = out[QUAT]
+        quat /= math.sqrt(quat.dot(quat))  # what np.linalg.norm computes for a 1-D array, without its overhead
         if self.tau_thr_s > 0:
             # The lag cannot overshoot its (saturated) target, so forces stay within the T200 limits.
             out[N_RIGID:] = self.saturate(out[N_RIGID:])
