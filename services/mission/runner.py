@@ -257,14 +257,21 @@ def _recovery(bus: ZenohBus, o: MissionOptions, progress: Progress) -> Callable[
     """
     hold = bus.publisher(keys.SIM_HOLD)
     mission = bus.publisher(keys.MISSION)
+    restarted: set[str] = set()
 
     def on_event(event: str, service: str) -> None:
-        if event == "down" and service in THINKERS:
+        # Process events ("exit", "restart"), not liveliness alone: a router restart hides every
+        # token for a moment without any service having lost its state.
+        if event == "exit" and service in THINKERS:
             hold.put(ClockHold(participant=service, hold=False, reason=f"{service} is gone"))
             progress.line(f"{service} is gone: its clock hold released; the launcher restarts it")
-        elif event == "up" and service == "cerebellum" and progress.started:
-            mission.put(Mission(mission_id=2, text=o.text))
-            progress.line("cerebellum is back: mission sent again")
+        elif event == "restart":
+            restarted.add(service)
+        elif event == "up" and service in restarted:
+            restarted.discard(service)
+            if service == "cerebellum" and progress.started:
+                mission.put(Mission(mission_id=2, text=o.text))
+                progress.line("cerebellum is back: mission sent again")
 
     return on_event
 
