@@ -38,11 +38,13 @@ class Target:
     kind: ObjectKind
     selector: Selector = ""
     colour: str = ""
+    letter: str = ""  # a board named by its letter ("the board with the letter R")
 
     def phrase(self) -> str:
         words = {"farthest": "farthest", "nearest": "nearest", "leftmost": "left-most", "rightmost": "right-most",
                  "middle": "middle", "": ""}[self.selector]  # fmt: skip
-        return " ".join(w for w in ("the", words, self.colour, self.kind) if w)
+        tail = f"with the letter {self.letter}" if self.letter else ""
+        return " ".join(w for w in ("the", words, self.colour, self.kind, tail) if w)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -50,6 +52,7 @@ class MissionSpec:
     goal: Goal
     target: Target
     avoid: tuple[Target, ...] = ()
+    via: Target | None = None  # "go through the tunnel and then ...": a gate to pass first
 
 
 def _find_object(text: str) -> ObjectKind | None:
@@ -82,6 +85,13 @@ def parse_mission(text: str) -> MissionSpec | str:
         return "the mission is empty"
     if not re.search(_VERBS, t) and not re.search(r"\b(which|what) letter\b", t):
         return "the mission names no action I know (go to, reach, approach, find, read, pass through)"
+    # "Go through the tunnel and then go to the red pillar": a gate to pass, then the real target.
+    seq = re.search(r"^(.*\bthrough\b.*?)[,;]?\s*\b(?:and\s+)?then\b(.*)$", t)
+    if seq and _find_object(seq.group(1)) == "gate" and seq.group(2).strip():
+        rest = parse_mission(seq.group(2))
+        if isinstance(rest, str):
+            return rest
+        return dataclasses.replace(rest, via=Target(kind="gate", colour=_find_colour(seq.group(1))))
     # "X while avoiding Y" / "X and avoid Y" / "X but stay clear of Y"
     m = re.search(r"\b(avoid(?:ing)?|stay(?:ing)? clear of|keep(?:ing)? away from|without touching|steer(?:ing)? clear of)\b", t)
     main, avoid_text = (t[: m.start()], t[m.end() :]) if m else (t, "")
@@ -89,13 +99,17 @@ def parse_mission(text: str) -> MissionSpec | str:
     if kind is None:
         return "the mission names no object I can recognise (pillar, board, buoy, gate)"
     goal: Goal = "reach"
-    if re.search(r"\b(which|what) letter\b|\bread\b|\bidentify\b|\bletter\b", t):
+    named = re.search(r"\bletters?\s+\"?'?([a-z])\b", t)
+    letter = named.group(1).upper() if named else ""  # a single letter, not a word ("the letter is")
+    if letter:
+        kind = "board"  # "find the board with the letter R and stop in front of it": a reach
+    elif re.search(r"\b(which|what) letter\b|\bread\b|\bidentify\b|\bletter\b", t):
         goal = "identify"
         if kind != "board" and re.search(r"\bletter\b", t):
             kind = "board"
     elif re.search(r"\bthrough\b", main):
         goal = "through"
-    target = Target(kind=kind, selector=_find_selector(main), colour=_find_colour(main))
+    target = Target(kind=kind, selector=_find_selector(main), colour=_find_colour(main), letter=letter)
     avoid: list[Target] = []
     if avoid_text:
         akind = _find_object(avoid_text)
@@ -211,4 +225,9 @@ def make_plan(mission: str, snapshot: bytes | None, cam: CameraModel = DEFAULT_C
                 done_when=f"{tp} fills the centre of the view, about 0.5 m away",
             )
         )
+    if spec.via is not None:
+        vp = spec.via.phrase()
+        thoughts.insert(1, f"First it must pass through {vp}: line up with its opening and keep to the middle of it.")
+        steps.insert(0, PlanStep(instruction=f"Go through {vp}, keeping to the middle of its opening.",
+                                 done_when=f"{vp} has been passed"))  # fmt: skip
     return RulePlan(reasoning=" ".join(thoughts), steps=tuple(steps))

@@ -17,15 +17,27 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
 from services.heuristic_vlm.planner import MissionSpec, parse_mission
-from services.heuristic_vlm.vision import COLOURS, CameraModel, Detection, Scene, describe, detect
+from services.heuristic_vlm.vision import (
+    COLOURS,
+    CameraModel,
+    Detection,
+    Scene,
+    describe,
+    detect,
+    detect_blobs,
+    detect_boards,
+    detect_gap,
+)
 
 LEVELS = ("low", "medium", "high")
-VIRTUAL = ("hidden", "start")  # map points that are not pillars
+BUOY_STOP_SURFACE_M = 0.2  # camera to a buoy's surface: reached (the hull is then ~0.4 m from it)
+BUOY_MIN_SURFACE_M = 0.12  # the hull (0.3 m) touches at ~0.1 m
+VIRTUAL = ("hidden", "start", "board")  # map points that are not pillars (boards: named by their letter)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -394,10 +406,18 @@ def decide(view: PromptView, image: np.ndarray | None, p: PolicyParams) -> Polic
         # Where the mission began: "farthest" and "middle" are measured from here, not from the
         # vehicle's changing position.
         marks.append(Landmark("Z", 0.0, 0.0, "start"))
-    wanted = ("pillar", "buoy") if not isinstance(spec, str) and spec.target.kind == "buoy" else ("pillar",)
-    dets = [d for d in scene.detections if d.kind in wanted] if scene else []
+    buoy_goal = not isinstance(spec, str) and spec.target.kind == "buoy"
+    dets = [d for d in scene.detections if d.kind == "pillar"] if scene else []
+    if buoy_goal and image is not None:
+        # A buoy is a small round blob: found in 2-D, not on the column profile that finds pillars.
+        blob_colour = spec.target.colour if spec.target.colour in COLOURS and spec.target.colour != "yellow" else "orange"
+        blobs = detect_blobs(image, p.camera, blob_colour)[:1]
+        dets = [d for d in dets if not any(min(d.x1_px, b.x1_px) > max(d.x0_px, b.x0_px) for b in blobs)] + blobs
+        # Success is measured to the buoy's surface from the hull: come closer than to a pillar.
+        p = dataclasses.replace(p, stop_surface_m=BUOY_STOP_SURFACE_M, min_surface_m=BUOY_MIN_SURFACE_M)
     marks = fuse(marks, dets, p)
-    seen = "; ".join(describe(d) for d in sorted(dets, key=lambda d: d.bearing_rad)) if dets else "no pillar"
+    nothing = "no buoy" if buoy_goal else "no pillar"
+    seen = "; ".join(describe(d) for d in sorted(dets, key=lambda d: d.bearing_rad)) if dets else nothing
     said = [f"I see {seen}." if scene is not None else "The image does not decode, so I see nothing."]
 
     def reply(c: Choice, sub_done: bool, mission_done: bool, extra: str = "") -> PolicyReply:
@@ -412,6 +432,25 @@ def decide(view: PromptView, image: np.ndarray | None, p: PolicyParams) -> Polic
 
     if isinstance(spec, str):
         return reply(Choice(decision="hold", velocity="low", why=f"I cannot act on this mission ({spec})"), False, False)
+    if spec.target.kind == "board":
+        return _decide_board(view, spec, image, marks, p)
+    gate_passed_now = False
+    if spec.via is not None:
+        to_go = _read_gate(view.last_reasoning, view.last_decision, view.last_velocity, p)
+        if to_go is None or to_go > 0.0:
+            return _decide_gate(view, image, marks, p, to_go)
+        gate_passed_now = "Gate: passed" not in view.last_reasoning
+        said.insert(0, "Gate: passed.")
+        if gate_passed_now and re.search(r"\b(through|tunnel|gate)\b", view.sub_task.lower()):
+            # The gate's sub-task is done; this step already works on the next one.
+            r = _finish(view, spec, scene, dets, marks, p, reply)
+            return dataclasses.replace(r, sub_task_done=True)
+    return _finish(view, spec, scene, dets, marks, p, reply)
+
+
+def _finish(view: PromptView, spec: MissionSpec, scene: Scene | None, dets: list[Detection], marks: list[Landmark],
+            p: PolicyParams, reply: Callable[..., PolicyReply]) -> PolicyReply:  # fmt: skip
+    """Pillars and buoys: the goal, a path around the pillars in the way, the step along it."""
     if scene is not None and scene.filled:
         return reply(Choice(decision="backward", velocity="low", why="a surface fills the whole view; backing off"), False, False)
     # Never move towards a pillar that fills the centre of the view.
@@ -536,3 +575,170 @@ def _search(view: PromptView, marks: Sequence[Landmark]) -> Choice:
     # Keep turning the same way as last time so a search sweeps the whole circle.
     d = view.last_decision if view.last_decision in ("left", "right") else "right"
     return Choice(decision=d, velocity="medium", why="nothing to go for in view; rotating to search")
+
+
+BOARD_STOP_RANGE_M = 0.6  # camera to a board's face: in front of it (the hull is then ~0.8 m away)
+BOARD_SURVEY_RANGE_M = 2.6  # camera to the middle of a row of boards: all letters readable
+BOARD_READ_RANGE_M = 1.1  # close enough to report its letter (the answer counts within 1.5 m of the hull)
+_BOARD_RADIUS_EQ_M = 0.25  # navigate() measures surfaces with the pillar radius; boards are flat faces
+
+
+def _board_params(p: PolicyParams, stop_range_m: float) -> PolicyParams:
+    return dataclasses.replace(p, stop_surface_m=stop_range_m - _BOARD_RADIUS_EQ_M, min_surface_m=0.25)
+
+
+def _decide_board(view: PromptView, spec: MissionSpec, image: np.ndarray | None, marks: list[Landmark],
+                  p: PolicyParams) -> PolicyReply:  # fmt: skip
+    """Boards: find them, read their letters (remembered by letter in the map), go to the one the
+    mission names, or to the board in front to report its letter."""
+    cam = p.camera
+    boards = detect_boards(image, cam) if image is not None else []
+    known = {m.name: m for m in marks if m.role == "board"}
+    for d in boards:
+        if d.letter and not d.clipped:
+            bx, by = d.body_xy(cam)
+            m = known.get(d.letter)
+            if m is None:
+                m = Landmark(d.letter, bx, by, "board", colour="white")
+                marks.append(m)
+                known[d.letter] = m
+            else:
+                m.x, m.y = 0.3 * m.x + 0.7 * bx, 0.3 * m.y + 0.7 * by
+            m.seen = True
+
+    def is_known(d: Detection) -> bool:
+        bx, by = d.body_xy(cam)
+        return bool(d.letter) or any(math.hypot(m.x - bx, m.y - by) < 0.7 for m in known.values())
+
+    unread = [d for d in boards if not is_known(d)]
+    seen = "; ".join(
+        describe(d) + (f" showing the letter {d.letter}" if d.letter else " (letter not readable yet)") for d in boards
+    ) or "no board"
+    said = f"I see {seen}." if image is not None else "The image does not decode, so I see nothing."
+
+    def reply(c: Choice, done: bool = False, answer: str = "", extra: str = "") -> PolicyReply:
+        text = " ".join([said, extra, f"{c.why[0].upper()}{c.why[1:]}: {c.decision} {c.velocity}.", write_map(marks)])
+        return PolicyReply(reasoning=" ".join(text.split()), decision=c.decision, velocity=c.velocity,
+                           sub_task_done=done, mission_done=done, answer=answer)  # fmt: skip
+
+    for d in boards:
+        if abs(d.bearing_rad) < math.radians(20) and d.range_m < 0.4:
+            return reply(Choice(decision="backward", velocity="low", why="a board is too close ahead; backing off"))
+    want = spec.target.letter
+    others = [m for m in known.values() if m.name != want]
+    if want and want in known:
+        goal = known[want]
+        if goal.dist() - cam.camera_ahead_m <= BOARD_STOP_RANGE_M + 0.05 and abs(goal.bearing()) < math.radians(25):
+            # Too close to see it whole any more: the map says it is right in front.
+            c = Choice(decision="hold", velocity="low", why="the board is right in front of me")
+            return reply(c, True, want, f"The board with the letter {want} is right in front of me.")
+        c = navigate(goal, others, _board_params(p, BOARD_STOP_RANGE_M), "", True, view.last_decision)
+        if c.reached:
+            return reply(c, True, want, f"The board with the letter {want} is right in front of me.")
+        return reply(c, False, "", f"The board with the letter {want} is the goal.")
+    if not want:
+        # Identify: the board in front (the nearest one), read from close enough to report.
+        near = min(boards, key=lambda d: d.range_m, default=None)
+        if near is not None and near.letter and near.range_m <= BOARD_READ_RANGE_M + 0.3:
+            c = Choice(decision="hold", velocity="low", why=f"I can read the board: the letter is {near.letter}")
+            return reply(c, True, near.letter)
+        read = [m for m in known.values() if m.dist() - cam.camera_ahead_m <= BOARD_READ_RANGE_M + 0.3]
+        if read:
+            # Read a little farther away, and now close enough to report (the letter may blur up close).
+            m = min(read, key=Landmark.dist)
+            c = Choice(decision="hold", velocity="low", why=f"I read this board before: the letter is {m.name}")
+            return reply(c, True, m.name)
+        if near is not None:
+            bx, by = near.body_xy(cam)
+            goal = Landmark("B", bx, by, "board")
+            c = navigate(goal, [], _board_params(p, BOARD_READ_RANGE_M - 0.2), "", True, view.last_decision)
+            if c.reached:  # as close as it should get and still no letter: look again a little closer
+                c = Choice(decision="forward", velocity="low", why="the letter is not readable yet; edging closer")
+            return reply(c, extra="I approach the board to read its letter.")
+        return reply(_search(view, marks), extra="I do not see the board yet.")
+    if unread:
+        # Boards stand side by side: from a couple of metres in front of the middle of those in view
+        # every letter is readable, so go there first, then closer to one still unread.
+        pts = [d.body_xy(cam) for d in boards if not d.clipped] or [d.body_xy(cam) for d in unread]
+        cx, cy = sum(x for x, _ in pts) / len(pts), sum(y for _, y in pts) / len(pts)
+        goal = Landmark("B", cx, cy, "board")
+        c = navigate(goal, others, _board_params(p, BOARD_SURVEY_RANGE_M), "", True, view.last_decision)
+        if c.reached or len(pts) == 1:
+            d = min(unread, key=lambda d: abs(d.bearing_rad))
+            bx, by = d.body_xy(cam)
+            goal = Landmark("B", bx, by, "board")
+            c = navigate(goal, others, _board_params(p, BOARD_READ_RANGE_M), "", True, view.last_decision)
+            if c.reached:
+                c = Choice(decision="forward", velocity="low", why="the letter is not readable yet; edging closer")
+        return reply(c, extra=f"I go closer to the boards whose letters I cannot read yet, looking for {want}.")
+    # Every board in view is read and none shows the letter: look further along the row, on the side
+    # away from the boards already read when they all lie on one side.
+    if others:
+        sides = {m.bearing() > 0 for m in others}
+        if view.last_decision in ("left", "right"):
+            turn = view.last_decision  # keep sweeping one way
+        elif len(sides) == 1:
+            turn = "left" if sides == {True} else "right"
+        else:
+            turn = "right"
+        c = Choice(decision=turn, velocity="low", why=f"no board in view shows {want}; looking further along")
+        return reply(c, extra=f"I have read {', '.join(sorted(m.name for m in others))}.")
+    return reply(_search(view, marks), extra=f"I do not see a board with the letter {want} yet.")
+
+
+GATE_EXIT_MARGIN_M = 0.5  # beyond the opening's far end before the gate counts as passed
+_GATE = re.compile(r"Gate: (passed|(\d+(?:\.\d+)?) m to go|ahead)")
+
+
+def _read_gate(text: str, decision: str, velocity: str, p: PolicyParams) -> float | None:
+    """How far is left to go through the gate (None: not found yet; <= 0: passed), from the last
+    reply, less the last command's forward step."""
+    m = _GATE.search(text)
+    if m is None or m.group(1) == "ahead":
+        return None
+    if m.group(1) == "passed":
+        return 0.0
+    to_go = float(m.group(2))
+    if decision == "forward" and velocity in LEVELS:
+        to_go -= p.forward_m[LEVELS.index(velocity)]
+    elif decision == "backward" and velocity in LEVELS:
+        to_go += p.forward_m[LEVELS.index(velocity)]
+    return max(to_go, 0.0) if to_go > 0.02 else 0.0
+
+
+def _decide_gate(view: PromptView, image: np.ndarray | None, marks: list[Landmark], p: PolicyParams,
+                 to_go: float | None) -> PolicyReply:  # fmt: skip
+    """Through an opening in a wall: keep its centre ahead and count down the distance to its far end
+    (measured from the opening's apparent width, then dead-reckoned once it fills the view)."""
+    gap = detect_gap(image, p.camera) if image is not None else None
+    aim = math.radians(10.0)
+    if gap is not None:
+        seen = (f"I see an opening in the wall {math.degrees(abs(gap.bearing_rad)):.0f} deg "
+                f"{'right' if gap.bearing_rad > 0 else 'left'}, its far end about {gap.range_m:.1f} m away.")  # fmt: skip
+        if abs(gap.bearing_rad) < aim and gap.half_angle_rad < math.radians(35):
+            measured = gap.range_m + GATE_EXIT_MARGIN_M
+            to_go = measured if to_go is None else min(to_go, measured)
+    else:
+        seen = "I see no opening in a wall."
+
+    def reply(decision: str, velocity: str, why: str) -> PolicyReply:
+        state = "Gate: ahead." if to_go is None else f"Gate: {to_go:.2f} m to go."
+        text = f"{seen} {why[0].upper()}{why[1:]}: {decision} {velocity}. {state} {write_map(marks)}"
+        return PolicyReply(reasoning=text, decision=decision, velocity=velocity, sub_task_done=False, mission_done=False)
+
+    # A low turn is ~19 deg: inside the opening, or right after turning the other way, a smaller
+    # error is better left alone than overcorrected back and forth.
+    tol = math.radians(20.0) if (to_go is not None and to_go < 2.5) else aim
+    if gap is not None and abs(gap.bearing_rad) >= tol:
+        side = "right" if gap.bearing_rad > 0 else "left"
+        if view.last_decision in ("left", "right") and view.last_decision != side and abs(gap.bearing_rad) < 2 * tol:
+            return reply("forward", "low", "just turned the other way; edging on through the opening")
+        return reply(side, "low", "turning to line up with the opening")
+    if gap is not None or to_go is not None:
+        rem = to_go if to_go is not None else gap.range_m if gap is not None else 0.0
+        velocity = "high" if rem > 2.5 and gap is not None and abs(gap.bearing_rad) < math.radians(5) else "medium"
+        if rem < 1.0:
+            velocity = "low"
+        return reply("forward", velocity, "going through the middle of the opening")
+    d = view.last_decision if view.last_decision in ("left", "right") else "right"
+    return reply(d, "low", "no opening in view; rotating to search")

@@ -306,4 +306,233 @@ def describe(det: Detection) -> str:
     where = "straight ahead" if side == "ahead" else f"{ang:.0f} deg {side}"
     extra = " (cut by the image edge)" if det.clipped else (" (partly hidden)" if det.occluded else "")
     name = det.kind if det.colour == "yellow" else f"{det.colour} {det.kind}"
-    return f"a {name} {where}, about {det.surface_m:.1f} m away{extra}"
+    article = "an" if name[0] in "aeiou" else "a"
+    return f"{article} {name} {where}, about {det.surface_m:.1f} m away{extra}"
+
+
+BLOB_MIN_CONTRAST = 8.0  # colour score over the local water, 8-bit units
+BLOB_MAX_HEIGHT_FRAC = 0.9  # taller than this is a pillar, not a buoy
+
+
+def detect_blobs(bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, colour: str = "orange") -> list[Detection]:
+    """Compact round blobs of `colour` (buoys): the colour score over a wide local average of the
+    water, thresholded, as connected components that are about as wide as tall and do not span the
+    view's height. Range from the apparent diameter of a sphere of known radius."""
+    h0, w0 = bgr.shape[:2]
+    if w0 > ANALYSIS_WIDTH_PX:
+        scale = ANALYSIS_WIDTH_PX / w0
+        bgr = cv2.resize(bgr, (ANALYSIS_WIDTH_PX, max(8, round(h0 * scale))), interpolation=cv2.INTER_AREA)
+    h, w = bgr.shape[:2]
+    s = cv2.GaussianBlur(colour_score(bgr, colour), (3, 3), 0)
+    k = max(3, (w // 5) | 1)
+    bg = cv2.blur(s, (k, k), borderType=cv2.BORDER_REFLECT)
+    rel = s - bg
+    noise = float(np.median(np.abs(rel))) * 1.5 + 1e-3
+    peak = float(rel.max())
+    if peak < max(BLOB_MIN_CONTRAST, 5.0 * noise):
+        return []
+    f = bgr.astype(np.float32)
+    # The hue, not only a brighter patch: a white board also rises over blue water in R - B.
+    # Orange (240, 110, 20) is greener than it is blue, a white or grey panel is not; red is redder than green.
+    hue = f[..., 1] - f[..., 0] if colour == "orange" else f[..., 2] - f[..., 1]
+    warm = hue - cv2.blur(hue, (k, k), borderType=cv2.BORDER_REFLECT)
+    mask = (rel > max(0.4 * peak, 0.5 * BLOB_MIN_CONTRAST, 3.0 * noise)).astype(np.uint8)
+    n, _, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    f_px = (w / 2.0) / math.tan(math.radians(cam.hfov_deg) / 2.0)
+    out: list[Detection] = []
+    for i in range(1, n):
+        x, y, bw, bh, area = (int(v) for v in stats[i])
+        if area < 3 or bh > BLOB_MAX_HEIGHT_FRAC * h or not 0.4 <= bw / max(bh, 1) <= 2.5:
+            continue
+        if bw >= 8 and area > 0.9 * bw * bh:
+            continue  # square-filled: a panel, not a sphere
+        comp = rel[y : y + bh, x : x + bw]
+        contrast = float(comp.max())
+        if contrast < max(BLOB_MIN_CONTRAST, 5.0 * noise):
+            continue
+        if colour in ("orange", "red") and float(warm[y : y + bh, x : x + bw].max()) < 0.3 * contrast:
+            continue
+        left, right = float(x), float(x + bw)
+        # A small blob's threshold at 40 % of its peak cuts the blur's skirt: widen a little.
+        if bw < 10:
+            left, right = left - 0.5, right + 0.5
+        th_l = math.atan((left - w / 2.0) / f_px)
+        th_r = math.atan((right - w / 2.0) / f_px)
+        half_angle = max((th_r - th_l) / 2.0, 1e-3)
+        rng = cam.buoy_radius_m / math.sin(min(half_angle, 1.5))
+        if rng > MAX_RANGE_M:
+            continue
+        out.append(
+            Detection(
+                kind="buoy",
+                x0_px=left,
+                x1_px=right,
+                width_px=w,
+                bearing_rad=(th_l + th_r) / 2.0,
+                half_angle_rad=half_angle,
+                range_m=rng,
+                surface_m=max(rng - cam.buoy_radius_m, 0.0),
+                contrast=contrast,
+                clipped=left <= 0.5 or right >= w - 0.5 or y <= 0 or y + bh >= h,
+                occluded=False,
+                colour=colour,
+            )
+        )
+    out.sort(key=lambda d: -d.contrast)
+    return out[:3]
+
+
+LETTERS = "ABCDEFGHIJKLMNOPQRSTUVWXYZ"
+_GLYPH_PX = 24
+BOARD_MIN_CONTRAST = 6.0  # brightness over the local water, 8-bit units
+BOARD_MAX_RANGE_M = 7.0
+BOARD_READ_MAX_RANGE_M = 4.0  # a letter read from farther is a guess
+
+
+def _glyph(binary: np.ndarray) -> np.ndarray | None:
+    """The ink's bounding box of a 0/1 image, resized to a fixed square (float32, zero mean)."""
+    ys, xs = np.nonzero(binary)
+    if ys.size < 4:
+        return None
+    crop = binary[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1].astype(np.float32)
+    g = cv2.resize(crop, (_GLYPH_PX, _GLYPH_PX), interpolation=cv2.INTER_AREA)
+    g -= float(g.mean())
+    n = float(np.linalg.norm(g))
+    return g / n if n > 1e-6 else None
+
+
+def _templates() -> dict[str, np.ndarray]:
+    """A..Z as a board shows them: dark FONT_HERSHEY_SIMPLEX strokes on a light square."""
+    out = {}
+    for ch in LETTERS:
+        img = np.zeros((96, 96), np.uint8)
+        (lw, lh), _ = cv2.getTextSize(ch, cv2.FONT_HERSHEY_SIMPLEX, 2.688, 8)
+        cv2.putText(img, ch, ((96 - lw) // 2, (96 + lh) // 2), cv2.FONT_HERSHEY_SIMPLEX, 2.688, 255, 8, cv2.LINE_AA)
+        g = _glyph(img > 127)
+        if g is not None:
+            out[ch] = g
+    return out
+
+
+_TEMPLATES = _templates()
+MIN_LETTER_SCORE = 0.55  # correlation with the best template
+MIN_LETTER_MARGIN = 0.05  # over the second best: an ambiguous read is no read
+
+
+def read_letter(board_gray: np.ndarray) -> tuple[str, float]:
+    """The letter on a board's face (grey crop), by correlation with the templates; ('', score) if unsure."""
+    if board_gray.size == 0 or min(board_gray.shape) < 8:
+        return "", 0.0
+    g = cv2.resize(board_gray, (max(48, board_gray.shape[1]), max(48, board_gray.shape[0])), interpolation=cv2.INTER_CUBIC)
+    h, w = g.shape
+    inner = g[int(0.08 * h) : int(0.92 * h), int(0.08 * w) : int(0.92 * w)]
+    _, ink = cv2.threshold(inner, 0, 1, cv2.THRESH_BINARY_INV + cv2.THRESH_OTSU)
+    if not 0.03 < float(ink.mean()) < 0.6:
+        return "", 0.0
+    ys, xs = np.nonzero(ink)
+    if ys.size and (np.ptp(xs) + 1) < 0.3 * (np.ptp(ys) + 1):
+        return "I", 1.0  # a bar: its ink box is all ink, nothing to correlate
+    glyph = _glyph(ink)
+    if glyph is None:
+        return "", 0.0
+    scores = sorted(((float(np.sum(glyph * t)), ch) for ch, t in _TEMPLATES.items()), reverse=True)
+    (best, ch), (second, _) = scores[0], scores[1]
+    if best < MIN_LETTER_SCORE or best - second < MIN_LETTER_MARGIN:
+        return "", best
+    return ch, best
+
+
+def detect_boards(bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, board_width_m: float = 0.8) -> list[Detection]:
+    """Bright square panels (boards) and the letter each shows, when it can be read. Range from the
+    apparent width of a board of known size seen face on."""
+    h0, w0 = bgr.shape[:2]
+    full_gray = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY).astype(np.float32)
+    scale = 1.0
+    if w0 > ANALYSIS_WIDTH_PX:
+        scale = ANALYSIS_WIDTH_PX / w0
+        bgr = cv2.resize(bgr, (ANALYSIS_WIDTH_PX, max(8, round(h0 * scale))), interpolation=cv2.INTER_AREA)
+    h, w = bgr.shape[:2]
+    gray = cv2.GaussianBlur(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY).astype(np.float32), (3, 3), 0)
+    k = max(3, (w // 3) | 1)
+    rel = gray - cv2.blur(gray, (k, k), borderType=cv2.BORDER_REFLECT)
+    noise = float(np.median(np.abs(np.diff(gray, axis=1)))) * 1.5 + 1e-3
+    thr = max(BOARD_MIN_CONTRAST, 4.0 * noise)
+    mask = (rel > thr).astype(np.uint8)
+    # The letter is dark: close it into the panel.
+    mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+    n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    f_px = (w / 2.0) / math.tan(math.radians(cam.hfov_deg) / 2.0)
+    out: list[Detection] = []
+    for i in range(1, n):
+        x, y, bw, bh, area = (int(v) for v in stats[i])
+        if bw < 5 or bh < 5 or area < 0.6 * bw * bh or not 0.5 <= bw / bh <= 1.8:
+            continue
+        crop = full_gray[int(y / scale) : int((y + bh) / scale), int(x / scale) : int((x + bw) / scale)]
+        letter, _ = read_letter(crop.astype(np.uint8)) if bw >= 8 else ("", 0.0)
+        th_l = math.atan((x - w / 2.0) / f_px)
+        th_r = math.atan((x + bw - w / 2.0) / f_px)
+        half_angle = max((th_r - th_l) / 2.0, 1e-3)
+        clipped = x <= 0 or x + bw >= w
+        rng = (board_width_m / 2.0) / math.tan(min(half_angle, 1.5))
+        if rng > BOARD_MAX_RANGE_M:
+            continue  # a far bright patch (a tank corner) rather than a board we could read
+        if rng > BOARD_READ_MAX_RANGE_M:
+            letter = ""
+        out.append(
+            Detection(
+                kind="board",
+                x0_px=float(x),
+                x1_px=float(x + bw),
+                width_px=w,
+                bearing_rad=(th_l + th_r) / 2.0,
+                half_angle_rad=half_angle,
+                range_m=rng,
+                surface_m=rng,
+                contrast=float(rel[y : y + bh, x : x + bw].max()),
+                clipped=clipped,
+                occluded=False,
+                letter=letter,
+                colour="white",
+            )
+        )
+    # A bright patch inside a board's span (its letter's counter, a reflection) is not another board.
+    out = [d for d in out if not any(o is not d and o.x0_px <= d.x0_px and d.x1_px <= o.x1_px
+                                     and o.x1_px - o.x0_px > d.x1_px - d.x0_px for o in out)]  # fmt: skip
+    out.sort(key=lambda d: d.x0_px)
+    return out
+
+
+GAP_MIN_CONTRAST = 8.0  # wall over open water in the (B - G) column profile, 8-bit units
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Gap:
+    bearing_rad: float  # of the opening's centre; positive = right
+    half_angle_rad: float
+    range_m: float  # to the opening, from its apparent width
+    wall_share: float  # share of the columns that are wall
+
+
+def detect_gap(bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, gap_width_m: float = 1.2) -> Gap | None:
+    """The widest opening in a wall across the view: walls are bluer than the open water beyond
+    them ((B - G) column profile, relative to its own range, so an enhancer's colour cast does not
+    matter). None when no wall with an opening is in view."""
+    h0, w0 = bgr.shape[:2]
+    small = cv2.resize(bgr, (80, max(8, round(h0 * 80 / w0))), interpolation=cv2.INTER_AREA).astype(np.float32)
+    h, w = small.shape[:2]
+    score = small[..., 0] - small[..., 1]
+    prof = np.median(score[int(0.2 * h) : int(0.8 * h)], axis=0)
+    lo, hi = float(np.percentile(prof, 5)), float(np.percentile(prof, 95))
+    if hi - lo < GAP_MIN_CONTRAST:
+        return None
+    open_cols = prof < lo + 0.5 * (hi - lo)
+    runs = [r for r in _runs(open_cols) if r[1] - r[0] >= 2]
+    if not runs or float(np.mean(open_cols)) > 0.9:
+        return None
+    a, b = max(runs, key=lambda r: r[1] - r[0])
+    f_px = (w / 2.0) / math.tan(math.radians(cam.hfov_deg) / 2.0)
+    th_l = math.atan((a - w / 2.0) / f_px)
+    th_r = math.atan((b - w / 2.0) / f_px)
+    half = max((th_r - th_l) / 2.0, 1e-3)
+    return Gap(bearing_rad=(th_l + th_r) / 2.0, half_angle_rad=half, range_m=(gap_width_m / 2.0) / math.tan(half),
+               wall_share=float(1.0 - np.mean(open_cols)))  # fmt: skip

@@ -90,3 +90,15 @@ def test_slightly_turbid_case_study_succeeds() -> None:
 def test_murky_water_is_safe_even_when_it_cannot_see() -> None:
     status, reason, log = run_episode("case_study", "dbm", ntu=6.0, max_decisions=30)
     assert "collision" not in reason and "within" not in reason and "declared" not in reason, reason
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("scenario", "mode"),
+    [("open_water_target", "dbm"), ("open_water_target", "sbm"), ("letter_choice", "dbm"), ("letter_choice", "sbm"),
+     ("board_letter", "dbm"), ("tunnel", "dbm"), ("tunnel", "sbm")],  # fmt: skip
+)
+def test_other_task_families_succeed_in_clear_water(scenario: str, mode: str) -> None:
+    """Buoy, lettered boards (find one / read one) and the tunnel, judged by the simulator."""
+    status, reason, log = run_episode(scenario, mode, max_decisions=80)
+    assert status == "success", reason + "\n" + "\n".join(log)

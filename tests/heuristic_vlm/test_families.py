@@ -1,0 +1,143 @@
+"""Buoys, lettered boards and openings in walls, on views rendered by the camera renderer, and the
+policy's decisions on them (the other task families besides pillars)."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from services.camera.render import RenderParams, render_view
+from services.heuristic_vlm.planner import make_plan, parse_mission
+from services.heuristic_vlm.policy import PolicyParams, PromptView, decide
+from services.heuristic_vlm.vision import LETTERS, detect_blobs, detect_boards, detect_gap, read_letter
+from shared.scenario import load_scenario
+
+P = PolicyParams()
+
+
+def render(name: str, x: float, y: float, yaw_deg: float) -> np.ndarray:
+    return render_view(load_scenario(name), (x, y, 1.5), (0.0, 0.0, math.radians(yaw_deg)), RenderParams())
+
+
+def prompt(mission: str, last: str = "", sub_task: str = "") -> PromptView:
+    dec, vel, why = "", "", ""
+    if last:
+        head, why = last.split(": ", 1)
+        dec, vel = head.split()
+    return PromptView(mission=mission, sub_task=sub_task, done_when="", last_decision=dec, last_velocity=vel,
+                      last_reasoning=why, mode="dbm" if sub_task else "sbm")  # fmt: skip
+
+
+@pytest.mark.parametrize(("dist_m", "yaw_off_deg"), [(4.6, 0.0), (3.0, 20.0), (1.5, -15.0), (0.8, 0.0)])
+def test_buoy_range_and_bearing(dist_m: float, yaw_off_deg: float) -> None:
+    bx, by = load_scenario("open_water_target").object("buoy").position_m
+    ang = math.atan2(by, bx)
+    # Camera (0.2 m ahead of the body) dist_m from the buoy's centre, looking yaw_off_deg right of it.
+    x, y = bx - (dist_m + 0.2) * math.cos(ang), by - (dist_m + 0.2) * math.sin(ang)
+    blobs = detect_blobs(render("open_water_target", x, y, math.degrees(ang) + yaw_off_deg))
+    assert blobs, "no buoy found"
+    b = blobs[0]
+    assert abs(math.degrees(b.bearing_rad) + yaw_off_deg) < 3.0, b
+    assert abs(b.range_m - dist_m) < 0.15 * dist_m, b
+
+
+def test_boards_and_pillars_are_not_buoys() -> None:
+    assert detect_blobs(render("letter_choice", 2.5, 1.2, 0.0)) == []
+    assert detect_blobs(render("case_study", 0.0, 0.0, 0.0), colour="orange") == []
+
+
+def test_templates_read_back_every_letter() -> None:
+    wrong = []
+    for ch in LETTERS:
+        board = np.full((96, 96), 200, np.uint8)
+        (lw, lh), _ = cv2.getTextSize(ch, cv2.FONT_HERSHEY_SIMPLEX, 2.688, 8)
+        cv2.putText(board, ch, ((96 - lw) // 2, (96 + lh) // 2), cv2.FONT_HERSHEY_SIMPLEX, 2.688, 30, 8, cv2.LINE_AA)
+        small = cv2.resize(board, (40, 40), interpolation=cv2.INTER_AREA)
+        got, _ = read_letter(small)
+        if got != ch:
+            wrong.append((ch, got))
+    assert not wrong
+
+
+def test_blank_board_reads_no_letter() -> None:
+    assert read_letter(np.full((40, 40), 200, np.uint8))[0] == ""
+
+
+def test_letters_on_rendered_boards() -> None:
+    boards = detect_boards(render("letter_choice", 2.0, 0.0, 0.0))
+    assert [d.letter for d in boards] == ["A", "K", "R"]
+    assert [round(math.copysign(1, d.bearing_rad)) if abs(d.bearing_rad) > 0.1 else 0 for d in boards] == [-1, 0, 1]
+    far = detect_boards(render("letter_choice", 0.0, 0.0, 0.0))
+    assert len(far) == 3  # seen, not yet readable: no guess
+    assert all(d.letter in ("", "A", "K", "R") for d in far)
+    near = detect_boards(render("board_letter", 2.5, 0.0, 0.0))
+    assert [d.letter for d in near] == ["K"]
+    assert abs(near[0].range_m - math.hypot(4.0 - 2.7, 0.3)) < 0.3
+
+
+def test_gap_in_the_barrier() -> None:
+    g = detect_gap(render("tunnel", 0.0, 0.0, 0.0))
+    assert g is not None and abs(math.degrees(g.bearing_rad)) < 3.0
+    assert abs(g.range_m - 4.3) < 0.6  # the far end of the passage, seen through it
+    turned = detect_gap(render("tunnel", 0.0, 0.0, 20.0))
+    assert turned is not None and -28.0 < math.degrees(turned.bearing_rad) < -12.0
+    assert detect_gap(render("tunnel", 5.0, 0.0, 0.0)) is None  # past it: open water and a pillar
+    assert detect_gap(render("open_water_target", 0.0, 0.0, 0.0)) is None  # no wall at all
+
+
+def test_missions_parse() -> None:
+    s = parse_mission("Find the board with the letter R and stop in front of it.")
+    assert not isinstance(s, str) and (s.goal, s.target.kind, s.target.letter) == ("reach", "board", "R")
+    s = parse_mission("Approach the board in front of you and report the letter written on it.")
+    assert not isinstance(s, str) and (s.goal, s.target.kind, s.target.letter) == ("identify", "board", "")
+    s = parse_mission("Go through the tunnel and then go to the red pillar.")
+    assert not isinstance(s, str) and s.via is not None and s.via.kind == "gate"
+    assert (s.target.kind, s.target.colour) == ("pillar", "red")
+    plan = make_plan("Go through the tunnel and then go to the red pillar.", None)
+    assert "through" in plan.steps[0].instruction and "red pillar" in plan.steps[-1].instruction
+
+
+def test_buoy_is_approached_then_declared() -> None:
+    mission = "Go to the orange buoy."
+    first = decide(prompt(mission), render("open_water_target", 0.0, 0.0, 15.0), P)
+    assert first.decision == "forward" and not first.mission_done
+    # Close to it: slowly, never fast into it.
+    bx, by = 4.5, 1.2
+    near = decide(prompt(mission), render("open_water_target", bx - 1.0, by, 0.0), P)
+    assert (near.decision, near.velocity) == ("forward", "low") and not near.mission_done, near.reasoning
+    last = "forward low: I see an orange buoy. Map: Z(0.00,0.00,start) A(0.62,0.00,,0,orange)"
+    close = decide(prompt(mission, last=last), render("open_water_target", bx - 0.62, by, 0.0), P)
+    assert close.decision in ("hold", "forward") and close.velocity == "low", close.reasoning
+
+
+def test_named_board_goal_and_identify_answer() -> None:
+    mission = "Find the board with the letter R and stop in front of it."
+    r = decide(prompt(mission), render("letter_choice", 2.0, 0.6, 10.0), P)
+    assert "R(" in r.reasoning and r.decision in ("right", "forward") and not r.mission_done  # it knows where R is
+    k_only = decide(prompt(mission), render("letter_choice", 2.0, 0.0, -15.0), P)
+    assert not k_only.mission_done
+    at = decide(prompt(mission), render("letter_choice", 3.7, 1.6, 0.0), P)
+    assert at.mission_done and at.answer == "R"
+    # Closer than that the board no longer fits the view: the map still says it is in front.
+    last = "forward low: I see a board. Map: Z(0.00,0.00,start) R(0.72,0.00,board,0,white)"
+    closer = decide(prompt(mission, last=last), render("letter_choice", 3.8, 1.6, 0.0), P)
+    assert closer.decision in ("hold", "backward") and closer.velocity == "low"
+    ask = "Approach the board in front of you and report the letter written on it."
+    far = decide(prompt(ask), render("board_letter", 0.0, 0.0, 0.0), P)
+    assert far.decision == "forward" and not far.mission_done
+    near = decide(prompt(ask), render("board_letter", 2.8, 0.2, 0.0), P)
+    assert near.mission_done and near.answer == "K", near.reasoning
+
+
+def test_gate_comes_before_the_pillar_and_is_counted_down() -> None:
+    mission = "Go through the tunnel and then go to the red pillar."
+    r = decide(prompt(mission, sub_task="Go through the gate."), render("tunnel", 0.0, 0.0, 0.0), P)
+    assert r.decision == "forward" and "Gate:" in r.reasoning and "m to go" in r.reasoning
+    # Remembered distance left, less the last forward step; at zero the gate is passed.
+    last = "forward low: I see an opening. Gate: 0.10 m to go. Map: Z(0.00,0.00,start)"
+    done = decide(prompt(mission, last=last, sub_task="Go through the gate."), render("tunnel", 4.9, 0.0, 0.0), P)
+    assert done.sub_task_done and "Gate: passed" in done.reasoning
+    assert done.decision in ("right", "forward")  # the red pillar is ahead and to the right
