@@ -478,6 +478,13 @@ def decode(cls: type[M], data: bytes | bytearray | memoryview) -> M:
     return _top_decoder(cls)(obj)
 
 
+def from_plain(cls: type[S], data: Mapping[str, Any]) -> S:
+    """A Struct from plain JSON-like types (the shape `to_jsonable` gives), validated as `decode` does."""
+    if not isinstance(data, Mapping):
+        raise DecodeError("not_a_map", f"expected a map for {cls.__name__}, got {type(data).__name__}")
+    return _from_wire_map(cls, data)
+
+
 def field_units(cls: type) -> dict[str, str]:
     """Field name -> unit, for documentation and the recorder's JSON schemas."""
     return {f.name: f.unit for f in _fields(cls)}
