@@ -17,9 +17,9 @@ import numpy as np
 
 from bench.common import median, percentile, record
 from services.mpc.controller import ControllerSettings, MotionController
-from services.mpc.profiles import make_profile
 from services.sim.simulator import Simulator
 from shared.messages import MotionCmd, NavState
+from shared.motion import make_profile
 from shared.scenario import load_scenario
 from shared.vehicle import VehicleParams, load_vehicle
 

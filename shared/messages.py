@@ -10,15 +10,12 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal
 
+from shared.motion import Direction, VelocityLevel  # the meaning of a decision lives in shared/motion.py
 from shared.wire import Message, Struct, spec
 
 Vec3 = tuple[float, float, float]
 ZERO3: Vec3 = (0.0, 0.0, 0.0)
 
-Direction = Literal["forward", "backward", "left", "right", "hold"]
-VelocityLevel = Literal["low", "medium", "high"]
-DIRECTIONS: tuple[Direction, ...] = ("forward", "backward", "left", "right", "hold")
-VELOCITY_LEVELS: tuple[VelocityLevel, ...] = ("low", "medium", "high")
 
 # Text limits keep one message of model output within what an acoustic link can carry.
 MAX_TEXT = 4096

@@ -16,9 +16,7 @@ import cv2
 import numpy as np
 
 from shared.messages import (
-    DIRECTIONS,
     MAX_TEXT,
-    VELOCITY_LEVELS,
     BrainMode,
     CameraFrame,
     Decision,
@@ -29,6 +27,7 @@ from shared.messages import (
     Plan,
     SubTask,
 )
+from shared.motion import DIRECTIONS, VELOCITY_LEVELS
 
 RunStatus = Literal["planning", "running", "success", "failure"]
 PlanSource = Literal["none", "cloud", "fallback", "sbm"]

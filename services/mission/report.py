@@ -23,8 +23,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from services.mpc.profiles import CYCLE_S, make_profile  # noqa: E402
 from services.recorder.mcap_log import Record, read_recording  # noqa: E402
+from shared.motion import CYCLE_S, make_profile  # noqa: E402
 from shared.scenario import Scenario, ScenarioError, load_scenario  # noqa: E402
 
 ARROWS = {"forward": "^", "backward": "v", "left": "<", "right": ">", "hold": "o"}

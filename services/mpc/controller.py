@@ -21,8 +21,8 @@ from typing import Literal
 import numpy as np
 
 from services.mpc.model import NX, Backend, PlanarMpc, wrap_angle
-from services.mpc.profiles import Profile, make_profile
 from shared.messages import MotionCmd, MotionPhase, NavState
+from shared.motion import Profile, make_profile
 from shared.vehicle import VehicleParams
 
 log = logging.getLogger("uvla.mpc.controller")

@@ -16,7 +16,8 @@ from typing import Any, Literal
 
 import jsonschema
 
-from shared.messages import DIRECTIONS, MAX_TEXT, VELOCITY_LEVELS, Direction, SubTask, VelocityLevel
+from shared.messages import MAX_TEXT, SubTask
+from shared.motion import DIRECTIONS, VELOCITY_LEVELS, Direction, VelocityLevel
 
 BadKind = Literal["no_json", "invalid_json", "schema"]
 

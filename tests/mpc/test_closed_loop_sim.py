@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 
 from services.mpc.controller import ControllerSettings, MotionController
-from services.mpc.profiles import make_profile
 from services.mpc.service import MpcConfig, MpcService
 from services.sim.service import SimConfig, SimService
 from shared import keys
 from shared.bus import MemoryBus, ZenohBus
 from shared.clock import WallClock
-from shared.messages import DIRECTIONS, VELOCITY_LEVELS, MotionCmd, MotionStatus, NavState
+from shared.messages import MotionCmd, MotionStatus, NavState
+from shared.motion import DIRECTIONS, VELOCITY_LEVELS, make_profile
 from shared.vehicle import load_vehicle
 from tests.mpc.plant import run_command
 from tests.mpc.simplant import SimPlant

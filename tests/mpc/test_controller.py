@@ -9,8 +9,8 @@ import pytest
 
 from services.mpc.controller import Allocator, ControllerSettings, DragEstimator, MotionController
 from services.mpc.model import PlanarMpc
-from services.mpc.profiles import make_profile
-from shared.messages import DIRECTIONS, VELOCITY_LEVELS, MotionCmd
+from shared.messages import MotionCmd
+from shared.motion import DIRECTIONS, VELOCITY_LEVELS, make_profile
 from shared.vehicle import VehicleParams, load_vehicle
 from tests.mpc.plant import Plant, run_command
 

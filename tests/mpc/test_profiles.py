@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from services.mpc.profiles import (
+from shared.motion import (
     CYCLE_S,
     SHAPE_AREA_S,
     make_profile,

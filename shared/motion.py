@@ -1,4 +1,9 @@
-"""The paper's reference profiles: exactly one second of motion per command, then active braking.
+"""What a discrete decision means as motion: directions, velocity levels and the one-second cycle.
+
+The contract between every brain and the controller. A decision is a direction and a velocity
+level; the MPC turns it into exactly one second of motion following the paper's trapezoid
+profile, then brakes actively; a brain that plans ahead (the embedded executor, a map) takes the
+nominal travel of one cycle from here too, so the meaning of "forward medium" lives in one place.
 
 Pure functions of profile time t (seconds of sim time since the command started):
 shape(t) = min(5t, 1) for t < 0.2, 1 until 0.5, max(1 - 2(t - 0.5), 0) until 1.0, then 0.
@@ -12,7 +17,10 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal
 
-from shared.messages import Direction, VelocityLevel
+Direction = Literal["forward", "backward", "left", "right", "hold"]
+VelocityLevel = Literal["low", "medium", "high"]
+DIRECTIONS: tuple[Direction, ...] = ("forward", "backward", "left", "right", "hold")
+VELOCITY_LEVELS: tuple[VelocityLevel, ...] = ("low", "medium", "high")
 
 CYCLE_S = 1.0
 RAMP_UP_END_S = 0.2
@@ -21,6 +29,18 @@ SHAPE_AREA_S = 0.65  # integral of shape over the cycle: 0.1 + 0.3 + 0.25
 
 TRANSLATION_MPS: dict[VelocityLevel, float] = {"low": 0.2, "medium": 0.5, "high": 0.8}
 ROTATION_RADPS: dict[VelocityLevel, float] = {"low": 0.5, "medium": 1.0, "high": 1.5}
+
+
+
+def nominal_travel_m(level: VelocityLevel) -> float:
+    """Distance one forward or backward cycle covers on the reference (m)."""
+    return TRANSLATION_MPS[level] * SHAPE_AREA_S
+
+
+def nominal_turn_rad(level: VelocityLevel) -> float:
+    """Angle one left or right cycle turns on the reference (rad)."""
+    return ROTATION_RADPS[level] * SHAPE_AREA_S
+
 
 Axis = Literal["surge", "yaw", "none"]
 ProfilePhase = Literal["accelerate", "cruise", "decelerate", "braking", "holding"]
