@@ -273,6 +273,34 @@ class LinkState(Message):
     dropped_total: int = spec(0, ge=0)
 
 
+# --- vehicle bridge ---------------------------------------------------------------------------
+
+VehicleOutput = Literal["off", "neutral", "active"]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class VehicleStatus(Message):
+    """The real (or emulated) vehicle's autopilot as its bridge sees it: mode, arming, battery, failsafes, link."""
+
+    SCHEMA = "uvla.VehicleStatus"
+    autopilot: str = spec("", max_len=64, doc="e.g. ardusub; empty before the first HEARTBEAT")
+    mode: str = spec("", max_len=32, doc="the autopilot's mode by name (ALT_HOLD, MANUAL, ...), or UNKNOWN(n)")
+    custom_mode: int = spec(-1, ge=-1, doc="HEARTBEAT.custom_mode, -1 before the first HEARTBEAT")
+    armed: bool = False
+    link_ok: bool = spec(False, doc="a message from the autopilot within the bridge's link timeout")
+    link_age_s: float = spec(-1.0, unit="s", ge=-1.0, doc="since the last message from the autopilot, -1: never")
+    battery_voltage_v: float = spec(-1.0, unit="V", ge=-1.0, le=1000.0, doc="-1: unknown")
+    battery_remaining_pct: float = spec(-1.0, unit="%", ge=-1.0, le=100.0, doc="-1: unknown")
+    failsafes: tuple[str, ...] = spec((), max_len=32, doc="active failsafes the vehicle reports (names)")
+    status_text: str = spec("", max_len=256, doc="the last STATUSTEXT")
+    position_source: bool = spec(False, doc="LOCAL_POSITION_NED arrives (DVL, USBL, visual odometry, emulator)")
+    output: VehicleOutput = spec("off", doc="what the bridge sends: nothing, neutral input, or the stack's commands")
+    stale_commands: int = spec(0, ge=0, doc="thruster commands ignored: answering an older NavState, or none")
+    clipped_commands: int = spec(0, ge=0, doc="thruster commands clipped to the vehicle's limits")
+    error: str = spec("", max_len=MAX_TEXT, doc="the last refusal or error (COMMAND_ACK, mode, failsafe)")
+    mission_aborted: bool = spec(False, doc="the bridge gave the mission up (MAVLink link lost too long)")
+
+
 # --- diagnostics ------------------------------------------------------------------------------
 
 
@@ -297,5 +325,5 @@ class Pong(Message):
 
 ALL_MESSAGES: tuple[type[Message], ...] = (
     NavState, SimClock, Episode, ClockHold, ThrusterCmd, CameraFrame, EnhancedFrame, MotionCmd,
-    MotionStatus, Decision, PlanRequest, Plan, Mission, Telemetry, LinkState, Ping, Pong,
+    MotionStatus, Decision, PlanRequest, Plan, Mission, Telemetry, LinkState, Ping, Pong, VehicleStatus,
 )  # fmt: skip

@@ -1,0 +1,4 @@
+from services.ardusub_emu.service import main
+
+if __name__ == "__main__":
+    raise SystemExit(main())
