@@ -109,8 +109,7 @@ class ArduSubEmuService:
             self._neutral = neutral
             p = e.pilot
             age = None if p.received_ns is None else round((now - p.received_ns) / 1e9, 3)
-            # Tests read this line: when the thrust the vehicle applies went to (or left) neutral.
-            log.info("applied input " + ("neutral" if neutral else "active"),
+            log.debug("applied input " + ("neutral" if neutral else "active"),
                      extra={"armed": e.armed, "pilot_failsafe": e.pilot_failsafe, "input_age_s": age})  # fmt: skip
         if e.pilot_failsafe and not self._failsafe_seen:
             PILOT_FAILSAFES.inc()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from services.mission.runner import MissionOptions, run_mission
@@ -26,6 +26,8 @@ def mission_parser(prog: str = "uvla mission") -> argparse.ArgumentParser:
     t = p.add_mutually_exclusive_group()
     t.add_argument("--lockstep", dest="lockstep", action="store_true", default=True, help="deterministic (default)")
     t.add_argument("--realtime", dest="lockstep", action="store_false", help="sim on the wall clock")
+    p.add_argument("--vehicle", choices=["sim", "mavlink"], default="sim", dest="vehicle_link",
+                   help="sim: the native simulator; mavlink: ArduSub emulator + MAVLink bridge (real time)")
     p.add_argument("--report", default="out/mission", metavar="DIR", help="report and recording directory")
     p.add_argument("--local-url", default="", help="cerebellum model endpoint (OpenAI-compatible base URL)")
     p.add_argument("--local-model", default="")
@@ -40,6 +42,29 @@ def mission_parser(prog: str = "uvla mission") -> argparse.ArgumentParser:
 def options_from(args: argparse.Namespace) -> MissionOptions:
     from services.cli import _overrides
 
+    if getattr(args, "vehicle_link", "sim") == "mavlink":
+        return mavlink_options(_options(args, _overrides))
+    return _options(args, _overrides)
+
+
+def mavlink_options(o: MissionOptions) -> MissionOptions:
+    """The same mission through MAVLink: emulator + bridge in the simulator's place, real time only
+    (MAVLink has no lockstep); the simulator follows the vehicle; every service on the wall clock."""
+    from services.launcher.stack import REPO
+
+    q = '"' + o.scenario.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    extra = {svc: list(items) for svc, items in o.extra.items()}
+    for svc in ("camera", "mpc", "cerebellum", "link_emu"):
+        extra.setdefault(svc, []).insert(0, 'clock="wall"')
+    extra.setdefault("sim", []).insert(0, 'mode="follow"')
+    extra.setdefault("ardusub_emu", []).extend([f"scenario={q}", f"seed={o.seed}"])
+    o.stack_file = str(REPO / "deploy" / "local" / "stack_mavlink.toml")
+    o.lockstep = False
+    o.extra = extra
+    return o
+
+
+def _options(args: argparse.Namespace, _overrides: Callable[[list[str]], dict[str, list[str]]]) -> MissionOptions:
     return MissionOptions(
         text=args.text, scenario=args.scenario, mode=args.mode, controller=args.controller,
         enhance=args.enhance == "on", turbidity_ntu=args.turbidity, link=args.link, seed=args.seed,

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import socket
 import sys
 import time
 import uuid
@@ -202,6 +203,11 @@ def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | Non
             sets["cerebellum"].append(f"vlm.base_url={_q(url)}")
         if not o.cloud_url:
             sets["brain_gateway"].append(f"vlm.base_url={_q(url)}")
+    if {"ardusub_emu", "mavlink_bridge"} <= set(stack.names()):
+        # The MAVLink link on a free loopback UDP port, so missions (and tests) can run side by side.
+        udp = free_udp_port()
+        sets.setdefault("ardusub_emu", []).append(f'endpoint="udpout:127.0.0.1:{udp}"')
+        sets.setdefault("mavlink_bridge", []).append(f'endpoint="udpin:127.0.0.1:{udp}"')
     log_file = open(report_dir / "services.log", "w", encoding="utf-8")  # noqa: SIM115 - closed below
     launcher = Launcher(
         stack,
@@ -244,6 +250,12 @@ def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | Non
     if result.report:
         progress.line(f"report: {result.report}")
     return result
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
 
 
 THINKERS = ("cerebellum", "link_emu", "brain_gateway")  # the participants that hold the sim clock

@@ -25,6 +25,7 @@ from typing import Literal
 import numpy as np
 from prometheus_client import Counter, Gauge
 
+from services.sim.follow import Follower
 from services.sim.simulator import SimState, Simulator
 from shared import keys
 from shared.bus import Bus
@@ -53,7 +54,7 @@ RTF = Gauge("uvla_sim_rtf", "Sim time / wall time over the last second")
 class SimConfig(ServiceConfig):
     scenario: str = "case_study"  # built-in name or path to a TOML file
     seed: int = -1  # -1: the scenario's seed
-    mode: Literal["realtime", "lockstep"] = "realtime"
+    mode: Literal["realtime", "lockstep", "follow"] = "realtime"  # follow: the world follows a bridged vehicle (follow.py)
     vehicle: str = "bluerov2_heavy"  # built-in name or path to a vehicle TOML file
     period_s: float = 0.02  # control period: one NavState per period
     internal_dt_s: float = 0.005  # RK4 step (substeps per period = period_s / internal_dt_s)
@@ -158,6 +159,7 @@ class SimService:
         self._episode_key: tuple[str, int] | None = None
         self._rtf_mark: tuple[int, int] | None = None
         self.rtf = 0.0
+        self.follower = Follower(self) if config.mode == "follow" else None
         log.info(
             "scenario loaded",
             extra={"scenario": scenario.name, "seed": self.sim.seed, "mode": config.mode, "vehicle": vehicle.name},
@@ -399,6 +401,9 @@ class SimService:
         return max(0, self.next_step_ns - self.clock.now_ns())
 
     def run(self, stop: threading.Event) -> None:
+        if self.follower is not None:
+            self.follower.run(stop)
+            return
         while not stop.is_set():
             if self.poll():
                 continue
