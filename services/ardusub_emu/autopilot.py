@@ -405,7 +405,7 @@ class ArduSubEmulator:
             if msg is not None:
                 self.out.append(msg)
         if self.failsafes - {"pilot_input"} and now_ns >= self.next_send_ns.get("_failsafe_text", 0):
-            self.next_send_ns["_failsafe_text"] = now_ns + 5 * NS
+            self.next_send_ns["_failsafe_text"] = now_ns + NS  # ArduSub repeats its failsafe warnings
             name = sorted(self.failsafes - {"pilot_input"})[0]
             self._text(mavlink.MAV_SEVERITY_CRITICAL, FAILSAFE_TEXTS.get(name, f"{name} failsafe"))
 

@@ -152,6 +152,7 @@ class MavlinkBridge:
         self.next_heartbeat_ns = now
         self.next_status_ns = now
         self.connected = False
+        self._critical_since: int | None = None
         self.link_lost_since: int | None = None
         self.mission_aborted = False
         self.last_error = ""
@@ -183,7 +184,7 @@ class MavlinkBridge:
                 continue
             self.monitor.update(msg, now)
             kind = msg.get_type()
-            if kind == "HEARTBEAT" and not self.connected:
+            if (kind == "HEARTBEAT" or self._critical_since is not None) and not self.connected:
                 self._on_connect(now)
             elif kind == "COMMAND_ACK":
                 r = self.cmds.on_ack(msg)
@@ -202,6 +203,12 @@ class MavlinkBridge:
             self._error(err)
             raise VehicleRefused(err)
         fs = m.failsafes()
+        if fs == ["vehicle_critical"] and self._critical_since is None:
+            # CRITICAL without its STATUSTEXT yet: give the text a moment, to say which failsafe.
+            self._critical_since = now
+            return
+        if fs == ["vehicle_critical"] and now - (self._critical_since or now) < 1.5 * NS:
+            return
         if fs:
             err = f"the vehicle reports a failsafe ({', '.join(fs)}; {m.last_text or 'no text yet'}): refusing to start"
             self._error(err)
