@@ -223,12 +223,13 @@ class Camera:
     def read_real(self) -> CameraFrame:
         """Read, resize to the configured size and publish one frame from the real source."""
         assert self.video is not None
-        img = self.video.read()
+        img, captured_ns = self.video.read_stamped()
         if img.ndim == 2:
             img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
         if img.shape[:2] != (self.config.height, self.config.width):
             img = cv2.resize(img, (self.config.width, self.config.height), interpolation=cv2.INTER_AREA)
-        return self._publish(img, -1, self.clock.now_ns())
+        # Streams carry their capture time (sources.CaptureClock); devices and files: the read time.
+        return self._publish(img, -1, captured_ns if self.video.stream else self.clock.now_ns())
 
     # steps ------------------------------------------------------------------------------------------------
 

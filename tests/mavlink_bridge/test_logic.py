@@ -11,7 +11,14 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from services.ardusub_emu.autopilot import ArduSubEmulator, AutopilotSettings
 from services.mavlink_bridge.nav import NavEstimator, NavSettings
-from services.mavlink_bridge.pilot import NEUTRAL, CommandGate, ManualControl, Mapper, MappingSettings, OutputPolicy
+from services.mavlink_bridge.pilot import (
+    NEUTRAL,
+    CommandGate,
+    ManualControl,
+    Mapper,
+    MappingSettings,
+    OutputPolicy,
+)
 from services.mavlink_bridge.vehicle import Commands, Preflight, VehicleMonitor
 from shared import ardusub
 from shared.messages import ThrusterCmd
