@@ -1,0 +1,40 @@
+# On a BlueROV2: the vehicle compose file with the MAVLink bridge in the simulator's place and the
+# camera on BlueOS's H.264 stream. Use it on top of compose.yaml:
+#   docker compose -f deploy/vehicle/compose.yaml -f deploy/vehicle/compose.bluerov2.yaml up --build
+# The simulator is left out (profile "sim"); the bridge logs in with the simulator's Zenoh identity,
+# since it publishes what the simulator did (nav/state) plus vehicle/status.
+x-uvla-service: &uvla-service
+  image: ${UVLA_IMAGE:-uvla:latest}
+  build:
+    context: ../..
+    dockerfile: docker/Dockerfile
+  restart: unless-stopped
+  stop_grace_period: 15s
+  depends_on:
+    - vehicle-router
+  volumes:
+    - ./config:/etc/uvla/vehicle:ro
+    - ${UVLA_SECRETS_DIR:-../secrets}:/etc/uvla/secrets:ro
+
+services:
+  sim:
+    profiles: ["sim"]
+
+  mavlink_bridge:
+    <<: *uvla-service
+    command: ["mavlink_bridge", "--config", "/etc/uvla/vehicle/mavlink_bridge.toml"]
+    ports:
+      - "14550:14550/udp"   # BlueOS's MAVLink endpoint (UDP client) sends here
+    environment:
+      UVLA_MAVLINK_BRIDGE__BUS__ZENOH_CONFIG_FILE: /etc/uvla/secrets/vehicle/sim.json5
+    healthcheck:
+      interval: 10s
+      timeout: 5s
+      retries: 3
+      start_period: 30s
+      test: ["CMD", "uvla-healthcheck", "mavlink_bridge", "9110"]
+
+  camera:
+    command: ["camera", "--config", "/etc/uvla/vehicle/camera_bluerov2.toml"]
+    ports:
+      - "5600:5600/udp"     # BlueOS's default video stream
