@@ -50,6 +50,8 @@ class MissionData:
 
 def collect(records: list[Record]) -> MissionData:
     d = MissionData()
+    images: list[tuple[dict[int, bytes], int, dict[str, Any]]] = []
+    seqs: dict[tuple[int, int], int] = {}
     for r in records:
         t = r.topic
         if t.endswith("/nav/state"):
@@ -68,16 +70,24 @@ def collect(records: list[Record]) -> MissionData:
             if not d.link or (d.link[-1]["profile"], d.link[-1]["surfaced"]) != (r.data["profile"], r.data["surfaced"]):
                 d.link.append(r.data)
         elif t.endswith("/camera/raw/image"):
-            d.raw_frames[_seq(r.data)] = base64.b64decode(r.data["data"])
+            images.append((d.raw_frames, r.stamp_ns, r.data))
         elif t.endswith("/camera/enhanced/image"):
-            d.enhanced_frames[_seq(r.data)] = base64.b64decode(r.data["data"])
+            images.append((d.enhanced_frames, r.stamp_ns, r.data))
+        elif t.endswith("/camera/raw"):
+            seqs[(id(d.raw_frames), int(r.data["stamp_ns"]))] = int(r.data["seq"])
         elif t.endswith("/camera/enhanced"):
             d.enhanced_meta[int(r.data["seq"])] = r.data
+            seqs[(id(d.enhanced_frames), int(r.data["stamp_ns"]))] = int(r.data["seq"])
+    # An image's publish time is its frame's stamp: that pairs it with the frame's seq.
+    for into, stamp_ns, data in images:
+        into[seqs.get((id(into), stamp_ns), _seq(data))] = base64.b64decode(data["data"])
     return d
 
 
 def _seq(image_record: dict[str, Any]) -> int:
-    return int(str(image_record.get("frame_id", "#-1")).rsplit("#", 1)[-1])
+    """The frame number of a recording made before frame ids were stable ('<topic>#<seq>'), else -1."""
+    tail = str(image_record.get("frame_id", "")).rsplit("#", 1)[-1]
+    return int(tail) if tail.lstrip("-").isdigit() else -1
 
 
 def _pose_at(nav: list[dict[str, Any]], stamp_ns: int) -> dict[str, Any] | None:

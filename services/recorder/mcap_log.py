@@ -1,57 +1,38 @@
-"""MCAP writing and reading, free of the bus: one JSON channel per topic, images as
-`foxglove.CompressedImage`, so Foxglove opens a recording as it is.
+"""MCAP writing and reading, free of the bus: one JSON channel per topic (the project's own
+messages) beside the Foxglove channels of `shared.foxglove_view` (protobuf, Foxglove's SDK
+schemas), so Foxglove opens a recording as it is.
 
-Log time is the recorder's wall clock at receipt; publish time is the message's `stamp_ns` (sim
-time in a simulation). `flush()` ends the chunk in progress, so a crash loses only what arrived
+Log time is the `LogClock`'s: sim time when a simulator drives the clock (so 31 s of simulation
+play back as 31 s), else the recorder's wall clock at receipt. Publish time is the message's own
+`stamp_ns` (its publisher's clock: sim time for the vehicle's services, the wall clock for a shore
+service that runs on it). `flush()` ends the chunk in progress, so a crash loses only what arrived
 since the last flush.
 """
 
 from __future__ import annotations
 
-import base64
 import json
 import logging
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+from google.protobuf.json_format import MessageToDict
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import CompressionType, Writer
+from mcap_protobuf.decoder import DecoderFactory
 
-from shared.messages import CameraFrame, EnhancedFrame, PlanRequest
-from shared.wire import Message, json_schema, to_jsonable
+from shared.foxglove_view import Sample, own_sample
+from shared.wire import Message
 
-# Foxglove's CompressedImage, as JSON (https://docs.foxglove.dev/docs/visualization/message-schemas/compressed-image).
-COMPRESSED_IMAGE_SCHEMA = {
-    "title": "foxglove.CompressedImage",
-    "type": "object",
-    "properties": {
-        "timestamp": {
-            "type": "object",
-            "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
-        },
-        "frame_id": {"type": "string"},
-        "data": {"type": "string", "contentEncoding": "base64"},
-        "format": {"type": "string"},
-    },
-}
 log = logging.getLogger("uvla.recorder")
-IMAGE_FORMATS = {"jpeg": "jpeg", "png": "png"}
-
-
-def image_of(msg: Message) -> tuple[bytes, str] | None:
-    """The compressed image a message carries (bytes, format), if any."""
-    if isinstance(msg, (CameraFrame, EnhancedFrame)) and msg.encoding in IMAGE_FORMATS and msg.data:
-        return msg.data, IMAGE_FORMATS[msg.encoding]
-    if isinstance(msg, PlanRequest) and msg.snapshot:
-        return msg.snapshot, "jpeg"
-    return None
 
 
 class McapLog:
-    """Appends messages to an MCAP file; channels are registered on first use."""
+    """Appends messages to an MCAP file; schemas and channels are registered on first use."""
 
     def __init__(self, path: Path, metadata: dict[str, str] | None = None) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -61,43 +42,32 @@ class McapLog:
         self._w.start(profile="", library="uvla-recorder")
         if metadata:
             self._w.add_metadata("mission", dict(metadata))
-        self._schemas: dict[str, int] = {}
+        self._schemas: dict[tuple[str, str], int] = {}
         self._channels: dict[str, int] = {}
         self._seq: dict[int, int] = {}
         self.messages = 0
 
-    def _channel(self, topic: str, schema_name: str, schema: dict[str, Any]) -> int:
-        ch = self._channels.get(topic)
+    def _channel(self, s: Sample) -> int:
+        ch = self._channels.get(s.topic)
         if ch is None:
-            sid = self._schemas.get(schema_name)
+            sid = self._schemas.get((s.schema_name, s.schema_encoding))
             if sid is None:
-                sid = self._w.register_schema(schema_name, "jsonschema", json.dumps(schema).encode())
-                self._schemas[schema_name] = sid
-            ch = self._w.register_channel(topic, "json", sid)
-            self._channels[topic] = ch
+                sid = self._w.register_schema(s.schema_name, s.schema_encoding, s.schema_data)
+                self._schemas[(s.schema_name, s.schema_encoding)] = sid
+            ch = self._w.register_channel(s.topic, s.message_encoding, sid)
+            self._channels[s.topic] = ch
         return ch
 
-    def _add(self, ch: int, log_ns: int, pub_ns: int, data: bytes) -> None:
+    def write_sample(self, s: Sample) -> None:
+        ch = self._channel(s)
         seq = self._seq.get(ch, 0)
         self._seq[ch] = seq + 1
-        self._w.add_message(ch, log_time=log_ns, publish_time=pub_ns, data=data, sequence=seq)
+        self._w.add_message(ch, log_time=s.log_ns, publish_time=s.publish_ns, data=s.data, sequence=seq)
         self.messages += 1
 
     def write(self, topic: str, msg: Message, log_ns: int) -> None:
-        cls = type(msg)
-        ch = self._channel(topic, cls.SCHEMA, json_schema(cls))
-        self._add(ch, log_ns, msg.stamp_ns, json.dumps(to_jsonable(msg)).encode())
-        img = image_of(msg)
-        if img is not None:
-            data, fmt = img
-            ich = self._channel(f"{topic}/image", "foxglove.CompressedImage", COMPRESSED_IMAGE_SCHEMA)
-            body = {
-                "timestamp": {"sec": msg.stamp_ns // 1_000_000_000, "nsec": msg.stamp_ns % 1_000_000_000},
-                "frame_id": f"{topic}#{getattr(msg, 'seq', getattr(msg, 'request_id', 0))}",
-                "data": base64.b64encode(data).decode(),
-                "format": fmt,
-            }
-            self._add(ich, log_ns, msg.stamp_ns, json.dumps(body).encode())
+        """The message on its own JSON channel (its images go on the Foxglove channels)."""
+        self.write_sample(own_sample(topic, msg, log_ns))
 
     def flush(self) -> None:
         self._w.flush()
@@ -159,9 +129,20 @@ def read_recording(path: Path) -> list[Record]:
 
 def _read(reader: Any, out: list[Record] | None = None) -> list[Record]:
     out = [] if out is None else out
+    factory = DecoderFactory()  # caches message classes by schema id: one per file
+    decoders: dict[int, Callable[[bytes], Any] | None] = {}
     for schema, channel, message in reader.iter_messages(log_time_order=False):
-        out.append(Record(channel.topic, schema.name if schema else "", message.log_time,
-                          message.publish_time, json.loads(message.data)))  # fmt: skip
+        if channel.message_encoding == "protobuf":
+            if channel.id not in decoders:
+                decoders[channel.id] = factory.decoder_for(channel.message_encoding, schema)
+            decoder = decoders[channel.id]
+            if decoder is None:
+                continue
+            data = MessageToDict(decoder(message.data), preserving_proto_field_name=True,
+                                 always_print_fields_with_no_presence=True)  # fmt: skip
+        else:
+            data = json.loads(message.data)
+        out.append(Record(channel.topic, schema.name if schema else "", message.log_time, message.publish_time, data))
     return out
 
 

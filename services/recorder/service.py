@@ -23,6 +23,7 @@ from shared import keys
 from shared.bus import Bus
 from shared.clock import Clock, wall_ns
 from shared.config import ConfigError, ServiceConfig
+from shared.foxglove_view import FoxgloveViewConfig, LogClock, build_view
 from shared.messages import Decision, Episode
 from shared.runtime import run_service
 from shared.wire import DecodeError, Message, decode, to_jsonable
@@ -31,6 +32,7 @@ log = logging.getLogger("uvla.recorder")
 
 RECORDED = Counter("uvla_recorder_messages_total", "Messages written to the recording", ["topic"])
 QUEUE = Gauge("uvla_recorder_queue_depth", "Messages received but not yet written")
+VIEW_ERRORS = Counter("uvla_recorder_foxglove_errors_total", "Messages whose Foxglove conversion failed")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -40,6 +42,7 @@ class RecorderConfig(ServiceConfig):
     flush_interval_s: float = 1.0
     record_nav_every: int = 1  # keep every n-th NavState/SimClock (1 = all)
     queue_depth: int = 200_000
+    foxglove: FoxgloveViewConfig = dataclasses.field(default_factory=FoxgloveViewConfig)  # the Foxglove channels
 
     def __post_init__(self) -> None:
         if not self.flush_interval_s > 0:
@@ -80,6 +83,9 @@ class Recorder:
         self._nav_count = 0
         self._last_flush = time.monotonic()
         self.episode: Episode | None = None
+        self.log_clock = LogClock(config.foxglove.log_time)
+        self.view = build_view(config.foxglove, bus.vehicle_id)
+        self.view_errors = 0
         log.info("recording", extra={"path": str(self.path), "decisions": str(self.jsonl_path)})
 
     def handle(self, key: str, data: bytes, log_ns: int) -> None:
@@ -92,6 +98,7 @@ class Recorder:
         except DecodeError as e:
             self.bus.reject(key, e.reason, e.detail)
             return
+        log_ns = self.log_clock.log_ns(msg, log_ns)
         if topic in (keys.NAV_STATE, keys.SIM_CLOCK):
             self._nav_count += 1
             if self._nav_count % self.config.record_nav_every:
@@ -99,11 +106,25 @@ class Recorder:
         name = self.names[key]
         self.mcap.write(name, msg, log_ns)
         RECORDED.labels(name).inc()
+        self._write_view(topic, msg, log_ns)
         if isinstance(msg, Decision):
             self.jsonl.write(json.dumps(to_jsonable(msg)) + "\n")
             self.jsonl.flush()
         elif isinstance(msg, Episode):
             self.episode = msg
+
+    def _write_view(self, topic: keys.Topic[Message], msg: Message, log_ns: int) -> None:
+        try:
+            samples = self.view.feed(topic, msg, log_ns)
+        except Exception:  # a conversion bug must cost the Foxglove channels, never the recording
+            VIEW_ERRORS.inc()
+            self.view_errors += 1
+            if self.view_errors == 1:
+                log.exception("foxglove conversion failed", extra={"schema": msg.SCHEMA})
+            return
+        for s in samples:
+            self.mcap.write_sample(s)
+            RECORDED.labels(s.topic).inc()
 
     def step(self) -> int:
         """Write what has arrived; flush when due. Returns the number of messages handled."""
