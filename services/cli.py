@@ -1,6 +1,8 @@
 """`uvla`: one command line for the whole stack.
 
     uvla up [--only sim,mpc] [--json]     router + services as supervised local processes
+            [--foxglove] [--ros2]         ... plus the Foxglove live view / the ROS 2 bridge
+    uvla foxglove [--connect EP]          the Foxglove live view of a running stack (ws://127.0.0.1:8765)
     uvla router [--listen EP]             a Zenoh router alone
     uvla ping [--count N] [--size B]      bus round trips through the diag service
     uvla status                           which services' health tokens are visible
@@ -8,6 +10,7 @@
     uvla mission "<text>" [options]       run a mission end to end (see `uvla mission -h`)
     uvla demo                             the paper's case study on the embedded default
     uvla replay <file.mcap>               rebuild a mission report from a recording
+    uvla export <file.mcap> --ros2-bag DIR   a recording as a ROS 2 bag
     uvla bench success [options]          the success-rate benchmark (see `uvla bench success -h`)
     uvla faults [--faults kill_mpc,...]   fault injection on real missions, with a table of outcomes
 """
@@ -15,13 +18,18 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import signal
 import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 from shared.runtime import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK
+
+if TYPE_CHECKING:
+    from services.launcher.stack import Stack
 
 
 def _overrides(items: Sequence[str]) -> dict[str, list[str]]:
@@ -33,6 +41,20 @@ def _overrides(items: Sequence[str]) -> dict[str, list[str]]:
             raise ValueError(f"--set expects <service>.<key>=<value>, got {item!r}")
         out.setdefault(svc, []).append(rest)
     return out
+
+
+ADAPTERS = "deploy/local/adapters.toml"  # the outward-looking adapters `--foxglove` / `--ros2` add
+
+
+def with_adapters(stack: Stack, foxglove: bool = False, ros2: bool = False) -> Stack:
+    """The stack plus the Foxglove live view and/or the ROS 2 bridge (they only read the bus)."""
+    from services.launcher.stack import REPO, load_stack
+
+    names = [n for n, on in (("foxglove_live", foxglove), ("ros2_bridge", ros2)) if on]
+    if not names:
+        return stack
+    extra = load_stack(REPO / ADAPTERS).select(only=names)
+    return dataclasses.replace(stack, services=stack.services + extra.services)
 
 
 def cmd_up(argv: Sequence[str]) -> int:
@@ -50,11 +72,14 @@ def cmd_up(argv: Sequence[str]) -> int:
     p.add_argument("--set", action="append", default=[], metavar="SVC.KEY=VALUE", help="config override")
     p.add_argument("--json", action="store_true", help="print the services' logs as JSON lines")
     p.add_argument("--prometheus-targets", default="", help="write a Prometheus file_sd JSON here")
+    p.add_argument("--foxglove", action="store_true", help="also serve the Foxglove live view (ws://127.0.0.1:8765)")
+    p.add_argument("--ros2", action="store_true", help="also run the ROS 2 bridge (DDS domain 0)")
     args = p.parse_args(argv)
     try:
         stack = load_stack(args.stack).select(
             only=[s for s in args.only.split(",") if s], without=[s for s in args.without.split(",") if s]
         )
+        stack = with_adapters(stack, foxglove=args.foxglove, ros2=args.ros2)
         overrides = _overrides(args.set)
     except (StackError, ValueError) as e:
         print(f"uvla up: {e}", file=sys.stderr)
@@ -160,6 +185,24 @@ def cmd_scenarios(argv: Sequence[str]) -> int:
     return EXIT_OK
 
 
+def cmd_foxglove(argv: Sequence[str]) -> int:
+    from services.foxglove_live.service import main
+    from services.launcher.stack import REPO
+
+    p = argparse.ArgumentParser(prog="uvla foxglove", description="Serve a running stack live to Foxglove "
+                                "(Open connection -> Foxglove WebSocket -> ws://HOST:PORT)")  # fmt: skip
+    p.add_argument("--connect", default="tcp/127.0.0.1:7447", help="the stack's Zenoh router")
+    p.add_argument("--vehicle", default="auv0")
+    p.add_argument("--prefix", default="", help="key prefix of the stack")
+    p.add_argument("--host", default="127.0.0.1", help="0.0.0.0 to serve other machines (no auth: trusted networks)")
+    p.add_argument("--port", type=int, default=8765)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="foxglove_live config override")
+    args = p.parse_args(argv)
+    sets = [f'bus.connect=["{args.connect}"]', f'bus.vehicle_id="{args.vehicle}"', f'bus.key_prefix="{args.prefix}"',
+            f'host="{args.host}"', f"port={args.port}", *args.set]  # fmt: skip
+    return main(["--config", str(REPO / "deploy/local/foxglove_live.toml"), *[a for s in sets for a in ("--set", s)]])
+
+
 def cmd_router(argv: Sequence[str]) -> int:
     from services.router.service import main
 
@@ -184,6 +227,8 @@ COMMANDS: dict[str, Callable[[Sequence[str]], int]] = {
     "mission": _lazy("services.mission.cli", "cmd_mission"),
     "demo": _lazy("services.mission.cli", "cmd_demo"),
     "replay": _lazy("services.mission.cli", "cmd_replay"),
+    "export": _lazy("services.mission.export", "main"),
+    "foxglove": cmd_foxglove,
     "bench": _lazy("services.mission.cli", "cmd_bench"),
     "faults": _lazy("services.mission.faults", "main"),
 }

@@ -84,17 +84,14 @@ class FoxgloveViewConfig:
     log_time: Literal["sim", "wall"] = "sim"  # sim: log time is sim time (a simulator drives the clock)
     scenario: str = ""  # the world to draw; "" = the one the simulator's episodes name
     vehicle: str = "bluerov2_heavy"  # vehicle file: its thruster allocation gives the thrust wrench
-    camera_position_m: Vec3 = (0.2, 0.0, 0.0)  # body FRD, as the camera renders it
+    mounts: frames.SensorMounts = dataclasses.field(default_factory=frames.SensorMounts)
     camera_fov_deg: float = 80.0  # horizontal, for the camera calibration
-    sonar_position_m: tuple[float, ...] = ()  # body FRD of the sonar head; () = no sonar mounted
     trail_period_s: float = 0.5  # sim seconds between trail messages
     trail_spacing_m: float = 0.05  # the trail keeps a pose each time the vehicle moved this far
     trail_max_poses: int = 4000  # beyond this the trail is thinned (every other pose dropped)
     scene_period_s: float = 5.0  # the scene is sent again this often, so a late viewer or a seek sees it
 
     def __post_init__(self) -> None:
-        if len(self.sonar_position_m) not in (0, 3):
-            raise ConfigError("foxglove.sonar_position_m: [] or [x, y, z]")
         if not 10.0 <= self.camera_fov_deg <= 170.0:
             raise ConfigError("foxglove.camera_fov_deg: must be in [10, 170]")
         for name in ("trail_period_s", "trail_spacing_m", "scene_period_s"):
@@ -102,10 +99,6 @@ class FoxgloveViewConfig:
                 raise ConfigError(f"foxglove.{name}: must be > 0")
         if self.trail_max_poses < 2:
             raise ConfigError("foxglove.trail_max_poses: must be >= 2")
-
-    def mounts(self, vehicle_id: str) -> tuple[frames.Mount, ...]:
-        sonar = tuple(self.sonar_position_m) if self.sonar_position_m else None
-        return frames.sensor_mounts(vehicle_id, self.camera_position_m, sonar)  # type: ignore[arg-type]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -427,7 +420,7 @@ class FoxgloveView:
         self.scenario = scenario
         self._pinned = scenario is not None  # a configured scenario is never replaced by an episode's
         self._tried: set[str] = set()
-        self.mounts = config.mounts(vehicle_id)
+        self.mounts = config.mounts.mounts(vehicle_id)
         self.base = frames.base_frame(vehicle_id)
         self.camera = frames.camera_frame(vehicle_id)
         self._scene_ns: int | None = None

@@ -18,6 +18,8 @@ import dataclasses
 import math
 from collections.abc import Sequence
 
+from shared.config import ConfigError
+
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]  # x, y, z, w
 
@@ -65,6 +67,22 @@ class Mount:
     def transform(self, vehicle: str) -> Transform:
         return Transform(parent=base_frame(vehicle), child=self.frame, translation=frd_to_flu(self.position_frd_m),
                          rotation=Q_FLU_OPTICAL if self.optical else IDENTITY)  # fmt: skip
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SensorMounts:
+    """Where the sensors sit on the vehicle (body FRD, m): nested in every adapter's config."""
+
+    camera_position_m: Vec3 = (0.2, 0.0, 0.0)  # as the camera renders it
+    sonar_position_m: tuple[float, ...] = ()  # the sonar head; () = no sonar mounted (no frame)
+
+    def __post_init__(self) -> None:
+        if len(self.sonar_position_m) not in (0, 3):
+            raise ConfigError("sonar_position_m: [] or [x, y, z]")
+
+    def mounts(self, vehicle: str) -> tuple[Mount, ...]:
+        sonar = self.sonar_position_m
+        return sensor_mounts(vehicle, self.camera_position_m, (sonar[0], sonar[1], sonar[2]) if sonar else None)
 
 
 def sensor_mounts(vehicle: str, camera_frd_m: Vec3, sonar_frd_m: Vec3 | None = None) -> tuple[Mount, ...]:

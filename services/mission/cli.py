@@ -34,6 +34,8 @@ def mission_parser(prog: str = "uvla mission") -> argparse.ArgumentParser:
     p.add_argument("--think-latency", type=float, default=-1.0, metavar="S", help="sim seconds charged per decision")
     p.add_argument("--wall-limit", type=float, default=600.0, metavar="S")
     p.add_argument("--set", action="append", default=[], metavar="SVC.KEY=VALUE", help="any service config override")
+    p.add_argument("--foxglove", action="store_true", help="watch it live in Foxglove (ws://127.0.0.1:8765)")
+    p.add_argument("--ros2", action="store_true", help="bridge it to ROS 2 (DDS domain 0) while it runs")
     return p
 
 
@@ -56,6 +58,16 @@ def cmd_mission(argv: Sequence[str]) -> int:
     except ValueError as e:
         print(f"uvla mission: {e}", file=sys.stderr)
         return EXIT_CONFIG
+    if args.foxglove or args.ros2:
+        from services.cli import with_adapters
+        from services.launcher.stack import StackError, load_stack
+
+        try:
+            stack = with_adapters(load_stack(opts.stack_file), foxglove=args.foxglove, ros2=args.ros2)
+        except StackError as e:
+            print(f"uvla mission: {e}", file=sys.stderr)
+            return EXIT_CONFIG
+        return run_mission(opts, stack=stack).code
     return run_mission(opts).code
 
 

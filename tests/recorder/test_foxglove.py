@@ -166,6 +166,6 @@ def test_wrench_and_config_validation() -> None:
     force, torque = body_wrench_flu([[1, 1], [0, 0], [0, 0], [0, 0], [0, 0], [0.5, -0.5]], [2.0, 1.0])
     assert force == (3.0, 0.0, 0.0) and torque == (0.0, 0.0, -0.5)
     with pytest.raises(ConfigError, match="sonar_position_m"):
-        build(FoxgloveViewConfig, {"sonar_position_m": [1.0, 2.0]})
-    cfg = build(FoxgloveViewConfig, {"sonar_position_m": [0.3, 0.0, 0.1]})
-    assert [m.frame for m in cfg.mounts("auv0")] == ["auv0/camera", "auv0/sonar"]
+        build(FoxgloveViewConfig, {"mounts": {"sonar_position_m": [1.0, 2.0]}})
+    cfg = build(FoxgloveViewConfig, {"mounts": {"sonar_position_m": [0.3, 0.0, 0.1]}})
+    assert [m.frame for m in cfg.mounts.mounts("auv0")] == ["auv0/camera", "auv0/sonar"]

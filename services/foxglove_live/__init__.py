@@ -1,0 +1,1 @@
+"""Foxglove live view: the recording's channels served live over the Foxglove WebSocket protocol."""
