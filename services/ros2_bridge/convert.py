@@ -87,7 +87,10 @@ class Ros2Converter:
     def image(self, f: CameraFrame | EnhancedFrame, topic: rt.RosTopic) -> Out:
         if f.encoding not in ("jpeg", "png") or not f.data:
             return []  # raw pixels would be sensor_msgs/Image: the camera sends JPEG by default
-        return [(topic, idl.CompressedImage(header=header(f.stamp_ns, self.camera), format=f.encoding, data=f.data))]  # type: ignore[arg-type]
+        return [self.compressed(topic, f.stamp_ns, f.encoding, f.data)]
+
+    def compressed(self, topic: rt.RosTopic, stamp_ns: int, fmt: str, data: bytes) -> tuple[rt.RosTopic, IdlStruct]:
+        return topic, idl.CompressedImage(header=header(stamp_ns, self.camera), format=fmt, data=data)  # type: ignore[arg-type]
 
     def thrust(self, t: ThrusterCmd) -> Out:
         if len(t.forces_n) != len(self.allocation[0]):
