@@ -10,29 +10,16 @@ import numpy as np
 import pytest
 
 from services.recorder.mcap_log import read_recording
-from services.recorder.service import Recorder, RecorderConfig
 from shared import frames
-from shared.bus import MemoryBus
-from shared.clock import WallClock
 from shared.config import ConfigError, build
 from shared.foxglove_view import FoxgloveTopics, FoxgloveViewConfig, LogClock, body_wrench_flu
 from shared.messages import Mission, NavState, SimClock
 from shared.motion import TRANSLATION_MPS
 from shared.scenario import load_scenario
 from shared.vehicle import load_vehicle
-from tests.recorder.mcap_check import STEP_NS, Published, check_mcap, stamp_ns, synthetic_mission
+from tests.recorder.mcap_check import STEP_NS, Published, check_mcap, stamp_ns
 
 T = FoxgloveTopics.of("auv0")
-
-
-@pytest.fixture(scope="module")
-def recording(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Published]:
-    out = tmp_path_factory.mktemp("fox")
-    bus = MemoryBus()
-    rec = Recorder(RecorderConfig(out_dir=str(out), name="m"), bus, WallClock())
-    published = synthetic_mission(bus, 150, on_step=lambda _k: rec.step())
-    rec.close()
-    return out / "m.mcap", published
 
 
 def test_every_message_is_valid_against_its_schema(recording: tuple[Path, Published]) -> None:
