@@ -88,6 +88,8 @@ class Odometry(IdlStruct, typename="nav_msgs::msg::dds_::Odometry_"):
 class CompressedImage(IdlStruct, typename="sensor_msgs::msg::dds_::CompressedImage_"):
     header: Header = field(default_factory=Header)
     format: str = ""
+    # Bytes go in as they are (packed as uint8s, ~1.5 ms per 40 KB frame); a plain `bytes` field would
+    # copy faster but Cyclone cannot build its XTypes type object, so the topic could not be created.
     data: t.sequence[t.uint8] = field(default_factory=list)
 
 

@@ -23,7 +23,7 @@ from shared.bus import ZenohBus
 from shared.foxglove_view import FoxgloveTopics
 from shared.messages import CameraFrame, SimClock
 from tests.recorder.mcap_check import STEP_NS, jpeg, nav
-from tests.support import Router, bus_config, start_service
+from tests.support import Router, bus_config, metric_value, start_service
 
 pytestmark = pytest.mark.integration
 T = FoxgloveTopics.of("auv0")
@@ -94,6 +94,12 @@ def test_a_websocket_client_decodes_a_pose_and_an_image(router: Router, prefix: 
         assert m, live.log()[-2000:]
         wanted = {T.pose, T.raw_image, T.tf}
         subprotocol, channels, got = asyncio.run(watch(m.group(1), wanted, timeout_s=30))
+        with ZenohBus.open(bus_config(router, prefix)) as bus:
+            bus.publish_raw(bus.key(keys.NAV_STATE), b"\x00garbage")
+            deadline = time.monotonic() + 10
+            while metric_value(live.metrics(), "uvla_messages_rejected_total") < 1 and time.monotonic() < deadline:
+                time.sleep(0.1)
+        assert metric_value(live.metrics(), "uvla_messages_rejected_total") >= 1
     finally:
         stop.set()
         pub.join(10)

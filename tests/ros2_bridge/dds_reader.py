@@ -52,6 +52,7 @@ def main() -> int:
     end = time.monotonic() + seconds
     while time.monotonic() < end:
         if not sent and mission_writer.get_matched_subscriptions():
+            mission_writer.write(idl.String(data="   "))  # an empty mission: the bridge must refuse it
             mission_writer.write(idl.String(data=mission))
             sent = True
         for key, (_t, reader) in readers.items():

@@ -22,7 +22,7 @@ from shared.bus import ZenohBus
 from shared.messages import CameraFrame, Decision, EnhancedFrame, NavState, ThrusterCmd
 from shared.vehicle import load_vehicle
 from tests.recorder.mcap_check import jpeg
-from tests.support import REPO, Router, bus_config, start_service
+from tests.support import REPO, Router, bus_config, metric_value, start_service
 
 pytestmark = pytest.mark.integration
 
@@ -71,6 +71,8 @@ def test_ros2_listener_sees_the_simulator_and_can_send_a_mission(router: Router,
             mission = None
             while mission is None and time.monotonic() < deadline:
                 mission = missions.wait(0.2)
+            more = missions.wait(1.0)
+            rejected = metric_value(bridge.metrics(), "uvla_ros2_bridge_missions_total", outcome="rejected")
         finally:
             stop.set()
             pub.join(10)
@@ -80,6 +82,7 @@ def test_ros2_listener_sees_the_simulator_and_can_send_a_mission(router: Router,
 
     assert got["mission_sent"] and mission is not None
     assert mission.text == "survey the pillars" and mission.mission_id >= 100
+    assert more is None and rejected == 1  # the empty one was refused and counted, not handed on
 
     matched = 0
     for o in t[rt.ODOM.template]:
