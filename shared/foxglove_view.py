@@ -7,7 +7,7 @@ Both the recorder (MCAP) and the live view (Foxglove WebSocket) feed every decod
 are built and encoded (protobuf) by Foxglove's own SDK (`foxglove.messages`), and their schemas
 come from it too, so no schema is written by hand here except the two plottable JSON channels.
 
-Channels (`{v}` the vehicle id, frames in `shared.frames`):
+Channels (`{v}` the vehicle id, frames in `shared.transforms`):
 
     /tf                                foxglove.FrameTransforms  world -> {v}/base_link -> {v}/camera (+ sonar)
     /uvla/{v}/pose                     foxglove.PoseInFrame      the vehicle in `world`, every nav/state
@@ -35,7 +35,7 @@ from typing import Any, Literal, Protocol
 
 import foxglove.messages as fm
 
-from shared import frames, keys
+from shared import keys, transforms
 from shared.config import ConfigError
 from shared.messages import (
     CameraFrame,
@@ -84,7 +84,7 @@ class FoxgloveViewConfig:
     log_time: Literal["sim", "wall"] = "sim"  # sim: log time is sim time (a simulator drives the clock)
     scenario: str = ""  # the world to draw; "" = the one the simulator's episodes name
     vehicle: str = "bluerov2_heavy"  # vehicle file: its thruster allocation gives the thrust wrench
-    mounts: frames.SensorMounts = dataclasses.field(default_factory=frames.SensorMounts)
+    mounts: transforms.SensorMounts = dataclasses.field(default_factory=transforms.SensorMounts)
     camera_fov_deg: float = 80.0  # horizontal, for the camera calibration
     trail_period_s: float = 0.5  # sim seconds between trail messages
     trail_spacing_m: float = 0.05  # the trail keeps a pose each time the vehicle moved this far
@@ -218,11 +218,11 @@ def _p3(v: Sequence[float]) -> fm.Point3:
     return fm.Point3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 
-def _q(q: frames.Quat) -> fm.Quaternion:
+def _q(q: transforms.Quat) -> fm.Quaternion:
     return fm.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3])
 
 
-def _pose(position: Sequence[float], q: frames.Quat = frames.IDENTITY) -> fm.Pose:
+def _pose(position: Sequence[float], q: transforms.Quat = transforms.IDENTITY) -> fm.Pose:
     return fm.Pose(position=_v3(position), orientation=_q(q))
 
 
@@ -230,7 +230,7 @@ def _color(rgb: Sequence[int], a: float = 1.0) -> fm.Color:
     return fm.Color(r=rgb[0] / 255.0, g=rgb[1] / 255.0, b=rgb[2] / 255.0, a=a)
 
 
-def frame_transform(t: frames.Transform, stamp_ns: int) -> fm.FrameTransform:
+def frame_transform(t: transforms.Transform, stamp_ns: int) -> fm.FrameTransform:
     return fm.FrameTransform(timestamp=timestamp(stamp_ns), parent_frame_id=t.parent, child_frame_id=t.child,
                              translation=_v3(t.translation), rotation=_q(t.rotation))  # fmt: skip
 
@@ -285,7 +285,7 @@ _WRENCH_SCHEMA_BYTES = json.dumps(WRENCH_SCHEMA).encode()
 def body_wrench_flu(allocation: Sequence[Sequence[float]], forces_n: Sequence[float]) -> tuple[Vec3, Vec3]:
     """(force, torque) of tau = B f, from the vehicle file's FRD body axes to FLU."""
     tau = [sum(float(row[j]) * float(forces_n[j]) for j in range(len(forces_n))) for row in allocation]
-    return frames.frd_to_flu(tau[0:3]), frames.frd_to_flu(tau[3:6])
+    return transforms.frd_to_flu(tau[0:3]), transforms.frd_to_flu(tau[3:6])
 
 
 # --- the scene ---------------------------------------------------------------------------------
@@ -302,7 +302,7 @@ def _ring(a: tuple[float, float], b: tuple[float, float], radius_m: float, depth
     for (cx, cy), start in ((b, heading - math.pi / 2), (a, heading + math.pi / 2)):
         for i in range(half + 1):
             ang = start + math.pi * i / half
-            pts.append(_p3(frames.ned_to_enu((cx + radius_m * math.cos(ang), cy + radius_m * math.sin(ang), depth_m))))
+            pts.append(_p3(transforms.ned_to_enu((cx + radius_m * math.cos(ang), cy + radius_m * math.sin(ang), depth_m))))
     return pts
 
 
@@ -326,24 +326,24 @@ def _object_entity(o: WorldObject, sc: Scenario, stamp: fm.Timestamp) -> fm.Scen
     label_z = 0.3
     if o.kind == "pillar":
         h = o.height_m if o.height_m > 0 else depth
-        centre = frames.ned_to_enu((*o.position_m, depth - h / 2))
+        centre = transforms.ned_to_enu((*o.position_m, depth - h / 2))
         cylinders.append(fm.CylinderPrimitive(pose=_pose(centre), size=_v3((2 * o.radius_m, 2 * o.radius_m, h)),
                                               bottom_scale=1.0, top_scale=1.0, color=color))  # fmt: skip
         label_z = centre[2] + h / 2 + 0.3
     elif o.kind in ("board", "wall"):
         a, b, half = _segment(o)
         length = math.hypot(b[0] - a[0], b[1] - a[1])
-        yaw = frames.ned_yaw_to_enu(math.atan2(b[1] - a[1], b[0] - a[0]))
+        yaw = transforms.ned_yaw_to_enu(math.atan2(b[1] - a[1], b[0] - a[0]))
         h = o.height_m if (o.kind == "board" and o.height_m > 0) else depth
         z = o.z_m if o.kind == "board" else depth / 2
-        centre = frames.ned_to_enu(((a[0] + b[0]) / 2, (a[1] + b[1]) / 2, z))
-        cubes.append(fm.CubePrimitive(pose=_pose(centre, frames.yaw_quat(yaw)), size=_v3((length, 2 * half, h)), color=color))
+        centre = transforms.ned_to_enu(((a[0] + b[0]) / 2, (a[1] + b[1]) / 2, z))
+        cubes.append(fm.CubePrimitive(pose=_pose(centre, transforms.yaw_quat(yaw)), size=_v3((length, 2 * half, h)), color=color))
         label_z = centre[2] + h / 2 + 0.3
     else:  # buoy, and any kind a newer scenario adds: a sphere where it is
-        centre = frames.ned_to_enu((*o.position_m, o.z_m))
+        centre = transforms.ned_to_enu((*o.position_m, o.z_m))
         spheres.append(fm.SpherePrimitive(pose=_pose(centre), size=_v3((2 * o.radius_m,) * 3), color=color))
         label_z = centre[2] + o.radius_m + 0.3
-    x, y, _ = frames.ned_to_enu((*o.position_m, 0.0))
+    x, y, _ = transforms.ned_to_enu((*o.position_m, 0.0))
     text = o.id + (f" '{o.letter}'" if o.letter else "") + (" (avoid)" if o.id in sc.success.avoid else "")
     texts = [fm.TextPrimitive(pose=_pose((x, y, label_z)), billboard=True, font_size=14.0, scale_invariant=True,
                               color=_color((255, 255, 255)), text=text)]  # fmt: skip
@@ -353,7 +353,7 @@ def _object_entity(o: WorldObject, sc: Scenario, stamp: fm.Timestamp) -> fm.Scen
         lines.append(fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineLoop, thickness=0.02,
                                       points=_ring(a, b, half + sc.success.clearance_m, sc.start.position_m[2]),
                                       color=_color(AVOID_RGB, 0.9)))  # fmt: skip
-    return fm.SceneEntity(timestamp=stamp, frame_id=frames.WORLD_FRAME, id=f"object/{o.id}", metadata=[
+    return fm.SceneEntity(timestamp=stamp, frame_id=transforms.WORLD_FRAME, id=f"object/{o.id}", metadata=[
         fm.KeyValuePair(key="kind", value=o.kind)], cubes=cubes, cylinders=cylinders, spheres=spheres, texts=texts,
         lines=lines)  # fmt: skip
 
@@ -365,21 +365,21 @@ def scene_update(sc: Scenario, stamp_ns: int) -> fm.SceneUpdate:
     depth = t.floor_depth_m
     cx, cy = (t.x_min_m + t.x_max_m) / 2, (t.y_min_m + t.y_max_m) / 2
     dx, dy = t.x_max_m - t.x_min_m, t.y_max_m - t.y_min_m
-    floor = fm.CubePrimitive(pose=_pose(frames.ned_to_enu((cx, cy, depth + 0.01))), size=_v3((dy, dx, 0.02)),
+    floor = fm.CubePrimitive(pose=_pose(transforms.ned_to_enu((cx, cy, depth + 0.01))), size=_v3((dy, dx, 0.02)),
                              color=_color(t.floor_rgb))  # fmt: skip
-    surface = fm.CubePrimitive(pose=_pose(frames.ned_to_enu((cx, cy, 0.0))), size=_v3((dy, dx, 0.005)),
+    surface = fm.CubePrimitive(pose=_pose(transforms.ned_to_enu((cx, cy, 0.0))), size=_v3((dy, dx, 0.005)),
                                color=_color((60, 140, 200), 0.12))  # fmt: skip
     corners = [(t.x_min_m, t.y_min_m), (t.x_max_m, t.y_min_m), (t.x_max_m, t.y_max_m), (t.x_min_m, t.y_max_m)]
     lines = []
     if not t.open_water:
         for z in (0.0, depth):
             lines.append(fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineLoop, thickness=0.03,
-                                          points=[_p3(frames.ned_to_enu((x, y, z))) for x, y in corners],
+                                          points=[_p3(transforms.ned_to_enu((x, y, z))) for x, y in corners],
                                           color=_color((200, 200, 210), 0.8)))  # fmt: skip
         lines.append(fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineList, thickness=0.03,
-                                      points=[_p3(frames.ned_to_enu((x, y, z))) for x, y in corners for z in (0.0, depth)],
+                                      points=[_p3(transforms.ned_to_enu((x, y, z))) for x, y in corners for z in (0.0, depth)],
                                       color=_color((200, 200, 210), 0.8)))  # fmt: skip
-    entities = [fm.SceneEntity(timestamp=stamp, frame_id=frames.WORLD_FRAME, id="tank",
+    entities = [fm.SceneEntity(timestamp=stamp, frame_id=transforms.WORLD_FRAME, id="tank",
                                metadata=[fm.KeyValuePair(key="scenario", value=sc.name)],
                                cubes=[floor, surface], lines=lines)]  # fmt: skip
     entities += [_object_entity(o, sc, stamp) for o in sc.objects]
@@ -387,9 +387,9 @@ def scene_update(sc: Scenario, stamp_ns: int) -> fm.SceneUpdate:
         g = sc.object(sc.success.goal)
         a, b, half = _segment(g)
         z = sc.start.position_m[2]
-        gx, gy, _ = frames.ned_to_enu((*g.position_m, z))
+        gx, gy, _ = transforms.ned_to_enu((*g.position_m, z))
         entities.append(fm.SceneEntity(
-            timestamp=stamp, frame_id=frames.WORLD_FRAME, id="goal",
+            timestamp=stamp, frame_id=transforms.WORLD_FRAME, id="goal",
             metadata=[fm.KeyValuePair(key="goal", value=g.id), fm.KeyValuePair(key="radius_m", value=str(sc.success.goal_radius_m))],
             lines=[fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineLoop, thickness=0.04,
                                     points=_ring(a, b, half + sc.success.goal_radius_m, z), color=_color(GOAL_RGB))],
@@ -421,8 +421,8 @@ class FoxgloveView:
         self._pinned = scenario is not None  # a configured scenario is never replaced by an episode's
         self._tried: set[str] = set()
         self.mounts = config.mounts.mounts(vehicle_id)
-        self.base = frames.base_frame(vehicle_id)
-        self.camera = frames.camera_frame(vehicle_id)
+        self.base = transforms.base_frame(vehicle_id)
+        self.camera = transforms.camera_frame(vehicle_id)
         self._scene_ns: int | None = None
         self._trail: list[fm.Pose] = []
         self._trail_last: Vec3 | None = None
@@ -451,19 +451,19 @@ class FoxgloveView:
         return handler(own_topic(topic, self.vehicle), msg, log_ns)
 
     # -- pose, trail, transforms, scene
-    def static_transforms(self) -> list[frames.Transform]:
+    def static_transforms(self) -> list[transforms.Transform]:
         return [m.transform(self.vehicle) for m in self.mounts]
 
     def _on_nav(self, _name: str, nav: NavState, log_ns: int) -> list[Sample]:
         self._nav = nav
-        position, q = frames.body_pose(nav.position_ned_m, nav.euler_rad)
-        body = frames.Transform(parent=frames.WORLD_FRAME, child=self.base, translation=position, rotation=q)
+        position, q = transforms.body_pose(nav.position_ned_m, nav.euler_rad)
+        body = transforms.Transform(parent=transforms.WORLD_FRAME, child=self.base, translation=position, rotation=q)
         # The sensor mounts travel with every pose: a viewer that seeks or joins late has the whole tree.
         tfs = fm.FrameTransforms(transforms=[frame_transform(t, log_ns) for t in (body, *self.static_transforms())])
         pose = _pose(position, q)
         out = [
             proto_sample(self.topics.tf, tfs, log_ns),
-            proto_sample(self.topics.pose, fm.PoseInFrame(timestamp=timestamp(log_ns), frame_id=frames.WORLD_FRAME,
+            proto_sample(self.topics.pose, fm.PoseInFrame(timestamp=timestamp(log_ns), frame_id=transforms.WORLD_FRAME,
                                                           pose=pose), log_ns),  # fmt: skip
         ]
         if self._trail_last is None or math.dist(self._trail_last, position) >= self.config.trail_spacing_m:
@@ -474,7 +474,7 @@ class FoxgloveView:
         if self._trail_ns is None or log_ns - self._trail_ns >= self.config.trail_period_s * SECOND_NS:
             self._trail_ns = log_ns
             out.append(proto_sample(self.topics.trail, fm.PosesInFrame(
-                timestamp=timestamp(log_ns), frame_id=frames.WORLD_FRAME, poses=list(self._trail)), log_ns))  # fmt: skip
+                timestamp=timestamp(log_ns), frame_id=transforms.WORLD_FRAME, poses=list(self._trail)), log_ns))  # fmt: skip
         out += self._scene_if_due(log_ns)
         return out
 

@@ -22,7 +22,7 @@ from typing import Any
 import foxglove.layouts as fl
 
 from shared.foxglove_view import FoxgloveTopics
-from shared.frames import WORLD_FRAME, base_frame
+from shared.transforms import WORLD_FRAME, base_frame
 
 OUT = Path(__file__).resolve().parent / "layout.json"
 

@@ -24,7 +24,7 @@ from rosbags.typesys import Stores, get_typestore
 from services.recorder.mcap_log import Record, read_metadata, read_recording, segments
 from services.ros2_bridge import topics as rt
 from services.ros2_bridge.convert import Ros2Converter
-from shared import frames, keys
+from shared import keys, transforms
 from shared.foxglove_view import FoxgloveTopics, own_topic
 from shared.runtime import EXIT_CONFIG, EXIT_OK
 from shared.vehicle import load_vehicle
@@ -43,11 +43,11 @@ def bag_qos(t: rt.RosTopic) -> Qos:
 
 
 def export_bag(recording: Path, out: Path, storage: str = "mcap", vehicle_file: str = "bluerov2_heavy",
-               mounts: frames.SensorMounts | None = None) -> Counter[str]:  # fmt: skip
+               mounts: transforms.SensorMounts | None = None) -> Counter[str]:  # fmt: skip
     """Write the bag; returns its message count per ROS 2 topic."""
     meta = read_metadata(recording)
     v = meta.get("vehicle", "auv0")
-    conv = Ros2Converter(v, load_vehicle(vehicle_file).allocation_matrix().tolist(), (mounts or frames.SensorMounts()).mounts(v))
+    conv = Ros2Converter(v, load_vehicle(vehicle_file).allocation_matrix().tolist(), (mounts or transforms.SensorMounts()).mounts(v))
     by_name = {own_topic(t, v): t for t in SOURCES}
     fox = FoxgloveTopics.of(v)
     images = {fox.raw_image: rt.IMAGE_RAW, fox.enhanced_image: rt.IMAGE_ENHANCED}

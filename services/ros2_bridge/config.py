@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 from shared.config import ConfigError, ServiceConfig
-from shared.frames import SensorMounts
+from shared.transforms import SensorMounts
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

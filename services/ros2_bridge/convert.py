@@ -1,6 +1,6 @@
 """The bus's messages as ROS 2 messages, free of I/O (used by the bridge and by the bag export).
 
-Frames and axes come from `shared.frames` (world ENU, {v}/base_link FLU, {v}/camera optical), so a
+Frames and axes come from `shared.transforms` (world ENU, {v}/base_link FLU, {v}/camera optical), so a
 ROS 2 listener, the Foxglove recording and the bag agree. Header stamps are the messages' own
 `stamp_ns` (sim time in a simulation: use `use_sim_time` with `/clock`). Covariances are zero:
 the simulator's state is exact.
@@ -16,7 +16,7 @@ from cyclonedds.idl import IdlStruct
 
 from services.ros2_bridge import idl
 from services.ros2_bridge import topics as rt
-from shared import frames, keys
+from shared import keys, transforms
 from shared.foxglove_view import body_wrench_flu
 from shared.messages import CameraFrame, Decision, EnhancedFrame, NavState, SimClock, ThrusterCmd
 from shared.wire import Message, to_jsonable
@@ -36,11 +36,11 @@ def _vec(v: Sequence[float]) -> idl.Vector3:
     return idl.Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 
-def _quat(q: frames.Quat) -> idl.Quaternion:
+def _quat(q: transforms.Quat) -> idl.Quaternion:
     return idl.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3])
 
 
-def transform_stamped(t: frames.Transform, ns: int) -> idl.TransformStamped:
+def transform_stamped(t: transforms.Transform, ns: int) -> idl.TransformStamped:
     return idl.TransformStamped(header=header(ns, t.parent), child_frame_id=t.child,
                                 transform=idl.Transform(translation=_vec(t.translation), rotation=_quat(t.rotation)))  # fmt: skip
 
@@ -49,12 +49,12 @@ class Ros2Converter:
     """Consumes decoded bus messages; produces (ROS 2 topic, message) pairs. Stateless but for the
     vehicle: its id, thruster allocation and sensor mounts."""
 
-    def __init__(self, vehicle_id: str, allocation: Sequence[Sequence[float]], mounts: Sequence[frames.Mount]) -> None:
+    def __init__(self, vehicle_id: str, allocation: Sequence[Sequence[float]], mounts: Sequence[transforms.Mount]) -> None:
         self.vehicle = vehicle_id
         self.allocation = [list(map(float, row)) for row in allocation]
         self.mounts = tuple(mounts)
-        self.base = frames.base_frame(vehicle_id)
-        self.camera = frames.camera_frame(vehicle_id)
+        self.base = transforms.base_frame(vehicle_id)
+        self.camera = transforms.camera_frame(vehicle_id)
         self.rejected = 0
 
     def static_tf(self, ns: int = 0) -> idl.TFMessage:
@@ -74,14 +74,14 @@ class Ros2Converter:
         return []
 
     def nav(self, n: NavState) -> Out:
-        position, q = frames.body_pose(n.position_ned_m, n.euler_rad)
+        position, q = transforms.body_pose(n.position_ned_m, n.euler_rad)
         odom = idl.Odometry(
-            header=header(n.stamp_ns, frames.WORLD_FRAME), child_frame_id=self.base,
+            header=header(n.stamp_ns, transforms.WORLD_FRAME), child_frame_id=self.base,
             pose=idl.PoseWithCovariance(pose=idl.Pose(position=idl.Point(*position), orientation=_quat(q))),
-            twist=idl.TwistWithCovariance(twist=idl.Twist(linear=_vec(frames.frd_to_flu(n.velocity_body_mps)),
-                                                          angular=_vec(frames.frd_to_flu(n.angular_velocity_body_radps)))),
+            twist=idl.TwistWithCovariance(twist=idl.Twist(linear=_vec(transforms.frd_to_flu(n.velocity_body_mps)),
+                                                          angular=_vec(transforms.frd_to_flu(n.angular_velocity_body_radps)))),
         )  # fmt: skip
-        body = frames.Transform(parent=frames.WORLD_FRAME, child=self.base, translation=position, rotation=q)
+        body = transforms.Transform(parent=transforms.WORLD_FRAME, child=self.base, translation=position, rotation=q)
         return [(rt.ODOM, odom), (rt.TF, idl.TFMessage(transforms=[transform_stamped(body, n.stamp_ns)]))]
 
     def image(self, f: CameraFrame | EnhancedFrame, topic: rt.RosTopic) -> Out:

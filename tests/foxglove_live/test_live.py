@@ -18,7 +18,7 @@ from mcap.records import Schema
 from mcap_protobuf.decoder import DecoderFactory
 from websockets.asyncio.client import connect
 
-from shared import frames, keys
+from shared import keys, transforms
 from shared.bus import ZenohBus
 from shared.foxglove_view import FoxgloveTopics
 from shared.messages import CameraFrame, SimClock
@@ -113,7 +113,7 @@ def test_a_websocket_client_decodes_a_pose_and_an_image(router: Router, prefix: 
         p = pose_of(payload)
         k = log_ns // STEP_NS  # log time is sim time: it names the state the pose came from
         assert (p.timestamp.seconds * 10**9 + p.timestamp.nanos) == log_ns == k * STEP_NS
-        position, q = frames.body_pose(nav(k).position_ned_m, nav(k).euler_rad)
+        position, q = transforms.body_pose(nav(k).position_ned_m, nav(k).euler_rad)
         assert p.frame_id == "world"
         assert (p.pose.position.x, p.pose.position.y, p.pose.position.z) == pytest.approx(position)
         assert (p.pose.orientation.x, p.pose.orientation.w) == pytest.approx((q[0], q[3]))

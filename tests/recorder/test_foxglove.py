@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from services.recorder.mcap_log import read_recording
-from shared import frames
+from shared import transforms
 from shared.config import ConfigError, build
 from shared.foxglove_view import FoxgloveTopics, FoxgloveViewConfig, LogClock, body_wrench_flu
 from shared.messages import Mission, NavState, SimClock
@@ -65,7 +65,7 @@ def test_transform_tree_pose_and_stable_frame_ids(recording: tuple[Path, Publish
     _, _, tfs = c.messages[T.tf][k]
     edges = {(t.parent_frame_id, t.child_frame_id): t for t in tfs.transforms}
     assert set(edges) == {("world", "auv0/base_link"), ("auv0/base_link", "auv0/camera")}
-    position, q = frames.body_pose(pub.nav[k].position_ned_m, pub.nav[k].euler_rad)
+    position, q = transforms.body_pose(pub.nav[k].position_ned_m, pub.nav[k].euler_rad)
     body = edges[("world", "auv0/base_link")]
     assert (body.translation.x, body.translation.y, body.translation.z) == pytest.approx(position)
     assert (body.rotation.x, body.rotation.y, body.rotation.z, body.rotation.w) == pytest.approx(q)
@@ -91,7 +91,7 @@ def test_scene_draws_the_tank_every_object_and_the_goal(recording: tuple[Path, P
     goal = sc.object(sc.success.goal)
     (ring,) = next(e for e in scene.entities if e.id == "goal").lines
     r = goal.radius_m + sc.success.goal_radius_m
-    gx, gy, _ = frames.ned_to_enu((*goal.position_m, 0.0))
+    gx, gy, _ = transforms.ned_to_enu((*goal.position_m, 0.0))
     assert all(math.hypot(p.x - gx, p.y - gy) == pytest.approx(r) for p in ring.points)
     pillar = next(e for e in scene.entities if e.id == f"object/{sc.objects[0].id}")
     assert pillar.cylinders[0].size.x == pytest.approx(2 * sc.objects[0].radius_m)

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from services.ros2_bridge import topics as rt
-from shared import frames, keys
+from shared import keys, transforms
 from shared.bus import ZenohBus
 from shared.messages import CameraFrame, Decision, EnhancedFrame, NavState, ThrusterCmd
 from shared.vehicle import load_vehicle
@@ -90,12 +90,12 @@ def test_ros2_listener_sees_the_simulator_and_can_send_a_mission(router: Router,
         if n is None:
             continue
         matched += 1
-        position, q = frames.body_pose(n.position_ned_m, n.euler_rad)
+        position, q = transforms.body_pose(n.position_ned_m, n.euler_rad)
         assert (o["frame"], o["child"]) == ("world", "auv0/base_link")
         assert o["position"] == pytest.approx(position, abs=1e-12)
         assert o["orientation"] == pytest.approx(q, abs=1e-12)
-        assert o["linear"] == pytest.approx(frames.frd_to_flu(n.velocity_body_mps), abs=1e-12)
-        assert o["angular"] == pytest.approx(frames.frd_to_flu(n.angular_velocity_body_radps), abs=1e-12)
+        assert o["linear"] == pytest.approx(transforms.frd_to_flu(n.velocity_body_mps), abs=1e-12)
+        assert o["angular"] == pytest.approx(transforms.frd_to_flu(n.angular_velocity_body_radps), abs=1e-12)
     assert matched >= 3, (len(t[rt.ODOM.template]), len(navs))
 
     stamps = {o["stamp"]: o["position"] for o in t[rt.ODOM.template]}
@@ -114,6 +114,6 @@ def test_ros2_listener_sees_the_simulator_and_can_send_a_mission(router: Router,
     tau = load_vehicle("bluerov2_heavy").allocation_matrix() @ np.array(FORCES)
     w = t[rt.THRUST.template][0]
     assert w["frame"] == "auv0/base_link"
-    assert w["force"] == pytest.approx(frames.frd_to_flu(tau[:3])) and w["torque"] == pytest.approx(frames.frd_to_flu(tau[3:]))
+    assert w["force"] == pytest.approx(transforms.frd_to_flu(tau[:3])) and w["torque"] == pytest.approx(transforms.frd_to_flu(tau[3:]))
     d = t[rt.DECISION.template][0]
     assert d["reasoning"] == f"because {d['step']}" and d["decision"] == "left"

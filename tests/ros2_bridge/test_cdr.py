@@ -11,13 +11,13 @@ from rosbags.typesys import Stores, get_typestore
 
 from services.ros2_bridge import topics as rt
 from services.ros2_bridge.convert import Ros2Converter
-from shared import frames, keys
+from shared import keys, transforms
 from shared.messages import CameraFrame, Decision, EnhancedFrame, SimClock, ThrusterCmd
 from shared.vehicle import load_vehicle
 from tests.recorder.mcap_check import jpeg, nav
 
 B = load_vehicle("bluerov2_heavy").allocation_matrix()
-CONV = Ros2Converter("auv0", B.tolist(), frames.SensorMounts(sonar_position_m=(0.3, 0.0, 0.1)).mounts("auv0"))
+CONV = Ros2Converter("auv0", B.tolist(), transforms.SensorMounts(sonar_position_m=(0.3, 0.0, 0.1)).mounts("auv0"))
 
 
 def samples() -> list[tuple[rt.RosTopic, object]]:
@@ -48,7 +48,7 @@ def test_converted_values() -> None:
     by = {t.template: m for t, m in samples()}
     odom = ts.deserialize_cdr(by[rt.ODOM.template].serialize(), "nav_msgs/msg/Odometry")  # type: ignore[attr-defined]
     n = nav(123)
-    position, q = frames.body_pose(n.position_ned_m, n.euler_rad)
+    position, q = transforms.body_pose(n.position_ned_m, n.euler_rad)
     p = odom.pose.pose
     assert (odom.header.stamp.sec, odom.header.stamp.nanosec) == (2, 460_000_000)
     assert (p.position.x, p.position.y, p.position.z) == pytest.approx(position)

@@ -13,7 +13,7 @@ from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
 from services.recorder.service import Recorder, RecorderConfig
-from shared import frames
+from shared import transforms
 from shared.bus import MemoryBus
 from shared.clock import WallClock
 from tests.recorder.mcap_check import Published, check_mcap, synthetic_mission
@@ -58,7 +58,7 @@ def test_bag_reads_back_with_the_recordings_counts(recording: tuple[Path, Publis
     assert counts["/clock"] == rec["/uvla/auv0/sim/clock"] and counts["/tf_static"] == 1
     for (timestamp, o), n in zip(odom, pub.nav, strict=True):
         assert timestamp == n.stamp_ns == o.header.stamp.sec * 10**9 + o.header.stamp.nanosec  # sim time
-        position, _ = frames.body_pose(n.position_ned_m, n.euler_rad)
+        position, _ = transforms.body_pose(n.position_ned_m, n.euler_rad)
         assert (o.pose.pose.position.x, o.pose.pose.position.y, o.pose.pose.position.z) == pytest.approx(position)
 
 
