@@ -30,6 +30,7 @@ from shared import keys
 from shared.bus import Bus
 from shared.clock import Clock
 from shared.config import ConfigError, ServiceConfig
+from shared.frames import encode_image
 from shared.messages import CameraFrame, NavState
 from shared.runtime import RateLoop, run_service
 from shared.scenario import ScenarioError, load_scenario
@@ -97,31 +98,6 @@ class CameraConfig(ServiceConfig):
             raise ConfigError("fps: must be in [0.1, 1000]")
         if self.max_render_width < 16:
             raise ConfigError("max_render_width: must be >= 16")
-
-
-def encode_image(img: np.ndarray, encoding: Encoding, jpeg_quality: int = 85) -> bytes:
-    """BGR uint8 -> bytes in the CameraFrame encoding."""
-    if encoding == "bgr8":
-        return np.ascontiguousarray(img, np.uint8).tobytes()
-    if encoding == "png":
-        ok, buf = cv2.imencode(".png", img)
-    else:
-        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
-    if not ok:
-        raise ValueError(f"cannot encode a {img.shape} image as {encoding}")
-    return buf.tobytes()
-
-
-def decode_frame(frame: CameraFrame) -> np.ndarray:
-    """CameraFrame -> BGR uint8 (H, W, 3); ValueError when the payload does not match the header."""
-    if frame.encoding == "bgr8":
-        if len(frame.data) != frame.width * frame.height * 3:
-            raise ValueError("bgr8 payload size does not match width x height x 3")
-        return np.frombuffer(frame.data, np.uint8).reshape(frame.height, frame.width, 3)
-    img = cv2.imdecode(np.frombuffer(frame.data, np.uint8), cv2.IMREAD_COLOR)
-    if img is None or img.shape[:2] != (frame.height, frame.width):
-        raise ValueError(f"cannot decode a {frame.width}x{frame.height} {frame.encoding} frame")
-    return img
 
 
 def render_params(cfg: CameraConfig, scenario_seed: int) -> RenderParams:

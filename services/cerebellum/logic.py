@@ -12,9 +12,10 @@ import math
 from collections import deque
 from typing import Literal
 
-import cv2
 import numpy as np
 
+from shared import frames
+from shared.frames import FrameError as FrameError  # re-exported: the service catches it from here
 from shared.messages import (
     MAX_TEXT,
     BrainMode,
@@ -288,64 +289,30 @@ class MissionRun:
 # --- frames and state --------------------------------------------------------------------------
 
 
-class FrameError(ValueError):
-    """A camera frame that cannot be used; `reason` labels the rejection metric."""
-
-    def __init__(self, reason: str, detail: str = "") -> None:
-        super().__init__(f"{reason}: {detail}" if detail else reason)
-        self.reason = reason
-
-
 AnyFrame = CameraFrame | EnhancedFrame
 
-
-_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+# The frame functions are shared/frames.py's (one codec, one error type for every service).
 
 
 def frame_header_problem(frame: AnyFrame) -> str:
-    """A cheap check on arrival ('' if plausible); the full decode waits until the frame is used."""
-    if frame.encoding == "jpeg":
-        return "" if frame.data[:2] == b"\xff\xd8" else "not_jpeg"
-    if frame.encoding == "png":
-        return "" if frame.data[:8] == _PNG_MAGIC else "not_png"
-    channels = 3 if frame.encoding == "bgr8" else 1
-    return "" if len(frame.data) == frame.width * frame.height * channels else "bad_size"
+    """A cheap check on arrival ('' if plausible): the encoded header's real size against the declared
+    one and the pixel limit; the full decode waits until the frame is used."""
+    return frames.frame_problem(frame)
 
 
 def frame_image(frame: AnyFrame) -> np.ndarray:
-    """The frame as a BGR (or mono) array; FrameError if it does not decode to its declared size."""
-    if frame.encoding in ("jpeg", "png"):
-        img = cv2.imdecode(np.frombuffer(frame.data, np.uint8), cv2.IMREAD_COLOR)
-        if img is None:
-            raise FrameError("undecodable", f"{len(frame.data)} bytes of {frame.encoding}")
-    else:
-        channels = 3 if frame.encoding == "bgr8" else 1
-        if len(frame.data) != frame.width * frame.height * channels:
-            raise FrameError("bad_size", f"{len(frame.data)} bytes for {frame.width}x{frame.height} {frame.encoding}")
-        img = np.frombuffer(frame.data, np.uint8).reshape(frame.height, frame.width, *((3,) if channels == 3 else ()))
-    if img.shape[0] != frame.height or img.shape[1] != frame.width:
-        raise FrameError("bad_size", f"image {img.shape[1]}x{img.shape[0]}, header {frame.width}x{frame.height}")
-    return img
+    """The frame as a BGR array; FrameError if it is over the pixel limit or unlike its declared size."""
+    return frames.decode_frame(frame)
 
 
 def frame_to_jpeg(frame: AnyFrame, quality: int = 90) -> bytes:
     """JPEG bytes for the model (a JPEG frame is passed on as it is, after a decode check)."""
-    img = frame_image(frame)
-    if frame.encoding == "jpeg":
-        return bytes(frame.data)
-    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
-    if not ok:
-        raise FrameError("encode_failed")
-    return bytes(buf.tobytes())
+    return frames.frame_to_jpeg(frame, quality)
 
 
 def make_snapshot(frame: AnyFrame, width: int, height: int, quality: int) -> bytes:
     """A small JPEG of the frame for a plan request (it crosses an acoustic link)."""
-    img = cv2.resize(frame_image(frame), (width, height), interpolation=cv2.INTER_AREA)
-    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
-    if not ok:
-        raise FrameError("encode_failed")
-    return bytes(buf.tobytes())
+    return frames.snapshot(frame, width, height, quality)
 
 
 def yaw_of(nav: NavState) -> float:

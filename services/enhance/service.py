@@ -3,9 +3,11 @@
 Consumes `camera/raw` (latest-only: a slow stage never builds a backlog; frames superseded before
 they are processed are counted as dropped) and publishes `camera/enhanced` with UIQM/UCIQE before
 and after enhancement (computed on a copy downscaled to `metric_width_px`, for speed) and the
-processing time. Bad frames (empty, undecodable, wrong size for their encoding) are counted in
-`uvla_enhance_frames_rejected_total{reason}` and skipped; single-colour frames, and any frame a stage
-fails on, are passed through unenhanced and counted in `uvla_enhance_frames_passthrough_total{reason}`.
+processing time. Frames are decoded by shared/frames.py, which reads the real size from the encoded
+header first, so a decompression bomb is refused undecoded. Bad frames (empty, undecodable, over
+`max_pixels` or unlike their declared size) are counted in `uvla_enhance_frames_rejected_total{reason}`
+and skipped; single-colour frames, and any frame a stage fails on, are passed through unenhanced and
+counted in `uvla_enhance_frames_passthrough_total{reason}`.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from prometheus_client import Counter, Gauge, Histogram
 
 from services.enhance import metrics
 from services.enhance.pipeline import DEFAULT_STAGES, PipelineParams, enhance, pipeline_name, validate_stages
-from shared import keys
+from shared import frames, keys
 from shared.bus import Bus
 from shared.clock import Clock
 from shared.config import ConfigError, ServiceConfig
@@ -53,7 +55,7 @@ class EnhanceConfig(ServiceConfig):
     quality_metrics: bool = True  # UIQM/UCIQE before and after (0.0 when off)
     metric_width_px: int = 320  # metrics run on a copy this wide (area-downscaled); <= 0: full size
     flat_range_dn: int = 2  # a frame whose values span at most this is a single colour: passed through
-    max_pixels: int = 4096 * 4096
+    max_pixels: int = frames.DEFAULT_MAX_PIXELS  # real (header) size; larger frames are rejected undecoded
 
     def __post_init__(self) -> None:
         validate_stages(self.stages)
@@ -63,46 +65,6 @@ class EnhanceConfig(ServiceConfig):
             raise ConfigError("flat_range_dn: must be >= 0")
         if self.max_pixels < 1:
             raise ConfigError("max_pixels: must be >= 1")
-
-
-class Rejected(Exception):
-    """A raw frame that cannot be processed; `reason` is the counter label."""
-
-    def __init__(self, reason: str, detail: str = "") -> None:
-        super().__init__(f"{reason}: {detail}" if detail else reason)
-        self.reason = reason
-
-
-def decode_frame(frame: CameraFrame, max_pixels: int) -> np.ndarray:
-    """HxWx3 uint8 BGR of a CameraFrame, checked against its declared size; raises Rejected."""
-    if not frame.data:
-        raise Rejected("empty", "no image bytes")
-    if frame.width * frame.height > max_pixels:
-        raise Rejected("too_large", f"{frame.width}x{frame.height}")
-    buf = np.frombuffer(frame.data, dtype=np.uint8)
-    img: np.ndarray | None
-    if frame.encoding in ("jpeg", "png"):
-        try:
-            img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
-        except cv2.error as e:
-            raise Rejected("undecodable", str(e)) from None
-        if img is None or img.size == 0:
-            raise Rejected("undecodable", f"{len(frame.data)} bytes are not a {frame.encoding} image")
-    elif frame.encoding == "bgr8":
-        if buf.size != frame.width * frame.height * 3:
-            raise Rejected("shape_mismatch", f"{buf.size} bytes for bgr8 {frame.width}x{frame.height}")
-        img = buf.reshape(frame.height, frame.width, 3)
-    elif frame.encoding == "mono8":
-        if buf.size != frame.width * frame.height:
-            raise Rejected("shape_mismatch", f"{buf.size} bytes for mono8 {frame.width}x{frame.height}")
-        img = cv2.cvtColor(buf.reshape(frame.height, frame.width), cv2.COLOR_GRAY2BGR)
-    else:
-        raise Rejected("encoding", frame.encoding)
-    if img.shape[:2] != (frame.height, frame.width):
-        raise Rejected(
-            "shape_mismatch", f"decoded {img.shape[1]}x{img.shape[0]}, declared {frame.width}x{frame.height}"
-        )
-    return img
 
 
 def quality(bgr: np.ndarray, metric_width_px: int) -> tuple[float, float]:
@@ -116,7 +78,7 @@ def quality(bgr: np.ndarray, metric_width_px: int) -> tuple[float, float]:
 
 
 class Enhancer:
-    """Frame logic without bus I/O: one CameraFrame in, one EnhancedFrame out (or Rejected)."""
+    """Frame logic without bus I/O: one CameraFrame in, one EnhancedFrame out (or frames.FrameError)."""
 
     def __init__(self, config: EnhanceConfig) -> None:
         self.config = config
@@ -132,7 +94,7 @@ class Enhancer:
     def process(self, frame: CameraFrame, dropped_frames: int) -> EnhancedFrame:
         t0 = time.perf_counter()
         cfg = self.config
-        raw = decode_frame(frame, cfg.max_pixels)
+        raw = frames.decode_frame(frame, cfg.max_pixels)
         name = self.name
         if int(raw.max()) - int(raw.min()) <= cfg.flat_range_dn:
             out, name = raw, "passthrough:flat"
@@ -149,10 +111,7 @@ class Enhancer:
         if out is raw and frame.encoding == "jpeg":
             data = frame.data  # unchanged frame: forward the camera's JPEG as is
         else:
-            ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
-            if not ok:
-                raise Rejected("encode_failed", f"{out.shape}")
-            data = buf.tobytes()
+            data = frames.encode_jpeg(out, cfg.jpeg_quality)
         uiqm_raw = uciqe_raw = uiqm = uciqe = 0.0
         if cfg.quality_metrics:
             uiqm_raw, uciqe_raw = quality(raw, cfg.metric_width_px)
@@ -203,7 +162,7 @@ class EnhanceService:
             self._dropped_seen = dropped
         try:
             msg = self.enhancer.process(frame, dropped)
-        except Rejected as e:
+        except frames.FrameError as e:
             self.rejected += 1
             REJECTED.labels(e.reason).inc()
             self.enhancer.note("rejected", e.reason, str(e))

@@ -10,8 +10,6 @@ real server: added latency, HTTP errors, malformed replies, a server that reject
 
 from __future__ import annotations
 
-import base64
-import binascii
 import dataclasses
 import itertools
 import json
@@ -27,6 +25,7 @@ from prometheus_client import Counter, Histogram
 from services.heuristic_vlm.planner import make_plan
 from services.heuristic_vlm.policy import PolicyParams, decide, read_prompt
 from services.heuristic_vlm.vision import decode_image
+from shared import frames
 
 log = logging.getLogger("uvla.heuristic_vlm")
 
@@ -38,6 +37,9 @@ REQUEST_SECONDS = Histogram(
     buckets=(0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 1.0),
 )
 FAULTS = Counter("uvla_heuristic_vlm_faults_total", "Injected faults", ["kind"])
+IMAGES_REJECTED = Counter(
+    "uvla_heuristic_vlm_images_rejected_total", "Request images refused (HTTP 400)", ["reason"]
+)
 
 MAX_BODY_BYTES = 32 * 1024 * 1024
 IMAGE_TOKENS = 256  # rough per-image token charge reported in `usage`
@@ -137,12 +139,21 @@ def parse_request(body: Any, model_id: str) -> Parsed:
 
 
 def _decode_data_url(url: str, where: str) -> bytes:
-    if not url.startswith("data:") or ";base64," not in url:
-        raise ApiError(400, f"{where}: only base64 data URLs are accepted (this server reaches no network)")
+    """The image bytes of a data URL. An image over the pixel limit (by its header: nothing is decoded
+    here) is refused; one that does not decode is passed on, and the model answers that it cannot see."""
     try:
-        return base64.b64decode(url.split(";base64,", 1)[1], validate=True)
-    except (binascii.Error, ValueError):
-        raise ApiError(400, f"{where}: the image is not valid base64") from None
+        data = frames.decode_data_url(url)
+    except frames.FrameError as e:
+        IMAGES_REJECTED.labels(e.reason).inc()
+        note = " (this server reaches no network)" if e.reason == "not_data_url" else ""
+        raise ApiError(400, f"{where}: {e.detail}{note}") from None
+    try:
+        frames.check_image(data)
+    except frames.FrameError as e:
+        if e.reason in frames.LIMIT_REASONS:
+            IMAGES_REJECTED.labels(e.reason).inc()
+            raise ApiError(400, f"{where}: the image is refused: {e}") from None
+    return data
 
 
 class HeuristicModel:

@@ -17,6 +17,8 @@ from typing import Literal
 import cv2
 import numpy as np
 
+from shared import frames
+
 Kind = Literal["pillar", "board", "buoy"]
 
 
@@ -79,11 +81,11 @@ PEAKED_EDGE_FRACTION = 0.12
 
 
 def decode_image(data: bytes) -> np.ndarray | None:
-    """BGR image from JPEG/PNG bytes, None if it does not decode."""
-    if not data:
+    """BGR image from JPEG/PNG bytes, None if it does not decode (or is over the codec's pixel limit)."""
+    try:
+        return frames.decode_image(data)
+    except frames.FrameError:
         return None
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    return img if img is not None and img.size else None
 
 
 def yellowness(bgr: np.ndarray) -> np.ndarray:
@@ -460,7 +462,7 @@ def detect_boards(bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, board_widt
     mask = (rel > thr).astype(np.uint8)
     # The letter is dark: close it into the panel.
     mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
-    n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    n, _, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
     f_px = (w / 2.0) / math.tan(math.radians(cam.hfov_deg) / 2.0)
     out: list[Detection] = []
     for i in range(1, n):

@@ -10,7 +10,6 @@ API key never appears in an error, a log line or a metric.
 
 from __future__ import annotations
 
-import base64
 import dataclasses
 import json
 import logging
@@ -21,9 +20,9 @@ from typing import Any, Literal
 
 import cv2
 import httpx
-import numpy as np
 from prometheus_client import Counter, Histogram
 
+from shared import frames
 from shared.config import read_secret
 from shared.vlm.config import VlmConfig
 
@@ -67,43 +66,19 @@ class ChatResult:
     server_s: float = 0.0  # processing time the server reported (openai-processing-ms), 0 if none
 
 
-def _jpeg_size(data: bytes) -> tuple[int, int] | None:
-    """(width, height) from a JPEG's SOF marker without decoding it; None if not found."""
-    if data[:2] != b"\xff\xd8":
-        return None
-    i = 2
-    n = len(data)
-    while i + 9 < n:
-        if data[i] != 0xFF:
-            i += 1
-            continue
-        marker = data[i + 1]
-        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7 or marker == 0xFF:
-            i += 1 if marker == 0xFF else 2
-            continue
-        seg_len = int.from_bytes(data[i + 2 : i + 4], "big")
-        if marker in (0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF):
-            h = int.from_bytes(data[i + 5 : i + 7], "big")
-            w = int.from_bytes(data[i + 7 : i + 9], "big")
-            return w, h
-        i += 2 + seg_len
-    return None
-
-
 def prepare_image(data: bytes, max_side_px: int) -> str:
-    """A data URL for one image; JPEGs larger than max_side_px are downscaled first."""
-    mime = "image/png" if data[:8] == b"\x89PNG\r\n\x1a\n" else "image/jpeg"
-    if max_side_px > 0 and mime == "image/jpeg":
-        size = _jpeg_size(data)
-        if size and max(size) > max_side_px:
-            img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-            if img is not None:
-                scale = max_side_px / max(img.shape[:2])
-                img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-                ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 85])
-                if ok:
-                    data = buf.tobytes()
-    return f"data:{mime};base64,{base64.b64encode(data).decode('ascii')}"
+    """A data URL for one image; JPEGs larger than max_side_px are downscaled first (shared/frames.py
+    reads the size from the header; an image over its pixel limit is never decoded here)."""
+    if max_side_px > 0 and frames.sniff(data) == "jpeg":
+        try:
+            w, h = frames.image_size(data)
+            if max(w, h) > max_side_px:
+                s = max_side_px / max(w, h)
+                img = cv2.resize(frames.decode_image(data), None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
+                data = frames.encode_jpeg(img, 85)
+        except frames.FrameError:
+            pass  # undecodable or over the limit: sent as it is, for the server to judge
+    return frames.data_url(data)
 
 
 def _text_of(content: Any) -> str:

@@ -14,12 +14,13 @@ import cv2
 import numpy as np
 import pytest
 
-from services.camera.service import Camera, CameraConfig, decode_frame, encode_image, is_due
+from services.camera.service import Camera, CameraConfig, is_due
 from services.camera.sources import SourceError, VideoSource, parse_source
 from shared import keys
 from shared.bus import MemoryBus, ZenohBus
 from shared.clock import WallClock
 from shared.config import ConfigError
+from shared.frames import FrameError, decode_frame, encode_image
 from shared.messages import CameraFrame, NavState
 from tests.support import REPO, Router, bus_config, metric_value, start_service
 
@@ -101,8 +102,9 @@ def test_turbidity_override_and_bad_config() -> None:
 def test_encode_and_decode_reject_mismatch() -> None:
     img = np.zeros((10, 20, 3), np.uint8)
     frame = CameraFrame(seq=0, width=30, height=10, encoding="bgr8", data=encode_image(img, "bgr8"))
-    with pytest.raises(ValueError):
+    with pytest.raises(FrameError) as e:
         decode_frame(frame)
+    assert e.value.reason == "shape_mismatch"
 
 
 def write_video(path: Path, n: int, size: tuple[int, int] = (160, 120)) -> list[tuple[int, int, int]]:

@@ -149,8 +149,8 @@ def test_frames_to_jpeg_and_snapshot() -> None:
     "frame, reason",
     [
         (CameraFrame(seq=1, width=64, height=48, encoding="jpeg", data=b"\xff\xd8garbage"), "undecodable"),
-        (CameraFrame(seq=1, width=8, height=4, encoding="bgr8", data=bytes(10)), "bad_size"),
-        (CameraFrame(seq=1, width=32, height=48, encoding="jpeg", data=_jpeg()), "bad_size"),
+        (CameraFrame(seq=1, width=8, height=4, encoding="bgr8", data=bytes(10)), "shape_mismatch"),
+        (CameraFrame(seq=1, width=32, height=48, encoding="jpeg", data=_jpeg()), "shape_mismatch"),
     ],
 )
 def test_bad_frames_raise_frame_error(frame: CameraFrame, reason: str) -> None:

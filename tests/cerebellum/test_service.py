@@ -402,7 +402,7 @@ def test_a_corrupt_newest_frame_is_skipped_for_the_last_good_one() -> None:
         c, bus, clock, peer = make(server.base_url, mode="sbm")
         peer.state(1)  # a good frame (seq 1)
         c.poll()
-        peer.state(2, data=b"\xff\xd8\xff\xe0 truncated")  # looks like a JPEG, does not decode
+        peer.state(2, data=jpeg()[:200])  # a JPEG header that passes the arrival check, a body cut short
         c.poll()
         peer.state(None, data=None)
         bus.publish(keys.CAMERA_ENHANCED, EnhancedFrame(seq=9, state_seq=3, width=64, height=48, data=b"PNG?"))

@@ -9,11 +9,13 @@ import cv2
 import numpy as np
 import pytest
 
-from services.enhance.service import REJECTED, EnhanceConfig, EnhanceService, decode_frame
+from bench.bombs import jpeg_bomb, png_bomb
+from services.enhance.service import REJECTED, EnhanceConfig, EnhanceService
 from shared import keys
 from shared.bus import MemoryBus
 from shared.clock import WallClock
 from shared.config import ConfigError
+from shared.frames import decode_frame
 from shared.messages import CameraFrame, EnhancedFrame
 from tools.enhance_compare import clean_scene, degrade
 
@@ -111,6 +113,11 @@ def test_raw_encodings_are_accepted() -> None:
         ({"encoding": "bgr8"}, "shape_mismatch"),  # JPEG bytes declared as raw BGR
         ({"encoding": "mono8", "data": bytes(100)}, "shape_mismatch"),
         ({"width": 5000, "height": 5000}, "too_large"),
+        ({"encoding": "png"}, "encoding"),  # JPEG bytes declared as PNG
+        # Decompression bombs declared 640x480: the header's real size is read before any decode.
+        ({"width": 640, "height": 480, "encoding": "png", "data": png_bomb()}, "too_large"),  # 16000x16000
+        ({"width": 640, "height": 480, "data": jpeg_bomb()}, "too_large"),  # really 8000x8000
+        ({"width": 640, "height": 480, "data": jpeg_bomb(2000, 2000)}, "shape_mismatch"),  # under the limit
     ],
 )
 def test_bad_frames_are_counted_and_the_service_keeps_working(kw: dict[str, object], reason: str) -> None:

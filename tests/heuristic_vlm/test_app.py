@@ -11,7 +11,8 @@ import httpx
 import openai
 import pytest
 
-from services.heuristic_vlm.app import App, Faults
+from bench.bombs import jpeg_bomb, png_bomb
+from services.heuristic_vlm.app import IMAGES_REJECTED, App, Faults
 from services.heuristic_vlm.service import HttpServer
 from shared.vlm.prompts import render
 from shared.vlm.replies import DECISION_SCHEMA, parse_decision, parse_plan
@@ -111,6 +112,21 @@ def test_undecodable_image_is_an_answer_not_a_crash(server: Callable[..., HttpSe
     assert r.status_code == 200
     d = parse_decision(r.json()["choices"][0]["message"]["content"])
     assert "does not decode" in d.reasoning and not d.mission_done
+
+
+@pytest.mark.parametrize("bomb", [png_bomb, jpeg_bomb])
+def test_a_decompression_bomb_is_refused_undecoded_and_counted(
+    server: Callable[..., HttpServer], bomb: Callable[[], bytes]
+) -> None:
+    s = server()
+    before = IMAGES_REJECTED.labels("too_large")._value.get()
+    url = s.base_url + "/chat/completions"
+    r = httpx.post(url, json={"model": "uvla-heuristic", "messages": executor_messages(bomb())}, timeout=10)
+    assert r.status_code == 400 and "too_large" in r.json()["error"]["message"]
+    assert IMAGES_REJECTED.labels("too_large")._value.get() == before + 1
+    good = executor_messages(synthetic_view([]))
+    r = httpx.post(url, json={"model": "uvla-heuristic", "messages": good}, timeout=10)
+    assert r.status_code == 200  # still serving
 
 
 def test_fault_injection_is_seeded(server: Callable[..., HttpServer]) -> None:
