@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import enum
 import functools
+import re
 from dataclasses import dataclass
 from typing import Generic, TypeVar
 
@@ -85,6 +86,9 @@ SHORE_MISSION = Topic("uvla/shore/{v}/downlink/mission", m.Mission, Q, S, doc="o
 # Wildcards the link emulator subscribes to (raw bytes, forwarded byte-exact).
 VEHICLE_UPLINK_WILDCARD = "uvla/{v}/uplink/**"
 SHORE_DOWNLINK_WILDCARD = "uvla/shore/{v}/downlink/**"
+# One vehicle's whole key spaces, its own and its shore side's (the recorder subscribes to both).
+VEHICLE_WILDCARD = "uvla/{v}/**"
+SHORE_WILDCARD = "uvla/shore/{v}/**"
 
 
 @dataclass(frozen=True)
@@ -140,3 +144,17 @@ ALL_TOPICS: tuple[Topic[Message], ...] = (  # type: ignore[assignment]
 
 def topics_for(msg: type[Message]) -> tuple[Topic[Message], ...]:
     return tuple(t for t in ALL_TOPICS if t.msg is msg)
+
+
+@functools.cache
+def _template_re(template: str) -> re.Pattern[str]:
+    head, _, tail = template.partition("{v}")
+    return re.compile(f"(?:^|/){re.escape(head)}[^/]+{re.escape(tail)}$")
+
+
+@functools.cache
+def topic_of(key: str) -> Topic[Message] | None:
+    """The topic a concrete key is of, whatever its vehicle id and prefix ('/uvla/auv0/nav/state', a
+    recording's channel name, is NAV_STATE); None if no topic's template matches."""
+    found = [t for t in ALL_TOPICS if _template_re(t.template).search(key)]
+    return max(found, key=lambda t: len(t.template)) if found else None

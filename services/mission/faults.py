@@ -30,6 +30,7 @@ from pathlib import Path
 
 from services.mission.runner import MissionOptions, MissionResult, Watch, run_mission
 from services.recorder.mcap_log import read_recording
+from shared import keys
 from shared.scenario import load_scenario
 
 # name -> (action, target): kill / stop a service, or start the stack with config faults ("svc.key=value,...")
@@ -128,8 +129,8 @@ def run_fault(name: str, seed: int, out_dir: Path) -> FaultOutcome:
 def assess(name: str, result: MissionResult, inj: Injector, report_dir: Path) -> FaultOutcome:
     recording = report_dir / "mission.mcap"
     records = read_recording(recording) if recording.exists() else []
-    decisions = [r for r in records if r.topic.endswith("/decision")]
-    statuses = [r for r in records if r.topic.endswith("/motion/status")]
+    decisions = [r for r in records if r.registry_topic is keys.DECISION]
+    statuses = [r for r in records if r.registry_topic is keys.MOTION_STATUS]
     jsonl = report_dir / "mission.decisions.jsonl"
     logged = len(jsonl.read_text().splitlines()) if jsonl.exists() else 0
     decisions_lost = max(0, inj.received_decisions - min(len(decisions), logged))
@@ -150,8 +151,8 @@ def _thrust_figures(name: str, records: list, report_dir: Path) -> tuple[float |
         ages = [float(a) for a in re.findall(r"thruster command stale; zeroing age_s=([0-9.]+)", text)]
         return (1000 * ages[0] if ages else None), None
     # Lockstep: every NavState k+1 must follow a ThrusterCmd answering k.
-    answered = {r.data["state_seq"] for r in records if r.topic.endswith("/thrusters/cmd")}
-    seqs = sorted({r.data["seq"] for r in records if r.topic.endswith("/nav/state")})
+    answered = {r.data["state_seq"] for r in records if r.registry_topic is keys.THRUSTERS_CMD}
+    seqs = sorted({r.data["seq"] for r in records if r.registry_topic is keys.NAV_STATE})
     if not seqs or not answered:
         return None, None
     # Only where the recording holds the previous state (a restarting recorder leaves gaps).

@@ -8,7 +8,6 @@ profile; link events.
 
 from __future__ import annotations
 
-import base64
 import html
 import json
 import math
@@ -24,6 +23,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from services.recorder.mcap_log import Record, read_recording  # noqa: E402
+from shared import keys  # noqa: E402
+from shared.frames import FrameError, decode_image  # noqa: E402
 from shared.motion import CYCLE_S, make_profile  # noqa: E402
 from shared.scenario import Scenario, ScenarioError, load_scenario  # noqa: E402
 
@@ -51,28 +52,28 @@ class MissionData:
 def collect(records: list[Record]) -> MissionData:
     d = MissionData()
     for r in records:
-        t = r.topic
-        if t.endswith("/nav/state"):
+        t = r.registry_topic
+        if t is keys.NAV_STATE:
             d.nav.append(r.data)
-        elif t.endswith("/decision"):
+        elif t is keys.DECISION:
             d.decisions.append(r.data)
-        elif t.endswith("/motion/cmd"):
+        elif t is keys.MOTION_CMD:
             d.motion_cmds.append((r.stamp_ns, r.data))
-        elif t.endswith("/sim/episode"):
+        elif t is keys.SIM_EPISODE:
             d.episodes.append(r.data)
-        elif t.endswith("/downlink/plan") and "/shore/" not in t:
+        elif t is keys.DOWNLINK_PLAN:
             d.plans.append(r.data)
-        elif t.endswith("/uplink/plan_request") and "/shore/" not in t:
+        elif t is keys.UPLINK_PLAN_REQUEST:
             d.plan_requests.append((r.stamp_ns, r.data))
-        elif t.endswith("/link/state"):
+        elif t is keys.LINK_STATE:
             if not d.link or (d.link[-1]["profile"], d.link[-1]["surfaced"]) != (r.data["profile"], r.data["surfaced"]):
                 d.link.append(r.data)
-        elif t.endswith("/camera/raw/image"):
-            d.raw_frames[_seq(r.data)] = base64.b64decode(r.data["data"])
-        elif t.endswith("/camera/enhanced/image"):
-            d.enhanced_frames[_seq(r.data)] = base64.b64decode(r.data["data"])
-        elif t.endswith("/camera/enhanced"):
+        elif t is keys.CAMERA_ENHANCED:
             d.enhanced_meta[int(r.data["seq"])] = r.data
+        elif (image := r.image_topic) is keys.CAMERA_RAW:
+            d.raw_frames[_seq(r.data)] = r.image_bytes()
+        elif image is keys.CAMERA_ENHANCED:
+            d.enhanced_frames[_seq(r.data)] = r.image_bytes()
     return d
 
 
@@ -90,10 +91,13 @@ def _pose_at(nav: list[dict[str, Any]], stamp_ns: int) -> dict[str, Any] | None:
 
 
 def _decode(jpeg: bytes | None) -> np.ndarray | None:
+    """RGB for matplotlib; None for a missing or bad frame (the panel says "no frame")."""
     if not jpeg:
         return None
-    img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
-    return None if img is None else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    try:
+        return cv2.cvtColor(decode_image(jpeg), cv2.COLOR_BGR2RGB)
+    except FrameError:
+        return None
 
 
 def plot_trajectory(d: MissionData, scenario: Scenario | None, path: Path) -> None:

@@ -20,6 +20,7 @@ from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import CompressionType, Writer
 
+from shared import keys
 from shared.messages import CameraFrame, EnhancedFrame, PlanRequest
 from shared.wire import Message, json_schema, to_jsonable
 
@@ -39,6 +40,7 @@ COMPRESSED_IMAGE_SCHEMA = {
 }
 log = logging.getLogger("uvla.recorder")
 IMAGE_FORMATS = {"jpeg": "jpeg", "png": "png"}
+IMAGE_SUFFIX = "/image"  # a topic's image channel is `<topic>/image`
 
 
 def image_of(msg: Message) -> tuple[bytes, str] | None:
@@ -90,7 +92,7 @@ class McapLog:
         img = image_of(msg)
         if img is not None:
             data, fmt = img
-            ich = self._channel(f"{topic}/image", "foxglove.CompressedImage", COMPRESSED_IMAGE_SCHEMA)
+            ich = self._channel(topic + IMAGE_SUFFIX, "foxglove.CompressedImage", COMPRESSED_IMAGE_SCHEMA)
             body = {
                 "timestamp": {"sec": msg.stamp_ns // 1_000_000_000, "nsec": msg.stamp_ns % 1_000_000_000},
                 "frame_id": f"{topic}#{getattr(msg, 'seq', getattr(msg, 'request_id', 0))}",
@@ -112,11 +114,27 @@ class McapLog:
 
 @dataclass(frozen=True)
 class Record:
-    topic: str
+    topic: str  # the channel: '/' + the key without the bus prefix, or that + IMAGE_SUFFIX
     schema: str
     log_ns: int
     stamp_ns: int
     data: dict[str, Any]
+
+    @property
+    def registry_topic(self) -> keys.Topic[Message] | None:
+        """The shared/keys.py topic this message came on (None for image channels and unknown keys)."""
+        return keys.topic_of(self.topic)
+
+    @property
+    def image_topic(self) -> keys.Topic[Message] | None:
+        """For an image channel's record, the topic whose image it holds; else None."""
+        if not self.topic.endswith(IMAGE_SUFFIX):
+            return None
+        return keys.topic_of(self.topic.removesuffix(IMAGE_SUFFIX))
+
+    def image_bytes(self) -> bytes:
+        """The compressed image of an image channel's record."""
+        return base64.b64decode(self.data["data"])
 
 
 def read_mcap(path: Path) -> list[Record]:

@@ -74,8 +74,8 @@ class Recorder:
         strip = len(bus.key_prefix.strip("/")) + 1 if bus.key_prefix else 0
         self.names = {k: "/" + k[strip:] for k in self.table}
         self.inboxes = [
-            bus.subscribe_raw(bus.key_of("uvla/{v}/**"), depth=config.queue_depth),
-            bus.subscribe_raw(bus.key_of("uvla/shore/{v}/**"), depth=config.queue_depth),
+            bus.subscribe_raw(bus.key_of(keys.VEHICLE_WILDCARD), depth=config.queue_depth),
+            bus.subscribe_raw(bus.key_of(keys.SHORE_WILDCARD), depth=config.queue_depth),
         ]
         self._nav_count = 0
         self._last_flush = time.monotonic()
