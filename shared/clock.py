@@ -61,14 +61,12 @@ class SimClock:
     def __init__(self, start_ns: int = 0) -> None:
         self._now_ns = start_ns
         self._cond = threading.Condition()
-        self._updated_wall_ns = time.monotonic_ns()
 
     def update(self, sim_ns: int) -> None:
         with self._cond:
             if sim_ns < self._now_ns:
                 return  # a late or reordered clock sample never moves time backwards
             self._now_ns = sim_ns
-            self._updated_wall_ns = time.monotonic_ns()
             self._cond.notify_all()
 
     def advance(self, dt_ns: int) -> None:
@@ -76,10 +74,6 @@ class SimClock:
 
     def now_ns(self) -> int:
         return self._now_ns
-
-    def wall_age_s(self) -> float:
-        """Wall seconds since the clock last moved (a stalled simulator shows here)."""
-        return (time.monotonic_ns() - self._updated_wall_ns) / 1e9
 
     def sleep_until_ns(
         self, t_ns: int, stop: threading.Event | None = None, wall_timeout_s: float | None = None

@@ -106,24 +106,6 @@ class RateLoop:
                 return
 
 
-class StepService:
-    """Base for services that do their work in `step()` at `rate_hz` (config + a class with a step)."""
-
-    rate_hz: float = 10.0
-    name: str = "service"
-
-    def __init__(self, config: Any, bus: Bus, clock: Clock) -> None:
-        self.config = config
-        self.bus = bus
-        self.clock = clock
-
-    def step(self) -> None:
-        """One iteration of the service's work."""
-
-    def run(self, stop: threading.Event) -> None:
-        RateLoop(self.name, self.rate_hz, self.clock).run(self.step, stop)
-
-
 class _Stopper:
     def __init__(self) -> None:
         self.event = threading.Event()

@@ -485,11 +485,6 @@ def from_plain(cls: type[S], data: Mapping[str, Any]) -> S:
     return _from_wire_map(cls, data)
 
 
-def field_units(cls: type) -> dict[str, str]:
-    """Field name -> unit, for documentation and the recorder's JSON schemas."""
-    return {f.name: f.unit for f in _fields(cls)}
-
-
 def to_jsonable(msg: Struct) -> dict[str, Any]:
     """A message as plain JSON types (bytes as their length), for logs and recordings."""
     out: dict[str, Any] = {}

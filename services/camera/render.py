@@ -603,10 +603,6 @@ class Renderer:
             out[k] = cv2.blur(img[k], ksize, borderType=cv2.BORDER_REPLICATE)
         return out
 
-    def sensor(self, linear: np.ndarray, seq: int = 0) -> np.ndarray:
-        """Vignetting, auto exposure, shot/read noise, gamma, 8-bit: linear (h, w, 3) -> BGR uint8 at output size."""
-        return self._sensor(np.ascontiguousarray(np.asarray(linear, np.float32).transpose(2, 0, 1)), seq)
-
     def render(
         self,
         position_ned_m: Sequence[float],

@@ -49,7 +49,6 @@ class PolicyParams:
     pass_margin_m: float = 0.3  # beyond touching, when passing a pillar (the avoid clearance is 0.2 m)
     stop_surface_m: float = 0.5  # camera to the goal's surface: reached
     min_surface_m: float = 0.3  # never plan to end a step closer than this to any surface
-    aim_tolerance_deg: float = 9.0
     hidden_behind_m: float = 2.0  # where the hidden farthest pillar is assumed, beyond the one hiding it
 
 
@@ -231,12 +230,6 @@ class Choice:
     velocity: str
     why: str
     reached: bool = False
-
-
-def _turn(err_rad: float, p: PolicyParams, why: str) -> Choice:
-    deg = abs(math.degrees(err_rad))
-    lvl = int(np.argmin([abs(t - deg) for t in p.turn_deg]))
-    return Choice(decision="right" if err_rad > 0 else "left", velocity=LEVELS[lvl], why=why)
 
 
 def _clear(ax: float, ay: float, obstacles: Sequence[Landmark], need_m: float) -> bool:
@@ -477,7 +470,7 @@ def _finish(view: PromptView, spec: MissionSpec, scene: Scene | None, dets: list
     if kind == "locate":
         sub_done = len(pillars) >= (2 if spec.avoid else 1)
     elif kind == "pass":
-        sub_done = far_known and not c.why.startswith("detouring")
+        sub_done = far_known
     elif kind in ("approach", "mission", "read"):
         sub_done = c.reached
     mission_done = c.reached and goal.role != "hidden"
@@ -508,7 +501,7 @@ def _choose_goal(spec: MissionSpec, marks: list[Landmark], p: PolicyParams) -> t
                 marks.remove(h)  # been where it could hide: not there; search
                 return None, f"The {spec.target.colour} {spec.target.kind} was not behind it either."
             return h, f"The {spec.target.colour} {spec.target.kind} may be hidden; I go round the pillar in front."
-        elif others and not any(m.role == "searched" for m in marks):
+        elif others:
             hider = others[-1]
             span = max(from_start(hider), 1e-6)
             ux, uy = (hider.x - start.x) / span, (hider.y - start.y) / span

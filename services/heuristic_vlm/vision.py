@@ -46,11 +46,6 @@ class Detection:
     letter: str = ""
     colour: str = "yellow"
 
-    @property
-    def centre_frac(self) -> float:
-        """Horizontal position, -1 (left edge) .. +1 (right edge)."""
-        return ((self.x0_px + self.x1_px) / 2.0) / self.width_px * 2.0 - 1.0
-
     def body_xy(self, cam: CameraModel) -> tuple[float, float]:
         """Centre in the body frame (x forward, y right), m."""
         return (
@@ -339,7 +334,7 @@ def detect_blobs(bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, colour: str
     hue = f[..., 1] - f[..., 0] if colour == "orange" else f[..., 2] - f[..., 1]
     warm = hue - cv2.blur(hue, (k, k), borderType=cv2.BORDER_REFLECT)
     mask = (rel > max(0.4 * peak, 0.5 * BLOB_MIN_CONTRAST, 3.0 * noise)).astype(np.uint8)
-    n, _, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     f_px = (w / 2.0) / math.tan(math.radians(cam.hfov_deg) / 2.0)
     out: list[Detection] = []
     for i in range(1, n):
@@ -462,7 +457,7 @@ def detect_boards(bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, board_widt
     mask = (rel > thr).astype(np.uint8)
     # The letter is dark: close it into the panel.
     mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
-    n, _, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     f_px = (w / 2.0) / math.tan(math.radians(cam.hfov_deg) / 2.0)
     out: list[Detection] = []
     for i in range(1, n):

@@ -181,15 +181,3 @@ def _read(reader: Any, out: list[Record] | None = None) -> list[Record]:
         out.append(Record(channel.topic, schema.name if schema else "", message.log_time,
                           message.publish_time, json.loads(message.data)))  # fmt: skip
     return out
-
-
-def read_metadata(path: Path) -> dict[str, str]:
-    with open(path, "rb") as fh:
-        reader = make_reader(fh)
-        try:
-            for m in reader.iter_metadata():
-                if m.name == "mission":
-                    return dict(m.metadata)
-        except (McapError, EOFError, struct.error):  # a truncated file has no summary section
-            return {}
-    return {}
