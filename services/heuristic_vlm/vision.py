@@ -17,6 +17,8 @@ from typing import Literal
 import cv2
 import numpy as np
 
+from shared import frames
+
 Kind = Literal["pillar", "board", "buoy"]
 
 
@@ -43,11 +45,6 @@ class Detection:
     occluded: bool  # shares an edge with a nearer object
     letter: str = ""
     colour: str = "yellow"
-
-    @property
-    def centre_frac(self) -> float:
-        """Horizontal position, -1 (left edge) .. +1 (right edge)."""
-        return ((self.x0_px + self.x1_px) / 2.0) / self.width_px * 2.0 - 1.0
 
     def body_xy(self, cam: CameraModel) -> tuple[float, float]:
         """Centre in the body frame (x forward, y right), m."""
@@ -79,11 +76,11 @@ PEAKED_EDGE_FRACTION = 0.12
 
 
 def decode_image(data: bytes) -> np.ndarray | None:
-    """BGR image from JPEG/PNG bytes, None if it does not decode."""
-    if not data:
+    """BGR image from JPEG/PNG bytes, None if it does not decode (or is over the codec's pixel limit)."""
+    try:
+        return frames.decode_image(data)
+    except frames.FrameError:
         return None
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    return img if img is not None and img.size else None
 
 
 def yellowness(bgr: np.ndarray) -> np.ndarray:
@@ -337,7 +334,7 @@ def detect_blobs(bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, colour: str
     hue = f[..., 1] - f[..., 0] if colour == "orange" else f[..., 2] - f[..., 1]
     warm = hue - cv2.blur(hue, (k, k), borderType=cv2.BORDER_REFLECT)
     mask = (rel > max(0.4 * peak, 0.5 * BLOB_MIN_CONTRAST, 3.0 * noise)).astype(np.uint8)
-    n, _, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     f_px = (w / 2.0) / math.tan(math.radians(cam.hfov_deg) / 2.0)
     out: list[Detection] = []
     for i in range(1, n):

@@ -24,6 +24,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from services.recorder.mcap_log import Record, read_recording  # noqa: E402
+from shared import keys  # noqa: E402
+from shared.frames import FrameError, decode_image  # noqa: E402
 from shared.motion import CYCLE_S, make_profile  # noqa: E402
 from shared.scenario import Scenario, ScenarioError, load_scenario  # noqa: E402
 
@@ -53,31 +55,31 @@ def collect(records: list[Record]) -> MissionData:
     images: list[tuple[dict[int, bytes], int, dict[str, Any]]] = []
     seqs: dict[tuple[int, int], int] = {}
     for r in records:
-        t = r.topic
-        if t.endswith("/nav/state"):
+        t = r.registry_topic
+        if t is keys.NAV_STATE:
             d.nav.append(r.data)
-        elif t.endswith("/decision"):
+        elif t is keys.DECISION:
             d.decisions.append(r.data)
-        elif t.endswith("/motion/cmd"):
+        elif t is keys.MOTION_CMD:
             d.motion_cmds.append((r.stamp_ns, r.data))
-        elif t.endswith("/sim/episode"):
+        elif t is keys.SIM_EPISODE:
             d.episodes.append(r.data)
-        elif t.endswith("/downlink/plan") and "/shore/" not in t:
+        elif t is keys.DOWNLINK_PLAN:
             d.plans.append(r.data)
-        elif t.endswith("/uplink/plan_request") and "/shore/" not in t:
+        elif t is keys.UPLINK_PLAN_REQUEST:
             d.plan_requests.append((r.stamp_ns, r.data))
-        elif t.endswith("/link/state"):
+        elif t is keys.LINK_STATE:
             if not d.link or (d.link[-1]["profile"], d.link[-1]["surfaced"]) != (r.data["profile"], r.data["surfaced"]):
                 d.link.append(r.data)
-        elif t.endswith("/camera/raw/image"):
-            images.append((d.raw_frames, r.stamp_ns, r.data))
-        elif t.endswith("/camera/enhanced/image"):
-            images.append((d.enhanced_frames, r.stamp_ns, r.data))
-        elif t.endswith("/camera/raw"):
+        elif t is keys.CAMERA_RAW:
             seqs[(id(d.raw_frames), int(r.data["stamp_ns"]))] = int(r.data["seq"])
-        elif t.endswith("/camera/enhanced"):
+        elif t is keys.CAMERA_ENHANCED:
             d.enhanced_meta[int(r.data["seq"])] = r.data
             seqs[(id(d.enhanced_frames), int(r.data["stamp_ns"]))] = int(r.data["seq"])
+        elif (image := r.image_topic) is keys.CAMERA_RAW:
+            images.append((d.raw_frames, r.stamp_ns, r.data))
+        elif image is keys.CAMERA_ENHANCED:
+            images.append((d.enhanced_frames, r.stamp_ns, r.data))
     # An image's publish time is its frame's stamp: that pairs it with the frame's seq.
     for into, stamp_ns, data in images:
         into[seqs.get((id(into), stamp_ns), _seq(data))] = base64.b64decode(data["data"])
@@ -100,10 +102,13 @@ def _pose_at(nav: list[dict[str, Any]], stamp_ns: int) -> dict[str, Any] | None:
 
 
 def _decode(jpeg: bytes | None) -> np.ndarray | None:
+    """RGB for matplotlib; None for a missing or bad frame (the panel says "no frame")."""
     if not jpeg:
         return None
-    img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
-    return None if img is None else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    try:
+        return cv2.cvtColor(decode_image(jpeg), cv2.COLOR_BGR2RGB)
+    except FrameError:
+        return None
 
 
 def plot_trajectory(d: MissionData, scenario: Scenario | None, path: Path) -> None:

@@ -11,6 +11,7 @@ since the last flush.
 
 from __future__ import annotations
 
+import base64
 import json
 import logging
 import struct
@@ -25,10 +26,12 @@ from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.decoder import DecoderFactory
 
+from shared import keys
 from shared.foxglove_view import Sample, own_sample
 from shared.wire import Message
 
 log = logging.getLogger("uvla.recorder")
+IMAGE_SUFFIX = "/image"  # a topic's image channel is `<topic>/image` (shared/foxglove_view.py)
 
 
 class McapLog:
@@ -82,11 +85,27 @@ class McapLog:
 
 @dataclass(frozen=True)
 class Record:
-    topic: str
+    topic: str  # the channel: '/' + the key without the bus prefix, or that + IMAGE_SUFFIX
     schema: str
     log_ns: int
     stamp_ns: int
     data: dict[str, Any]
+
+    @property
+    def registry_topic(self) -> keys.Topic[Message] | None:
+        """The shared/keys.py topic this message came on (None for image channels and unknown keys)."""
+        return keys.topic_of(self.topic)
+
+    @property
+    def image_topic(self) -> keys.Topic[Message] | None:
+        """For an image channel's record, the topic whose image it holds; else None."""
+        if not self.topic.endswith(IMAGE_SUFFIX):
+            return None
+        return keys.topic_of(self.topic.removesuffix(IMAGE_SUFFIX))
+
+    def image_bytes(self) -> bytes:
+        """The compressed image of an image channel's record."""
+        return base64.b64decode(self.data["data"])
 
 
 def read_mcap(path: Path) -> list[Record]:
