@@ -1,0 +1,1120 @@
+"""Mission text -> typed mission (`shared.mission_spec.MissionSpec`): a small compositional grammar.
+
+Three stages, each small and free of I/O:
+
+1. **Words.** The text is normalised (case, contractions, "1,5 m", "2m", hyphens) and read as a
+   sequence of lexicon phrases (`lexicon.py`, longest first). A word in no phrase is unknown, and a
+   mission with an unknown word is refused naming it: "I do not know 'shipwreck'".
+2. **Clauses.** A recursive-descent parser over the phrases' categories. A mission is clauses
+   joined by connectives (`and then`, `after that`, `first`, `before`, `once`, `while`, `,` `.`);
+   a clause is a verb phrase (go / reach / pass / read / stop / hold / avoid / keep ... from / not
+   touch / give ... a wide berth), a question (which / what / where ...), or a bare noun phrase
+   ("then the farthest buoy"). A noun phrase is
+
+       [quantifier] [determiner] (ordinal | rank | colour | side)* [kind | one]
+           (colour | letter phrase | side phrase | rank phrase | "from the left" | "in the middle"
+            | relative clause | "in front of you")*
+
+   and noun phrases coordinate ("the red, the yellow and the green buoy"). Text that fits no rule
+   is refused naming the words where it stopped fitting.
+3. **Meaning.** Clauses become steps and constraints: elliptic objects ("the middle one") take
+   the kind named just before, "it / there" the last target (or a question's answer), steps are
+   put in the order they are to be done ("but first", "before you ..."), a go-to followed by an
+   action on the same object is that one action, and the result is checked against what the
+   vehicle can do (only gates are passed through, only boards read, a clearance that fits a tank).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import unicodedata
+from collections.abc import Callable
+from typing import Any, cast
+
+from services.heuristic_vlm import lexicon
+from shared.mission_spec import MAX_AVOID, MAX_STEPS, Action, Avoid, Colour, Kind, MissionSpec, Rank, Side, Step, TargetRef
+
+MAX_CLEARANCE_M = 10.0  # the library's tanks are 20 m x 16 m: more than this cannot be kept
+MAX_WORDS = 120  # a mission is a sentence or three, not a document
+_MAX_PHRASE = max(len(p) for p in lexicon.index())
+_INDEX = lexicon.index()
+_CORRECTABLE = lexicon.correctable_words()
+_SIDEMOST: dict[str, Rank] = {"left": "leftmost", "right": "rightmost"}
+
+
+@dataclasses.dataclass(frozen=True)
+class Parse:
+    """A parse: the mission, or why not (`refusal`, naming what was not understood)."""
+
+    spec: MissionSpec | None
+    refusal: str = ""
+    notes: tuple[str, ...] = ()  # how words were read: "'bouy' as 'buoy'"
+
+
+# --- 1. words --------------------------------------------------------------------------------------
+
+_CONTRACTIONS = (
+    (r"\b(do|does|did|is|are|was|were|must|should|could|would|need|have|has)n[o']?t\b", r"\1 not"),
+    (r"\bwon'?t\b", "will not"), (r"\bcan'?t\b", "can not"), (r"\bshan'?t\b", "shall not"),
+    (r"\bdont\b", "do not"), (r"\b(what|where|which|it|that|there|here|who|how)'s\b", r"\1 is"),
+    (r"\blet's\b", "let us"), (r"\bi'd\b", "i would"), (r"\bi'm\b", "i am"), (r"\b(\w+)'ll\b", r"\1 will"),
+    (r"\b(\w+)'ve\b", r"\1 have"), (r"\b(\w+)'re\b", r"\1 are"), (r"\b(\w+)'d\b", r"\1 would"),
+    (r"\b(\w+)'s\b", r"\1"),
+)  # fmt: skip
+_TOKEN = re.compile(r"\d+(?:\.\d+)?(?:st|nd|rd|th)?|[^\W\d_]+|[.,;:!?&]|[^\s\w.,;:!?&]+")
+
+
+def words(text: str) -> list[str]:
+    """Lower-case words, numbers and punctuation marks."""
+    t = unicodedata.normalize("NFKC", text).lower()
+    t = re.sub(r"[\u2018\u2019\u02bc`\u00b4]", "'", t)
+    for pattern, repl in _CONTRACTIONS:
+        t = re.sub(pattern, repl, t)
+    t = re.sub(r"(\d),(\d)", r"\1.\2", t)  # 1,5 m: a decimal comma
+    t = re.sub(r"(\d)(?!(?:st|nd|rd|th)\b)([^\W\d_])", r"\1 \2", t)  # 2m, 80cm
+    t = re.sub(r"[-\u2010-\u2015_/'\"\u201c\u201d()\[\]{}*~]+", " ", t)
+    return _TOKEN.findall(t)
+
+
+@dataclasses.dataclass(frozen=True)
+class Tok:
+    text: str  # the words it covers
+    cats: dict[str, Any]  # category -> value
+
+    @property
+    def char(self) -> str:
+        """A single letter (a board's letter), upper case; '' if this is not one."""
+        return self.text.upper() if len(self.text) == 1 and self.text.isascii() and self.text.isalpha() else ""
+
+
+def _one_edit(a: str, b: str) -> bool:
+    """a and b differ by one letter added, dropped, changed, or two neighbours swapped."""
+    if a == b or abs(len(a) - len(b)) > 1:
+        return False
+    if len(a) == len(b):
+        diff = [i for i in range(len(a)) if a[i] != b[i]]
+        return len(diff) == 1 or (len(diff) == 2 and diff[1] == diff[0] + 1 and a[diff[0]] == b[diff[1]]
+                                   and a[diff[1]] == b[diff[0]])  # fmt: skip
+    short, long_ = (a, b) if len(a) < len(b) else (b, a)
+    return any(long_[:i] + long_[i + 1 :] == short for i in range(len(long_)))
+
+
+def _correct(word: str) -> str:
+    if len(word) < 5 or not word.isascii() or not word.isalpha():
+        return ""
+    hits = sorted(w for w in _CORRECTABLE if _one_edit(word, w))
+    return hits[0] if len(hits) == 1 else ""  # two readings: not a typo we can fix
+
+
+def lex(ws: list[str]) -> tuple[list[Tok], list[str], list[str]]:
+    """(phrases, unknown words, notes on corrected words)."""
+    toks: list[Tok] = []
+    unknown: list[str] = []
+    notes: list[str] = []
+    i = 0
+    while i < len(ws):
+        for n in range(min(_MAX_PHRASE, len(ws) - i), 0, -1):
+            cats = _INDEX.get(tuple(ws[i : i + n]))
+            if cats is not None:
+                toks.append(Tok(" ".join(ws[i : i + n]), dict(cats)))
+                i += n
+                break
+        else:
+            w = ws[i]
+            if re.fullmatch(r"\d+(?:\.\d+)?", w):
+                toks.append(Tok(w, {"NUMBER": float(w)}))
+            elif (fixed := _correct(w)) != "":
+                toks.append(Tok(fixed, dict(_INDEX[(fixed,)])))
+                notes.append(f"'{w}' as '{fixed}'")
+            elif len(w) == 1 and w.isascii() and w.isalpha():
+                toks.append(Tok(w, {"CHAR": w.upper()}))
+            else:
+                unknown.append(w)
+                toks.append(Tok(w, {"UNKNOWN": w}))
+            i += 1
+    # "go 2 the buoy n avoid ...": 'n' is 'and' unless it is a board's letter.
+    letter_before = {"MARKED", "LETTER_NOUN", "INDEF", "DET", "REL"}
+    for j, t in enumerate(toks):
+        board = j > 0 and toks[j - 1].cats.get("KIND", ("",))[0] == "board"
+        if t.text == "n" and j > 0 and not board and not (toks[j - 1].cats.keys() & letter_before):
+            toks[j] = Tok("n", {"AND": "and"})
+    # "go 2 the buoy": a 2 (or a 4) between a verb and an article is 'to' ('for').
+    for j, t in enumerate(toks):
+        if t.text in ("2", "4") and 0 < j < len(toks) - 1 and toks[j + 1].cats.keys() & {"DET", "INDEF", "QUANT"}:
+            if toks[j - 1].cats.keys() & {"GO", "REACH", "STOP", "HOLD", "KEEP", "ADV"}:
+                toks[j] = Tok("to", {"TO": "to"})
+    return toks, unknown, notes
+
+
+# --- 2. clauses --------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class NP:
+    """A noun phrase as said; `resolve` turns it into a TargetRef."""
+
+    start: int
+    kind: str = ""
+    plural: bool = False
+    colour: str = ""
+    letter: str = ""
+    rank: str = ""
+    ordinal: int = 0
+    side: str = ""
+    side_to: bool = False  # "furthest to the left": a rank
+    from_side: str = ""  # "second from the left"
+    quant: bool = False
+    indefinite: bool = False
+    pronoun: bool = False
+    one: bool = False  # "the middle one": its kind is the one named before
+    other: bool = False
+    end: int = 0
+
+
+@dataclasses.dataclass
+class Event:
+    what: str  # step | avoid | ask
+    np: NP | None  # None: 'it' (the last target), for "read the letter"
+    action: str = ""  # "" for a bare noun phrase: the previous step's action
+    clearance_m: float = 0.0
+
+
+@dataclasses.dataclass
+class Clause:
+    events: list[Event]
+    tag: str  # "" | then | first | before | after | while
+    initial: bool  # first in its sentence
+
+
+class Fail(Exception):
+    def __init__(self, at: int, reason: str = "") -> None:
+        super().__init__(reason)
+        self.at = at
+        self.reason = reason
+
+
+_NP_START = {"DET", "INDEF", "QUANT", "ORDINAL", "RANK", "COLOUR", "SIDE", "KIND", "ONE", "OTHER", "PRON"}
+
+
+class Parser:
+    """Recursive descent over the phrases' categories; `i` is the next phrase."""
+
+    def __init__(self, toks: list[Tok]) -> None:
+        self.t = toks
+        self.i = 0
+
+    # -- helpers
+    def has(self, cat: str, k: int = 0) -> bool:
+        j = self.i + k
+        return j < len(self.t) and cat in self.t[j].cats
+
+    def val(self, cat: str, k: int = 0) -> Any:
+        return self.t[self.i + k].cats[cat]
+
+    def text(self, k: int = 0) -> str:
+        j = self.i + k
+        return self.t[j].text if j < len(self.t) else ""
+
+    def eat(self, cat: str) -> bool:
+        if self.has(cat):
+            self.i += 1
+            return True
+        return False
+
+    def eat_text(self, *texts: str) -> bool:
+        if self.text() in texts:
+            self.i += 1
+            return True
+        return False
+
+    def end(self) -> bool:
+        return self.i >= len(self.t)
+
+    def skip(self, *cats: str) -> None:
+        while any(self.has(c) for c in cats):
+            self.i += 1
+
+    def punct(self, *marks: str) -> bool:
+        return self.has("PUNCT") and self.val("PUNCT") in marks
+
+    def attempt(self, f: Callable[[], Any]) -> Any:
+        """f(), or None with nothing consumed if it fails."""
+        s = self.i
+        try:
+            r = f()
+        except Fail:
+            r = None
+        if r is None:
+            self.i = s
+        return r
+
+    def fail(self, reason: str = "") -> Fail:
+        return Fail(self.i, reason)
+
+    # -- a mission: clauses and connectives
+    def mission(self) -> list[Clause]:
+        out: list[Clause] = []
+        initial = True
+        while True:
+            tag = ""
+            while not self.end():
+                if self.punct(".", "!", "?"):
+                    initial, tag = True, ""
+                elif self.has("PUNCT") or self.has("AND") or self.has("BUT") or self.only("FILLER"):
+                    pass
+                elif self.has("SEQ"):
+                    tag = "then"
+                elif self.has("FIRST") and not self._np_follows(1):
+                    tag = "first"
+                elif self.has("BEFORE"):
+                    tag = "before"
+                elif self.has("AFTER"):
+                    tag = "after"
+                elif self.has("WHILE"):
+                    tag = "while" if tag == "" else tag
+                else:
+                    break
+                self.i += 1
+            if self.end():
+                return out
+            out.append(Clause(self.clause(), tag, initial))
+            initial = False
+
+    def only(self, cat: str) -> bool:
+        return self.has(cat) and len(self.t[self.i].cats) == 1
+
+    def _np_follows(self, k: int) -> bool:
+        """'first' before a noun ('the first buoy' is an ordinal, 'first, go' a connective)."""
+        return self.has("KIND", k) or self.has("ONE", k)
+
+    def clause(self) -> list[Event]:
+        self.skip("INFINITIVE", "FILLER")
+        if self.has("SELF") and not self.has("PRON"):  # "you go to ...", "the vehicle should go ..."
+            self.i += 1
+            self.skip("INFINITIVE", "FILLER", "ADV")
+        order: tuple[tuple[str, Callable[[], list[Event] | None]], ...] = (
+            ("NEG", self.neg_clause), ("AVOID", self.avoid_clause), ("GIVE", self.give_clause),
+            ("WAY_TO", self.way_to_clause), ("KEEP", self.keep_clause), ("TARGET", self.target_clause),
+            ("WH", self.question), ("AUX", self.is_there_question), ("READ", self.read_clause),
+            ("TELL", self.tell_clause), ("BRING", self.bring_clause), ("STOP", self.stop_clause),
+            ("HOLD", self.stop_clause), ("PASS", self.pass_clause), ("TAKE", self.pass_clause),
+            ("GO", self.go_clause), ("REACH", self.reach_clause), ("THROUGH", self.bare_prep_clause),
+            ("TO", self.bare_prep_clause), ("AROUND", self.bare_prep_clause), ("CLOSE", self.close_clause),
+            ("NUMBER", self.distance_clause), ("AT_LEAST", self.distance_clause), ("INDEF", self.distance_clause),
+        )  # fmt: skip
+        for cat, f in order:
+            if self.has(cat):
+                r = self.attempt(f)
+                if r is not None:
+                    return cast(list[Event], r)
+        r = self.attempt(self.bare_np_clause)
+        if r is not None:
+            return cast(list[Event], r)
+        raise self.fail()
+
+    # -- clauses
+    def _avoids(self, nps: list[NP], clearance_m: float = 0.0) -> list[Event]:
+        clearance_m = self._tail_distance(clearance_m)
+        return [Event("avoid", n, clearance_m=clearance_m) for n in nps]
+
+    def _tail_distance(self, clearance_m: float) -> float:
+        """'avoid the pillar by 2 m', '... with a 1 m margin', '... at a distance of 2 m'."""
+        s = self.i
+        if self.eat_text("by", "at", "with", "keeping", "leaving", "staying"):
+            self.eat("DISTANCE_NOUN")
+            self.skip("INDEF")
+            d = self.distance()
+            if d is not None:
+                self.skip("CLEAR", "BERTH")
+                return d
+        self.i = s
+        return clearance_m
+
+    def neg_clause(self) -> list[Event] | None:
+        self.i += 1
+        self.skip("AUX", "ADV", "INFINITIVE")
+        if self.eat("CONTACT"):
+            self.skip("OF")
+            return self._avoids(self.need_np_list())
+        if self.has("GO") or self.has("REACH") or self.has("PASS") or self.has("STOP") or self.has("KEEP"):
+            self.i += 1
+            self.skip("ADV")
+        if self.eat("WITHIN"):
+            d = self.distance() or 0.0
+            self.skip("CLEAR", "OF", "TO")
+            return self._avoids(self.need_np_list(), d)
+        self.eat("TO") or self.eat("THROUGH")
+        self.skip("AROUND")
+        return self._avoids(self.need_np_list())
+
+    def avoid_clause(self) -> list[Event] | None:
+        self.i += 1
+        self.skip("ADV")
+        if self.eat("CONTACT") or self.eat("GO"):  # "avoid touching X", "avoid getting within 1 m of X"
+            d = self.distance() if self.eat("WITHIN") else None
+            self.skip("OF", "TO")
+            return self._avoids(self.need_np_list(), d or 0.0)
+        self.skip("OF")
+        return self._avoids(self.need_np_list())
+
+    def give_clause(self) -> list[Event] | None:
+        self.i += 1
+        nps = self.need_np_list()
+        d = self.distance()
+        if not self.eat("BERTH") and d is None:
+            if self.eat("CLEAR"):
+                return self._avoids(nps, d or 0.0)
+            return None
+        self.skip("CLEAR", "BERTH")
+        if d is None and self.eat("OF"):
+            d = self.distance()
+        return self._avoids(nps, d or 0.0)
+
+    def way_to_clause(self) -> list[Event] | None:
+        self.i += 1
+        return self._steps("go_to", self.need_np_list())
+
+    def keep_clause(self) -> list[Event] | None:
+        self.i += 1
+        self.skip("SELF", "ADV")
+        if self.eat("DISTANCE_NOUN"):
+            d = self.distance()
+            if d is None:
+                raise self.fail()
+            self.skip("CLEAR")
+            self.need("OF")
+            return self._avoids(self.need_np_list(), d)
+        self.skip("AT_LEAST")
+        d = self.distance()
+        if d is not None:
+            self.skip("CLEAR")
+            self.need("OF")
+            return self._avoids(self.need_np_list(), d)
+        if self.eat("CLEAR") or self.has("AROUND"):
+            self.skip("CLEAR", "ADV")
+            self.skip("OF", "AROUND")
+            return self._avoids(self.need_np_list())
+        return None
+
+    def target_clause(self) -> list[Event] | None:
+        self.i += 1
+        if not (self.punct(":", "-") or self.has("AUX")):
+            return None
+        self.i += 1
+        self.skip("INFINITIVE", "FILLER")
+        if self.has("GO") or self.has("REACH") or self.has("PASS") or self.has("READ"):
+            return self.clause()
+        return self._steps("go_to", self.need_np_list())
+
+    def question(self) -> list[Event] | None:
+        wh = self.val("WH")
+        self.i += 1
+        if wh in ("what", "which") and self.eat("LETTER_NOUN"):  # what letter is on X / does X show
+            self.skip("AUX")
+            self._skip_letter_words()
+            if self.eat("ON") or self.eat("OF") or self.eat("TO"):
+                return [Event("ask", self.need_np(), "read")]
+            n = self.need_np()
+            self.skip("AUX", "MARKED", "TELL", "READ", "LETTER_TAIL")
+            return [Event("ask", n, "read")]
+        if wh == "what" and (self.has("AUX") or self.has("MARKED")):
+            self.skip("AUX")
+            self._skip_letter_words()
+            if self.eat("ON") or self.eat("OF") or self.eat("TO"):  # what is on the sign
+                return [Event("ask", self.need_np(), "read")]
+            n = self.need_np()  # what does the sign say
+            if not (self.eat("MARKED") or self.eat("TELL") or self.eat("READ")):
+                raise self.fail()
+            self.skip("LETTER_TAIL")
+            return [Event("ask", n, "read")]
+        if wh == "what" and self._np_follows(0):
+            n = self.need_np()  # what the sign says
+            if self.eat("MARKED") or self.eat("TELL") or self.eat("READ"):
+                return [Event("ask", n, "read")]
+            raise self.fail()
+        if wh == "where":
+            self.skip("AUX", "INFINITIVE", "SELF", "FILLER")
+            if self.has("CHAR") or self.text() == "i":
+                self.i += 1
+            self.skip("INFINITIVE", "REACH")
+            n = self.need_np()
+            self.skip("REL", "AHEAD")
+            return [Event("ask", n, "go_to")]
+        # which X is Y / which is X / which one is Y
+        if self.eat("AUX"):
+            n = self.need_np()
+            return [Event("ask", n, "go_to")]
+        n = self.need_np()
+        self._predicate(n)
+        return [Event("ask", n, "go_to")]
+
+    def _skip_letter_words(self) -> None:
+        while self.has("LETTER_TAIL") and not self.has("ON"):
+            self.i += 1
+
+    def _predicate(self, n: NP) -> None:
+        """'(is) red', 'is the closest', 'is on the far right', 'shows the letter B', 'has a G'."""
+        self.skip("AUX", "REL")
+        self.skip("AUX")
+        if self.eat("DET") or self.eat("INDEF"):
+            sub = NP(self.i)
+            self._premods(sub)
+            if self.has("ONE") or self.has("KIND"):
+                self.i += 1
+            _merge(n, sub)
+        else:
+            self._premods(n)
+        self.postmods(n)
+
+    def is_there_question(self) -> list[Event] | None:
+        """'Is there a red buoy?'"""
+        self.i += 1
+        if not self.text() == "there":
+            return None
+        self.i += 1
+        n = self.need_np()
+        self.skip("AHEAD")
+        return [Event("ask", n, "go_to")]
+
+    def read_clause(self) -> list[Event] | None:
+        self.i += 1
+        return self._read_object()
+
+    def _read_object(self) -> list[Event]:
+        self.skip("ADV", "SELF")
+        if self.has("WH"):  # "tell me which letter is on the board"
+            evs = self.question()
+            return [Event("step", e.np, "read") for e in evs or []]
+        if self.eat("LETTER_NOUN"):
+            self._skip_letter_words()
+            self.skip("AUX")
+            self._skip_letter_words()
+            if self.eat("ON") or self.eat("OF") or self.eat("TO") or self.eat("FROM"):
+                return [Event("step", self.need_np(), "read")]
+            return [Event("step", None, "read")]
+        n = self.np()
+        if n is not None:
+            if self.text() == "s":  # "the sign's letter"
+                self.i += 1
+            self.skip("AUX")
+            self.eat("LETTER_NOUN")
+            return [Event("step", n, "read")]
+        return [Event("step", None, "read")]
+
+    def tell_clause(self) -> list[Event] | None:
+        self.i += 1
+        return self._read_object()
+
+    def bring_clause(self) -> list[Event] | None:
+        self.i += 1
+        self.skip("DET")
+        if not self.eat("SELF"):
+            return None
+        self.skip("ADV")
+        self.need("TO")
+        return self._steps("go_to", self.need_np_list())
+
+    def stop_clause(self) -> list[Event] | None:
+        self.i += 1
+        self.skip("ADV")
+        if self.eat("POSITION") or self.end() or self.punct(".", "!", "?", ",", ";"):
+            self._wait_time()
+            return []
+        if self.eat("TO") or self.eat("ON"):
+            self.skip("ADV")
+            return self._steps("go_to", self.need_np_list())
+        self._wait_time()
+        return []
+
+    def _wait_time(self) -> None:
+        """'wait (for) 10 seconds'."""
+        s = self.i
+        self.eat("TO")  # 'for'
+        if self.eat("NUMBER") or self.eat("INDEF"):
+            if self.eat("TIME"):
+                self.skip("POSITION")
+                return
+        self.i = s
+
+    def pass_clause(self) -> list[Event] | None:
+        self.i += 1
+        self.skip("ADV")
+        self.eat("THROUGH")
+        return self._steps("pass_through", self.need_np_list())
+
+    def go_clause(self) -> list[Event] | None:
+        self.i += 1
+        self.skip("ADV", "SELF")
+        self.skip("ADV")
+        if self.eat("AROUND"):
+            return self._avoids(self.need_np_list())
+        if self.eat("THROUGH"):
+            return self._steps("pass_through", self.need_np_list())
+        if self.eat("TO") or self.eat("WITHIN"):
+            self.skip("ADV")
+            if self.eat("THROUGH"):  # 'go to and through'
+                return self._steps("pass_through", self.need_np_list())
+            return self._steps("go_to", self.need_np_list())
+        if self.has("NUMBER") or self.has("INDEF") and self.has("UNIT", 1):
+            raise self.fail()  # 'go 5 m': open-loop motion, not an object
+        return self._steps("go_to", self.need_np_list())
+
+    def reach_clause(self) -> list[Event] | None:
+        self.i += 1
+        self.skip("ADV")
+        return self._steps("go_to", self.need_np_list())
+
+    def bare_prep_clause(self) -> list[Event] | None:
+        """'..., then through the tunnel', '... then to the white board', 'around the pillar'."""
+        if self.eat("AROUND"):
+            return self._avoids(self.need_np_list())
+        action = "pass_through" if self.has("THROUGH") else "go_to"
+        self.i += 1
+        return self._steps(action, self.need_np_list())
+
+    def close_clause(self) -> list[Event] | None:
+        self.i += 1
+        return []
+
+    def distance_clause(self) -> list[Event] | None:
+        """'..., at least 70 cm from the blue buoy'."""
+        self.skip("AT_LEAST")
+        d = self.distance()
+        if d is None:
+            return None
+        self.skip("CLEAR")
+        self.need("OF")
+        return self._avoids(self.need_np_list(), d)
+
+    def bare_np_clause(self) -> list[Event] | None:
+        nps = self.np_list()
+        if nps is None:
+            return None
+        s = self.i
+        self.skip("AUX", "INFINITIVE")
+        if self.eat("AVOID_AFTER"):
+            return self._avoids(nps)
+        self.i = s
+        return self._steps("", nps)
+
+    def _steps(self, action: str, nps: list[NP]) -> list[Event]:
+        evs = [Event("step", n, action) for n in nps]
+        s = self.i
+        if self.eat("THROUGH"):  # 'go to the buoy via the gate': the gate first
+            via = self.np_list()
+            if via is not None:
+                return [Event("step", n, "pass_through") for n in via] + evs
+            self.i = s
+        return evs
+
+    def need(self, cat: str) -> None:
+        if not self.eat(cat):
+            raise self.fail()
+
+    # -- distances
+    def distance(self) -> float | None:
+        """'2 m', 'at least 1.5 metres', 'half a metre', 'a metre and a half', '80 cm'; None if none."""
+        s = self.i
+        self.skip("AT_LEAST")
+        if self.has("NUMBER"):
+            v = float(self.val("NUMBER"))
+            self.i += 1
+        elif self.has("INDEF") and self.has("UNIT", 1):
+            v = 1.0
+            self.i += 1
+        else:
+            self.i = s
+            return None
+        if not self.has("UNIT"):
+            self.i = s
+            return None
+        unit = float(self.val("UNIT"))
+        self.i += 1
+        if self.text() == "and" and self.has("NUMBER", 1) and self.val("NUMBER", 1) == 0.5:
+            self.i += 2
+            v += 0.5
+        return round(v * unit, 3)
+
+    # -- noun phrases
+    def np_list(self) -> list[NP] | None:
+        first = self.np()
+        if first is None:
+            return None
+        items = [first]
+        while True:
+            s = self.i
+            if self.punct(","):
+                self.i += 1
+                self.eat("AND")
+            elif not self.eat("AND"):
+                break
+            self.skip("ADV")
+            if self._starts_np():
+                n = self.np()
+                if n is not None and not n.pronoun:
+                    items.append(n)
+                    continue
+            self.i = s
+            break
+        # "the red, the yellow and the green buoy": the kind is said once, at the end
+        for j in range(len(items) - 2, -1, -1):
+            if not items[j].kind and items[j + 1].kind and not items[j].pronoun:
+                items[j].kind, items[j].plural = items[j + 1].kind, items[j + 1].plural and items[j].plural
+        for j in range(1, len(items)):
+            if items[0].quant:  # "any pillars or buoys"
+                items[j].quant = True
+            if not items[j].kind and items[j - 1].kind:
+                items[j].kind = items[j - 1].kind
+        return items
+
+    def need_np_list(self) -> list[NP]:
+        nps = self.np_list()
+        if nps is None:
+            raise self.fail()
+        return nps
+
+    def need_np(self) -> NP:
+        n = self.np()
+        if n is None:
+            raise self.fail()
+        return n
+
+    def _starts_np(self) -> bool:
+        return any(self.has(c) for c in _NP_START) and not self.has("SEQ") and not self.has("FIRST")
+
+    def np(self) -> NP | None:
+        s = self.i
+        n = NP(s)
+        if self.has("PRON") and not (self.has("DET") and self._np_follows(1)):
+            self.i += 1
+            n.pronoun = True
+            n.end = self.i
+            return n
+        if self.has("OTHER") and self.val("OTHER") is True:  # the others
+            self.i += 1
+            n.other = n.plural = n.one = True
+            n.end = self.i
+            self.postmods(n)
+            return n
+        if self.eat("QUANT"):
+            n.quant = True
+            self.skip("DET")
+        elif self.has("INDEF") and not self.has("UNIT", 1):
+            self.i += 1
+            n.indefinite = True
+        elif self.eat("DET"):
+            pass
+        said = self._premods(n)
+        if self.has("KIND"):
+            n.kind, n.plural = self.val("KIND")
+            self.i += 1
+            while self.has("KIND") and self.val("KIND")[0] == n.kind:  # "marker buoy", "sign board"
+                n.plural = self.val("KIND")[1]
+                self.i += 1
+        elif self.has("ONE"):
+            n.one, n.plural = True, bool(self.val("ONE"))
+            self.i += 1
+        elif self.has("OTHER") and self.val("OTHER") is True:
+            n.one = n.other = n.plural = True
+            self.i += 1
+        elif not said:
+            self.i = s
+            return None
+        else:
+            n.one = True  # "the red, ...", "second from the left"
+        self.postmods(n)
+        self._apposition(n)
+        n.end = self.i
+        return n
+
+    def _premods(self, n: NP) -> bool:
+        said = False
+        while True:
+            if self.has("ORDINAL") and not n.ordinal and not self.has("SEQ"):
+                n.ordinal = int(self.val("ORDINAL"))
+            elif self.has("RANK") and not n.rank:
+                n.rank = self.val("RANK")
+            elif self.has("COLOUR") and not n.colour:
+                n.colour = self.val("COLOUR")
+                self.i += 1
+                self.skip("COLOURED")
+                said = True
+                continue
+            elif self.has("SIDE") and not n.side:
+                n.side = self.val("SIDE")
+            elif self.has("OTHER") and self.val("OTHER") is False:
+                n.other = True
+            elif self.t[self.i].char if not self.end() else False:
+                if not (self.has("KIND", 1) and self.val("KIND", 1)[0] == "board") or n.letter:
+                    break
+                n.letter = self.t[self.i].char  # "the A board"
+            else:
+                break
+            self.i += 1
+            said = True
+        return said
+
+    def postmods(self, n: NP) -> None:
+        while not self.end():
+            s = self.i
+            if self.has("COLOUR") and not n.colour and not self.has("DET", 1) and self._np_ends_after(1):
+                n.colour = self.val("COLOUR")  # "buoy white"
+                self.i += 1
+                self.skip("COLOURED")
+            elif n.kind == "board" and not n.letter and self._bare_letter():
+                n.letter = self.t[self.i].char  # "board C"
+                self.i += 1
+            elif self._letter_phrase(n):
+                pass
+            elif self._side_phrase(n):
+                pass
+            elif self.has("IN_MIDDLE") and not n.rank:
+                n.rank = "middle"
+                self.i += 1
+            elif self.has("FROM") and self._from_side(n):
+                pass
+            elif self.has("RANK") and not n.rank and self._rank_phrase(n):
+                pass
+            elif self.has("REL") and self._relative(n):
+                pass
+            elif self.has("AHEAD") and not (self.text() == "there" and self.has("PRON")):
+                self.i += 1
+            elif self.has("TO") and self.has("SELF", 1):  # "in front of you"
+                self.i += 2
+            elif self.text() in ("in", "on", "of") and self.has("SELF", 1):
+                self.i += 2
+            else:
+                return
+            if self.i == s:
+                return
+
+    def _np_ends_after(self, k: int) -> bool:
+        j = self.i + k
+        return j >= len(self.t) or not (self.t[j].cats.keys() & {"KIND", "ONE"})
+
+    def _bare_letter(self) -> bool:
+        """A single letter, not the article 'a' before a word."""
+        if self.end() or not self.t[self.i].char:
+            return False
+        if self.text() == "a" and self.i + 1 < len(self.t) and not self.has("PUNCT", 1) and not self.has("AND", 1):
+            return False
+        return not self.has("UNIT") or self.i + 1 >= len(self.t) or not self.has("NUMBER", -1)
+
+    def _letter_phrase(self, n: NP) -> bool:
+        """'marked A', 'with the letter B on it', 'that shows Z', 'with a K', 'labelled x'."""
+        s = self.i
+        if self.has("REL"):
+            self.i += 1
+            while self.has("AUX") and not self.has("MARKED"):
+                self.i += 1
+        if not (self.eat("MARKED") or (self.has("LETTER_NOUN") and n.kind == "board")):
+            self.i = s
+            return False
+        self.skip("DET", "INDEF") if not self._bare_letter() else None
+        self.eat("LETTER_NOUN")
+        if self.has("INDEF") and not self._bare_letter():
+            self.i += 1
+        if not self._bare_letter() or n.letter:
+            self.i = s
+            return False
+        n.letter = self.t[self.i].char
+        self.i += 1
+        self.skip("LETTER_TAIL")
+        if n.kind == "":
+            n.kind = "board"
+        return True
+
+    def _side_phrase(self, n: NP) -> bool:
+        """'on the left', 'to your right', 'on the far left' (a rank), 'on the left-hand side'."""
+        if not self.has("ON"):
+            return False
+        s = self.i
+        to = self.text() in ("to", "towards", "toward")
+        self.i += 1
+        self.skip("DET", "ADV")
+        if self.has("RANK") and self.val("RANK") in ("leftmost", "rightmost", "middle") and not n.rank:
+            n.rank = self.val("RANK")
+            self.i += 1
+        elif self.has("SIDE") and not n.side:
+            n.side, n.side_to = self.val("SIDE"), to
+            self.i += 1
+        else:
+            self.i = s
+            return False
+        if self.text() in ("of", "from") and self.has("SELF", 1):
+            self.i += 2
+        return True
+
+    def _from_side(self, n: NP) -> bool:
+        s = self.i
+        self.i += 1
+        self.skip("DET")
+        if self.has("SIDE"):
+            n.from_side = self.val("SIDE")
+        elif self.has("RANK") and self.val("RANK") in ("leftmost", "rightmost"):
+            n.from_side = "left" if self.val("RANK") == "leftmost" else "right"
+        elif self.has("SELF"):  # "farthest from you"
+            pass
+        else:
+            self.i = s
+            return False
+        self.i += 1
+        self.skip("SIDE")  # 'from the left side'
+        return True
+
+    def _rank_phrase(self, n: NP) -> bool:
+        """'the pillar furthest to the left', 'the buoy closest to you', 'farthest away'."""
+        rank = self.val("RANK")
+        self.i += 1
+        s = self.i
+        if self._side_phrase(n):
+            if rank == "farthest" and n.side and n.side_to:
+                rank, n.side = _SIDEMOST[n.side], ""
+            n.rank = n.rank or rank
+            return True
+        self.i = s
+        if (self.has("OF") or self.has("TO") or self.has("FROM")) and self.has("SELF", 1):
+            self.i += 2
+        elif (self.has("OF") or self.has("TO") or self.has("FROM")) and self._np_follows_at(1):
+            raise self.fail("I can rank objects by their distance from the vehicle, not from another object")
+        self.skip("CLEAR")
+        n.rank = rank
+        return True
+
+    def _np_follows_at(self, k: int) -> bool:
+        j = self.i + k
+        while j < len(self.t) and self.t[j].cats.keys() & {"DET", "COLOUR", "INDEF"}:
+            j += 1
+        return j < len(self.t) and "KIND" in self.t[j].cats
+
+    def _relative(self, n: NP) -> bool:
+        """'that is farthest from you', 'which is red', 'that shows Z', 'that is on the left'."""
+        s = self.i
+        if self._letter_phrase(n):
+            return True
+        self.i += 1
+        self.skip("AUX", "REL")
+        self.skip("AUX")
+        before = dataclasses.replace(n)
+        if self.has("COLOUR") and not n.colour:
+            n.colour = self.val("COLOUR")
+            self.i += 1
+            self.skip("COLOURED")
+            return True
+        if self.eat("DET"):
+            self._premods(n)
+            self.eat("ONE")
+        self.postmods(n)
+        if n == before:
+            self.i = s
+            return False
+        return True
+
+    def _apposition(self, n: NP) -> None:
+        """'the gate, the green one': the second phrase narrows the first."""
+        if not self.punct(","):
+            return
+        s = self.i
+        self.i += 1
+        sub = self.attempt(self.np)
+        if sub is not None and sub.one and not sub.pronoun and _merge(n, sub, strict=True):
+            return
+        self.i = s
+
+
+def _merge(n: NP, sub: NP, strict: bool = False) -> bool:
+    """Fill n's unsaid slots from sub; strict: only if sub says nothing that contradicts n."""
+    fields = ("colour", "letter", "rank", "ordinal", "side", "from_side")
+    if strict and any(getattr(sub, f) and getattr(n, f) and getattr(sub, f) != getattr(n, f) for f in fields):
+        return False
+    for f in fields:
+        if getattr(sub, f) and not getattr(n, f):
+            setattr(n, f, getattr(sub, f))
+    return True
+
+
+# --- 3. meaning --------------------------------------------------------------------------------------
+
+
+class Refuse(Exception):
+    pass
+
+
+def _target(n: NP, ctx_kind: str) -> tuple[TargetRef, bool]:
+    """(the object, whether it means every matching object)."""
+    kind = n.kind or ctx_kind
+    if not kind:
+        raise Refuse("it does not say which kind of object it means (a pillar, buoy, board or gate?)")
+    rank, side, ordinal = n.rank, "", n.ordinal or 1
+    if n.from_side:
+        rank = _SIDEMOST[n.from_side]
+    if n.side:
+        if rank == "farthest" and n.side_to:
+            rank = _SIDEMOST[n.side]
+        elif rank or n.indefinite:
+            side = n.side
+        else:
+            rank = _SIDEMOST[n.side]  # "the buoy on the left": the left-most
+    if n.ordinal and not rank:
+        rank = "nearest"  # "the second buoy": counted from the vehicle
+    if not rank:
+        ordinal = 1
+    if n.ordinal > 9:
+        raise Refuse("an ordinal past the ninth is more objects than a tank holds")
+    t = TargetRef(kind=cast(Kind, kind), colour=cast(Colour, n.colour), letter=n.letter, rank=cast(Rank, rank),
+                  ordinal=ordinal, side=cast(Side, side))  # fmt: skip
+    return t, n.plural or n.quant or n.other
+
+
+def meaning(clauses: list[Clause]) -> MissionSpec:
+    """Steps in the order to do them, constraints; raises Refuse."""
+    ctx_kind = ""
+    last: TargetRef | None = None
+    groups: list[list[Step]] = []
+    held: list[Step] | None = None
+    avoid: list[Avoid] = []
+    for cl in clauses:
+        new: list[Step] = []
+        for ev in cl.events:
+            if ev.np is None or ev.np.pronoun:
+                if last is None:
+                    if ev.action != "read":
+                        raise Refuse("'it' refers to nothing named before it")
+                    last = TargetRef(kind="board")  # "read the letter": the board in front
+                t, every = last, False
+            else:
+                t, every = _target(ev.np, ctx_kind)
+            ctx_kind = t.kind
+            if ev.what == "avoid":
+                if ev.clearance_m > MAX_CLEARANCE_M:
+                    raise Refuse(f"a clearance of {ev.clearance_m:g} m is more than a tank leaves room for "
+                                 f"(at most {MAX_CLEARANCE_M:g} m)")  # fmt: skip
+                avoid.append(Avoid(target=t, every=every or bool(ev.np and ev.np.indefinite),
+                                   clearance_m=ev.clearance_m))  # fmt: skip
+                continue
+            if every:
+                raise Refuse(f"it asks to go to every {t.kind}: name one {t.kind} at a time")
+            action = ev.action or _inherit(groups, new, t)
+            new.append(Step(action=cast(Action, action), target=t))
+            last = t
+        if not new:
+            continue
+        if cl.tag == "first" and groups:
+            groups.insert(len(groups) - 1, new)
+        elif cl.tag == "after" and not cl.initial and groups:
+            groups.insert(len(groups) - 1, new)  # "go to Y after you pass X": X first
+        elif cl.tag == "before" and cl.initial:
+            held = new  # "before you go to X, do Y": after the next clause
+            continue
+        else:
+            groups.append(new)
+        if held is not None:
+            groups.append(held)
+            held = None
+    if held is not None:
+        groups.append(held)
+    steps = _merge_steps([s for g in groups for s in g])
+    _check(steps, avoid)
+    return MissionSpec(steps=tuple(steps), avoid=tuple(avoid))
+
+
+def _inherit(groups: list[list[Step]], new: list[Step], t: TargetRef) -> str:
+    """The action of a step said without a verb ('..., then the farthest buoy'): the previous
+    step's, where it fits the object; a gate named alone is passed through."""
+    prev = (new or [s for g in groups for s in g] or [None])[-1]
+    if prev is not None and (prev.action != "pass_through" or t.kind == "gate") and (
+        prev.action != "read" or t.kind == "board"
+    ):
+        return prev.action
+    return "pass_through" if t.kind == "gate" else "go_to"
+
+
+def _merge_steps(steps: list[Step]) -> list[Step]:
+    """'go to the board and read it' is one read; 'find the post and stop at it' one go-to."""
+    out: list[Step] = []
+    for s in steps:
+        if out and out[-1].target == s.target:
+            if out[-1].action == "go_to":
+                out[-1] = s
+            continue
+        out.append(s)
+    return out
+
+
+def _check(steps: list[Step], avoid: list[Avoid]) -> None:
+    if not steps:
+        if avoid:
+            raise Refuse("it says what to keep clear of but not where to go")
+        raise Refuse("it asks for nothing I can do")
+    if len(steps) > MAX_STEPS:
+        raise Refuse(f"it has {len(steps)} steps; I plan at most {MAX_STEPS}")
+    if len(avoid) > MAX_AVOID:
+        raise Refuse(f"it has {len(avoid)} things to avoid; I keep track of at most {MAX_AVOID}")
+    for s in steps:
+        t = s.target
+        if s.action == "pass_through" and t.kind != "gate":
+            raise Refuse(f"a {t.kind} cannot be passed through: only a gate, tunnel, hoop or arch can")
+        if (s.action == "read" or t.letter) and t.kind != "board":
+            raise Refuse(f"only boards carry a letter, not a {t.kind}")
+        for a in avoid:
+            if not a.every and a.target == t:
+                raise Refuse(f"it asks to go to {t.phrase()} and to keep clear of it")
+
+
+# --- the whole parse -----------------------------------------------------------------------------------
+
+
+def _quote(ws: list[str]) -> str:
+    return "'" + "', '".join(dict.fromkeys(ws)) + "'"
+
+
+def parse(text: str) -> Parse:
+    """The typed mission, or a refusal naming what was not understood."""
+    ws = words(text)
+    if not [w for w in ws if not re.fullmatch(r"[.,;:!?&]", w)]:
+        return Parse(None, "the mission is empty")
+    if len(ws) > MAX_WORDS:
+        return Parse(None, f"the mission is {len(ws)} words long; I read at most {MAX_WORDS}")
+    toks, unknown, notes = lex(ws)
+    if unknown:
+        shown = unknown[:4]
+        more = f" and {len(set(unknown)) - len(set(shown))} more" if len(set(unknown)) > len(set(shown)) else ""
+        return Parse(None, f"I do not know {_quote(shown)}{more}", tuple(notes))
+    p = Parser(toks)
+    try:
+        clauses = p.mission()
+    except Fail as f:
+        if f.reason:
+            return Parse(None, f.reason, tuple(notes))
+        at = " ".join(t.text for t in toks[f.at : f.at + 4]) or " ".join(t.text for t in toks[-3:])
+        return Parse(None, f"I do not understand '{at}' here", tuple(notes))
+    try:
+        spec = meaning(clauses)
+    except Refuse as r:
+        return Parse(None, str(r), tuple(notes))
+    return Parse(spec, "", tuple(notes))
+
+
+def parse_mission(text: str) -> MissionSpec | str:
+    """The typed mission, or why it cannot be planned ("I do not know 'shipwreck'")."""
+    r = parse(text)
+    return r.spec if r.spec is not None else r.refusal
+
+
+def _target_text(t: TargetRef) -> str:
+    bits = [t.colour, f"'{t.letter}'" if t.letter else "",
+            (f"{t.rank}#{t.ordinal}" if t.ordinal > 1 else t.rank), f"on {t.side}" if t.side else ""]  # fmt: skip
+    inner = " ".join(b for b in bits if b)
+    return f"{t.kind}({inner})" if inner else t.kind
+
+
+def compact(spec: MissionSpec) -> str:
+    """The typed mission in one line: '1 go_to buoy(red nearest#2); 2 pass_through gate | avoid pillar(every, 1.5 m)'."""
+    steps = "; ".join(f"{i} {s.action} {_target_text(s.target)}" for i, s in enumerate(spec.steps, 1))
+    avoid = ", ".join(
+        _target_text(a.target) + (f"[{', '.join(x for x in ('every' if a.every else '', f'{a.clearance_m:g} m' if a.clearance_m else '') if x)}]"
+                                  if a.every or a.clearance_m else "")
+        for a in spec.avoid
+    )  # fmt: skip
+    return steps + (f" | avoid {avoid}" if avoid else "")
