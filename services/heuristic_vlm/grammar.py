@@ -33,7 +33,19 @@ from collections.abc import Callable
 from typing import Any, cast
 
 from services.heuristic_vlm import lexicon
-from shared.mission_spec import MAX_AVOID, MAX_STEPS, Action, Avoid, Colour, Kind, MissionSpec, Rank, Side, Step, TargetRef
+from shared.mission_spec import (
+    MAX_AVOID,
+    MAX_STEPS,
+    Action,
+    Avoid,
+    Colour,
+    Kind,
+    MissionSpec,
+    Rank,
+    Side,
+    Step,
+    TargetRef,
+)
 
 MAX_CLEARANCE_M = 10.0  # the library's tanks are 20 m x 16 m: more than this cannot be kept
 MAX_WORDS = 120  # a mission is a sentence or three, not a document
@@ -79,8 +91,9 @@ def words(text: str) -> list[str]:
 
 @dataclasses.dataclass(frozen=True)
 class Tok:
-    text: str  # the words it covers
+    text: str  # the words it covers (corrected, if a typo was)
     cats: dict[str, Any]  # category -> value
+    said: str = ""  # as written, where a typo was corrected
 
     @property
     def char(self) -> str:
@@ -125,7 +138,7 @@ def lex(ws: list[str]) -> tuple[list[Tok], list[str], list[str]]:
             if re.fullmatch(r"\d+(?:\.\d+)?", w):
                 toks.append(Tok(w, {"NUMBER": float(w)}))
             elif (fixed := _correct(w)) != "":
-                toks.append(Tok(fixed, dict(_INDEX[(fixed,)])))
+                toks.append(Tok(fixed, dict(_INDEX[(fixed,)]), said=w))
                 notes.append(f"'{w}' as '{fixed}'")
             elif len(w) == 1 and w.isascii() and w.isalpha():
                 toks.append(Tok(w, {"CHAR": w.upper()}))
@@ -194,6 +207,8 @@ class Fail(Exception):
         self.reason = reason
 
 
+_AFTER_ARTICLE = {"KIND", "COLOUR", "RANK", "ORDINAL", "SIDE", "LETTER_NOUN", "CHAR", "ONE", "UNIT", "NUMBER",
+                  "BERTH", "OTHER"}  # fmt: skip
 _NP_START = {"DET", "INDEF", "QUANT", "ORDINAL", "RANK", "COLOUR", "SIDE", "KIND", "ONE", "OTHER", "PRON"}
 
 
@@ -243,7 +258,9 @@ class Parser:
         s = self.i
         try:
             r = f()
-        except Fail:
+        except Fail as e:
+            if e.reason:  # a definite refusal, not a rule that did not fit
+                raise
             r = None
         if r is None:
             self.i = s
@@ -441,11 +458,13 @@ class Parser:
             n = self.need_np()
             self.skip("REL", "AHEAD")
             return [Event("ask", n, "go_to")]
-        # which X is Y / which is X / which one is Y
+        # which X is Y / which is X / which one is Y / which of the buoys is red
         if self.eat("AUX"):
             n = self.need_np()
             return [Event("ask", n, "go_to")]
+        of = self.t[self.i - 1].text.endswith((" of", " of the"))  # "which of the buoys": one of them
         n = self.need_np()
+        n.plural = n.plural and not of
         self._predicate(n)
         return [Event("ask", n, "go_to")]
 
@@ -488,7 +507,7 @@ class Parser:
             return [Event("step", e.np, "read") for e in evs or []]
         if self.eat("LETTER_NOUN"):
             self._skip_letter_words()
-            self.skip("AUX")
+            self.skip("AUX", "MARKED")
             self._skip_letter_words()
             if self.eat("ON") or self.eat("OF") or self.eat("TO") or self.eat("FROM"):
                 return [Event("step", self.need_np(), "read")]
@@ -769,6 +788,14 @@ class Parser:
                 pass
             elif self._side_phrase(n):
                 pass
+            elif self.has("COLOURED") and self.has("COLOUR", 1) and not n.colour:
+                n.colour = self.val("COLOUR", 1)  # "painted blue"
+                self.i += 2
+            elif self.has("ORDINAL") and not n.ordinal and (self.has("FROM", 1) or self.has("RANK", 1)):
+                n.ordinal = int(self.val("ORDINAL"))  # "the buoy second from the right"
+                self.i += 1
+            elif self.has("OF") and self._of_kind(n):
+                pass
             elif self.has("IN_MIDDLE") and not n.rank:
                 n.rank = "middle"
                 self.i += 1
@@ -778,6 +805,8 @@ class Parser:
                 pass
             elif self.has("REL") and self._relative(n):
                 pass
+            elif n.rank and self.text() in ("to", "from") and self._np_follows_at(1):
+                raise self.fail("I rank objects by their distance from the vehicle, not from another object")
             elif self.has("AHEAD") and not (self.text() == "there" and self.has("PRON")):
                 self.i += 1
             elif self.has("TO") and self.has("SELF", 1):  # "in front of you"
@@ -789,6 +818,16 @@ class Parser:
             if self.i == s:
                 return
 
+    def _of_kind(self, n: NP) -> bool:
+        """'the closest of the buoys', 'the red one of the pillars'."""
+        k = 2 if self.has("DET", 1) else 1
+        if n.kind or not self.has("KIND", k) or (k == 1 and not self.text().endswith(" the")):
+            return False
+        n.kind = self.val("KIND", k)[0]
+        n.one = False
+        self.i += k + 1
+        return True
+
     def _np_ends_after(self, k: int) -> bool:
         j = self.i + k
         return j >= len(self.t) or not (self.t[j].cats.keys() & {"KIND", "ONE"})
@@ -797,7 +836,7 @@ class Parser:
         """A single letter, not the article 'a' before a word."""
         if self.end() or not self.t[self.i].char:
             return False
-        if self.text() == "a" and self.i + 1 < len(self.t) and not self.has("PUNCT", 1) and not self.has("AND", 1):
+        if self.text() == "a" and self.i + 1 < len(self.t) and self.t[self.i + 1].cats.keys() & _AFTER_ARTICLE:
             return False
         return not self.has("UNIT") or self.i + 1 >= len(self.t) or not self.has("NUMBER", -1)
 
@@ -811,9 +850,10 @@ class Parser:
         if not (self.eat("MARKED") or (self.has("LETTER_NOUN") and n.kind == "board")):
             self.i = s
             return False
-        self.skip("DET", "INDEF") if not self._bare_letter() else None
+        if not self._bare_letter():
+            self.eat("DET") or self.eat("INDEF")
         self.eat("LETTER_NOUN")
-        if self.has("INDEF") and not self._bare_letter():
+        if not self._bare_letter() and (self.has("INDEF") or self.has("DET")):
             self.i += 1
         if not self._bare_letter() or n.letter:
             self.i = s
@@ -877,7 +917,7 @@ class Parser:
         if (self.has("OF") or self.has("TO") or self.has("FROM")) and self.has("SELF", 1):
             self.i += 2
         elif (self.has("OF") or self.has("TO") or self.has("FROM")) and self._np_follows_at(1):
-            raise self.fail("I can rank objects by their distance from the vehicle, not from another object")
+            raise self.fail("I rank objects by their distance from the vehicle, not from another object")
         self.skip("CLEAR")
         n.rank = rank
         return True
@@ -1087,7 +1127,7 @@ def parse(text: str) -> Parse:
     except Fail as f:
         if f.reason:
             return Parse(None, f.reason, tuple(notes))
-        at = " ".join(t.text for t in toks[f.at : f.at + 4]) or " ".join(t.text for t in toks[-3:])
+        at = " ".join(t.said or t.text for t in (toks[f.at : f.at + 4] or toks[-3:]))
         return Parse(None, f"I do not understand '{at}' here", tuple(notes))
     try:
         spec = meaning(clauses)

@@ -113,7 +113,7 @@ MARKED = Entry("MARKED", "introduces a board's letter: 'marked A', 'with a K on 
 })
 LETTER_TAIL = Entry("LETTER_TAIL", "after a letter, adds nothing: 'with a Q painted on it'", {
     "": ("on it", "painted on it", "written on it", "printed on it", "on its face", "on the front", "on them",
-         "painted", "written", "printed", "on"),
+         "painted", "written", "printed", "on", "shown", "displayed", "drawn", "drawn on it", "shown on it"),
 })
 
 NUMBER = Entry("NUMBER", "a number of a distance (digits too: 1.5, 1,5)", {
@@ -145,7 +145,7 @@ REACH = Entry("REACH", "a verb that takes its target directly: a go_to", {
     "go_to": _verb("reach", "approach", "find", "locate", "visit", "look for", "search for", "seek",
                    "seek out", "track down", "home in on", "close in on", "aim for", "hunt for",
                    "get to", "go find", "go and find", "arrive at", "target", "go to find", "close on",
-                   "come up to", "pay a visit to", "check out", "see", "spot", "sight", "meet"),
+                   "come up to", "pay a visit to", "check out", "see", "spot", "meet", "goto"),
 }, slot="action")  # fmt: skip
 BRING = Entry("BRING", "'bring the vehicle to ...': a go_to", {"go_to": _verb("bring", "take", "send", "guide", "put")})
 STOP = Entry("STOP", "stop: 'stop at X' is a go_to; 'stop' alone closes the mission", {
@@ -222,7 +222,7 @@ BERTH = Entry("BERTH", "what 'give X ...' leaves around it", {
     "": ("a wide berth", "a berth", "wide berth", "a wide margin", "plenty of room", "plenty of space",
          "room", "space", "a lot of room", "a lot of space", "lots of room", "lots of space", "a clearance",
          "clearance", "a margin", "some room", "some space", "a big berth", "a large berth", "berth",
-         "a safe berth", "a wide birth", "wide birth"),
+         "a safe berth", "a wide birth", "wide birth", "of room", "of space", "of clearance", "of berth"),
 }, slot="avoid")
 AVOID_AFTER = Entry("AVOID_AFTER", "after an object and 'is/are': an Avoid ('the middle one is off limits')", {
     "": ("off limits", "out of bounds", "to be avoided", "forbidden", "dangerous", "a no go", "no go",
@@ -306,7 +306,8 @@ CLOSE = Entry("CLOSE", "a closing clause: adds no step", {
 
 # --- the rest of a noun phrase ----------------------------------------------------------------
 
-DET = Entry("DET", "a definite determiner: one object", {"the": ("the", "this", "that", "these", "those", "your", "its")})
+DET = Entry("DET", "a definite determiner: one object", {
+    "the": ("the", "this", "that", "these", "those", "your", "its", "teh", "th", "tha")})
 INDEF = Entry("INDEF", "an indefinite article: any one object (in an avoid: every one)", {"a": ("a", "an", "some")})
 QUANT = Entry("QUANT", "a quantifier: every matching object (Avoid.every)", {
     "every": ("any", "all", "every", "each", "both", "all the", "all of the", "each of the", "any of the",
@@ -340,7 +341,7 @@ TO = Entry("TO", "a preposition of a go_to's goal", {
            "adjacent to", "near to", "nearby", "over", "up against", "into contact with", "right next to",
            "just in front of", "just next to", "close up to", "right by", "in", "till", "til", "upto",
            "across to", "down to", "back to", "right to", "directly in front of", "facing", "opposite",
-           "before", "against", "beside of", "nearest to", "closest to", "to within reach of", "within reach of",
+           "before", "against", "beside of", "to within reach of", "within reach of",
            "over by", "unto"),
 })  # fmt: skip
 THROUGH = Entry("THROUGH", "a preposition of a pass_through", {

@@ -21,7 +21,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from services.heuristic_vlm.planner import MissionSpec, parse_mission
+from services.heuristic_vlm.planner import parse_mission
 from services.heuristic_vlm.vision import (
     COLOURS,
     CameraModel,
@@ -33,6 +33,7 @@ from services.heuristic_vlm.vision import (
     detect_boards,
     detect_gap,
 )
+from shared.mission_spec import MissionSpec, TargetRef
 
 LEVELS = ("low", "medium", "high")
 BUOY_STOP_SURFACE_M = 0.2  # camera to a buoy's surface: reached (the hull is then ~0.4 m from it)
@@ -121,9 +122,20 @@ def _tail(m: Landmark) -> str:
     return f",{m.misses}" if m.misses else ""
 
 
+def _goal(spec: MissionSpec) -> TargetRef:
+    """The object the mission ends at (this executor follows one target, after an optional gate)."""
+    return spec.steps[-1].target
+
+
+def _via(spec: MissionSpec) -> TargetRef | None:
+    """A gate to pass through before the goal."""
+    return next((s.target for s in spec.steps[:-1] if s.action == "pass_through"), None)
+
+
 def _mission_colours(spec: MissionSpec) -> tuple[str, ...]:
     """The colours to look for: those the mission names (target first), else yellow."""
-    named = [t.colour for t in (spec.target, *spec.avoid) if t.colour in COLOURS]
+    named = [t.colour for t in (_goal(spec), *(s.target for s in spec.steps), *(a.target for a in spec.avoid))
+             if t.colour in COLOURS]  # fmt: skip
     return tuple(dict.fromkeys(named)) or ("yellow",)
 
 
@@ -406,11 +418,11 @@ def decide(view: PromptView, image: np.ndarray | None, p: PolicyParams) -> Polic
         # Where the mission began: "farthest" and "middle" are measured from here, not from the
         # vehicle's changing position.
         marks.append(Landmark("Z", 0.0, 0.0, "start"))
-    buoy_goal = not isinstance(spec, str) and spec.target.kind == "buoy"
+    buoy_goal = not isinstance(spec, str) and _goal(spec).kind == "buoy"
     dets = [d for d in scene.detections if d.kind == "pillar"] if scene else []
     if buoy_goal and image is not None:
         # A buoy is a small round blob: found in 2-D, not on the column profile that finds pillars.
-        blob_colour = spec.target.colour if spec.target.colour in COLOURS and spec.target.colour != "yellow" else "orange"
+        blob_colour = _goal(spec).colour if _goal(spec).colour in COLOURS and _goal(spec).colour != "yellow" else "orange"
         blobs = detect_blobs(image, p.camera, blob_colour)[:1]
         dets = [d for d in dets if not any(min(d.x1_px, b.x1_px) > max(d.x0_px, b.x0_px) for b in blobs)] + blobs
         # Success is measured to the buoy's surface from the hull: come closer than to a pillar.
@@ -432,10 +444,10 @@ def decide(view: PromptView, image: np.ndarray | None, p: PolicyParams) -> Polic
 
     if isinstance(spec, str):
         return reply(Choice(decision="hold", velocity="low", why=f"I cannot act on this mission ({spec})"), False, False)
-    if spec.target.kind == "board":
+    if _goal(spec).kind == "board":
         return _decide_board(view, spec, image, marks, p)
     gate_passed_now = False
-    if spec.via is not None:
+    if _via(spec) is not None:
         to_go = _read_gate(view.last_reasoning, view.last_decision, view.last_velocity, p)
         if to_go is None or to_go > 0.0:
             return _decide_gate(view, image, marks, p, to_go)
@@ -492,13 +504,13 @@ def _choose_goal(spec: MissionSpec, marks: list[Landmark], p: PolicyParams) -> t
     def from_start(m: Landmark) -> float:
         return math.hypot(m.x - start.x, m.y - start.y)
 
-    sel = spec.target.selector
+    sel = _goal(spec).rank
     if not pillars and not hidden:
         return None, ""
-    if spec.target.colour:
+    if _goal(spec).colour:
         # A coloured target: only that colour qualifies; everything else is an obstacle.
-        others = sorted((m for m in pillars if m.colour != spec.target.colour), key=from_start)
-        pillars = [m for m in pillars if m.colour == spec.target.colour]
+        others = sorted((m for m in pillars if m.colour != _goal(spec).colour), key=from_start)
+        pillars = [m for m in pillars if m.colour == _goal(spec).colour]
         if pillars:
             for h in hidden:
                 marks.remove(h)
@@ -506,8 +518,8 @@ def _choose_goal(spec: MissionSpec, marks: list[Landmark], p: PolicyParams) -> t
             h = hidden[0]
             if h.dist() < 0.6:
                 marks.remove(h)  # been where it could hide: not there; search
-                return None, f"The {spec.target.colour} {spec.target.kind} was not behind it either."
-            return h, f"The {spec.target.colour} {spec.target.kind} may be hidden; I go round the pillar in front."
+                return None, f"The {_goal(spec).colour} {_goal(spec).kind} was not behind it either."
+            return h, f"The {_goal(spec).colour} {_goal(spec).kind} may be hidden; I go round the pillar in front."
         elif others and not any(m.role == "searched" for m in marks):
             hider = others[-1]
             span = max(from_start(hider), 1e-6)
@@ -516,13 +528,13 @@ def _choose_goal(spec: MissionSpec, marks: list[Landmark], p: PolicyParams) -> t
             marks.append(h)
             start.role = "start"
             return h, (
-                f"I do not see the {spec.target.colour} {spec.target.kind}; it may be hidden behind the "
+                f"I do not see the {_goal(spec).colour} {_goal(spec).kind}; it may be hidden behind the "
                 f"{hider.colour} pillar, so I go round it."
             )
         else:
-            return None, f"I do not see the {spec.target.colour} {spec.target.kind} yet."
+            return None, f"I do not see the {_goal(spec).colour} {_goal(spec).kind} yet."
     if sel == "farthest":
-        needs_three = any(a.selector == "middle" for a in spec.avoid)
+        needs_three = any(a.target.rank == "middle" for a in spec.avoid)
         ranked = sorted(pillars, key=from_start)
         old_far = next((m for m in pillars if m.role == "far"), None)
         if ranked and (not needs_three or len(ranked) >= 3 or old_far is not None):
@@ -624,7 +636,7 @@ def _decide_board(view: PromptView, spec: MissionSpec, image: np.ndarray | None,
     for d in boards:
         if abs(d.bearing_rad) < math.radians(20) and d.range_m < 0.4:
             return reply(Choice(decision="backward", velocity="low", why="a board is too close ahead; backing off"))
-    want = spec.target.letter
+    want = _goal(spec).letter
     others = [m for m in known.values() if m.name != want]
     if want and want in known:
         goal = known[want]

@@ -90,12 +90,12 @@ def test_gap_in_the_barrier() -> None:
 
 def test_missions_parse() -> None:
     s = parse_mission("Find the board with the letter R and stop in front of it.")
-    assert not isinstance(s, str) and (s.goal, s.target.kind, s.target.letter) == ("reach", "board", "R")
+    assert not isinstance(s, str) and [(x.action, x.target.kind, x.target.letter) for x in s.steps] == [("go_to", "board", "R")]
     s = parse_mission("Approach the board in front of you and report the letter written on it.")
-    assert not isinstance(s, str) and (s.goal, s.target.kind, s.target.letter) == ("identify", "board", "")
+    assert not isinstance(s, str) and [(x.action, x.target.kind, x.target.letter) for x in s.steps] == [("read", "board", "")]
     s = parse_mission("Go through the tunnel and then go to the red pillar.")
-    assert not isinstance(s, str) and s.via is not None and s.via.kind == "gate"
-    assert (s.target.kind, s.target.colour) == ("pillar", "red")
+    assert not isinstance(s, str) and [(x.action, x.target.kind, x.target.colour) for x in s.steps] == [
+        ("pass_through", "gate", ""), ("go_to", "pillar", "red")]
     plan = make_plan("Go through the tunnel and then go to the red pillar.", None)
     assert "through" in plan.steps[0].instruction and "red pillar" in plan.steps[-1].instruction
 

@@ -8,26 +8,29 @@ import cv2
 import pytest
 
 from services.camera.render import RenderParams, render_view
-from services.heuristic_vlm.planner import MissionSpec, Target, make_plan, parse_mission
+from services.heuristic_vlm.planner import make_plan, parse_mission
+from shared.mission_spec import Avoid, MissionSpec, Step, TargetRef
 from shared.scenario import load_scenario
 
 
 @pytest.mark.parametrize(
-    ("text", "goal", "target", "avoid"),
+    ("text", "steps", "avoid"),
     [
-        ("Go to the farthest pillar while avoiding the middle one.", "reach", Target(kind="pillar", selector="farthest"),
-         (Target(kind="pillar", selector="middle"),)),
-        ("Approach the nearest red buoy.", "reach", Target(kind="buoy", selector="nearest", colour="red"), ()),
-        ("Swim to the left-most column and stay clear of the posts", "reach", Target(kind="pillar", selector="leftmost"),
-         (Target(kind="pillar"),)),
-        ("Which letter is on the board?", "identify", Target(kind="board"), ()),
-        ("Read the letter on the yellow sign", "identify", Target(kind="board", colour="yellow"), ()),
-        ("Pass through the gate.", "through", Target(kind="gate"), ()),
-        ("Go to the furthest pillar", "reach", Target(kind="pillar", selector="farthest"), ()),
+        ("Go to the farthest pillar while avoiding the middle one.",
+         [Step(action="go_to", target=TargetRef(kind="pillar", rank="farthest"))],
+         [Avoid(target=TargetRef(kind="pillar", rank="middle"))]),
+        ("Approach the nearest red buoy.", [Step(action="go_to", target=TargetRef(kind="buoy", rank="nearest", colour="red"))], []),
+        ("Swim to the left-most column and stay clear of the posts",
+         [Step(action="go_to", target=TargetRef(kind="pillar", rank="leftmost"))],
+         [Avoid(target=TargetRef(kind="pillar"), every=True)]),
+        ("Which letter is on the board?", [Step(action="read", target=TargetRef(kind="board"))], []),
+        ("Read the letter on the yellow sign", [Step(action="read", target=TargetRef(kind="board", colour="yellow"))], []),
+        ("Pass through the gate.", [Step(action="pass_through", target=TargetRef(kind="gate"))], []),
+        ("Go to the furthest pillar", [Step(action="go_to", target=TargetRef(kind="pillar", rank="farthest"))], []),
     ],
 )  # fmt: skip
-def test_parse_mission(text: str, goal: str, target: Target, avoid: tuple[Target, ...]) -> None:
-    assert parse_mission(text) == MissionSpec(goal=goal, target=target, avoid=avoid)  # type: ignore[arg-type]
+def test_parse_mission(text: str, steps: list[Step], avoid: list[Avoid]) -> None:
+    assert parse_mission(text) == MissionSpec(steps=tuple(steps), avoid=tuple(avoid))
 
 
 @pytest.mark.parametrize(
@@ -38,6 +41,22 @@ def test_unparseable_missions_get_a_refusal(text: str) -> None:
     assert isinstance(parse_mission(text), str)
     plan = make_plan(text, None)
     assert plan.steps == () and plan.refusal.startswith("Cannot plan")
+    assert plan.reasoning.startswith("I cannot plan this: ")
+
+
+def test_refusal_names_the_unknown_word() -> None:
+    plan = make_plan("Go through the gate and then to the shipwreck.", None)
+    assert plan.reasoning == "I cannot plan this: I do not know 'shipwreck'." and plan.steps == ()
+
+
+def test_plan_reasoning_shows_the_typed_mission() -> None:
+    plan = make_plan("Keep 1.5 m from every pillar, go through the hoop, then read the sign on the left.", None)
+    assert plan.reasoning.startswith(
+        "Mission as I read it: 1 pass_through gate; 2 read board(leftmost) | avoid pillar[every, 1.5 m]."
+    )
+    # sub-tasks follow the steps in order: the gate first, then the board
+    assert "Go through the gate" in plan.steps[0].instruction
+    assert [s.instruction.split()[0] for s in plan.steps[1:]] == ["Turn", "Approach", "Read"]
 
 
 def test_case_study_plan_from_the_rendered_snapshot() -> None:
