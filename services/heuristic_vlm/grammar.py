@@ -416,7 +416,7 @@ class Parser:
 
     def target_clause(self) -> list[Event] | None:
         self.i += 1
-        if not (self.punct(":", "-") or self.has("AUX")):
+        if not (self.punct(":") or self.has("AUX")):
             return None
         self.i += 1
         self.skip("INFINITIVE", "FILLER")

@@ -213,9 +213,9 @@ CONTACT = Entry("CONTACT", "after not / never / without: an Avoid ('don't touch'
 }, slot="avoid")  # fmt: skip
 NEG = Entry("NEG", "a negation: with a contact verb or 'go near', an Avoid", {
     "not": ("not", "no", "never", "without", "do not", "does not", "must not", "should not", "shall not",
-            "will not", "can not", "cannot", "dont", "do nt", "nor", "don t", "may not", "never ever",
+            "will not", "can not", "cannot", "do nt", "nor", "don t", "may not", "never ever",
             "under no circumstances", "at no point", "at no time", "try not to", "be careful not to",
-            "make sure not to", "make sure you do not", "make sure you dont", "take care not to"),
+            "make sure not to", "make sure you do not", "take care not to"),
 }, slot="avoid")
 GIVE = Entry("GIVE", "'give X a wide berth': an Avoid", {"give": _verb("give", "leave", "allow")}, slot="avoid")
 BERTH = Entry("BERTH", "what 'give X ...' leaves around it", {
@@ -228,7 +228,7 @@ AVOID_AFTER = Entry("AVOID_AFTER", "after an object and 'is/are': an Avoid ('the
     "": ("off limits", "out of bounds", "to be avoided", "forbidden", "dangerous", "a no go", "no go",
          "not to be touched", "out of limits", "prohibited", "off bounds", "a hazard", "an obstacle",
          "must be avoided", "should be avoided", "to be kept clear of", "not allowed", "banned",
-         "must not be touched", "should not be touched", "hazardous", "fragile", "off-limits"),
+         "must not be touched", "should not be touched", "hazardous", "fragile"),
 }, slot="avoid")  # fmt: skip
 CLEAR_WORD = Entry("CLEAR", "between a distance and 'from/of': adds nothing ('2 m away from', '1 m clear of')", {
     "": ("away", "clear", "off", "back", "distant", "apart", "well away", "well clear", "of clearance",
@@ -431,7 +431,7 @@ FILLER = Entry("FILLER", "politeness and chat around a mission: dropped", {
 })  # fmt: skip
 
 PUNCT = Entry("PUNCT", "punctuation that ends a clause", {
-    ".": (".",), ",": (",",), ";": (";",), ":": (":",), "!": ("!",), "?": ("?",), "-": ("-",)})
+    ".": (".",), ",": (",",), ";": (";",), ":": (":",), "!": ("!",), "?": ("?",)})
 
 ENTRIES: tuple[Entry, ...] = (
     KIND, COLOUR, RANK, SIDE, ORDINAL, LETTER, MARKED, LETTER_TAIL, NUMBER, UNIT, AT_LEAST,
