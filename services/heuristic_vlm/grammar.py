@@ -113,22 +113,42 @@ def _one_edit(a: str, b: str) -> bool:
     return any(long_[:i] + long_[i + 1 :] == short for i in range(len(long_)))
 
 
-def _correct(word: str) -> str:
+@dataclasses.dataclass(frozen=True)
+class Vocabulary:
+    """The phrases the lexer knows, and the words a typo may be corrected to."""
+
+    index: dict[tuple[str, ...], dict[str, Any]]
+    correctable: frozenset[str]
+
+    @classmethod
+    def default(cls) -> Vocabulary:
+        return _DEFAULT_VOCAB
+
+
+_DEFAULT_VOCAB = Vocabulary(_INDEX, frozenset(_CORRECTABLE))
+# An optional second reader of unknown words (the sentence encoder): word -> a lexicon word, a
+# similarity, or ("", 0.0) when nothing is close enough.
+Resolver = Callable[[str], tuple[str, float]]
+
+
+def _correct(word: str, correctable: frozenset[str]) -> str:
     if len(word) < 5 or not word.isascii() or not word.isalpha():
         return ""
-    hits = sorted(w for w in _CORRECTABLE if _one_edit(word, w))
+    hits = sorted(w for w in correctable if _one_edit(word, w))
     return hits[0] if len(hits) == 1 else ""  # two readings: not a typo we can fix
 
 
-def lex(ws: list[str]) -> tuple[list[Tok], list[str], list[str]]:
+def lex(ws: list[str], vocab: Vocabulary = _DEFAULT_VOCAB, resolve: Resolver | None = None,
+        ) -> tuple[list[Tok], list[str], list[str]]:  # fmt: skip
     """(phrases, unknown words, notes on corrected words)."""
+    index = vocab.index
     toks: list[Tok] = []
     unknown: list[str] = []
     notes: list[str] = []
     i = 0
     while i < len(ws):
         for n in range(min(_MAX_PHRASE, len(ws) - i), 0, -1):
-            cats = _INDEX.get(tuple(ws[i : i + n]))
+            cats = index.get(tuple(ws[i : i + n]))
             if cats is not None:
                 toks.append(Tok(" ".join(ws[i : i + n]), dict(cats)))
                 i += n
@@ -137,11 +157,14 @@ def lex(ws: list[str]) -> tuple[list[Tok], list[str], list[str]]:
             w = ws[i]
             if re.fullmatch(r"\d+(?:\.\d+)?", w):
                 toks.append(Tok(w, {"NUMBER": float(w)}))
-            elif (fixed := _correct(w)) != "":
-                toks.append(Tok(fixed, dict(_INDEX[(fixed,)]), said=w))
+            elif (fixed := _correct(w, vocab.correctable)) != "":
+                toks.append(Tok(fixed, dict(index[(fixed,)]), said=w))
                 notes.append(f"'{w}' as '{fixed}'")
             elif len(w) == 1 and w.isascii() and w.isalpha():
                 toks.append(Tok(w, {"CHAR": w.upper()}))
+            elif resolve is not None and w.isalpha() and (near := resolve(w))[0] and (near[0],) in index:
+                toks.append(Tok(near[0], dict(index[(near[0],)]), said=w))
+                notes.append(f"'{w}' as '{near[0]}' (encoder, {near[1]:.2f})")
             else:
                 unknown.append(w)
                 toks.append(Tok(w, {"UNKNOWN": w}))
@@ -1062,7 +1085,8 @@ def meaning(clauses: list[Clause]) -> MissionSpec:
 def _inherit(groups: list[list[Step]], new: list[Step], t: TargetRef) -> str:
     """The action of a step said without a verb ('..., then the farthest buoy'): the previous
     step's, where it fits the object; a gate named alone is passed through."""
-    prev = (new or [s for g in groups for s in g] or [None])[-1]
+    done = new or [s for g in groups for s in g]
+    prev = done[-1] if done else None
     if prev is not None and (prev.action != "pass_through" or t.kind == "gate") and (
         prev.action != "read" or t.kind == "board"
     ):
@@ -1109,14 +1133,15 @@ def _quote(ws: list[str]) -> str:
     return "'" + "', '".join(dict.fromkeys(ws)) + "'"
 
 
-def parse(text: str) -> Parse:
-    """The typed mission, or a refusal naming what was not understood."""
+def parse(text: str, vocab: Vocabulary = _DEFAULT_VOCAB, resolve: Resolver | None = None) -> Parse:
+    """The typed mission, or a refusal naming what was not understood. `resolve` (optional) reads
+    words the lexicon does not know, e.g. by a sentence encoder's nearest lexicon word."""
     ws = words(text)
     if not [w for w in ws if not re.fullmatch(r"[.,;:!?&]", w)]:
         return Parse(None, "the mission is empty")
     if len(ws) > MAX_WORDS:
         return Parse(None, f"the mission is {len(ws)} words long; I read at most {MAX_WORDS}")
-    toks, unknown, notes = lex(ws)
+    toks, unknown, notes = lex(ws, vocab, resolve)
     if unknown:
         shown = unknown[:4]
         more = f" and {len(set(unknown)) - len(set(shown))} more" if len(set(unknown)) > len(set(shown)) else ""

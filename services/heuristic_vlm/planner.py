@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from services.heuristic_vlm.grammar import compact, parse, parse_mission
+from services.heuristic_vlm.grammar import Resolver, compact, parse, parse_mission
 from services.heuristic_vlm.vision import CameraModel, Scene, decode_image, describe, detect
 from shared.mission_spec import Avoid, MissionSpec, Step, TargetRef
 
@@ -74,8 +74,10 @@ def _leg(step: Step) -> list[PlanStep]:
                      done_when=f"{tp} fills the centre of the view, about 0.5 m away")]  # fmt: skip
 
 
-def make_plan(mission: str, snapshot: bytes | None, cam: CameraModel = DEFAULT_CAMERA) -> RulePlan:
-    parsed = parse(mission)
+def make_plan(mission: str, snapshot: bytes | None, cam: CameraModel = DEFAULT_CAMERA,
+              resolve: Resolver | None = None) -> RulePlan:  # fmt: skip
+    """`resolve`: an optional reader of words the lexicon lacks (`encoder.NearestWord`)."""
+    parsed = parse(mission, resolve=resolve)
     spec = parsed.spec
     if spec is None:
         why = parsed.refusal
