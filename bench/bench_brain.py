@@ -24,7 +24,7 @@ import numpy as np
 
 from bench.common import median, record
 from services.brain_gateway.service import BrainGateway, BrainGatewayConfig
-from services.cerebellum.service import Cerebellum, CerebellumConfig, Phase
+from services.cerebellum.service import Cerebellum, CerebellumConfig, Phase, Rules
 from shared import keys
 from shared.bus import MemoryBus
 from shared.clock import SimClock, WallClock
@@ -136,7 +136,7 @@ def bench_cerebellum(base_url: str) -> tuple[list[float], list[float]]:
     bus.on_message(keys.SIM_HOLD, on_hold)
     bus.on_message(keys.MOTION_CMD, on_cmd)
     cfg = CerebellumConfig(vlm=VlmConfig(base_url=base_url, retries=0), think_latency_s=0.5, snapshot_wait_s=0.0,
-                           max_steps=10_000)  # fmt: skip
+                           rules=Rules(max_steps=10_000))  # fmt: skip
     c = Cerebellum(cfg, bus, clock)
     jpeg = pillars_jpeg()
     overhead_ms: list[float] = []

@@ -68,6 +68,7 @@ MOTION_STATUS = Topic("uvla/{v}/motion/status", m.MotionStatus, Q, doc="MPC -> c
 DECISION = Topic("uvla/{v}/decision", m.Decision, Q, doc="cerebellum -> recorder")
 LINK_STATE = Topic("uvla/{v}/link/state", m.LinkState, L, doc="link emulator -> all")
 MISSION = Topic("uvla/{v}/mission", m.Mission, Q, doc="local runner -> cerebellum")
+MISSION_STATUS = Topic("uvla/{v}/mission/status", m.MissionStatus, Q, doc="cerebellum -> runner, recorder")
 DIAG_PING = Topic("uvla/{v}/diag/ping", m.Ping, Q, doc="uvla ping -> diag")
 DIAG_PONG = Topic("uvla/{v}/diag/pong", m.Pong, Q, doc="diag -> uvla ping")
 
@@ -132,7 +133,7 @@ def parse_health_key(key: str) -> tuple[str, str]:
 
 ALL_TOPICS: tuple[Topic[Message], ...] = (  # type: ignore[assignment]
     NAV_STATE, SIM_CLOCK, SIM_EPISODE, SIM_HOLD, THRUSTERS_CMD, CAMERA_RAW, CAMERA_ENHANCED,
-    MOTION_CMD, MOTION_STATUS, DECISION, LINK_STATE, MISSION, DIAG_PING, DIAG_PONG,
+    MOTION_CMD, MOTION_STATUS, DECISION, LINK_STATE, MISSION, MISSION_STATUS, DIAG_PING, DIAG_PONG,
     UPLINK_PLAN_REQUEST, UPLINK_TELEMETRY, DOWNLINK_PLAN, DOWNLINK_MISSION,
     SHORE_PLAN_REQUEST, SHORE_TELEMETRY, SHORE_PLAN, SHORE_MISSION,
 )  # fmt: skip

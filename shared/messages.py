@@ -174,26 +174,56 @@ BrainMode = Literal["dbm", "sbm"]
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
-class Decision(Message):
-    """One step of the cerebellum: the model's JSON decision plus its context, for the record."""
+class ModelDecision(Struct):
+    """What an executor decided for one step: the JSON reply the model gives, validated and typed.
 
-    SCHEMA = "uvla.Decision"
-    step: int = spec(ge=0)
-    mode: BrainMode = "dbm"
-    sub_task_index: int = spec(0, ge=-1)
-    sub_task: str = spec("", max_len=MAX_TEXT)
+    The one decision type: the reply parser (shared/vlm/replies.py) returns it, every brain answers
+    with it, and the step's `Decision` record is it plus its context.
+    """
+
     reasoning: str = spec("", max_len=MAX_TEXT)
     decision: Direction = "hold"
     velocity: VelocityLevel = "low"
     sub_task_done: bool = False
     mission_done: bool = False
     answer: str = spec("", max_len=256, doc="what the mission asked to identify, e.g. a letter")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Decision(Message, ModelDecision):
+    """One step of the cerebellum: the model's decision plus its context, for the record."""
+
+    SCHEMA = "uvla.Decision"
+    step: int = spec(ge=0)
+    mode: BrainMode = "dbm"
+    sub_task_index: int = spec(0, ge=-1)
+    sub_task: str = spec("", max_len=MAX_TEXT)
     latency_ms: float = spec(0.0, unit="ms", ge=0.0)
     model: str = spec("", max_len=256)
     fallback: bool = spec(False, doc="the model failed and a safe hold replaced its decision")
     fallback_reason: str = spec("", max_len=MAX_TEXT)
     frame_seq: int = spec(-1, ge=-1)
     cmd_id: int = spec(-1, ge=-1)
+
+
+MissionState = Literal["running", "success", "failure"]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class MissionStatus(Message):
+    """Cerebellum -> runner, operator, recorder: the mission as the vehicle sees it, sent on every change.
+
+    `failure` is final (the reason says why: a brain unreachable, a refused mission, a budget
+    spent); `success` means the vehicle believes it is done (the simulator still judges).
+    """
+
+    SCHEMA = "uvla.MissionStatus"
+    mission_id: int = spec(ge=0)
+    status: MissionState = "running"
+    reason: str = spec("", max_len=MAX_TEXT)
+    step: int = spec(0, ge=0, doc="decisions taken so far")
+    sub_task_index: int = spec(0, ge=-1, doc="-1 in single-brain mode")
+    answer: str = spec("", max_len=256)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -232,6 +262,8 @@ class Plan(Message):
     model: str = spec("", max_len=256)
     ok: bool = True
     refusal: str = spec("", max_len=MAX_TEXT, doc="why no plan was made")
+    failed: bool = spec(False, doc="ok=False because the planner failed (unreachable, no valid reply), not because "
+                        "it declined the mission: the vehicle asks again")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -297,5 +329,5 @@ class Pong(Message):
 
 ALL_MESSAGES: tuple[type[Message], ...] = (
     NavState, SimClock, Episode, ClockHold, ThrusterCmd, CameraFrame, EnhancedFrame, MotionCmd,
-    MotionStatus, Decision, PlanRequest, Plan, Mission, Telemetry, LinkState, Ping, Pong,
+    MotionStatus, Decision, MissionStatus, PlanRequest, Plan, Mission, Telemetry, LinkState, Ping, Pong,
 )  # fmt: skip

@@ -71,7 +71,7 @@ def plan_from_reply(
 def failed_plan(request: PlanRequest, why: str, model: str, stamp_ns: int) -> Plan:
     return Plan(
         stamp_ns=stamp_ns, request_id=request.request_id, mission=request.mission[:MAX_MISSION_TEXT],
-        model=model[:256], ok=False, refusal=why,
+        model=model[:256], ok=False, refusal=why, failed=True,  # not a refusal: the vehicle asks again
     )  # fmt: skip
 
 

@@ -122,7 +122,7 @@ class BrainGateway:
             )  # fmt: skip
             outcome = "ok" if plan.ok else "refused"
         except VlmError as e:
-            plan = logic.failed_plan(req, f"cloud model unavailable ({e.kind}): {e.detail[:300]}", model, self.clock.now_ns())
+            plan = logic.failed_plan(req, f"cloud model unavailable: {e.summary}", model, self.clock.now_ns())
             outcome = f"error_{e.kind}"
         except BadReply as e:
             plan = logic.failed_plan(req, f"cloud model gave no valid plan ({e.kind})", model, self.clock.now_ns())

@@ -1,20 +1,37 @@
-"""Cerebellum logic: one mission's plan, sub-task progress, decision history and step rules. No I/O.
+"""Cerebellum logic: one mission's plan and progress, and the step cycle as a pure machine. No I/O.
 
-A `MissionRun` turns what the executor model said (or that it failed) into the step's `Decision`
-record and the `MotionCmd` to send, and decides when the mission ends. The service around it
-does the bus, the clock and the model calls.
+`MissionRun` turns what the executor model said (or that it failed) into the step's `Decision`
+record and the `MotionCmd` to send, and decides when the mission ends.
+
+`StepMachine` is the whole step cycle: inputs (what the bus brought since the last call), a clock
+(sim or wall time, for everything measured in mission time) and a wall-time source (for the waits
+that must not depend on the simulator: a pause ack, a frame) go in; actions come out, in the order
+they must happen: messages to publish, one model question (`AskModel`, answered by `answer()`),
+notes to count and log, and the state to keep for a restart. The service around it only does I/O.
+
+Step cycle: hold the sim clock (lockstep) -> wait for the pause ack -> pick the newest frame
+rendered at or before the paused step -> ask the executor model -> release the clock -> let
+`think_latency_s` of clock time pass -> publish the decision and the motion command -> wait for
+the MPC to report it done (or a timeout) -> next step. A brain that fails is asked again with
+backoff while the vehicle holds station; after `brain_outage_abort_s` of clock time without one
+good answer the mission ends as a failure that names the brain, the endpoint and the error.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import enum
 import math
 from collections import deque
+from collections.abc import Callable, Mapping, Sequence
 from typing import Literal
 
 import cv2
 import numpy as np
 
+from services.cerebellum.config import CerebellumConfig, Rules
+from shared import lockstep
+from shared.clock import Clock
 from shared.messages import (
     MAX_TEXT,
     BrainMode,
@@ -22,39 +39,27 @@ from shared.messages import (
     Decision,
     EnhancedFrame,
     Mission,
+    MissionState,
+    MissionStatus,
+    ModelDecision,
     MotionCmd,
+    MotionStatus,
     NavState,
     Plan,
+    PlanRequest,
+    SimClock,
     SubTask,
+    Telemetry,
 )
 from shared.motion import DIRECTIONS, VELOCITY_LEVELS
+from shared.text import clip, mission_text
+from shared.wire import Message, Struct, spec
+
+__all__ = ["Rules"]  # re-exported: the rules of a run live in config.py, nested in CerebellumConfig
 
 RunStatus = Literal["planning", "running", "success", "failure"]
 PlanSource = Literal["none", "cloud", "fallback", "sbm"]
-
-
-@dataclasses.dataclass(frozen=True, kw_only=True)
-class Rules:
-    """The limits of one mission run (from the service config)."""
-
-    mode: BrainMode = "dbm"
-    max_steps: int = 200
-    max_consecutive_fallbacks: int = 5
-    history_len: int = 5
-    max_replans: int = 1
-    sub_task_max_steps: int = 0  # 0: no per-sub-task budget
-
-
-@dataclasses.dataclass(frozen=True, kw_only=True)
-class ModelDecision:
-    """What the executor model answered for one step (a validated DecisionReply)."""
-
-    reasoning: str
-    decision: str
-    velocity: str
-    sub_task_done: bool = False
-    mission_done: bool = False
-    answer: str = ""
+CMD_ID_GAP = 1000  # after a restart: ids jump past any command sent after the last save
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -76,8 +81,34 @@ class StepResult:
     replan_reason: str = ""  # non-empty: ask the cloud brain for a new plan
 
 
-def clip(text: str, n: int) -> str:
-    return text if len(text) <= n else text[: max(0, n - 1)] + "…"
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SavedRun(Struct):
+    """What a restarted cerebellum needs to go on with its mission (kept as JSON by state.py)."""
+
+    identity: str = spec(max_len=512, doc="vehicle and key prefix: a file of another stack is not resumed")
+    mode: BrainMode = "dbm"
+    mission: Mission
+    status: RunStatus = "planning"
+    end_reason: str = spec("", max_len=MAX_TEXT)
+    plan: tuple[SubTask, ...] = spec((), max_len=64)
+    plan_source: PlanSource = "none"
+    plan_reasoning: str = spec("", max_len=MAX_TEXT)
+    sub_task_index: int = spec(0, ge=-1)
+    steps: int = spec(0, ge=0)
+    steps_in_sub_task: int = spec(0, ge=0)
+    history: tuple[str, ...] = spec((), max_len=64)
+    consecutive_fallbacks: int = spec(0, ge=0)
+    fallbacks: int = spec(0, ge=0)
+    replans: int = spec(0, ge=0)
+    answer: str = spec("", max_len=256)
+    budget_replanned_for: int = spec(-1, ge=-1)
+    cmd_id: int = spec(0, ge=0)
+    request_id: int = spec(0, ge=0)
+    accept_from_id: int = spec(1, ge=0)
+    pending_request: int = spec(-1, ge=-1, doc="request_id of the plan waited for, -1 none")
+    waiting_for_plan: bool = False
+    plan_reason: str = spec("start", max_len=64)
+    mission_started_ns: int = spec(0, unit="ns", ge=0)
 
 
 class MissionRun:
@@ -116,6 +147,8 @@ class MissionRun:
             return "not_needed"
         if plan.mission != self.mission.text:
             return "other_mission"
+        if plan.failed:
+            return "failed"
         if not plan.ok:
             return "refused"
         tasks = tuple(t for t in plan.sub_tasks if t.instruction.strip())
@@ -162,7 +195,7 @@ class MissionRun:
     def on_model(self, reply: ModelDecision, ctx: StepContext) -> StepResult:
         """The executor answered: record it, advance the sub-task, decide the motion."""
         if reply.decision not in DIRECTIONS or reply.velocity not in VELOCITY_LEVELS:
-            return self.on_failure("invalid_reply", ctx)
+            return self.on_failure("invalid_reply", ctx)  # a brain that bypassed the parser
         self.consecutive_fallbacks = 0
         sub_task = self.current_sub_task()
         index = self.sub_task_index
@@ -170,7 +203,7 @@ class MissionRun:
         self.steps_in_sub_task += 1
         if reply.answer:
             self.answer = clip(reply.answer, 256)
-        direction, velocity = reply.decision, reply.velocity
+        motion = MotionCmd(stamp_ns=ctx.stamp_ns, cmd_id=ctx.cmd_id, direction=reply.decision, velocity=reply.velocity)
         replan = ""
         if reply.mission_done:
             self._end("success", "the model closed the mission")
@@ -186,36 +219,30 @@ class MissionRun:
         if not self.ended and not replan:
             replan = self._budget_check()
         if self.ended:
-            direction, velocity = "hold", "low"  # the mission is over: stop, whatever the last step said
+            motion = dataclasses.replace(motion, direction="hold", velocity="low")  # over: stop, whatever was said
         self.history.append(self._history_line(reply.decision, reply.velocity, reply.sub_task_done, reply.reasoning))
-        decision = self._decision(
-            ctx, sub_task, index, reasoning=reply.reasoning, decision=reply.decision, velocity=reply.velocity,
-            sub_task_done=reply.sub_task_done, mission_done=reply.mission_done, answer=reply.answer,
-        )  # fmt: skip
-        return StepResult(
-            decision=decision,
-            motion=MotionCmd(stamp_ns=ctx.stamp_ns, cmd_id=ctx.cmd_id, direction=direction, velocity=velocity),
-            ended=self.ended,
-            replan_reason=replan,
-        )
+        return StepResult(decision=self._decision(ctx, sub_task, index, reply), motion=motion, ended=self.ended,
+                          replan_reason=replan)  # fmt: skip
 
-    def on_failure(self, reason: str, ctx: StepContext) -> StepResult:
-        """The model failed after its retry, or there was nothing to see: a safe hold, counted."""
+    def on_failure(self, reason: str, ctx: StepContext, *, unreachable: bool = False) -> StepResult:
+        """The model failed after its retry, or there was nothing to see: a safe hold, counted.
+
+        An unreachable model (`unreachable`) is timed as an outage by the caller, not counted
+        among the consecutive fallbacks (which are for answers that were there but unusable).
+        """
         sub_task = self.current_sub_task()
         index = self.sub_task_index
         self.steps += 1
         self.steps_in_sub_task += 1
         self.fallbacks += 1
-        self.consecutive_fallbacks += 1
-        if self.consecutive_fallbacks >= self.rules.max_consecutive_fallbacks:
-            self._end("failure", f"{self.consecutive_fallbacks} consecutive fallbacks (last: {reason})")
+        if not unreachable:
+            self.consecutive_fallbacks += 1
+            if self.consecutive_fallbacks >= self.rules.max_consecutive_fallbacks:
+                self._end("failure", f"{self.consecutive_fallbacks} consecutive fallbacks (last: {reason})")
         self.history.append(self._history_line("hold", "low", False, f"fallback: {reason}"))
-        decision = self._decision(
-            ctx, sub_task, index, reasoning=f"safe hold: {reason}", decision="hold", velocity="low",
-            sub_task_done=False, mission_done=False, answer="", fallback=True, fallback_reason=reason,
-        )  # fmt: skip
+        hold = ModelDecision(reasoning=f"safe hold: {reason}", decision="hold", velocity="low")
         return StepResult(
-            decision=decision,
+            decision=self._decision(ctx, sub_task, index, hold, fallback_reason=reason),
             motion=MotionCmd(stamp_ns=ctx.stamp_ns, cmd_id=ctx.cmd_id, direction="hold", velocity="low"),
             ended=self.ended,
         )
@@ -234,6 +261,28 @@ class MissionRun:
 
     def stop(self, reason: str) -> None:
         self._end("failure", reason)
+
+    # -- a restart
+    def saved(self, identity: str) -> SavedRun:
+        """The run's part of a `SavedRun` (the step machine adds its own)."""
+        return SavedRun(
+            identity=identity, mode=self.rules.mode, mission=self.mission, status=self.status, end_reason=clip(self.end_reason, MAX_TEXT),
+            plan=self.plan, plan_source=self.plan_source, plan_reasoning=clip(self.plan_reasoning, MAX_TEXT),
+            sub_task_index=self.sub_task_index, steps=self.steps, steps_in_sub_task=self.steps_in_sub_task,
+            history=tuple(self.history), consecutive_fallbacks=self.consecutive_fallbacks, fallbacks=self.fallbacks,
+            replans=self.replans, answer=self.answer, budget_replanned_for=self._budget_replanned_for,
+        )  # fmt: skip
+
+    @classmethod
+    def restore(cls, s: SavedRun, rules: Rules) -> MissionRun:
+        run = cls(s.mission, rules)
+        run.status, run.end_reason = s.status, s.end_reason
+        run.plan, run.plan_source, run.plan_reasoning = s.plan, s.plan_source, s.plan_reasoning
+        run.sub_task_index, run.steps, run.steps_in_sub_task = s.sub_task_index, s.steps, s.steps_in_sub_task
+        run.history.extend(s.history)
+        run.consecutive_fallbacks, run.fallbacks, run.replans = s.consecutive_fallbacks, s.fallbacks, s.replans
+        run.answer, run._budget_replanned_for = s.answer, s.budget_replanned_for
+        return run
 
     # -- helpers
     def _end(self, status: RunStatus, reason: str) -> None:
@@ -259,30 +308,808 @@ class MissionRun:
         done = ", sub-task done" if sub_task_done else ""
         return clip(f"step {self.steps}: {decision} {velocity}{done} ({clip(reasoning, 80)})", 200)
 
-    def _decision(
-        self, ctx: StepContext, sub_task: SubTask | None, index: int, *, reasoning: str, decision: str,
-        velocity: str, sub_task_done: bool, mission_done: bool, answer: str, fallback: bool = False,
-        fallback_reason: str = "",
-    ) -> Decision:  # fmt: skip
+    def _decision(self, ctx: StepContext, sub_task: SubTask | None, index: int, reply: ModelDecision,
+                  fallback_reason: str = "") -> Decision:  # fmt: skip
+        """The record of the step: the model's decision (or the safe hold) plus the step's context."""
         return Decision(
             stamp_ns=ctx.stamp_ns,
             step=self.steps,
             mode=self.rules.mode,
             sub_task_index=-1 if self.rules.mode == "sbm" else index,
             sub_task=clip(sub_task.instruction, MAX_TEXT) if sub_task else "",
-            reasoning=clip(reasoning, MAX_TEXT),
-            decision=decision,  # type: ignore[arg-type]
-            velocity=velocity,  # type: ignore[arg-type]
-            sub_task_done=sub_task_done,
-            mission_done=mission_done,
-            answer=clip(answer, 256),
+            reasoning=clip(reply.reasoning, MAX_TEXT),
+            decision=reply.decision,
+            velocity=reply.velocity,
+            sub_task_done=reply.sub_task_done,
+            mission_done=reply.mission_done,
+            answer=clip(reply.answer, 256),
             latency_ms=max(0.0, ctx.latency_ms) if math.isfinite(ctx.latency_ms) else 0.0,
             model=clip(ctx.model, 256),
-            fallback=fallback,
+            fallback=bool(fallback_reason),
             fallback_reason=clip(fallback_reason, MAX_TEXT),
             frame_seq=max(-1, ctx.frame_seq),
             cmd_id=ctx.cmd_id,
         )
+
+
+# --- the step cycle -----------------------------------------------------------------------------
+
+
+class Phase(enum.Enum):
+    IDLE = "idle"  # no mission
+    RESUMING = "resuming"  # restarted with a saved mission: time runs until a fresh frame is there
+    PLAN_WAIT = "plan_wait"  # plan requested; holding station
+    BRAIN_WAIT = "brain_wait"  # the executor model failed; holding station until the next try
+    READY = "ready"  # the next step may start
+    PAUSING = "pausing"  # ClockHold sent; waiting for the simulator's pause ack
+    FRAME_WAIT = "frame_wait"  # clock held; waiting for the wanted frame
+    THINKING = "thinking"  # the model was asked (AskModel); waiting for answer()
+    LATENCY = "latency"  # decided; charging think_latency_s before sending the command
+    EXECUTING = "executing"  # command sent; waiting for motion/status done
+    DONE = "done"  # mission over; holding
+
+
+Output = Literal["hold", "motion", "decision", "plan_request", "telemetry", "status"]
+Level = Literal["debug", "info", "warning", "error"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Send:
+    """Publish `msg` on one of the cerebellum's outputs."""
+
+    out: Output
+    msg: Message
+
+
+@dataclasses.dataclass(frozen=True)
+class AskModel:
+    """Ask the executor model; the service answers with `StepMachine.answer()` before the next poll."""
+
+    mission: str
+    sub_task: SubTask | None
+    sub_task_index: int
+    plan: tuple[SubTask, ...]
+    history: tuple[str, ...]
+    state_text: str
+    image_jpeg: bytes
+    frame_seq: int
+
+
+@dataclasses.dataclass(frozen=True)
+class Note:
+    """Something to log and, where `count` names a metric, to count (label `label`)."""
+
+    msg: str
+    level: Level = "info"
+    count: str = ""
+    label: str = ""
+    fields: Mapping[str, object] = dataclasses.field(default_factory=dict)
+
+
+@dataclasses.dataclass(frozen=True)
+class RejectFrame:
+    """A camera frame that cannot be used (counted as a rejected input of the frame topic)."""
+
+    reason: str
+    detail: str
+
+
+@dataclasses.dataclass(frozen=True)
+class Save:
+    """Keep this state for a restart (written atomically by the service)."""
+
+    state: SavedRun
+
+
+@dataclasses.dataclass(frozen=True)
+class StepTime:
+    """Wall time of one step's thinking and of its model call (for the histograms)."""
+
+    step_s: float
+    model_s: float
+
+
+Action = Send | AskModel | Note | RejectFrame | Save | StepTime
+
+
+@dataclasses.dataclass(frozen=True)
+class Answer:
+    """The model's answer to `AskModel`: a decision, or why there is none.
+
+    `failure` labels a fallback (model_http, bad_reply_schema, executor_error, ...); `unreachable`
+    is set when the model could not be reached at all (for the outage rule) and says how, for a
+    person ("HTTP 500 from http://127.0.0.1:8100/v1").
+    """
+
+    decision: ModelDecision | None = None
+    failure: str = ""
+    unreachable: str = ""
+    model: str = ""
+    latency_ms: float = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Inputs:
+    """What the bus brought since the last poll (frames and nav: the newest; the rest in order)."""
+
+    frames: Sequence[AnyFrame] = ()
+    nav: NavState | None = None
+    missions: Sequence[Mission] = ()
+    plans: Sequence[Plan] = ()
+    clock: Sequence[SimClock] = ()
+    statuses: Sequence[MotionStatus] = ()
+
+
+def s_to_ns(s: float) -> int:
+    return int(round(s * 1e9))
+
+
+class StepMachine:
+    """The cerebellum's step cycle: `poll(inputs)` and `answer(answer)` return the actions to take.
+
+    `clock` is mission time (sim time in lockstep); `wall_ns` is a monotonic wall time in ns, for
+    the waits on other processes that must end even when sim time stands still.
+    """
+
+    def __init__(self, config: CerebellumConfig, clock: Clock, wall_ns: Callable[[], int], identity: str = "") -> None:
+        self.config = config
+        self.clock = clock
+        self.wall_ns = wall_ns
+        self.identity = identity
+        self.phase = Phase.IDLE
+        self.current: MissionRun | None = None
+        self.recent_frames: deque[AnyFrame] = deque(maxlen=config.frames_kept)
+        self.nav: NavState | None = None
+        self.holding_clock = False
+        self.mission_wall_ns = 0
+        self.latency_target_step = -1
+        self.cmd_id = 0
+        self.request_id = 0
+        self.pending_request: int | None = None  # request_id of the plan we wait for
+        # Only answers to the current round of requests (the first one and its re-sends) are taken.
+        self.accept_from_id = 1
+        self.plan_attempts = 0
+        self.plan_started_ns = 0
+        self.next_plan_request_ns = 0
+        self.plan_reason = "start"
+        self.next_hold_ns = 0
+        self.mission_started_ns = 0
+        self.next_telemetry_ns = 0
+        self.paused_step = -1
+        self.wait_started_wall_ns = 0
+        self.pending: StepResult | None = None
+        self.send_at_ns = 0
+        self.motion_deadline_ns = 0
+        self.last_model_s = 0.0
+        self.last_step_s = 0.0
+        self.decisions_sent = 0
+        # A brain outage: when the current run of failures began (clock ns, None: no outage) and the last error.
+        self.executor_down_since: int | None = None
+        self.executor_error = ""
+        self.executor_failures = 0
+        self.next_model_try_ns = 0
+        self.planner_down_since: int | None = None
+        self.planner_failures = 0
+        self._resume: SavedRun | None = None
+        self._announced: tuple[object, ...] | None = None
+        self._out: list[Action] = []
+        self._clock_in: list[SimClock] = []
+        self._status_in: list[MotionStatus] = []
+        self._think_started_wall_ns = 0
+        self._thinking_ctx: StepContext | None = None
+        self._poll_now = 0
+
+    # -- the two entry points
+    def poll(self, inputs: Inputs) -> list[Action]:
+        """One non-blocking pass: take the inputs, advance the cycle as far as it goes."""
+        self._out = []
+        if self.phase is Phase.THINKING:
+            raise RuntimeError("poll() while the model question is unanswered: call answer() first")
+        self._clock_in = list(inputs.clock)
+        self._status_in = list(inputs.statuses)
+        self._take_inputs(inputs)
+        for plan in inputs.plans:
+            self._on_plan(plan)
+        now = self._poll_now = self._now()
+        if self.phase in (Phase.RESUMING, Phase.PLAN_WAIT, Phase.BRAIN_WAIT, Phase.DONE, Phase.IDLE) and any(
+            s.done for s in self._take_statuses()
+        ):
+            # The MPC holds the clock for us when a motion ends; we are not deciding now, so let it run.
+            self._hold_clock(False, "not deciding")
+        if self.current is not None:
+            if self.phase is Phase.RESUMING:
+                self._poll_resuming()
+            if self.phase is Phase.PLAN_WAIT:
+                self._poll_plan_wait(now)
+            if self.phase is Phase.BRAIN_WAIT:
+                self._poll_brain_wait(now)
+            if self.phase is Phase.READY:
+                self._start_step(now)
+            if self.phase is Phase.PAUSING:
+                self._poll_pausing()
+            if self.phase is Phase.FRAME_WAIT:
+                self._poll_frame_wait(now)
+            if self.phase is Phase.THINKING:
+                return self._flush()  # the rest of this pass runs in answer()
+        return self._tail(now)
+
+    def answer(self, a: Answer) -> list[Action]:
+        """The model answered the last `AskModel` (or failed): finish the step's thinking, go on."""
+        if self.phase is not Phase.THINKING or self._thinking_ctx is None:
+            raise RuntimeError("answer() without a model question")
+        self._out = []
+        ctx = dataclasses.replace(self._thinking_ctx, model=a.model, latency_ms=a.latency_ms)
+        self._thinking_ctx = None
+        run = self.current
+        assert run is not None
+        if a.decision is not None:
+            self._brain_answered("executor")
+            result = run.on_model(a.decision, ctx)
+        else:
+            result = run.on_failure(a.failure or "model_failed", ctx, unreachable=bool(a.unreachable))
+            if a.unreachable:
+                self._executor_failed(a.unreachable, ctx.stamp_ns)
+                # Past the outage limit the run ends now; this step's record and hold still go out.
+                self._outage_over("executor", ctx.stamp_ns, finish=False)
+        self._decided(ctx.stamp_ns, result, model_s=max(0.0, a.latency_ms) / 1000.0)
+        return self._tail(self._poll_now)
+
+    def resume(self, saved: SavedRun) -> bool:
+        """A saved mission to go on with after a restart (taken up on the next poll); False if not ours."""
+        if saved.identity != self.identity or saved.mode != self.config.mode or saved.status in ("success", "failure"):
+            return False
+        self._resume = saved
+        return True
+
+    # -- helpers
+    def _now(self) -> int:
+        return self.clock.now_ns()
+
+    def _emit(self, action: Action) -> None:
+        self._out.append(action)
+
+    def _note(self, msg: str, level: Level = "info", count: str = "", label: str = "", **fields: object) -> None:
+        self._emit(Note(msg, level, count, label, fields))
+
+    def _flush(self) -> list[Action]:
+        out, self._out = self._out, []
+        return out
+
+    def _take_clock(self) -> list[SimClock]:
+        out, self._clock_in = self._clock_in, []
+        return out
+
+    def _take_statuses(self) -> list[MotionStatus]:
+        out, self._status_in = self._status_in, []
+        return out
+
+    def _next_cmd_id(self) -> int:
+        self.cmd_id += 1
+        return self.cmd_id
+
+    def _hold_clock(self, hold: bool, reason: str) -> None:
+        # A release is always sent: the clock may be held on our behalf by others (the simulator
+        # starts held for us, the MPC holds when a motion ends), not only by our own hold.
+        if not self.config.lockstep or (hold and self.holding_clock):
+            return
+        who = self.config.participant
+        msg = lockstep.hold(who, reason, self._now()) if hold else lockstep.release(who, reason, self._now())
+        self._emit(Send("hold", msg))
+        self.holding_clock = hold
+
+    def _hand_to_link(self) -> None:
+        if self.config.lockstep and self.config.link_participant:
+            self._emit(Send("hold", lockstep.hold(self.config.link_participant, "uplink message", self._now())))
+
+    def _send_hold_motion(self) -> None:
+        self._emit(Send("motion", MotionCmd(stamp_ns=self._now(), cmd_id=self._next_cmd_id(), direction="hold",
+                                            velocity="low")))  # fmt: skip
+
+    def _tail(self, now: int) -> list[Action]:
+        if self.current is not None:
+            if self.phase is Phase.LATENCY:
+                self._poll_latency(self._now())
+            if self.phase is Phase.EXECUTING:
+                self._poll_executing(self._now())
+        self._telemetry(now)
+        self._announce()
+        return self._flush()
+
+    # -- inputs
+    def _take_inputs(self, inputs: Inputs) -> None:
+        if self._resume is not None:
+            saved, self._resume = self._resume, None
+            if not any(m.mission_id != saved.mission.mission_id or mission_text(m.text) != saved.mission.text
+                       for m in inputs.missions):  # fmt: skip  (another mission arrived: it replaces the saved one)
+                self._restore(saved)
+        for frame in inputs.frames:
+            # Frames arrive at camera rate: only a header check here; the decode is done on the one used.
+            problem = frame_header_problem(frame)
+            if problem:
+                self._emit(RejectFrame(problem, f"frame seq {frame.seq}"))
+                continue
+            self.recent_frames.append(frame)
+        if inputs.nav is not None:
+            self.nav = inputs.nav
+        for m in inputs.missions:
+            self._start_mission(m)
+
+    def _start_mission(self, mission: Mission) -> None:
+        text = mission_text(mission.text)
+        run = self.current
+        if run is not None and not run.ended and run.mission.mission_id == mission.mission_id and run.mission.text == text:
+            # The same mission again (the runner re-sends it to a restarted cerebellum): go on with it.
+            self._note("mission already running", count="state_events", label="duplicate_mission",
+                       mission_id=mission.mission_id)  # fmt: skip
+            return
+        if run is not None and not run.ended:
+            self._end_run(f"replaced by mission {mission.mission_id}")
+        mission = dataclasses.replace(mission, text=text)
+        if not (self.config.link_participant and self.config.mode == "dbm"):
+            self._hold_clock(False, "new mission")
+        else:
+            # The simulator started held for us: the first plan request (with the step-0 snapshot)
+            # goes out before time runs. A release follows it, or the frame wait below gives up.
+            self.holding_clock = True
+            self.mission_wall_ns = self.wall_ns()
+        self.current = MissionRun(mission, self.config.rules)
+        self.accept_from_id = self.request_id + 1
+        self.mission_started_ns = self._now()
+        self.pending = None
+        self.plan_attempts = 0
+        self._brain_answered("executor")
+        self._brain_answered("planner")
+        self._note("mission", mission_id=mission.mission_id, mode=self.config.mode, text=text[:300])
+        if not text:
+            self.current.stop("the mission text is empty (nothing is left after removing control characters)")
+            self._finish()
+            return
+        if self.config.mode == "sbm":
+            self.phase = Phase.READY
+        else:
+            self._begin_plan_wait("start")
+        self._save()
+
+    def _begin_plan_wait(self, reason: str) -> None:
+        self.phase = Phase.PLAN_WAIT
+        self.plan_reason = reason
+        self.plan_started_ns = self._now()
+        self.plan_attempts = 0
+        self.next_plan_request_ns = self.plan_started_ns
+        self.next_hold_ns = self.plan_started_ns
+        self.pending_request = None
+
+    # -- plans
+    def _send_plan_request(self, reason: str) -> None:
+        assert self.current is not None
+        self.request_id += 1
+        if reason != "retry":
+            self.accept_from_id = self.request_id
+        frame = self.recent_frames[-1] if self.recent_frames else None
+        snapshot, w, h = b"", 0, 0
+        if frame is not None:
+            try:
+                snapshot = make_snapshot(
+                    frame, self.config.snapshot_width_px, self.config.snapshot_height_px, self.config.snapshot_quality
+                )
+                w, h = self.config.snapshot_width_px, self.config.snapshot_height_px
+            except FrameError as e:
+                self._note("snapshot not made", "debug", count="frames_rejected", label=e.reason)
+        nav = self.nav
+        req = PlanRequest(
+            stamp_ns=self._now(),
+            request_id=self.request_id,
+            mission=self.current.mission.text,
+            reason=reason,
+            snapshot=snapshot,
+            snapshot_width=w,
+            snapshot_height=h,
+            position_ned_m=nav.position_ned_m if nav else (0.0, 0.0, 0.0),
+            yaw_rad=yaw_of(nav) if nav else 0.0,
+            progress=self.current.progress_text(),
+        )
+        self._hand_to_link()
+        self._emit(Send("plan_request", req))
+        if self.plan_attempts == 0:
+            self._hold_clock(False, "plan requested")  # the link emulator holds it now
+        self.pending_request = self.request_id
+        self._note("plan requested", count="plan_requests", label=reason, request_id=self.request_id, reason=reason,
+                   snapshot_bytes=len(snapshot))  # fmt: skip
+        self._save()
+
+    def _on_plan(self, plan: Plan) -> None:
+        run = self.current
+        if run is None or run.ended or self.config.mode == "sbm":
+            self._note("plan not expected", "debug", count="plans", label="unexpected")
+            return
+        if not self.accept_from_id <= plan.request_id <= self.request_id:
+            # An answer to an earlier round or mission, or not ours.
+            self._note("plan not expected", "debug", count="plans", label="unexpected")
+            return
+        if self.pending_request is None and run.plan_source != "fallback":
+            # An answer to a re-sent request: the first one was taken.
+            self._note("plan already taken", "debug", count="plans", label="duplicate")
+            return
+        why = run.accept_plan(plan)
+        if why == "failed":
+            self._note("the planner failed", "warning", count="plans", label="failed", request_id=plan.request_id,
+                       error=plan.refusal[:300])  # fmt: skip
+            if self.phase is Phase.PLAN_WAIT:
+                self._planner_failed(plan.refusal)
+            return
+        if why in ("refused", "empty"):
+            self._note("plan refused", "warning", count="plans", label=why, request_id=plan.request_id,
+                       refusal=plan.refusal[:300])  # fmt: skip
+            self.pending_request = None
+            if self.phase is Phase.PLAN_WAIT:
+                # A mission the planner will not or cannot plan is not run blind: it ends here, with the reason.
+                self._brain_answered("planner")
+                refusal = plan.refusal.strip() or "no reason given"
+                run.stop(clip(f"the planner refused the mission: {refusal}" if why == "refused" else
+                              "the planner returned no usable sub-tasks", MAX_TEXT))  # fmt: skip
+                self._finish()
+            return
+        if why:
+            self._note("plan not taken", "debug", count="plans", label=why)
+            return
+        self._brain_answered("planner")
+        self._note("plan", count="plans", label="accepted", request_id=plan.request_id, model=plan.model,
+                   sub_tasks=[t.instruction for t in plan.sub_tasks])  # fmt: skip
+        self.pending_request = None
+        if self.phase is Phase.PLAN_WAIT:
+            self.phase = Phase.READY
+        self._save()
+
+    def _plan_fallback(self, why: str) -> None:
+        assert self.current is not None
+        self._note("no plan: executing the mission as one sub-task", "warning", count="plans", label=f"fallback_{why}",
+                   why=why)  # fmt: skip
+        self.current.fallback_plan()
+        self.pending_request = None
+        self.phase = Phase.READY
+        self._save()
+
+    def _poll_plan_wait(self, now: int) -> None:
+        assert self.current is not None
+        if now >= self.next_hold_ns:
+            self._send_hold_motion()  # hold station while the plan is on its way
+            self.next_hold_ns = now + s_to_ns(self.config.hold_refresh_s)
+        if self._outage_over("planner", now):
+            return
+        if now - self.plan_started_ns >= s_to_ns(self.config.plan_timeout_s):
+            self._plan_fallback("timeout")
+            return
+        if (self.plan_attempts == 0 and self.holding_clock and not self.recent_frames
+                and self.wall_ns() - self.mission_wall_ns > s_to_ns(self.config.snapshot_wait_wall_s)):  # fmt: skip
+            self._hold_clock(False, "no frame for the snapshot")  # let time run; plan without waiting for ever
+        if now >= self.next_plan_request_ns:
+            # The first request waits a little for a frame: the cloud brain plans better from a snapshot.
+            if self.plan_attempts == 0 and not self.recent_frames and now - self.plan_started_ns < s_to_ns(
+                self.config.snapshot_wait_s
+            ):
+                return
+            self._send_plan_request(self.plan_reason if self.plan_attempts == 0 else "retry")
+            self.next_plan_request_ns = now + s_to_ns(
+                backoff_s(self.plan_attempts, self.config.plan_retry_s, self.config.plan_retry_max_s)
+            )
+            self.plan_attempts += 1
+
+    # -- a brain that fails
+    def _brain_answered(self, brain: Literal["executor", "planner"]) -> None:
+        if brain == "executor":
+            self.executor_down_since, self.executor_failures, self.next_model_try_ns = None, 0, 0
+        else:
+            self.planner_down_since, self.planner_failures = None, 0
+
+    def _executor_failed(self, error: str, now: int) -> None:
+        if self.executor_down_since is None:
+            self.executor_down_since = now
+        self.executor_error = error
+        self.next_model_try_ns = now + s_to_ns(
+            backoff_s(self.executor_failures, self.config.brain_retry_s, self.config.brain_retry_max_s)
+        )
+        self.executor_failures += 1
+
+    def _planner_failed(self, error: str) -> None:
+        now = self._now()
+        if self.planner_down_since is None:
+            self.planner_down_since = now
+        self.planner_error = error
+        # Ask again after the brain backoff (not the link's: the answer came back, the link works).
+        retry = backoff_s(self.planner_failures, self.config.brain_retry_s, self.config.brain_retry_max_s)
+        self.next_plan_request_ns = min(self.next_plan_request_ns, now + s_to_ns(retry))
+        self.planner_failures += 1
+        self.pending_request = None
+        self._outage_over("planner", now)
+
+    def _outage_over(self, brain: Literal["executor", "planner"], now: int, finish: bool = True) -> bool:
+        """End the run once the brain has failed for brain_outage_abort_s; True if it ended now."""
+        since = self.executor_down_since if brain == "executor" else self.planner_down_since
+        run = self.current
+        if since is None or run is None or run.ended:
+            return False
+        down_s = (now - since) / 1e9
+        if down_s < self.config.brain_outage_abort_s:
+            return False
+        error = self.executor_error if brain == "executor" else self.planner_error
+        run.stop(clip(f"{brain} model unreachable for {down_s:.0f} s: {error}", MAX_TEXT))
+        if finish:
+            self._finish()
+        return True
+
+    def _poll_brain_wait(self, now: int) -> None:
+        if now >= self.next_hold_ns:
+            self._send_hold_motion()  # hold station until the model is asked again
+            self.next_hold_ns = now + s_to_ns(self.config.hold_refresh_s)
+        if self._outage_over("executor", now):
+            return
+        if now >= self.next_model_try_ns:
+            self.phase = Phase.READY
+
+    # -- a restart
+    def _restore(self, s: SavedRun) -> None:
+        self.current = MissionRun.restore(s, self.config.rules)
+        self.cmd_id = s.cmd_id + CMD_ID_GAP
+        self.request_id = s.request_id
+        self.accept_from_id = s.accept_from_id
+        self.pending_request = s.pending_request if s.pending_request >= 0 else None
+        self.mission_started_ns = s.mission_started_ns
+        self.plan_reason = s.plan_reason
+        self.phase = Phase.RESUMING
+        self.wait_started_wall_ns = self.wall_ns()
+        self.recent_frames.clear()  # only frames from after the restart count as a fresh view
+        self._note("mission resumed", mission_id=s.mission.mission_id, step=s.steps, sub_task_index=s.sub_task_index,
+                   plan_source=s.plan_source)  # fmt: skip
+        self._hold_clock(False, "resuming")  # the clock may be held for us (the MPC does at a motion's end)
+        self._send_hold_motion()
+
+    def _poll_resuming(self) -> None:
+        run = self.current
+        assert run is not None
+        waited = self.wall_ns() - self.wait_started_wall_ns >= s_to_ns(self.config.frame_wait_s)
+        if not self.recent_frames and not waited:
+            return
+        if self.config.mode == "dbm" and (run.plan_source == "none" or run.plan_exhausted):
+            reason = self.plan_reason
+            pending = self.pending_request
+            self._begin_plan_wait(reason)
+            if pending is not None:
+                # The request sent before the restart is still answered: asking again is a re-send
+                # of the same round, so that answer (or the re-send's) is taken.
+                self.pending_request = pending
+                self.plan_attempts = 1
+        else:
+            self.phase = Phase.READY
+
+    def _save(self) -> None:
+        run = self.current
+        if run is None or not self.config.state_dir:
+            return
+        waiting = self.phase is Phase.PLAN_WAIT or (self.config.mode == "dbm" and run.plan_source == "none")
+        self._emit(Save(dataclasses.replace(
+            run.saved(self.identity), cmd_id=self.cmd_id, request_id=self.request_id, accept_from_id=self.accept_from_id,
+            pending_request=-1 if self.pending_request is None else self.pending_request, waiting_for_plan=waiting,
+            plan_reason=self.plan_reason[:64], mission_started_ns=max(0, self.mission_started_ns),
+        )))  # fmt: skip
+
+    # -- steps
+    def _start_step(self, now: int) -> None:
+        run = self.current
+        assert run is not None
+        if run.check_limits((now - self.mission_started_ns) / 1e9, self.config.time_limit_s):
+            self._finish()
+            return
+        if run.plan_exhausted:
+            self._begin_plan_wait("plan_exhausted")
+            return
+        if now < self.next_model_try_ns:
+            # The model failed just now: hold station (time runs) until it is asked again.
+            self.phase = Phase.BRAIN_WAIT
+            self.next_hold_ns = now
+            self._hold_clock(False, "waiting to ask the model again")
+            self._poll_brain_wait(now)
+            return
+        if self.config.lockstep:
+            self._take_clock()  # only an ack that comes after our hold counts
+            self._hold_clock(True, "thinking")
+            self.wait_started_wall_ns = self.wall_ns()
+            self.phase = Phase.PAUSING
+        else:
+            self.paused_step = self.nav.seq if self.nav else -1
+            self.wait_started_wall_ns = self.wall_ns()
+            self.phase = Phase.FRAME_WAIT
+
+    def _poll_pausing(self) -> None:
+        ack = None
+        for c in self._take_clock():  # read only here: a pause ack must not be consumed elsewhere
+            if c.paused:
+                ack = c
+        if ack is None:
+            if self.wall_ns() - self.wait_started_wall_ns < s_to_ns(self.config.pause_ack_timeout_s):
+                return
+            self._note("no pause ack from the simulator; thinking anyway", "warning", count="pause_timeouts")
+            self.paused_step = self.nav.seq if self.nav else -1
+        else:
+            self.paused_step = ack.step
+        self.wait_started_wall_ns = self.wall_ns()
+        self.phase = Phase.FRAME_WAIT
+
+    def _poll_frame_wait(self, now: int) -> None:
+        image = b""
+        t0 = self.wall_ns()
+        while True:
+            frames = list(self.recent_frames)
+            frame = pick_frame(frames, self.paused_step) if self.paused_step >= 0 else (frames[-1] if frames else None)
+            if frame is None:
+                break
+            try:
+                image = frame_to_jpeg(frame)
+                break
+            except FrameError as e:  # decide on the last good one instead
+                self.recent_frames.remove(frame)
+                self._emit(RejectFrame(e.reason, str(e)))
+        want = wanted_frame_seq(self.paused_step, self.config.frame_decimation_steps, self.config.frame_max_age_steps)
+        fresh = frame is not None and (self.paused_step < 0 or frame.state_seq < 0 or frame.state_seq >= want)
+        # The state text must be the paused step's too (nav/state may trail the motion status).
+        fresh = fresh and (self.nav is None or self.paused_step < 0 or self.nav.seq >= self.paused_step)
+        waited = self.wall_ns() - self.wait_started_wall_ns >= s_to_ns(self.config.frame_wait_s)
+        if not fresh and not waited:
+            return
+        if frame is not None and not fresh:
+            self._note("stale frame", "debug", count="stale_frames")
+            too_old = 0 <= frame.state_seq < self.paused_step - self.config.frame_max_age_steps
+            if too_old:
+                # Never act on an old view of the world (the camera or enhance is down): hold instead.
+                self._note("newest frame too old; holding", "warning", frame_step=frame.state_seq,
+                           paused_step=self.paused_step)  # fmt: skip
+                frame = None
+        self._think(now, None if frame is None else (frame, image), started_wall_ns=t0)
+
+    def _think(self, now: int, frame: tuple[AnyFrame, bytes] | None, started_wall_ns: int) -> None:
+        run = self.current
+        assert run is not None
+        self._think_started_wall_ns = started_wall_ns  # the step's cost includes checking and encoding its frame
+        cmd_id = self._next_cmd_id()
+        if frame is None:
+            self._decided(now, run.on_failure("no_frame", StepContext(stamp_ns=now, cmd_id=cmd_id)), model_s=0.0)
+            return
+        self._thinking_ctx = StepContext(stamp_ns=now, cmd_id=cmd_id, frame_seq=frame[0].seq)
+        self.phase = Phase.THINKING
+        self._emit(AskModel(
+            mission=run.mission.text, sub_task=run.current_sub_task(), sub_task_index=run.sub_task_index,
+            plan=run.plan, history=tuple(run.history), state_text=state_text(self.nav), image_jpeg=frame[1],
+            frame_seq=frame[0].seq,
+        ))  # fmt: skip
+
+    def _decided(self, now: int, result: StepResult, model_s: float) -> None:
+        """The step is decided: charge the think latency (a hold at an exact step, or clock time)."""
+        self.latency_target_step = -1
+        latency_steps = round(self.config.think_latency_s / self.config.step_s)
+        if self.config.lockstep and self.config.exact_latency and self.paused_step >= 0 and latency_steps > 0:
+            # Charge the think time exactly: time runs for `latency_steps` steps and stops again,
+            # then the command goes out (a release followed by a timed wait would land on any step).
+            self.latency_target_step = self.paused_step + latency_steps
+            self.wait_started_wall_ns = self.wall_ns()
+            self._take_clock()
+            self._emit(Send("hold", lockstep.hold(self.config.participant, "think latency", now,
+                                                  at_step=self.latency_target_step)))  # fmt: skip
+        else:
+            self._hold_clock(False, "decided")
+        step_s = (self.wall_ns() - self._think_started_wall_ns) / 1e9
+        self._emit(StepTime(step_s, model_s))
+        self.last_model_s, self.last_step_s = model_s, step_s
+        self.pending = result
+        self.send_at_ns = self._now() + s_to_ns(self.config.think_latency_s)
+        self.phase = Phase.LATENCY
+        if result.replan_reason == "sub_task_budget" and self.config.mode == "dbm":
+            self._send_plan_request(result.replan_reason)  # keep executing the current plan meanwhile
+        # plan_exhausted: nothing left to execute; the next step start waits for the plan (holding).
+
+    def _poll_latency(self, now: int) -> None:
+        if self.pending is None:
+            return
+        if self.latency_target_step >= 0:
+            if not any(c.paused and c.step >= self.latency_target_step for c in self._take_clock()):
+                if self.wall_ns() - self.wait_started_wall_ns < s_to_ns(self.config.pause_ack_timeout_s):
+                    return
+                self._note("no pause ack at the end of the think time; sending anyway", "warning",
+                           count="pause_timeouts")  # fmt: skip
+            self.latency_target_step = -1
+            self._send_decision(now)
+            self._hold_clock(False, "think time charged")
+            return
+        if now < self.send_at_ns:
+            return
+        self._send_decision(now)
+
+    def _send_decision(self, now: int) -> None:
+        assert self.pending is not None
+        result = self.pending
+        self.pending = None
+        stamp = self._now()
+        self._emit(Send("decision", dataclasses.replace(result.decision, stamp_ns=stamp)))
+        self.decisions_sent += 1
+        self._take_statuses()  # statuses of earlier commands are of no interest now
+        self._emit(Send("motion", dataclasses.replace(result.motion, stamp_ns=stamp)))
+        self.motion_deadline_ns = now + s_to_ns(self.config.motion_timeout_s)
+        self.phase = Phase.EXECUTING
+        self._save()
+
+    def _poll_executing(self, now: int) -> None:
+        done = False
+        for st in self._take_statuses():
+            if st.cmd_id != self.cmd_id:
+                continue
+            if st.phase in ("rejected", "fault"):
+                self._note("motion command aborted", "warning", count="motion_aborted", label=st.phase,
+                           cmd_id=st.cmd_id, phase=st.phase, reason=st.reason)  # fmt: skip
+                done = True
+            elif st.done:
+                done = True
+        if not done and now >= self.motion_deadline_ns:
+            self._note("motion command not done in time", "warning", count="motion_timeouts", cmd_id=self.cmd_id)
+            done = True
+        if done:
+            assert self.current is not None
+            if self.current.ended:
+                self._finish()
+            else:
+                self.phase = Phase.READY
+
+    def _finish(self) -> None:
+        run = self.current
+        assert run is not None
+        self._hold_clock(False, "mission over")
+        self._send_hold_motion()
+        self.phase = Phase.DONE
+        self._note("mission ended", count="missions", label=run.status, mission_id=run.mission.mission_id,
+                   status=run.status, reason=run.end_reason, steps=run.steps, fallbacks=run.fallbacks,
+                   answer=run.answer)  # fmt: skip
+        self._telemetry(self._now(), force=True)
+        self._save()
+
+    def _end_run(self, reason: str) -> None:
+        run = self.current
+        assert run is not None
+        run.stop(reason)
+        self._note("mission ended", count="missions", label="failure", mission_id=run.mission.mission_id,
+                   status="failure", reason=reason)  # fmt: skip
+        self._announce()
+
+    def _announce(self) -> None:
+        """A MissionStatus whenever what it says changes."""
+        run = self.current
+        if run is None:
+            return
+        status: MissionState = "success" if run.status == "success" else "failure" if run.status == "failure" else "running"
+        key = (run.mission.mission_id, status, run.end_reason, run.sub_task_index, run.answer)
+        if key == self._announced:
+            return
+        self._announced = key
+        self._emit(Send("status", MissionStatus(
+            stamp_ns=self._now(), mission_id=run.mission.mission_id, status=status, reason=clip(run.end_reason, MAX_TEXT),
+            step=run.steps, sub_task_index=run.sub_task_index, answer=run.answer,
+        )))  # fmt: skip
+
+    def _telemetry(self, now: int, force: bool = False) -> None:
+        if not force and now < self.next_telemetry_ns:
+            return
+        self.next_telemetry_ns = now + s_to_ns(self.config.telemetry_period_s)
+        run = self.current
+        nav = self.nav
+        status = self.phase.value if run is None else f"{self.phase.value}/{run.status}"
+        if run is not None and run.end_reason:
+            status = f"{status}: {run.end_reason}"
+        msg = Telemetry(
+            stamp_ns=now,
+            position_ned_m=nav.position_ned_m if nav else (0.0, 0.0, 0.0),
+            yaw_rad=yaw_of(nav) if nav else 0.0,
+            step=run.steps if run else 0,
+            sub_task_index=run.sub_task_index if run else 0,
+            status=clip(status, 256),
+        )
+        self._hand_to_link()
+        self._emit(Send("telemetry", msg))
 
 
 # --- frames and state --------------------------------------------------------------------------

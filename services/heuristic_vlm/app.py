@@ -27,6 +27,7 @@ from prometheus_client import Counter, Histogram
 from services.heuristic_vlm.planner import make_plan
 from services.heuristic_vlm.policy import PolicyParams, decide, read_prompt
 from services.heuristic_vlm.vision import decode_image
+from shared.text import unquoted
 
 log = logging.getLogger("uvla.heuristic_vlm")
 
@@ -165,7 +166,7 @@ class HeuristicModel:
             mission = ""
             for line in req.user.splitlines():
                 if line.startswith("Mission:"):
-                    mission = line[len("Mission:") :].strip()
+                    mission = unquoted(line[len("Mission:") :])  # the prompt quotes it as a JSON string
                     break
             plan = make_plan(mission or req.user, req.images[0] if req.images else None, self.params.camera)
             content = json.dumps(

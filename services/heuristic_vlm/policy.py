@@ -33,6 +33,8 @@ from services.heuristic_vlm.vision import (
     detect_boards,
     detect_gap,
 )
+from shared.messages import ModelDecision
+from shared.text import unquoted
 
 LEVELS = ("low", "medium", "high")
 BUOY_STOP_SURFACE_M = 0.2  # camera to a buoy's surface: reached (the hull is then ~0.4 m from it)
@@ -87,13 +89,13 @@ _LAST = re.compile(r"^Your last decision:\s*(forward|backward|left|right|hold)\s
 def read_prompt(system: str, user: str) -> PromptView:
     def line(prefix: str) -> str:
         m = re.search(rf"^{prefix}\s*(.*)$", user, re.M)
-        return m.group(1).strip() if m else ""
+        return unquoted(m.group(1)) if m else ""  # the prompt quotes the mission and the sub-task as JSON strings
 
     sub = re.search(r"^Current sub-task[^:]*:\s*(.*)$", user, re.M)
     last = _LAST.search(user)
     return PromptView(
         mission=line("Mission:"),
-        sub_task=sub.group(1).strip() if sub else "",
+        sub_task=unquoted(sub.group(1)) if sub else "",
         done_when=line("Done when:"),
         last_decision=last.group(1) if last else "",
         last_velocity=last.group(2) if last else "",
@@ -373,14 +375,7 @@ def navigate(
     return best
 
 
-@dataclasses.dataclass(frozen=True, kw_only=True)
-class PolicyReply:
-    reasoning: str
-    decision: str
-    velocity: str
-    sub_task_done: bool
-    mission_done: bool
-    answer: str = ""
+PolicyReply = ModelDecision  # the one decision type of every brain (shared/messages.py)
 
 
 def _subtask_kind(text: str) -> str:

@@ -25,6 +25,7 @@ from services.launcher.stack import REPO, ServiceSpec, Stack, StackError
 from shared.bus import ZenohBus
 from shared.config import BusConfig
 from shared.keys import health_wildcard, parse_health_key
+from shared.text import printable
 
 RESTART_BACKOFF_S = (0.5, 1.0, 2.0, 4.0, 8.0)
 
@@ -97,6 +98,7 @@ class Printer:
         self._emit(name, line)
 
     def _emit(self, name: str, text: str) -> None:
+        text = printable(text)  # a child's line may carry ESC/BEL/bidi bytes (a mission, a model's words)
         with self.lock:
             self.out.write(f"{name:>{self.width}} | {text}\n")
             self.out.flush()

@@ -26,6 +26,7 @@ import numpy as np  # noqa: E402
 from services.recorder.mcap_log import Record, read_recording  # noqa: E402
 from shared.motion import CYCLE_S, make_profile  # noqa: E402
 from shared.scenario import Scenario, ScenarioError, load_scenario  # noqa: E402
+from shared.text import printable  # noqa: E402
 
 ARROWS = {"forward": "^", "backward": "v", "left": "<", "right": ">", "hold": "o"}
 
@@ -233,7 +234,9 @@ def write_report(mcap_path: Path, out_dir: Path, scenario: str = "", title: str 
     chosen = plot_frames(d, out_dir / "frames.png")
     plot_velocity(d, out_dir / "velocity.png")
     ep = d.episode or {}
-    e = html.escape
+    def e(text: str) -> str:  # model and operator text: no control or bidi character reaches the page raw
+        return html.escape(printable(text))
+
     parts = [
         "<!doctype html><meta charset='utf-8'><title>UnderwaterVLA mission report</title>",
         "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}td,th{border:1px solid #ccc;padding:3px;"

@@ -1,8 +1,9 @@
 """`uvla mission`: start the whole stack locally, run one mission to its end, stop, report.
 
 The runner is a bus participant like any other: it publishes the mission on `mission`, watches
-`sim/episode`, `decision`, `link/state` and `nav/state` for the progress view, and ends when the
-simulator judges the episode (or the wall-clock limit passes). Exit codes: 0 success, 1 mission
+`sim/episode`, `mission/status`, `decision`, `link/state` and `nav/state` for the progress view, and
+ends when the simulator judges the episode, at once when the cerebellum declares the mission
+failed (its reason is the outcome's), or when the wall-clock limit passes. Exit codes: 0 success, 1 mission
 failure, 2 an error (the stack did not start, a bad option).
 """
 
@@ -22,9 +23,12 @@ from services.launcher.supervisor import Launcher, LaunchOptions, free_port
 from shared import keys
 from shared.bus import ZenohBus
 from shared.config import BusConfig
-from shared.messages import ClockHold, Decision, Episode, LinkState, Mission, NavState, Plan
+from shared.messages import ClockHold, Decision, Episode, LinkState, Mission, MissionStatus, NavState, Plan
 from shared.runtime import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK
 from shared.scenario import Scenario, load_scenario
+from shared.text import mission_text, printable
+
+MISSION_ID = 1  # the runner's one mission; re-sent with the same id to a restarted cerebellum
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -75,7 +79,7 @@ def overrides(o: MissionOptions) -> dict[str, list[str]]:
         "camera": [f"scenario={_q(o.scenario)}", f"turbidity_ntu={o.turbidity_ntu}", f"seed={o.seed}", f"clock={_q(clock)}"],
         "mpc": [f"controller={_q(o.controller)}", f"clock={_q(clock)}"],
         "enhance": [] if o.enhance else ["stages=[]"],
-        "cerebellum": [f"mode={_q(o.mode)}", f"lockstep={'true' if o.lockstep else 'false'}", f"clock={_q(clock)}"],
+        "cerebellum": [f"rules.mode={_q(o.mode)}", f"lockstep={'true' if o.lockstep else 'false'}", f"clock={_q(clock)}"],
         "link_emu": [f"scenario={_q(o.scenario)}", f"clock={_q(clock)}"],
         "brain_gateway": [],
         "recorder": [f"out_dir={_q(str(Path(o.report_dir).resolve()))}", 'name="mission"'],
@@ -123,6 +127,7 @@ class Progress:
         self.started = False  # the mission has been handed out
 
     def line(self, text: str) -> None:
+        text = printable(text)  # model and operator text never reaches the terminal with its control bytes
         if self.tty:
             self.out.write("\r\x1b[2K")
         self.out.write(text + "\n")
@@ -182,6 +187,7 @@ Hook = Callable[[Watch], None]
 def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | None = None,
                 on_tick: Hook | None = None) -> MissionResult:  # fmt: skip
     t_start = time.monotonic()
+    o = dataclasses.replace(o, text=mission_text(o.text))  # one safe line (control and bidi characters removed)
     try:
         o.validate()
         scenario = load_scenario(o.scenario)
@@ -193,6 +199,8 @@ def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | Non
     report_dir.mkdir(parents=True, exist_ok=True)
     prefix = "m" + uuid.uuid4().hex[:8]
     sets = overrides(o)
+    # The cerebellum keeps plan and progress here: a restarted one goes on with the mission.
+    sets["cerebellum"].append(f"state_dir={_q(str((report_dir / 'cerebellum_state').resolve()))}")
     if "heuristic_vlm" in stack.names():
         # The embedded model server on a free port, so missions (and tests) can run side by side.
         port = free_port()
@@ -249,6 +257,11 @@ def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | Non
 THINKERS = ("cerebellum", "link_emu", "brain_gateway")  # the participants that hold the sim clock
 
 
+def _declared_failure(statuses: list[MissionStatus]) -> MissionStatus | None:
+    """The cerebellum's failure verdict on the runner's mission, if one is among `statuses`."""
+    return next((s for s in statuses if s.mission_id == MISSION_ID and s.status == "failure"), None)
+
+
 def _recovery(bus: ZenohBus, o: MissionOptions, progress: Progress) -> Callable[[str, str], None]:
     """What the runner does when a service goes or comes back (liveliness, from the launcher).
 
@@ -270,7 +283,8 @@ def _recovery(bus: ZenohBus, o: MissionOptions, progress: Progress) -> Callable[
         elif event == "up" and service in restarted:
             restarted.discard(service)
             if service == "cerebellum" and progress.started:
-                mission.put(Mission(mission_id=2, text=o.text))
+                # The same mission (same id): a cerebellum that resumed it from its state file goes on.
+                mission.put(Mission(mission_id=MISSION_ID, text=o.text))
                 progress.line("cerebellum is back: mission sent again")
 
     return on_event
@@ -283,9 +297,10 @@ def _watch(w: Watch, o: MissionOptions, progress: Progress, t_start: float, on_t
     plans = bus.subscribe(keys.DOWNLINK_PLAN)
     links = bus.subscribe(keys.LINK_STATE)
     nav = bus.subscribe(keys.NAV_STATE)
+    statuses = bus.subscribe(keys.MISSION_STATUS)
     mission = bus.publisher(keys.MISSION)
     time.sleep(0.2)
-    mission.put(Mission(mission_id=1, text=o.text))
+    mission.put(Mission(mission_id=MISSION_ID, text=o.text))
     w.handed_out = time.monotonic()
     progress.started = True
     done_at: float | None = None
@@ -302,6 +317,14 @@ def _watch(w: Watch, o: MissionOptions, progress: Progress, t_start: float, on_t
             progress.decision(d)
             if d.mission_done and done_at is None:
                 done_at = now
+        ended = _declared_failure(statuses.drain())
+        if ended is not None:
+            # The vehicle gave the mission up (a brain unreachable, a refused mission, a budget spent):
+            # nothing more will happen, so the outcome is its reason, now, not the simulator's time limit.
+            progress.line(f"the cerebellum ended the mission: {ended.reason}")
+            sim_s = w.episode.elapsed_s if w.episode else (w.nav.stamp_ns / 1e9 if w.nav else 0.0)
+            return MissionResult(EXIT_FAILURE, "failure", ended.reason or "the cerebellum ended the mission",
+                                 now - t_start, sim_s, len(w.decisions))  # fmt: skip
         for p in plans.drain():
             progress.plan(p)
         link = links.take()

@@ -14,14 +14,14 @@ from typing import Literal, TypeVar
 
 from prometheus_client import Counter
 
-from shared.messages import SubTask
+from shared.messages import MAX_TEXT, ModelDecision, SubTask
+from shared.text import mission_text, one_line, quoted
 from shared.vlm.client import ChatResult, VlmClient, VlmError
 from shared.vlm.prompts import load_template
 from shared.vlm.replies import (
     DECISION_SCHEMA,
     PLAN_SCHEMA,
     BadReply,
-    DecisionReply,
     PlanReply,
     parse_decision,
     parse_plan,
@@ -76,20 +76,30 @@ def _ask(
             raise
 
 
+# Text from outside the code (the operator's mission, the planner's sub-tasks, the model's own words)
+# goes into a prompt as data: one line, quoted where it stands for itself, so that no newline or
+# look-alike label in it can open a section of its own (a fake "Current sub-task:" line).
+_FIELD_MAX = 1024
+
+
+def _q(text: str) -> str:
+    return quoted(one_line(text, _FIELD_MAX))
+
+
 def _plan_text(plan: Sequence[SubTask], current: int) -> str:
     if not plan:
         return "(no plan)"
     lines = []
     for i, s in enumerate(plan):
         mark = "->" if i == current else ("ok" if i < current else "  ")
-        done = f" (done when: {s.done_when})" if s.done_when else ""
-        lines.append(f"{mark} {i + 1}. {s.instruction}{done}")
+        done = f" (done when: {_q(s.done_when)})" if s.done_when else ""
+        lines.append(f"{mark} {i + 1}. {_q(s.instruction)}{done}")
     return "\n".join(lines)
 
 
 def _history_text(history: Sequence[str]) -> str:
     recent = list(history)[-MAX_HISTORY:]
-    return "\n".join(f"- {h}" for h in recent) if recent else "(none yet)"
+    return "\n".join(f"- {one_line(h, _FIELD_MAX)}" for h in recent) if recent else "(none yet)"
 
 
 class Executor:
@@ -125,21 +135,21 @@ class Executor:
         history: Sequence[str],
         state_text: str,
     ) -> str:
-        last = self._last or "(none yet)"
+        last = one_line(self._last, 2 * MAX_TEXT) or "(none yet)"  # the model's memory: never cut
+        state = one_line(state_text, _FIELD_MAX) or "(unknown)"
+        mission_q = quoted(mission_text(mission))
         if self.mode == "sbm":
-            return self.user_template.render(
-                mission=mission, history=_history_text(history), state=state_text or "(unknown)", last=last
-            )
+            return self.user_template.render(mission=mission_q, history=_history_text(history), state=state, last=last)
         task = sub_task or SubTask(instruction=mission, done_when="the mission is accomplished")
         return self.user_template.render(
-            mission=mission,
+            mission=mission_q,
             plan=_plan_text(plan, sub_task_index),
             number=sub_task_index + 1,
             count=max(len(plan), sub_task_index + 1),
-            sub_task=task.instruction,
-            done_when=task.done_when or "(not given)",
+            sub_task=_q(task.instruction),
+            done_when=_q(task.done_when) if task.done_when else "(not given)",
             history=_history_text(history),
-            state=state_text or "(unknown)",
+            state=state,
             last=last,
         )
 
@@ -152,7 +162,7 @@ class Executor:
         history: Sequence[str],
         state_text: str,
         image_jpeg: bytes,
-    ) -> tuple[DecisionReply, ChatResult]:
+    ) -> tuple[ModelDecision, ChatResult]:
         if mission != self._mission:
             self._mission = mission
             self._last = ""
@@ -190,7 +200,11 @@ class Planner:
             if snapshot_jpeg
             else "No camera snapshot is available."
         )
-        user = self.user_template.render(mission=mission, progress=progress or "(just started)", snapshot_note=note)
+        user = self.user_template.render(
+            mission=quoted(mission_text(mission)),
+            progress=_q(progress) if progress.strip() else "(just started)",
+            snapshot_note=note,
+        )
         images = (snapshot_jpeg,) if snapshot_jpeg else ()
         reply, result = _ask(self.client, "planner", self.system_template.render(), user, images, PLAN_SCHEMA, parse_plan)
         if not reply.reasoning and result.reasoning:

@@ -47,12 +47,26 @@ _DETAIL_MAX = 300
 class VlmError(Exception):
     """A chat call failed: kind is timeout | http | connect | bad_reply | stream."""
 
-    def __init__(self, kind: ErrorKind, detail: str, *, status: int = 0, retryable: bool = False) -> None:
+    def __init__(self, kind: ErrorKind, detail: str, *, status: int = 0, retryable: bool = False,
+                 endpoint: str = "") -> None:  # fmt: skip
         super().__init__(f"{kind}: {detail}")
         self.kind: ErrorKind = kind
         self.detail = detail
         self.status = status
         self.retryable = retryable
+        self.endpoint = endpoint  # the base URL called (never a key: keys travel in headers)
+
+    @property
+    def summary(self) -> str:
+        """One line for a person: what failed, and where ("HTTP 500 from http://127.0.0.1:8100/v1")."""
+        where = f" from {self.endpoint}" if self.endpoint else ""
+        if self.kind == "http" and self.status:
+            return f"HTTP {self.status}{where}"
+        if self.kind == "timeout":
+            return f"{self.detail.split(' (', 1)[0][:80]}{where}"
+        if self.kind == "connect":
+            return f"no connection to {self.endpoint or 'the server'}"
+        return f"{self.kind.replace('_', ' ')}{where}: {self.detail[:120]}"
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -223,6 +237,7 @@ class VlmClient:
                     continue
                 FAILURES.labels(e.kind).inc()
                 log.warning("vlm call failed", extra={"kind": e.kind, "detail": e.detail, "retries": retries})
+                e.endpoint = self.cfg.base_url
                 raise
         latency = time.perf_counter() - t0
         prompt_tokens = int(usage.get("prompt_tokens") or 0) if isinstance(usage, dict) else 0

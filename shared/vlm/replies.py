@@ -16,8 +16,8 @@ from typing import Any, Literal
 
 import jsonschema
 
-from shared.messages import MAX_TEXT, SubTask
-from shared.motion import DIRECTIONS, VELOCITY_LEVELS, Direction, VelocityLevel
+from shared.messages import MAX_TEXT, ModelDecision, SubTask
+from shared.motion import DIRECTIONS, VELOCITY_LEVELS
 
 BadKind = Literal["no_json", "invalid_json", "schema"]
 
@@ -83,16 +83,6 @@ class BadReply(ValueError):
         super().__init__(f"{kind}: {message}")
         self.kind: BadKind = kind
         self.message = message
-
-
-@dataclasses.dataclass(frozen=True, kw_only=True)
-class DecisionReply:
-    reasoning: str
-    decision: Direction
-    velocity: VelocityLevel
-    sub_task_done: bool
-    mission_done: bool
-    answer: str = ""
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -297,9 +287,10 @@ def _normalise_decision(v: dict[str, Any]) -> dict[str, Any]:
     return obj
 
 
-def parse_decision(text: str) -> DecisionReply:
+def parse_decision(text: str) -> ModelDecision:
+    """The executor's reply as the one decision type (validated: the enums are Direction/VelocityLevel)."""
     obj = _pick(_extract(text), _normalise_decision, _DECISION_VALIDATOR)
-    return DecisionReply(
+    return ModelDecision(
         reasoning=obj["reasoning"].strip()[:MAX_TEXT],
         decision=obj["decision"],
         velocity=obj["velocity"],

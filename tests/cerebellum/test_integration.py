@@ -6,13 +6,14 @@ The test plays the simulator, camera, MPC and the link (tests/cerebellum/vehicle
 from __future__ import annotations
 
 import json
+import signal
 from pathlib import Path
 
 import pytest
 
 from shared import keys
 from shared.bus import ZenohBus
-from shared.messages import Mission
+from shared.messages import Mission, MissionStatus
 from tests.cerebellum.chat_server import ChatServer, decision_json, plan_json
 from tests.cerebellum.vehicle_peer import VehiclePeer
 from tests.support import Router, bus_config, free_port, metric_value, start_service
@@ -68,7 +69,7 @@ def test_garbage_model_gives_counted_fallbacks(router: Router, prefix: str, tmp_
     with ChatServer(lambda role, body: "the pillar is over there, probably") as server:
         cb = start_service(
             "services.cerebellum", router, prefix, tmp_path,
-            args=[*vlm_args(server.base_url), *FAST, "--set", "mode=sbm", "--set", "max_consecutive_fallbacks=3"],
+            args=[*vlm_args(server.base_url), *FAST, "--set", "rules.mode=sbm", "--set", "rules.max_consecutive_fallbacks=3"],
         )  # fmt: skip
         try:
             with ZenohBus.open(bus_config(router, prefix)) as bus:
@@ -91,27 +92,72 @@ def test_garbage_model_gives_counted_fallbacks(router: Router, prefix: str, tmp_
             assert cb.stop() == 0
 
 
-def test_dead_model_server_is_a_fallback_not_a_crash(router: Router, prefix: str, tmp_path: Path) -> None:
+def test_a_dead_planner_is_asked_again_then_ends_the_mission_with_its_endpoint(router: Router, prefix: str,
+                                                                              tmp_path: Path) -> None:  # fmt: skip
     url = f"http://127.0.0.1:{free_port()}/v1"
     cb = start_service(
         "services.cerebellum", router, prefix, tmp_path,
-        args=[*vlm_args(url), *FAST, "--set", "plan_timeout_s=0.5", "--set", "max_consecutive_fallbacks=2"],
+        args=[*vlm_args(url), *FAST, "--set", "brain_outage_abort_s=2.0", "--set", "brain_retry_s=0.3"],
     )  # fmt: skip
     gw = start_service("services.brain_gateway", router, prefix, tmp_path, args=vlm_args(url))
     try:
         with ZenohBus.open(bus_config(router, prefix)) as bus:
+            statuses = bus.subscribe(keys.MISSION_STATUS)
             peer = VehiclePeer(bus)
+            seen: list[MissionStatus] = []
+
+            def ended(p: VehiclePeer) -> bool:
+                seen.extend(statuses.drain())
+                return any(s.status == "failure" for s in seen)
+
             peer.run_until(lambda p: False, 0.3)
             bus.publish(keys.MISSION, MISSION)
-            assert peer.run_until(lambda p: len(p.decisions) >= 2, 30.0), cb.log()[-3000:]
-        # the gateway answered with a refusal; the cerebellum fell back to the mission as one sub-task
-        assert peer.plans and not peer.plans[0].ok and "unavailable" in peer.plans[0].refusal
-        assert all(d.fallback and d.fallback_reason == "model_connect" for d in peer.decisions)
-        assert peer.decisions[0].sub_task == MISSION.text
-        assert metric_value(cb.metrics(), "uvla_cerebellum_fallbacks_total", reason="model_connect") == 2
-        assert metric_value(gw.metrics(), "uvla_brain_gateway_plans_total", outcome="error_connect") == 1
+            assert peer.run_until(ended, 30.0), cb.log()[-3000:]
+        # The gateway said the planner failed (not a refusal); the cerebellum asked again, holding, then gave up.
+        assert len(peer.plans) >= 2 and all(not p.ok and p.failed and url in p.refusal for p in peer.plans)
+        assert peer.decisions == [] and {c.direction for c in peer.cmds} == {"hold"}
+        end = next(s for s in seen if s.status == "failure")
+        assert end.reason.startswith("planner model unreachable for 2 s") and f"no connection to {url}" in end.reason
+        assert metric_value(gw.metrics(), "uvla_brain_gateway_plans_total", outcome="error_connect") >= 2
         logs = [json.loads(line) for line in cb.log().splitlines() if line.startswith("{")]
         assert any(rec.get("msg") == "mission ended" and rec.get("status") == "failure" for rec in logs)
     finally:
         assert cb.stop() == 0
         assert gw.stop() == 0
+
+
+def test_a_killed_cerebellum_resumes_its_mission_from_its_state_file(router: Router, prefix: str,
+                                                                     tmp_path: Path) -> None:  # fmt: skip
+    """SIGKILL mid-mission, a new process with the same config: same plan, same sub-task, step numbers go on."""
+
+    def answer(role: str, body: dict[str, object]) -> str:
+        return plan_json("turn to the far pillar", "go to it") if role == "plan" else decision_json("left", "low")
+
+    state = ["--set", f'state_dir="{tmp_path / "state"}"']
+    with ChatServer(answer) as server:
+        gw = start_service("services.brain_gateway", router, prefix, tmp_path, args=vlm_args(server.base_url))
+        args = [*vlm_args(server.base_url), *FAST, *state]
+        cb = start_service("services.cerebellum", router, prefix, tmp_path, args=args)
+        try:
+            with ZenohBus.open(bus_config(router, prefix)) as bus:
+                peer = VehiclePeer(bus)
+                peer.run_until(lambda p: False, 0.3)
+                bus.publish(keys.MISSION, MISSION)
+                assert peer.run_until(lambda p: len(p.decisions) >= 3, 30.0), cb.log()[-3000:]
+                cb.proc.send_signal(signal.SIGKILL)
+                cb.proc.wait(10)
+                cb.close_log()
+                before = len(peer.decisions)
+                n_requests = len(peer.requests)
+                cb = start_service("services.cerebellum", router, prefix, tmp_path, args=args)
+                assert peer.run_until(lambda p: len(p.decisions) >= before + 2, 30.0), cb.log()[-3000:]
+            steps = [d.step for d in peer.decisions]
+            assert steps == list(range(1, len(steps) + 1)), steps  # no step lost or counted twice
+            after = peer.decisions[before:]
+            assert all(d.sub_task == "turn to the far pillar" and d.sub_task_index == 0 for d in after)
+            assert len(peer.requests) == n_requests  # the plan came from the file, not over the link
+            assert len({c.cmd_id for c in peer.cmds}) == len(peer.cmds)  # no command id reused
+            assert '"mission resumed"' in cb.log()
+        finally:
+            cb.stop()
+            assert gw.stop() == 0

@@ -7,8 +7,17 @@ import numpy as np
 import pytest
 
 from services.cerebellum import logic
-from services.cerebellum.logic import FrameError, MissionRun, ModelDecision, Rules, StepContext
-from shared.messages import MAX_TEXT, CameraFrame, EnhancedFrame, Mission, NavState, Plan, SubTask
+from services.cerebellum.logic import FrameError, MissionRun, Rules, StepContext
+from shared.messages import (
+    MAX_TEXT,
+    CameraFrame,
+    EnhancedFrame,
+    Mission,
+    ModelDecision,
+    NavState,
+    Plan,
+    SubTask,
+)
 from shared.wire import decode, encode
 
 MISSION = Mission(mission_id=1, text="go to the farthest pillar and avoid the middle one")

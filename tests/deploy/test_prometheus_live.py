@@ -85,7 +85,7 @@ def test_every_dashboard_expression_returns_data_from_the_local_stack(tmp_path: 
         f"cerebellum.vlm.base_url={vlm_url}",
         f"brain_gateway.vlm.base_url={vlm_url}",
         "cerebellum.vlm.retries=0",  # so that a failed call is a failure, not a retry
-        "cerebellum.max_steps=10",  # the mission ends within the test
+        "cerebellum.rules.max_steps=10",  # the mission ends within the test
         "sim.bus.queue_depth=2",
         # Real time, as the containers run (deploy/vehicle/config): the dashboard is for a running
         # vehicle, and the test then does not depend on the lockstep hand-over.

@@ -71,7 +71,7 @@ def test_single_brain_baseline_runs_the_case_study_through_zenoh(
     # the baseline runs the same scenario to a verdict, one model call a step, with no cloud brain.
     opts = MissionOptions(text="Go to the farthest pillar while avoiding the middle one.", mode="sbm",
                           report_dir=str(tmp_path), wall_limit_s=240.0,
-                          extra={"cerebellum": ["max_steps=30"]})  # fmt: skip
+                          extra={"cerebellum": ["rules.max_steps=30"]})  # fmt: skip
     with open(tmp_path / "progress.txt", "w") as out:
         r = run_mission(opts, out=out)
     assert r.status in ("success", "failure") and r.reason and r.decisions <= 30
