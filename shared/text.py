@@ -60,8 +60,12 @@ def quoted(text: str) -> str:
     out: list[str] = []
     for ch in json.dumps(str(text), ensure_ascii=False):
         if is_unsafe(ch):  # json leaves bidi controls and U+2028 raw; escape them too (still valid JSON)
-            units = ch.encode("utf-16-be")
-            out.extend(f"\\u{int.from_bytes(units[i : i + 2], 'big'):04x}" for i in range(0, len(units), 2))
+            n = ord(ch)
+            if n > 0xFFFF:  # as JSON writes it: a surrogate pair
+                n -= 0x10000
+                out.append(f"\\u{0xD800 + (n >> 10):04x}\\u{0xDC00 + (n & 0x3FF):04x}")
+            else:
+                out.append(f"\\u{n:04x}")
         else:
             out.append(ch)
     return "".join(out)

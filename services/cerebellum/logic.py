@@ -96,7 +96,7 @@ class SavedRun(Struct):
     sub_task_index: int = spec(0, ge=-1)
     steps: int = spec(0, ge=0)
     steps_in_sub_task: int = spec(0, ge=0)
-    history: tuple[str, ...] = spec((), max_len=64)
+    history: tuple[str, ...] = spec((), max_len=MAX_TEXT, doc="recent step lines (each at most 200 characters)")
     consecutive_fallbacks: int = spec(0, ge=0)
     fallbacks: int = spec(0, ge=0)
     replans: int = spec(0, ge=0)
@@ -440,6 +440,10 @@ class Inputs:
     statuses: Sequence[MotionStatus] = ()
 
 
+# Phases in which the cerebellum itself holds no clock (a step's hold starts in READY, ends after LATENCY).
+_NOT_HOLDING = frozenset({Phase.IDLE, Phase.RESUMING, Phase.PLAN_WAIT, Phase.BRAIN_WAIT, Phase.EXECUTING, Phase.DONE})
+
+
 def s_to_ns(s: float) -> int:
     return int(round(s * 1e9))
 
@@ -718,6 +722,14 @@ class StepMachine:
         self._save()
 
     def _on_plan(self, plan: Plan) -> None:
+        self._take_plan(plan)
+        if self.phase in _NOT_HOLDING:
+            # In lockstep the link holds the clock for us with each delivery; a plan that does not
+            # start a step now (a failure to ask again about, a late or repeated answer) must let
+            # time run, or the retry (or the running motion) waits for ever.
+            self._hold_clock(False, "plan handled")
+
+    def _take_plan(self, plan: Plan) -> None:
         run = self.current
         if run is None or run.ended or self.config.mode == "sbm":
             self._note("plan not expected", "debug", count="plans", label="unexpected")

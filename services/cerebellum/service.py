@@ -126,6 +126,7 @@ class Cerebellum:
         identity = f"{config.bus.vehicle_id}/{config.bus.key_prefix}"
         self.machine = StepMachine(config, clock, wall_ns, identity=identity)
         self._state_path = state_path(config.state_dir) if config.state_dir else None
+        self._save_failed = False
         if self._state_path is not None:
             self._load_state()
 
@@ -288,7 +289,9 @@ class Cerebellum:
             STATE_EVENTS.labels("saved").inc()
         except OSError as e:  # a full or read-only disk costs the memory of a restart, not the mission
             STATE_EVENTS.labels("save_failed").inc()
-            log.error("state not saved", extra={"path": str(self._state_path), "error": str(e)[:200]})
+            level = logging.DEBUG if self._save_failed else logging.ERROR  # said once, counted every time
+            self._save_failed = True
+            log.log(level, "state not saved", extra={"path": str(self._state_path), "error": str(e)[:200]})
 
 
 def main(argv: Sequence[str] | None = None) -> int:

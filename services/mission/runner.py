@@ -26,7 +26,7 @@ from shared.config import BusConfig
 from shared.messages import ClockHold, Decision, Episode, LinkState, Mission, MissionStatus, NavState, Plan
 from shared.runtime import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK
 from shared.scenario import Scenario, load_scenario
-from shared.text import mission_text, printable
+from shared.text import MISSION_MAX_CHARS, one_line, printable
 
 MISSION_ID = 1  # the runner's one mission; re-sent with the same id to a restarted cerebellum
 
@@ -187,9 +187,14 @@ Hook = Callable[[Watch], None]
 def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | None = None,
                 on_tick: Hook | None = None) -> MissionResult:  # fmt: skip
     t_start = time.monotonic()
-    o = dataclasses.replace(o, text=mission_text(o.text))  # one safe line (control and bidi characters removed)
     try:
         o.validate()
+        # One safe line: control and bidi characters removed, whitespace folded. Too long is an error, not a cut.
+        clean = one_line(o.text, max_chars=len(o.text) + 1)
+        if len(clean) > MISSION_MAX_CHARS:
+            raise ValueError(f"the mission text is {len(clean)} characters; at most {MISSION_MAX_CHARS}")
+        o = dataclasses.replace(o, text=clean)
+        o.validate()  # it may be empty now
         scenario = load_scenario(o.scenario)
         stack = stack or load_stack(o.stack_file)
     except ValueError as e:  # ScenarioError, StackError are ValueErrors

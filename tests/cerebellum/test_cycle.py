@@ -398,3 +398,16 @@ def test_holds_are_built_with_the_lockstep_protocol() -> None:
     rig.poll()
     assert all(isinstance(h, ClockHold) and h.participant in ("cerebellum", "link_emu") for h in rig.holds)
     assert any(h.participant == "link_emu" and h.hold and h.reason == "uplink message" for h in rig.holds)
+
+
+def test_a_plan_that_starts_no_step_lets_the_clock_run() -> None:
+    """In lockstep the link holds the clock for the cerebellum with each delivery: a failed plan (to be
+    asked again later, in sim time) must release it, or the simulator stands still for ever."""
+    rig = Rig.make()
+    started(rig)
+    rig.poll()
+    n = len(rig.holds)
+    rig.give(plans=Plan(request_id=1, mission=MISSION.text, ok=False, failed=True, refusal="cloud model gave no "
+                        "valid plan (schema)"))  # fmt: skip
+    assert rig.poll() is Phase.PLAN_WAIT
+    assert (False, "plan handled") in [(h.hold, h.reason) for h in rig.holds[n:]]

@@ -8,6 +8,7 @@ rules themselves are tested without a bus in test_cycle.py.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import subprocess
 import sys
@@ -294,3 +295,19 @@ def test_the_state_file_is_written_each_step_and_a_new_instance_resumes_from_it(
     unreadable = _events("unreadable")
     fresh = Cerebellum(c.config, MemoryBus(), SimClock(), executor=object())
     assert fresh.phase is Phase.IDLE and _events("unreadable") - unreadable == 1
+
+
+def test_the_state_file_round_trips_a_full_run(tmp_path: Any) -> None:
+    from services.cerebellum.logic import MissionRun, SavedRun, StepContext
+    from services.cerebellum.state import load_state, save_state
+    from shared.messages import ModelDecision
+
+    run = MissionRun(dataclasses.replace(MISSION, text="ö" * 2000), Rules(history_len=50))
+    run.accept_plan(Plan(request_id=1, mission=run.mission.text, sub_tasks=tuple(
+        SubTask(instruction="i" * 1024, done_when="d" * 1024) for _ in range(64))))  # fmt: skip
+    for k in range(60):
+        run.on_model(ModelDecision(reasoning="r" * 4000, decision="left"), StepContext(stamp_ns=k, cmd_id=k))
+    saved = dataclasses.replace(run.saved("auv0/p"), cmd_id=60, request_id=3, pending_request=-1)
+    path = state_path(str(tmp_path))
+    save_state(path, saved)
+    assert load_state(path) == saved and isinstance(saved, SavedRun)
