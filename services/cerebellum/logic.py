@@ -55,8 +55,6 @@ from shared.motion import DIRECTIONS, VELOCITY_LEVELS
 from shared.text import clip, mission_text
 from shared.wire import Message, Struct, spec
 
-__all__ = ["Rules"]  # re-exported: the rules of a run live in config.py, nested in CerebellumConfig
-
 RunStatus = Literal["planning", "running", "success", "failure"]
 PlanSource = Literal["none", "cloud", "fallback", "sbm"]
 CMD_ID_GAP = 1000  # after a restart: ids jump past any command sent after the last save
@@ -1039,13 +1037,14 @@ class StepMachine:
         result = self.pending
         self.pending = None
         stamp = self._now()
+        self.motion_deadline_ns = now + s_to_ns(self.config.motion_timeout_s)
+        self.phase = Phase.EXECUTING
+        # Saved before it goes out: a kill between the two costs this step's record, never a step number twice.
+        self._save()
         self._emit(Send("decision", dataclasses.replace(result.decision, stamp_ns=stamp)))
         self.decisions_sent += 1
         self._take_statuses()  # statuses of earlier commands are of no interest now
         self._emit(Send("motion", dataclasses.replace(result.motion, stamp_ns=stamp)))
-        self.motion_deadline_ns = now + s_to_ns(self.config.motion_timeout_s)
-        self.phase = Phase.EXECUTING
-        self._save()
 
     def _poll_executing(self, now: int) -> None:
         done = False

@@ -134,7 +134,7 @@ def test_dead_cloud_model_gets_an_answer_and_is_not_cached() -> None:
     gw.poll()
     gw.poll()
     plans = bus.sent_on(keys.SHORE_PLAN)
-    assert len(plans) == 2 and all(not p.ok and "unavailable (connect)" in p.refusal for p in plans)
+    assert len(plans) == 2 and all(not p.ok and p.failed and "unavailable: no connection to http" in p.refusal for p in plans)
     assert len(gw.cache) == 0
 
 

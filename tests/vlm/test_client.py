@@ -137,6 +137,16 @@ def test_persistent_500_fails_after_retries(http_server: Server) -> None:
         c.chat("plain chat", "hi")
     assert e.value.kind == "http" and e.value.status == 500 and "injected failure" in e.value.detail
     assert metric("uvla_vlm_failures_total", kind="http") - failures0 == 1
+    # What a person reads (the cerebellum's outage reason): the status and the endpoint, not the body.
+    assert e.value.endpoint == c.cfg.base_url and e.value.summary == f"HTTP 500 from {c.cfg.base_url}"
+
+
+def test_failure_summaries_name_the_endpoint() -> None:
+    url = f"http://127.0.0.1:{free_port()}/v1"
+    with VlmClient(VlmConfig(base_url=url, retries=0, connect_timeout_s=1.0), env={}) as c, pytest.raises(VlmError) as e:
+        c.chat("plain chat", "hi")
+    assert e.value.kind == "connect" and e.value.summary == f"no connection to {url}"
+    assert VlmError("timeout", "ReadTimeout after 1.0 s", endpoint=url).summary == f"ReadTimeout after 1.0 s from {url}"
 
 
 def test_client_error_is_not_retried(http_server: Server) -> None:
