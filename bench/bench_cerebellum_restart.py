@@ -138,6 +138,9 @@ def trial(router_port: int, model_url: str, tmp: Path) -> float:
             t_first, d = world.decisions[seen]
             if d.step != world.decisions[seen - 1][1].step + 1:
                 raise RuntimeError(f"step numbers did not continue: {world.decisions[seen - 1][1].step} -> {d.step}")
+            if d.fallback or d.sub_task_index != world.decisions[seen - 1][1].sub_task_index + (
+                    1 if world.decisions[seen - 1][1].sub_task_done else 0):  # fmt: skip
+                raise RuntimeError(f"the first decision after the restart is not the model's on the same plan: {d}")
             return t_first - t_kill
         finally:
             stop(proc)

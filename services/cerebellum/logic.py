@@ -492,6 +492,7 @@ class StepMachine:
         self.next_model_try_ns = 0
         self.planner_down_since: int | None = None
         self.planner_failures = 0
+        self.planner_error = ""
         self._resume: SavedRun | None = None
         self._announced: tuple[object, ...] | None = None
         self._out: list[Action] = []
