@@ -115,6 +115,8 @@ def test_plans_that_are_not_taken() -> None:
     assert run.accept_plan(plan("a", mission="another mission")) == "other_mission"
     assert run.accept_plan(plan(ok=False)) == "refused"
     assert run.accept_plan(plan("  ")) == "empty"
+    failed = Plan(request_id=1, mission=MISSION.text, ok=False, failed=True, refusal="cloud model unavailable")
+    assert run.accept_plan(failed) == "failed"  # the planner failed: ask again, not a refusal
     assert run.status == "planning"
 
 
