@@ -7,8 +7,17 @@ import numpy as np
 import pytest
 
 from services.cerebellum import logic
-from services.cerebellum.logic import FrameError, MissionRun, ModelDecision, Rules, StepContext
-from shared.messages import MAX_TEXT, CameraFrame, EnhancedFrame, Mission, NavState, Plan, SubTask
+from services.cerebellum.logic import FrameError, MissionRun, Rules, StepContext
+from shared.messages import (
+    MAX_TEXT,
+    CameraFrame,
+    EnhancedFrame,
+    Mission,
+    ModelDecision,
+    NavState,
+    Plan,
+    SubTask,
+)
 from shared.wire import decode, encode
 
 MISSION = Mission(mission_id=1, text="go to the farthest pillar and avoid the middle one")
@@ -106,6 +115,8 @@ def test_plans_that_are_not_taken() -> None:
     assert run.accept_plan(plan("a", mission="another mission")) == "other_mission"
     assert run.accept_plan(plan(ok=False)) == "refused"
     assert run.accept_plan(plan("  ")) == "empty"
+    failed = Plan(request_id=1, mission=MISSION.text, ok=False, failed=True, refusal="cloud model unavailable")
+    assert run.accept_plan(failed) == "failed"  # the planner failed: ask again, not a refusal
     assert run.status == "planning"
 
 
