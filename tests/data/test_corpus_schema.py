@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 
-from shared.mission_spec import MissionSpec
+from shared.mission_spec import COLOURS, KINDS, MissionSpec
 
 MISSIONS = Path(__file__).parent / "missions"
 CATEGORIES = frozenset({
@@ -19,9 +19,13 @@ CATEGORIES = frozenset({
     "avoid", "avoid_every", "avoid_distance", "avoid_middle", "sequence", "question", "closing", "noise",
 })
 WHYS = frozenset({"unknown_object", "other_language", "impossible", "not_a_mission", "unsupported_action"})
-MIN_LINES = {"dev.jsonl": 150, "test.jsonl": 300, "ood.jsonl": 150}
-MIN_PER_CATEGORY = {"dev.jsonl": 10, "test.jsonl": 10}
+# dev2 / ood_dev: a second development corpus, written later by another developer (see the README).
+MISSION_FILES = ("dev.jsonl", "test.jsonl", "dev2.jsonl")
+OOD_FILES = ("ood.jsonl", "ood_dev.jsonl")
+MIN_LINES = {"dev.jsonl": 150, "test.jsonl": 300, "ood.jsonl": 150, "dev2.jsonl": 300, "ood_dev.jsonl": 120}
+MIN_PER_CATEGORY = {"dev.jsonl": 10, "test.jsonl": 10, "dev2.jsonl": 15}
 MIN_PER_WHY = 10
+MIN_LANGUAGES = {"ood_dev.jsonl": 10}  # other_language lines name their language in the note
 
 
 def _load(name: str) -> list[dict[str, Any]]:
@@ -39,7 +43,7 @@ def _key(text: str) -> str:
     return " ".join(re.findall(r"\w+", text.lower())) or text.strip()
 
 
-@pytest.mark.parametrize("name", ["dev.jsonl", "test.jsonl"])
+@pytest.mark.parametrize("name", MISSION_FILES)
 def test_every_expected_mission_decodes(name: str) -> None:
     for n, row in enumerate(_load(name), 1):
         where = f"{name}:{n} {row.get('text')!r}"
@@ -53,9 +57,10 @@ def test_every_expected_mission_decodes(name: str) -> None:
             assert t.letter == "" or t.letter in string.ascii_uppercase, f"{where}: letter {t.letter!r}"
 
 
-def test_out_of_domain_lines_are_well_formed() -> None:
-    for n, row in enumerate(_load("ood.jsonl"), 1):
-        where = f"ood.jsonl:{n} {row.get('text')!r}"
+@pytest.mark.parametrize("name", OOD_FILES)
+def test_out_of_domain_lines_are_well_formed(name: str) -> None:
+    for n, row in enumerate(_load(name), 1):
+        where = f"{name}:{n} {row.get('text')!r}"
         assert set(row) <= {"text", "why", "note"}, where
         assert isinstance(row["text"], str), where
         assert row["why"] in WHYS, where
@@ -86,7 +91,26 @@ def test_every_category_is_well_represented(name: str) -> None:
     assert not short, f"{name}: categories under {MIN_PER_CATEGORY[name]}: {short}"
 
 
-def test_every_refusal_reason_is_represented() -> None:
-    counts = collections.Counter(row["why"] for row in _load("ood.jsonl"))
+@pytest.mark.parametrize("name", OOD_FILES)
+def test_every_refusal_reason_is_represented(name: str) -> None:
+    counts = collections.Counter(row["why"] for row in _load(name))
     short = {w: counts[w] for w in sorted(WHYS) if counts[w] < MIN_PER_WHY}
-    assert not short, f"ood.jsonl: reasons under {MIN_PER_WHY}: {short}"
+    assert not short, f"{name}: reasons under {MIN_PER_WHY}: {short}"
+
+
+@pytest.mark.parametrize("name", sorted(MIN_LANGUAGES))
+def test_other_languages_are_many(name: str) -> None:
+    rows = [row for row in _load(name) if row["why"] == "other_language"]
+    assert all(row.get("note") for row in rows), f"{name}: an other_language line without its language"
+    languages = {row["note"] for row in rows}
+    assert len(languages) >= MIN_LANGUAGES[name], f"{name}: {len(languages)} languages: {sorted(languages)}"
+
+
+@pytest.mark.parametrize("name", MISSION_FILES)
+def test_every_colour_appears_on_every_kind(name: str) -> None:
+    seen = set()
+    for row in _load(name):
+        spec = MissionSpec.from_json(row["expected"])
+        seen |= {(t.colour, t.kind) for t in [s.target for s in spec.steps] + [a.target for a in spec.avoid]}
+    missing = sorted({(c, k) for c in COLOURS for k in KINDS} - seen)
+    assert not missing, f"{name}: colour x kind never named: {missing}"
