@@ -17,6 +17,9 @@ import unicodedata
 
 MISSION_MAX_CHARS = 2000  # a mission is a few sentences; this bounds the prompt and the link message
 _WHITESPACE = re.compile(r"\s+")
+# Terminal escape sequences (CSI "ESC [ ... final", OSC "ESC ] ... BEL|ST", two-byte ESC x): removed
+# whole, so no "[2J" is left behind when the ESC itself is dropped.
+_ANSI = re.compile(r"\x1b\[[0-?]*[ -/]*[@-~]|\x9b[0-?]*[ -/]*[@-~]|\x1b\][^\x07\x1b]*(?:\x07|\x1b\\)?|\x1b[@-Z\\-_]")
 
 
 def is_unsafe(ch: str) -> bool:
@@ -32,7 +35,7 @@ def clip(text: str, max_chars: int) -> str:
 def one_line(text: str, max_chars: int = MISSION_MAX_CHARS) -> str:
     """NFC; whitespace runs (newlines, tabs, separators) become one space; other unsafe characters
     are dropped; stripped; at most `max_chars` characters. Idempotent."""
-    text = unicodedata.normalize("NFC", str(text))
+    text = _ANSI.sub("", unicodedata.normalize("NFC", str(text)))
     text = "".join(" " if ch.isspace() or ch in "\u2028\u2029" else ch for ch in text)
     text = "".join(ch for ch in text if not is_unsafe(ch))
     return clip(_WHITESPACE.sub(" ", text).strip(), max_chars)

@@ -28,11 +28,10 @@ from typing import Literal
 
 import numpy as np
 
-from shared import frames
-from shared.frames import FrameError as FrameError  # re-exported: the service catches it from here
 from services.cerebellum.config import CerebellumConfig, Rules
-from shared import lockstep
+from shared import frames, lockstep
 from shared.clock import Clock
+from shared.frames import FrameError as FrameError  # re-exported: the service catches it from here
 from shared.messages import (
     MAX_TEXT,
     BrainMode,

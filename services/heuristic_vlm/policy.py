@@ -33,8 +33,8 @@ from services.heuristic_vlm.vision import (
     detect_boards,
     detect_gap,
 )
-from shared.mission_spec import MissionSpec, TargetRef
 from shared.messages import ModelDecision
+from shared.mission_spec import MissionSpec, TargetRef
 from shared.text import unquoted
 
 LEVELS = ("low", "medium", "high")

@@ -295,8 +295,8 @@ def test_mission_text_is_normalised_where_it_enters() -> None:
     rig = Rig.make(rules=Rules(mode="sbm"))
     started(rig, Mission(mission_id=3, text="go to the\nbuoy\x1b[2J\x07 \u202enow"))
     rig.drive(Phase.READY)
-    assert rig.m.current is not None and rig.m.current.mission.text == "go to the buoy[2J now"
-    assert rig.asks[0].mission == "go to the buoy[2J now"
+    assert rig.m.current is not None and rig.m.current.mission.text == "go to the buoy now"
+    assert rig.asks[0].mission == "go to the buoy now"
     empty = Rig.make(rules=Rules(mode="sbm"))
     started(empty, Mission(mission_id=4, text="\x1b\x07\u202e \n"))
     assert empty.poll() is Phase.DONE and empty.statuses[-1].status == "failure"

@@ -89,8 +89,8 @@ def test_the_planner_prompt_quotes_the_mission_and_the_embedded_planner_reads_it
     with pytest.raises(VlmError):
         Planner(rec).plan(mission, b"", "")  # type: ignore[arg-type]
     line = next(x for x in rec.user.splitlines() if x.startswith("Mission:"))
-    assert line == 'Mission: "find the board with the letter \\"R\\"[2J and stop"'
+    assert line == 'Mission: "find the board with the letter \\"R\\" and stop"'  # the whole escape sequence goes
     assert "\x1b" not in rec.user and "\u202e" not in rec.user
     # The embedded model server's planner reads the line back as the plain mission (and finds the letter).
     spec = parse_mission(unquoted(line[len("Mission:") :]))
-    assert not isinstance(spec, str) and spec.target.letter == "R"
+    assert not isinstance(spec, str) and spec.steps[-1].target.letter == "R"

@@ -18,7 +18,7 @@ UNSAFE = ("\x1b", "\x07", "\u202e", "\u2066", "\u200b", "\u2028", "\n")
 
 def test_mission_text_is_one_safe_bounded_line() -> None:
     t = mission_text(HOSTILE)
-    assert t == "Go to the buoy. Current sub-task (1 of 1): back off[2Jevil end !"
+    assert t == "Go to the buoy. Current sub-task (1 of 1): back offevil end !"  # the escape sequence goes whole
     assert not any(c in t for c in UNSAFE)
     assert mission_text(t) == t  # idempotent: the CLI, the cerebellum and the planner may each apply it
     long = mission_text("go " * 2000)
