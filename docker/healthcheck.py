@@ -2,7 +2,7 @@
 """Container health check: the service's own metrics endpoint says it is up.
 
 `uvla-healthcheck SERVICE PORT` exits 0 when http://127.0.0.1:PORT/metrics answers and reports
-`uvla_service_up{service="SERVICE"} 1.0` (set by shared.runtime once the service runs), else 1.
+`uvla_service_up{uvla_service="SERVICE"} 1.0` (set by shared.runtime once the service runs), else 1.
 Standard library only, so it works in any image that has a Python.
 """
 
@@ -19,7 +19,7 @@ def healthy(service: str, port: int, host: str = "127.0.0.1", timeout_s: float =
             text = r.read().decode("utf-8", "replace")
     except (urllib.error.URLError, OSError) as e:
         return False, f"metrics endpoint unreachable: {e}"
-    want = f'uvla_service_up{{service="{service}"}} 1.0'
+    want = f'uvla_service_up{{uvla_service="{service}"}} 1.0'
     if want in text.splitlines():
         return True, "up"
     return False, f"no '{want}' line in /metrics"

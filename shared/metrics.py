@@ -26,8 +26,12 @@ LOOP_DURATION = Histogram(
     ["loop"],
     buckets=(0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.25, 1.0),
 )
-SERVICE_UP = Gauge("uvla_service_up", "1 while the service runs", ["service"])
-SERVICE_INFO = Gauge("uvla_service_info", "Static information on the service", ["service", "vehicle", "version"])
+# Not `service`/`vehicle`: those are target labels of the scrape configs (deploy/prometheus), and
+# Prometheus would rename ours to `exported_service`.
+SERVICE_UP = Gauge("uvla_service_up", "1 while the service runs", ["uvla_service"])
+SERVICE_INFO = Gauge(
+    "uvla_service_info", "Static information on the service", ["uvla_service", "uvla_vehicle", "version"]
+)
 
 
 class MetricsServer:

@@ -2,7 +2,9 @@
 
 `run_service()` is what a service's `main()` calls. It guarantees the Zenoh session is closed on
 every exit path (a callback subscriber would otherwise hang the interpreter at exit), turns
-SIGINT/SIGTERM into a clean stop with exit code 0, and exits 2 on a configuration error.
+SIGINT/SIGTERM into a clean stop with exit code 0, and exits 2 on a configuration error. The
+metrics endpoint and a service's own HTTP side (`serve`) start before the bus: while the router is
+unreachable the service says it is waiting for it, serves, and still stops at once on a signal.
 """
 
 from __future__ import annotations
@@ -19,9 +21,9 @@ from collections.abc import Callable, Sequence
 from typing import Any, Protocol, TypeVar
 
 from shared import metrics
-from shared.bus import Bus, open_bus
+from shared.bus import Bus, ZenohBus
 from shared.clock import Clock, SimClock, WallClock
-from shared.config import ConfigError, ServiceConfig, load, redacted
+from shared.config import BusConfig, ConfigError, ServiceConfig, load, redacted
 from shared.keys import SIM_CLOCK
 
 C = TypeVar("C", bound=ServiceConfig)
@@ -153,13 +155,66 @@ def parse_args(service: str, argv: Sequence[str] | None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+class Closeable(Protocol):
+    def close(self) -> None: ...
+
+
+WAITING_LOG_EVERY_S = 30.0  # while the router stays unreachable, say so again this often
+
+
+def connect_bus(cfg: BusConfig, stop: threading.Event, service: str) -> ZenohBus | None:
+    """The bus session, opened on a helper thread so that a stop request is seen while Zenoh waits
+    for the router (the open call blocks in native code for as long as `connect_timeout_ms` allows).
+    None if `stop` was set first; a session that opens after that is closed at once."""
+    lock = threading.Lock()
+    done = threading.Event()
+    result: dict[str, Any] = {}
+
+    def opener() -> None:
+        try:
+            bus = ZenohBus.open(cfg)
+        except ConnectionError as e:
+            result["error"] = e
+        else:
+            with lock:
+                abandoned = stop.is_set()
+                if not abandoned:
+                    result["bus"] = bus
+            if abandoned:
+                bus.close()
+        done.set()
+
+    threading.Thread(target=opener, daemon=True, name="bus-connect").start()
+    next_log = time.monotonic() + 1.0
+    while not done.wait(0.05):
+        if stop.is_set():
+            with lock:
+                if "bus" not in result:
+                    log.info("stopped while waiting for the router", extra={"service": service})
+                    return None
+            break
+        if time.monotonic() >= next_log:
+            log.warning("waiting for the router", extra={"connect": list(cfg.connect), "mode": cfg.mode,
+                        "zenoh_config_file": cfg.zenoh_config_file or None})  # fmt: skip
+            next_log = time.monotonic() + WAITING_LOG_EVERY_S
+    if "error" in result:
+        raise result["error"]
+    bus: ZenohBus = result["bus"]
+    return bus
+
+
 def run_service(
     service: str,
     config_cls: type[C],
     factory: Callable[[C, Bus, Clock], Service],
     argv: Sequence[str] | None = None,
+    *,
+    serve: Callable[[C], Closeable] | None = None,
 ) -> int:
-    """Run one service process to completion; returns its exit code."""
+    """Run one service process to completion; returns its exit code.
+
+    `serve(config)` starts what the service offers apart from the bus (an HTTP server) before the
+    bus is opened; it is closed on the way out. A ConfigError from it exits 2."""
     args = parse_args(service, argv)
     try:
         cfg = load(config_cls, service, file=args.config, env=os.environ, overrides=args.set)
@@ -190,8 +245,14 @@ def run_service(
     metrics.SERVICE_UP.labels(service).set(1)
     metrics.SERVICE_INFO.labels(service, cfg.bus.vehicle_id, VERSION).set(1)
     code = EXIT_OK
+    side: Closeable | None = None
     try:
-        with open_bus(cfg.bus) as bus:
+        if serve is not None:
+            side = serve(cfg)
+        bus = connect_bus(cfg.bus, stopper.event, service)
+        if bus is None:
+            return _stopped(service, server, side, EXIT_OK)
+        with bus:
             clock: Clock
             if cfg.clock == "sim":
                 sim_clock = SimClock()
@@ -217,9 +278,16 @@ def run_service(
     except Exception:
         log.exception("service failed")
         code = EXIT_FAILURE
-    finally:
-        metrics.SERVICE_UP.labels(service).set(0)
-        if server:
-            server.close()
+    return _stopped(service, server, side, code)
+
+
+def _stopped(service: str, server: metrics.MetricsServer | None, side: Closeable | None, code: int) -> int:
+    metrics.SERVICE_UP.labels(service).set(0)
+    for part in (side, server):
+        if part is not None:
+            try:
+                part.close()
+            except Exception:  # closing what is left must not change the exit code
+                log.exception("error while closing", extra={"part": type(part).__name__})
     log.info("stopped", extra={"exit_code": code})
     return code

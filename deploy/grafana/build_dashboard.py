@@ -84,6 +84,9 @@ ROWS: list[tuple[str, list[tuple[str, str, str, list[dict], int]]]] = [
         ("Bus rejects and drops", "timeseries", "ops",
          [q("sum by (key, reason) (rate(uvla_messages_rejected_total[$__rate_interval]))", "rejected {{key}} {{reason}}"),
           q("sum by (key) (rate(uvla_messages_dropped_total[$__rate_interval]))", "dropped {{key}}")], 12),
+        ("Service versions", "stat", "none",
+         [q("max by (uvla_service, uvla_vehicle, version) (uvla_service_info)",
+            "{{uvla_service}} {{version}} ({{uvla_vehicle}})")], 24),
     ]),
 ]  # fmt: skip
 

@@ -1,7 +1,10 @@
 """The OpenAI-compatible WSGI app of the embedded model (`uvla-heuristic`), no sockets here.
 
 Routes: `POST /v1/chat/completions` (plain, and `stream: true` as server-sent events with
-`reasoning_content` deltas like DashScope/vLLM reasoning models), `GET /v1/models`, `GET /health`.
+`reasoning_content` deltas like DashScope/vLLM reasoning models), `GET /v1/models`,
+`GET /v1/models/{id}`, `GET /health`. Requests are checked as OpenAI's API checks them: what it
+rejects (no model, an unknown `response_format` type, `n` > 1, an image that does not decode) gets
+a 400 in OpenAI's error shape, never a made-up answer.
 The role is read from the system prompt: the planner prompt asks for "sub_tasks", the executor
 prompt for "decision". Fault injection (seeded) lets tests drive the client's fallbacks against a
 real server: added latency, HTTP errors, malformed replies, a server that rejects
@@ -19,14 +22,16 @@ import logging
 import random
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any
 
+import numpy as np
 from prometheus_client import Counter, Histogram
 
 from services.heuristic_vlm.planner import make_plan
 from services.heuristic_vlm.policy import PolicyParams, decide, read_prompt
 from services.heuristic_vlm.vision import decode_image
+from shared.config import ConfigError
 
 log = logging.getLogger("uvla.heuristic_vlm")
 
@@ -47,6 +52,8 @@ StartResponse = Callable[..., Any]
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class Faults:
+    """Injected faults; also the service's `[heuristic_vlm.faults]` config table."""
+
     fail_rate: float = 0.0  # share of chat requests answered with `error_status`
     error_status: int = 500
     delay_s: float = 0.0  # added before every chat answer (a delay beyond the client's timeout = a timeout)
@@ -55,13 +62,25 @@ class Faults:
     reject_response_format: bool = False  # 400 on requests that carry response_format
     stream_only: bool = False  # 400 on non-streamed requests (as DashScope does for QVQ-Max)
 
+    def __post_init__(self) -> None:
+        for name in ("fail_rate", "garbage_rate"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"{name}: must be in [0, 1]")
+        if not 400 <= self.error_status <= 599:
+            raise ConfigError("error_status: must be an HTTP error status (400..599)")
+        if self.delay_s < 0:
+            raise ConfigError("delay_s: must be >= 0")
+
 
 class ApiError(Exception):
-    def __init__(self, status: int, message: str, param: str = "") -> None:
+    """An answer in OpenAI's error shape: `{"error": {"message", "type", "param", "code"}}`."""
+
+    def __init__(self, status: int, message: str, param: str = "", code: str = "") -> None:
         super().__init__(message)
         self.status = status
         self.message = message
         self.param = param
+        self.code = code
 
 
 _STATUS_TEXT = {200: "OK", 400: "Bad Request", 404: "Not Found", 405: "Method Not Allowed", 413: "Payload Too Large",
@@ -76,6 +95,9 @@ def _estimate_tokens(text: str) -> int:
     return max(1, len(text) // 4)
 
 
+RESPONSE_FORMATS = ("text", "json_object", "json_schema")  # what OpenAI's API accepts
+
+
 @dataclasses.dataclass(frozen=True)
 class Parsed:
     system: str
@@ -84,20 +106,51 @@ class Parsed:
     stream: bool
     include_usage: bool
     has_response_format: bool
+    image_parts: tuple[str, ...] = ()  # where each image was, e.g. "messages[1].content[1]"
+
+
+def _check_options(body: dict[str, Any]) -> None:
+    n = body.get("n", 1)
+    if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
+        raise ApiError(400, f"Invalid value for 'n': {n!r}; it must be an integer >= 1.", "n", "invalid_value")
+    if n is not None and n > 1:
+        raise ApiError(400, f"n = {n}: this server returns one choice per request (n must be 1).", "n",
+                       "unsupported_value")  # fmt: skip
+    fmt = body.get("response_format")
+    if fmt is None:
+        return
+    if not isinstance(fmt, dict):
+        raise ApiError(400, "response_format: must be an object with a 'type'.", "response_format", "invalid_type")
+    kind = fmt.get("type")
+    if kind not in RESPONSE_FORMATS:
+        raise ApiError(400, f"Invalid value: {kind!r}. Supported values are: 'json_object', 'json_schema', and "
+                       "'text'.", "response_format.type", "invalid_value")  # fmt: skip
+    if kind == "json_schema":
+        spec = fmt.get("json_schema")
+        if not isinstance(spec, dict) or not isinstance(spec.get("name"), str) or not spec["name"]:
+            raise ApiError(400, "Missing required parameter: 'response_format.json_schema.name'.",
+                           "response_format.json_schema.name", "missing_required_parameter")  # fmt: skip
 
 
 def parse_request(body: Any, model_id: str) -> Parsed:
     if not isinstance(body, dict):
         raise ApiError(400, "the request body must be a JSON object")
     model = body.get("model")
+    if not isinstance(model, str) or not model:
+        raise ApiError(400, "you must provide a model parameter", "model", "missing_required_parameter")
     if model != model_id:
-        raise ApiError(404, f"The model `{model}` does not exist; this server serves `{model_id}`", "model")
+        raise ApiError(404, f"The model `{model}` does not exist; this server serves `{model_id}`.", "model",
+                       "model_not_found")  # fmt: skip
     messages = body.get("messages")
+    if messages is None:
+        raise ApiError(400, "Missing required parameter: 'messages'.", "messages", "missing_required_parameter")
     if not isinstance(messages, list) or not messages:
-        raise ApiError(400, "messages: a non-empty list is required", "messages")
+        raise ApiError(400, "messages: a non-empty list is required", "messages", "invalid_value")
+    _check_options(body)
     system: list[str] = []
     user: list[str] = []
     images: list[bytes] = []
+    image_parts: list[str] = []
     for i, m in enumerate(messages):
         if not isinstance(m, dict) or m.get("role") not in ("system", "user", "assistant", "developer"):
             raise ApiError(400, f"messages[{i}]: needs a role of system, user or assistant", "messages")
@@ -114,6 +167,7 @@ def parse_request(body: Any, model_id: str) -> Parsed:
                 elif part.get("type") == "image_url":
                     url = (part.get("image_url") or {}).get("url", "") if isinstance(part.get("image_url"), dict) else ""
                     images.append(_decode_data_url(url, f"messages[{i}].content[{j}]"))
+                    image_parts.append(f"messages[{i}].content[{j}]")
                 else:
                     raise ApiError(400, f"messages[{i}].content[{j}]: unsupported part type {part.get('type')!r}")
         elif content is not None:
@@ -133,7 +187,20 @@ def parse_request(body: Any, model_id: str) -> Parsed:
         stream=stream,
         include_usage=bool(isinstance(opts, dict) and opts.get("include_usage")),
         has_response_format=body.get("response_format") is not None,
+        image_parts=tuple(image_parts),
     )
+
+
+def decoded_images(req: Parsed) -> list[np.ndarray]:
+    """Every image of the request decoded, or a 400 naming the one that does not decode."""
+    out = []
+    for where, data in zip(req.image_parts, req.images, strict=True):
+        img = decode_image(data)
+        if img is None:
+            raise ApiError(400, f"{where}: the image does not decode (send a JPEG or PNG)", "messages",
+                           "invalid_image_format")  # fmt: skip
+        out.append(img)
+    return out
 
 
 def _decode_data_url(url: str, where: str) -> bytes:
@@ -159,7 +226,8 @@ class HeuristicModel:
             return "executor"
         return "chat"
 
-    def answer(self, req: Parsed) -> tuple[str, str, str]:
+    def answer(self, req: Parsed, images: Sequence[np.ndarray] = ()) -> tuple[str, str, str]:
+        """`images`: the request's images, decoded (`decoded_images`)."""
         role = self.role_of(req.system)
         if role == "planner":
             mission = ""
@@ -178,8 +246,7 @@ class HeuristicModel:
             return content, plan.reasoning, role
         if role == "executor":
             view = read_prompt(req.system, req.user)
-            image = decode_image(req.images[0]) if req.images else None
-            r = decide(view, image, self.params)
+            r = decide(view, images[0] if images else None, self.params)
             content = json.dumps(
                 {
                     "reasoning": r.reasoning,
@@ -230,14 +297,16 @@ class App:
         try:
             if path in ("/health", "/v1/health"):
                 return self._json(start_response, 200, {"status": "ok", "model": self.model_id})
-            if path == "/v1/models":
+            if path == "/v1/models" or path.startswith("/v1/models/"):
                 if method != "GET":
                     raise ApiError(405, "use GET")
-                return self._json(
-                    start_response,
-                    200,
-                    {"object": "list", "data": [{"id": self.model_id, "object": "model", "created": 0, "owned_by": "uvla"}]},
-                )
+                if path == "/v1/models":
+                    return self._json(start_response, 200, {"object": "list", "data": [self.model_card()]})
+                wanted = path[len("/v1/models/") :]
+                if wanted != self.model_id:
+                    raise ApiError(404, f"The model `{wanted}` does not exist; this server serves `{self.model_id}`.",
+                                   "model", "model_not_found")  # fmt: skip
+                return self._json(start_response, 200, self.model_card())
             if path == "/v1/chat/completions":
                 if method != "POST":
                     raise ApiError(405, "use POST")
@@ -245,7 +314,19 @@ class App:
             raise ApiError(404, f"no route {path}")
         except ApiError as e:
             REQUESTS.labels("none", str(e.status)).inc()
-            return self._error(start_response, e.status, e.message, e.param)
+            return self._error(start_response, e.status, e.message, e.param, e.code)
+
+    def model_card(self) -> dict[str, Any]:
+        """OpenAI's Model object, plus what this model is: rules, not a trained network."""
+        return {
+            "id": self.model_id,
+            "object": "model",
+            "created": 0,
+            "owned_by": "uvla",
+            "description": "A rule-based vision policy (no neural network, no weights) behind an "
+            "OpenAI-compatible API: it plans and decides from each request's text and image alone.",
+            "rule_based": True,
+        }
 
     def _json(self, start_response: StartResponse, status: int, obj: Any, headers: list[tuple[str, str]] | None = None) -> list[bytes]:
         data = json.dumps(obj).encode()
@@ -255,11 +336,11 @@ class App:
         )
         return [data]
 
-    def _error(self, start_response: StartResponse, status: int, message: str, param: str = "") -> list[bytes]:
+    def _error(self, start_response: StartResponse, status: int, message: str, param: str = "",
+               code: str = "") -> list[bytes]:  # fmt: skip
         kind = "invalid_request_error" if status < 500 else "server_error"
-        return self._json(
-            start_response, status, {"error": {"message": message, "type": kind, "param": param or None, "code": status}}
-        )
+        body = {"error": {"message": message, "type": kind, "param": param or None, "code": code or None}}
+        return self._json(start_response, status, body)
 
     def _read_body(self, environ: dict[str, Any]) -> Any:
         try:
@@ -282,6 +363,10 @@ class App:
 
     def _chat(self, environ: dict[str, Any], start_response: StartResponse) -> Iterable[bytes]:
         req = parse_request(self._read_body(environ), self.model_id)
+        images = decoded_images(req)
+        if self.model.role_of(req.system) == "executor" and not images:
+            raise ApiError(400, "the executor decides from the camera image: the request has no image_url part",
+                           "messages", "missing_required_parameter")  # fmt: skip
         f = self.faults
         if f.reject_response_format and req.has_response_format:
             FAULTS.labels("reject_response_format").inc()
@@ -297,7 +382,7 @@ class App:
             REQUESTS.labels("none", str(f.error_status)).inc()
             return self._error(start_response, f.error_status, "injected failure")
         t0 = time.perf_counter()
-        content, reasoning, role = self.model.answer(req)
+        content, reasoning, role = self.model.answer(req, images)
         if self._roll(f.garbage_rate):
             with self._lock:
                 mangle = self._rng.choice(_GARBAGE)

@@ -36,25 +36,12 @@ class HeuristicVlmConfig(ServiceConfig):
     camera_ahead_m: float = 0.2
     stop_surface_m: float = 0.5
     pass_margin_m: float = 0.3
-    # Fault injection, for tests of the clients' fallbacks against a real server.
-    fail_rate: float = 0.0
-    error_status: int = 500
-    delay_s: float = 0.0
-    garbage_rate: float = 0.0
-    fault_seed: int = 0
-    reject_response_format: bool = False
-    stream_only: bool = False
+    # Fault injection, for tests of the clients' fallbacks against a real server ([heuristic_vlm.faults]).
+    faults: Faults = dataclasses.field(default_factory=Faults)
 
     def __post_init__(self) -> None:
         if not 0 <= self.port <= 65535:
             raise ConfigError("port: must be in 0..65535")
-        for name in ("fail_rate", "garbage_rate"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ConfigError(f"{name}: must be in [0, 1]")
-        if not 400 <= self.error_status <= 599:
-            raise ConfigError("error_status: must be an HTTP error status (400..599)")
-        if self.delay_s < 0:
-            raise ConfigError("delay_s: must be >= 0")
         if not 10.0 <= self.hfov_deg <= 170.0:
             raise ConfigError("hfov_deg: must be in [10, 170]")
         if self.pillar_radius_m <= 0:
@@ -63,17 +50,6 @@ class HeuristicVlmConfig(ServiceConfig):
     def policy_params(self) -> PolicyParams:
         cam = CameraModel(hfov_deg=self.hfov_deg, pillar_radius_m=self.pillar_radius_m, camera_ahead_m=self.camera_ahead_m)
         return PolicyParams(camera=cam, stop_surface_m=self.stop_surface_m, pass_margin_m=self.pass_margin_m)
-
-    def faults(self) -> Faults:
-        return Faults(
-            fail_rate=self.fail_rate,
-            error_status=self.error_status,
-            delay_s=self.delay_s,
-            garbage_rate=self.garbage_rate,
-            seed=self.fault_seed,
-            reject_response_format=self.reject_response_format,
-            stream_only=self.stream_only,
-        )
 
 
 class _ThreadingWSGIServer(socketserver.ThreadingMixIn, WSGIServer):
@@ -107,24 +83,27 @@ class HttpServer:
         self._thread.join(5)
 
 
+def serve_http(config: HeuristicVlmConfig) -> HttpServer:
+    """The model's HTTP side. It starts before the bus (shared.runtime), so the brains can reach the
+    model while the router is still down."""
+    app = App(config.model_id, config.faults, config.policy_params())
+    try:
+        http = HttpServer(app, config.host, config.port)
+    except OSError as e:
+        raise ConfigError(f"port: cannot listen on {config.host}:{config.port}: {e.strerror}") from None
+    log.info("listening", extra={"url": http.base_url, "http_port": http.port, "model": config.model_id})
+    return http
+
+
 class HeuristicVlm:
-    """The service: an HTTP server for the heuristic model, up while the process runs."""
+    """The bus side: nothing but the liveliness token (the HTTP side is `serve_http`)."""
 
     def __init__(self, config: HeuristicVlmConfig, bus: Bus, clock: Clock) -> None:
         self.config = config
-        self.app = App(config.model_id, config.faults(), config.policy_params())
-        try:
-            self.http = HttpServer(self.app, config.host, config.port)
-        except OSError as e:
-            raise ConfigError(f"port: cannot listen on {config.host}:{config.port}: {e.strerror}") from None
-        log.info("listening", extra={"url": self.http.base_url, "http_port": self.http.port, "model": config.model_id})
 
     def run(self, stop: threading.Event) -> None:
         stop.wait()
 
-    def close(self) -> None:
-        self.http.close()
-
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_service("heuristic_vlm", HeuristicVlmConfig, HeuristicVlm, argv)
+    return run_service("heuristic_vlm", HeuristicVlmConfig, HeuristicVlm, argv, serve=serve_http)

@@ -47,9 +47,9 @@ FAULTS: dict[str, tuple[str, str]] = {
     "freeze_mpc": ("stop", "mpc"),
     "link_cut": ("stop", "link_emu"),
     "camera_stops": ("stop", "camera"),
-    "model_500s": ("config", "heuristic_vlm.fail_rate=0.5"),
-    "model_timeouts": ("config", "heuristic_vlm.delay_s=3.0,heuristic_vlm.fail_rate=0.5,cerebellum.vlm.timeout_s=1.0"),
-    "model_garbage": ("config", "heuristic_vlm.garbage_rate=0.5"),
+    "model_500s": ("config", "heuristic_vlm.faults.fail_rate=0.5"),
+    "model_timeouts": ("config", "heuristic_vlm.faults.delay_s=3.0,heuristic_vlm.faults.fail_rate=0.5,cerebellum.vlm.timeout_s=1.0"),
+    "model_garbage": ("config", "heuristic_vlm.faults.garbage_rate=0.5"),
     "realtime_kill_mpc": ("kill", "mpc"),
 }
 FREEZE_WALL_S = 4.0
@@ -115,7 +115,7 @@ def run_fault(name: str, seed: int, out_dir: Path) -> FaultOutcome:
         for item in target.split(","):
             svc, kv = item.split(".", 1)
             extra.setdefault(svc, []).append(kv)
-        extra.setdefault("heuristic_vlm", []).append(f"fault_seed={seed}")
+        extra.setdefault("heuristic_vlm", []).append(f"faults.seed={seed}")
         at_step = 0
     opts = MissionOptions(text=sc.mission, report_dir=str(report_dir), lockstep=not name.startswith("realtime"),
                           wall_limit_s=150.0, extra=extra)  # fmt: skip

@@ -108,8 +108,10 @@ Every service serves Prometheus metrics on its `metrics_port` (`/metrics`; the c
 9101-9110 and `metrics_host = "0.0.0.0"`, see deploy/prometheus/). Names follow the Prometheus
 conventions: the `uvla_` prefix, base units (`_seconds`, `_bytes`, `_m`), `_total` for counters.
 Histograms are also exposed as `<name>_bucket`, `<name>_sum` and `<name>_count`; counters as
-`<name>_created`. Metrics defined in `shared/` exist in every service process; the `service`
-label of `uvla_service_up` and Prometheus's `job` label name the process.
+`<name>_created`. Metrics defined in `shared/` exist in every service process; the `uvla_service`
+label of `uvla_service_up` and Prometheus's `job` label name the process. No metric label is named
+like a target label of the scrape configs (`job`, `instance`, `service`, `vehicle`, `side`):
+Prometheus would rename it to `exported_<label>`.
 
 The dashboard (deploy/grafana/dashboards/uvla.json) and the alert rules
 (deploy/prometheus/alerts.yml) use only names from this table; tests/deploy checks that the table

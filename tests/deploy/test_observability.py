@@ -90,7 +90,7 @@ def test_every_queried_metric_is_documented(source: str) -> None:
         names = metric_names(expr)
         assert names, f"{title}: no metric in {expr!r}"
         for n in names:
-            assert base_name(n) in documented, f"{source} '{title}' queries {n}, not in docs/metrics.md"
+            assert n in documented or base_name(n) in documented, f"{source} '{title}' queries {n}, not in docs/metrics.md"
 
 
 def test_dashboard_has_the_panels_a_vehicle_team_watches() -> None:
@@ -181,3 +181,42 @@ def test_promtool_accepts_the_scrape_configs_and_rules() -> None:
 
 def test_metrics_table_generator_output_is_in_the_doc() -> None:
     assert table(scan()).splitlines()[0] in METRICS_MD.read_text()
+
+
+def _target_labels() -> dict[str, str]:
+    """Labels a scraped series gets from its target, and where each comes from."""
+    from services.launcher.stack import Stack
+    from services.launcher.supervisor import Child, Launcher, LaunchOptions
+
+    out = {"job": "Prometheus", "instance": "Prometheus"}
+    for cfg_path in sorted((DEPLOY / "prometheus").glob("*.yml")):
+        if cfg_path.name == "alerts.yml":
+            continue
+        cfg = yaml.safe_load(cfg_path.read_text())
+        for name in (cfg.get("global", {}).get("external_labels") or {}):
+            out[name] = f"{cfg_path.name} external_labels"
+        for job in cfg["scrape_configs"]:
+            for sc in job.get("static_configs", []):
+                for name in sc.get("labels") or {}:
+                    out[name] = f"{cfg_path.name} static_configs"
+            for rc in job.get("relabel_configs", []):
+                if "target_label" in rc:
+                    out[rc["target_label"]] = f"{cfg_path.name} relabel_configs"
+    # The file_sd targets `uvla up --prometheus-targets` writes for deploy/prometheus/local.yml.
+    targets = Path(__import__("tempfile").mkdtemp()) / "targets.json"
+    launcher = Launcher(Stack(router_listen="tcp/127.0.0.1:0", services=()), LaunchOptions(prometheus_targets=str(targets)))
+    launcher.children["sim"] = Child(name="sim", argv=[], health="sim", metrics_port=9101)
+    launcher._write_targets()
+    for group in json.loads(targets.read_text()):
+        for name in group["labels"]:
+            out[name] = "the launcher's file_sd targets"
+    return out
+
+
+def test_no_metric_label_clashes_with_a_target_label() -> None:
+    """A metric label named like a target label comes out as `exported_<label>` (and the target's
+    value wins), so the dashboards would group by the wrong one."""
+    targets = _target_labels()
+    assert {"job", "instance", "service", "vehicle"} <= set(targets)
+    clashes = [f"{m.name}{{{lbl}}} ({m.source}) vs {targets[lbl]}" for m in scan() for lbl in m.labels if lbl in targets]
+    assert not clashes, "metric labels that Prometheus would rename to exported_*:\n" + "\n".join(clashes)

@@ -104,13 +104,57 @@ def test_routes_and_bad_requests(server: Callable[..., HttpServer], method: str,
     assert r.status_code == status and fragment in r.text
 
 
-def test_undecodable_image_is_an_answer_not_a_crash(server: Callable[..., HttpServer]) -> None:
+def test_what_openai_rejects_is_rejected_with_openais_error_shape(server: Callable[..., HttpServer]) -> None:
+    """Through the official SDK: each of these is a 400 (BadRequestError), never a made-up answer."""
     s = server()
-    body = {"model": "uvla-heuristic", "messages": executor_messages(b"\xff\xd8 broken jpeg")}
-    r = httpx.post(s.base_url + "/chat/completions", json=body, timeout=5)
-    assert r.status_code == 200
-    d = parse_decision(r.json()["choices"][0]["message"]["content"])
-    assert "does not decode" in d.reasoning and not d.mission_done
+    img = synthetic_view([(140, 180, 220)])
+    text_only = [m if m["role"] == "system" else {"role": "user", "content": m["content"][0]["text"]}
+                 for m in executor_messages(img)]  # fmt: skip
+    bad: list[tuple[str, dict[str, Any], str]] = [
+        ("executor request with no image", {"messages": text_only}, "no image_url"),
+        ("undecodable image", {"messages": executor_messages(b"\xff\xd8 broken jpeg")}, "does not decode"),
+        ("n > 1", {"messages": executor_messages(img), "n": 2}, "n must be 1"),
+        ("unknown response_format", {"messages": executor_messages(img), "response_format": {"type": "xml"}},
+         "Supported values"),
+        ("json_schema without a name",
+         {"messages": executor_messages(img), "response_format": {"type": "json_schema", "json_schema": {}}},
+         "json_schema.name"),
+    ]  # fmt: skip
+    with openai.OpenAI(base_url=s.base_url, api_key="unused", max_retries=0) as client:
+        for what, kwargs, fragment in bad:
+            with pytest.raises(openai.BadRequestError) as e:
+                client.chat.completions.create(model="uvla-heuristic", **kwargs)
+            assert e.value.status_code == 400 and fragment in e.value.message, (what, e.value.message)
+            err = e.value.body
+            assert isinstance(err, dict) and set(err) == {"message", "type", "param", "code"}, (what, err)
+            assert err["type"] == "invalid_request_error" and isinstance(err["code"], str), (what, err)
+        # The same requests done right are answered.
+        ok = client.chat.completions.create(model="uvla-heuristic", messages=executor_messages(img), n=1,  # type: ignore[arg-type]
+                                            response_format={"type": "json_object"})  # fmt: skip
+        assert parse_decision(ok.choices[0].message.content or "").reasoning
+
+
+def test_an_empty_body_is_a_bad_request_not_an_unknown_model(server: Callable[..., HttpServer]) -> None:
+    s = server()
+    r = httpx.post(s.base_url + "/chat/completions", json={}, timeout=5)
+    assert r.status_code == 400
+    assert r.json()["error"] == {"message": "you must provide a model parameter", "type": "invalid_request_error",
+                                 "param": "model", "code": "missing_required_parameter"}  # fmt: skip
+    r = httpx.post(s.base_url + "/chat/completions", json={"model": "gpt-4o", "messages": []}, timeout=5)
+    assert r.status_code == 404 and r.json()["error"]["code"] == "model_not_found"
+
+
+def test_models_retrieve_and_the_model_says_it_is_rule_based(server: Callable[..., HttpServer]) -> None:
+    s = server()
+    with openai.OpenAI(base_url=s.base_url, api_key="unused", max_retries=0) as client:
+        listed = client.models.list().data
+        model = client.models.retrieve("uvla-heuristic")
+        assert model.id == "uvla-heuristic" and model.object == "model" and model.owned_by == "uvla"
+        assert model.model_dump() == listed[0].model_dump()
+        extra = model.model_dump()
+        assert extra["rule_based"] is True and "rule-based" in extra["description"]
+        with pytest.raises(openai.NotFoundError):
+            client.models.retrieve("gpt-4o")
 
 
 def test_fault_injection_is_seeded(server: Callable[..., HttpServer]) -> None:

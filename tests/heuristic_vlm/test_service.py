@@ -46,18 +46,19 @@ def test_service_process_serves_both_brains(router: Router, prefix: str, tmp_pat
 def test_fault_knobs_reach_the_server(router: Router, prefix: str, tmp_path: Path) -> None:
     port = free_port()
     sp = start_service("services.heuristic_vlm", router, prefix, tmp_path,
-                       args=["--set", f"port={port}", "--set", "fail_rate=1.0", "--set", "error_status=503"])  # fmt: skip
+                       args=["--set", f"port={port}", "--set", "faults.fail_rate=1.0", "--set", "faults.error_status=503"])  # fmt: skip
     try:
         with VlmClient(VlmConfig(base_url=f"http://127.0.0.1:{port}/v1", retries=1, backoff_s=0.01), env={}) as c:
             with pytest.raises(VlmError) as e:
-                Executor(c).decide(MISSION, SubTask(instruction="go"), 0, [], [], "", b"")
+                Executor(c).decide(MISSION, SubTask(instruction="go"), 0, [], [], "", synthetic_view([]))
         assert e.value.status == 503
         assert metric_value(sp.metrics(), "uvla_heuristic_vlm_faults_total", kind="http_503") == 2
     finally:
         assert sp.stop() == 0
 
 
-@pytest.mark.parametrize("bad", ["fail_rate=2.0", "error_status=200", "port=70000", "hfov_deg=5"])
+@pytest.mark.parametrize("bad", ["faults.fail_rate=2.0", "faults.error_status=200", "fail_rate=0.5", "port=70000",
+                                 "hfov_deg=5"])
 def test_bad_config_exits_2(bad: str) -> None:
     r = subprocess.run([sys.executable, "-m", "services.heuristic_vlm", "--set", bad, "--print-config"],
                        cwd=REPO, capture_output=True, timeout=60)  # fmt: skip
