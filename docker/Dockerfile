@@ -25,9 +25,13 @@ RUN apt-get update \
  && rm -rf /var/lib/apt/lists/*
 COPY --from=build /wheels /wheels
 RUN pip install --no-index --find-links /wheels underwater-vla && rm -rf /wheels
+# /var/lib/uvla/recordings is where the recorder's named volume mounts: a fresh named volume takes
+# the ownership of the image's directory, so it must exist here, owned by the service user.
 RUN groupadd --gid 10001 uvla && useradd --uid 10001 --gid 10001 --create-home --home-dir /home/uvla uvla \
- && mkdir -p /var/lib/uvla && chown uvla:uvla /var/lib/uvla
+ && mkdir -p /var/lib/uvla/recordings && chown -R uvla:uvla /var/lib/uvla
+# COPY keeps the mode the build context has; the health check must run whatever the checkout did.
 COPY docker/healthcheck.py /usr/local/bin/uvla-healthcheck
+RUN chmod 0755 /usr/local/bin/uvla-healthcheck
 COPY deploy/vehicle/config /etc/uvla/vehicle
 COPY deploy/shore/config /etc/uvla/shore
 USER 10001:10001
