@@ -45,7 +45,7 @@ def cmd_up(argv: Sequence[str]) -> int:
     p.add_argument("--without", default="", help="comma-separated services to leave out")
     p.add_argument("--listen", default="", help="router endpoint (tcp/127.0.0.1:0 picks a free port)")
     p.add_argument("--connect", default="", help="use this existing router instead of starting one")
-    p.add_argument("--vehicle", default="auv0")
+    p.add_argument("--vehicle", default="auv0", help="vehicle id: the {v} of every key (default auv0)")
     p.add_argument("--prefix", default="", help="key prefix (a namespace on a shared router)")
     p.add_argument("--set", action="append", default=[], metavar="SVC.KEY=VALUE", help="config override")
     p.add_argument("--json", action="store_true", help="print the services' logs as JSON lines")
@@ -93,10 +93,11 @@ def cmd_ping(argv: Sequence[str]) -> int:
     from shared.messages import Ping
 
     p = argparse.ArgumentParser(prog="uvla ping", description="Time bus round trips through the diag service")
-    p.add_argument("--connect", default="tcp/127.0.0.1:7447")
-    p.add_argument("--vehicle", default="auv0")
-    p.add_argument("--prefix", default="")
-    p.add_argument("--count", type=int, default=20)
+    p.add_argument("--connect", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",
+                   help="the router to reach (default tcp/127.0.0.1:7447)")
+    p.add_argument("--vehicle", default="auv0", help="vehicle id whose diag service answers (default auv0)")
+    p.add_argument("--prefix", default="", help="key prefix of the stack (as given to uvla up --prefix)")
+    p.add_argument("--count", type=int, default=20, help="pings to send (default 20)")
     p.add_argument("--size", type=int, default=64, help="payload bytes")
     p.add_argument("--interval", type=float, default=0.05, help="seconds between pings")
     args = p.parse_args(argv)
@@ -135,9 +136,10 @@ def cmd_status(argv: Sequence[str]) -> int:
     from shared.config import BusConfig
 
     p = argparse.ArgumentParser(prog="uvla status", description="List the services whose health token is visible")
-    p.add_argument("--connect", default="tcp/127.0.0.1:7447")
-    p.add_argument("--vehicle", default="auv0")
-    p.add_argument("--prefix", default="")
+    p.add_argument("--connect", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",
+                   help="the router to ask (default tcp/127.0.0.1:7447)")
+    p.add_argument("--vehicle", default="auv0", help="vehicle id (default auv0)")
+    p.add_argument("--prefix", default="", help="key prefix of the stack (as given to uvla up --prefix)")
     args = p.parse_args(argv)
     cfg = BusConfig(connect=(args.connect,), vehicle_id=args.vehicle, key_prefix=args.prefix, connect_timeout_ms=3000)
     try:
@@ -189,14 +191,22 @@ COMMANDS: dict[str, Callable[[Sequence[str]], int]] = {
 }
 
 
+USAGE = "usage: uvla <command> [options]   (uvla <command> --help: its options; uvla --version)\n"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    from shared.runtime import VERSION
+
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
-        print(__doc__)
+        print(USAGE + (__doc__ or ""), file=sys.stdout if argv else sys.stderr)
         return EXIT_OK if argv else EXIT_CONFIG
+    if argv[0] in ("-V", "--version"):
+        print(f"uvla {VERSION}")
+        return EXIT_OK
     cmd = COMMANDS.get(argv[0])
     if cmd is None:
-        print(f"uvla: unknown command {argv[0]!r}\n{__doc__}", file=sys.stderr)
+        print(f"uvla: unknown command {argv[0]!r}\n{USAGE}{__doc__}", file=sys.stderr)
         return EXIT_CONFIG
     return cmd(argv[1:])
 

@@ -6,6 +6,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import BinaryIO
 
 from services.mission.runner import MissionOptions, run_mission
 from shared.runtime import EXIT_CONFIG, EXIT_OK
@@ -18,21 +19,24 @@ def mission_parser(prog: str = "uvla mission") -> argparse.ArgumentParser:
     p.add_argument("text", help="the mission, in plain language")
     p.add_argument("--scenario", default="case_study", help="built-in name (uvla scenarios) or a TOML file")
     p.add_argument("--mode", choices=["dbm", "sbm"], default="dbm", help="dual brain or the single-brain baseline")
-    p.add_argument("--controller", choices=["mpc", "pid"], default="mpc")
-    p.add_argument("--enhance", choices=["on", "off"], default="on")
+    p.add_argument("--controller", choices=["mpc", "pid"], default="mpc",
+                   help="motion controller: the zero-data MPC (default) or the PID baseline")
+    p.add_argument("--enhance", choices=["on", "off"], default="on",
+                   help="image enhancement before the cerebellum sees a frame (default on)")
     p.add_argument("--turbidity", type=float, default=-1.0, metavar="NTU", help="override the scenario's water")
     p.add_argument("--link", default="", help="underwater link profile (e.g. acoustic_m64, none)")
-    p.add_argument("--seed", type=int, default=-1)
+    p.add_argument("--seed", type=int, default=-1, help="random seed (default: the scenario's)")
     t = p.add_mutually_exclusive_group()
     t.add_argument("--lockstep", dest="lockstep", action="store_true", default=True, help="deterministic (default)")
     t.add_argument("--realtime", dest="lockstep", action="store_false", help="sim on the wall clock")
     p.add_argument("--report", default="out/mission", metavar="DIR", help="report and recording directory")
     p.add_argument("--local-url", default="", help="cerebellum model endpoint (OpenAI-compatible base URL)")
-    p.add_argument("--local-model", default="")
+    p.add_argument("--local-model", default="", help="the model name the cerebellum asks for at --local-url")
     p.add_argument("--cloud-url", default="", help="cloud-brain model endpoint")
-    p.add_argument("--cloud-model", default="")
+    p.add_argument("--cloud-model", default="", help="the model name the cloud brain asks for at --cloud-url")
     p.add_argument("--think-latency", type=float, default=-1.0, metavar="S", help="sim seconds charged per decision")
-    p.add_argument("--wall-limit", type=float, default=600.0, metavar="S")
+    p.add_argument("--wall-limit", type=float, default=600.0, metavar="S",
+                   help="give up after this many wall-clock seconds (default 600)")
     p.add_argument("--set", action="append", default=[], metavar="SVC.KEY=VALUE", help="any service config override")
     return p
 
@@ -61,7 +65,7 @@ def cmd_mission(argv: Sequence[str]) -> int:
 
 def cmd_demo(argv: Sequence[str]) -> int:
     p = argparse.ArgumentParser(prog="uvla demo", description="The paper's case study on the embedded default")
-    p.add_argument("--report", default="out/demo")
+    p.add_argument("--report", default="out/demo", metavar="DIR", help="report and recording directory")
     args = p.parse_args(argv)
     print("UnderwaterVLA demo: the paper's case study (three pillars; reach the farthest, avoid the middle one),")
     print("lockstep simulation, embedded rule-based models behind the OpenAI-compatible API.")
@@ -69,7 +73,11 @@ def cmd_demo(argv: Sequence[str]) -> int:
 
 
 def cmd_replay(argv: Sequence[str]) -> int:
+    from mcap.exceptions import InvalidMagic
+    from mcap.stream_reader import read_magic
+
     from services.mission.report import write_report
+    from services.recorder.mcap_log import read_recording
 
     p = argparse.ArgumentParser(prog="uvla replay", description="Rebuild a mission report from a recording")
     p.add_argument("recording", help="an .mcap file written by the recorder")
@@ -80,14 +88,42 @@ def cmd_replay(argv: Sequence[str]) -> int:
     if not path.is_file():
         print(f"uvla replay: no such file: {path}", file=sys.stderr)
         return EXIT_CONFIG
+    # Checked before anything is written: a report of a file that is no recording would be made up.
+    try:
+        with path.open("rb") as fh:
+            read_magic(ReadAll(fh))
+    except (InvalidMagic, EOFError, OSError) as e:
+        print(f"uvla replay: {path} is not an MCAP recording ({type(e).__name__}: {e})", file=sys.stderr)
+        return EXIT_CONFIG
+    records = read_recording(path)
+    if not records:
+        print(f"uvla replay: {path} holds no messages: there is nothing to report", file=sys.stderr)
+        return EXIT_CONFIG
     out = Path(args.out) if args.out else path.parent / "replay"
-    print(write_report(path, out, scenario=args.scenario))
+    print(write_report(path, out, scenario=args.scenario, records=records))
     return EXIT_OK
 
 
+class ReadAll:
+    """A stream whose read(n) returns n bytes or raises EOFError (what mcap's read_magic expects)."""
+
+    def __init__(self, fh: BinaryIO) -> None:
+        self._fh = fh
+
+    def read(self, n: int) -> bytes:
+        data = self._fh.read(n)
+        if len(data) < n:
+            raise EOFError(f"the file ends after {len(data)} bytes")
+        return data
+
+
 def cmd_bench(argv: Sequence[str]) -> int:
+    usage = "usage: uvla bench success [options]   (the success-rate benchmark; the micro-benchmarks are `make bench`)"
+    if argv and argv[0] in ("-h", "--help"):
+        print(usage)
+        return EXIT_OK
     if not argv or argv[0] != "success":
-        print("usage: uvla bench success [options]   (the micro-benchmarks are `make bench`)", file=sys.stderr)
+        print(usage, file=sys.stderr)
         return EXIT_CONFIG
     from services.mission.benchmark import main
 

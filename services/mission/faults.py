@@ -171,8 +171,8 @@ def table(outcomes: Sequence[FaultOutcome]) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="uvla faults", description="Fault injection on real missions")
     p.add_argument("--faults", default="all", help=f"comma-separated; of: {', '.join(FAULTS)}")
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--out", default="out/faults")
+    p.add_argument("--seed", type=int, default=1, help="seed of the injection times and the model faults")
+    p.add_argument("--out", default="out/faults", help="directory for each case's report and the table")
     args = p.parse_args(argv)
     names = list(FAULTS) if args.faults == "all" else [f for f in args.faults.split(",") if f]
     bad = [n for n in names if n not in FAULTS]

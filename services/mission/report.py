@@ -224,10 +224,11 @@ def _scenario(d: MissionData, hint: str) -> Scenario | None:
         return None
 
 
-def write_report(mcap_path: Path, out_dir: Path, scenario: str = "", title: str = "") -> Path:
-    """Build the report for a recording; returns the HTML path."""
+def write_report(mcap_path: Path, out_dir: Path, scenario: str = "", title: str = "",
+                 records: list[Record] | None = None) -> Path:  # fmt: skip
+    """Build the report for a recording (`records`: already read from it); returns the HTML path."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    d = collect(read_recording(mcap_path))
+    d = collect(read_recording(mcap_path) if records is None else records)
     sc = _scenario(d, scenario)
     plot_trajectory(d, sc, out_dir / "trajectory.png")
     chosen = plot_frames(d, out_dir / "frames.png")

@@ -17,6 +17,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import IO
 
+import httpx
+
 from services.launcher.stack import DEFAULT_STACK, Stack, load_stack
 from services.launcher.supervisor import Launcher, LaunchOptions, free_port
 from shared import keys
@@ -179,6 +181,50 @@ class Watch:
 Hook = Callable[[Watch], None]
 
 
+PROBE_TIMEOUT_S = 5.0
+
+
+def probe_models(base_url: str, model: str = "", timeout_s: float = PROBE_TIMEOUT_S) -> tuple[str, str]:
+    """GET <base_url>/models, as OpenAI-compatible servers answer it: ("", note) when the endpoint
+    answers (a 401/403 too: it is there, the key is the brain's business), (error, "") when it
+    cannot be reached or fails. The note says when `model` is not among those it lists."""
+    url = base_url.rstrip("/") + "/models"
+    try:
+        r = httpx.get(url, timeout=httpx.Timeout(timeout_s, connect=min(timeout_s, 3.0)))
+    except httpx.TimeoutException:
+        return f"{base_url} is unreachable: GET {url} timed out after {timeout_s:.0f} s", ""
+    except httpx.HTTPError as e:
+        return f"{base_url} is unreachable: GET {url} failed ({type(e).__name__}: {e})", ""
+    if r.status_code >= 500:
+        return f"{base_url} is failing: GET {url} answered HTTP {r.status_code}", ""
+    if r.status_code != 200:
+        return "", f"GET {url} answered HTTP {r.status_code}"
+    try:
+        ids = [m["id"] for m in r.json()["data"]]
+    except (ValueError, KeyError, TypeError):
+        return "", f"GET {url} did not list models"
+    if model and model not in ids:
+        return "", f"{base_url} does not list model {model!r} (it lists: {', '.join(map(str, ids[:8]))})"
+    return "", ""
+
+
+def probe_brains(o: MissionOptions) -> str:
+    """The model endpoints given on the command line, probed before the stack starts; '' if all answer.
+    (The embedded model server is started by the stack itself and needs no probe.)"""
+    brains = [("executor", "--local-url", o.local_url, o.local_model)]
+    if o.mode == "dbm":
+        brains.append(("cloud brain", "--cloud-url", o.cloud_url, o.cloud_model))
+    for role, flag, url, model in brains:
+        if not url:
+            continue
+        error, note = probe_models(url, model)
+        if error:
+            return f"the {role} model endpoint {error} (check {flag})"
+        if note:
+            print(f"uvla mission: note: the {role} model endpoint: {note}", file=sys.stderr)
+    return ""
+
+
 def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | None = None,
                 on_tick: Hook | None = None) -> MissionResult:  # fmt: skip
     t_start = time.monotonic()
@@ -189,6 +235,10 @@ def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | Non
     except ValueError as e:  # ScenarioError, StackError are ValueErrors
         print(f"uvla mission: {e}", file=sys.stderr)
         return MissionResult(EXIT_CONFIG, "error", str(e), 0.0)
+    unreachable = probe_brains(o)
+    if unreachable:  # before anything starts or is written: the mission could not get one decision
+        print(f"uvla mission: {unreachable}", file=sys.stderr)
+        return MissionResult(EXIT_CONFIG, "error", unreachable, time.monotonic() - t_start)
     report_dir = Path(o.report_dir)
     report_dir.mkdir(parents=True, exist_ok=True)
     prefix = "m" + uuid.uuid4().hex[:8]

@@ -39,7 +39,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--listen", "-l", action="append", default=[], help=f"endpoint (default {DEFAULT_LISTEN})")
     p.add_argument("--connect", "-e", action="append", default=[], help="another router to join")
     p.add_argument("--config", "-c", default="", help="Zenoh JSON5 config (auth, ACL, TLS)")
-    p.add_argument("--log-level", default="INFO")
+    p.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING or ERROR")
     args = p.parse_args(argv)
     setup_logging("router", args.log_level)
     listen = args.listen or ([] if args.config else [DEFAULT_LISTEN])
