@@ -1,25 +1,31 @@
 #!/usr/bin/env bash
 # Generates everything secret that the split (vehicle/shore) deployment needs, into OUT_DIR
-# (default deploy/secrets/, which is git-ignored; never commit its content):
-#   ca.pem / ca.key                    a private CA (keep ca.key offline once the leaves exist)
-#   vehicle-router.{pem,key}           server certs of the two Zenoh routers (SAN: their host names)
-#   shore-router.{pem,key}
-#   vehicle.{pem,key}                  client certs: vehicle services, shore services, link emulator
-#   shore.{pem,key}
-#   link.{pem,key}
-#   vehicle-users.txt, shore-users.txt user:password dictionaries the routers load (random passwords)
-#   vehicle/<user>.json5               one Zenoh client config per user (mTLS + its password);
-#   shore/<user>.json5                 services point `bus.zenoh_config_file` at theirs
+# (default deploy/secrets/, which is git-ignored; never commit its content). Run it on the machine
+# that keeps the CA; what it writes is kept apart by where it may go:
+#
+#   ca/ca.key, ca/ca.pem, ca/ca.srl      the private CA. Stays on this machine: it is never mounted
+#                                        into a container or copied to a vehicle or shore host.
+#   deploy/<side>/router/                the <side> Zenoh router: ca.pem, router.pem, router.key
+#   deploy/<side>/<identity>/            one bundle per identity (a service, or `operator` for a
+#                                        person's tools): ca.pem, cert.pem, cert.key (CN <side>.<identity>)
+#                                        and zenoh.json5, its Zenoh client config (mTLS)
+#
+# Each container and systemd unit gets its own bundle only (deploy/vehicle/compose.yaml,
+# deploy/shore/compose.yaml, deploy/systemd/uvla@.service): the routers' access control names
+# identities by their certificate's common name, so one service's key does not open another's
+# rights. There is no password file: a per-identity certificate is the credential (a password
+# beside it in the same bundle would add nothing, and the router would need every one of them).
+# A bundle is visible in its container at $UVLA_SECRETS_MOUNT/<side>/<identity>.
 #
 # Environment (all optional):
-#   UVLA_SECRETS_MOUNT   where OUT_DIR is visible to the services (default /etc/uvla/secrets, the
-#                        compose mount; the systemd units use the same path)
+#   UVLA_SECRETS_MOUNT   where deploy/ is visible to the services (default /etc/uvla/secrets, the
+#                        compose mounts and the systemd units use the same path)
 #   VEHICLE_ROUTER_ENDPOINT / SHORE_ROUTER_ENDPOINT   (default tls/vehicle-router:7447, tls/shore-router:7447)
 #   VEHICLE_ROUTER_SAN / SHORE_ROUTER_SAN             extra subjectAltName entries, e.g. "DNS:shore.example.org"
 #   CONNECT_TIMEOUT_MS   client connect timeout; -1 (default) waits for the router forever
 #   CERT_DAYS            validity of the certificates (default 365)
-#   SECRETS_GID          group that may read the files (10001 = the containers' user)
-# Re-running keeps the existing CA, certificates and passwords unless FORCE=1.
+#   SECRETS_GID          group that may read deploy/ (10001 = the containers' user)
+# Re-running keeps the existing CA and certificates unless FORCE=1.
 set -euo pipefail
 
 OUT_DIR=${1:-"$(cd "$(dirname "$0")" && pwd)/secrets"}
@@ -30,53 +36,56 @@ TIMEOUT_MS=${CONNECT_TIMEOUT_MS:--1}
 DAYS=${CERT_DAYS:-365}
 FORCE=${FORCE:-0}
 
-VEHICLE_USERS="sim camera enhance mpc cerebellum heuristic_vlm link_emu recorder diag operator"
-SHORE_USERS="brain_gateway heuristic_vlm link_emu recorder operator"
+# Identities per side: must match the subjects of deploy/zenoh/{vehicle,shore}.json5.
+VEHICLE_IDS="sim camera enhance mpc cerebellum heuristic_vlm link_emu recorder diag operator"
+SHORE_IDS="brain_gateway heuristic_vlm link_emu recorder operator"
 
 command -v openssl >/dev/null || { echo "make_certs: openssl not found" >&2; exit 1; }
 umask 027
-mkdir -p "$OUT_DIR/vehicle" "$OUT_DIR/shore"
+mkdir -p "$OUT_DIR"
 cd "$OUT_DIR"
+mkdir -p ca deploy/vehicle deploy/shore
 
-if [[ "$FORCE" == 1 || ! -s ca.pem ]]; then
+# The layout before per-identity bundles kept the CA at the top and shared client keys and password
+# files beside it: keep the CA, drop the rest (it would otherwise linger, readable, next to deploy/).
+if [[ -s ca.key && ! -s ca/ca.key ]]; then
+  mv ca.key ca.pem ca/ && { [[ ! -f ca.srl ]] || mv ca.srl ca/; }
+  echo "make_certs: moved the existing CA to $OUT_DIR/ca/"
+fi
+for old in vehicle-users.txt shore-users.txt {vehicle-router,shore-router,vehicle,shore,link}.{pem,key}; do
+  rm -f "$old"
+done
+for id in $VEHICLE_IDS; do rm -f "vehicle/$id.json5"; done
+for id in $SHORE_IDS; do rm -f "shore/$id.json5"; done
+rmdir vehicle shore 2>/dev/null || true
+
+if [[ "$FORCE" == 1 || ! -s ca/ca.pem ]]; then
   # A CA + leaves: rustls refuses a self-signed leaf used as its own root.
-  openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes -keyout ca.key -out ca.pem \
+  openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes -keyout ca/ca.key -out ca/ca.pem \
     -days "$DAYS" -subj "/CN=uvla-ca" \
     -addext "basicConstraints=critical,CA:TRUE" -addext "keyUsage=critical,keyCertSign,cRLSign" 2>/dev/null
 fi
 
-leaf() {  # leaf NAME SAN
-  local name=$1 san=$2
-  [[ "$FORCE" != 1 && -s "$name.pem" ]] && return 0
-  openssl req -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes -keyout "$name.key" -out "$name.csr" \
-    -subj "/CN=$name" 2>/dev/null
+leaf() {  # leaf DIR FILE CN SAN: DIR/FILE.{pem,key} signed by the CA, and DIR/ca.pem
+  local dir=$1 file=$2 cn=$3 san=$4
+  mkdir -p "$dir"
+  cp ca/ca.pem "$dir/ca.pem"
+  [[ "$FORCE" != 1 && -s "$dir/$file.pem" ]] && return 0
+  openssl req -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes -keyout "$dir/$file.key" -out "$dir/$file.csr" \
+    -subj "/CN=$cn" 2>/dev/null
   printf 'subjectAltName=%s\nbasicConstraints=CA:FALSE\nkeyUsage=digitalSignature,keyEncipherment\nextendedKeyUsage=serverAuth,clientAuth\n' \
-    "$san" >"$name.ext"
-  openssl x509 -req -in "$name.csr" -CA ca.pem -CAkey ca.key -CAcreateserial -out "$name.pem" -days "$DAYS" \
-    -extfile "$name.ext" 2>/dev/null
-  rm -f "$name.csr" "$name.ext"
+    "$san" >"$dir/$file.ext"
+  openssl x509 -req -in "$dir/$file.csr" -CA ca/ca.pem -CAkey ca/ca.key -CAcreateserial -CAserial ca/ca.srl \
+    -out "$dir/$file.pem" -days "$DAYS" -extfile "$dir/$file.ext" 2>/dev/null
+  rm -f "$dir/$file.csr" "$dir/$file.ext"
 }
 
-leaf vehicle-router "DNS:vehicle-router,DNS:localhost,IP:127.0.0.1${VEHICLE_ROUTER_SAN:+,$VEHICLE_ROUTER_SAN}"
-leaf shore-router "DNS:shore-router,DNS:localhost,IP:127.0.0.1${SHORE_ROUTER_SAN:+,$SHORE_ROUTER_SAN}"
-leaf vehicle "DNS:vehicle"
-leaf shore "DNS:shore"
-leaf link "DNS:link"
-
-password_of() {  # password_of DICT USER: keep an existing password, else a new random one
-  local dict=$1 user=$2 pw=""
-  if [[ "$FORCE" != 1 && -f "$dict" ]]; then
-    pw=$(awk -F: -v u="$user" '$1 == u {print $2}' "$dict")
-  fi
-  [[ -n "$pw" ]] || pw=$(openssl rand -hex 16)
-  printf '%s' "$pw"
-}
-
-client_config() {  # client_config SIDE USER PASSWORD CERT ENDPOINT
-  local side=$1 user=$2 pw=$3 cert=$4 ep=$5 exit_on_failure=false
+client_config() {  # client_config SIDE ID ENDPOINT
+  local side=$1 id=$2 ep=$3 exit_on_failure=false at="$MOUNT/$1/$2"
   [[ "$TIMEOUT_MS" -ge 0 ]] && exit_on_failure=true
-  cat >"$side/$user.json5" <<EOF
-// Generated by deploy/make_certs.sh: the Zenoh client of '$user' on the $side router. Secret.
+  cat >"deploy/$side/$id/zenoh.json5" <<EOF
+// Generated by deploy/make_certs.sh: the Zenoh client of '$id' on the $side router (identity
+// $side.$id, the common name of cert.pem). Secret: it names this identity's private key.
 {
   mode: "client",
   connect: {
@@ -89,42 +98,38 @@ client_config() {  # client_config SIDE USER PASSWORD CERT ENDPOINT
   transport: {
     link: {
       tls: {
-        root_ca_certificate: "$MOUNT/ca.pem",
+        root_ca_certificate: "$at/ca.pem",
         enable_mtls: true,
-        connect_private_key: "$MOUNT/$cert.key",
-        connect_certificate: "$MOUNT/$cert.pem",
+        connect_private_key: "$at/cert.key",
+        connect_certificate: "$at/cert.pem",
       },
     },
-    auth: { usrpwd: { user: "$user", password: "$pw" } },
   },
 }
 EOF
 }
 
-side_users() {  # side_users SIDE ENDPOINT USERS...
-  local side=$1 ep=$2
-  shift 2
-  local dict="$side-users.txt" tmp="$side-users.txt.new" user pw cert
-  : >"$tmp"
-  for user in "$@"; do
-    pw=$(password_of "$dict" "$user")
-    cert=$side
-    [[ "$user" == link_emu ]] && cert=link
-    printf '%s:%s\n' "$user" "$pw" >>"$tmp"
-    client_config "$side" "$user" "$pw" "$cert" "$ep"
+side() {  # side SIDE ENDPOINT ROUTER_SAN IDS...
+  local side=$1 ep=$2 san=$3 id
+  shift 3
+  leaf "deploy/$side/router" router "$side.router" "$san"
+  for id in "$@"; do
+    leaf "deploy/$side/$id" cert "$side.$id" "DNS:$side.$id"
+    client_config "$side" "$id" "$ep"
   done
-  mv "$tmp" "$dict"
 }
 
 # shellcheck disable=SC2086
-side_users vehicle "$VEHICLE_EP" $VEHICLE_USERS
+side vehicle "$VEHICLE_EP" "DNS:vehicle-router,DNS:localhost,IP:127.0.0.1${VEHICLE_ROUTER_SAN:+,$VEHICLE_ROUTER_SAN}" $VEHICLE_IDS
 # shellcheck disable=SC2086
-side_users shore "$SHORE_EP" $SHORE_USERS
+side shore "$SHORE_EP" "DNS:shore-router,DNS:localhost,IP:127.0.0.1${SHORE_ROUTER_SAN:+,$SHORE_ROUTER_SAN}" $SHORE_IDS
 
-# Owner read/write, group read (umask 027): on a Docker host give the folder to the containers'
-# group (SECRETS_GID=10001, see docker/Dockerfile) so the read-only bind mount is readable.
-chmod 640 ./*.key  # openssl writes keys 600 whatever the umask
+# Owner read/write, group read (umask 027); openssl writes keys 600 whatever the umask. On a Docker
+# host give deploy/ to the containers' group (SECRETS_GID=10001, see docker/Dockerfile) so the
+# read-only bind mounts are readable; ca/ stays the owner's alone.
+find deploy -name '*.key' -exec chmod 640 {} +
+chmod -R go-rwx ca
 if [[ -n "${SECRETS_GID:-}" ]]; then
-  chgrp -R "$SECRETS_GID" .
+  chgrp -R "$SECRETS_GID" deploy
 fi
-echo "make_certs: wrote $OUT_DIR (mounted as $MOUNT)"
+echo "make_certs: wrote $OUT_DIR (deploy/ is mounted as $MOUNT; ca/ stays here)"

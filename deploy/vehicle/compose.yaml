@@ -1,9 +1,11 @@
 # The vehicle's half of the split deployment: its own Zenoh router and the vehicle's services.
 # The only way to shore is the link emulator, which also holds a session on the shore's router.
-#   deploy/make_certs.sh                              # once: CA, certificates, passwords (deploy/secrets/)
+#   deploy/make_certs.sh             # once, on the machine that keeps the CA (deploy/secrets/ca/)
+#   copy deploy/secrets/deploy/vehicle and deploy/secrets/deploy/shore/link_emu to the vehicle host
 #   docker compose -f deploy/vehicle/compose.yaml up --build
-# Every Zenoh link is TLS with mutual authentication + user/password + access control
-# (deploy/zenoh/vehicle.json5); each service logs in with its own client file from make_certs.sh.
+# Every Zenoh link is TLS with mutual authentication + access control (deploy/zenoh/vehicle.json5).
+# Each container mounts its own bundle only (UVLA_SECRETS_DIR/<side>/<identity>: its certificate,
+# key and Zenoh client file); the CA's key never leaves the certificate machine.
 # Generate the secrets with SHORE_ROUTER_ENDPOINT=tls/<shore host>:7447 (and SHORE_ROUTER_SAN on
 # shore) so that the link emulator finds the shore router.
 
@@ -16,9 +18,6 @@ x-uvla-service: &uvla-service
   stop_grace_period: 15s
   depends_on:
     - vehicle-router
-  volumes:
-    - ./config:/etc/uvla/vehicle:ro
-    - ${UVLA_SECRETS_DIR:-../secrets}:/etc/uvla/secrets:ro
 
 x-health: &health
   interval: 10s
@@ -34,7 +33,7 @@ services:
     command: ["-c", "/etc/zenoh/router.json5", "--rest-http-port", "8000"]
     volumes:
       - ../zenoh/vehicle.json5:/etc/zenoh/router.json5:ro
-      - ${UVLA_SECRETS_DIR:-../secrets}:/etc/uvla/secrets:ro
+      - ${UVLA_SECRETS_DIR:-../secrets/deploy}/vehicle/router:/etc/uvla/secrets/vehicle/router:ro
     healthcheck:
       <<: *health
       test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://127.0.0.1:8000/@/local/router"]
@@ -42,8 +41,11 @@ services:
   sim:
     <<: *uvla-service
     command: ["sim", "--config", "/etc/uvla/vehicle/sim.toml"]
+    volumes:
+      - ./config:/etc/uvla/vehicle:ro
+      - ${UVLA_SECRETS_DIR:-../secrets/deploy}/vehicle/sim:/etc/uvla/secrets/vehicle/sim:ro
     environment:
-      UVLA_SIM__BUS__ZENOH_CONFIG_FILE: /etc/uvla/secrets/vehicle/sim.json5
+      UVLA_SIM__BUS__ZENOH_CONFIG_FILE: /etc/uvla/secrets/vehicle/sim/zenoh.json5
     healthcheck:
       <<: *health
       test: ["CMD", "uvla-healthcheck", "sim", "9101"]
@@ -51,8 +53,11 @@ services:
   camera:
     <<: *uvla-service
     command: ["camera", "--config", "/etc/uvla/vehicle/camera.toml"]
+    volumes:
+      - ./config:/etc/uvla/vehicle:ro
+      - ${UVLA_SECRETS_DIR:-../secrets/deploy}/vehicle/camera:/etc/uvla/secrets/vehicle/camera:ro
     environment:
-      UVLA_CAMERA__BUS__ZENOH_CONFIG_FILE: /etc/uvla/secrets/vehicle/camera.json5
+      UVLA_CAMERA__BUS__ZENOH_CONFIG_FILE: /etc/uvla/secrets/vehicle/camera/zenoh.json5
     healthcheck:
       <<: *health
       test: ["CMD", "uvla-healthcheck", "camera", "9102"]
@@ -60,8 +65,11 @@ services:
   enhance:
     <<: *uvla-service
     command: ["enhance", "--config", "/etc/uvla/vehicle/enhance.toml"]
+    volumes:
+      - ./config:/etc/uvla/vehicle:ro
+      - ${UVLA_SECRETS_DIR:-../secrets/deploy}/vehicle/enhance:/etc/uvla/secrets/vehicle/enhance:ro
     environment:
-      UVLA_ENHANCE__BUS__ZENOH_CONFIG_FILE: /etc/uvla/secrets/vehicle/enhance.json5
+      UVLA_ENHANCE__BUS__ZENOH_CONFIG_FILE: /etc/uvla/secrets/vehicle/enhance/zenoh.json5
     healthcheck:
       <<: *health
       test: ["CMD", "uvla-healthcheck", "enhance", "9103"]
@@ -69,8 +77,11 @@ services:
   mpc:
     <<: *uvla-service
     command: ["mpc", "--config", "/etc/uvla/vehicle/mpc.toml"]
+    volumes:
+      - ./config:/etc/uvla/vehicle:ro
+      - ${UVLA_SECRETS_DIR:-../secrets/deploy}/vehicle/mpc:/etc/uvla/secrets/vehicle/mpc:ro
     environment:
-      UVLA_MPC__BUS__ZENOH_CONFIG_FILE: /etc/uvla/secrets/vehicle/mpc.json5
+      UVLA_MPC__BUS__ZENOH_CONFIG_FILE: /etc/uvla/secrets/vehicle/mpc/zenoh.json5
     healthcheck:
       <<: *health
       test: ["CMD", "uvla-healthcheck", "mpc", "9104"]
@@ -78,8 +89,11 @@ services:
   cerebellum:
     <<: *uvla-service
     command: ["cerebellum", "--config", "/etc/uvla/vehicle/cerebellum.toml"]
+    volumes:
+      - ./config:/etc/uvla/vehicle:ro
+      - ${UVLA_SECRETS_DIR:-../secrets/deploy}/vehicle/cerebellum:/etc/uvla/secrets/vehicle/cerebellum:ro
     environment:
-      UVLA_CEREBELLUM__BUS__ZENOH_CONFIG_FILE: /etc/uvla/secrets/vehicle/cerebellum.json5
+      UVLA_CEREBELLUM__BUS__ZENOH_CONFIG_FILE: /etc/uvla/secrets/vehicle/cerebellum/zenoh.json5
       UVLA_CEREBELLUM__VLM__BASE_URL: ${UVLA_CEREBELLUM_VLM_URL:-http://heuristic_vlm:8100/v1}
       UVLA_CEREBELLUM__VLM__MODEL: ${UVLA_CEREBELLUM_VLM_MODEL:-uvla-heuristic}
     healthcheck:
@@ -89,8 +103,11 @@ services:
   heuristic_vlm:
     <<: *uvla-service
     command: ["heuristic_vlm", "--config", "/etc/uvla/vehicle/heuristic_vlm.toml"]
+    volumes:
+      - ./config:/etc/uvla/vehicle:ro
+      - ${UVLA_SECRETS_DIR:-../secrets/deploy}/vehicle/heuristic_vlm:/etc/uvla/secrets/vehicle/heuristic_vlm:ro
     environment:
-      UVLA_HEURISTIC_VLM__BUS__ZENOH_CONFIG_FILE: /etc/uvla/secrets/vehicle/heuristic_vlm.json5
+      UVLA_HEURISTIC_VLM__BUS__ZENOH_CONFIG_FILE: /etc/uvla/secrets/vehicle/heuristic_vlm/zenoh.json5
     healthcheck:
       <<: *health
       test: ["CMD", "uvla-healthcheck", "heuristic_vlm", "9107"]
@@ -98,10 +115,14 @@ services:
   link_emu:
     <<: *uvla-service
     command: ["link_emu", "--config", "/etc/uvla/vehicle/link_emu.toml"]
+    volumes:
+      - ./config:/etc/uvla/vehicle:ro
+      - ${UVLA_SECRETS_DIR:-../secrets/deploy}/vehicle/link_emu:/etc/uvla/secrets/vehicle/link_emu:ro
+      - ${UVLA_SECRETS_DIR:-../secrets/deploy}/shore/link_emu:/etc/uvla/secrets/shore/link_emu:ro
     environment:
-      # Vehicle side through the vehicle router, shore side through the shore router (TLS, user link_emu).
-      UVLA_LINK_EMU__BUS__ZENOH_CONFIG_FILE: /etc/uvla/secrets/vehicle/link_emu.json5
-      UVLA_LINK_EMU__SHORE_BUS__ZENOH_CONFIG_FILE: /etc/uvla/secrets/shore/link_emu.json5
+      # Vehicle side through the vehicle router, shore side through the shore router: two identities.
+      UVLA_LINK_EMU__BUS__ZENOH_CONFIG_FILE: /etc/uvla/secrets/vehicle/link_emu/zenoh.json5
+      UVLA_LINK_EMU__SHORE_BUS__ZENOH_CONFIG_FILE: /etc/uvla/secrets/shore/link_emu/zenoh.json5
     healthcheck:
       <<: *health
       test: ["CMD", "uvla-healthcheck", "link_emu", "9108"]
@@ -110,10 +131,10 @@ services:
     <<: *uvla-service
     command: ["recorder", "--config", "/etc/uvla/vehicle/recorder.toml"]
     environment:
-      UVLA_RECORDER__BUS__ZENOH_CONFIG_FILE: /etc/uvla/secrets/vehicle/recorder.json5
+      UVLA_RECORDER__BUS__ZENOH_CONFIG_FILE: /etc/uvla/secrets/vehicle/recorder/zenoh.json5
     volumes:
       - ./config:/etc/uvla/vehicle:ro
-      - ${UVLA_SECRETS_DIR:-../secrets}:/etc/uvla/secrets:ro
+      - ${UVLA_SECRETS_DIR:-../secrets/deploy}/vehicle/recorder:/etc/uvla/secrets/vehicle/recorder:ro
       - recordings:/var/lib/uvla/recordings
     healthcheck:
       <<: *health
@@ -122,8 +143,11 @@ services:
   diag:
     <<: *uvla-service
     command: ["diag", "--config", "/etc/uvla/vehicle/diag.toml"]
+    volumes:
+      - ./config:/etc/uvla/vehicle:ro
+      - ${UVLA_SECRETS_DIR:-../secrets/deploy}/vehicle/diag:/etc/uvla/secrets/vehicle/diag:ro
     environment:
-      UVLA_DIAG__BUS__ZENOH_CONFIG_FILE: /etc/uvla/secrets/vehicle/diag.json5
+      UVLA_DIAG__BUS__ZENOH_CONFIG_FILE: /etc/uvla/secrets/vehicle/diag/zenoh.json5
     healthcheck:
       <<: *health
       test: ["CMD", "uvla-healthcheck", "diag", "9110"]

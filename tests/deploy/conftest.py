@@ -20,12 +20,20 @@ MOUNT = "/etc/uvla/secrets"  # where the committed configs expect the secrets
 
 @dataclass
 class Secrets:
-    root: Path
+    root: Path  # what make_certs.sh wrote: ca/ (stays on the certificate machine) and deploy/
     vehicle_endpoint: str
     shore_endpoint: str
 
-    def client(self, side: str, user: str) -> Path:
-        return self.root / side / f"{user}.json5"
+    @property
+    def deployed(self) -> Path:
+        """What is deployed: deploy/<side>/<identity>/ bundles, mounted at MOUNT in the configs."""
+        return self.root / "deploy"
+
+    def bundle(self, side: str, identity: str) -> Path:
+        return self.deployed / side / identity
+
+    def client(self, side: str, identity: str) -> Path:
+        return self.bundle(side, identity) / "zenoh.json5"
 
 
 def make_secrets(out: Path, vehicle_port: int, shore_port: int, timeout_ms: int = 1500) -> Secrets:
@@ -33,7 +41,7 @@ def make_secrets(out: Path, vehicle_port: int, shore_port: int, timeout_ms: int 
     v_ep, s_ep = f"tls/localhost:{vehicle_port}", f"tls/localhost:{shore_port}"
     env = dict(
         os.environ,
-        UVLA_SECRETS_MOUNT=str(out),
+        UVLA_SECRETS_MOUNT=str(out / "deploy"),
         VEHICLE_ROUTER_ENDPOINT=v_ep,
         SHORE_ROUTER_ENDPOINT=s_ep,
         CONNECT_TIMEOUT_MS=str(timeout_ms),
@@ -45,7 +53,8 @@ def make_secrets(out: Path, vehicle_port: int, shore_port: int, timeout_ms: int 
 
 
 def router_config_for(template: Path, secrets: Path, out: Path) -> Path:
-    """The committed router config with its secrets folder moved to where the test wrote them."""
+    """The committed router config with its secrets folder moved to where the test wrote them
+    (`secrets`: the deployed folder, Secrets.deployed)."""
     text = template.read_text()
     assert MOUNT in text, f"{template} does not read its secrets from {MOUNT}"
     out.write_text(text.replace(MOUNT, str(secrets)))
@@ -88,7 +97,7 @@ def secure_routers(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Secrets
     routers = []
     try:
         for side, port in (("vehicle", v_port), ("shore", s_port)):
-            cfg = router_config_for(DEPLOY / "zenoh" / f"{side}.json5", secrets.root, tmp / f"{side}.json5")
+            cfg = router_config_for(DEPLOY / "zenoh" / f"{side}.json5", secrets.deployed, tmp / f"{side}.json5")
             routers.append(RouterProc(cfg, f"tls/127.0.0.1:{port}", tmp / f"{side}-router.log"))
         yield secrets
     finally:

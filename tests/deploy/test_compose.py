@@ -32,7 +32,7 @@ from tests.support import REPO
 
 @pytest.fixture(scope="module")
 def secrets_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return make_secrets(tmp_path_factory.mktemp("compose") / "secrets", 7447, 7447).root
+    return make_secrets(tmp_path_factory.mktemp("compose") / "secrets", 7447, 7447).deployed
 
 
 @pytest.fixture(scope="module")
@@ -251,3 +251,35 @@ def test_the_build_context_holds_what_the_dockerfile_copies() -> None:
         assert not _in_context(rel, patterns), rel
     assert "USER 10001" in dockerfile and "tini" in dockerfile
     assert dockerfile.count("FROM ") >= 2, "multi-stage build"
+
+
+def test_each_container_mounts_only_its_own_credentials(stacks: dict[str, dict[str, Any]], secrets_dir: Path) -> None:
+    """A compromised service must not be able to act as another one: each container sees its own
+    bundle from make_certs.sh (the router its own), never the whole folder, never the CA."""
+    checked = 0
+    for stack_name in ("vehicle", "shore", "shore+cloud"):
+        side = "shore" if stack_name.startswith("shore") else "vehicle"
+        for name, svc in stacks[stack_name]["services"].items():
+            mounted = set()
+            for vol in svc.get("volumes", []):
+                src = Path(vol.split(":")[0] if isinstance(vol, str) else vol.get("source", ""))
+                if src == secrets_dir or secrets_dir in src.parents or src in secrets_dir.parents:
+                    mounted.add(src)
+            if str(svc.get("image", "")).startswith("eclipse/zenoh"):
+                want = {secrets_dir / side / "router"}
+            elif is_uvla(svc):
+                want = {secrets_dir / side / name} | ({secrets_dir / "shore" / "link_emu"} if name == "link_emu" else set())
+            else:
+                want = set()
+            assert mounted == want, f"{stack_name}/{name} mounts {sorted(map(str, mounted))}, not {sorted(map(str, want))}"
+            for p in mounted:
+                assert p.is_dir() and not list(p.glob("ca.key")), p
+            checked += bool(want)
+    assert checked >= 14
+
+
+def test_the_api_key_reaches_the_gateway_alone(stacks: dict[str, dict[str, Any]]) -> None:
+    for stack_name in ("full+cloud", "shore+cloud"):
+        holders = {name for name, svc in stacks[stack_name]["services"].items()
+                   if svc.get("env_file") or "DASHSCOPE_API_KEY" in env_of(svc)}  # fmt: skip
+        assert holders == {"brain_gateway"}, (stack_name, holders)

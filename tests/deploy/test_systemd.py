@@ -90,3 +90,46 @@ def test_units_are_hardened(name: str) -> None:
     svc = unit(UNITS / name)["Service"]
     for key, value in (("NoNewPrivileges", "true"), ("ProtectSystem", "strict"), ("PrivateTmp", "true")):
         assert svc.get(key) == value, (name, key)
+
+
+def directives(path: Path, section: str = "Service") -> dict[str, list[str]]:
+    """Every value of each key in a section (systemd keys such as BindReadOnlyPaths repeat)."""
+    out: dict[str, list[str]] = {}
+    current = ""
+    for line in path.read_text().splitlines():
+        line = line.strip()
+        if line.startswith("["):
+            current = line.strip("[]")
+        elif current == section and "=" in line and not line.startswith("#"):
+            k, v = line.split("=", 1)
+            out.setdefault(k, []).append(v)
+    return out
+
+
+SECRETS = "/etc/uvla/secrets"
+
+
+def visible_secrets(d: dict[str, list[str]], instance: str) -> set[str]:
+    assert d.get("TemporaryFileSystem") == [f"{SECRETS}:ro"], "the secrets folder must be masked"
+    return {b.lstrip("-").replace("%i", instance) for b in d.get("BindReadOnlyPaths", [])}
+
+
+def test_each_unit_sees_only_its_own_credentials() -> None:
+    d = directives(UNITS / "uvla@.service")
+    for name in target_services():
+        seen = visible_secrets(d, name)
+        assert seen == {f"{SECRETS}/vehicle/{name}", f"{SECRETS}/shore/{name}"}, (name, seen)
+        # What it reads (its client files) lies inside what it sees.
+        env_file = UNITS / f"{name}.env"
+        wanted = [d["ExecStart"][0].replace("%i", name).split("bus.zenoh_config_file=")[1]]
+        if env_file.exists():
+            wanted += [line.split("=", 1)[1] for line in env_file.read_text().splitlines()
+                       if "ZENOH_CONFIG_FILE=" in line and not line.startswith("#")]  # fmt: skip
+        for path in wanted:
+            assert any(path.startswith(s + "/") for s in seen), (name, path)
+    # Only the link emulator has a shore identity, and the optional bind is what makes that work.
+    assert any(b.startswith("-") and "/shore/" in b for b in d["BindReadOnlyPaths"])
+    router = directives(UNITS / "uvla-router.service")
+    assert visible_secrets(router, "") == {f"{SECRETS}/vehicle/router"}
+    text = (REPO / "deploy" / "zenoh" / "vehicle.json5").read_text()
+    assert f"{SECRETS}/vehicle/router/router.key" in text
