@@ -205,6 +205,17 @@ def load(
     overrides: tuple[str, ...] | list[str] = (),
 ) -> C:
     """Resolve `cls` for `service` from the four layers (see the module docstring)."""
+    return build(cls, layered(service, file=file, env=env, overrides=overrides))
+
+
+def layered(
+    service: str,
+    *,
+    file: str | Path | None = None,
+    env: Mapping[str, str] | None = None,
+    overrides: tuple[str, ...] | list[str] = (),
+) -> dict[str, Any]:
+    """The file, environment and `--set` layers merged, before defaults and validation."""
     layered: dict[str, Any] = {}
     if file:
         path = Path(file)
@@ -225,7 +236,18 @@ def load(
             raise ConfigError(f"--set expects key=value, got {item!r}")
         k, v = item.split("=", 1)
         _set_dotted(layered, k.strip(), parse_value(v.strip()))
-    return build(cls, layered)
+    return layered
+
+
+def named_env_vars(values: Mapping[str, Any]) -> set[str]:
+    """The environment variables a (layered) config names for its secrets: the values of `*_env` keys."""
+    out: set[str] = set()
+    for k, v in values.items():
+        if isinstance(v, Mapping):
+            out |= named_env_vars(v)
+        elif k.endswith("_env") and isinstance(v, str) and v:
+            out.add(v)
+    return out
 
 
 def is_secret_name(name: str) -> bool:

@@ -25,6 +25,7 @@ class ServiceSpec:
     after: tuple[str, ...] = ()  # services that must be ready before this one starts
     metrics: bool = True
     health: str = ""  # liveliness name to wait for (defaults to `name`)
+    env: tuple[str, ...] = ()  # environment variables it needs beyond the launcher's base set
 
     @property
     def health_name(self) -> str:
@@ -101,6 +102,7 @@ def parse_stack(data: dict[str, Any]) -> Stack:
                 after=tuple(str(a) for a in entry.get("after", ())),
                 metrics=bool(entry.get("metrics", True)),
                 health=str(entry.get("health", "")),
+                env=tuple(str(e) for e in entry.get("env", ())),
             )
         except (TypeError, ValueError) as e:
             raise StackError(f"services.{name}: {e}") from None

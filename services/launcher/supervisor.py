@@ -17,16 +17,36 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import IO
 
 from services.launcher.stack import REPO, ServiceSpec, Stack, StackError
 from shared.bus import ZenohBus
-from shared.config import BusConfig
+from shared.config import BusConfig, ConfigError, layered, named_env_vars
 from shared.keys import health_wildcard, parse_health_key
 
 RESTART_BACKOFF_S = (0.5, 1.0, 2.0, 4.0, 8.0)
+# What every child gets from the launcher's environment: what a Python process needs to run. Nothing
+# else passes unless the service needs it (see child_env): a compromised or buggy service must not
+# find the other services' settings or anybody's API key in its environment.
+BASE_ENV = ("PATH", "HOME", "USER", "LOGNAME", "LANG", "LANGUAGE", "TZ", "TMPDIR", "TERM", "VIRTUAL_ENV",
+            "PYTHONPATH", "PYTHONHASHSEED", "PYTHONDONTWRITEBYTECODE", "RUST_LOG", "RUST_BACKTRACE")  # fmt: skip
+
+
+def child_env(
+    service: str, config_file: Path | None, sets: list[str], environ: Mapping[str, str], extra: tuple[str, ...] = ()
+) -> dict[str, str]:
+    """The environment of one service: BASE_ENV and LC_*, its own UVLA_<SERVICE>__* settings, the
+    variables it declares in the stack file (`extra`), and those its resolved config names for a
+    secret (`*_env`, e.g. `vlm.api_key_env`: the API key goes to the brain that uses it alone)."""
+    own = f"UVLA_{service.upper()}__"
+    names = set(BASE_ENV) | set(extra)
+    try:
+        names |= named_env_vars(layered(service, file=config_file, env=environ, overrides=sets))
+    except ConfigError:
+        pass  # the service reports its own configuration error (exit 2)
+    return {k: v for k, v in environ.items() if k in names or k.startswith(("LC_", own))}
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -48,7 +68,7 @@ class LaunchOptions:
     max_restarts: int = 20
     log_format: str = "pretty"  # pretty | json | quiet
     prometheus_targets: str = ""  # write a Prometheus file_sd JSON of every service's metrics port
-    env: dict[str, str] = dataclasses.field(default_factory=dict)
+    env: dict[str, str] = dataclasses.field(default_factory=dict)  # added to every child's environment
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -56,6 +76,7 @@ class Child:
     name: str
     argv: list[str]
     health: str
+    env: dict[str, str] = dataclasses.field(default_factory=dict)  # from the launcher's; see child_env
     metrics_port: int | None = None
     proc: subprocess.Popen[bytes] | None = None
     restarts: int = 0
@@ -129,6 +150,7 @@ class Launcher:
                 name="router",
                 argv=[sys.executable, "-m", "services.router", "--listen", listen],
                 health="",
+                env=child_env("router", None, [], os.environ),
             )
             self._spawn(self.router)
             self._wait_router_ready()
@@ -166,10 +188,11 @@ class Launcher:
         sets += self.opts.overrides.get(spec.name, [])
         for s in sets:
             argv += ["--set", s]
-        return Child(name=spec.name, argv=argv, health=spec.health_name, metrics_port=port)
+        env = child_env(spec.name, path, sets, os.environ, spec.env)
+        return Child(name=spec.name, argv=argv, health=spec.health_name, metrics_port=port, env=env)
 
     def _spawn(self, child: Child) -> None:
-        env = {**os.environ, **self.opts.env, "PYTHONUNBUFFERED": "1"}
+        env = {**child.env, **self.opts.env, "PYTHONUNBUFFERED": "1"}
         child.proc = subprocess.Popen(
             child.argv, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
         )

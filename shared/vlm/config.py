@@ -19,7 +19,9 @@ Toggle = Literal["auto", "on", "off"]
 class VlmConfig:
     base_url: str = "http://127.0.0.1:8100/v1"  # up to and including /v1
     model: str = "uvla-heuristic"
-    api_key_env: str = "UVLA_VLM_API_KEY"  # the variable that holds the key ('' = none)
+    # The variable that holds the key; '' (the default): no key, so none goes as a Bearer token to a
+    # server that did not ask for one (the embedded model server is plain HTTP).
+    api_key_env: str = ""
     api_key_file: str = ""  # else a file that holds it
     timeout_s: float = 60.0  # read/write timeout of one attempt
     connect_timeout_s: float = 3.0

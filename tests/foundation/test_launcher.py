@@ -137,3 +137,82 @@ def test_stack_validation() -> None:
     s = parse_stack({"services": {"a": {"module": "m"}, "b": {"module": "m", "after": ["a"]}}})
     assert [[x.name for x in layer] for layer in s.start_order()] == [["a"], ["b"]]
     assert s.select(without=["a"]).services[0].after == ()
+
+
+def test_a_service_gets_only_the_environment_it_needs(tmp_path: Path) -> None:
+    from services.launcher.supervisor import child_env
+
+    environ = {"PATH": "/usr/bin", "HOME": "/root", "LC_ALL": "C.UTF-8", "UVLA_VLM_API_KEY": "sk-default",
+               "DASHSCOPE_API_KEY": "sk-cloud", "VLLM_KEY": "sk-local", "AWS_SECRET_ACCESS_KEY": "x",
+               "UVLA_SIM__SEED": "3", "UVLA_CEREBELLUM__VLM__API_KEY_ENV": "VLLM_KEY", "HTTPS_PROXY": "http://p:3128"}  # fmt: skip
+    cfg = tmp_path / "gw.toml"
+    cfg.write_text('[brain_gateway.vlm]\napi_key_env = "DASHSCOPE_API_KEY"\n')
+    base = {"PATH": "/usr/bin", "HOME": "/root", "LC_ALL": "C.UTF-8"}
+    assert child_env("sim", None, [], environ) == {**base, "UVLA_SIM__SEED": "3"}
+    assert child_env("brain_gateway", cfg, [], environ, ("HTTPS_PROXY",)) == {
+        **base, "DASHSCOPE_API_KEY": "sk-cloud", "HTTPS_PROXY": "http://p:3128"}  # fmt: skip
+    # The name can come from any layer: here the environment, or --set.
+    assert child_env("cerebellum", None, [], environ) == {
+        **base, "UVLA_CEREBELLUM__VLM__API_KEY_ENV": "VLLM_KEY", "VLLM_KEY": "sk-local"}  # fmt: skip
+    assert child_env("mpc", None, ['vlm.api_key_env="DASHSCOPE_API_KEY"'], environ)["DASHSCOPE_API_KEY"] == "sk-cloud"
+    bad = tmp_path / "bad.toml"
+    bad.write_text("not toml [")
+    assert child_env("sim", bad, [], environ) == {**base, "UVLA_SIM__SEED": "3"}  # the service reports the bad file
+
+
+def _environ_of(pid: int) -> dict[str, str]:
+    raw = Path(f"/proc/{pid}/environ").read_bytes()
+    return dict(item.split("=", 1) for item in raw.decode(errors="replace").split("\0") if "=" in item)
+
+
+def test_the_launched_processes_carry_only_their_own_keys(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    import io
+
+    from services.launcher.stack import load_stack
+    from services.launcher.supervisor import Launcher, LaunchOptions
+
+    monkeypatch.setenv("DASHSCOPE_API_KEY", "sk-SENTINEL-cloud")
+    monkeypatch.setenv("UVLA_VLM_API_KEY", "sk-SENTINEL-default")  # named by no config: goes nowhere
+    monkeypatch.setenv("UVLA_ENHANCE__LOG_LEVEL", "INFO")
+    stack = load_stack().select(only=["heuristic_vlm", "brain_gateway", "enhance"])
+    opts = LaunchOptions(key_prefix=unique_prefix(), router_listen="tcp/127.0.0.1:0", log_format="quiet",
+                         overrides={"heuristic_vlm": [f"port={free_port()}"],
+                                    "brain_gateway": ['vlm.api_key_env="DASHSCOPE_API_KEY"']})  # fmt: skip
+    launcher = Launcher(stack, opts, out=io.StringIO())
+    try:
+        launcher.start()
+        envs = {name: _environ_of(pid) for name, pid in launcher.pids().items()}
+    finally:
+        launcher.stop()
+    assert set(envs) == {"router", "heuristic_vlm", "brain_gateway", "enhance"}
+    holders = {name for name, env in envs.items() if any(v.startswith("sk-SENTINEL") for v in env.values())}
+    assert holders == {"brain_gateway"} and envs["brain_gateway"]["DASHSCOPE_API_KEY"] == "sk-SENTINEL-cloud"
+    assert envs["enhance"].get("UVLA_ENHANCE__LOG_LEVEL") == "INFO"
+    assert not any("UVLA_ENHANCE__LOG_LEVEL" in envs[n] for n in ("router", "heuristic_vlm", "brain_gateway"))
+
+
+def test_no_bearer_token_goes_to_the_model_server_unless_a_key_is_configured() -> None:
+    from typing import Any
+
+    from services.heuristic_vlm.app import App
+    from services.heuristic_vlm.service import HttpServer
+    from shared.vlm.client import VlmClient
+    from shared.vlm.config import VlmConfig
+
+    seen: list[str | None] = []
+    app = App()
+
+    def recording(environ: dict[str, Any], start_response: Any) -> Any:
+        seen.append(environ.get("HTTP_AUTHORIZATION"))
+        return app(environ, start_response)
+
+    server = HttpServer(recording, "127.0.0.1", 0)  # type: ignore[arg-type]
+    env = {"UVLA_VLM_API_KEY": "sk-SENTINEL", "OPENAI_API_KEY": "sk-SENTINEL"}
+    try:
+        with VlmClient(VlmConfig(base_url=server.base_url), env=env) as c:
+            c.chat("plain chat", "hello")
+        with VlmClient(VlmConfig(base_url=server.base_url, api_key_env="UVLA_VLM_API_KEY"), env=env) as c:
+            c.chat("plain chat", "hello")
+    finally:
+        server.close()
+    assert seen == [None, "Bearer sk-SENTINEL"]

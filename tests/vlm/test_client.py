@@ -239,7 +239,7 @@ def test_api_key_from_env_and_file_never_leaks(tmp_path: Path, caplog: pytest.Lo
     echo = Scripted(
         [lambda env: (500, [("Content-Type", "application/json")], f'{{"error": "bad key {env.get("HTTP_AUTHORIZATION")}"}}'.encode())] * 2
     )  # fmt: skip
-    cfg = VlmConfig(retries=1)
+    cfg = VlmConfig(retries=1, api_key_env="UVLA_VLM_API_KEY")
     caplog.set_level(logging.DEBUG)
     with VlmClient(cfg, transport=httpx.WSGITransport(app=echo), env={"UVLA_VLM_API_KEY": sentinel}, sleep=NO_SLEEP) as c:
         with pytest.raises(VlmError) as e:
@@ -255,9 +255,9 @@ def test_api_key_from_env_and_file_never_leaks(tmp_path: Path, caplog: pytest.Lo
         c.chat("s", "u")
     assert ok.headers[0]["authorization"] == f"Bearer {sentinel}"
     none = Scripted([(200, DECISION_JSON)])
-    with VlmClient(VlmConfig(), transport=httpx.WSGITransport(app=none), env={}) as c:
+    with VlmClient(VlmConfig(), transport=httpx.WSGITransport(app=none), env={"UVLA_VLM_API_KEY": sentinel}) as c:
         c.chat("s", "u")
-    assert "authorization" not in none.headers[0]
+    assert "authorization" not in none.headers[0]  # no key unless the config names one
 
 
 def test_large_images_are_downscaled() -> None:
