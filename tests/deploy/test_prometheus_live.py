@@ -21,11 +21,16 @@ from shared import keys
 from shared.bus import ZenohBus
 from shared.config import BusConfig
 from shared.messages import CameraFrame, ClockHold, Mission
+from shared.wire import encode
 from tests.deploy.test_observability import dashboard_exprs
 from tests.support import REPO, free_port, stop_process
 
-pytestmark = pytest.mark.integration  # in `make test`: CI installs Debian's prometheus for it
-RATE_WINDOW = "20s"  # what $__rate_interval becomes (4 x the 1 s scrape interval, plus margin)
+pytestmark = pytest.mark.integration  # in `make test`, which installs Debian's prometheus for it
+# What $__rate_interval becomes. Wider than Grafana would pick for a 1 s scrape on purpose: rate()
+# needs two samples of a series inside the window, and on a loaded machine scrapes time out and
+# counters appear late, so a short window can hold one sample only. The assertion is "data", not a
+# rate's value, and the loop below waits for it with a deadline.
+RATE_WINDOW = "5m"
 
 
 def prom_query(port: int, expr: str) -> list[dict]:
@@ -80,8 +85,8 @@ def test_every_dashboard_expression_returns_data_from_the_local_stack(tmp_path: 
     vlm_url = f'"http://127.0.0.1:{vlm_port}/v1"'
     sets = [
         f"heuristic_vlm.port={vlm_port}",
-        "heuristic_vlm.garbage_rate=0.3",  # some replies do not parse: bad replies, fallbacks
-        "heuristic_vlm.fail_rate=0.3",  # some calls fail: retries, failures
+        "heuristic_vlm.faults.garbage_rate=0.3",  # some replies do not parse: bad replies, fallbacks
+        "heuristic_vlm.faults.fail_rate=0.3",  # some calls fail: retries, failures
         f"cerebellum.vlm.base_url={vlm_url}",
         f"brain_gateway.vlm.base_url={vlm_url}",
         "cerebellum.vlm.retries=0",  # so that a failed call is a failure, not a retry
@@ -114,10 +119,12 @@ def test_every_dashboard_expression_returns_data_from_the_local_stack(tmp_path: 
                 stdout=plog, stderr=subprocess.STDOUT, cwd=tmp_path,
             )  # fmt: skip
         with ZenohBus.open(BusConfig(connect=(f"tcp/127.0.0.1:{router_port}",))) as bus:
-            time.sleep(0.5)
-            bus.publish(
-                keys.MISSION, Mission(mission_id=1, text="Reach the far yellow pillar, avoid the middle one.")
-            )
+            text = "Reach the far yellow pillar, avoid the middle one."
+            # The cerebellum's subscription must be known here first, or the mission is filtered out.
+            missions = bus.session.declare_publisher(bus.key(keys.MISSION))
+            wait_for(lambda: missions.matching_status.matching, 30, "the cerebellum's mission subscription", up, up_log)
+            missions.put(encode(Mission(mission_id=1, text=text)))
+            handed_out = 1
 
             def all_up() -> bool:
                 try:
@@ -131,10 +138,21 @@ def test_every_dashboard_expression_returns_data_from_the_local_stack(tmp_path: 
             empty: list[tuple[str, str]] = list(exprs)
             deadline = time.monotonic() + 150
             while empty and time.monotonic() < deadline:
-                inject_faults(bus, bool(prom_query(prom_port, "uvla_cerebellum_missions_total")))
-                time.sleep(1.0)
+                ended = sum(float(r["value"][1]) for r in prom_query(prom_port, "uvla_cerebellum_missions_total"))
+                inject_faults(bus, ended > 0)
+                if ended >= handed_out:  # the mission is over but some panel still waits: another one
+                    handed_out += 1
+                    missions.put(encode(Mission(mission_id=handed_out, text=text)))
+                time.sleep(1.0)  # the poll interval of this wait (one scrape)
                 empty = [(t, e) for t, e in empty if not prom_query(prom_port, e)]
                 assert up.poll() is None, up_log.read_text(errors="replace")[-4000:]
+            # Our labels came through as ours: none renamed to exported_* by a target label.
+            series = prom_query(prom_port, "uvla_service_up")
+            assert len(series) == n_targets, series
+            for s in series:
+                labels = s["metric"]
+                assert not [k for k in labels if k.startswith("exported_")], labels
+                assert labels["uvla_service"] == labels["job"], labels
         assert not empty, "dashboard expressions without data:\n" + "\n".join(f"  {t}: {e}" for t, e in empty)
         # The alert rules were loaded and evaluate.
         rules = json.loads(
