@@ -52,6 +52,24 @@ def test_without_a_way_to_install_make_test_stops_before_any_test(tmp_path: Path
     assert "passed" not in r.stdout + r.stderr and "test session starts" not in r.stdout, "a test ran"
 
 
+def test_not_root_make_test_stops_with_the_sudo_command(tmp_path: Path) -> None:
+    """A real unprivileged user (nobody) with the real apt-get: it cannot install, so it says how."""
+    setpriv = shutil.which("setpriv")
+    if os.geteuid() == 0:
+        assert setpriv, "setpriv (util-linux) is needed to drop to an unprivileged user"
+        prefix = [setpriv, "--reuid=65534", "--regid=65534", "--clear-groups"]
+    else:
+        prefix = []  # already unprivileged
+    exe = shutil.which("make")
+    assert exe
+    r = subprocess.run([*prefix, exe, "-s", "-C", str(REPO), "test", f"SYSTEM_DEPS={FAKE_DEP}:{FAKE_DEP}",
+                        "PYTEST_ARGS=tests/foundation/test_config.py"],
+                       capture_output=True, text=True, timeout=120, cwd=tmp_path)  # fmt: skip
+    assert r.returncode != 0
+    assert f"sudo apt-get update && sudo apt-get install -y --no-install-recommends {FAKE_DEP}" in r.stderr, r.stderr
+    assert "passed" not in r.stdout + r.stderr, "a test ran"
+
+
 def test_as_root_with_apt_get_it_installs_only_what_is_missing(tmp_path: Path) -> None:
     bin_dir = tmp_path / "bin"
     apt = fake_apt_get(bin_dir)
