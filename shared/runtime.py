@@ -250,8 +250,8 @@ def run_service(
         if serve is not None:
             side = serve(cfg)
         bus = connect_bus(cfg.bus, stopper.event, service)
-        if bus is None:
-            return _stopped(service, server, side, EXIT_OK)
+        if bus is None:  # stopped before the router was reachable: a clean stop
+            return EXIT_OK
         with bus:
             clock: Clock
             if cfg.clock == "sim":
@@ -278,16 +278,13 @@ def run_service(
     except Exception:
         log.exception("service failed")
         code = EXIT_FAILURE
-    return _stopped(service, server, side, code)
-
-
-def _stopped(service: str, server: metrics.MetricsServer | None, side: Closeable | None, code: int) -> int:
-    metrics.SERVICE_UP.labels(service).set(0)
-    for part in (side, server):
-        if part is not None:
-            try:
-                part.close()
-            except Exception:  # closing what is left must not change the exit code
-                log.exception("error while closing", extra={"part": type(part).__name__})
-    log.info("stopped", extra={"exit_code": code})
+    finally:
+        metrics.SERVICE_UP.labels(service).set(0)
+        for part in (side, server):
+            if part is not None:
+                try:
+                    part.close()
+                except Exception:  # closing what is left must not change the exit code
+                    log.exception("error while closing", extra={"part": type(part).__name__})
+        log.info("stopped", extra={"exit_code": code})
     return code
