@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed-stamp
 PYTEST_ARGS ?=
 # Debian packages the tests use, as command:package pairs (a package is missing when its command is).
 SYSTEM_DEPS ?= prometheus:prometheus promtool:prometheus docker-compose:docker-compose openssl:openssl \
-	systemd-analyze:systemd
+	systemd-analyze:systemd ffmpeg:ffmpeg setpriv:util-linux
 APT_GET ?= apt-get
 
 .PHONY: setup system-deps test test-all test-slow test-faults test-fuzz lint demo bench clean
