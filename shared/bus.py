@@ -1,8 +1,10 @@
 """Typed publish/subscribe on the key registry, over Zenoh or in memory (for unit tests).
 
 Receiving: a Zenoh callback only copies the payload, decodes it and appends it to an inbox (a
-ring of one for latest-only topics, a bounded FIFO for queued ones). It never blocks and never
-calls Zenoh, so a slow service cannot stall the session's receive path. A payload that does not
+ring of one for latest-only delivery, a bounded FIFO for queued). It never blocks and never
+calls Zenoh, so a slow service cannot stall the session's receive path. Delivery is the topic's
+default (shared/keys.py) unless a subscription asks for another: the MPC takes every `nav/state`
+sample (`delivery=Delivery.QUEUED`), which is latest-only for everyone else. A payload that does not
 decode is dropped, counted in `uvla_messages_rejected_total{key,reason}` and logged once per key
 and reason; the service keeps running.
 """
@@ -36,10 +38,13 @@ RawHandler = Callable[[str, bytes], None]
 class Inbox(Generic[M]):
     """Decoded messages of one subscription. Latest-only keeps the newest; queued keeps order."""
 
-    def __init__(self, topic: Topic[M], key: str, depth: int, activity: threading.Event) -> None:
+    def __init__(
+        self, topic: Topic[M], key: str, depth: int, activity: threading.Event, delivery: Delivery | None = None
+    ) -> None:
         self.topic = topic
         self.key = key
-        self.latest_only = topic.delivery is Delivery.LATEST
+        self.delivery = topic.delivery if delivery is None else delivery
+        self.latest_only = self.delivery is Delivery.LATEST
         self._q: deque[M] = deque(maxlen=1 if self.latest_only else depth)
         self._cond = threading.Condition()
         self._activity = activity
@@ -178,9 +183,10 @@ class Bus(abc.ABC):
     def publish(self, topic: Topic[M], msg: M) -> None:
         self.publisher(topic).put(msg)
 
-    def subscribe(self, topic: Topic[M], depth: int | None = None) -> Inbox[M]:
+    def subscribe(self, topic: Topic[M], depth: int | None = None, *, delivery: Delivery | None = None) -> Inbox[M]:
+        """An inbox for `topic`; `delivery` None takes the topic's default (latest-only or queued)."""
         key = self.key(topic)
-        inbox: Inbox[M] = Inbox(topic, key, depth or self.queue_depth, self.activity)
+        inbox: Inbox[M] = Inbox(topic, key, depth or self.queue_depth, self.activity, delivery)
         received = metrics.MESSAGES_RECEIVED.labels(key)
 
         def on_payload(sample_key: str, data: bytes) -> None:
@@ -419,9 +425,9 @@ class MemoryBus(Bus):
         self._tokens: set[str] = set()
         self.sent: list[tuple[str, bytes]] = []
 
-    def subscribe(self, topic: Topic[M], depth: int | None = None) -> Inbox[M]:
+    def subscribe(self, topic: Topic[M], depth: int | None = None, *, delivery: Delivery | None = None) -> Inbox[M]:
         key = self.key(topic)
-        inbox: Inbox[M] = Inbox(topic, key, depth or self.queue_depth, self.activity)
+        inbox: Inbox[M] = Inbox(topic, key, depth or self.queue_depth, self.activity, delivery)
         self._subscribe_typed(key, topic.msg, inbox._push)
         return inbox
 
