@@ -36,7 +36,7 @@ def _overrides(items: Sequence[str]) -> dict[str, list[str]]:
 
 
 def cmd_up(argv: Sequence[str]) -> int:
-    from services.launcher.stack import DEFAULT_STACK, StackError, load_stack
+    from services.launcher.stack import DEFAULT_STACK, StackError, check_stack, load_stack
     from services.launcher.supervisor import Launcher, LaunchOptions
 
     p = argparse.ArgumentParser(prog="uvla up", description="Start the router and the stack's services locally")
@@ -56,6 +56,7 @@ def cmd_up(argv: Sequence[str]) -> int:
             only=[s for s in args.only.split(",") if s], without=[s for s in args.without.split(",") if s]
         )
         overrides = _overrides(args.set)
+        check_stack(stack, overrides)
     except (StackError, ValueError) as e:
         print(f"uvla up: {e}", file=sys.stderr)
         return EXIT_CONFIG

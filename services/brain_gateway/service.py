@@ -19,11 +19,12 @@ from prometheus_client import Counter, Histogram
 
 from services.brain_gateway import logic
 from services.brain_gateway.logic import AnsweredCache, PlanLimits
-from shared import keys
+from shared import keys, lockstep
 from shared.bus import Bus
 from shared.clock import Clock, perf_ns
 from shared.config import ConfigError, ServiceConfig
-from shared.messages import ClockHold, Plan, PlanRequest
+from shared.lockstep import OptionalParticipant
+from shared.messages import Plan, PlanRequest
 from shared.runtime import run_service
 from shared.vlm.brains import Planner
 from shared.vlm.client import VlmClient, VlmError
@@ -57,8 +58,8 @@ class BrainGatewayConfig(ServiceConfig):
     # Simulation in lockstep only (the local stack): the link emulator holds the sim clock for us
     # (`participant`) while the cloud model plans; we hand it back to the link (`link_participant`)
     # with the plan, so planning time never becomes sim time.
-    participant: str = ""
-    link_participant: str = ""
+    participant: OptionalParticipant = ""
+    link_participant: OptionalParticipant = ""
 
     def __post_init__(self) -> None:
         lim = self.limits
@@ -96,13 +97,12 @@ class BrainGateway:
             self._handle(req)
         finally:
             if self.config.participant:
-                self.pub_hold.put(ClockHold(stamp_ns=self.clock.now_ns(), participant=self.config.participant,
-                                            hold=False, reason="planned"))  # fmt: skip
+                self.pub_hold.put(lockstep.release(self.config.participant, "planned", stamp_ns=self.clock.now_ns()))
 
     def _publish(self, plan: Plan) -> None:
         if self.config.link_participant:
-            self.pub_hold.put(ClockHold(stamp_ns=self.clock.now_ns(), participant=self.config.link_participant,
-                                        hold=True, reason="downlink message"))  # fmt: skip
+            now = self.clock.now_ns()
+            self.pub_hold.put(lockstep.hold(self.config.link_participant, "downlink message", stamp_ns=now))
         self.pub_plan.put(plan)
 
     def _handle(self, req: PlanRequest) -> None:

@@ -1,10 +1,20 @@
-"""The stack file of `uvla up`: which services to start, with which config, in which order."""
+"""The stack file of `uvla up`: which services to start, with which config, in which order.
+
+Also the stack-level check (`check_stack`, `check_timing`): settings that several services must
+agree on but each reads from its own file. Today: the control period (sim `period_s`, mpc
+`control.dt_s`, cerebellum `step_s`, link_emu `step_s`) and the camera decimation (camera
+`decimation`, sim `camera_decimation`, cerebellum `frame_decimation_steps` when > 0). A stack whose
+resolved configs disagree is refused before anything starts, with every key and value named.
+"""
 
 from __future__ import annotations
 
 import dataclasses
+import importlib
+import math
+import os
 import tomllib
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -123,3 +133,95 @@ def load_stack(path: str | Path = DEFAULT_STACK) -> Stack:
         raise StackError(f"stack file not found: {p}") from None
     except tomllib.TOMLDecodeError as e:
         raise StackError(f"stack file {p}: {e}") from None
+
+
+# --- the stack-level check ---------------------------------------------------------------------
+
+# The config class of each service module, loaded the way its process loads it (service name =
+# the module's last part: its TOML table and environment prefix).
+CONFIG_CLASSES: dict[str, str] = {
+    "services.sim": "services.sim.service:SimConfig",
+    "services.mpc": "services.mpc.service:MpcConfig",
+    "services.camera": "services.camera.service:CameraConfig",
+    "services.cerebellum": "services.cerebellum.service:CerebellumConfig",
+    "services.link_emu": "services.link_emu.service:LinkEmuConfig",
+    "services.brain_gateway": "services.brain_gateway.service:BrainGatewayConfig",
+    "services.enhance": "services.enhance.service:EnhanceConfig",
+    "services.heuristic_vlm": "services.heuristic_vlm.service:HeuristicVlmConfig",
+    "services.recorder": "services.recorder.service:RecorderConfig",
+    "services.diag": "services.diag.service:DiagConfig",
+}
+
+# (what, ((service, dotted key), ...), zero means "not set"): values that must be equal.
+PERIOD_KEYS = (("sim", "period_s"), ("mpc", "control.dt_s"), ("cerebellum", "step_s"), ("link_emu", "step_s"))
+DECIMATION_KEYS = (("camera", "decimation"), ("sim", "camera_decimation"), ("cerebellum", "frame_decimation_steps"))
+AGREEING_KEYS: tuple[tuple[str, tuple[tuple[str, str], ...], bool], ...] = (
+    ("control periods", PERIOD_KEYS, False),
+    ("camera decimations", DECIMATION_KEYS, True),
+)
+
+
+def config_class(module: str) -> type[Any] | None:
+    """The config dataclass of a service module (`services.sim` -> SimConfig), None if unknown."""
+    path = CONFIG_CLASSES.get(module)
+    if path is None:
+        return None
+    mod, cls = path.split(":")
+    out: type[Any] = getattr(importlib.import_module(mod), cls)
+    return out
+
+
+def _get(cfg: Any, dotted: str) -> Any:
+    for part in dotted.split("."):
+        cfg = getattr(cfg, part, None)
+    return cfg
+
+
+def check_timing(configs: Mapping[str, Any]) -> None:
+    """Raise StackError if resolved configs (service name -> config) disagree on a period or decimation."""
+    for what, keys, zero_unset in AGREEING_KEYS:
+        found = [(f"{svc}.{key}", v) for svc, key in keys if svc in configs and (v := _get(configs[svc], key)) is not None]
+        found = [(k, v) for k, v in found if not (zero_unset and v == 0)]
+        if any(not math.isclose(v, found[0][1], rel_tol=1e-9) for _, v in found):
+            listed = ", ".join(f"{k} = {v}" for k, v in found)
+            raise StackError(f"{what} disagree: {listed} (they must be equal)")
+
+
+def _args_config(args: Sequence[str]) -> tuple[str | None, list[str]]:
+    """The `--config` file and `--set` items among a stack entry's extra args."""
+    file, sets = None, []
+    for flag, value in zip(args, args[1:], strict=False):
+        if flag in ("--config", "-c"):
+            file = value
+        elif flag == "--set":
+            sets.append(value)
+    return file, sets
+
+
+def resolved_configs(
+    stack: Stack, overrides: Mapping[str, Sequence[str]], env: Mapping[str, str], root: Path = REPO
+) -> dict[str, Any]:
+    """Each checked service's config as its process will resolve it: file, environment, --set."""
+    from shared.config import ConfigError, load  # the launcher imports no service code until here
+
+    checked = {svc for _, keys, _ in AGREEING_KEYS for svc, _ in keys}
+    out: dict[str, Any] = {}
+    for spec in stack.services:
+        service = spec.module.rsplit(".", 1)[-1]
+        if service not in checked or (cls := config_class(spec.module)) is None:
+            continue
+        path = spec.config_path(root)
+        arg_file, arg_sets = _args_config(spec.args)
+        sets = [*arg_sets, *overrides.get(spec.name, [])]
+        try:
+            out[service] = load(cls, service, file=arg_file or path, env=env, overrides=sets)
+        except ConfigError as e:
+            raise StackError(f"services.{spec.name}: {e}") from None
+    return out
+
+
+def check_stack(
+    stack: Stack, overrides: Mapping[str, Sequence[str]] | None = None, env: Mapping[str, str] | None = None
+) -> None:
+    """The stack-level check of `uvla up` and `uvla mission`: StackError naming the disagreeing keys."""
+    check_timing(resolved_configs(stack, overrides or {}, os.environ if env is None else env))

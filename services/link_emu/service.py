@@ -24,12 +24,13 @@ from prometheus_client import Counter, Gauge, Histogram
 from services.link_emu.profiles import load_profile
 from services.link_emu.shaper import DIRECTIONS, NS, Delivered, Direction, LinkProfile, LinkShaper
 from services.link_emu.windows import DepthSurfacing, WindowSchedule
-from shared import keys
+from shared import keys, lockstep
 from shared.bus import Bus, RawInbox, ZenohBus
 from shared.clock import Clock, perf_ns
 from shared.config import BusConfig, ConfigError, ServiceConfig
 from shared.keys import Delivery, Route
-from shared.messages import ClockHold, LinkState
+from shared.lockstep import OptionalParticipant, Participant
+from shared.messages import LinkState
 from shared.runtime import run_service
 from shared.scenario import ScenarioError, load_scenario
 from shared.wire import DecodeError, decode
@@ -76,9 +77,9 @@ class LinkEmuConfig(ServiceConfig):
     # (`hand_over_up`) or a plan/mission (`hand_over_down`), so deliveries fall on the same step
     # in every run however the processes are scheduled. Senders hold the clock for `participant`.
     clock_gate: bool = False
-    participant: str = "link_emu"
-    hand_over_up: str = ""
-    hand_over_down: str = ""
+    participant: Participant = "link_emu"
+    hand_over_up: OptionalParticipant = ""
+    hand_over_down: OptionalParticipant = ""
     step_s: float = 0.02  # the simulator's step, to turn a delivery time into a step
 
     def __post_init__(self) -> None:
@@ -286,7 +287,7 @@ class LinkEmu:
         for d in out:
             receiver = self.config.hand_over_up if d.direction == "up" else self.config.hand_over_down
             if gating and receiver and not self._is_latest(d.key):
-                self.hold_pub.put(ClockHold(stamp_ns=now, participant=receiver, hold=True, reason="link delivery"))
+                self.hold_pub.put(lockstep.hold(receiver, "link delivery", stamp_ns=now))
             (self.shore if d.direction == "up" else self.vehicle).publish_raw(d.key, d.payload)
             BYTES.labels(d.direction, "delivered").inc(len(d.payload))
             MESSAGES.labels(d.direction, "delivered").inc()
@@ -322,8 +323,11 @@ class LinkEmu:
         self._gate, self._gate_dirty = want, False
         log.debug("clock gate", extra={"at_step": want, "pending": self.shaper.pending(), "now_ns": now_ns,
                                        "next_ns": nxt})  # fmt: skip
-        self.hold_pub.put(ClockHold(stamp_ns=now_ns, participant=self.config.participant, hold=want is not None,
-                                    at_step=-1 if want is None else want, reason="next link event"))  # fmt: skip
+        me = self.config.participant
+        if want is None:
+            self.hold_pub.put(lockstep.release(me, "next link event", stamp_ns=now_ns))
+        else:
+            self.hold_pub.put(lockstep.hold(me, "next link event", stamp_ns=now_ns, at_step=want))
 
     def link_state(self, now_ns: int) -> LinkState:
         return LinkState(

@@ -25,7 +25,7 @@ from services.camera.service import Camera, CameraConfig
 from services.cerebellum.service import Cerebellum, CerebellumConfig, Phase
 from services.enhance.service import EnhanceConfig, EnhanceService
 from services.heuristic_vlm.app import App
-from services.launcher.stack import REPO
+from services.launcher.stack import REPO, check_timing
 from services.link_emu.service import LinkEmu, LinkEmuConfig
 from services.mission.benchmark import LOW_LIGHT_IRRADIANCE, EpisodeSpec
 from services.mission.runner import MissionOptions, overrides
@@ -73,13 +73,19 @@ def run_composed(opts: MissionOptions, sets: dict[str, list[str]], max_wall_s: f
     if trajectory is not None:
         bus.on_message(keys.NAV_STATE, trajectory.append)
     # The sim does not wait for every camera step here: frames are rendered on demand (see above).
-    sim = SimService(_cfg(SimConfig, "sim", [*sets["sim"], "wait_for_camera=false"]), bus, WallClock())
+    sim_cfg = _cfg(SimConfig, "sim", [*sets["sim"], "wait_for_camera=false"])
     cam_cfg = _cfg(CameraConfig, "camera", sets["camera"])
+    mpc_cfg = _cfg(MpcConfig, "mpc", sets["mpc"])
+    link_cfg = _cfg(LinkEmuConfig, "link_emu", sets["link_emu"])
+    gw_cfg = _cfg(BrainGatewayConfig, "brain_gateway", [*sets["brain_gateway"], f'vlm.base_url="{EMBEDDED_URL}"'])
+    cb_cfg = _cfg(CerebellumConfig, "cerebellum", [*sets["cerebellum"], f'vlm.base_url="{EMBEDDED_URL}"'])
+    check_timing({"sim": sim_cfg, "camera": cam_cfg, "mpc": mpc_cfg, "link_emu": link_cfg, "cerebellum": cb_cfg})
+    sim = SimService(sim_cfg, bus, WallClock())
     camera = Camera(cam_cfg, bus, clock)
     # Image-quality metrics are for people watching, not for the decisions: skipped here (~10 % of the time).
     enhance = EnhanceService(_cfg(EnhanceConfig, "enhance", [*sets["enhance"], "quality_metrics=false"]), bus, clock)
-    mpc = MpcService(_cfg(MpcConfig, "mpc", sets["mpc"]), bus, clock)
-    link = LinkEmu(_cfg(LinkEmuConfig, "link_emu", sets["link_emu"]), bus, clock, shore_bus=bus)
+    mpc = MpcService(mpc_cfg, bus, clock)
+    link = LinkEmu(link_cfg, bus, clock, shore_bus=bus)
     app = App()
     clients = []
 
@@ -88,9 +94,7 @@ def run_composed(opts: MissionOptions, sets: dict[str, list[str]], max_wall_s: f
         clients.append(c)
         return c
 
-    gw_cfg = _cfg(BrainGatewayConfig, "brain_gateway", [*sets["brain_gateway"], f'vlm.base_url="{EMBEDDED_URL}"'])
     gateway = BrainGateway(gw_cfg, bus, clock, planner=Planner(client(gw_cfg.vlm)))
-    cb_cfg = _cfg(CerebellumConfig, "cerebellum", [*sets["cerebellum"], f'vlm.base_url="{EMBEDDED_URL}"'])
     cerebellum = Cerebellum(cb_cfg, bus, clock, executor=Executor(client(cb_cfg.vlm), mode=cb_cfg.mode))
     episodes = bus.subscribe(keys.SIM_EPISODE)
     decisions: list[Decision] = []
