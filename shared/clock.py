@@ -1,7 +1,9 @@
 """One clock abstraction for every service: the wall clock, or sim time driven by `sim/clock`.
 
 Nothing else in the repo reads `time.time()`. Durations measured for metrics (how long a model
-took to answer) use `perf_ns()`, which is always wall time.
+took to answer) use `perf_ns()`, which is always wall time. Watchdogs that must measure wall
+time whatever the service's clock (the MPC's stale-state watchdog runs on sim time's service)
+take a `MonotonicClock`, injected so a test can pass a `ManualClock`.
 """
 
 from __future__ import annotations
@@ -50,6 +52,49 @@ class WallClock:
 
     def sleep_s(self, dt_s: float, stop: threading.Event | None = None) -> bool:
         return self.sleep_until_ns(self.now_ns() + int(dt_s * 1e9), stop)
+
+    def is_sim(self) -> bool:
+        return False
+
+
+class MonotonicClock:
+    """Monotonic wall time in ns: what a wall-clock watchdog measures ages on.
+
+    Inject it (tests inject a fake): a watchdog that reads the wall clock directly trips when a
+    loaded machine delays the test, not the system under test.
+    """
+
+    def now_ns(self) -> int:
+        return time.monotonic_ns()
+
+    def sleep_until_ns(self, t_ns: int, stop: threading.Event | None = None) -> bool:
+        delay_s = (t_ns - time.monotonic_ns()) / 1e9
+        if delay_s <= 0:
+            return not (stop and stop.is_set())
+        if stop is None:
+            time.sleep(delay_s)
+            return True
+        return not stop.wait(delay_s)
+
+    def is_sim(self) -> bool:
+        return False
+
+
+class ManualClock:
+    """A clock that moves only when told to (`advance_s`): for tests of watchdogs and timeouts."""
+
+    def __init__(self, start_ns: int = 1_000_000_000) -> None:
+        self.t_ns = start_ns
+
+    def now_ns(self) -> int:
+        return self.t_ns
+
+    def advance_s(self, dt_s: float) -> None:
+        self.t_ns += int(round(dt_s * 1e9))
+
+    def sleep_until_ns(self, t_ns: int, stop: threading.Event | None = None) -> bool:
+        self.t_ns = max(self.t_ns, t_ns)
+        return not (stop and stop.is_set())
 
     def is_sim(self) -> bool:
         return False

@@ -88,11 +88,22 @@ class ClockHold(Message):
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class ThrusterCmd(Message):
-    """Per-thruster forces for the actuators. The simulator zeroes them when they go stale."""
+    """Per-thruster forces for the actuators, answering one NavState (`state_seq`).
+
+    The rule every actuator path applies (the simulator; a vehicle bridge must do the same): when
+    about to act from state k (the newest NavState it published), use a command only if
+    `k - 1 <= state_seq <= k` (it answers the current state or the one before) and it arrived less
+    than the staleness timeout ago; otherwise zero the thrusters. An answer to an older state (a
+    controller working through a backlog after a freeze) is rejected, counted, never applied; a
+    state_seq above k is rejected too. state_seq = -1 answers no state: only all-zero forces (a
+    stop) are accepted that way. Lockstep is stricter: step k is integrated only with an answer
+    with state_seq == k. Forces are clipped to the vehicle's limits (shared/vehicle.ThrustLimits),
+    counted; the +-1e4 N below is a sanity bound of the wire, not a vehicle's.
+    """
 
     SCHEMA = "uvla.ThrusterCmd"
     forces_n: tuple[float, ...] = spec(unit="N", ge=-1e4, le=1e4, max_len=32)
-    state_seq: int = spec(-1, ge=-1, doc="NavState.seq this answers (lockstep), -1 if free-running")
+    state_seq: int = spec(-1, ge=-1, doc="NavState.seq this answers; -1: none (accepted only as an all-zero stop)")
     source: str = spec("", max_len=32, doc="mpc, pid, brake, safety")
     hold_for: str = spec("", max_len=64, doc="lockstep: hold the sim clock for this participant once this "
                          "step is taken (the controller's motion ended; the thinker decides next)")

@@ -1,9 +1,16 @@
-"""The vehicle model shared by the simulator and the controller: parameters, allocation, planar dynamics.
+"""The vehicle shared by the simulator, the controller and any vehicle bridge: parameters, limits,
+allocation, planar dynamics.
 
-One definition (do-mpc style): `planar_accel` is written against an array namespace, so the
-simulator evaluates it with numpy and the MPC builds its CasADi model from the same lines. The
-simulator's 6-DOF model reduces to it in the horizontal plane and may add what the MPC does not
-know (currents, thruster lag, noise).
+What is shared, exactly: the parameters (one vehicle file), the thrust limits (`ThrustLimits`:
+the simulator enforces them on every command, a bridge to a real autopilot must do the same),
+the allocation matrix B, and the planar model `planar_accel`, written against an array namespace
+so the MPC builds its CasADi model from these lines (and the tests' small plant evaluates them
+with numpy). The simulator does not call `planar_accel`: it integrates its own 6-DOF Fossen model
+(services/sim/dynamics.py) from the same parameters, which reduces to `planar_accel` in the
+horizontal plane (level, w = p = q = 0, CG at the origin) and adds what the MPC does not know
+(heave, roll and pitch, currents, thruster lag). tests/sim/test_planar_agreement.py shows the
+two agree there: derivatives to 1e-9, and the MPC's one-step prediction against the simulator's
+step within the tolerances stated in that test.
 """
 
 from __future__ import annotations
@@ -30,6 +37,25 @@ class VehicleError(ValueError):
 class Thruster:
     position_m: Vec3
     direction: Vec3
+
+
+@dataclasses.dataclass(frozen=True)
+class ThrustLimits:
+    """Per-thruster force bounds (N) of a vehicle: every path to the actuators clips to these.
+
+    The wire's +-1e4 N (ThrusterCmd) is only a sanity bound; these are the vehicle's. `clip` is
+    bit for bit `np.clip(f, min_n, max_n)` and says how many forces it changed, so a caller can
+    count and report commands outside the vehicle's envelope.
+    """
+
+    min_n: float
+    max_n: float
+
+    def clip(self, forces_n: Any) -> tuple[np.ndarray, int]:
+        """(clipped forces, number of thrusters whose command was outside the limits). NaN stays NaN."""
+        f = np.asarray(forces_n, dtype=float)
+        out = np.minimum(np.maximum(f, self.min_n), self.max_n)
+        return out, int(np.count_nonzero((f < self.min_n) | (f > self.max_n)))
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -63,6 +89,11 @@ class VehicleParams:
     @property
     def n_thrusters(self) -> int:
         return len(self.thrusters)
+
+    @property
+    def thrust_limits(self) -> ThrustLimits:
+        """The thrusters' force limits from the vehicle file (`thrust_min_n`, `thrust_max_n`)."""
+        return ThrustLimits(self.thrust_min_n, self.thrust_max_n)
 
     def allocation_matrix(self) -> np.ndarray:
         """B (6 x n): wrench tau = B f for per-thruster forces f (columns [d; r x d])."""

@@ -17,11 +17,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import IO
 
-from services.launcher.stack import DEFAULT_STACK, Stack, load_stack
+from services.launcher.stack import DEFAULT_STACK, Stack, check_stack, load_stack
 from services.launcher.supervisor import Launcher, LaunchOptions, free_port
 from shared import keys
 from shared.bus import ZenohBus
 from shared.config import BusConfig
+from shared.lockstep import PARTICIPANTS
 from shared.messages import ClockHold, Decision, Episode, LinkState, Mission, NavState, Plan
 from shared.runtime import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK
 from shared.scenario import Scenario, load_scenario
@@ -73,7 +74,7 @@ def overrides(o: MissionOptions) -> dict[str, list[str]]:
     out: dict[str, list[str]] = {
         "sim": [f"scenario={_q(o.scenario)}", f"mode={_q(mode)}", f"seed={o.seed}"],
         "camera": [f"scenario={_q(o.scenario)}", f"turbidity_ntu={o.turbidity_ntu}", f"seed={o.seed}", f"clock={_q(clock)}"],
-        "mpc": [f"controller={_q(o.controller)}", f"clock={_q(clock)}"],
+        "mpc": [f"control.controller={_q(o.controller)}", f"clock={_q(clock)}"],
         "enhance": [] if o.enhance else ["stages=[]"],
         "cerebellum": [f"mode={_q(o.mode)}", f"lockstep={'true' if o.lockstep else 'false'}", f"clock={_q(clock)}"],
         "link_emu": [f"scenario={_q(o.scenario)}", f"clock={_q(clock)}"],
@@ -186,13 +187,14 @@ def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | Non
         o.validate()
         scenario = load_scenario(o.scenario)
         stack = stack or load_stack(o.stack_file)
+        sets = overrides(o)
+        check_stack(stack, sets)
     except ValueError as e:  # ScenarioError, StackError are ValueErrors
         print(f"uvla mission: {e}", file=sys.stderr)
         return MissionResult(EXIT_CONFIG, "error", str(e), 0.0)
     report_dir = Path(o.report_dir)
     report_dir.mkdir(parents=True, exist_ok=True)
     prefix = "m" + uuid.uuid4().hex[:8]
-    sets = overrides(o)
     if "heuristic_vlm" in stack.names():
         # The embedded model server on a free port, so missions (and tests) can run side by side.
         port = free_port()
@@ -246,7 +248,7 @@ def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | Non
     return result
 
 
-THINKERS = ("cerebellum", "link_emu", "brain_gateway")  # the participants that hold the sim clock
+THINKERS = PARTICIPANTS  # the participants that hold the sim clock (shared/lockstep.py)
 
 
 def _recovery(bus: ZenohBus, o: MissionOptions, progress: Progress) -> Callable[[str, str], None]:

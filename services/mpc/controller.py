@@ -21,6 +21,7 @@ from typing import Literal
 import numpy as np
 
 from services.mpc.model import NX, Backend, PlanarMpc, wrap_angle
+from shared.config import ConfigError
 from shared.messages import MotionCmd, MotionPhase, NavState
 from shared.motion import Profile, make_profile
 from shared.vehicle import VehicleParams
@@ -44,10 +45,12 @@ DELTA = 1e-4
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class ControllerSettings:
-    controller: ControllerKind = "mpc"
-    dt_s: float = 0.02
-    horizon_steps: int = 20
-    sqp_max_iter: int = 1
+    """The controller's settings; the MPC service's config nests them as `[mpc.control]`."""
+
+    controller: ControllerKind = "mpc"  # "pid": the baseline
+    dt_s: float = 0.02  # control period = the simulator's step (the stack check compares them)
+    horizon_steps: int = 20  # 0.4 s look-ahead at 20 ms
+    sqp_max_iter: int = 1  # 1: real-time iteration; more: iterate towards convergence
     solver: Backend = "sqp"  # "ipopt" (Opti + IPOPT) is the slower reference on the same problem
     drag_estimation: bool = True
     drag_min_speed_mps: float = 0.15
@@ -60,6 +63,24 @@ class ControllerSettings:
     hold_duration_s: float = 1.0
     station_keep_idle: bool = True
     depth_hold_m: float | None = None  # None: hold the depth of the first state
+
+    def __post_init__(self) -> None:
+        checks = [
+            ("dt_s", self.dt_s > 0),
+            ("horizon_steps", self.horizon_steps >= 2),
+            ("sqp_max_iter", self.sqp_max_iter >= 1),
+            ("drag_min_speed_mps", self.drag_min_speed_mps > 0),
+            ("drag_min_yaw_rate_radps", self.drag_min_yaw_rate_radps > 0),
+            ("drag_forgetting", 0 < self.drag_forgetting <= 1),
+            ("drag_bounds", 0 < self.drag_bounds[0] <= 1 <= self.drag_bounds[1]),
+            ("brake_speed_mps", self.brake_speed_mps > 0),
+            ("brake_yaw_rate_radps", self.brake_yaw_rate_radps > 0),
+            ("brake_timeout_s", self.brake_timeout_s > 0),
+            ("hold_duration_s", self.hold_duration_s > 0),
+        ]
+        for name, ok in checks:
+            if not ok:
+                raise ConfigError(f"{name}: invalid value {getattr(self, name)!r}")
 
 
 # -- drag estimation ---------------------------------------------------------------------------

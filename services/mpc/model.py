@@ -6,8 +6,11 @@ their bounds from the vehicle file as simple bounds, plus one equality per stage
 in the row space of the planar allocation (n . f_h = 0, n the null vector): then f_h is exactly
 what u = B+ tau* gives for the planar wrench tau* = B_h f_h, so the bounds the MPC respects are
 the bounds the allocator meets (an active-set QP cycled on the equivalent 8 general rows on tau).
-Dynamics are `shared.vehicle.planar_accel` (the simulator's own lines) with the quadratic drag
-as a parameter, so the online estimate enters the model each step. RK4 at the control period.
+Dynamics are `shared.vehicle.planar_accel` with the quadratic drag as a parameter, so the online
+estimate enters the model each step; RK4 at the control period. The simulator does not run these
+lines: its 6-DOF model (services/sim/dynamics.py) reduces to them on the plane, and
+tests/sim/test_planar_agreement.py shows this integrator predicts the simulator's step to 1e-5
+with the thruster lag off (the lag, 50 ms on the T200, is what the MPC does not model).
 
 Cost per stage (the paper's Eq. 3; the mode chooses the weights and the reference):
   sum_i q_i (x_i - ref_i)^2 + gamma |tau|^2 + delta |D_quad nu|nu||^2, terminal weight on the state.

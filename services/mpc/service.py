@@ -1,10 +1,17 @@
-"""MPC service: answers every `nav/state` with one `thrusters/cmd` and one `motion/status`.
+"""MPC service: answers the newest `nav/state` with one `thrusters/cmd` and one `motion/status`.
 
-Consumes `nav/state` (every sample, in order: the lockstep handshake needs an answer per seq),
-`motion/cmd` (queued; a new command pre-empts the running one) and `sim/clock` (latest, only to
-know whether the source is lockstep, where a silent `nav/state` is a paused clock, not a fault).
-Produces `thrusters/cmd` (state_seq = the NavState's seq; source mpc/pid/brake, safety when
-the watchdog zeroes them) and `motion/status` every step. Time is the NavState stamp.
+Consumes `nav/state` (every sample, through a queued inbox), `motion/cmd` (queued; a new command
+pre-empts the running one) and `sim/clock` (latest, only to know whether the source is lockstep,
+where a silent `nav/state` is a paused clock, not a fault). Produces `thrusters/cmd` (state_seq =
+the NavState's seq; source mpc/pid/brake, safety when the watchdog zeroes them) and
+`motion/status` every step. Time is the NavState stamp.
+
+Before solving, states older than the newest received are dropped (counted in
+`uvla_mpc_states_skipped_total`): a controller that fell behind (a freeze, a loaded machine)
+answers the present, never its backlog. In lockstep there is only ever one unanswered state (the
+simulator waits for its answer), so nothing is skipped there; a re-sent state that was already
+answered gets the same answer again and is counted (`uvla_mpc_duplicate_states_total`), not logged.
+The stale-state watchdog (real time only) measures wall time on an injected clock.
 """
 
 from __future__ import annotations
@@ -12,20 +19,20 @@ from __future__ import annotations
 import dataclasses
 import logging
 import threading
-import time
-from collections import deque
 from collections.abc import Sequence
-from typing import Literal
 
 from prometheus_client import Counter, Gauge, Histogram
 
-from services.mpc.controller import ControllerKind, ControllerSettings, MotionController, StepOutput
+from services.mpc.controller import ControllerSettings, MotionController, StepOutput
 from shared import keys
 from shared.bus import Bus
-from shared.clock import Clock
+from shared.clock import Clock, MonotonicClock
 from shared.config import ConfigError, ServiceConfig
+from shared.keys import Delivery
+from shared.lockstep import OptionalParticipant
 from shared.messages import MotionCmd, MotionPhase, MotionStatus, NavState, ThrusterCmd
 from shared.runtime import run_service
+from shared.sched import SchedulingConfig, raise_priority
 from shared.vehicle import VehicleError, load_vehicle
 from shared.wire import DecodeError, EncodeError, decode
 
@@ -41,6 +48,8 @@ SATURATED = Counter("uvla_mpc_saturated_steps_total", "Steps whose wrench was sc
 COMMANDS = Counter("uvla_mpc_commands_total", "Motion commands by outcome", ["result"])
 REJECTED = Counter("uvla_mpc_rejected_inputs_total", "Inputs the MPC refused", ["reason"])
 WATCHDOG = Counter("uvla_mpc_watchdog_trips_total", "Times nav/state went stale and thrust was zeroed")
+SKIPPED = Counter("uvla_mpc_states_skipped_total", "States dropped unanswered because a newer one was queued")
+DUPLICATES = Counter("uvla_mpc_duplicate_states_total", "Re-sent states (already answered) answered again")
 DRAG = Gauge("uvla_mpc_drag_estimate", "Estimated quadratic drag coefficient", ["axis"])
 TRACKING = Gauge("uvla_mpc_tracking_error", "Tracking error of the running command (m/s, rad, or m for hold)")
 EFFORT = Gauge("uvla_mpc_thrust_effort_ratio", "Largest thruster force of the step over its bound (0..1)")
@@ -49,69 +58,50 @@ EFFORT = Gauge("uvla_mpc_thrust_effort_ratio", "Largest thruster force of the st
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class MpcConfig(ServiceConfig):
     vehicle: str = "bluerov2_heavy"
-    controller: ControllerKind = "mpc"
-    dt_s: float = 0.02  # control period = the simulator's step
-    horizon_steps: int = 20
-    sqp_max_iter: int = 1  # 1: real-time iteration; more: iterate towards convergence
-    solver: Literal["sqp", "ipopt"] = "sqp"  # ipopt: Opti + IPOPT on the same problem (~10x slower)
-    drag_estimation: bool = True
-    drag_min_speed_mps: float = 0.15
-    drag_min_yaw_rate_radps: float = 0.3
-    drag_forgetting: float = 0.99
-    drag_bounds: tuple[float, float] = (0.25, 4.0)
-    brake_speed_mps: float = 0.01
-    brake_yaw_rate_radps: float = 0.01
-    brake_timeout_s: float = 5.0
-    hold_duration_s: float = 1.0
-    station_keep_idle: bool = True
-    depth_hold_m: float | None = None
+    control: ControllerSettings = dataclasses.field(default_factory=ControllerSettings)
     watchdog_s: float = 0.2  # realtime only: zero thrust when nav/state is older than this (wall)
     nav_queue_depth: int = 256
     poll_s: float = 0.005
+    # Real time: raise the scheduling priority of this process (decided at the first state: a
+    # lockstep source paces the loop itself and gains nothing from it).
+    scheduling: SchedulingConfig = dataclasses.field(default_factory=SchedulingConfig)
     # Lockstep: when a command is done, hold the sim clock on behalf of this participant (the
     # thinker, which releases it after deciding). Carried in that step's answer (ThrusterCmd.hold_for),
     # so the sim stops exactly at the step the motion ended, whatever the bus timing.
-    hold_on_done: str = ""
+    hold_on_done: OptionalParticipant = ""
 
     def __post_init__(self) -> None:
         checks = [
-            ("dt_s", self.dt_s > 0), ("horizon_steps", self.horizon_steps >= 2),
-            ("sqp_max_iter", self.sqp_max_iter >= 1), ("drag_min_speed_mps", self.drag_min_speed_mps > 0),
-            ("drag_min_yaw_rate_radps", self.drag_min_yaw_rate_radps > 0),
-            ("drag_forgetting", 0 < self.drag_forgetting <= 1),
-            ("drag_bounds", 0 < self.drag_bounds[0] <= 1 <= self.drag_bounds[1]),
-            ("brake_speed_mps", self.brake_speed_mps > 0), ("brake_yaw_rate_radps", self.brake_yaw_rate_radps > 0),
-            ("brake_timeout_s", self.brake_timeout_s > 0), ("hold_duration_s", self.hold_duration_s > 0),
-            ("watchdog_s", self.watchdog_s > 0), ("nav_queue_depth", self.nav_queue_depth >= 1),
+            ("watchdog_s", self.watchdog_s > 0),
+            ("nav_queue_depth", self.nav_queue_depth >= 1),
             ("poll_s", self.poll_s > 0),
-        ]  # fmt: skip
+        ]
         for name, ok in checks:
             if not ok:
                 raise ConfigError(f"{name}: invalid value {getattr(self, name)!r}")
-
-    def settings(self) -> ControllerSettings:
-        names = {f.name for f in dataclasses.fields(ControllerSettings)}
-        return ControllerSettings(**{n: getattr(self, n) for n in names})
 
 
 class MpcService:
     """NavState in -> ThrusterCmd + MotionStatus out, one of each per state; MotionCmd pre-empts."""
 
-    def __init__(self, config: MpcConfig, bus: Bus, clock: Clock) -> None:
+    def __init__(self, config: MpcConfig, bus: Bus, clock: Clock, *, watchdog_clock: Clock | None = None) -> None:
         self.config = config
         self.bus = bus
         self.clock = clock
+        # Wall time for the stale-state watchdog, whatever `clock` is (the local stack runs on sim time).
+        self.watchdog_clock: Clock = watchdog_clock or MonotonicClock()
         try:
             vehicle = load_vehicle(config.vehicle)
         except VehicleError as e:
             raise ConfigError(f"vehicle: {e}") from None
-        self.ctrl = MotionController(vehicle, config.settings())
+        self.ctrl = MotionController(vehicle, config.control)
         self.n_thrusters = vehicle.n_thrusters
         self._thrust_bound_n = max(vehicle.thrust_max_n, -vehicle.thrust_min_n)
-        self._navs: deque[NavState] = deque()
-        self._wake = threading.Event()
-        self.nav_dropped = 0
-        bus.on_message(keys.NAV_STATE, self._on_nav)  # the callback only hands the state over
+        # Every sample (not the topic's latest-only): the newest is answered, the others counted.
+        self._navs = bus.subscribe(keys.NAV_STATE, config.nav_queue_depth, delivery=Delivery.QUEUED)
+        self.skipped = 0
+        self.duplicates = 0
+        self._priority_decided = False
         self._cmds = bus.subscribe_raw(bus.key(keys.MOTION_CMD))
         self._cmd_key = bus.key(keys.MOTION_CMD)
         self._sim_clock = bus.subscribe(keys.SIM_CLOCK)
@@ -123,21 +113,14 @@ class MpcService:
         self.answered = 0
         self.rejected: dict[str, int] = {}
         self.faulted = False
-        self._last_nav_wall: float | None = None
-        self._last_safety_wall = 0.0
+        self._last_nav_wall_ns: int | None = None
+        self._last_safety_wall_ns = 0
         self._failures_seen = 0
         self._saturations_seen = 0
         self._fault_cmd_id = -1
         self._last_answer: ThrusterCmd | None = None
 
     # -- inputs
-    def _on_nav(self, nav: NavState) -> None:
-        if len(self._navs) >= self.config.nav_queue_depth:
-            self.nav_dropped += 1  # the consumer is far behind; the answer for that seq is lost
-            return
-        self._navs.append(nav)
-        self._wake.set()
-
     def _reject(self, reason: str, detail: str) -> None:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
         REJECTED.labels(reason).inc()
@@ -172,9 +155,11 @@ class MpcService:
     # -- one state
     def _handle_nav(self, nav: NavState) -> None:
         if nav.seq == self.last_seq:
-            # A lockstep simulator re-sends a state whose answer it did not get: repeat that answer
-            # (never a second, different command for the same seq).
-            self._reject("duplicate_state", f"seq {nav.seq} already answered")
+            # A lockstep simulator re-sends a state whose answer it did not get (every resend_s while
+            # idle): repeat that answer, never a second, different command for the same seq. Counted,
+            # not logged: an idle stack would log it every resend.
+            self.duplicates += 1
+            DUPLICATES.inc()
             if self._last_answer is not None and self._last_answer.state_seq == nav.seq:
                 self._thr.put(self._last_answer)
             return
@@ -182,7 +167,7 @@ class MpcService:
             self._reject("state_seq_reset", f"seq {nav.seq} after {self.last_seq}")
             self.ctrl.abort("nav/state sequence went back (source restarted)")
         self.last_seq = nav.seq
-        self._last_nav_wall = time.monotonic()
+        self._last_nav_wall_ns = self.watchdog_clock.now_ns()
         if self.faulted:
             self.faulted = False
             log.info("nav/state resumed", extra={"seq": nav.seq})
@@ -246,10 +231,10 @@ class MpcService:
         return clk is not None and (clk.mode == "lockstep" or clk.paused)
 
     def _check_watchdog(self) -> None:
-        if self._last_nav_wall is None or self._source_is_lockstep():
+        if self._last_nav_wall_ns is None or self._source_is_lockstep():
             return
-        now = time.monotonic()
-        age = now - self._last_nav_wall
+        now_ns = self.watchdog_clock.now_ns()
+        age = (now_ns - self._last_nav_wall_ns) / 1e9
         if age <= self.config.watchdog_s:
             return
         if not self.faulted:
@@ -259,9 +244,9 @@ class MpcService:
             self.ctrl.abort("nav/state stale")
             self._fault_cmd_id = cmd_id
             log.error("nav/state stale: thrust zeroed", extra={"age_s": round(age, 3)})
-        elif now - self._last_safety_wall < self.config.watchdog_s:
+        elif (now_ns - self._last_safety_wall_ns) / 1e9 < self.config.watchdog_s:
             return  # repeat the zero command at the watchdog period, not every poll
-        self._last_safety_wall = now
+        self._last_safety_wall_ns = now_ns
         stamp = max(self.clock.now_ns(), 0)
         self._thr.put(ThrusterCmd(stamp_ns=stamp, forces_n=(0.0,) * self.n_thrusters, state_seq=-1, source="safety"))
         phase: MotionPhase = "fault"
@@ -270,24 +255,39 @@ class MpcService:
 
     # -- loop
     def poll(self) -> int:
-        """Process what is in the inboxes now (never blocks); returns the number of states answered."""
+        """Process what is in the inboxes now (never blocks); returns the number of states answered (0 or 1)."""
         self._take_commands()
+        navs = self._navs.drain()
         n = 0
-        while self._navs:
-            nav = self._navs.popleft()
-            # Commands are taken after the state is popped: a command that reached us before this
+        if navs:
+            newest = navs[-1]
+            # Older states are not worth an answer: the simulator applies only answers to its current
+            # state or the one before. (In lockstep only re-sends of the newest can be queued.)
+            skipped = len({s.seq for s in navs[:-1]} - {newest.seq, self.last_seq})
+            if skipped:
+                self.skipped += skipped
+                SKIPPED.inc(skipped)
+            # Commands are taken after the state is drained: a command that reached us before this
             # state is then certainly applied to it (the receive thread delivers in arrival order).
             self._take_commands()
-            self._handle_nav(nav)
-            n += 1
+            self._handle_nav(newest)
+            n = 1
         self._check_watchdog()
         return n
 
+    def _decide_priority(self) -> None:
+        """At the first state: raise the scheduling priority unless the source is lockstep."""
+        if self._priority_decided or self.last_seq < 0:
+            return
+        self._priority_decided = True
+        if not self._source_is_lockstep():
+            raise_priority(self.config.scheduling, "mpc")
+
     def run(self, stop: threading.Event) -> None:
         while not stop.is_set():
-            self._wake.wait(self.config.poll_s)
-            self._wake.clear()
+            self.bus.wait_activity(self.config.poll_s)
             self.poll()
+            self._decide_priority()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

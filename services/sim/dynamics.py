@@ -6,6 +6,11 @@ nu_r = nu - [R^T v_c; 0] the velocity relative to the water. For a current that 
 NED (between control periods) and r_g = 0, M_RB nu' + C_RB(nu) nu = M_RB nu_r' + C_RB(nu_r) nu_r
 (Fossen Property 8.1), so the whole model runs on nu_r and nu' = nu_r' - omega x v_c,body.
 
+This is not `shared.vehicle.planar_accel` (the MPC's model) evaluated in numpy: it is the full
+model from the same vehicle file, which reduces to `planar_accel` on the plane (level,
+w = p = q = 0, CG at the origin); tests/sim/test_planar_agreement.py checks that, and how close
+the MPC's prediction of a simulator step is.
+
 Attitude is a unit quaternion (no gimbal lock when a collision or a bad command tumbles the
 vehicle); Euler angles are derived for the output. Hydrodynamic coefficients are positive
 magnitudes, as in the vehicle file.

@@ -10,8 +10,18 @@ Lockstep: publish NavState k, then advance only when a ThrusterCmd with state_se
 no participant holds the clock and (with `wait_for_camera`, on steps k % camera_decimation == 0)
 the frame of step k has arrived. While waiting, NavState k is re-sent every `resend_s` (a
 controller that started late still gets it) and a wait longer than `stall_timeout_s` is logged
-and counted as a stall. Real time: step on the wall clock, hold the newest command, and zero the
-thrusters when it is older than `staleness_timeout_s` (a watchdog: never run on stale commands).
+and counted as a stall (the protocol: shared/lockstep.py).
+
+Real time: step on the wall clock and apply a command only while it answers the current state
+or the one before (`k - 1 <= state_seq <= k` when integrating from state k; the rule is
+documented on ThrusterCmd) and is younger than `staleness_timeout_s`; otherwise the thrusters
+are zeroed. So a controller that froze and then works through its backlog never drives the
+vehicle with answers to old states: they are rejected (`reason=stale_state_seq`). Periods that
+start more than `late_tolerance_s` after they were due, or are skipped, are counted as late.
+
+Every command is checked against the vehicle's thrust limits (shared/vehicle.ThrustLimits; the
+wire's +-1e4 N is only a sanity bound): forces outside them are clipped, counted
+(`uvla_sim_commands_clipped_total`) and logged once per episode.
 """
 
 from __future__ import annotations
@@ -23,16 +33,18 @@ from collections.abc import Sequence
 from typing import Literal
 
 import numpy as np
-from prometheus_client import Counter, Gauge
+from prometheus_client import Counter, Gauge, Histogram
 
 from services.sim.simulator import SimState, Simulator
 from shared import keys
 from shared.bus import Bus
 from shared.clock import Clock
 from shared.config import ConfigError, ServiceConfig
-from shared.messages import ClockHold, Episode, SimClock
+from shared.lockstep import Participant
+from shared.messages import ClockHold, Episode, SimClock, ThrusterCmd
 from shared.runtime import run_service
 from shared.scenario import Scenario, ScenarioError, load_scenario
+from shared.sched import SchedulingConfig, raise_priority
 from shared.vehicle import VehicleError, load_vehicle
 from shared.wire import EncodeError
 
@@ -43,6 +55,14 @@ STALLS = Counter("uvla_sim_stalls_total", "Lockstep waits longer than stall_time
 COLLISIONS = Counter("uvla_sim_collisions_total", "Contacts with an obstacle", ["obstacle"])
 CMD_REJECTED = Counter("uvla_sim_commands_rejected_total", "Thruster commands not applied", ["reason"])
 STALE = Counter("uvla_sim_stale_commands_total", "Times the watchdog zeroed the thrusters (real time)")
+CLIPPED = Counter("uvla_sim_commands_clipped_total", "Commands with a force outside the vehicle's thrust limits")
+PERIODS = Counter("uvla_sim_periods_total", "Real-time control periods due (stepped or skipped)")
+LATE = Counter("uvla_sim_late_periods_total", "Real-time periods stepped over late_tolerance_s late, or skipped")
+APPLIED_LAG = Histogram(
+    "uvla_sim_applied_command_lag_steps",
+    "Real time: steps between the state a command answered and the state it was applied to",
+    buckets=(0, 1, 2, 5, 10, 50, 250),
+)
 HOLDS = Counter("uvla_sim_holds_total", "Clock holds taken, per participant", ["participant"])
 HOLD_TIMEOUTS = Counter("uvla_sim_hold_timeouts_total", "Holds dropped after hold_timeout_s", ["participant"])
 PAUSED = Gauge("uvla_sim_paused", "1 while a participant holds the clock")
@@ -66,9 +86,12 @@ class SimConfig(ServiceConfig):
     resend_s: float = 1.0  # lockstep: re-send the waiting NavState this often (wall s)
     hold_timeout_s: float = 300.0  # a hold older than this (wall s) is dropped: a dead thinker cannot freeze time
     wait_for_camera: bool = False
+    late_tolerance_s: float = 0.01  # real time: a period stepped later than this after it was due is late
+    # Real time: raise the scheduling priority of this process (the loop's timing under load).
+    scheduling: SchedulingConfig = dataclasses.field(default_factory=SchedulingConfig)
     # Lockstep: start as if these participants held the clock, so sim time starts only when the
     # thinker releases it (the mission's first step is then at step 0 whatever the start-up timing).
-    start_held_by: tuple[str, ...] = ()
+    start_held_by: tuple[Participant, ...] = ()
     camera_decimation: int = 5
     episode_period_s: float = 1.0  # sim seconds between periodic Episode updates
 
@@ -86,6 +109,8 @@ class SimConfig(ServiceConfig):
         for name in ("staleness_timeout_s", "stall_timeout_s", "resend_s", "hold_timeout_s", "episode_period_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name}: must be > 0")
+        if not 0 < self.late_tolerance_s <= self.period_s:
+            raise ConfigError("late_tolerance_s: must be in (0, period_s]")
         if self.stall_fail_s < 0:
             raise ConfigError("stall_fail_s: must be >= 0")
         if self.camera_decimation < 1:
@@ -121,6 +146,7 @@ class SimService:
             autopilot=config.autopilot,
         )
         self.n = vehicle.n_thrusters
+        self.limits = vehicle.thrust_limits
         self.state: SimState = self.sim.reset(scenario, None if config.seed < 0 else config.seed)
         self.lockstep = config.mode == "lockstep"
         self.period_ns = _ns(config.period_s)
@@ -142,10 +168,14 @@ class SimService:
         self.wait_since_ns = 0
         self.last_sent_ns = 0
         self.stalls_this_wait = 0
-        # Real-time bookkeeping.
-        self.last_cmd = np.zeros(self.n)
-        self.last_cmd_ns: int | None = None
-        self.stale = True
+        # Real-time bookkeeping: the newest acceptable command (forces, state_seq, arrival wall ns).
+        self.held_cmd: tuple[np.ndarray, int, int] | None = None
+        self.zero = np.zeros(self.n)
+        self.periods = 0
+        self.late_periods = 0
+        self.stale_zeroings = 0
+        self._stale_logged_ns: int | None = None
+        self.clipped = 0
         if self.lockstep:
             for name in config.start_held_by:
                 self.held[name] = ("start", clock.now_ns())
@@ -179,8 +209,9 @@ class SimService:
             if not np.all(np.isfinite(f)):
                 self._reject("not_finite", f"from {cmd.source!r}")
                 continue
+            self._check_limits(f, cmd)
             if not self.lockstep:
-                self.last_cmd, self.last_cmd_ns = f, now_ns
+                self._take_realtime(cmd, f, now_ns)
                 continue
             k = self.state.step
             if cmd.state_seq == k:
@@ -196,6 +227,42 @@ class SimService:
             else:
                 # An answer to a re-sent or older state: harmless, but not this step's command.
                 CMD_REJECTED.labels("late").inc()
+
+    def _check_limits(self, f: np.ndarray, cmd: ThrusterCmd) -> None:
+        # Counted here; the simulator's saturation does the clipping (bit for bit the same clip).
+        _, outside = self.limits.clip(f)
+        if not outside:
+            return
+        self.clipped += 1
+        CLIPPED.inc()
+        if self.clipped == 1:  # once per episode (one episode per process); the counter has the rest
+            detail = {
+                "source": cmd.source,
+                "forces_n": [round(float(x), 2) for x in f],
+                "thrusters": outside,
+                "limits_n": [self.limits.min_n, self.limits.max_n],
+                "step": self.state.step,
+            }
+            log.warning("thruster command outside the vehicle's limits; clipped", extra=detail)
+
+    def _take_realtime(self, cmd: ThrusterCmd, f: np.ndarray, now_ns: int) -> None:
+        """Hold the newest command that answers the current state or the one before."""
+        k = self.state.step
+        if cmd.state_seq < 0:
+            if np.any(f):
+                self._reject("no_state_seq", f"non-zero command answering no state from {cmd.source!r}")
+            else:  # a stop answers no state: zero at once
+                self.held_cmd = None
+            return
+        if cmd.state_seq > k:
+            self._reject("future_state_seq", f"state_seq {cmd.state_seq} while at step {k}")
+        elif cmd.state_seq < k - 1:
+            # An answer to an old state (a controller working through a backlog): never applied.
+            self._reject("stale_state_seq", f"state_seq {cmd.state_seq} while at step {k} from {cmd.source!r}")
+        elif self.held_cmd is not None and cmd.state_seq < self.held_cmd[1]:
+            CMD_REJECTED.labels("superseded").inc()
+        else:
+            self.held_cmd = (f, cmd.state_seq, now_ns)
 
     def _take_holds(self, now_ns: int) -> None:
         for h in self.holds.drain():
@@ -375,18 +442,49 @@ class SimService:
         assert self.next_step_ns is not None
         if now < self.next_step_ns:
             return False
-        fresh = self.last_cmd_ns is not None and now - self.last_cmd_ns < _ns(self.config.staleness_timeout_s)
-        if not fresh and not self.stale and self.last_cmd_ns is not None:
-            STALE.inc()
-            log.warning("thruster command stale; zeroing", extra={"age_s": round((now - self.last_cmd_ns) / 1e9, 3)})
-        self.stale = not fresh
-        self._advance(self.last_cmd if fresh else np.zeros(self.n), now)
+        late_ns = now - self.next_step_ns
+        self._count_periods(1, late=late_ns > _ns(self.config.late_tolerance_s))
+        self._advance(self._realtime_forces(now), now)
         self.next_step_ns += self.period_ns
         if now - self.next_step_ns > self.period_ns:
             # Skip missed periods rather than bursting to catch up (sim time then lags wall time).
             self.overruns += 1
+            self._count_periods(late_ns // self.period_ns, late=True)
             self.next_step_ns = now + self.period_ns
         return True
+
+    def _count_periods(self, n: int, late: bool) -> None:
+        self.periods += n
+        PERIODS.inc(n)
+        if late:
+            self.late_periods += n
+            LATE.inc(n)
+
+    def _realtime_forces(self, now: int) -> np.ndarray:
+        """The held command if it answers state k or k - 1 and is fresh by wall time; else zero."""
+        if self.held_cmd is None:
+            return self.zero
+        f, seq, arrived_ns = self.held_cmd
+        lag, age_ns = self.state.step - seq, now - arrived_ns
+        if lag <= 1 and age_ns < _ns(self.config.staleness_timeout_s):
+            APPLIED_LAG.observe(lag)
+            return f
+        self.held_cmd = None
+        self.stale_zeroings += 1
+        STALE.inc()
+        # The first of a burst is logged (with its age: the fault table's time to zero thrust), then
+        # at most one line a second; the counter has every one.
+        if self._stale_logged_ns is None or now - self._stale_logged_ns >= 1_000_000_000:
+            self._stale_logged_ns = now
+            log.warning(
+                "thruster command stale; zeroing",
+                extra={"age_s": round(age_ns / 1e9, 3), "lag_steps": lag, "zeroings": self.stale_zeroings},
+            )
+        return self.zero
+
+    @property
+    def late_periods_pct(self) -> float:
+        return 100.0 * self.late_periods / self.periods if self.periods else 0.0
 
     @property
     def applied_command(self) -> np.ndarray:
@@ -399,6 +497,8 @@ class SimService:
         return max(0, self.next_step_ns - self.clock.now_ns())
 
     def run(self, stop: threading.Event) -> None:
+        if not self.lockstep:  # lockstep is paced by its participants: it gains nothing from priority
+            raise_priority(self.config.scheduling, "sim")
         while not stop.is_set():
             if self.poll():
                 continue
@@ -408,6 +508,15 @@ class SimService:
                 self.bus.wait_activity(wait_ns / 1e9)
 
     def close(self) -> None:
+        if not self.lockstep and self.periods:
+            summary = {
+                "periods": self.periods,
+                "late": self.late_periods,
+                "late_pct": round(self.late_periods_pct, 3),
+                "stale_zeroings": self.stale_zeroings,
+                "clipped_commands": self.clipped,
+            }
+            log.info("control periods", extra=summary)
         try:
             self._publish_episode(force=True)
         except Exception:

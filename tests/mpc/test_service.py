@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
 import pytest
 
+from services.mpc.controller import ControllerSettings
 from services.mpc.service import MpcConfig, MpcService
 from shared import keys
 from shared.bus import MemoryBus, ZenohBus
+from shared.clock import ManualClock
 from shared.clock import SimClock as Clock
-from shared.config import ConfigError
+from shared.config import ConfigError, load
 from shared.messages import MotionCmd, MotionStatus, NavState, SimClock, ThrusterCmd
 from shared.vehicle import load_vehicle
 from tests.mpc.plant import Plant
@@ -21,12 +24,19 @@ VEHICLE = load_vehicle()
 
 
 def make(**kw: object) -> tuple[MemoryBus, MpcService]:
+    bus, svc, _ = make_timed(**kw)
+    return bus, svc
+
+
+def make_timed(**kw: object) -> tuple[MemoryBus, MpcService, ManualClock]:
+    """The service with a manual wall clock for its watchdog (a loaded machine cannot trip it)."""
     bus = MemoryBus()
-    return bus, MpcService(MpcConfig(**kw), bus, Clock())  # type: ignore[arg-type]
+    wall = ManualClock()
+    return bus, MpcService(MpcConfig(**kw), bus, Clock(), watchdog_clock=wall), wall  # type: ignore[arg-type]
 
 
 def test_one_thruster_cmd_per_nav_state_and_done() -> None:
-    bus, svc = make()
+    bus, svc, wall = make_timed()
     plant = Plant(VEHICLE)
     bus.publish(keys.MOTION_CMD, MotionCmd(cmd_id=7, direction="forward", velocity="low"))
     statuses: list[MotionStatus] = []
@@ -39,6 +49,7 @@ def test_one_thruster_cmd_per_nav_state_and_done() -> None:
         statuses = bus.sent_on(keys.MOTION_STATUS)
         assert len(statuses) == nav.seq + 1
         plant.step(cmds[-1].forces_n)
+        wall.advance_s(0.02)  # real time passes with the states: the watchdog never trips
     assert [c.state_seq for c in bus.sent_on(keys.THRUSTERS_CMD)] == list(range(120))
     phases = [s.phase for s in statuses]
     assert phases[0] == "accelerate" and "cruise" in phases and "decelerate" in phases
@@ -49,7 +60,7 @@ def test_one_thruster_cmd_per_nav_state_and_done() -> None:
 
 
 def test_idle_answers_zero_and_pid_source() -> None:
-    bus, svc = make(controller="pid")
+    bus, svc = make(control=ControllerSettings(controller="pid"))
     bus.publish(keys.NAV_STATE, Plant(VEHICLE).state())
     svc.poll()
     (status,) = bus.sent_on(keys.MOTION_STATUS)
@@ -67,6 +78,7 @@ def test_bad_inputs_are_rejected_and_counted() -> None:
     bus.publish_raw(bus.key(keys.NAV_STATE), b"garbage")
     nav = plant.state()
     bus.publish(keys.NAV_STATE, nav)
+    svc.poll()
     bus.publish(keys.NAV_STATE, nav)  # the same seq again (a lockstep re-send): the same answer repeated
     svc.poll()
     first, again = bus.sent_on(keys.THRUSTERS_CMD)
@@ -76,7 +88,8 @@ def test_bad_inputs_are_rejected_and_counted() -> None:
     assert [s.cmd_id for s in rejected] == [-1, 3]
     assert "undecodable" in rejected[0].reason and "already accepted" in rejected[1].reason
     assert len(bus.sent_on(keys.MOTION_STATUS)) == 3  # two rejections + one step
-    assert svc.rejected == {"bad_command": 1, "duplicate_command": 1, "duplicate_state": 1}
+    assert svc.rejected == {"bad_command": 1, "duplicate_command": 1}
+    assert svc.duplicates == 1  # a re-send is answered and counted, not a rejection
     assert bus.rejected >= 2  # the undecodable command and state, counted by the bus
     assert statuses[-1].cmd_id == 3 and statuses[-1].phase == "accelerate"  # the first cmd 3 runs (left)
     assert bus.sent_on(keys.THRUSTERS_CMD)[0].forces_n != (0.0,) * 8
@@ -98,12 +111,15 @@ def test_new_command_preempts() -> None:
 
 
 def test_watchdog_zeroes_thrust_in_realtime_only() -> None:
-    bus, svc = make(watchdog_s=0.05)
+    bus, svc, wall = make_timed(watchdog_s=0.05)
     plant = Plant(VEHICLE)
     bus.publish(keys.MOTION_CMD, MotionCmd(cmd_id=1, direction="forward", velocity="medium"))
     bus.publish(keys.NAV_STATE, plant.state())
     svc.poll()
-    time.sleep(0.08)
+    wall.advance_s(0.04)
+    svc.poll()
+    assert not svc.faulted  # younger than watchdog_s
+    wall.advance_s(0.04)
     svc.poll()
     last_cmd = bus.sent_on(keys.THRUSTERS_CMD)[-1]
     last_status = bus.sent_on(keys.MOTION_STATUS)[-1]
@@ -117,22 +133,68 @@ def test_watchdog_zeroes_thrust_in_realtime_only() -> None:
     assert not svc.faulted and bus.sent_on(keys.MOTION_STATUS)[-1].phase == "idle"
 
     # in lockstep a silent nav/state is a paused clock, not a fault
-    bus2, svc2 = make(watchdog_s=0.05)
+    bus2, svc2, wall2 = make_timed(watchdog_s=0.05)
     bus2.publish(keys.SIM_CLOCK, SimClock(step=0, mode="lockstep"))
     bus2.publish(keys.NAV_STATE, Plant(VEHICLE).state())
     svc2.poll()
-    time.sleep(0.08)
+    wall2.advance_s(10.0)
     svc2.poll()
     assert not svc2.faulted and len(bus2.sent_on(keys.THRUSTERS_CMD)) == 1
 
 
 def test_config_errors() -> None:
     with pytest.raises(ConfigError, match="horizon_steps"):
-        MpcConfig(horizon_steps=1)
+        ControllerSettings(horizon_steps=1)
     with pytest.raises(ConfigError, match="drag_bounds"):
-        MpcConfig(drag_bounds=(2.0, 4.0))
+        ControllerSettings(drag_bounds=(2.0, 4.0))
+    with pytest.raises(ConfigError, match=r"^control\.horizon_steps"):  # the nested key, named in full
+        load(MpcConfig, "mpc", overrides=["control.horizon_steps=1"])
+    with pytest.raises(ConfigError, match="unknown config key horizon_steps"):  # no longer a top-level key
+        load(MpcConfig, "mpc", overrides=["horizon_steps=20"])
+    with pytest.raises(ConfigError, match="hold_on_done"):
+        load(MpcConfig, "mpc", overrides=['hold_on_done="cerebelum"'])
     with pytest.raises(ConfigError, match="vehicle"):
         MpcService(MpcConfig(vehicle="no_such_vehicle"), MemoryBus(), Clock())
+
+
+def test_the_controller_settings_are_nested_not_copied() -> None:
+    cfg = load(MpcConfig, "mpc", file=Path(__file__).parents[2] / "deploy" / "local" / "mpc.toml", env={})
+    names = {f.name for f in dataclasses.fields(MpcConfig)}
+    assert not names & {f.name for f in dataclasses.fields(ControllerSettings)}
+    assert isinstance(cfg.control, ControllerSettings) and cfg.control.dt_s == 0.02
+    bus = MemoryBus()
+    svc = MpcService(cfg, bus, Clock())
+    assert svc.ctrl.s is cfg.control
+
+
+def test_a_backlog_of_states_is_answered_with_its_newest_only() -> None:
+    """After a freeze the inbox holds many states: answering each would be answering the past."""
+    bus, svc = make()
+    plant = Plant(VEHICLE)
+    bus.publish(keys.MOTION_CMD, MotionCmd(cmd_id=1, direction="forward", velocity="high"))
+    navs = []
+    for _ in range(30):
+        navs.append(plant.state())
+        plant.step((0.0,) * 8)
+    for nav in navs:
+        bus.publish(keys.NAV_STATE, nav)
+    assert svc.poll() == 1
+    (cmd,) = bus.sent_on(keys.THRUSTERS_CMD)
+    assert cmd.state_seq == navs[-1].seq == 29
+    assert svc.skipped == 29 and svc.answered == 1
+    assert len(bus.sent_on(keys.MOTION_STATUS)) == 1
+
+
+def test_lockstep_resends_are_counted_not_logged(caplog: pytest.LogCaptureFixture) -> None:
+    bus, svc = make()
+    nav = Plant(VEHICLE).state()
+    bus.publish(keys.SIM_CLOCK, SimClock(step=0, mode="lockstep", paused=True))
+    for _ in range(5):  # an idle `uvla up`: the simulator re-sends the waiting state
+        bus.publish(keys.NAV_STATE, nav)
+        svc.poll()
+    assert svc.duplicates == 4 and svc.skipped == 0
+    assert len({c.state_seq for c in bus.sent_on(keys.THRUSTERS_CMD)}) == 1
+    assert not [r for r in caplog.records if r.levelname != "DEBUG" and "duplicate" in r.getMessage() + str(r.__dict__)]
 
 
 def test_service_process_over_router(router: Router, prefix: str, tmp_path: Path) -> None:
@@ -142,10 +204,26 @@ def test_service_process_over_router(router: Router, prefix: str, tmp_path: Path
             thr = bus.subscribe(keys.THRUSTERS_CMD)
             status = bus.subscribe(keys.MOTION_STATUS)
             plant = Plant(VEHICLE)
-            time.sleep(0.3)  # let the subscriptions propagate through the router
-            bus.publish(keys.MOTION_CMD, MotionCmd(cmd_id=1, direction="right", velocity="medium"))
-            bus.publish_raw(bus.key(keys.MOTION_CMD), b"\x01junk")
-            time.sleep(0.2)
+            # Ready when both ways work: junk we send comes back as a rejected status (so the
+            # subscriptions have propagated). Then the command twice: the rejection of the repeat
+            # says the command was taken, before any state is sent.
+            junk = 0
+            deadline = time.monotonic() + 20
+            while True:
+                assert time.monotonic() < deadline, "the MPC did not answer within 20 s"
+                bus.publish_raw(bus.key(keys.MOTION_CMD), b"\x01junk")
+                junk += 1
+                s = status.wait(0.2)
+                if s is not None and s.phase == "rejected":
+                    break
+            cmd1 = MotionCmd(cmd_id=1, direction="right", velocity="medium")
+            bus.publish(keys.MOTION_CMD, cmd1)
+            bus.publish(keys.MOTION_CMD, cmd1)
+            while True:
+                s = status.wait(max(0.0, deadline - time.monotonic()))
+                assert s is not None, "no rejection of the repeated command"
+                if s.phase == "rejected" and s.cmd_id == 1:
+                    break
             answers: list[ThrusterCmd] = []
             done: MotionStatus | None = None
             for _ in range(150):  # lockstep by hand: publish k, wait for the answer to k
@@ -165,7 +243,8 @@ def test_service_process_over_router(router: Router, prefix: str, tmp_path: Path
             assert plant.x[2] == pytest.approx(0.65, abs=0.03)
             assert len(answers) == len({a.state_seq for a in answers})
             text = sp.metrics()
-            assert metric_value(text, "uvla_mpc_rejected_inputs_total", reason="bad_command") == 1
+            assert 1 <= metric_value(text, "uvla_mpc_rejected_inputs_total", reason="bad_command") <= junk
+            assert metric_value(text, "uvla_mpc_rejected_inputs_total", reason="duplicate_command") == 1
             assert metric_value(text, "uvla_mpc_steps_total") == len(answers)
             assert metric_value(text, "uvla_mpc_solve_seconds_count") == len(answers)
     finally:

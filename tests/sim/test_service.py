@@ -2,38 +2,17 @@
 
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 import pytest
 
 from services.sim.service import SimConfig, SimService
 from shared import keys
 from shared.bus import MemoryBus
+from shared.clock import ManualClock as FakeClock
 from shared.config import ConfigError
 from shared.messages import CameraFrame, ClockHold, Decision, NavState, ThrusterCmd
 
 FWD = (20.0, 20.0, -20.0, -20.0, 0.0, 0.0, 0.0, 0.0)
-
-
-class FakeClock:
-    """Wall time that moves only when the test says so."""
-
-    def __init__(self) -> None:
-        self.t_ns = 1_000_000_000
-
-    def now_ns(self) -> int:
-        return self.t_ns
-
-    def advance_s(self, dt_s: float) -> None:
-        self.t_ns += int(round(dt_s * 1e9))
-
-    def sleep_until_ns(self, t_ns: int, stop: threading.Event | None = None) -> bool:
-        self.t_ns = max(self.t_ns, t_ns)
-        return True
-
-    def is_sim(self) -> bool:
-        return False
 
 
 class StandIn:
@@ -175,26 +154,81 @@ def test_lockstep_waits_for_the_camera_frame_on_decimated_steps() -> None:
     assert sim.poll() and sim.state.step == 6
 
 
-def test_realtime_watchdog_zeroes_stale_commands() -> None:
-    sim, bus, clock = make("realtime", staleness_timeout_s=0.2)
+def realtime_cmd(k: int, forces: tuple[float, ...] = FWD) -> ThrusterCmd:
+    return ThrusterCmd(forces_n=forces, state_seq=k, source="test")
+
+
+def test_realtime_applies_answers_to_the_current_or_the_previous_state_only() -> None:
+    sim, bus, clock = make("realtime")
     cmd = bus.publisher(keys.THRUSTERS_CMD)
-    sim.poll()
-    cmd.put(ThrusterCmd(forces_n=FWD, source="test"))
-    assert not sim.poll()  # the run loop wakes on arrival: the command is stamped now, no step yet
-    t_cmd = clock.now_ns()
+    sim.poll()  # publishes state 0
+    cmd.put(realtime_cmd(0))
+    assert not sim.poll()  # the run loop wakes on arrival: no step before the period is up
     applied = []
-    for _ in range(20):
+    for _ in range(4):
         clock.advance_s(0.02)
         assert sim.poll()
-        applied.append(((clock.now_ns() - t_cmd) / 1e9, float(np.abs(sim.applied_command).sum())))
-    for age_s, total in applied:
-        if age_s < 0.2 - 1e-9:
-            assert total > 0
-        else:
-            assert total == 0.0, age_s
+        applied.append(float(np.abs(sim.applied_command).sum()))
+    # From state 0 (answered: lag 0) and state 1 (lag 1) it is applied; from state 2 on it is stale.
+    assert applied[0] > 0 and applied[1] > 0 and applied[2] == 0.0 and applied[3] == 0.0
+    assert sim.stale_zeroings == 1
     # Real time steps on the wall clock only: no step before the period is up.
     clock.advance_s(0.005)
     assert not sim.poll()
+
+
+def test_realtime_never_applies_a_backlog_of_answers_to_old_states() -> None:
+    """What a frozen controller sends when it resumes: answers to states long gone. None is applied."""
+    sim, bus, clock = make("realtime")
+    cmd = bus.publisher(keys.THRUSTERS_CMD)
+    sim.poll()
+    for k in range(10):
+        cmd.put(realtime_cmd(k))
+        clock.advance_s(0.02)
+        assert sim.poll()
+    assert sim.state.step == 10 and np.abs(sim.applied_command).sum() > 0
+    for _ in range(150):  # the controller is frozen: the simulator zeroes and goes on
+        clock.advance_s(0.02)
+        sim.poll()
+    assert sim.state.step == 160 and sim.applied_command.sum() == 0.0
+    rejected0 = sim.rejected
+    for k in range(10, 159):  # the backlog arrives at once, at full thrust
+        cmd.put(realtime_cmd(k, (51.5, 51.5, -40.2, -40.2, 0.0, 0.0, 0.0, 0.0)))
+    clock.advance_s(0.02)
+    assert sim.poll()
+    assert sim.applied_command.sum() == 0.0  # the newest of them answers state 158: two steps behind
+    assert sim.rejected - rejected0 == 149
+    assert bus.rejected >= 149
+    # The controller catches up: an answer to the current state is applied again.
+    cmd.put(realtime_cmd(sim.state.step))
+    clock.advance_s(0.02)
+    assert sim.poll() and np.abs(sim.applied_command).sum() > 0
+
+
+def test_realtime_watchdog_zeroes_a_command_older_than_the_timeout() -> None:
+    sim, bus, clock = make("realtime", staleness_timeout_s=0.2)
+    cmd = bus.publisher(keys.THRUSTERS_CMD)
+    sim.poll()
+    cmd.put(realtime_cmd(0))
+    sim.poll()
+    clock.advance_s(0.25)  # the simulator itself was delayed: the answer is for its state, but old
+    assert sim.poll()
+    assert sim.applied_command.sum() == 0.0 and sim.stale_zeroings == 1
+
+
+def test_realtime_stop_and_commands_that_answer_no_state() -> None:
+    sim, bus, clock = make("realtime")
+    cmd = bus.publisher(keys.THRUSTERS_CMD)
+    sim.poll()
+    cmd.put(realtime_cmd(0))
+    clock.advance_s(0.02)
+    assert sim.poll() and np.abs(sim.applied_command).sum() > 0
+    cmd.put(ThrusterCmd(forces_n=FWD, source="free-running"))  # non-zero, answers no state: rejected
+    cmd.put(realtime_cmd(1))
+    cmd.put(ThrusterCmd(forces_n=(0.0,) * 8, source="safety"))  # a stop: zero at once
+    clock.advance_s(0.02)
+    assert sim.poll() and sim.applied_command.sum() == 0.0
+    assert sim.rejected == 1 and sim.stale_zeroings == 0
 
 
 def test_realtime_holds_last_command_and_ignores_holds() -> None:
@@ -203,11 +237,50 @@ def test_realtime_holds_last_command_and_ignores_holds() -> None:
     bus.publish(keys.SIM_HOLD, ClockHold(participant="x", hold=True))
     sim.poll()
     for i in range(10):
-        cmd.put(ThrusterCmd(forces_n=tuple(f * (1 + i % 2) for f in FWD), source="test"))
+        cmd.put(realtime_cmd(sim.state.step, tuple(f * (1 + i % 2) for f in FWD)))
         clock.advance_s(0.02)
         assert sim.poll()
     assert sim.applied_command[0] == pytest.approx(2 * FWD[0])
     assert sim.state.step == 10
+
+
+def test_commands_outside_the_vehicle_limits_are_clipped_counted_and_logged_once(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    sim, bus, clock = make("realtime")
+    cmd = bus.publisher(keys.THRUSTERS_CMD)
+    sim.poll()
+    for k in range(3):
+        cmd.put(realtime_cmd(k, (9999.0, 9999.0, -9999.0, -9999.0, 0.0, 0.0, 0.0, 0.0)))
+        clock.advance_s(0.02)
+        assert sim.poll()
+    lim = sim.limits
+    assert (lim.min_n, lim.max_n) == (-40.2, 51.5)  # the vehicle file's T200 limits, not the wire's 1e4 N
+    assert list(sim.applied_command[:4]) == [lim.max_n, lim.max_n, lim.min_n, lim.min_n]
+    assert sim.clipped == 3
+    assert sum("outside the vehicle's limits" in r.getMessage() for r in caplog.records) == 1
+    cmd.put(realtime_cmd(3, (51.5, 51.5, -40.2, -40.2, 0.0, 0.0, 0.0, 0.0)))  # at the limits: not clipped
+    clock.advance_s(0.02)
+    sim.poll()
+    assert sim.clipped == 3
+
+
+def test_late_and_skipped_periods_are_counted() -> None:
+    sim, bus, clock = make("realtime", late_tolerance_s=0.01)
+    sim.poll()
+    for _ in range(10):
+        clock.advance_s(0.02)
+        assert sim.poll()
+    assert (sim.periods, sim.late_periods) == (10, 0)
+    clock.advance_s(0.035)  # due 20 ms after the last step: 15 ms late
+    assert sim.poll()
+    assert (sim.periods, sim.late_periods) == (11, 1)
+    clock.advance_s(0.105)  # 100 ms late: this step, and the 5 periods due until now are skipped
+    assert sim.poll()
+    assert (sim.periods, sim.late_periods) == (17, 7)
+    assert sim.late_periods_pct == pytest.approx(100 * 7 / 17)
+    clock.advance_s(0.02)  # back on time from the new schedule
+    assert sim.poll() and (sim.periods, sim.late_periods) == (18, 7)
 
 
 def test_bad_commands_are_rejected_and_counted() -> None:

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
 import pytest
 
 from shared import keys
-from shared.bus import ZenohBus
+from shared.bus import Inbox, ZenohBus
+from shared.keys import Delivery
 from shared.messages import ClockHold, Episode, NavState, SimClock, ThrusterCmd
 from tests.support import Router, bus_config, metric_value, start_service
 
@@ -25,6 +27,19 @@ def wait_state(inbox, pred, timeout_s: float = 5.0) -> NavState | None:  # type:
     return None
 
 
+def resends(inbox: Inbox[NavState], seq: int, n: int, timeout_s: float = 10.0) -> list[NavState]:
+    """Wait for `n` more copies of state `seq` (the simulator re-sends a waiting state every
+    resend_s): proof that time passed without an advance. Returns every state seen meanwhile."""
+    seen: list[NavState] = []
+    end = time.monotonic() + timeout_s
+    while sum(1 for s in seen if s.seq == seq) < n and time.monotonic() < end:
+        s = inbox.wait(0.05)
+        if s is not None:
+            seen.append(s)
+    assert sum(1 for s in seen if s.seq == seq) >= n, f"state {seq} not re-sent {n} times within {timeout_s} s"
+    return seen
+
+
 def test_lockstep_over_a_real_router(router: Router, prefix: str, tmp_path: Path) -> None:
     sp = start_service(
         "services.sim",
@@ -35,7 +50,8 @@ def test_lockstep_over_a_real_router(router: Router, prefix: str, tmp_path: Path
     )
     try:
         with ZenohBus.open(bus_config(router, prefix)) as bus:
-            states = bus.subscribe(keys.NAV_STATE)
+            states = bus.subscribe(keys.NAV_STATE, delivery=Delivery.QUEUED)  # every re-send, too
+            clocks = bus.subscribe(keys.SIM_CLOCK, delivery=Delivery.QUEUED)
             clock_log: list[SimClock] = []
             bus.on_message(keys.SIM_CLOCK, clock_log.append)
             episodes: list[Episode] = []
@@ -45,13 +61,12 @@ def test_lockstep_over_a_real_router(router: Router, prefix: str, tmp_path: Path
 
             s0 = wait_state(states, lambda s: True, 10.0)
             assert s0 is not None and s0.seq == 0  # re-sent until someone answers
-            # Unanswered: it must not advance.
-            time.sleep(0.8)
-            assert all(s.seq == 0 for s in [states.take()] if s is not None)
+            # Unanswered: it must not advance (three re-sends of state 0 and nothing else).
+            assert all(s.seq == 0 for s in resends(states, 0, 3))
             # Garbage and a wrong-length command: rejected, no crash, still waiting.
             bus.publish_raw(bus.key(keys.THRUSTERS_CMD), b"\x00\xffnot msgpack")
             cmd.put(ThrusterCmd(forces_n=(1.0, 2.0, 3.0), state_seq=0, source="bad"))
-            assert wait_state(states, lambda s: s.seq > 0, 0.5) is None
+            assert all(s.seq == 0 for s in resends(states, 0, 2))
 
             # Answer each state: it advances one step per answer.
             k = 0
@@ -65,13 +80,14 @@ def test_lockstep_over_a_real_router(router: Router, prefix: str, tmp_path: Path
 
             # Hold: SimClock(paused) and no advance even though the step is answered.
             hold.put(ClockHold(participant="cerebellum", hold=True, reason="test"))
+            paused = None
             deadline = time.monotonic() + 5
-            while time.monotonic() < deadline and not any(c.paused for c in clock_log):
-                time.sleep(0.02)
-            paused = [c for c in clock_log if c.paused]
-            assert paused and paused[0].step == k
+            while paused is None and time.monotonic() < deadline:
+                c = clocks.wait(0.1)
+                paused = c if c is not None and c.paused else None
+            assert paused is not None and paused.step == k
             cmd.put(ThrusterCmd(forces_n=FWD, state_seq=k, source="test"))
-            assert wait_state(states, lambda s, k=k: s.seq > k, 0.8) is None
+            assert all(s.seq == k for s in resends(states, k, 2))  # held: re-sent, not advanced
             hold.put(ClockHold(participant="cerebellum", hold=False))
             s = wait_state(states, lambda s, k=k: s.seq == k + 1)
             assert s is not None
@@ -126,3 +142,30 @@ def test_lockstep_through_zenoh_is_bit_identical(router: Router, tmp_path: Path)
     assert [x.seq for x in a] == list(range(151))
     assert a == b  # every field of every state, floats compared exactly
     assert a[-1].position_ned_m[1] != 0.0  # the cross-current did act
+
+
+def test_realtime_process_raises_its_priority_or_says_why_not(router: Router, prefix: str, tmp_path: Path) -> None:
+    """The real-time simulator asks for SCHED_FIFO; its threads have what its log says it got."""
+    args = ["--set", 'mode="realtime"', "--set", "scheduling.raise_priority=true"]
+    sp = start_service("services.sim", router, prefix, tmp_path, args=args)
+    try:
+        with ZenohBus.open(bus_config(router, prefix)) as bus:
+            states = bus.subscribe(keys.NAV_STATE)
+            assert wait_state(states, lambda s: s.seq >= 5, 10.0) is not None  # running (in run(), raised)
+        log = sp.log()
+        tids = [int(t) for t in os.listdir(f"/proc/{sp.proc.pid}/task")]
+        if '"scheduling priority raised"' in log:
+            assert '"policy": "fifo:10"' in log
+            reset_on_fork = getattr(os, "SCHED_RESET_ON_FORK", 0)
+            assert all(os.sched_getscheduler(t) == os.SCHED_FIFO | reset_on_fork for t in tids)
+            assert all(os.sched_getparam(t).sched_priority == 10 for t in tids)
+        elif "raised the nice value instead" in log:
+            assert all(os.getpriority(os.PRIO_PROCESS, t) == -10 for t in tids)
+        else:
+            assert "cannot raise scheduling priority" in log and "CAP_SYS_NICE" in log
+        text = sp.metrics()
+        assert metric_value(text, "uvla_sim_periods_total") >= 5
+        assert metric_value(text, "uvla_sim_late_periods_total") <= metric_value(text, "uvla_sim_periods_total")
+    finally:
+        assert sp.stop() == 0
+    assert '"control periods"' in sp.log()  # the summary at exit: periods, late, stale zeroings
