@@ -90,9 +90,10 @@ class ClockHold(Message):
 class ThrusterCmd(Message):
     """Per-thruster forces for the actuators, answering one NavState (`state_seq`).
 
-    The rule every actuator path applies (the simulator; a vehicle bridge must do the same): when
-    about to act from state k (the newest NavState it published), use a command only if
-    `k - 1 <= state_seq <= k` (it answers the current state or the one before) and it arrived less
+    The rule every actuator path applies (the simulator; a vehicle bridge must do the same, with
+    `shared.vehicle.answers_current_state`): when about to act from state k (the newest NavState
+    it published), use a command only if `k - 1 <= state_seq <= k` (it answers the current state
+    or the one before) and it arrived less
     than the staleness timeout ago; otherwise zero the thrusters. An answer to an older state (a
     controller working through a backlog after a freeze) is rejected, counted, never applied; a
     state_seq above k is rejected too. state_seq = -1 answers no state: only all-zero forces (a

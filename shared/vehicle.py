@@ -2,7 +2,9 @@
 allocation, planar dynamics.
 
 What is shared, exactly: the parameters (one vehicle file), the thrust limits (`ThrustLimits`:
-the simulator enforces them on every command, a bridge to a real autopilot must do the same),
+the simulator enforces them on every command, a bridge to a real autopilot must do the same), the
+actuation rule (`answers_current_state`: a command drives the vehicle only while it answers the
+current state or the one before),
 the allocation matrix B, and the planar model `planar_accel`, written against an array namespace
 so the MPC builds its CasADi model from these lines (and the tests' small plant evaluates them
 with numpy). The simulator does not call `planar_accel`: it integrates its own 6-DOF Fossen model
@@ -37,6 +39,16 @@ class VehicleError(ValueError):
 class Thruster:
     position_m: Vec3
     direction: Vec3
+
+
+# The actuation rule of ThrusterCmd (shared/messages.py), for every actuator path (the simulator,
+# a vehicle bridge): acting from state k, use only a command answering k or k - 1.
+MAX_COMMAND_LAG_STEPS = 1
+
+
+def answers_current_state(state_seq: int, current_seq: int) -> bool:
+    """True if a command answering `state_seq` may drive the vehicle from state `current_seq`."""
+    return current_seq - MAX_COMMAND_LAG_STEPS <= state_seq <= current_seq
 
 
 @dataclasses.dataclass(frozen=True)

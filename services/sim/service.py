@@ -45,7 +45,7 @@ from shared.messages import ClockHold, Episode, SimClock, ThrusterCmd
 from shared.runtime import run_service
 from shared.scenario import Scenario, ScenarioError, load_scenario
 from shared.sched import SchedulingConfig, raise_priority
-from shared.vehicle import VehicleError, load_vehicle
+from shared.vehicle import VehicleError, answers_current_state, load_vehicle
 from shared.wire import EncodeError
 
 log = logging.getLogger("uvla.sim")
@@ -256,7 +256,7 @@ class SimService:
             return
         if cmd.state_seq > k:
             self._reject("future_state_seq", f"state_seq {cmd.state_seq} while at step {k}")
-        elif cmd.state_seq < k - 1:
+        elif not answers_current_state(cmd.state_seq, k):
             # An answer to an old state (a controller working through a backlog): never applied.
             self._reject("stale_state_seq", f"state_seq {cmd.state_seq} while at step {k} from {cmd.source!r}")
         elif self.held_cmd is not None and cmd.state_seq < self.held_cmd[1]:
@@ -466,7 +466,7 @@ class SimService:
             return self.zero
         f, seq, arrived_ns = self.held_cmd
         lag, age_ns = self.state.step - seq, now - arrived_ns
-        if lag <= 1 and age_ns < _ns(self.config.staleness_timeout_s):
+        if answers_current_state(seq, self.state.step) and age_ns < _ns(self.config.staleness_timeout_s):
             APPLIED_LAG.observe(lag)
             return f
         self.held_cmd = None

@@ -5,12 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from services.sim.dynamics import Dynamics
 from services.sim.service import SimConfig, SimService
 from shared import keys
 from shared.bus import MemoryBus
 from shared.clock import ManualClock as FakeClock
 from shared.config import ConfigError
 from shared.messages import CameraFrame, ClockHold, Decision, NavState, ThrusterCmd
+from shared.vehicle import answers_current_state, load_vehicle
 
 FWD = (20.0, 20.0, -20.0, -20.0, 0.0, 0.0, 0.0, 0.0)
 
@@ -263,6 +265,17 @@ def test_commands_outside_the_vehicle_limits_are_clipped_counted_and_logged_once
     clock.advance_s(0.02)
     sim.poll()
     assert sim.clipped == 3
+
+
+def test_the_vehicle_limits_and_the_actuation_rule_are_shared() -> None:
+    """What a vehicle bridge uses to enforce the same as the simulator (shared/vehicle.py)."""
+    vp = load_vehicle("bluerov2_heavy")
+    lim = vp.thrust_limits
+    f = np.array([9999.0, -9999.0, 51.5, -40.2, 0.0, 20.0, float("nan"), -41.0])
+    out, n = lim.clip(f)
+    assert n == 3  # 9999, -9999 and -41 were outside; NaN is not a force to count (and stays NaN)
+    np.testing.assert_array_equal(out, Dynamics(vp).saturate(f))  # bit for bit what the simulator applies
+    assert [answers_current_state(s, 10) for s in (8, 9, 10, 11, -1)] == [False, True, True, False, False]
 
 
 def test_late_and_skipped_periods_are_counted() -> None:
