@@ -5,9 +5,10 @@ CPU-bound neighbours. `raise_priority` moves every thread of the process (the ma
 Zenoh's receive threads, which deliver the states and commands) to a real-time policy
 (SCHED_FIFO or SCHED_RR) and, where that is not permitted, to a negative nice value. Each step
 is logged: what was obtained, or why not (real-time scheduling needs CAP_SYS_NICE or an
-RLIMIT_RTPRIO; docker: `cap_add: [SYS_NICE]`; systemd: `CPUSchedulingPolicy=fifo`). Real-time
-threads are reset to normal on fork, and the kernel's RT throttling (sched_rt_runtime_us) still
-leaves the rest of the machine its share if one of them ever spun.
+RLIMIT_RTPRIO; docker: `cap_add: [SYS_NICE]`; systemd: `CPUSchedulingPolicy=fifo`). Threads
+started later inherit the policy (these services start no processes), and the kernel's RT
+throttling (sched_rt_runtime_us) still leaves the rest of the machine its share if one of them
+ever spun.
 """
 
 from __future__ import annotations
@@ -67,7 +68,9 @@ def raise_priority(cfg: SchedulingConfig, service: str) -> str:
     threads = _threads()
     rt_error = "not supported on this platform"
     if hasattr(os, "sched_setscheduler"):
-        policy = (os.SCHED_FIFO if cfg.policy == "fifo" else os.SCHED_RR) | getattr(os, "SCHED_RESET_ON_FORK", 0)
+        # Not SCHED_RESET_ON_FORK: the kernel applies it to new threads too, and Zenoh starts its link
+        # threads lazily (a router's when the first client connects); they must inherit the policy.
+        policy = os.SCHED_FIFO if cfg.policy == "fifo" else os.SCHED_RR
         param = os.sched_param(cfg.rt_priority)
         try:
             n = _apply(threads, lambda tid: os.sched_setscheduler(tid, policy, param))

@@ -51,6 +51,9 @@ class ServiceSpec:
 class Stack:
     router_listen: str
     services: tuple[ServiceSpec, ...]
+    # The router relays every state and command of the control loop: under load it must not wait
+    # behind busy neighbours any more than the simulator and the MPC do (shared/sched.py).
+    router_raise_priority: bool = False
 
     def names(self) -> list[str]:
         return [s.name for s in self.services]
@@ -64,7 +67,7 @@ class Stack:
         names = {s.name for s in chosen}
         # Dependencies on services left out are dropped, so a partial stack still starts.
         chosen = tuple(dataclasses.replace(s, after=tuple(a for a in s.after if a in names)) for s in chosen)
-        return Stack(router_listen=self.router_listen, services=chosen)
+        return dataclasses.replace(self, services=chosen)
 
     def start_order(self) -> list[list[ServiceSpec]]:
         """Groups of services: each group depends only on earlier groups (topological layers)."""
@@ -90,9 +93,15 @@ def parse_stack(data: dict[str, Any]) -> Stack:
     if unknown:
         raise StackError(f"unknown top-level key {sorted(unknown)[0]!r}")
     router = data.get("router", {})
+    bad = set(router) - {"listen", "raise_priority"}
+    if bad:
+        raise StackError(f"router: unknown field {sorted(bad)[0]!r}")
     listen = router.get("listen", "tcp/127.0.0.1:7447")
     if not isinstance(listen, str) or "/" not in listen:
         raise StackError(f"router.listen: expected an endpoint like tcp/127.0.0.1:7447, got {listen!r}")
+    raise_priority = router.get("raise_priority", False)
+    if not isinstance(raise_priority, bool):
+        raise StackError(f"router.raise_priority: expected true/false, got {raise_priority!r}")
     specs = []
     for name, entry in (data.get("services") or {}).items():
         if not isinstance(entry, dict):
@@ -120,7 +129,7 @@ def parse_stack(data: dict[str, Any]) -> Stack:
         for a in s.after:
             if a not in names:
                 raise StackError(f"services.{s.name}.after: unknown service {a!r}")
-    stack = Stack(router_listen=listen, services=tuple(specs))
+    stack = Stack(router_listen=listen, services=tuple(specs), router_raise_priority=raise_priority)
     stack.start_order()  # raises on a cycle
     return stack
 

@@ -127,7 +127,8 @@ class Launcher:
             self.endpoint = listen
             self.router = Child(
                 name="router",
-                argv=[sys.executable, "-m", "services.router", "--listen", listen],
+                argv=[sys.executable, "-m", "services.router", "--listen", listen,
+                      *(["--raise-priority"] if self.stack.router_raise_priority else [])],
                 health="",
             )
             self._spawn(self.router)

@@ -17,6 +17,7 @@ from collections.abc import Sequence
 import zenoh
 
 from shared.runtime import EXIT_CONFIG, EXIT_OK, setup_logging
+from shared.sched import SchedulingConfig, raise_priority
 
 log = logging.getLogger("uvla.router")
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
@@ -40,6 +41,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--connect", "-e", action="append", default=[], help="another router to join")
     p.add_argument("--config", "-c", default="", help="Zenoh JSON5 config (auth, ACL, TLS)")
     p.add_argument("--log-level", default="INFO")
+    p.add_argument("--raise-priority", action="store_true",
+                   help="SCHED_FIFO where permitted, else nice -10 (it relays the control loop's states and commands)")
     args = p.parse_args(argv)
     setup_logging("router", args.log_level)
     listen = args.listen or ([] if args.config else [DEFAULT_LISTEN])
@@ -53,6 +56,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"router: cannot start: {e}", file=sys.stderr)
         return EXIT_CONFIG
     with session:
+        if args.raise_priority:  # after open: Zenoh's threads exist now and are raised with the main one
+            raise_priority(SchedulingConfig(raise_priority=True), "router")
         log.info("router ready", extra={"zid": str(session.zid()), "listen": listen, "config": args.config})
         print("ROUTER_READY", flush=True)
         stop.wait()

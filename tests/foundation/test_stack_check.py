@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -11,6 +12,10 @@ import pytest
 from services.launcher.stack import REPO, StackError, check_stack, check_timing, load_stack, resolved_configs
 from services.mission.inprocess import run_composed
 from services.mission.runner import MissionOptions, overrides
+from shared import keys
+from shared.bus import ZenohBus
+from shared.messages import Ping
+from tests.support import bus_config, start_router
 
 
 def test_the_local_stack_agrees() -> None:
@@ -80,3 +85,20 @@ def test_uvla_up_and_mission_refuse_before_starting_anything(argv: list[str], tm
     assert r.returncode == 2, r.stdout + r.stderr
     assert "disagree" in r.stderr and ("sim.period_s = 0.05" in r.stderr or "camera.decimation = 2" in r.stderr)
     assert "started" not in r.stdout + r.stderr  # no router, no service
+
+
+def test_the_stack_router_raises_its_priority_threads_started_later_included(prefix: str) -> None:
+    """The router relays the control loop; its link threads start when a client connects."""
+    assert load_stack().router_raise_priority
+    router = start_router(extra=["--raise-priority"])
+    try:
+        with ZenohBus.open(bus_config(router, prefix)) as bus:
+            bus.publish(keys.DIAG_PING, Ping(seq=1, sent_ns=0))  # traffic through the router's link threads
+            tids = [int(t) for t in os.listdir(f"/proc/{router.proc.pid}/task")]
+            policies = {os.sched_getscheduler(t) for t in tids}
+            nices = {os.getpriority(os.PRIO_PROCESS, t) for t in tids}
+    finally:
+        router.stop()
+    assert len(tids) > 4
+    # As permitted here: all FIFO, or all at nice -10, or (no permission at all) unchanged.
+    assert policies == {os.SCHED_FIFO} or nices == {-10} or (policies == {os.SCHED_OTHER} and nices == {0})

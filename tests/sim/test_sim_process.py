@@ -156,8 +156,7 @@ def test_realtime_process_raises_its_priority_or_says_why_not(router: Router, pr
         tids = [int(t) for t in os.listdir(f"/proc/{sp.proc.pid}/task")]
         if '"scheduling priority raised"' in log:
             assert '"policy": "fifo:10"' in log
-            reset_on_fork = getattr(os, "SCHED_RESET_ON_FORK", 0)
-            assert all(os.sched_getscheduler(t) == os.SCHED_FIFO | reset_on_fork for t in tids)
+            assert all(os.sched_getscheduler(t) == os.SCHED_FIFO for t in tids)
             assert all(os.sched_getparam(t).sched_priority == 10 for t in tids)
         elif "raised the nice value instead" in log:
             assert all(os.getpriority(os.PRIO_PROCESS, t) == -10 for t in tids)
