@@ -58,7 +58,7 @@ def with_adapters(stack: Stack, foxglove: bool = False, ros2: bool = False) -> S
 
 
 def cmd_up(argv: Sequence[str]) -> int:
-    from services.launcher.stack import DEFAULT_STACK, StackError, load_stack
+    from services.launcher.stack import DEFAULT_STACK, StackError, check_stack, load_stack
     from services.launcher.supervisor import Launcher, LaunchOptions
 
     p = argparse.ArgumentParser(prog="uvla up", description="Start the router and the stack's services locally")
@@ -81,6 +81,7 @@ def cmd_up(argv: Sequence[str]) -> int:
         )
         stack = with_adapters(stack, foxglove=args.foxglove, ros2=args.ros2)
         overrides = _overrides(args.set)
+        check_stack(stack, overrides)
     except (StackError, ValueError) as e:
         print(f"uvla up: {e}", file=sys.stderr)
         return EXIT_CONFIG

@@ -150,7 +150,8 @@ class Launcher:
             self.endpoint = listen
             self.router = Child(
                 name="router",
-                argv=[sys.executable, "-m", "services.router", "--listen", listen],
+                argv=[sys.executable, "-m", "services.router", "--listen", listen,
+                      *(["--raise-priority"] if self.stack.router_raise_priority else [])],
                 health="",
                 env=child_env("router", None, [], os.environ),
             )
