@@ -195,10 +195,10 @@ def cmd_foxglove(argv: Sequence[str]) -> int:
     p = argparse.ArgumentParser(prog="uvla foxglove", description="Serve a running stack live to Foxglove "
                                 "(Open connection -> Foxglove WebSocket -> ws://HOST:PORT)")  # fmt: skip
     p.add_argument("--connect", default="tcp/127.0.0.1:7447", help="the stack's Zenoh router")
-    p.add_argument("--vehicle", default="auv0")
+    p.add_argument("--vehicle", default="auv0", help="vehicle id of the stack to show (default auv0)")
     p.add_argument("--prefix", default="", help="key prefix of the stack")
     p.add_argument("--host", default="127.0.0.1", help="0.0.0.0 to serve other machines (no auth: trusted networks)")
-    p.add_argument("--port", type=int, default=8765)
+    p.add_argument("--port", type=int, default=8765, help="Foxglove WebSocket port (default 8765)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="foxglove_live config override")
     args = p.parse_args(argv)
     sets = [f'bus.connect=["{args.connect}"]', f'bus.vehicle_id="{args.vehicle}"', f'bus.key_prefix="{args.prefix}"',
