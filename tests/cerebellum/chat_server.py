@@ -13,7 +13,7 @@ from collections.abc import Callable
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 
-Answer = Callable[[str, dict[str, Any]], str]
+Answer = Callable[[str, dict[str, Any]], "str | int"]  # the content, or an HTTP error status to answer
 
 
 def role_of(body: dict[str, Any]) -> str:
@@ -52,12 +52,29 @@ class ChatServer:
             def log_message(self, fmt: str, *args: Any) -> None:
                 pass
 
+            def do_GET(self) -> None:  # noqa: N802 - http.server's naming
+                # GET /v1/models: what `uvla mission` probes before it starts anything.
+                body = json.dumps({"object": "list", "data": [{"id": "scripted", "object": "model"}]}).encode()
+                self.send_response(200 if self.path.rstrip("/").endswith("/models") else 404)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(body)))
+                self.end_headers()
+                self.wfile.write(body)
+
             def do_POST(self) -> None:  # noqa: N802 - http.server's naming
                 n = int(self.headers.get("Content-Length", "0"))
                 body = json.loads(self.rfile.read(n))
                 with outer._lock:
                     outer.requests.append(body)
                 content = outer.answer(role_of(body), body)
+                if isinstance(content, int):
+                    error = json.dumps({"error": {"message": "scripted failure", "type": "server_error"}}).encode()
+                    self.send_response(content)
+                    self.send_header("Content-Type", "application/json")
+                    self.send_header("Content-Length", str(len(error)))
+                    self.end_headers()
+                    self.wfile.write(error)
+                    return
                 reply = json.dumps({
                     "id": "chatcmpl-test", "object": "chat.completion", "model": "scripted",
                     "choices": [{"index": 0, "message": {"role": "assistant", "content": content},

@@ -12,21 +12,22 @@ import pytest
 
 from services.mission.runner import MissionOptions, run_mission
 from shared.runtime import EXIT_FAILURE
-from tests.support import free_port
+from tests.cerebellum.chat_server import ChatServer
 
 pytestmark = pytest.mark.integration
 CASE = "Go to the farthest pillar while avoiding the middle one."
 
 
 def test_an_unreachable_executor_ends_the_mission_with_the_brain_the_endpoint_and_the_error(tmp_path: Path) -> None:
-    dead = f"http://127.0.0.1:{free_port()}/v1"
-    opts = MissionOptions(text=CASE, report_dir=str(tmp_path), local_url=dead, wall_limit_s=150.0,
-                          extra={"cerebellum": ["brain_outage_abort_s=10.0"]})  # fmt: skip
-    with open(tmp_path / "progress.txt", "w") as out:
-        r = run_mission(opts, out=out)
+    # The endpoint is up when the mission starts (the runner's probe passes), then every call fails.
+    with ChatServer(lambda role, body: 500) as broken:
+        opts = MissionOptions(text=CASE, report_dir=str(tmp_path), local_url=broken.base_url, wall_limit_s=150.0,
+                              extra={"cerebellum": ["brain_outage_abort_s=10.0"]})  # fmt: skip
+        with open(tmp_path / "progress.txt", "w") as out:
+            r = run_mission(opts, out=out)
     assert r.code == EXIT_FAILURE and r.status == "failure"
     assert r.reason.startswith("executor model unreachable for 1"), r.reason
-    assert f"no connection to {dead}" in r.reason
+    assert f"HTTP 500 from {broken.base_url}" in r.reason, r.reason
     assert r.sim_s < 30.0  # the scenario's limit is 150 s of sim time
     assert "the cerebellum ended the mission: executor model unreachable" in (tmp_path / "progress.txt").read_text()
 
