@@ -1,8 +1,8 @@
 # On a BlueROV2: the vehicle compose file with the MAVLink bridge in the simulator's place and the
 # camera on BlueOS's H.264 stream. Use it on top of compose.yaml:
 #   docker compose -f deploy/vehicle/compose.yaml -f deploy/vehicle/compose.bluerov2.yaml up --build
-# The simulator is left out (profile "sim"); the bridge logs in with the simulator's Zenoh identity,
-# since it publishes what the simulator did (nav/state) plus vehicle/status.
+# The simulator is left out (profile "sim"); the bridge has its own Zenoh identity
+# (vehicle.mavlink_bridge: it may publish nav/state and vehicle/status) and mounts its bundle only.
 x-uvla-service: &uvla-service
   image: ${UVLA_IMAGE:-uvla:latest}
   build:
@@ -12,9 +12,6 @@ x-uvla-service: &uvla-service
   stop_grace_period: 15s
   depends_on:
     - vehicle-router
-  volumes:
-    - ./config:/etc/uvla/vehicle:ro
-    - ${UVLA_SECRETS_DIR:-../secrets}:/etc/uvla/secrets:ro
 
 services:
   sim:
@@ -25,8 +22,11 @@ services:
     command: ["mavlink_bridge", "--config", "/etc/uvla/vehicle/mavlink_bridge.toml"]
     ports:
       - "14550:14550/udp"   # BlueOS's MAVLink endpoint (UDP client) sends here
+    volumes:
+      - ./config:/etc/uvla/vehicle:ro
+      - ${UVLA_SECRETS_DIR:-../secrets/deploy}/vehicle/mavlink_bridge:/etc/uvla/secrets/vehicle/mavlink_bridge:ro
     environment:
-      UVLA_MAVLINK_BRIDGE__BUS__ZENOH_CONFIG_FILE: /etc/uvla/secrets/vehicle/sim.json5
+      UVLA_MAVLINK_BRIDGE__BUS__ZENOH_CONFIG_FILE: /etc/uvla/secrets/vehicle/mavlink_bridge/zenoh.json5
     healthcheck:
       interval: 10s
       timeout: 5s
