@@ -28,10 +28,12 @@ RGB = tuple[int, int, int]
 ObjectKind = Literal["pillar", "board", "wall", "buoy"]
 
 
+# What a brain answers (with mission_done) when the object its mission names is not there.
+NOT_FOUND = "not found"
+
+
 class ScenarioError(ValueError):
     """A scenario file is missing, unreadable or invalid; the message names the field."""
-
-
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -158,11 +160,16 @@ class Success:
 
     reach: the vehicle comes within `goal_radius_m` of the surface of object `goal`;
     identify: the mission must report `answer` (e.g. the letter on a board) and, if `goal` is
-    set, get within `goal_radius_m` of it. `avoid` objects must keep `clearance_m` of clearance.
-    A collision beyond `max_collisions`, or `time_limit_s` of sim time, fails the episode.
+    set, get within `goal_radius_m` of it;
+    absent: the object the mission names is not in the world (`goal` stays empty); the brain must
+    say so: a decision with `mission_done = true` and `answer = "not found"` (`NOT_FOUND`; case and
+    surrounding spaces ignored) within the time limit. Any other declared answer fails, and so does
+    "not found" in a reach or identify episode (the target is there).
+    `avoid` objects must keep `clearance_m` of clearance. A collision beyond `max_collisions`, or
+    `time_limit_s` of sim time, fails the episode.
     """
 
-    kind: Literal["reach", "identify"] = "reach"
+    kind: Literal["reach", "identify", "absent"] = "reach"
     goal: str = ""
     goal_radius_m: float = 0.8
     answer: str = ""
@@ -174,6 +181,8 @@ class Success:
     def __post_init__(self) -> None:
         if not self.goal_radius_m > 0 or not self.time_limit_s > 0:
             raise ConfigError("goal_radius_m and time_limit_s: must be > 0")
+        if self.kind == "absent" and self.goal:
+            raise ConfigError("goal: an absent target has no goal object")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

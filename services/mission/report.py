@@ -136,9 +136,11 @@ def plot_trajectory(d: MissionData, scenario: Scenario | None, path: Path) -> No
         ax.annotate(str(dec["step"]), (y, x), fontsize=6, color="m", xytext=(3, -8), textcoords="offset points")
     ax.set_xlabel("east y (m)")
     ax.set_ylabel("north x (m)")
+    ax.autoscale_view()  # patches alone (a layout drawn without a trajectory) do not rescale the axes
     ax.set_aspect("equal")
     ax.grid(alpha=0.3)
-    ax.legend(loc="lower right", fontsize=8)
+    if d.nav:
+        ax.legend(loc="lower right", fontsize=8)
     ax.set_title("Top-down trajectory and decisions (markers: ^ forward, v backward, < left, > right, o hold)",
                  fontsize=8)  # fmt: skip
     fig.tight_layout()

@@ -15,7 +15,7 @@ from typing import Literal
 
 import numpy as np
 
-from shared.scenario import Scenario, WorldObject
+from shared.scenario import NOT_FOUND, Scenario, WorldObject
 
 # A contact ends only after the vehicle has moved this far clear, so grinding along a wall is one
 # collision, not one per substep.
@@ -268,6 +268,13 @@ class EpisodeJudge:
     def _judge_declared(self, answer: str, dist: float | None, in_goal: bool) -> tuple[Status, str]:
         s = self.success
         where = "" if dist is None else f" {dist:.2f} m from {s.goal}"
+        said_not_found = answer.strip().casefold() == NOT_FOUND
+        if s.kind == "absent":
+            if said_not_found:
+                return "success", "reported the target as not found (it is absent)"
+            return "failure", f"declared done with answer {answer!r}, but the target is absent"
+        if said_not_found:
+            return "failure", f"reported the target as not found, but it is there{where}"
         if s.kind == "identify":
             if answer.strip().casefold() != s.answer.strip().casefold():
                 return "failure", f"wrong answer {answer!r} (expected {s.answer!r})"
