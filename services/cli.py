@@ -9,6 +9,7 @@
     uvla demo                             the paper's case study on the embedded default
     uvla replay <file.mcap>               rebuild a mission report from a recording
     uvla bench success [options]          the success-rate benchmark (see `uvla bench success -h`)
+    uvla visibility [--ntu 0.5,5]         measured visibility range per object kind and turbidity
     uvla faults [--faults kill_mpc,...]   fault injection on real missions, with a table of outcomes
 """
 
@@ -186,6 +187,7 @@ COMMANDS: dict[str, Callable[[Sequence[str]], int]] = {
     "replay": _lazy("services.mission.cli", "cmd_replay"),
     "bench": _lazy("services.mission.cli", "cmd_bench"),
     "faults": _lazy("services.mission.faults", "main"),
+    "visibility": _lazy("services.mission.evaluation.visibility", "main"),
 }
 
 
