@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -64,7 +65,9 @@ def run_episode(spec: EpisodeSpec, max_wall_s: float = 600.0) -> dict[str, Any]:
 
 
 def run_composed(opts: MissionOptions, sets: dict[str, list[str]], max_wall_s: float = 600.0,
-                 trajectory: list[NavState] | None = None) -> dict[str, Any]:  # fmt: skip
+                 trajectory: list[NavState] | None = None,
+                 executor: Callable[[MemoryBus], Any] | None = None) -> dict[str, Any]:  # fmt: skip
+    """`executor(bus)`, when given, replaces the cerebellum's model client (the benchmark's oracles)."""
     bus = MemoryBus()
     clock = SimClock()
     bus.on_message(keys.SIM_CLOCK, lambda m: clock.update(m.stamp_ns))
@@ -91,7 +94,8 @@ def run_composed(opts: MissionOptions, sets: dict[str, list[str]], max_wall_s: f
     gw_cfg = _cfg(BrainGatewayConfig, "brain_gateway", [*sets["brain_gateway"], f'vlm.base_url="{EMBEDDED_URL}"'])
     gateway = BrainGateway(gw_cfg, bus, clock, planner=Planner(client(gw_cfg.vlm)))
     cb_cfg = _cfg(CerebellumConfig, "cerebellum", [*sets["cerebellum"], f'vlm.base_url="{EMBEDDED_URL}"'])
-    cerebellum = Cerebellum(cb_cfg, bus, clock, executor=Executor(client(cb_cfg.vlm), mode=cb_cfg.mode))
+    brain = executor(bus) if executor is not None else Executor(client(cb_cfg.vlm), mode=cb_cfg.mode)
+    cerebellum = Cerebellum(cb_cfg, bus, clock, executor=brain)
     episodes = bus.subscribe(keys.SIM_EPISODE)
     decisions: list[Decision] = []
     bus.on_message(keys.DECISION, decisions.append)

@@ -108,7 +108,7 @@ def polar(distance_m: float, bearing_rad: float) -> tuple[float, float]:
     return (round(distance_m * math.cos(bearing_rad), 3), round(distance_m * math.sin(bearing_rad), 3))
 
 
-def _skeleton(o: WorldObject) -> tuple[np.ndarray, float]:
+def skeleton(o: WorldObject) -> tuple[np.ndarray, float]:
     """Points along the object's core (centre, or a segment every 5 cm) and its half-thickness."""
     if o.kind in ("pillar", "buoy"):
         return np.array([o.position_m], float), o.radius_m
@@ -129,7 +129,7 @@ def distance_grid(o: WorldObject, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
     """Horizontal distance from each (x, y) to the object's surface, vectorised `WorldObject.distance_m`."""
     if o.kind in ("pillar", "buoy"):
         return np.hypot(xs - o.position_m[0], ys - o.position_m[1]) - o.radius_m
-    pts, half = _skeleton(o)
+    pts, half = skeleton(o)
     a, b = pts[0], pts[-1]
     d = b - a
     L2 = float(d @ d) or 1e-12
@@ -139,7 +139,7 @@ def distance_grid(o: WorldObject, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
 
 def gap_m(a: WorldObject, b: WorldObject) -> float:
     """Free water between two objects' surfaces on the floor plan (negative: they overlap)."""
-    pts, half = _skeleton(b)
+    pts, half = skeleton(b)
     return float(distance_grid(a, pts[:, 0], pts[:, 1]).min()) - half
 
 
@@ -212,7 +212,7 @@ def check(scenario: Scenario, groups: dict[str, str] | None = None) -> str:
     sx, sy, _ = scenario.start.position_m
     objs = scenario.objects
     for o in objs:
-        pts, half = _skeleton(o)
+        pts, half = skeleton(o)
         if (pts[:, 0].min() - half < t.x_min_m or pts[:, 0].max() + half > t.x_max_m
                 or pts[:, 1].min() - half < t.y_min_m or pts[:, 1].max() + half > t.y_max_m):  # fmt: skip
             return f"{o.id} is outside the tank"
@@ -242,7 +242,7 @@ def fit_tank(objects: Sequence[WorldObject], pad_m: float = TANK_PAD_M) -> Tank:
     """The smallest tank (0.5 m steps) with `pad_m` of water around the layout and the start."""
     xs, ys = [0.0], [0.0]
     for o in objects:
-        pts, half = _skeleton(o)
+        pts, half = skeleton(o)
         xs += [float(pts[:, 0].min()) - half, float(pts[:, 0].max()) + half]
         ys += [float(pts[:, 1].min()) - half, float(pts[:, 1].max()) + half]
     x_min = min(-2.0, math.floor((min(xs) - pad_m) * 2) / 2)
@@ -564,6 +564,12 @@ FAMILIES: dict[str, Callable[[random.Random], Drawn]] = {
 def _task_checks(family: str, sc: Scenario) -> str:
     """The family's own promises: a blocked straight line, a rank that means what it says."""
     start = (0.0, 0.0)
+    if sc.success.goal:
+        gx, gy = sc.object(sc.success.goal).position_m
+        if not TARGET_RANGE_M[0] <= math.hypot(gx, gy) <= TARGET_RANGE_M[1]:
+            return f"the target is {math.hypot(gx, gy):.1f} m away (range {TARGET_RANGE_M})"
+        if abs(math.atan2(gy, gx)) > TARGET_BEARING_RAD:
+            return f"the target's bearing {math.degrees(math.atan2(gy, gx)):.0f} deg is out of range"
     if family == "avoid":
         if not line_blocked_by(start, sc.object("target").position_m, sc.object("obstacle"), HULL_RADIUS_M):
             return "the obstacle does not block the straight line"
