@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 PYTEST_ARGS ?=
 
-.PHONY: setup test test-all test-slow test-faults test-fuzz lint demo bench clean
+.PHONY: setup test test-all test-slow test-faults test-fuzz lint demo bench bench-success clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -44,6 +44,13 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) -m bench.run
+
+# The short success table: >= 10 generated layouts a cell over every family x {0.5, 5, 10, 18} NTU x
+# {DBM, perception oracle, map oracle}, SBM at 0.5/10 NTU, enhancement off at 5/10 NTU (about 1900
+# episodes, 3-4 hours on 2 cores: too long for `make bench`, which runs a one-layout smoke of it).
+# Resumable: run it again to finish an interrupted table.
+bench-success: $(STAMP)
+	$(VENV)/bin/uvla bench success --episodes 10 --workers 2 --out bench/success_short
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache out reports
