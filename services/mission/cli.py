@@ -86,8 +86,12 @@ def cmd_replay(argv: Sequence[str]) -> int:
 
 
 def cmd_bench(argv: Sequence[str]) -> int:
+    if argv and argv[0] == "layout":
+        from services.mission.evaluation.generators import main as layout_main
+
+        return layout_main(list(argv[1:]))
     if not argv or argv[0] != "success":
-        print("usage: uvla bench success [options]   (the micro-benchmarks are `make bench`)", file=sys.stderr)
+        print("usage: uvla bench success|layout [options]   (the micro-benchmarks are `make bench`)", file=sys.stderr)
         return EXIT_CONFIG
     from services.mission.benchmark import main
 

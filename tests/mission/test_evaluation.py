@@ -116,7 +116,8 @@ def test_a_generated_layout_loads_by_path_and_the_report_draws_it(tmp_path: Path
 
 
 def test_no_service_of_the_stack_imports_the_evaluation_code() -> None:
-    allowed = {REPO / "services/mission/benchmark.py", REPO / "services/cli.py"}
+    # The benchmark and the command lines (`uvla visibility`, `uvla bench`) are not services of the stack.
+    allowed = {REPO / "services/mission/benchmark.py", REPO / "services/cli.py", REPO / "services/mission/cli.py"}
     offenders = []
     for f in (REPO / "services").rglob("*.py"):
         if "evaluation" in f.relative_to(REPO / "services").parts or f in allowed:
