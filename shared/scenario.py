@@ -5,6 +5,10 @@ renders), the mission runner and the report (maps, distances). A scenario is a T
 built-in library lives in `shared/scenarios/<name>.toml`. Positions are local NED (x north,
 y east, z down, m); objects stand on the floor unless they say otherwise.
 
+A brain that finds no object matching its mission says so with a decision that closes the
+mission (`mission_done = true`) and answers `"not found"` (`NOT_FOUND`); a scenario whose target
+is absent on purpose judges exactly that (`Success.kind = "absent"`).
+
 Validation is strict: an unknown key, a missing field or a wrong type is a `ScenarioError` that
 names the field (a scenario with every field wrong reports the first one, never crashes).
 """

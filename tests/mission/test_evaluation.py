@@ -51,6 +51,9 @@ def test_layouts_are_seeded_sound_and_within_the_stated_ranges(family: str) -> N
         assert parse_scenario(tomllib.loads(gen.scenario_toml(sc))) == sc
         assert lay.mission and isinstance(lay.spec, MissionSpec) and lay.spec.steps
         s = sc.success
+        # The typed mission picks out exactly the judge's goal (and the avoid list), nothing else.
+        assert gen.matching(sc, lay.spec.steps[-1].target) == ([s.goal] if s.goal else [])
+        assert sorted(i for a in lay.spec.avoid for i in gen.matching(sc, a.target)) == sorted(s.avoid)
         if s.goal:
             x, y = sc.object(s.goal).position_m
             assert 3.0 <= math.hypot(x, y) <= 9.0 and abs(math.atan2(y, x)) <= math.radians(60) + 1e-9

@@ -561,6 +561,21 @@ FAMILIES: dict[str, Callable[[random.Random], Drawn]] = {
 }
 
 
+def matching(scenario: Scenario, target: TargetRef) -> list[str]:
+    """Ids of the objects a target reference (kind, colour, letter; rank farthest/middle/nearest by
+    distance from the start) picks out; a gate is the walls of the barrier."""
+    if target.kind == "gate":
+        return [o.id for o in scenario.objects if o.kind == "wall"]
+    pool = [o for o in scenario.objects if o.kind == target.kind
+            and (not target.colour or o.color_rgb == COLOUR_RGB.get(target.colour))
+            and (not target.letter or o.letter == target.letter)]  # fmt: skip
+    if target.rank in ("farthest", "nearest", "middle") and pool:
+        pool.sort(key=lambda o: math.hypot(*o.position_m))
+        pick = {"nearest": 0, "farthest": len(pool) - 1, "middle": len(pool) // 2}[target.rank]
+        pool = [pool[pick]]
+    return [o.id for o in pool]
+
+
 def _task_checks(family: str, sc: Scenario) -> str:
     """The family's own promises: a blocked straight line, a rank that means what it says."""
     start = (0.0, 0.0)
