@@ -74,7 +74,9 @@ def main() -> None:
     run_matrix(specs, out / "episodes.csv", workers=2, progress=False)
     figs["success_smoke_wall_s"] = (time.perf_counter() - t0, "s")
     rows = load_rows(out / "episodes.csv")
-    figs["success_smoke_cpu_s"] = (sum(float(x["cpu_s"]) for x in rows), "s")
+    cpu = sorted(float(x["cpu_s"]) for x in rows)
+    figs["success_smoke_cpu_s"] = (sum(cpu), "s")
+    figs["success_episode_cpu_s_median"] = (cpu[len(cpu) // 2], "s")
     cmd = "make bench (bench/bench_mission.py: 1 layout a cell, 0.5 and 10 NTU, DBM and the two oracles)"
     (out / "table.md").write_text(markdown(rows, cmd))
     plot(rows, out / "success_vs_turbidity.png")
