@@ -13,7 +13,8 @@ same. They read the vehicle's true pose from `nav/state` on the bus and the worl
 - perception oracle: knows only what a perfect detector would report: objects inside the camera's
   80 deg horizontal field of view, within the measured visibility range of their kind at this
   turbidity (services/mission/evaluation/visibility.py, `visibility_ranges.json`), not hidden
-  behind a wall or a board; walls piece by piece as they come into view. It remembers what it has
+  behind a wall or a board; walls piece by piece as they come into view. Besides its detections it
+  knows only the tank's extent (the search area a mission would give). It remembers what it has
   seen where (it has the true pose), searches the tank for what it has not (the nearest unseen
   water first), and declares "not found" once every reachable part of the tank has been seen
   without the target. Its speed is capped by how far it can see. What it loses against the map
