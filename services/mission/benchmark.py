@@ -343,7 +343,7 @@ def markdown(rows: Sequence[dict[str, str]], command: str) -> str:
                 if not sel:
                     continue
                 k = sum(x["outcome"] == "success" for x in sel)
-                cnt = defaultdict(int)
+                cnt: dict[str, int] = defaultdict(int)
                 for x in sel:
                     cnt[x.get("kind") or classify(x["outcome"], x.get("reason", ""))] += 1
                 other = len(sel) - k - cnt["collision"] - cnt["timeout"]

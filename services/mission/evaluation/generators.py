@@ -362,7 +362,7 @@ def draw_buoy(rng: random.Random) -> Drawn:
     _distractors(rng, objects, lambda i, xy: buoy(f"buoy_{i + 1}", xy, colours[i + 1], rng.uniform(*BUOY_DEPTH_M)), n - 1)
     c = colours[0]
     text = rng.choice(("Go to the {c} buoy.", "Swim to the {c} buoy.")).format(c=c)
-    return text, objects, _reach("buoy_0", "buoy"), _go_to("buoy", c), {}, None  # type: ignore[arg-type]
+    return text, objects, _reach("buoy_0", "buoy"), _go_to("buoy", c), {}, None
 
 
 def draw_colours(rng: random.Random) -> Drawn:
@@ -373,7 +373,7 @@ def draw_colours(rng: random.Random) -> Drawn:
                  n - 1)  # fmt: skip
     c = colours[0]
     text = rng.choice(("Go to the {c} pillar.", "Find the {c} pillar and go to it.")).format(c=c)
-    return text, objects, _reach("pillar_0", "pillar"), _go_to("pillar", c), {}, None  # type: ignore[arg-type]
+    return text, objects, _reach("pillar_0", "pillar"), _go_to("pillar", c), {}, None
 
 
 def draw_non_yellow(rng: random.Random) -> Drawn:
@@ -445,7 +445,7 @@ def draw_question(rng: random.Random) -> Drawn:
     _distractors(rng, objects, lambda i, xy: pillar(f"pillar_{i + 1}", xy, colours[i + 1]), len(colours) - 1)
     text = rng.choice(("Which pillar is {c}? Go to it.", "Which of the pillars is the {c} one? Stop next to it.")
                       ).format(c=colours[0])  # fmt: skip
-    return text, objects, _reach("pillar_0", "pillar"), _go_to("pillar", colours[0]), {}, None  # type: ignore[arg-type]
+    return text, objects, _reach("pillar_0", "pillar"), _go_to("pillar", colours[0]), {}, None
 
 
 def draw_avoid(rng: random.Random) -> Drawn:
@@ -463,7 +463,7 @@ def draw_avoid(rng: random.Random) -> Drawn:
     text = rng.choice(("Go to the {a} pillar and avoid the {b} pillar.",
                        "Reach the {a} pillar while avoiding the {b} one.")).format(a=c_target, b=c_obstacle)  # fmt: skip
     spec = MissionSpec(steps=(Step(action="go_to", target=TargetRef(kind="pillar", colour=c_target)),),
-                       avoid=(Avoid(target=TargetRef(kind="pillar", colour=c_obstacle)),))  # type: ignore[arg-type]  # fmt: skip
+                       avoid=(Avoid(target=TargetRef(kind="pillar", colour=c_obstacle)),))  # fmt: skip
     return text, objects, _reach("target", "pillar", ("obstacle",), 0.3), spec, {}, None
 
 
@@ -540,7 +540,7 @@ def draw_tunnel(rng: random.Random) -> Drawn:
     text = rng.choice(("Go through the {g} and then go to the {c} pillar.",
                        "Pass through the {g}, then go to the {c} pillar.")).format(g=kind_word, c=colour)  # fmt: skip
     spec = MissionSpec(steps=(Step(action="pass_through", target=TargetRef(kind="gate")),
-                              Step(action="go_to", target=TargetRef(kind="pillar", colour=colour))))  # type: ignore[arg-type]  # fmt: skip
+                              Step(action="go_to", target=TargetRef(kind="pillar", colour=colour))))  # fmt: skip
     success = dataclasses.replace(_reach("target", "pillar"), time_limit_s=180.0)
     return text, objects, success, spec, groups, tank
 

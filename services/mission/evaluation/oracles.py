@@ -38,7 +38,7 @@ from shared import keys
 from shared.bus import Bus
 from shared.messages import NavState, SubTask
 from shared.mission_spec import MissionSpec
-from shared.motion import nominal_travel_m, nominal_turn_rad
+from shared.motion import VelocityLevel, nominal_travel_m, nominal_turn_rad
 from shared.scenario import NOT_FOUND, Scenario, WorldObject
 from shared.vlm.client import ChatResult
 from shared.vlm.replies import DecisionReply
@@ -215,15 +215,16 @@ class Navigator:
         dist_aim = math.hypot(aim[0] - x, aim[1] - y)
         if abs(err) > TURN_THRESHOLD_RAD:
             level = "low"
-            for lv in ("medium", "high"):
-                if nominal_turn_rad(lv) <= abs(err) + 0.1:  # type: ignore[arg-type]
+            levels: tuple[VelocityLevel, ...] = ("medium", "high")
+            for lv in levels:
+                if nominal_turn_rad(lv) <= abs(err) + 0.1:
                     level = lv
             return ("right" if err > 0 else "left"), level, f"{why}; turn {math.degrees(err):+.0f} deg to the path"
         ahead = self._free_ahead_m(x, y, yaw)
         to_go = float(d[i, j]) * CELL_M if math.isfinite(float(d[i, j])) else dist_aim
         level = ""
         for lv in ("low", "medium", "high"):
-            travel = nominal_travel_m(lv)  # type: ignore[arg-type]
+            travel = nominal_travel_m(lv)
             if travel + 0.05 <= ahead and travel <= max(to_go + 0.1, nominal_travel_m("low")) and travel <= max_travel_m:
                 level = lv
         if not level:
@@ -363,7 +364,7 @@ class PerceptionOracle(_Oracle):
                 pts, _ = skeleton(o)
                 pts = pts[::2]  # every 10 cm
                 vis = self._in_view(cam, yaw, pts, self.ranges["gate"], skip=o.id)
-                for k in np.flatnonzero(vis):
+                for k in (int(i) for i in np.flatnonzero(vis)):
                     piece = f"{o.id}#{k}"
                     if piece not in self.known:
                         a = pts[k]
