@@ -7,7 +7,7 @@ oracle, map oracle}, one layout a cell: it has to fit `make bench`'s budget (15 
 cores in all). An episode costs about 0.12 CPU-s per sim second, so 2-4 CPU-s for an oracle that
 succeeds and 17-22 CPU-s for one that runs to the 150 s time limit (measured, see the table's CPU
 line); the short table with >= 10 layouts a cell over the whole matrix (about 1900 episodes,
-3-4 hours on 2 cores) is its own target, `make bench-success` (bench/success_short/).
+about 4 hours on 2 cores) is its own target, `make bench-success` (bench/success_short/).
 """
 
 from __future__ import annotations
