@@ -400,7 +400,7 @@ def _floats(text: str) -> list[float]:
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="uvla bench success", description=(__doc__ or "").split("\n\n")[0])
     p.add_argument("--episodes", type=int, default=50, help="episodes (layouts) per cell")
-    p.add_argument("--tasks", default=",".join(FAMILIES), help="task families (generators) or, with --fixed, TASKS")
+    p.add_argument("--tasks", default="", help="task families (default: every generator's) or, with --fixed, of TASKS")
     p.add_argument("--ntu", default=",".join(f"{n:g}" for n in TURBIDITY_NTU))
     p.add_argument("--brains", default=",".join(BRAINS), help="main-table rows: dbm, oracle_perception, oracle_map")
     p.add_argument("--sbm-ntu", default=",".join(f"{n:g}" for n in SBM_NTU), help="SBM cells ('' for none)")
@@ -413,8 +413,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", default="out/bench_success", help="directory for episodes.csv, table.md, plot, layouts/")
     p.add_argument("--summary-only", action="store_true", help="rebuild the table from the CSV")
     args = p.parse_args(argv)
-    tasks = [t for t in args.tasks.split(",") if t]
     known = TASKS if args.fixed else FAMILIES
+    tasks = [t for t in args.tasks.split(",") if t] or list(known)
     bad = [t for t in tasks if t not in known]
     brains = [b for b in args.brains.split(",") if b]
     bad_brain = [b for b in brains if b not in MODES]
