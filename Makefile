@@ -47,7 +47,7 @@ bench: $(STAMP)
 
 # The short success table: >= 10 generated layouts a cell over every family x {0.5, 5, 10, 18} NTU x
 # {DBM, perception oracle, map oracle}, SBM at 0.5/10 NTU, enhancement off at 5/10 NTU (about 1900
-# episodes, about 4 hours on 2 cores: too long for `make bench`, which runs a one-layout smoke of it).
+# episodes, about 3 hours on 2 cores: too long for `make bench`, which runs a one-layout smoke of it).
 # Resumable: run it again to finish an interrupted table.
 bench-success: $(STAMP)
 	$(VENV)/bin/uvla bench success --episodes 10 --workers 2 --out bench/success_short

@@ -4,10 +4,11 @@ smoke run of the success table on generated layouts.
 
 The smoke run (bench/success_smoke/) is every task family x {0.5, 10} NTU x {DBM, perception
 oracle, map oracle}, one layout a cell: it has to fit `make bench`'s budget (15 minutes on 2
-cores in all). An episode costs about 0.12 CPU-s per sim second, so 2-4 CPU-s for an oracle that
-succeeds and 17-22 CPU-s for one that runs to the 150 s time limit (measured, see the table's CPU
-line); the short table with >= 10 layouts a cell over the whole matrix (about 1900 episodes,
-about 4 hours on 2 cores) is its own target, `make bench-success` (bench/success_short/).
+cores in all). An episode costs about 0.12 CPU-s per sim second: median 3.1 CPU-s for one that
+succeeds, 17.5-18.8 for one that runs to the 150 s time limit (measured over 205 validation
+episodes, bench/success_validation/), so the smoke is about 700 CPU-s (6 minutes on 2 cores). The
+short table, >= 10 layouts a cell over the whole matrix (1920 episodes, about 22,700 CPU-s from the
+same medians: 3 hours on 2 cores), is its own target, `make bench-success` (bench/success_short/).
 """
 
 from __future__ import annotations
