@@ -674,9 +674,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     import argparse
 
     p = argparse.ArgumentParser(prog="uvla bench layout", description="Write one generated layout (TOML + map)")
-    p.add_argument("family", choices=list(FAMILIES))
-    p.add_argument("seed", type=int)
-    p.add_argument("--out", default="out/layouts")
+    p.add_argument("family", choices=list(FAMILIES), help="task family")
+    p.add_argument("seed", type=int, help="layout seed")
+    p.add_argument("--out", default="out/layouts", help="directory for the layout's TOML and its picture")
     args = p.parse_args(argv)
     layout = generate(args.family, args.seed)
     out = Path(args.out)

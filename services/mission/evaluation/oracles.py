@@ -36,12 +36,11 @@ from services.mission.evaluation import visibility
 from services.mission.evaluation.generators import HULL_RADIUS_M, distance_grid, skeleton, wall
 from shared import keys
 from shared.bus import Bus
-from shared.messages import NavState, SubTask
+from shared.messages import ModelDecision, NavState, SubTask
 from shared.mission_spec import MissionSpec
 from shared.motion import VelocityLevel, nominal_travel_m, nominal_turn_rad
 from shared.scenario import NOT_FOUND, Scenario, WorldObject
 from shared.vlm.client import ChatResult
-from shared.vlm.replies import DecisionReply
 
 CELL_M = 0.1
 MARGIN_M = 0.07  # kept clear of every obstacle beyond the hull (a 1 m gate leaves 0.15 m a side)
@@ -86,8 +85,8 @@ def _wrap(a: float) -> float:
 
 
 def _reply(reasoning: str, decision: str = "hold", velocity: str = "low", done: bool = False,
-           answer: str = "") -> DecisionReply:  # fmt: skip
-    return DecisionReply(reasoning=reasoning, decision=decision, velocity=velocity,  # type: ignore[arg-type]
+           answer: str = "") -> ModelDecision:  # fmt: skip
+    return ModelDecision(reasoning=reasoning, decision=decision, velocity=velocity,  # type: ignore[arg-type]
                          sub_task_done=False, mission_done=done, answer=answer)  # fmt: skip
 
 
@@ -252,17 +251,17 @@ class _Oracle:
         """The Executor interface: nothing of the model's to forget."""
 
     def decide(self, mission: str, sub_task: SubTask | None, sub_task_index: int, plan: Sequence[SubTask],
-               history: Sequence[str], state_text: str, image_jpeg: bytes) -> tuple[DecisionReply, ChatResult]:  # fmt: skip
+               history: Sequence[str], state_text: str, image_jpeg: bytes) -> tuple[ModelDecision, ChatResult]:  # fmt: skip
         nav = self.navs.last()
         self.steps += 1
         reply = _reply("no vehicle state yet") if nav is None else self.policy(nav)
-        reply = DecisionReply(reasoning=f"{self.name}: {reply.reasoning}", decision=reply.decision,
+        reply = ModelDecision(reasoning=f"{self.name}: {reply.reasoning}", decision=reply.decision,
                               velocity=reply.velocity, sub_task_done=False, mission_done=reply.mission_done,
                               answer=reply.answer)  # fmt: skip
         return reply, ChatResult(content="", reasoning="", latency_s=0.0, prompt_tokens=0, completion_tokens=0,
                                  retries=0, model=self.name)  # fmt: skip
 
-    def policy(self, nav: NavState) -> DecisionReply:
+    def policy(self, nav: NavState) -> ModelDecision:
         raise NotImplementedError
 
     def _pose(self, nav: NavState) -> tuple[float, float, float]:
@@ -270,7 +269,7 @@ class _Oracle:
         return float(x), float(y), float(nav.euler_rad[2])
 
     def _go(self, pose: tuple[float, float, float], goal: WorldObject, obstacles: Sequence[WorldObject],
-            max_travel_m: float = math.inf) -> DecisionReply:  # fmt: skip
+            max_travel_m: float = math.inf) -> ModelDecision:  # fmt: skip
         s = self.scenario.success
         x, y, yaw = pose
         dist = goal.distance_m(x, y, self.nav.depth_m)
@@ -286,7 +285,7 @@ class MapOracle(_Oracle):
 
     name = "oracle_map"
 
-    def policy(self, nav: NavState) -> DecisionReply:
+    def policy(self, nav: NavState) -> ModelDecision:
         s = self.scenario.success
         if s.kind == "absent" or not s.goal:
             return _reply("the map holds no object the mission names", done=True, answer=NOT_FOUND)
@@ -377,7 +376,7 @@ class PerceptionOracle(_Oracle):
                 self.known[o.id] = o
         self.seen |= self._in_view(cam, yaw, self.cells, self.seek_range_m)
 
-    def policy(self, nav: NavState) -> DecisionReply:
+    def policy(self, nav: NavState) -> ModelDecision:
         pose = self._pose(nav)
         self._look(pose)
         s = self.scenario.success
@@ -386,7 +385,7 @@ class PerceptionOracle(_Oracle):
             return self._go(pose, self.known[s.goal], obstacles, self.max_travel_m)
         return self._search(pose, obstacles)
 
-    def _search(self, pose: tuple[float, float, float], obstacles: list[WorldObject]) -> DecisionReply:
+    def _search(self, pose: tuple[float, float, float], obstacles: list[WorldObject]) -> ModelDecision:
         x, y, yaw = pose
         g = self.grid
         # Unseen water the hull can reach on what is known so far.

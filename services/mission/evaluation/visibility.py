@@ -226,8 +226,8 @@ def markdown(ranges: dict[str, dict[str, float]], threshold: float) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="uvla visibility", description=(__doc__ or "").split("\n\n")[0])
-    p.add_argument("--kinds", default=",".join(KINDS))
-    p.add_argument("--ntu", default=",".join(f"{n:g}" for n in NTUS))
+    p.add_argument("--kinds", default=",".join(KINDS), help=f"comma-separated object kinds (default {','.join(KINDS)})")
+    p.add_argument("--ntu", default=",".join(f"{n:g}" for n in NTUS), help="comma-separated turbidities (NTU)")
     p.add_argument("--threshold", type=float, default=WEBER_THRESHOLD, help="Weber contrast threshold")
     p.add_argument("--out", default="out/visibility", help="directory for table.md, ranges.json, contact_sheet.png")
     p.add_argument("--write-table", action="store_true", help="also update the table the perception oracle reads")
