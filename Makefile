@@ -72,6 +72,7 @@ test-all: system-deps $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check shared services tests bench
 	$(VENV)/bin/mypy shared
+	$(PY) -m tools.service_readme --check
 
 demo: $(STAMP)
 	$(VENV)/bin/uvla demo
