@@ -114,9 +114,12 @@ def test_check_fails_on_changed_code_and_write_mends_only_the_blocks(tmp_path: P
     assert "services/router/README.md: missing" in err
     assert re.search(r'\+\| `responder` \| str \| `"echo"`', err), err  # the diff shows the new default
 
-    wrote = run_tool(root, "--write", "diag", "router")
+    wrote = run_tool(root, "--write", "diag", "router")  # it then reports what is still off
     assert wrote.returncode == 0, wrote.stderr
-    assert run_tool(root, "--check", "diag").returncode == 0
+    assert "services/diag/README.md" not in wrote.stderr  # diag agrees with its code now
+    # A new README is a skeleton in the one shape, refused until its prose is written.
+    assert "services/router/README.md: still has '(to be written)' prose" in wrote.stderr
+    assert sr.sections((root / "services" / "router" / "README.md").read_text()) == list(sr.SECTIONS)
     after = readme.read_text()
     assert sr.BLOCK_RE.sub("", after) == sr.BLOCK_RE.sub("", before)  # the prose is as it was
     config = re.search(r"<!-- generated:config -->\n(.*?)<!-- /generated -->", after, re.S)
@@ -126,11 +129,6 @@ def test_check_fails_on_changed_code_and_write_mends_only_the_blocks(tmp_path: P
     assert '| `bus_extra.connect` | list of str | `["tcp/127.0.0.1:7447"]` |' in config.group(1)
     assert "| `uvla/{v}/link/state` (`LINK_STATE`) | `LinkState` | latest |" in after
     assert "`config.responder`" in after  # the condition of the new subscription
-    # A new README is a skeleton in the one shape, which --check refuses until its prose is written.
-    skeleton = (root / "services" / "router" / "README.md").read_text()
-    assert sr.sections(skeleton) == list(sr.SECTIONS)
-    again = run_tool(root, "--check", "router")
-    assert again.returncode == 1 and "still has '(to be written)' prose" in again.stderr
 
 
 def test_keys_are_followed_through_names_loops_and_conditions(tmp_path: Path) -> None:
