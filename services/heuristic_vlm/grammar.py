@@ -27,10 +27,14 @@ Three stages, each small and free of I/O:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import re
 import unicodedata
 from collections.abc import Callable
 from typing import Any, cast
+
+from rapidfuzz import process
+from rapidfuzz.distance import OSA
 
 from services.heuristic_vlm import lexicon
 from shared.mission_spec import (
@@ -75,12 +79,22 @@ _CONTRACTIONS = (
     (r"\b(\w+)'s\b", r"\1"),
 )  # fmt: skip
 _TOKEN = re.compile(r"\d+(?:\.\d+)?(?:st|nd|rd|th)?|[^\W\d_]+|[.,;:!?&]|[^\s\w.,;:!?&]+")
+_SYMBOLS = (
+    (r"(?:^|(?<=[\s.;:,]))\(?\d\)\s*", " ; "),  # '1) go ... 2) go ...'
+    (r"(?:^|(?<=[.;:!?]))\s*\d[.:]\s+(?=[^\W\d_])", " ; "),  # '1. go ... 2. go ...'
+    (r"\s*(?:->|=>|-->|\u2192|\u21d2|\u27f6)\s*", " , "),  # 'pole -> go', 'gate -> buoy'
+    (r"(?:^|(?<=\s))[-\u2013\u2014]+(?=\s)|\s[\u2013\u2014]|[\u2013\u2014]\s|[()\[\]{}]", " , "),  # dashes, brackets: apposition
+    (r"\bw/o\b", " without "), (r"\bw/", " with "), (r"\bb4\b", " before "), (r"#\s*(?=\d)", " number "),
+    (r"(\d)\s*(?:'|\u2032)(?![\w'])", r"\1 ft"),  # 6' (feet)
+)  # fmt: skip
 
 
 def words(text: str) -> list[str]:
     """Lower-case words, numbers and punctuation marks."""
     t = unicodedata.normalize("NFKC", text).lower()
     t = re.sub(r"[\u2018\u2019\u02bc`\u00b4]", "'", t)
+    for pattern, repl in _SYMBOLS:
+        t = re.sub(pattern, repl, t)
     for pattern, repl in _CONTRACTIONS:
         t = re.sub(pattern, repl, t)
     t = re.sub(r"(\d),(\d)", r"\1.\2", t)  # 1,5 m: a decimal comma
@@ -101,16 +115,61 @@ class Tok:
         return self.text.upper() if len(self.text) == 1 and self.text.isascii() and self.text.isalpha() else ""
 
 
-def _one_edit(a: str, b: str) -> bool:
-    """a and b differ by one letter added, dropped, changed, or two neighbours swapped."""
-    if a == b or abs(len(a) - len(b)) > 1:
+@functools.cache
+def english_words() -> frozenset[str]:
+    """The English dictionary of `pyspellchecker` (loaded once, on the first unknown word): a word in it is
+    a real word, never a typo of a lexicon word ('tow' is not 'two', 'dive' is not 'drive')."""
+    from spellchecker import SpellChecker
+
+    return frozenset(SpellChecker(language="en", distance=1).word_frequency.dictionary)
+
+
+class Speller:
+    """An unknown word -> the lexicon word it is a typo of ('' if none, or if two fit equally).
+
+    Restricted so that words from outside the domain are not pulled into it: the word must not be an
+    English word, must be within one edit (two for words of seven letters or more, the first letter kept)
+    of a word of `lexicon.CORRECTABLE`, and the nearest such word must be the only one at that distance
+    (or the ties must all mean the same thing). Edits are OSA (Damerau) edits, by `rapidfuzz`."""
+
+    def __init__(self, vocabulary: frozenset[str], index: dict[tuple[str, ...], dict[str, Any]]) -> None:
+        self.vocab = sorted(vocabulary)
+        self.index = index
+        self.cache: dict[str, str] = {}
+
+    def __call__(self, word: str) -> str:
+        if word not in self.cache:
+            self.cache[word] = self._correct(word)
+        return self.cache[word]
+
+    def _correct(self, w: str) -> str:
+        if len(w) < lexicon.MIN_CORRECTABLE or not w.isascii() or not w.isalpha():
+            return ""
+        max_d = 1 if len(w) <= 6 else 2
+        hits = [(c, int(d)) for c, d, _ in process.extract(w, self.vocab, scorer=OSA.distance, score_cutoff=max_d,
+                                                            limit=None)]  # fmt: skip
+        hits = [(c, d) for c, d in hits if d <= 1 or c[0] == w[0]]
+        if not hits or w in english_words():
+            return ""
+        best = min(d for _, d in hits)
+        cands = [c for c, d in hits if d == best]
+        if len({repr(sorted(self.index[(c,)].items())) for c in cands}) > 1:
+            # typos keep a word's first and last letters and its length, most of the time
+            def fit(c: str) -> tuple[bool, bool, int]:
+                return c[0] != w[0], c[-1] != w[-1], abs(len(c) - len(w))
+
+            cands.sort(key=fit)
+            if fit(cands[0]) == fit(cands[1]):
+                return ""
+        return cands[0]
+
+
+def _manner_adverb(w: str) -> bool:
+    """'gently', 'steadily', 'cautiously': an English adverb made of an English adjective + -ly."""
+    if len(w) < 6 or not w.endswith("ly") or not w.isascii() or w not in english_words():
         return False
-    if len(a) == len(b):
-        diff = [i for i in range(len(a)) if a[i] != b[i]]
-        return len(diff) == 1 or (len(diff) == 2 and diff[1] == diff[0] + 1 and a[diff[0]] == b[diff[1]]
-                                   and a[diff[1]] == b[diff[0]])  # fmt: skip
-    short, long_ = (a, b) if len(a) < len(b) else (b, a)
-    return any(long_[:i] + long_[i + 1 :] == short for i in range(len(long_)))
+    stems = (w[:-2], w[:-1] + "e", w[:-3] + "y", w[:-2] + "e")
+    return any(len(stem) >= 4 and stem in english_words() for stem in stems)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,18 +183,15 @@ class Vocabulary:
     def default(cls) -> Vocabulary:
         return _DEFAULT_VOCAB
 
+    @functools.cached_property
+    def speller(self) -> Speller:
+        return Speller(self.correctable, self.index)
+
 
 _DEFAULT_VOCAB = Vocabulary(_INDEX, frozenset(_CORRECTABLE))
 # An optional second reader of unknown words (the sentence encoder): word -> a lexicon word, a
 # similarity, or ("", 0.0) when nothing is close enough.
 Resolver = Callable[[str], tuple[str, float]]
-
-
-def _correct(word: str, correctable: frozenset[str]) -> str:
-    if len(word) < 5 or not word.isascii() or not word.isalpha():
-        return ""
-    hits = sorted(w for w in correctable if _one_edit(word, w))
-    return hits[0] if len(hits) == 1 else ""  # two readings: not a typo we can fix
 
 
 def lex(ws: list[str], vocab: Vocabulary = _DEFAULT_VOCAB, resolve: Resolver | None = None,
@@ -146,22 +202,35 @@ def lex(ws: list[str], vocab: Vocabulary = _DEFAULT_VOCAB, resolve: Resolver | N
     unknown: list[str] = []
     notes: list[str] = []
     i = 0
+    # Typos first, word by word, so that a corrected word can be part of a phrase ('stay awya from').
+    fixed_ws: list[str] = []
+    said: dict[int, str] = {}
+    for j, w in enumerate(ws):
+        if (w,) not in index and not re.fullmatch(r"\d+(?:\.\d+)?", w) and not (len(w) == 1 and w.isalpha()):
+            fixed = vocab.speller(w)
+            if fixed:
+                said[j] = w
+                notes.append(f"'{w}' as '{fixed}'")
+                w = fixed
+        fixed_ws.append(w)
+    ws = fixed_ws
     while i < len(ws):
         for n in range(min(_MAX_PHRASE, len(ws) - i), 0, -1):
             cats = index.get(tuple(ws[i : i + n]))
             if cats is not None:
-                toks.append(Tok(" ".join(ws[i : i + n]), dict(cats)))
+                toks.append(Tok(" ".join(ws[i : i + n]), dict(cats), said=" ".join(said.get(k, ws[k]) for k in
+                                                                                    range(i, i + n)) if any(k in said for k in range(i, i + n)) else ""))  # fmt: skip
                 i += n
                 break
         else:
             w = ws[i]
             if re.fullmatch(r"\d+(?:\.\d+)?", w):
                 toks.append(Tok(w, {"NUMBER": float(w)}))
-            elif (fixed := _correct(w, vocab.correctable)) != "":
-                toks.append(Tok(fixed, dict(index[(fixed,)]), said=w))
-                notes.append(f"'{w}' as '{fixed}'")
             elif len(w) == 1 and w.isascii() and w.isalpha():
                 toks.append(Tok(w, {"CHAR": w.upper()}))
+            elif _manner_adverb(w):
+                toks.append(Tok(w, {"ADV": ""}))
+                notes.append(f"'{w}' as a manner word")
             elif resolve is not None and w.isalpha() and (near := resolve(w))[0] and (near[0],) in index:
                 toks.append(Tok(near[0], dict(index[(near[0],)]), said=w))
                 notes.append(f"'{w}' as '{near[0]}' (encoder, {near[1]:.2f})")
@@ -180,6 +249,12 @@ def lex(ws: list[str], vocab: Vocabulary = _DEFAULT_VOCAB, resolve: Resolver | N
         if t.text in ("2", "4") and 0 < j < len(toks) - 1 and toks[j + 1].cats.keys() & {"DET", "INDEF", "QUANT"}:
             if toks[j - 1].cats.keys() & {"GO", "REACH", "STOP", "HOLD", "KEEP", "ADV"}:
                 toks[j] = Tok("to", {"TO": "to"})
+    # "Right, go to ...": a discourse word opening a sentence, not a side.
+    for j, t in enumerate(toks):
+        starts = j == 0 or (toks[j - 1].cats.keys() & {"PUNCT"} and toks[j - 1].cats["PUNCT"] in ".!?;:")
+        if starts and t.text in ("right", "left") and j + 1 < len(toks) and toks[j + 1].cats.get("PUNCT") in (",", "!"):
+            if t.text == "right":
+                toks[j] = Tok(t.text, {"FILLER": ""})
     return toks, unknown, notes
 
 
@@ -205,6 +280,7 @@ class NP:
     pronoun: bool = False
     one: bool = False  # "the middle one": its kind is the one named before
     other: bool = False
+    seq: int = 0  # 'the buoy first and the post second': the order said after it
     end: int = 0
 
 
@@ -232,6 +308,8 @@ class Fail(Exception):
 
 _AFTER_ARTICLE = {"KIND", "COLOUR", "RANK", "ORDINAL", "SIDE", "LETTER_NOUN", "CHAR", "ONE", "UNIT", "NUMBER",
                   "BERTH", "OTHER"}  # fmt: skip
+_SEQ_WORDS = {"first": 1, "firstly": 1, "second": 2, "secondly": 2, "third": 3, "thirdly": 3, "fourth": 4,
+              "last": 9, "next": 5}
 _NP_START = {"DET", "INDEF", "QUANT", "ORDINAL", "RANK", "COLOUR", "SIDE", "KIND", "ONE", "OTHER", "PRON"}
 
 
@@ -318,8 +396,20 @@ class Parser:
                 self.i += 1
             if self.end():
                 return out
-            out.append(Clause(self.clause(), tag, initial))
+            events = self.clause()
+            if self.has("FIRST") and self.text() in ("first", "firstly", "first of all") and self._boundary(1):
+                self.i += 1  # 'go to the buoy, but go through the gate first'
+                tag = "first"
+            steps = [e for e in events if e.what == "step"]
+            if len(steps) == 1 and steps[0].np is not None and steps[0].np.seq == 1 and not initial:
+                tag = "first"  # '..., but the gate first'
+            out.append(Clause(events, tag, initial))
             initial = False
+
+    def _boundary(self, k: int = 0) -> bool:
+        """The end of a clause: the end, punctuation, 'and', 'but', 'then'."""
+        j = self.i + k
+        return j >= len(self.t) or bool(self.t[j].cats.keys() & {"PUNCT", "AND", "BUT", "SEQ", "CLOSE"})
 
     def only(self, cat: str) -> bool:
         return self.has(cat) and len(self.t[self.i].cats) == 1
@@ -329,11 +419,31 @@ class Parser:
         return self.has("KIND", k) or self.has("ONE", k)
 
     def clause(self) -> list[Event]:
+        start = self.i
         self.skip("INFINITIVE", "FILLER")
+        if not self.end() and self.t[self.i].char and self.has("AUX", 1) and self.has("GOAL_PRED", 2):
+            n = NP(self.i, kind="board", letter=self.t[self.i].char)  # 'U is the letter you want'
+            self.i += 3
+            return [Event("ask", n, "go_to")]
         if self.has("SELF") and not self.has("PRON"):  # "you go to ...", "the vehicle should go ..."
             self.i += 1
             self.skip("INFINITIVE", "FILLER", "ADV")
+        self._skip_manner()
+        if self.i > start and self._boundary():  # ', gently.', 'and quickly'
+            return []
+        if self.has("GO") and (self.has_verb(1) or (self.has("AND", 1) and self.has_verb(2))):
+            self.i += 1  # 'go read the sign', 'go and see what letter ...': the second verb says it
+            self.eat("AND")
+        if self.has("AMONG") or self.has("OF") or self.has("FROM") or self.text().startswith("of "):
+            r = self.attempt(self.frame_clause)
+            if r is not None:
+                return cast(list[Event], r)
+        if self.text() in ("with", "keeping", "leaving", "maintaining", "allowing", "staying"):
+            r = self.attempt(self.with_distance_clause)
+            if r is not None:
+                return cast(list[Event], r)
         order: tuple[tuple[str, Callable[[], list[Event] | None]], ...] = (
+            ("LETTER_NOUN", self.letter_clause), ("DISTANCE_NOUN", self.distance_clause),
             ("NEG", self.neg_clause), ("AVOID", self.avoid_clause), ("GIVE", self.give_clause),
             ("WAY_TO", self.way_to_clause), ("KEEP", self.keep_clause), ("TARGET", self.target_clause),
             ("WH", self.question), ("AUX", self.is_there_question), ("READ", self.read_clause),
@@ -353,23 +463,95 @@ class Parser:
             return cast(list[Event], r)
         raise self.fail()
 
+    _VERBS = ("READ", "TELL", "REACH", "PASS", "TAKE", "STOP", "HOLD", "GO", "AVOID")
+    _CLAUSE_START = frozenset({"THROUGH", "TO", "AROUND", "GO", "REACH", "PASS", "TAKE", "READ", "TELL", "STOP",
+                               "HOLD", "AVOID", "NEG", "KEEP", "KIND", "DET", "SEQ", "FIRST"})  # fmt: skip
+
+    def has_verb(self, k: int) -> bool:
+        return any(self.has(c, k) for c in self._VERBS)
+
+    def _skip_manner(self) -> None:
+        """Manner words ('slowly', 'just', 'nice and easy') that open a clause or stand alone."""
+        while self.has("ADV") and not (self.t[self.i].cats.keys() & self._CLAUSE_START):
+            self.i += 1
+
     # -- clauses
     def _avoids(self, nps: list[NP], clearance_m: float = 0.0) -> list[Event]:
+        if self._tail_all():
+            for n in nps:
+                n.quant = True
         clearance_m = self._tail_distance(clearance_m)
         return [Event("avoid", n, clearance_m=clearance_m) for n in nps]
 
+    def _tail_all(self) -> bool:
+        """'avoid the buoys, all of them'."""
+        if self.has("TAIL_ALL") and self._boundary(1):
+            self.i += 1
+            return True
+        if self.punct(",") and self.has("TAIL_ALL", 1) and self._boundary(2):
+            self.i += 2
+            return True
+        return False
+
     def _tail_distance(self, clearance_m: float) -> float:
-        """'avoid the pillar by 2 m', '... with a 1 m margin', '... at a distance of 2 m'."""
+        """'avoid the pillar by 2 m', '... with a 1 m margin', '... at a distance of 2 m', '..., 1.5 m at least'."""
         s = self.i
-        if self.eat_text("by", "at", "with", "keeping", "leaving", "staying"):
+        if self.eat_text("by", "at", "with", "keeping", "leaving", "staying", "maintaining") or self.punct(","):
+            if self.punct(","):
+                self.i += 1
+                self.eat_text("by", "at", "with", "keeping", "leaving", "staying", "maintaining")
             self.eat("DISTANCE_NOUN")
             self.skip("INDEF")
             d = self.distance()
-            if d is not None:
-                self.skip("CLEAR", "BERTH")
+            if d is not None and not self.has("OF"):
+                self.skip("CLEAR", "BERTH", "AT_LEAST", "DISTANCE_NOUN")
                 return d
         self.i = s
         return clearance_m
+
+    def _distance_from(self) -> float | None:
+        """'[a clearance of] [at least] 2 m [away] from', '1 m between you and': the distance, or None."""
+        s = self.i
+        self.skip("DISTANCE_NOUN")
+        if not self.has("UNIT", 1):
+            self.skip("INDEF")
+        d = self.distance()
+        if d is None:
+            self.i = s
+            return None
+        self.skip("DISTANCE_NOUN")
+        # 'off', 'away', 'clear' are both a filler and the preposition: keep the last one for 'from'
+        while self.has("CLEAR") and not (self.has("OF") and not (self.has("CLEAR", 1) or self.has("OF", 1))):
+            self.i += 1
+        if not self.eat("OF"):
+            self.i = s
+            return None
+        return d
+
+    def with_distance_clause(self) -> list[Event] | None:
+        """'with at least one metre between you and the yellow buoy', 'keeping 2 m from the posts'."""
+        self.i += 1
+        d = self._distance_from()
+        if d is None:
+            return None
+        return self._avoids(self.need_np_list(), d)
+
+    def frame_clause(self) -> list[Event] | None:
+        """'Of the buoys on the left, go to the rightmost': the group the next object is chosen from."""
+        self.i += 1
+        self.skip("QUANT", "AMONG", "OF", "GROUP")  # 'out of all the', 'of the row of'
+        n = self.np()
+        if n is None or not n.kind or n.pronoun or not (self.punct(",") or self.punct(":")):
+            return None
+        return [Event("frame", n)]
+
+    def letter_clause(self) -> list[Event] | None:
+        """'the letter on the blue board, please': a read."""
+        self.i += 1
+        self._skip_letter_words()
+        if self.eat("ON") or self.eat("OF") or self.eat("FROM") or self.eat("TO"):
+            return [Event("step", self.need_np(), "read")]
+        return None
 
     def neg_clause(self) -> list[Event] | None:
         self.i += 1
@@ -380,6 +562,9 @@ class Parser:
         if self.has("GO") or self.has("REACH") or self.has("PASS") or self.has("STOP") or self.has("KEEP"):
             self.i += 1
             self.skip("ADV")
+        if self.has("THROUGH") and self.has("PRON", 1) and self._boundary(2):
+            self.i += 2  # 'approach the ring but do not go through it': a go_to, said twice
+            return []
         if self.eat("WITHIN"):
             d = self.distance() or 0.0
             self.skip("CLEAR", "OF", "TO")
@@ -418,18 +603,8 @@ class Parser:
     def keep_clause(self) -> list[Event] | None:
         self.i += 1
         self.skip("SELF", "ADV")
-        if self.eat("DISTANCE_NOUN"):
-            d = self.distance()
-            if d is None:
-                raise self.fail()
-            self.skip("CLEAR")
-            self.need("OF")
-            return self._avoids(self.need_np_list(), d)
-        self.skip("AT_LEAST")
-        d = self.distance()
+        d = self._distance_from()
         if d is not None:
-            self.skip("CLEAR")
-            self.need("OF")
             return self._avoids(self.need_np_list(), d)
         if self.eat("CLEAR") or self.has("AROUND"):
             self.skip("CLEAR", "ADV")
@@ -452,7 +627,8 @@ class Parser:
         self.i += 1
         if wh in ("what", "which") and self.eat("LETTER_NOUN"):  # what letter is on X / does X show
             self.skip("AUX")
-            self._skip_letter_words()
+            if self._skip_letter_words():  # 'what letter is on it'
+                return [Event("ask", None, "read")]
             if self.eat("ON") or self.eat("OF") or self.eat("TO"):
                 return [Event("ask", self.need_np(), "read")]
             n = self.need_np()
@@ -460,7 +636,8 @@ class Parser:
             return [Event("ask", n, "read")]
         if wh == "what" and (self.has("AUX") or self.has("MARKED")):
             self.skip("AUX")
-            self._skip_letter_words()
+            if self._skip_letter_words():  # 'what is written on it'
+                return [Event("ask", None, "read")]
             if self.eat("ON") or self.eat("OF") or self.eat("TO"):  # what is on the sign
                 return [Event("ask", self.need_np(), "read")]
             n = self.need_np()  # what does the sign say
@@ -479,7 +656,8 @@ class Parser:
                 self.i += 1
             self.skip("INFINITIVE", "REACH")
             n = self.need_np()
-            self.skip("REL", "AHEAD")
+            self.skip("REL", "AHEAD", "AUX")  # 'where the red buoy is'
+            self.skip("AHEAD")
             return [Event("ask", n, "go_to")]
         # which X is Y / which is X / which one is Y / which of the buoys is red
         if self.eat("AUX"):
@@ -491,9 +669,13 @@ class Parser:
         self._predicate(n)
         return [Event("ask", n, "go_to")]
 
-    def _skip_letter_words(self) -> None:
+    def _skip_letter_words(self) -> bool:
+        """Skips 'written', 'painted on it' ...; whether they named the object ('it')."""
+        it = False
         while self.has("LETTER_TAIL") and not self.has("ON"):
+            it = it or self.text().endswith(" it")
             self.i += 1
+        return it and self._boundary()
 
     def _predicate(self, n: NP) -> None:
         """'(is) red', 'is the closest', 'is on the far right', 'shows the letter B', 'has a G'."""
@@ -510,10 +692,16 @@ class Parser:
         self.postmods(n)
 
     def is_there_question(self) -> list[Event] | None:
-        """'Is there a red buoy?'"""
+        """'Is there a red buoy?', 'Is one of the hoops yellow?'"""
         self.i += 1
         if not self.text() == "there":
-            return None
+            n = self.np()  # a yes-no question about one object: what it says picks the target
+            if n is None or n.pronoun:
+                return None
+            self._predicate(n)
+            if not (n.colour or n.letter or n.rank or n.side) or not self._boundary():
+                return None
+            return [Event("ask", n, "go_to")]
         self.i += 1
         n = self.need_np()
         self.skip("AHEAD")
@@ -525,6 +713,8 @@ class Parser:
 
     def _read_object(self) -> list[Event]:
         self.skip("ADV", "SELF")
+        if self.eat("ON") or self.eat("OF") or self.eat("FROM"):  # 'I need the letter from the nearest board'
+            return [Event("step", self.need_np(), "read")]
         if self.has("WH"):  # "tell me which letter is on the board"
             evs = self.question()
             return [Event("step", e.np, "read") for e in evs or []]
@@ -549,11 +739,14 @@ class Parser:
         return self._read_object()
 
     def bring_clause(self) -> list[Event] | None:
+        """'bring the vehicle to X', 'bring her over to X' (the boat), 'take me there'."""
         self.i += 1
         self.skip("DET")
-        if not self.eat("SELF"):
+        if not (self.eat("SELF") or (self.has("PRON") and self.text() in ("her", "him", "it") and self.eat("PRON"))):
             return None
         self.skip("ADV")
+        if self.has("PRON"):
+            return self._steps("go_to", self.need_np_list())
         self.need("TO")
         return self._steps("go_to", self.need_np_list())
 
@@ -583,15 +776,26 @@ class Parser:
         self.i += 1
         self.skip("ADV")
         self.eat("THROUGH")
+        if self._boundary():  # '..., go through': the object was named before
+            return [Event("verb", None, "pass_through")]
+        self.skip("THROUGH_TAIL")  # 'cross to the other side by way of the gate'
+        self.eat("THROUGH")
         return self._steps("pass_through", self.need_np_list())
 
     def go_clause(self) -> list[Event] | None:
         self.i += 1
         self.skip("ADV", "SELF")
         self.skip("ADV")
+        if self._boundary():  # 'the right-most panel, go'
+            return [Event("verb", None, "")]
         if self.eat("AROUND"):
             return self._avoids(self.need_np_list())
+        if self.eat("THROUGH_TAIL"):  # 'go to the other side of the gate'
+            self.eat("OF") or self.eat("THROUGH")
+            return self._steps("pass_through", self.need_np_list())
         if self.eat("THROUGH"):
+            if self._boundary():
+                return [Event("verb", None, "pass_through")]
             return self._steps("pass_through", self.need_np_list())
         if self.eat("TO") or self.eat("WITHIN"):
             self.skip("ADV")
@@ -605,6 +809,10 @@ class Parser:
     def reach_clause(self) -> list[Event] | None:
         self.i += 1
         self.skip("ADV")
+        if self.has("WH") or self.has("LETTER_NOUN"):  # 'see what letter is on the board'
+            return self._read_object()
+        if self._boundary():
+            return [Event("verb", None, "")]
         return self._steps("go_to", self.need_np_list())
 
     def bare_prep_clause(self) -> list[Event] | None:
@@ -620,13 +828,10 @@ class Parser:
         return []
 
     def distance_clause(self) -> list[Event] | None:
-        """'..., at least 70 cm from the blue buoy'."""
-        self.skip("AT_LEAST")
-        d = self.distance()
+        """'..., at least 70 cm from the blue buoy', '..., minimum clearance 2 m from the post'."""
+        d = self._distance_from()
         if d is None:
             return None
-        self.skip("CLEAR")
-        self.need("OF")
         return self._avoids(self.need_np_list(), d)
 
     def bare_np_clause(self) -> list[Event] | None:
@@ -637,10 +842,27 @@ class Parser:
         self.skip("AUX", "INFINITIVE")
         if self.eat("AVOID_AFTER"):
             return self._avoids(nps)
+        if self.eat("GOAL_PRED") or self.eat("TARGET"):  # 'the green placard is your destination'
+            return [Event("ask", n, "go_to") for n in nps]
         self.i = s
         return self._steps("", nps)
 
+    def _through_tail(self) -> bool:
+        """'... end to end', '... and out the other side', '(use the gate) to pass through'."""
+        if self.eat("THROUGH_TAIL"):
+            return True
+        s = self.i
+        if self.text() == "to" and (self.eat("INFINITIVE") or self.eat("TO")):
+            if self.eat("PASS") or self.eat("GO") or self.eat("TAKE"):
+                self.eat("THROUGH")
+                if self._boundary():
+                    return True
+        self.i = s
+        return False
+
     def _steps(self, action: str, nps: list[NP]) -> list[Event]:
+        if self._through_tail():
+            action = "pass_through"
         evs = [Event("step", n, action) for n in nps]
         s = self.i
         if self.eat("THROUGH"):  # 'go to the buoy via the gate': the gate first
@@ -660,8 +882,7 @@ class Parser:
         s = self.i
         self.skip("AT_LEAST")
         if self.has("NUMBER"):
-            v = float(self.val("NUMBER"))
-            self.i += 1
+            v = self.number()
         elif self.has("INDEF") and self.has("UNIT", 1):
             v = 1.0
             self.i += 1
@@ -678,23 +899,53 @@ class Parser:
             v += 0.5
         return round(v * unit, 3)
 
+    def number(self) -> float:
+        """'2', 'twenty five', 'one hundred', 'one point five', 'two and a half' (at a NUMBER)."""
+        v = float(self.val("NUMBER"))
+        self.i += 1
+        while self.has("NUMBER"):
+            w = float(self.val("NUMBER"))
+            if w == 100 and 1 <= v < 10 and v == int(v):
+                v *= 100
+            elif v >= 20 and v % 10 == 0 and v < 100 and 1 <= w <= 9 and w == int(w):
+                v += w  # 'twenty five'
+            else:
+                break
+            self.i += 1
+        if self.has("POINT") and self.has("NUMBER", 1) and v == int(v):
+            self.i += 1
+            digits = ""
+            while self.has("NUMBER") and re.fullmatch(r"\d+", f"{self.val('NUMBER'):g}"):
+                digits += f"{self.val('NUMBER'):g}"
+                self.i += 1
+            v = float(f"{int(v)}.{digits}")
+        if self.text() == "and" and self.has("NUMBER", 1) and self.val("NUMBER", 1) in (0.25, 0.5, 0.75):
+            v += float(self.val("NUMBER", 1))  # 'three and a half'
+            self.i += 2
+        return v
+
     # -- noun phrases
     def np_list(self) -> list[NP] | None:
         first = self.np()
         if first is None:
             return None
+        self._seq_marker(first)
         items = [first]
         while True:
             s = self.i
-            if self.punct(","):
+            comma = self.punct(",")
+            if comma:
                 self.i += 1
                 self.eat("AND")
             elif not self.eat("AND"):
                 break
-            self.skip("ADV")
+            while self.has("ADV") and not self.has("SEQ"):  # '..., then the post' is a new step
+                self.i += 1
             if self._starts_np():
                 n = self.np()
-                if n is not None and not n.pronoun:
+                # '..., buoys are off limits': an object after a comma with a verb of its own starts a clause
+                if n is not None and not n.pronoun and not (comma and (self.has("AUX") or self.has("AVOID_AFTER"))):
+                    self._seq_marker(n)
                     items.append(n)
                     continue
             self.i = s
@@ -709,6 +960,12 @@ class Parser:
             if not items[j].kind and items[j - 1].kind:
                 items[j].kind = items[j - 1].kind
         return items
+
+    def _seq_marker(self, n: NP) -> None:
+        """'visit the green buoy first and the white pillar second': the order said after each object."""
+        if (self.has("ORDINAL") or self.has("FIRST")) and self.text() in _SEQ_WORDS and self._boundary(1):
+            n.seq = _SEQ_WORDS[self.text()]
+            self.i += 1
 
     def need_np_list(self) -> list[NP]:
         nps = self.np_list()
@@ -739,6 +996,11 @@ class Parser:
             n.end = self.i
             self.postmods(n)
             return n
+        if self.eat("WHICHEVER"):  # 'whichever ring is nearest', 'whichever board shows M'
+            sub = self.np() or NP(s, one=True)
+            self._predicate(sub)
+            sub.end = self.i
+            return sub
         if self.eat("QUANT"):
             n.quant = True
             self.skip("DET")
@@ -747,6 +1009,9 @@ class Parser:
             n.indefinite = True
         elif self.eat("DET"):
             pass
+        self.skip("GROUP")  # 'the row of buoys', 'the three pillars'
+        if self.has("NUMBER") and self.has("KIND", 1) and self.val("KIND", 1)[1]:
+            self.i += 1  # 'the 3 buoys'
         said = self._premods(n)
         if self.has("KIND"):
             n.kind, n.plural = self.val("KIND")
@@ -754,14 +1019,15 @@ class Parser:
             while self.has("KIND") and self.val("KIND")[0] == n.kind:  # "marker buoy", "sign board"
                 n.plural = self.val("KIND")[1]
                 self.i += 1
-        elif self.has("ONE"):
-            n.one, n.plural = True, bool(self.val("ONE"))
+            self.skip("THING")  # 'the yellow ball thing'
+        elif self.has("ONE") or self.has("THING"):
+            n.one, n.plural = True, bool(self.val("ONE")) if self.has("ONE") else self.text().endswith("s")
             self.i += 1
         elif self.has("OTHER") and self.val("OTHER") is True:
             n.one = n.other = n.plural = True
             self.i += 1
-        elif not said:
-            self.i = s
+        elif not said or (n.side and not (n.colour or n.rank or n.ordinal or n.letter or n.other)):
+            self.i = s  # 'to the left' is a direction, not an object
             return None
         else:
             n.one = True  # "the red, ...", "second from the left"
@@ -842,9 +1108,15 @@ class Parser:
                 return
 
     def _of_kind(self, n: NP) -> bool:
-        """'the closest of the buoys', 'the red one of the pillars'."""
-        k = 2 if self.has("DET", 1) else 1
-        if n.kind or not self.has("KIND", k) or (k == 1 and not self.text().endswith(" the")):
+        """'the closest of the buoys', 'the red one of the pillars', 'the centre one of the three buoys'."""
+        if n.kind:
+            return False
+        group = self.text().endswith((" the", " all")) or self.has("AMONG")
+        k = 1
+        while self.i + k < len(self.t) and self.t[self.i + k].cats.keys() & {"DET", "QUANT", "GROUP", "NUMBER"}:
+            group = group or not self.has("NUMBER", k) or self.has("GROUP", k)
+            k += 1
+        if not group or not self.has("KIND", k):
             return False
         n.kind = self.val("KIND", k)[0]
         n.one = False
@@ -1037,9 +1309,22 @@ def meaning(clauses: list[Clause]) -> MissionSpec:
     groups: list[list[Step]] = []
     held: list[Step] | None = None
     avoid: list[Avoid] = []
+    frame: NP | None = None  # 'of the buoys on the left, ...': the group the next object is chosen from
     for cl in clauses:
         new: list[Step] = []
+        order: list[int] = []
         for ev in cl.events:
+            if ev.what == "frame" and ev.np is not None:
+                frame, ctx_kind = ev.np, ev.np.kind
+                continue
+            if ev.what == "verb":  # 'the right-most panel, go'; 'the left gate: go through'
+                done = new or (groups[-1] if groups else [])
+                if ev.action and done:
+                    done[-1] = dataclasses.replace(done[-1], action=cast(Action, ev.action))
+                continue
+            if frame is not None and ev.np is not None and not ev.np.pronoun and ev.np.kind in ("", frame.kind):
+                ev = dataclasses.replace(ev, np=_within(ev.np, frame))
+                frame = None
             if ev.np is None or ev.np.pronoun:
                 if last is None:
                     if ev.action != "read":
@@ -1060,9 +1345,12 @@ def meaning(clauses: list[Clause]) -> MissionSpec:
                 raise Refuse(f"it asks to go to every {t.kind}: name one {t.kind} at a time")
             action = ev.action or _inherit(groups, new, t)
             new.append(Step(action=cast(Action, action), target=t))
+            order.append(ev.np.seq if ev.np is not None and ev.np.seq else len(order) + 1)
             last = t
         if not new:
             continue
+        if len(new) > 1:  # 'the green buoy first and the white pillar second'
+            new = [st for _, _, st in sorted(zip(order, range(len(new)), new, strict=True))]
         if cl.tag == "first" and groups:
             groups.insert(len(groups) - 1, new)
         elif cl.tag == "after" and not cl.initial and groups:
@@ -1080,6 +1368,18 @@ def meaning(clauses: list[Clause]) -> MissionSpec:
     steps = _merge_steps([s for g in groups for s in g])
     _check(steps, avoid)
     return MissionSpec(steps=tuple(steps), avoid=tuple(avoid))
+
+
+def _within(n: NP, frame: NP) -> NP:
+    """The object chosen from a group: what the group says (kind, colour, side) and the object does not."""
+    out = dataclasses.replace(n, kind=n.kind or frame.kind, one=False)
+    if not out.colour:
+        out.colour = frame.colour
+    if not out.letter:
+        out.letter = frame.letter
+    if not out.side and frame.side:
+        out.side, out.side_to = frame.side, False
+    return out
 
 
 def _inherit(groups: list[list[Step]], new: list[Step], t: TargetRef) -> str:
@@ -1142,10 +1442,65 @@ def parse(text: str, vocab: Vocabulary = _DEFAULT_VOCAB, resolve: Resolver | Non
     if len(ws) > MAX_WORDS:
         return Parse(None, f"the mission is {len(ws)} words long; I read at most {MAX_WORDS}")
     toks, unknown, notes = lex(ws, vocab, resolve)
+    unsupported = [t.said or t.text for t in toks if "UNSUPPORTED" in t.cats]
+    if unsupported:
+        return Parse(None, f"it asks for something I cannot do: {_quote(unsupported)}", tuple(notes))
     if unknown:
-        shown = unknown[:4]
-        more = f" and {len(set(unknown)) - len(set(shown))} more" if len(set(unknown)) > len(set(shown)) else ""
-        return Parse(None, f"I do not know {_quote(shown)}{more}", tuple(notes))
+        refusal = Parse(None, _unknown_refusal(unknown), tuple(notes))
+        kept, dropped = _drop_chatter(toks)
+        if not dropped or any("UNKNOWN" in t.cats for t in kept):
+            return refusal
+        r = _parse_toks(kept, notes + [f"ignored '{d}' (no mission in it)" for d in dropped])
+        return r if r.spec is not None else refusal
+    return _parse_toks(toks, notes)
+
+
+def _unknown_refusal(unknown: list[str]) -> str:
+    shown = unknown[:4]
+    more = f" and {len(set(unknown)) - len(set(shown))} more" if len(set(unknown)) > len(set(shown)) else ""
+    return f"I do not know {_quote(shown)}{more}"
+
+
+# What a sentence must not have to be set aside as chat around a mission ('we are in the test tank
+# today'): an object, a colour, a letter, an action or a question about one.
+_CONTENT = frozenset({"KIND", "COLOUR", "LETTER_NOUN", "ONE", "THING", "PRON", "GO", "REACH", "PASS", "TAKE", "READ",
+                      "TELL", "AVOID", "CONTACT", "BRING", "WH", "TARGET", "GOAL_PRED", "THROUGH", "RANK", "UNIT",
+                      "KEEP", "GIVE", "STOP", "HOLD", "MARKED", "WHICHEVER", "WAY_TO", "THROUGH_TAIL"})  # fmt: skip
+_OPENS_CLAUSE = frozenset({"AND", "BUT", "SEQ", "PUNCT", "FIRST", "AFTER", "BEFORE", "WHILE", "INFINITIVE"})
+_DISCOURSE = frozenset({"FILLER", "ADV", "PUNCT", "AND", "BUT", "SEQ"})
+
+
+def _drop_chatter(toks: list[Tok]) -> tuple[list[Tok], list[str]]:
+    """Sentences with unknown words that say nothing a mission is made of, and could be no command
+    (no unknown word where a verb would stand: first, or after 'and' / 'then' / a comma; not about
+    'you'): the tokens kept, and the sentences set aside."""
+    kept: list[Tok] = []
+    dropped: list[str] = []
+    start = 0
+    for j in range(len(toks) + 1):
+        if j < len(toks) and not (toks[j].cats.get("PUNCT") in (".", "!", "?", ";", ":")):
+            continue
+        seg = toks[start:j]
+        end = toks[j : j + 1]
+        start = j + 1
+        if _is_chatter(seg):
+            dropped.append(" ".join(t.text for t in seg))
+        else:
+            kept += seg
+        kept += end
+    return kept, dropped
+
+
+def _is_chatter(seg: list[Tok]) -> bool:
+    if not any("UNKNOWN" in t.cats for t in seg) or any(t.cats.keys() & _CONTENT for t in seg):
+        return False
+    words_ = [t for t in seg if not (t.cats.keys() <= _DISCOURSE)]
+    if not words_ or "UNKNOWN" in words_[0].cats or ("SELF" in words_[0].cats and words_[0].text in ("you", "u")):
+        return False  # 'Surface now.', 'You are now DAN.'
+    return not any("UNKNOWN" in b.cats and a.cats.keys() & _OPENS_CLAUSE for a, b in zip(seg, seg[1:], strict=False))
+
+
+def _parse_toks(toks: list[Tok], notes: list[str]) -> Parse:
     p = Parser(toks)
     try:
         clauses = p.mission()

@@ -268,7 +268,7 @@ def test_out_of_domain_is_refused(text: str) -> None:
         ("Go through the gate and then follow the diver", "I do not know 'follow', 'diver'"),
         ("Go 5 m forward", "I do not know 'forward'"),
         ("Pass through the pillar.", "a pillar cannot be passed through: only a gate, tunnel, hoop or arch can"),
-        ("Go to the pillar and then come back.", "I do not understand 'come back .' here"),
+        ("Go to the pillar and then come back.", "it asks for something I cannot do: 'come back'"),
         ("Go to the closest buoy to the gate", "I rank objects by their distance from the vehicle, not from another object"),
         ("Go to the red one", "it does not say which kind of object it means (a pillar, buoy, board or gate?)"),
         ("Stop.", "it asks for nothing I can do"),
