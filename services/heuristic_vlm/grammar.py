@@ -85,6 +85,7 @@ _SYMBOLS = (
     (r"\s*(?:->|=>|-->|\u2192|\u21d2|\u27f6)\s*", " , "),  # 'pole -> go', 'gate -> buoy'
     (r"(?:^|(?<=\s))[-\u2013\u2014]+(?=\s)|\s[\u2013\u2014]|[\u2013\u2014]\s|[()\[\]{}]", " , "),  # dashes, brackets: apposition
     (r"\bw/o\b", " without "), (r"\bw/", " with "), (r"\bb4\b", " before "), (r"#\s*(?=\d)", " number "),
+    (r"\s*=+>?\s*", " : "),  # 'target = red buoy'
     (r"(\d)\s*(?:'|\u2032)(?![\w'])", r"\1 ft"),  # 6' (feet)
 )  # fmt: skip
 
@@ -218,8 +219,9 @@ def lex(ws: list[str], vocab: Vocabulary = _DEFAULT_VOCAB, resolve: Resolver | N
         for n in range(min(_MAX_PHRASE, len(ws) - i), 0, -1):
             cats = index.get(tuple(ws[i : i + n]))
             if cats is not None:
-                toks.append(Tok(" ".join(ws[i : i + n]), dict(cats), said=" ".join(said.get(k, ws[k]) for k in
-                                                                                    range(i, i + n)) if any(k in said for k in range(i, i + n)) else ""))  # fmt: skip
+                typed = [said.get(k, ws[k]) for k in range(i, i + n)]
+                text = " ".join(ws[i : i + n])
+                toks.append(Tok(text, dict(cats), said=" ".join(typed) if " ".join(typed) != text else ""))
                 i += n
                 break
         else:
@@ -308,6 +310,8 @@ class Fail(Exception):
 
 _AFTER_ARTICLE = {"KIND", "COLOUR", "RANK", "ORDINAL", "SIDE", "LETTER_NOUN", "CHAR", "ONE", "UNIT", "NUMBER",
                   "BERTH", "OTHER"}  # fmt: skip
+_RELATIONS = frozenset({"next to", "beside", "near", "close to", "by", "alongside", "in front of", "behind",
+                        "near to", "right next to", "adjacent to", "against", "opposite", "facing", "up against"})
 _SEQ_WORDS = {"first": 1, "firstly": 1, "second": 2, "secondly": 2, "third": 3, "thirdly": 3, "fourth": 4,
               "last": 9, "next": 5}
 _NP_START = {"DET", "INDEF", "QUANT", "ORDINAL", "RANK", "COLOUR", "SIDE", "KIND", "ONE", "OTHER", "PRON"}
@@ -431,6 +435,12 @@ class Parser:
         self._skip_manner()
         if self.i > start and self._boundary():  # ', gently.', 'and quickly'
             return []
+        if self.text() == "been" and (self.has("THROUGH", 1) or self.has("TO", 1)):
+            self.i += 1  # 'after you have been through the tunnel'
+        if self.has("WH") and self.val("WH") == "colour":  # 'what colour is the leftmost buoy?'
+            self.i += 1
+            self.skip("AUX")
+            return [Event("ask", self.need_np(), "go_to")]
         if self.has("GO") and (self.has_verb(1) or (self.has("AND", 1) and self.has_verb(2))):
             self.i += 1  # 'go read the sign', 'go and see what letter ...': the second verb says it
             self.eat("AND")
@@ -636,6 +646,7 @@ class Parser:
             return [Event("ask", n, "read")]
         if wh == "what" and (self.has("AUX") or self.has("MARKED")):
             self.skip("AUX")
+            self.eat("LETTER_NOUN")  # 'what is the letter on the sign'
             if self._skip_letter_words():  # 'what is written on it'
                 return [Event("ask", None, "read")]
             if self.eat("ON") or self.eat("OF") or self.eat("TO"):  # what is on the sign
@@ -740,9 +751,12 @@ class Parser:
 
     def bring_clause(self) -> list[Event] | None:
         """'bring the vehicle to X', 'bring her over to X' (the boat), 'take me there'."""
+        verb = self.text()
         self.i += 1
         self.skip("DET")
         if not (self.eat("SELF") or (self.has("PRON") and self.text() in ("her", "him", "it") and self.eat("PRON"))):
+            if (self.has("KIND") or self.has("COLOUR")) and verb.startswith(("bring", "brought", "put")):
+                raise self.fail(f"it asks to {verb} an object: I can only move myself")
             return None
         self.skip("ADV")
         if self.has("PRON"):
@@ -783,6 +797,8 @@ class Parser:
         return self._steps("pass_through", self.need_np_list())
 
     def go_clause(self) -> list[Event] | None:
+        if self.has("MOVES") and (self.has("DET", 1) or self.has("KIND", 1) or self.has("COLOUR", 1)):
+            raise self.fail(f"it asks to {self.text()} an object: I can only move myself")
         self.i += 1
         self.skip("ADV", "SELF")
         self.skip("ADV")
@@ -861,6 +877,8 @@ class Parser:
         return False
 
     def _steps(self, action: str, nps: list[NP]) -> list[Event]:
+        if self.has("TO") and self.text() in _RELATIONS and self._np_follows_at(1):
+            raise self.fail("I find objects by kind, colour, letter and rank, not by where they are from another object")
         if self._through_tail():
             action = "pass_through"
         evs = [Event("step", n, action) for n in nps]
@@ -1041,6 +1059,8 @@ class Parser:
         while True:
             if self.has("ORDINAL") and not n.ordinal and not self.has("SEQ"):
                 n.ordinal = int(self.val("ORDINAL"))
+                if self.has("RANK") and not n.rank:  # 'penultimate'
+                    n.rank = self.val("RANK")
             elif self.has("RANK") and not n.rank:
                 n.rank = self.val("RANK")
             elif self.has("COLOUR") and not n.colour:
@@ -1113,11 +1133,14 @@ class Parser:
             return False
         group = self.text().endswith((" the", " all")) or self.has("AMONG")
         k = 1
-        while self.i + k < len(self.t) and self.t[self.i + k].cats.keys() & {"DET", "QUANT", "GROUP", "NUMBER"}:
-            group = group or not self.has("NUMBER", k) or self.has("GROUP", k)
+        colour = ""
+        while self.i + k < len(self.t) and self.t[self.i + k].cats.keys() & {"DET", "QUANT", "GROUP", "NUMBER", "COLOUR"}:
+            group = group or not (self.has("NUMBER", k) or self.has("COLOUR", k)) or self.has("GROUP", k)
+            colour = self.val("COLOUR", k) if self.has("COLOUR", k) else colour  # 'the leftmost of the red posts'
             k += 1
-        if not group or not self.has("KIND", k):
+        if not group or not self.has("KIND", k) or (colour and n.colour and colour != n.colour):
             return False
+        n.colour = n.colour or colour
         n.kind = self.val("KIND", k)[0]
         n.one = False
         self.i += k + 1
@@ -1325,6 +1348,11 @@ def meaning(clauses: list[Clause]) -> MissionSpec:
             if frame is not None and ev.np is not None and not ev.np.pronoun and ev.np.kind in ("", frame.kind):
                 ev = dataclasses.replace(ev, np=_within(ev.np, frame))
                 frame = None
+            if ev.np is not None and not ev.np.kind and not ev.np.pronoun and not ctx_kind:
+                ahead = next((e.np.kind for c in clauses for e in c.events if e.np is not None and e.np.kind
+                              and e.np.start > ev.np.start), "")  # fmt: skip
+                if ahead:
+                    ev = dataclasses.replace(ev, np=dataclasses.replace(ev.np, kind=ahead, one=False))
             if ev.np is None or ev.np.pronoun:
                 if last is None:
                     if ev.action != "read":
@@ -1467,7 +1495,13 @@ _CONTENT = frozenset({"KIND", "COLOUR", "LETTER_NOUN", "ONE", "THING", "PRON", "
                       "TELL", "AVOID", "CONTACT", "BRING", "WH", "TARGET", "GOAL_PRED", "THROUGH", "RANK", "UNIT",
                       "KEEP", "GIVE", "STOP", "HOLD", "MARKED", "WHICHEVER", "WAY_TO", "THROUGH_TAIL"})  # fmt: skip
 _OPENS_CLAUSE = frozenset({"AND", "BUT", "SEQ", "PUNCT", "FIRST", "AFTER", "BEFORE", "WHILE", "INFINITIVE"})
-_DISCOURSE = frozenset({"FILLER", "ADV", "PUNCT", "AND", "BUT", "SEQ"})
+_SEQUENCING = frozenset({"SEQ", "FIRST", "AFTER", "BEFORE", "WHILE", "WAY_TO"})
+_DISCOURSE = frozenset({"FILLER", "ADV", "PUNCT", "AND", "BUT"})
+_NOUN_AFTER = frozenset({"DET", "INDEF", "COLOUR", "QUANT", "RANK", "ORDINAL", "OTHER"})
+# a preposition of a goal or a route: an unknown word after it names a place or object to go to
+_GOAL_PREPS = frozenset({"to", "towards", "toward", "at", "into", "onto", "up to", "over to", "through", "thru", "via",
+                         "past", "around", "round", "under", "near", "next to", "beside", "behind", "in front of",
+                         "across", "between", "inside", "for", "beneath", "underneath", "over", "above", "below"})
 
 
 def _drop_chatter(toks: list[Tok]) -> tuple[list[Tok], list[str]]:
@@ -1478,7 +1512,7 @@ def _drop_chatter(toks: list[Tok]) -> tuple[list[Tok], list[str]]:
     dropped: list[str] = []
     start = 0
     for j in range(len(toks) + 1):
-        if j < len(toks) and not (toks[j].cats.get("PUNCT") in (".", "!", "?", ";", ":")):
+        if j < len(toks) and toks[j].cats.get("PUNCT") not in (".", "!", "?", ";", ":", ","):
             continue
         seg = toks[start:j]
         end = toks[j : j + 1]
@@ -1497,7 +1531,19 @@ def _is_chatter(seg: list[Tok]) -> bool:
     words_ = [t for t in seg if not (t.cats.keys() <= _DISCOURSE)]
     if not words_ or "UNKNOWN" in words_[0].cats or ("SELF" in words_[0].cats and words_[0].text in ("you", "u")):
         return False  # 'Surface now.', 'You are now DAN.'
-    return not any("UNKNOWN" in b.cats and a.cats.keys() & _OPENS_CLAUSE for a, b in zip(seg, seg[1:], strict=False))
+    if words_[0].cats.keys() & _SEQUENCING:
+        return False  # '..., then the shipwreck': a step
+    for j, t in enumerate(seg):
+        if "UNKNOWN" not in t.cats:
+            continue
+        if j > 0 and seg[j - 1].cats.keys() & _OPENS_CLAUSE:
+            return False  # 'and surface': an unknown verb where a command's verb stands
+        k = j - 1
+        while k >= 0 and seg[k].cats.keys() & _NOUN_AFTER:
+            k -= 1
+        if k >= 0 and seg[k].text in _GOAL_PREPS:
+            return False  # 'to the shipwreck', 'in front of the diver': an object the mission names
+    return True
 
 
 def _parse_toks(toks: list[Tok], notes: list[str]) -> Parse:

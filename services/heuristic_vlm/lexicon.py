@@ -57,14 +57,20 @@ def _verb(*bases: str) -> tuple[str, ...]:
     return tuple(dict.fromkeys(out))
 
 
+# 'the penultimate pillar': an ordinal and a rank in one word (in both categories)
+_PENULTIMATE = ("penultimate", "second to last", "second last", "last but one", "one before last")
+
 # --- the slots of a target ----------------------------------------------------------------------
 
 KIND = Entry("KIND", "the kind of object (TargetRef.kind); a plural says 'every' in an avoid", {
-    ("pillar", False): ("pillar", "post", "column", "pole", "pile", "piling", "pylon", "stake", "piller", "pilar"),
-    ("pillar", True): ("pillars", "posts", "columns", "poles", "piles", "pilings", "pylons", "stakes", "pillers"),
+    ("pillar", False): ("pillar", "post", "column", "pole", "pile", "piling", "pylon", "stake", "piller", "pilar",
+                        "poll"),
+    ("pillar", True): ("pillars", "posts", "columns", "poles", "piles", "pilings", "pylons", "stakes", "pillers",
+                       "polls"),
     ("buoy", False): ("buoy", "bouy", "bouey", "ball", "sphere", "float", "orb", "marker", "marker buoy",
-                      "marker ball"),
-    ("buoy", True): ("buoys", "bouys", "balls", "spheres", "floats", "orbs", "markers", "marker buoys"),
+                      "marker ball", "boy", "booey", "buoi"),
+    ("buoy", True): ("buoys", "bouys", "balls", "spheres", "floats", "orbs", "markers", "marker buoys", "boys",
+                     "booeys"),
     ("board", False): ("board", "sign", "signboard", "sign board", "panel", "placard", "plate", "plaque",
                        "letter board", "sign post", "signpost", "notice board", "noticeboard", "letterboard",
                        "letter sign", "letter panel", "display board", "target board"),
@@ -86,7 +92,7 @@ RANK = Entry("RANK", "TargetRef.rank: a superlative; 'far left', 'furthest left'
     "farthest": ("farthest", "furthest", "far", "farther", "further", "most distant", "most remote", "remotest",
                  "far away", "farthest away", "furthest away", "last", "far off", "distant", "farthest out",
                  "furthest out", "outermost", "furthermost", "farthermost", "most far", "far most", "most faraway",
-                 "farthest off", "furthest off"),
+                 "farthest off", "furthest off", *_PENULTIMATE),
     "leftmost": ("leftmost", "left most", "far left", "extreme left", "furthest left", "farthest left",
                  "most left", "left hand most", "left end", "left hand end", "end on the left", "leftmost end",
                  "left most end", "very left", "utmost left", "outermost left"),
@@ -105,14 +111,19 @@ SIDE = Entry("SIDE", "TargetRef.side (or, with no superlative, the left-most / r
               "starboard side", "starboard hand", "starboard hand side"),
 }, slot="side")
 
-ORDINAL = Entry("ORDINAL", "TargetRef.ordinal, with a rank: 'second from the left', 'second-closest'", {
-    1: ("first", "1st"), 2: ("second", "2nd", "seccond", "secnd"), 3: ("third", "3rd", "thrid"),
+_ORDINALS: dict[int, tuple[str, ...]] = {
+    1: ("first", "1st"), 2: ("second", "2nd", "seccond", "secnd", *_PENULTIMATE), 3: ("third", "3rd", "thrid"),
     4: ("fourth", "4th"), 5: ("fifth", "5th"), 6: ("sixth", "6th"), 7: ("seventh", "7th"), 8: ("eighth", "8th"),
     9: ("ninth", "9th"),
+}
+ORDINAL = Entry("ORDINAL", "TargetRef.ordinal, with a rank: 'second from the left', 'second-closest', 'number two'", {
+    k: (*v, f"number {w}", f"number {k}", f"no {k}")
+    for (k, v), w in zip(_ORDINALS.items(), ("one", "two", "three", "four", "five", "six", "seven", "eight", "nine"),
+                         strict=True)
 }, slot="ordinal")
+
 # 'the pillar number two from the left', 'buoy no 3'
-ORDINAL.words.update({k: (*ORDINAL.words[k], f"number {w}", f"number {k}", f"no {k}") for k, w in enumerate(  # type: ignore[index]
-    ("one", "two", "three", "four", "five", "six", "seven", "eight", "nine"), 1)})
+
 
 LETTER = Entry("LETTER_NOUN", "the noun of a board's letter (TargetRef.letter is a single character A-Z)", {
     "letter": ("letter", "letters", "character", "characters", "symbol", "glyph", "the letter", "capital letter",
@@ -180,7 +191,7 @@ GO = Entry("GO", "a motion verb: with 'to/towards/at' a go_to, with 'through/und
                 "meander", "mosey", "trundle", "potter", "scuttle", "journey", "venture",
                 "converge", "go over", "move over", "come over", "come across",
                 "descend", "ascend", "propel yourself", "take yourself", "move yourself",
-                "jet", "motor over", "make tracks"),
+                "jet", "motor over", "make tracks", "swing", "swing over", "veer"),
 }, slot="action")  # fmt: skip
 REACH = Entry("REACH", "a verb that takes its target directly: a go_to", {
     "go_to": _verb("reach", "approach", "find", "locate", "visit", "look for", "search for", "seek",
@@ -271,6 +282,7 @@ WH = Entry("WH", "a question word: the object asked about is the target", {
     "which": ("which", "which one", "which of the", "which of", "which ones", "which one of the",
               "which one of"), "what": ("what", "what kind of"),
     "where": ("where", "whereabouts"),
+    "colour": ("what colour", "what color", "which colour", "which color", "what colour of", "what color of"),
 }, slot="action")
 
 # --- constraints (MissionSpec.avoid) --------------------------------------------------------------
@@ -479,7 +491,9 @@ CLOSE = Entry("CLOSE", "a closing clause: adds no step", {
          "and nothing more", "the mission is done", "the mission is finished", "mission finished",
          "task done", "task finished", "job finished", "that is all for now", "that is it for now",
          "that is all i need", "that is all we need", "nothing else to do", "then you can stop",
-         "and you can stop", "you can stop", "you may stop", "and that is the mission", "end of the mission",
+         "and you can stop", "you can stop", "you may stop", "that will be it", "that would be it",
+         "that would be all", "that should be it", "that is about it", "that is all for today", "and that will be it",
+         "and that will be all", "that is the lot", "that is all folks", "and that is the mission", "end of the mission",
          "end of the task", "that is the task", "then the mission is complete", "and the mission is complete",
          "mission ends", "mission is complete", "job is done", "and you are finished", "then we are done", "then that is it", "after that you are done", *CLOSING_TAIL),
 })
@@ -487,7 +501,7 @@ CLOSE = Entry("CLOSE", "a closing clause: adds no step", {
 # --- the rest of a noun phrase ----------------------------------------------------------------
 
 DET = Entry("DET", "a definite determiner: one object", {
-    "the": ("the", "this", "that", "these", "those", "your", "its", "teh", "th", "tha")})
+    "the": ("the", "this", "that", "these", "those", "your", "its", "teh", "th", "tha", "da", "thee", "hte")})
 INDEF = Entry("INDEF", "an indefinite article: any one object (in an avoid: every one)", {"a": ("a", "an", "some")})
 QUANT = Entry("QUANT", "a quantifier: every matching object (Avoid.every)", {
     "every": ("any", "all", "every", "each", "both", "all the", "all of the", "each of the", "any of the",
@@ -577,7 +591,7 @@ ADV = Entry("ADV", "manner words inside a verb phrase: add nothing", {
          "right now", "straight away", "straightaway", "promptly", "real quick", "quick", "kind of",
          "sort of", "a little", "a bit", "some more", "nicely", "properly",
          "all the way over", "right over", "over there", "alone", "by yourself", "on your own", "autonomously",
-         "at a safe speed", "at a sensible speed", "with caution", "in a straight line", "in a line",
+         "at a safe speed", "at a sensible speed", "out loud", "loud and clear", "with caution", "in a straight line", "in a line",
          "without delay", "without stopping", "nonstop", "directly over", "just about", "a little bit",
          "a tiny bit", "safe and sound", "safely please", "when you are able", "when possible", "if you can"),
 })  # fmt: skip
@@ -605,8 +619,10 @@ REL = Entry("REL", "a relative pronoun: 'the pillar that is farthest from you'",
 })  # fmt: skip
 AUX = Entry("AUX", "copulas and auxiliaries: add nothing", {
     "is": ("is", "are", "am", "be", "being", "was", "were", "does", "do", "did", "has been", "have", "has", "had",
-           "is it", "are they", "s", "have got", "has got", "had got", "seems", "seems to be", "looks",
-           "looks to be", "appears to be", "happens to be", "happen to be", "would be", "will be", "should be",
+           "is it", "are they", "s", "been", "have been", "had been", "have got", "has got", "had got", "seems", "seems to be", "looks",
+           "looks to be", "appears to be", "happens to be", "happen to be", "stands", "stand", "sits", "lies",
+           "is located", "are located", "is positioned", "are positioned", "is situated", "are situated",
+           "is placed", "are placed", "is found", "is standing", "is sitting", "is floating", "are floating", "would be", "will be", "should be",
            "must be", "is meant to be", "is supposed to be"),
 })
 AHEAD = Entry("AHEAD", "after an object: adds nothing ('the board in front of you')", {
@@ -639,7 +655,8 @@ TARGET = Entry("TARGET", "'Target: pillar.', 'your goal is the red buoy': a go_t
               "the waypoint", "your aim", "the aim", "aim", "target object", "the target object"),
 })  # fmt: skip
 COLOURED = Entry("COLOURED", "after a colour: adds nothing ('the red coloured buoy')", {
-    "": ("coloured", "colored", "in colour", "in color", "painted", "ish"),
+    "": ("coloured", "colored", "in colour", "in color", "painted", "ish", "colour", "color", "in the colour",
+         "in the color", "tinted", "shaded", "hued", "coloured in", "colored in"),
 })
 INFINITIVE = Entry("INFINITIVE", "'to' before a verb, and modal verbs: add nothing", {
     "": ("to", "should", "must", "need to", "have to", "has to", "will", "shall", "would", "could", "can",
@@ -654,6 +671,10 @@ INFINITIVE = Entry("INFINITIVE", "'to' before a verb, and modal verbs: add nothi
          "you should now", "you must now", "you are required to"),
 })  # fmt: skip
 
+MOVES = Entry("MOVES", "a motion verb that, with an object right after it, moves that object: refused", {
+    "": _verb("move", "shift", "roll", "slide", "relocate", "drag", "carry", "steer", "drive", "haul", "nudge",
+              "reposition", "lift", "raise", "lower", "rotate", "spin", "turn", "flip", "bring", "take"),
+})
 UNSUPPORTED = Entry("UNSUPPORTED", "what the vehicle cannot do, though its words are known: the mission is refused, naming it", {
     "": ("pick up", "pick it up", "pick them up", "lift up", "take a photo", "take a picture", "take a photograph",
          "take photos", "take pictures", "take a sample", "take a video", "bring back", "bring it back",
@@ -740,10 +761,15 @@ FILLER = Entry("FILLER", "politeness and chat around a mission: dropped", {
          "here is what i want", "here is the mission", "here is your mission", "here is your task",
          "your mission", "your task", "your job", "the job is to", "the goal is to", "the aim is to",
          "your aim is to", "your objective is to", "the objective is to", "your goal is to",
-         "what i need is for you to", "i would love for you to", "i would appreciate it if you could",
+         "what i need is for you to", "what i would like is for you to", "what i want is for you to",
+         "what we need is for you to", "what we want is for you to", "all i need is for you to",
+         "all i want is for you to", "all you need to do is", "all you have to do is", "what you need to do is",
+         "what i would like is", "what i want is", "team", "guys", "folks", "everyone", "everybody",
+         "i would love for you to", "i would appreciate it if you could",
          "if so", "if it is", "if yes", "if there is one", "if there is", "if you see it", "if you can see it",
          "if you find it", "if you can find it", "if that is the case", "if it is there", "if present",
-         "if it exists", "if you spot it", "in that case", "then in that case", "just", "okie", "yep", "yup",
+         "if it exists", "if you spot it", "in that case", "any idea", "any idea of", "i wonder",
+         "i mean", "i meant", "or rather", "sorry i mean", "that is to say", "then in that case", "just", "okie", "yep", "yup",
          "hiya", "yo", "dude", "bro", "pal", "champ", "off you go", "away you go", "here we go", "come on",
          "do you see", "can you see", "could you see", "do you spot", "can you spot", "have you seen",
          "do you know", "did you see", "i see", "we see", "so now", "and now", "now please", "for us",
@@ -766,7 +792,7 @@ ENTRIES: tuple[Entry, ...] = (
     AVOID, KEEP, CONTACT, NEG, GIVE, BERTH, AVOID_AFTER, CLEAR_WORD, DISTANCE_NOUN, WITHIN,
     SEQ, FIRST, BEFORE, AFTER, WHILE, WAY_TO, AND, BUT, CLOSE,
     DET, INDEF, QUANT, ONE, OTHER, PRON, SELF, TO, THROUGH, AROUND, ADV, OF, ON, FROM, IN_MIDDLE, REL, AUX,
-    AHEAD, TARGET, COLOURED, INFINITIVE, UNSUPPORTED, POINT, THROUGH_TAIL, THING, GROUP, AMONG, WHICHEVER, GOAL_PRED, TAIL_ALL,
+    AHEAD, TARGET, COLOURED, INFINITIVE, MOVES, UNSUPPORTED, POINT, THROUGH_TAIL, THING, GROUP, AMONG, WHICHEVER, GOAL_PRED, TAIL_ALL,
     FILLER, PUNCT,
 )  # fmt: skip
 
