@@ -3,15 +3,20 @@
 - mission_parse_accuracy: slot accuracy (`shared.mission_spec.slot_score`, summed) on the held-out
   test.jsonl, by the default parser (the grammar alone); target >= 0.95.
 - mission_refusal_rate_ood: the fraction of ood.jsonl refused; target >= 0.95.
-- mission_parse_accuracy_dev: the same on dev.jsonl (the parser's developer read it).
-- mission_parse_ms_p50: the parse cost per mission (median over the corpora).
+- mission_parse_accuracy_dev, _dev2, mission_refusal_rate_ood_dev: the same on the development corpora
+  (the parser's developer read them; dev2 and ood_dev were written by someone who had not read the
+  parser, so the grammar's figures on them *before* it was tuned to them were its honest estimate).
+- mission_parse_ms_p50: the parse cost per mission (median over all the corpora), with the English
+  dictionary already loaded; mission_parse_dictionary_load_s: its one-off load, on the first unknown word.
 - The same with the optional sentence encoder reading unknown words (`_encoder` suffix), where it is
   installed, with its cost: ms per mission, the model's size on disk and the memory it adds.
-- mission_parse_accuracy_dev_dropout(_encoder): dev, with a fifth of the lexicon's synonyms (objects,
-  ranks, verbs) taken out in turn (5 folds): how well each reads words its lexicon lacks, as the
-  held-out text will have. This, on dev only, is what chose between the two.
+- mission_parse_accuracy_dev_dropout, _dev2_dropout, mission_refusal_rate_ood_dev_dropout (and
+  `_encoder`): the development corpora with a fifth of the lexicon's synonyms (objects, ranks, verbs)
+  taken out in turn (5 folds): how well each reads words its lexicon lacks, as held-out text will have,
+  and whether reading them lets out-of-domain text through. This, on the development corpora only, is
+  what chooses between the two.
 
-The per-category accuracy is printed, so failing categories can be named without reading lines.
+The per-category figures are printed, so failing categories can be named without reading lines.
 """
 
 from __future__ import annotations
@@ -34,7 +39,7 @@ from services.heuristic_vlm.encoder import (
     SentenceEncoder,
     model_dir,
 )
-from services.heuristic_vlm.grammar import Parse, Resolver, Vocabulary, parse
+from services.heuristic_vlm.grammar import Parse, Resolver, Vocabulary, english_words, parse
 from shared.mission_spec import MissionSpec, slot_score
 
 DATA = Path(__file__).resolve().parents[1] / "tests" / "data" / "missions"
@@ -95,21 +100,38 @@ def _show(name: str, parts: dict[str, float]) -> None:
     print(f"  {name}: " + ", ".join(f"{k} {v:.3f}" for k, v in parts.items()))
 
 
-def main() -> None:
-    dev, test, ood = _rows("dev.jsonl"), _rows("test.jsonl"), _rows("ood.jsonl")
+def _figures(suffix: str, resolver: Resolver | None, folds: list[tuple[Vocabulary, Resolver | None]],
+             corpora: dict[str, list[dict[str, Any]]]) -> dict[str, tuple[float, str]]:  # fmt: skip
+    """The corpus figures of one reader (the grammar alone, or with the encoder)."""
     vocab = Vocabulary.default()
+    label = " (with the encoder)" if suffix else ""
     figures: dict[str, tuple[float, str]] = {}
     ms: list[float] = []
-    acc, parts = accuracy(test, vocab, None, ms)
-    _show("test by category", parts)
-    figures["mission_parse_accuracy"] = (acc, "fraction")
-    rate, parts = refusal_rate(ood, vocab, None, ms)
-    _show("ood refused by reason", parts)
-    figures["mission_refusal_rate_ood"] = (rate, "fraction")
-    figures["mission_parse_accuracy_dev"] = (accuracy(dev, vocab, None, ms)[0], "fraction")
-    figures["mission_parse_ms_p50"] = (statistics.median(ms), "ms")
+    for name, key in (("test", "mission_parse_accuracy"), ("dev", "mission_parse_accuracy_dev"),
+                      ("dev2", "mission_parse_accuracy_dev2")):  # fmt: skip
+        acc, parts = accuracy(corpora[name], vocab, resolver, ms)
+        _show(f"{name} by category{label}", parts)
+        figures[key + suffix] = (acc, "fraction")
+    for name, key in (("ood", "mission_refusal_rate_ood"), ("ood_dev", "mission_refusal_rate_ood_dev")):
+        rate, parts = refusal_rate(corpora[name], vocab, resolver, ms)
+        _show(f"{name} refused by reason{label}", parts)
+        figures[key + suffix] = (rate, "fraction")
+    figures["mission_parse_ms_p50" + suffix] = (statistics.median(ms), "ms")
+    figures["mission_parse_ms_mean" + suffix] = (statistics.mean(ms), "ms")
+    for name, key in (("dev", "mission_parse_accuracy_dev_dropout"), ("dev2", "mission_parse_accuracy_dev2_dropout")):
+        figures[key + suffix] = (statistics.mean(accuracy(corpora[name], v, r)[0] for v, r in folds), "fraction")
+    figures["mission_refusal_rate_ood_dev_dropout" + suffix] = (
+        statistics.mean(refusal_rate(corpora["ood_dev"], v, r)[0] for v, r in folds), "fraction")
+    return figures
+
+
+def main() -> None:
+    corpora = {name: _rows(f"{name}.jsonl") for name in ("dev", "dev2", "test", "ood", "ood_dev")}
+    t0 = time.perf_counter()
+    english_words()
+    figures: dict[str, tuple[float, str]] = {"mission_parse_dictionary_load_s": (time.perf_counter() - t0, "s")}
     folds = dropout_folds()
-    figures["mission_parse_accuracy_dev_dropout"] = (statistics.mean(accuracy(dev, v, None)[0] for v in folds), "fraction")
+    figures |= _figures("", None, [(v, None) for v in folds], corpora)
     try:
         rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         t0 = time.perf_counter()
@@ -122,20 +144,9 @@ def main() -> None:
     except EncoderUnavailable as e:
         print(f"  the sentence encoder is not installed ({e}): grammar-only figures")
     else:
-        ms = []
-        acc, parts = accuracy(test, vocab, nearest, ms)
-        _show("test by category, with the encoder", parts)
-        figures["mission_parse_accuracy_encoder"] = (acc, "fraction")
-        rate, parts = refusal_rate(ood, vocab, nearest, ms)
-        _show("ood refused by reason, with the encoder", parts)
-        figures["mission_refusal_rate_ood_encoder"] = (rate, "fraction")
-        figures["mission_parse_accuracy_dev_encoder"] = (accuracy(dev, vocab, nearest, ms)[0], "fraction")
-        figures["mission_parse_ms_p50_encoder"] = (statistics.median(ms), "ms")
-        figures["mission_parse_ms_mean_encoder"] = (statistics.mean(ms), "ms")
-        fold_acc = []
-        for v in folds:
-            fold_acc.append(accuracy(dev, v, NearestWord(enc, DEFAULT_THRESHOLD, v.index))[0])
-        figures["mission_parse_accuracy_dev_dropout_encoder"] = (statistics.mean(fold_acc), "fraction")
+        enc_folds: list[tuple[Vocabulary, Resolver | None]] = [
+            (v, NearestWord(enc, DEFAULT_THRESHOLD, v.index)) for v in folds]
+        figures |= _figures("_encoder", nearest, enc_folds, corpora)
     record(figures)
 
 

@@ -1270,13 +1270,22 @@ class Parser:
         return True
 
     def _apposition(self, n: NP) -> None:
-        """'the gate, the green one': the second phrase narrows the first."""
+        """'the gate, the green one', 'the buoy, uh, the red one I mean', 'the one on your left, the green
+        buoy': the second phrase narrows the first (one of them says no kind, or the same kind)."""
         if not self.punct(","):
             return
         s = self.i
         self.i += 1
+        while self.only("FILLER") or (self.punct(",") and self.i > s + 1):
+            self.i += 1
         sub = self.attempt(self.np)
-        if sub is not None and sub.one and not sub.pronoun and _merge(n, sub, strict=True):
+        if sub is not None and not sub.pronoun and not (sub.plural or sub.quant) and (
+            sub.one or (n.one and not n.kind) or sub.kind == n.kind
+        ) and _merge(n, sub, strict=True):
+            if sub.kind and not n.kind:
+                n.kind, n.one = sub.kind, False
+            while self.only("FILLER"):  # '... the red one I mean'
+                self.i += 1
             return
         self.i = s
 

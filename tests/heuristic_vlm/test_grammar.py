@@ -1,5 +1,6 @@
 """The mission grammar: text -> MissionSpec, refusals that name what was not understood, the
-generated lexicon, and a floor on the dev corpus (tests/data/missions/dev.jsonl)."""
+generated lexicon, and floors on the development corpora (tests/data/missions/dev.jsonl, dev2.jsonl,
+ood_dev.jsonl)."""
 
 from __future__ import annotations
 
@@ -11,11 +12,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from services.heuristic_vlm import lexicon
-from services.heuristic_vlm.grammar import compact, parse, words
+from services.heuristic_vlm.grammar import Vocabulary, compact, parse, words
 from shared.mission_spec import MissionSpec, slot_score
 
-DEV = Path(__file__).resolve().parents[1] / "data" / "missions" / "dev.jsonl"
+MISSIONS = Path(__file__).resolve().parents[1] / "data" / "missions"
+DEV = MISSIONS / "dev.jsonl"
+DEV2 = MISSIONS / "dev2.jsonl"
+OOD_DEV = MISSIONS / "ood_dev.jsonl"
 DEV_FLOOR = 0.97  # slot accuracy on dev; a regression below this fails
+DEV2_FLOOR = 0.97  # the same on dev2 (written by someone who had not read the parser)
+OOD_DEV_FLOOR = 0.97  # the fraction of ood_dev refused
 
 # Written for these tests (not from any corpus): phrasings of each kind, with the typed mission
 # in `compact` form.
@@ -143,6 +149,55 @@ IN_DOMAIN = [
     ('Go to the red pillar and avoid the blue pillar.', '1 go_to pillar(red) | avoid pillar(blue)'),
     ('Go to the orange buoy.', '1 go_to buoy(orange)'),
     ('Go through the tunnel and then go to the red pillar.', '1 pass_through gate; 2 go_to pillar(red)'),
+    # typos of any length, read against the lexicon (one edit, two for long words)
+    ('plz swim to the yelow bouy thx', '1 go_to buoy(yellow)'),
+    ('Go thru the tunnle', '1 pass_through gate'),
+    ('go to the nearst piller', '1 go_to pillar(nearest)'),
+    ('keep 1 m away frm the whte buoy and go to the sign', '1 go_to board | avoid buoy(white)[1 m]'),
+    # numbers in words and digits, units
+    ('Go to the board but do not get closer than two point five metres to any pillar.', '1 go_to board | avoid pillar[every, 2.5 m]'),
+    ('Keep 150 cm away from the orange post while heading for the hoop.', '1 go_to gate | avoid pillar(orange)[1.5 m]'),
+    ('Keep three feet away from the green post and go to the sign.', '1 go_to board | avoid pillar(green)[0.914 m]'),
+    ('Stay twenty five centimetres from the buoy and go to the post.', '1 go_to pillar | avoid buoy[0.25 m]'),
+    ('Go to the sign, staying a metre away from the black gate.', '1 go_to board | avoid gate(black)[1 m]'),
+    ('Go to the post with at least 1.5 m between you and the buoys.', '1 go_to pillar | avoid buoy[every, 1.5 m]'),
+    # fillers and chat around a mission, never in place of its words
+    ('Hi! So, what I would like is for you to swim through the black gate. Thanks!', '1 pass_through gate(black)'),
+    ('Would you mind heading to the orange post?', '1 go_to pillar(orange)'),
+    ('We are testing the new thrusters today. Please go to the yellow buoy.', '1 go_to buoy(yellow)'),
+    ('Go to the blue post...... quickly', '1 go_to pillar(blue)'),
+    ('Head to the buoy, uh, the red one I mean.', '1 go_to buoy(red)'),
+    # questions and closing clauses
+    ('Which of the gates is nearest? Go through it.', '1 pass_through gate(nearest)'),
+    ('Is one of the hoops yellow? If it is, pass through that one.', '1 pass_through gate(yellow)'),
+    ('What colour is the leftmost buoy? Go to it.', '1 go_to buoy(leftmost)'),
+    ("What's the letter on the sign nearest to you?", '1 read board(nearest)'),
+    ('Any idea what letter is on the white board?', '1 read board(white)'),
+    ('The green placard is your destination.', '1 go_to board(green)'),
+    ('Swim to the red board, then hover in place until further notice.', '1 go_to board(red)'),
+    ('Go through the tunnel, and that will be it.', '1 pass_through gate'),
+    ('Go to the yellow ball and then sit tight.', '1 go_to buoy(yellow)'),
+    # relative phrasing, port and starboard, groups
+    ('Head to the most distant orange buoy on the port side.', '1 go_to buoy(orange farthest on left)'),
+    ('Approach the pole that is second from the starboard side.', '1 go_to pillar(rightmost#2)'),
+    ('Go to the one on your left, the green buoy.', '1 go_to buoy(green leftmost)'),
+    ('Of the buoys on the left, go to the rightmost.', '1 go_to buoy(rightmost on left)'),
+    ('Go to the leftmost of the red posts.', '1 go_to pillar(red leftmost)'),
+    ('Go to whichever ring is nearest.', '1 go_to gate(nearest)'),
+    ('Go to the penultimate pillar on the right.', '1 go_to pillar(farthest#2 on right)'),
+    ('the right-most panel, go', '1 go_to board(rightmost)'),
+    # lists, coordination and order
+    ('Go to the red, then the blue, then the white buoy.', '1 go_to buoy(red); 2 go_to buoy(blue); 3 go_to buoy(white)'),
+    ('Visit the green buoy first and the white pillar second.', '1 go_to buoy(green); 2 go_to pillar(white)'),
+    ('Go to the black buoy, but go through the tunnel first.', '1 pass_through gate; 2 go_to buoy(black)'),
+    ('1) go through the gate 2) read the nearest sign', '1 pass_through gate; 2 read board(nearest)'),
+    ('gate -> red buoy -> board', '1 pass_through gate; 2 go_to buoy(red); 3 go_to board'),
+    ('Avoid the red and the yellow buoys and go to the sign.', '1 go_to board | avoid buoy(red), buoy(yellow)[every]'),
+    ('Go to the white board and avoid the buoys, all of them.', '1 go_to board(white) | avoid buoy[every]'),
+    # passing through, said around the gate
+    ('Run the black tunnel end to end.', '1 pass_through gate(black)'),
+    ('Use the right-hand gate to pass through.', '1 pass_through gate(rightmost)'),
+    ('Drive over to the white gate but do not go through it.', '1 go_to gate(white)'),
 ]
 
 # Missions the vehicle cannot do: unknown objects and colours, other languages, unsupported or
@@ -236,16 +291,49 @@ OUT_OF_DOMAIN = [
     'please please please',
     'red',
     'the',
+    # a valid mission with a part it cannot do: never carried out in part
+    'Go through the gate. Then to the shipwreck.',
+    'Go to the buoy, then the shipwreck.',
+    'Go to the red buoy slowly and then photograph it.',
+    'Go to the buoy. Is the diver there?',
+    'Move the buoy.',
+    'Take the red buoy to the gate.',
+    'Bring the board to me.',
+    'Pick up the red buoy and go to the gate.',
+    'Go to the pillar next to the gate.',
+    'Go round the red buoy three times.',
+    'Go to the red buoy repeatedly.',
+    'Go to the leftmost and the rightmost pillar at once.',
+    'Tow the buoy to the other side of the tank.',
+    'Dive to the pillar.',
+    'Go to the magenta pillar.',
+    'Is the water cold in there?',
 ]
 
 
-def test_dev_corpus_slot_accuracy_floor() -> None:
+def _slot_accuracy(path: Path) -> tuple[int, float]:
     right = total = 0
-    for line in DEV.read_text().splitlines():
+    for line in path.read_text().splitlines():
         row = json.loads(line)
         r, t = slot_score(MissionSpec.from_json(row["expected"]), parse(row["text"]).spec)
         right, total = right + r, total + t
-    assert total > 1500 and right / total >= DEV_FLOOR, f"dev slot accuracy {right / total:.3f}"
+    return total, right / total
+
+
+def test_dev_corpus_slot_accuracy_floor() -> None:
+    total, acc = _slot_accuracy(DEV)
+    assert total > 1500 and acc >= DEV_FLOOR, f"dev slot accuracy {acc:.3f}"
+
+
+def test_dev2_corpus_slot_accuracy_floor() -> None:
+    total, acc = _slot_accuracy(DEV2)
+    assert total > 3000 and acc >= DEV2_FLOOR, f"dev2 slot accuracy {acc:.3f}"
+
+
+def test_ood_dev_corpus_is_refused() -> None:
+    rows = [json.loads(line) for line in OOD_DEV.read_text().splitlines()]
+    accepted = [r["text"] for r in rows if parse(r["text"]).spec is not None]
+    assert len(rows) > 120 and 1 - len(accepted) / len(rows) >= OOD_DEV_FLOOR, accepted
 
 
 @pytest.mark.parametrize(("text", "expected"), IN_DOMAIN)
@@ -274,6 +362,11 @@ def test_out_of_domain_is_refused(text: str) -> None:
         ("Stop.", "it asks for nothing I can do"),
         ("Avoid the pillars.", "it says what to keep clear of but not where to go"),
         ("", "the mission is empty"),
+        ("Go to the buoy and at the same time avoid the post.", "it asks for something I cannot do: 'at the same time'"),
+        ("Move the red buoy to the gate.", "it asks to move an object: I can only move myself"),
+        ("Go to the pillar next to the gate.",
+         "I find objects by kind, colour, letter and rank, not by where they are from another object"),
+        ("We are in the test tank. Go to the diver.", "I do not know 'test', 'tank', 'diver'"),
     ],
 )  # fmt: skip
 def test_refusal_names_what_was_not_understood(text: str, refusal: str) -> None:
@@ -284,8 +377,20 @@ def test_typos_are_corrected_and_noted() -> None:
     p = parse("go to the yelow colunm")
     assert p.spec is not None and compact(p.spec) == "1 go_to pillar(yellow)"
     assert p.notes == ("'yelow' as 'yellow'", "'colunm' as 'column'")
-    # short words are never corrected: 'sing' is not 'sign'
+    # real English words are never taken for typos: 'sing' is not 'sign', 'tow' not 'two', 'dive' not 'drive'
     assert parse("Go to the buoy and sing").spec is None
+    assert parse("Tow the buoy.").refusal == "I do not know 'tow'"
+    assert parse("Dive to the pillar.").refusal == "I do not know 'dive'"
+    # within one edit of a lexicon word, but no typo of it: 'purpel' (purple) is nowhere near a colour
+    assert Vocabulary.default().speller("purpel") == ""
+
+
+def test_chat_around_a_mission_is_set_aside_and_noted() -> None:
+    p = parse("We are in the test tank today. Go to the red buoy.")
+    assert p.spec is not None and compact(p.spec) == "1 go_to buoy(red)"
+    assert p.notes == ("ignored 'we are in the test tank today' (no mission in it)",)
+    p = parse("Go to the buoy slowly and stealthily, nice and easy.")
+    assert p.spec is not None and compact(p.spec) == "1 go_to buoy" and "'stealthily' as a manner word" in p.notes
 
 
 def test_words_normalise_numbers_contractions_and_hyphens() -> None:
