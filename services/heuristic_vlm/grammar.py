@@ -242,13 +242,18 @@ def lex(ws: list[str], vocab: Vocabulary = _DEFAULT_VOCAB, resolve: Resolver | N
             i += 1
     # "go 2 the buoy n avoid ...": 'n' is 'and' unless it is a board's letter.
     letter_before = {"MARKED", "LETTER_NOUN", "INDEF", "DET", "REL"}
+    verbs = {"GO", "REACH", "READ", "TELL", "PASS", "TAKE", "AVOID", "NEG", "KEEP", "STOP", "HOLD"}
     for j, t in enumerate(toks):
         board = j > 0 and toks[j - 1].cats.get("KIND", ("",))[0] == "board"
-        if t.text == "n" and j > 0 and not board and not (toks[j - 1].cats.keys() & letter_before):
+        verb_next = j + 1 < len(toks) and bool(toks[j + 1].cats.keys() & verbs)  # 'the red sign n read it'
+        if t.text == "n" and j > 0 and (verb_next or not board) and not (toks[j - 1].cats.keys() & letter_before):
             toks[j] = Tok("n", {"AND": "and"})
-    # "go 2 the buoy": a 2 (or a 4) between a verb and an article is 'to' ('for').
+    # "go 2 the buoy": a 2 (or a 4) between a verb and an object is 'to' ('for').
+    noun_start = {"DET", "INDEF", "QUANT", "COLOUR", "KIND", "RANK"}
     for j, t in enumerate(toks):
-        if t.text in ("2", "4") and 0 < j < len(toks) - 1 and toks[j + 1].cats.keys() & {"DET", "INDEF", "QUANT"}:
+        if t.text in ("2", "4") and 0 < j < len(toks) - 1 and toks[j + 1].cats.keys() & noun_start and not (
+            toks[j + 1].cats.keys() & {"UNIT"}
+        ):
             if toks[j - 1].cats.keys() & {"GO", "REACH", "STOP", "HOLD", "KEEP", "ADV"}:
                 toks[j] = Tok("to", {"TO": "to"})
     # "Right, go to ...": a discourse word opening a sentence, not a side.
@@ -431,10 +436,16 @@ class Parser:
             return [Event("ask", n, "go_to")]
         if self.has("SELF") and not self.has("PRON"):  # "you go to ...", "the vehicle should go ..."
             self.i += 1
+            if self.has("AUX") and (self.has("INFINITIVE", 1) or self.has_verb(1)):
+                self.i += 1  # 'you are gonna go', 'you are going to'
             self.skip("INFINITIVE", "FILLER", "ADV")
         self._skip_manner()
         if self.i > start and self._boundary():  # ', gently.', 'and quickly'
             return []
+        if self.has("AHEAD") and self.text().startswith(("you ", "u ")) and self.text().endswith(("find", "see", "spot")) \
+                and self._starts_np_at(1):  # 'then you will find the buoy on the far right'
+            self.i += 1
+            return self._steps("go_to", self.need_np_list())
         if self.text() == "been" and (self.has("THROUGH", 1) or self.has("TO", 1)):
             self.i += 1  # 'after you have been through the tunnel'
         if self.has("WH") and self.val("WH") == "colour":  # 'what colour is the leftmost buoy?'
@@ -671,6 +682,10 @@ class Parser:
             self.skip("AHEAD")
             return [Event("ask", n, "go_to")]
         # which X is Y / which is X / which one is Y / which of the buoys is red
+        if self.has("MARKED"):  # 'which one has an S on it?', 'which shows the letter B?'
+            n = NP(self.i, one=True)
+            if self._letter_phrase(n):
+                return [Event("ask", n, "go_to")]
         if self.eat("AUX"):
             n = self.need_np()
             return [Event("ask", n, "go_to")]
@@ -690,6 +705,8 @@ class Parser:
 
     def _predicate(self, n: NP) -> None:
         """'(is) red', 'is the closest', 'is on the far right', 'shows the letter B', 'has a G'."""
+        if self.has("MARKED") and self._letter_phrase(n):  # 'has an S on it' ('has' is also an auxiliary)
+            return
         self.skip("AUX", "REL")
         self.skip("AUX")
         if self.eat("DET") or self.eat("INDEF"):
@@ -724,6 +741,10 @@ class Parser:
 
     def _read_object(self) -> list[Event]:
         self.skip("ADV", "SELF")
+        if self.has("WHICHEVER") and not self._starts_np_at(1):  # 'read whatever is written on the sign'
+            self.i += 1
+            self.skip("AUX")
+            self._skip_letter_words()
         if self.eat("ON") or self.eat("OF") or self.eat("FROM"):  # 'I need the letter from the nearest board'
             return [Event("step", self.need_np(), "read")]
         if self.has("WH"):  # "tell me which letter is on the board"
@@ -997,6 +1018,10 @@ class Parser:
             raise self.fail()
         return n
 
+    def _starts_np_at(self, k: int) -> bool:
+        j = self.i + k
+        return j < len(self.t) and bool(self.t[j].cats.keys() & _NP_START)
+
     def _starts_np(self) -> bool:
         return any(self.has(c) for c in _NP_START) and not self.has("SEQ") and not self.has("FIRST")
 
@@ -1129,8 +1154,6 @@ class Parser:
 
     def _of_kind(self, n: NP) -> bool:
         """'the closest of the buoys', 'the red one of the pillars', 'the centre one of the three buoys'."""
-        if n.kind:
-            return False
         group = self.text().endswith((" the", " all")) or self.has("AMONG")
         k = 1
         colour = ""
@@ -1138,7 +1161,10 @@ class Parser:
             group = group or not (self.has("NUMBER", k) or self.has("COLOUR", k)) or self.has("GROUP", k)
             colour = self.val("COLOUR", k) if self.has("COLOUR", k) else colour  # 'the leftmost of the red posts'
             k += 1
-        if not group or not self.has("KIND", k) or (colour and n.colour and colour != n.colour):
+        if group and k > 1 and not self.has("KIND", k) and self._boundary(k) and not colour:
+            self.i += k  # 'the left-hand buoy of the three'
+            return True
+        if n.kind or not group or not self.has("KIND", k) or (colour and n.colour and colour != n.colour):
             return False
         n.colour = n.colour or colour
         n.kind = self.val("KIND", k)[0]
@@ -1151,8 +1177,8 @@ class Parser:
         return j >= len(self.t) or not (self.t[j].cats.keys() & {"KIND", "ONE"})
 
     def _bare_letter(self) -> bool:
-        """A single letter, not the article 'a' before a word."""
-        if self.end() or not self.t[self.i].char:
+        """A single letter, not the article 'a' before a word (nor an 'n' read as 'and')."""
+        if self.end() or not self.t[self.i].char or self.has("AND"):
             return False
         if self.text() == "a" and self.i + 1 < len(self.t) and self.t[self.i + 1].cats.keys() & _AFTER_ARTICLE:
             return False

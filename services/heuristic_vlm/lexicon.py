@@ -550,7 +550,8 @@ TO = Entry("TO", "a preposition of a go_to's goal", {
            "up alongside", "in next to", "over next to", "close up beside", "near enough to", "close enough to",
            "within a metre of", "within a meter of", "just before", "right before", "towards the front of",
            "to the front of", "the front of", "up close with", "level with", "abreast of", "in line with",
-           "until you reach", "until you are at", "until you get to", "till you reach"),
+           "until you reach", "until you are at", "until you get to", "till you reach", "over towards", "over toward",
+           "across towards", "on towards", "on toward"),
 })  # fmt: skip
 THROUGH = Entry("THROUGH", "a preposition of a pass_through", {
     "through": ("through", "thru", "under", "underneath", "beneath", "into", "in through", "right through",
@@ -603,7 +604,7 @@ ON = Entry("ON", "on / to / at (a side phrase: 'on the left', 'to the right')", 
     "on": ("on", "to", "at", "towards", "toward", "in", "over on", "over to", "off to", "out on", "over at",
            "out to", "all the way on", "all the way to", "way over on", "way to", "over towards"),
 })
-FROM = Entry("FROM", "from (an ordinal's side: 'second from the left')", {"from": ("from", "fro", "frm", "counting from", "in from", "counted from", "starting from")})
+FROM = Entry("FROM", "from (an ordinal's side: 'second from the left')", {"from": ("from", "fro", "frm", "along from", "over from", "across from", "counting in from", "counting from", "in from", "counted from", "starting from")})
 IN_MIDDLE = Entry("IN_MIDDLE", "a phrase that says the middle one", {
     "middle": ("in the middle", "in the centre", "in the center", "at the centre", "at the center",
                "at the middle", "in the middle of the row", "in the centre of the row", "in the middle one",
