@@ -2,24 +2,34 @@
 
 Three stages, each small and free of I/O:
 
-1. **Words.** The text is normalised (case, contractions, "1,5 m", "2m", hyphens) and read as a
-   sequence of lexicon phrases (`lexicon.py`, longest first). A word in no phrase is unknown, and a
-   mission with an unknown word is refused naming it: "I do not know 'shipwreck'".
+1. **Words.** The text is normalised (case, contractions, "1,5 m", "2m", hyphens, arrows and dashes,
+   brackets, "w/", numbered lists "1) ... 2) ...") and read as a sequence of lexicon phrases
+   (`lexicon.py`, longest first). An unknown word is first tried as a typo (`Speller`: within one or
+   two edits of exactly one lexicon word, by `rapidfuzz`, and never when it is a real English word, so
+   that 'tow' stays 'tow' and not 'two'), then as a manner adverb ('stealthily'). A word still unknown
+   refuses the mission, naming it ("I do not know 'shipwreck'"), unless it sits in a sentence or
+   comma clause that says nothing a mission is made of and could be no command ("we are in the test
+   tank today"): that clause is set aside, and the note says so. Known words of things the vehicle
+   cannot do ('pick up', 'at the same time') refuse it too.
 2. **Clauses.** A recursive-descent parser over the phrases' categories. A mission is clauses
    joined by connectives (`and then`, `after that`, `first`, `before`, `once`, `while`, `,` `.`);
    a clause is a verb phrase (go / reach / pass / read / stop / hold / avoid / keep ... from / not
-   touch / give ... a wide berth), a question (which / what / where ...), or a bare noun phrase
-   ("then the farthest buoy"). A noun phrase is
+   touch / give ... a wide berth), a question (which / what / where / is there / what colour ...),
+   an identification ("the green placard is your destination"), a group to choose from ("of the buoys
+   on the left, ..."), or a bare noun phrase ("then the farthest buoy", "the right-most panel, go").
+   A noun phrase is
 
-       [quantifier] [determiner] (ordinal | rank | colour | side)* [kind | one]
+       [quantifier | whichever] [determiner] [group] (ordinal | rank | colour | side)* [kind | one | thing]
            (colour | letter phrase | side phrase | rank phrase | "from the left" | "in the middle"
-            | relative clause | "in front of you")*
+            | "of the (three) buoys" | relative clause | "in front of you")*
 
-   and noun phrases coordinate ("the red, the yellow and the green buoy"). Text that fits no rule
-   is refused naming the words where it stopped fitting.
+   and noun phrases coordinate ("the red, the yellow and the green buoy") or narrow each other
+   ("the buoy - the green one"). Text that fits no rule is refused naming the words where it stopped
+   fitting.
 3. **Meaning.** Clauses become steps and constraints: elliptic objects ("the middle one") take
-   the kind named just before, "it / there" the last target (or a question's answer), steps are
-   put in the order they are to be done ("but first", "before you ..."), a go-to followed by an
+   the kind named just before (or just after: "the red, then the blue buoy", or the group chosen
+   from), "it / there" the last target (or a question's answer), steps are put in the order they are
+   to be done ("but first", "before you ...", "... first and ... second"), a go-to followed by an
    action on the same object is that one action, and the result is checked against what the
    vehicle can do (only gates are passed through, only boards read, a clearance that fits a tank).
 """
@@ -841,7 +851,11 @@ class Parser:
             return self._steps("go_to", self.need_np_list())
         if self.has("NUMBER") or self.has("INDEF") and self.has("UNIT", 1):
             raise self.fail()  # 'go 5 m': open-loop motion, not an object
-        return self._steps("go_to", self.need_np_list())
+        nps = self.need_np_list()
+        if self.text() in ("to", "towards", "toward", "into", "onto") and self._np_follows_at(1):
+            raise self.fail(f"it asks to move {' '.join(t.text for t in self.t[nps[0].start:nps[0].end])} "
+                            "somewhere: I can only move myself")  # 'race the black buoy to the gate'
+        return self._steps("go_to", nps)
 
     def reach_clause(self) -> list[Event] | None:
         self.i += 1
