@@ -837,12 +837,15 @@ def markdown() -> str:
         "Generated from `services/heuristic_vlm/lexicon.py` by `python -m services.heuristic_vlm.lexicon`;",
         "`tests/heuristic_vlm/test_grammar.py` checks that this file matches the code. The grammar",
         "(`services/heuristic_vlm/grammar.py`) reads a mission as a sequence of these categories; a word",
-        "in none of them is unknown, and the mission is refused naming it. Phrases of several words are",
+        "in none of them is unknown, and the mission is refused naming it (unless the word sits in a sentence",
+        "that names nothing a mission is made of and could be no command: that sentence is set aside, and",
+        "the plan's reasoning says so). Phrases of several words are",
         "matched longest first. An unknown word that is no English word (the English dictionary of",
         "`pyspellchecker`) and is close to one word of the categories "
         + ", ".join(f"`{e.category}`" for e in CORRECTABLE)
         + " (one edit - a letter added, dropped, changed, or two swapped - for words of up to six letters, two",
-        "for longer ones with the first letter kept; `rapidfuzz`'s OSA distance) is read as that word; words of",
+        "for longer ones with the first letter kept; `rapidfuzz`'s OSA distance) is read as that word, when no",
+        "other word of another meaning is as close; words of",
         f"fewer than {MIN_CORRECTABLE} letters are never corrected, nor real words ('sing' is not 'sign').",
         "An English adverb in -ly (the stem is an English word: 'gently', 'steadily') is a manner word (`ADV`).",
         "",
