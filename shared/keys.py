@@ -71,6 +71,8 @@ LINK_STATE = Topic("uvla/{v}/link/state", m.LinkState, L, doc="link emulator -> 
 MISSION = Topic("uvla/{v}/mission", m.Mission, Q, doc="local runner -> cerebellum")
 VEHICLE_STATUS = Topic("uvla/{v}/vehicle/status", m.VehicleStatus, L, doc="vehicle bridge -> recorder, operator")
 MISSION_STATUS = Topic("uvla/{v}/mission/status", m.MissionStatus, Q, doc="cerebellum -> runner, recorder")
+SONAR_PING = Topic("uvla/{v}/sonar/ping", m.SonarPing, Q, doc="sonar -> cerebellum (guard), sim (lockstep), recorder")
+SONAR_IMAGE = Topic("uvla/{v}/sonar/image", m.SonarImage, L, doc="sonar -> cerebellum (second image), recorder")
 DIAG_PING = Topic("uvla/{v}/diag/ping", m.Ping, Q, doc="uvla ping -> diag")
 DIAG_PONG = Topic("uvla/{v}/diag/pong", m.Pong, Q, doc="diag -> uvla ping")
 
@@ -78,10 +80,12 @@ DIAG_PONG = Topic("uvla/{v}/diag/pong", m.Pong, Q, doc="diag -> uvla ping")
 # reads shore/{v}/uplink/* and publishes shore/{v}/downlink/*. Only the link emulator joins them.
 UPLINK_PLAN_REQUEST = Topic("uvla/{v}/uplink/plan_request", m.PlanRequest, Q, doc="cerebellum -> link")
 UPLINK_TELEMETRY = Topic("uvla/{v}/uplink/telemetry", m.Telemetry, L, doc="cerebellum -> link")
+UPLINK_SONAR_SUMMARY = Topic("uvla/{v}/uplink/sonar_summary", m.SonarSummary, L, doc="cerebellum -> link")
 DOWNLINK_PLAN = Topic("uvla/{v}/downlink/plan", m.Plan, Q, doc="link -> cerebellum")
 DOWNLINK_MISSION = Topic("uvla/{v}/downlink/mission", m.Mission, Q, doc="link -> cerebellum")
 SHORE_PLAN_REQUEST = Topic("uvla/shore/{v}/uplink/plan_request", m.PlanRequest, Q, S, doc="link -> gateway")
 SHORE_TELEMETRY = Topic("uvla/shore/{v}/uplink/telemetry", m.Telemetry, L, S, doc="link -> shore")
+SHORE_SONAR_SUMMARY = Topic("uvla/shore/{v}/uplink/sonar_summary", m.SonarSummary, L, S, doc="link -> shore")
 SHORE_PLAN = Topic("uvla/shore/{v}/downlink/plan", m.Plan, Q, S, doc="gateway -> link")
 SHORE_MISSION = Topic("uvla/shore/{v}/downlink/mission", m.Mission, Q, S, doc="operator/gateway -> link")
 
@@ -106,6 +110,7 @@ class Route:
 LINK_ROUTES: tuple[Route, ...] = (
     Route(UPLINK_PLAN_REQUEST, SHORE_PLAN_REQUEST, "up", 0),  # type: ignore[arg-type]
     Route(UPLINK_TELEMETRY, SHORE_TELEMETRY, "up", 1),  # type: ignore[arg-type]
+    Route(UPLINK_SONAR_SUMMARY, SHORE_SONAR_SUMMARY, "up", 1),  # type: ignore[arg-type]
     Route(SHORE_PLAN, DOWNLINK_PLAN, "down", 0),  # type: ignore[arg-type]
     Route(SHORE_MISSION, DOWNLINK_MISSION, "down", 0),  # type: ignore[arg-type]
 )
@@ -139,9 +144,9 @@ def parse_health_key(key: str) -> tuple[str, str]:
 ALL_TOPICS: tuple[Topic[Message], ...] = (  # type: ignore[assignment]
     NAV_STATE, SIM_CLOCK, SIM_EPISODE, SIM_HOLD, THRUSTERS_CMD, CAMERA_RAW, CAMERA_ENHANCED,
     MOTION_CMD, MOTION_STATUS, DECISION, LINK_STATE, MISSION, MISSION_STATUS, DIAG_PING, DIAG_PONG,
-    VEHICLE_STATUS,
-    UPLINK_PLAN_REQUEST, UPLINK_TELEMETRY, DOWNLINK_PLAN, DOWNLINK_MISSION,
-    SHORE_PLAN_REQUEST, SHORE_TELEMETRY, SHORE_PLAN, SHORE_MISSION,
+    VEHICLE_STATUS, SONAR_PING, SONAR_IMAGE,
+    UPLINK_PLAN_REQUEST, UPLINK_TELEMETRY, UPLINK_SONAR_SUMMARY, DOWNLINK_PLAN, DOWNLINK_MISSION,
+    SHORE_PLAN_REQUEST, SHORE_TELEMETRY, SHORE_SONAR_SUMMARY, SHORE_PLAN, SHORE_MISSION,
 )  # fmt: skip
 
 

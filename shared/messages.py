@@ -149,6 +149,77 @@ class EnhancedFrame(Message):
     dropped_frames: int = spec(0, ge=0, doc="raw frames skipped since start (newest-only processing)")
 
 
+# --- sonar --------------------------------------------------------------------------------
+
+SONAR_MAX_SAMPLES = 2048  # a Ping360 sends 200..1200 (shared/ping360.py); the wire allows some room
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SonarPing(Message):
+    """One ping of the scanning sonar (Ping360 class) as the device reported it, with the vehicle's pose.
+
+    `data[i]` is the echo intensity (0..255) at one-way range (i + 0.5) * range_m / len(data); the
+    settings are in the device's own units (shared/ping360.py). Bearings are in the body frame
+    (0 ahead, + starboard), the head's mounting applied.
+    """
+
+    SCHEMA = "uvla.SonarPing"
+    seq: int = spec(ge=0, doc="ping number since the sonar service started")
+    state_seq: int = spec(-1, ge=-1, doc="NavState.seq of the pose below (the state the ping was taken at); -1: none")
+    angle_grad: int = spec(ge=0, le=399, doc="head angle as the device reported it (400 a turn)")
+    bearing_rad: float = spec(unit="rad", ge=-7.0, le=7.0, doc="beam direction in the body frame, + starboard")
+    step_grad: int = spec(1, ge=1, le=10, doc="the scan's step between pings: the angle one ping stands for")
+    gain: int = spec(1, ge=0, le=2, doc="0 low, 1 normal, 2 high")
+    transmit_duration_us: int = spec(unit="us", ge=1, le=1000)
+    sample_period_ticks: int = spec(unit="25 ns", ge=80, le=40000)
+    transmit_frequency_khz: int = spec(unit="kHz", ge=500, le=1000)
+    range_m: float = spec(unit="m", ge=0.0, le=1000.0, doc="one-way range of the last sample at speed_of_sound_mps")
+    speed_of_sound_mps: float = spec(1500.0, unit="m/s", ge=1300.0, le=1700.0)
+    data: bytes = spec(max_len=SONAR_MAX_SAMPLES, doc="number_of_samples intensities, nearest first")
+    pose_valid: bool = spec(False, doc="position_ned_m and yaw_rad hold the vehicle's pose at the ping")
+    position_ned_m: Vec3 = spec(ZERO3, unit="m", ge=-BIG, le=BIG)
+    yaw_rad: float = spec(0.0, unit="rad", ge=-100.0, le=100.0)
+    next_ping_ns: int = spec(0, unit="ns", ge=0, doc="clock time of the next ping (a simulated sonar's schedule); "
+                             "0: unknown")
+    source: str = spec("", max_len=256)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SonarImage(Message):
+    """The scan so far as a picture (shared/sonar_fan.py): seen from above in the body frame at the
+    newest ping, forward up, head at the bottom centre (centre beyond 180 deg), grey = intensity."""
+
+    SCHEMA = "uvla.SonarImage"
+    seq: int = spec(ge=0)
+    ping_seq: int = spec(-1, ge=-1, doc="the newest ping drawn")
+    state_seq: int = spec(-1, ge=-1, doc="that ping's NavState.seq")
+    width: int = spec(ge=1, le=16384)
+    height: int = spec(ge=1, le=16384)
+    encoding: ImageEncoding = "jpeg"
+    data: bytes = spec(max_len=MAX_IMAGE_BYTES)
+    range_m: float = spec(unit="m", ge=0.5, le=1000.0, doc="the fan's radius")
+    half_sector_rad: float = spec(unit="rad", ge=0.0, le=3.2, doc="the fan spans +-this from ahead")
+    yaw_rad: float = spec(0.0, unit="rad", ge=-100.0, le=100.0, doc="the vehicle heading it is drawn for")
+    pings: int = spec(0, ge=0, doc="pings drawn since start")
+    next_image_ns: int = spec(0, unit="ns", ge=0, doc="clock time of the ping that makes the next image; 0: unknown")
+    description: str = spec("", max_len=512, doc="the geometry in one line (FanGeometry.describe)")
+
+
+SONAR_SECTORS = 8  # SonarSummary: sectors of 45 deg, the first centred ahead, clockwise
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SonarSummary(Message):
+    """Vehicle -> shore: the nearest sonar return per sector, 8 bytes of payload (an acoustic frame).
+
+    `nearest_dm[i]`: sector i covers body bearings i x 45 deg +- 22.5 deg (0 ahead, 2 starboard, 4
+    astern, 6 port); the nearest return there in decimetres (1..254), 255 = nothing within the
+    sonar's range, 0 = not scanned recently."""
+
+    SCHEMA = "uvla.SonarSummary"
+    nearest_dm: bytes = spec(b"", max_len=SONAR_SECTORS, doc="one byte per sector, see above")
+
+
 # --- motion interface between the cerebellum and the MPC ----------------------------------
 
 
@@ -206,6 +277,7 @@ class Decision(Message, ModelDecision):
     """One step of the cerebellum: the model's decision plus its context, for the record."""
 
     SCHEMA = "uvla.Decision"
+    VERSION = 2  # v2: guard_reason, sonar_image_seq
     step: int = spec(ge=0)
     mode: BrainMode = "dbm"
     sub_task_index: int = spec(0, ge=-1)
@@ -216,6 +288,9 @@ class Decision(Message, ModelDecision):
     fallback_reason: str = spec("", max_len=MAX_TEXT)
     frame_seq: int = spec(-1, ge=-1)
     cmd_id: int = spec(-1, ge=-1)
+    guard_reason: str = spec("", max_len=MAX_TEXT, doc="the collision guard replaced the motion by a hold, and why; "
+                             "decision/velocity then say hold")
+    sonar_image_seq: int = spec(-1, ge=-1, doc="SonarImage.seq the model was shown as its second image; -1: none")
 
 
 MissionState = Literal["running", "success", "failure"]
@@ -370,5 +445,5 @@ class Pong(Message):
 ALL_MESSAGES: tuple[type[Message], ...] = (
     NavState, SimClock, Episode, ClockHold, ThrusterCmd, CameraFrame, EnhancedFrame, MotionCmd,
     MotionStatus, Decision, MissionStatus, PlanRequest, Plan, Mission, Telemetry, LinkState, Ping, Pong,
-    VehicleStatus,
+    VehicleStatus, SonarPing, SonarImage, SonarSummary,
 )  # fmt: skip

@@ -1,14 +1,16 @@
 """Sim service: runs the pure `Simulator` on the bus, in real time or in lockstep.
 
 Consumes `thrusters/cmd` (ThrusterCmd, one force per thruster), `sim/hold` (ClockHold),
-`decision` (Decision: the executor's mission_done + answer, for `identify` missions) and, with
-`wait_for_camera`, `camera/raw` (CameraFrame.state_seq). Produces `sim/clock` (SimClock, every
+`decision` (Decision: the executor's mission_done + answer, for `identify` missions), with
+`wait_for_camera`, `camera/raw` (CameraFrame.state_seq) and, with `wait_for_sonar`, `sonar/ping`
+(SonarPing.state_seq, next_ping_ns). Produces `sim/clock` (SimClock, every
 step), `nav/state` (NavState, 50 Hz) and `sim/episode` (Episode, on change and every
 `episode_period_s` of sim time).
 
 Lockstep: publish NavState k, then advance only when a ThrusterCmd with state_seq == k is in,
-no participant holds the clock and (with `wait_for_camera`, on steps k % camera_decimation == 0)
-the frame of step k has arrived. While waiting, NavState k is re-sent every `resend_s` (a
+no participant holds the clock, (with `wait_for_camera`, on steps k % camera_decimation == 0)
+the frame of step k has arrived and (with `wait_for_sonar`) the simulated sonar's pings due by
+step k's time have (each ping says when the next is due). While waiting, NavState k is re-sent every `resend_s` (a
 controller that started late still gets it) and a wait longer than `stall_timeout_s` is logged
 and counted as a stall (the protocol: shared/lockstep.py).
 
@@ -87,6 +89,7 @@ class SimConfig(ServiceConfig):
     resend_s: float = 1.0  # lockstep: re-send the waiting NavState this often (wall s)
     hold_timeout_s: float = 300.0  # a hold older than this (wall s) is dropped: a dead thinker cannot freeze time
     wait_for_camera: bool = False
+    wait_for_sonar: bool = False  # lockstep: wait for the simulated sonar's pings (a sonar with a schedule)
     late_tolerance_s: float = 0.01  # real time: a period stepped later than this after it was due is late
     # Real time: raise the scheduling priority of this process (the loop's timing under load).
     scheduling: SchedulingConfig = dataclasses.field(default_factory=SchedulingConfig)
@@ -156,6 +159,8 @@ class SimService:
         self.holds = bus.subscribe(keys.SIM_HOLD)
         self.decisions = bus.subscribe(keys.DECISION)
         self.frames = bus.subscribe(keys.CAMERA_RAW) if config.wait_for_camera else None
+        self.sonar = bus.subscribe(keys.SONAR_PING) if config.wait_for_sonar else None
+        self.sonar_next_ns = 0  # clock time of the next ping the sonar said it takes (the first: at once)
         self.nav_pub = bus.publisher(keys.NAV_STATE)
         self.clock_pub = bus.publisher(keys.SIM_CLOCK)
         self.episode_pub = bus.publisher(keys.SIM_EPISODE)
@@ -305,6 +310,14 @@ class SimService:
             f = self.frames.take()
             if f is not None and f.state_seq > self.frame_seq:
                 self.frame_seq = f.state_seq
+        if self.sonar is not None:
+            for p in self.sonar.drain():
+                if p.next_ping_ns == 0 and self.sonar_next_ns < 2**62:
+                    # A sonar without a schedule (a real device): nothing to wait for.
+                    log.warning("sonar pings carry no schedule; not waiting for them", extra={"source": p.source})
+                    self.sonar_next_ns = 2**62
+                elif p.state_seq <= self.state.step:
+                    self.sonar_next_ns = max(self.sonar_next_ns, p.next_ping_ns)
 
     # --- outputs ---------------------------------------------------------------------------
 
@@ -412,10 +425,11 @@ class SimService:
             self.stalls_this_wait = 0
         k = self.state.step
         need_frame = cfg.wait_for_camera and k % cfg.camera_decimation == 0 and self.frame_seq < k
-        if self.cmd_for_k is None or need_frame:
+        need_ping = cfg.wait_for_sonar and self.sim.time_ns >= self.sonar_next_ns
+        if self.cmd_for_k is None or need_frame or need_ping:
             waited = now - self.wait_since_ns
             if waited >= _ns(cfg.stall_timeout_s) * (self.stalls_this_wait + 1):
-                what = "thruster_cmd" if self.cmd_for_k is None else "camera_frame"
+                what = "thruster_cmd" if self.cmd_for_k is None else "camera_frame" if need_frame else "sonar_ping"
                 self.stalls_this_wait += 1
                 self.stalls += 1
                 STALLS.labels(what).inc()
