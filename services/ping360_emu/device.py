@@ -38,13 +38,22 @@ from shared.sonar_physics import SonarScene
 
 Vec3 = tuple[float, float, float]
 PROTOCOL_VERSION = (1, 0, 0)
+_TEXT_OR_VARIABLE = frozenset({definitions.COMMON_NACK, definitions.COMMON_ASCII_TEXT, definitions.PING360_DEVICE_DATA,
+                               definitions.PING360_AUTO_DEVICE_DATA})
 
 
 class _Message(PingMessage):  # type: ignore[misc]
-    """brping's PingMessage, able to pack an empty variable field (device_data with no samples).
+    """brping's PingMessage, able to pack an empty variable field (device_data with no samples) and
+    to make a NACK (brping starts its text field as the number 0, then takes its len()).
 
-    brping leaves the field out of the struct format when it is empty but still packs its value;
-    "0s" packs the empty bytes as nothing, so the frame is exactly what brping parses back."""
+    brping leaves an empty field out of the struct format but still packs its value; "0s" packs
+    the empty bytes as nothing, so the frame is exactly what brping parses back."""
+
+    def update_payload_length(self) -> None:
+        fields = self.payload_dict[self.message_id]["field_names"]
+        if fields and isinstance(getattr(self, fields[-1], None), int) and self.message_id in _TEXT_OR_VARIABLE:
+            setattr(self, fields[-1], bytearray())
+        super().update_payload_length()
 
     def get_payload_format(self) -> str:
         fmt: str = super().get_payload_format()

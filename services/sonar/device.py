@@ -63,12 +63,19 @@ class Ping360Link:
                     dev.connect_serial(self.where, self.arg)
             except Exception as e:  # brping raises a bare Exception for a port that does not open
                 raise DeviceError("open", str(e)[:300]) from None
-            ok = dev.initialize()
+            try:
+                ok = dev.initialize()
+            except OSError as e:
+                self._close(dev)
+                raise DeviceError("no_answer", f"{self.name}: {e}") from None
         if not ok:
             self._close(dev)
             raise DeviceError("no_answer", f"no protocol_version / device_data from {self.name}")
         self.dev = dev
-        info = dev.get_device_information()
+        try:
+            info = dev.get_device_information()
+        except OSError:
+            info = None
         self.info = dict(info) if info else {}
         log.info("sonar device open", extra={"device": self.name, "info": self.info})
 
@@ -79,7 +86,10 @@ class Ping360Link:
 
     def _reply(self, ids: list[int]) -> DevicePing | None:
         dev = self._device()
-        msg = dev.wait_message([*ids, definitions.COMMON_NACK], self.timeout_s)
+        try:
+            msg = dev.wait_message([*ids, definitions.COMMON_NACK], self.timeout_s)
+        except OSError as e:  # a UDP peer that went away (ICMP port unreachable), a serial port unplugged
+            raise DeviceError("io", str(e)[:300]) from None
         if msg is None:
             return None
         if msg.message_id == definitions.COMMON_NACK:
@@ -97,23 +107,30 @@ class Ping360Link:
 
     def ping(self, angle_grad: int, s: PingSettings) -> DevicePing | None:
         """Move to `angle_grad`, transmit, wait for device_data (None on a timeout)."""
-        self._device().control_transducer(PING360_MODE, s.gain, angle_grad, s.transmit_duration_us,
-                                          s.sample_period_ticks, s.transmit_frequency_khz, s.number_of_samples,
-                                          1, 0)  # fmt: skip
+        try:
+            self._device().control_transducer(PING360_MODE, s.gain, angle_grad, s.transmit_duration_us,
+                                              s.sample_period_ticks, s.transmit_frequency_khz, s.number_of_samples,
+                                              1, 0)  # fmt: skip
+        except OSError as e:
+            raise DeviceError("io", str(e)[:300]) from None
         return self._reply([definitions.PING360_DEVICE_DATA])
 
     def start_auto(self, pattern: ScanPattern, s: PingSettings, delay_ms: int = 0) -> None:
         """auto_transmit: the head scans start..stop by itself and streams auto_device_data."""
-        self._device().control_auto_transmit(PING360_MODE, s.gain, s.transmit_duration_us, s.sample_period_ticks,
-                                             s.transmit_frequency_khz, s.number_of_samples, pattern.start_grad,
-                                             pattern.stop_grad, pattern.step_grad, delay_ms)  # fmt: skip
+        try:
+            self._device().control_auto_transmit(PING360_MODE, s.gain, s.transmit_duration_us, s.sample_period_ticks,
+                                                 s.transmit_frequency_khz, s.number_of_samples, pattern.start_grad,
+                                                 pattern.stop_grad, pattern.step_grad, delay_ms)  # fmt: skip
+        except OSError as e:
+            raise DeviceError("io", str(e)[:300]) from None
 
     def next_auto(self) -> DevicePing | None:
         return self._reply([definitions.PING360_AUTO_DEVICE_DATA, definitions.PING360_DEVICE_DATA])
 
     def stop_auto(self) -> None:
         if self.dev is not None:
-            self.dev.control_motor_off()
+            with contextlib.suppress(OSError):  # the device is gone already: nothing left to stop
+                self.dev.control_motor_off()
 
     def close(self) -> None:
         if self.dev is not None:

@@ -153,7 +153,9 @@ class SonarService:
             reply: DevicePing | None = self.link.next_auto() if self._auto else self.link.ping(angle, self.scan.settings)
         except DeviceError as e:
             DEVICE_ERRORS.labels(e.kind).inc()
-            log.warning("sonar device error", extra={"error": str(e), "angle_grad": angle})
+            self._timeouts += 1  # a refusal or an I/O error counts towards reopening the link, as silence does
+            if self._timeouts == 1 or self._timeouts % 10 == 0:
+                log.warning("sonar device error", extra={"error": str(e), "angle_grad": angle, "errors": self._timeouts})
             return None
         if reply is None:
             self._timeouts += 1
@@ -194,10 +196,7 @@ class SonarService:
     def close(self) -> None:
         if self.link is not None:
             if self._auto:
-                try:
-                    self.link.stop_auto()
-                except OSError:
-                    pass  # the device is gone already; nothing more to stop
+                self.link.stop_auto()
             self.link.close()
         log.info("sonar stopped", extra={"pings": self.pings, "images": self.images})
 
