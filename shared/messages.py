@@ -177,8 +177,9 @@ class SonarPing(Message):
     speed_of_sound_mps: float = spec(1500.0, unit="m/s", ge=1300.0, le=1700.0)
     data: bytes = spec(max_len=SONAR_MAX_SAMPLES, doc="number_of_samples intensities, nearest first")
     pose_valid: bool = spec(False, doc="position_ned_m and yaw_rad hold the vehicle's pose at the ping")
-    position_ned_m: Vec3 = spec(ZERO3, unit="m", ge=-BIG, le=BIG)
+    position_ned_m: Vec3 = spec(ZERO3, unit="m", ge=-BIG, le=BIG, doc="the vehicle's (NavState), not the head's")
     yaw_rad: float = spec(0.0, unit="rad", ge=-100.0, le=100.0)
+    head_frd_m: Vec3 = spec(ZERO3, unit="m", ge=-100.0, le=100.0, doc="where the head sits on the vehicle (body FRD)")
     next_ping_ns: int = spec(0, unit="ns", ge=0, doc="clock time of the next ping (a simulated sonar's schedule); "
                              "0: unknown")
     source: str = spec("", max_len=256)

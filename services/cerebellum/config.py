@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal
 
+from services.cerebellum.guard import GuardConfig, Toggle
 from shared.config import ConfigError, ServiceConfig
 from shared.lockstep import CEREBELLUM, OptionalParticipant, Participant
 from shared.messages import BrainMode
@@ -70,9 +71,15 @@ class CerebellumConfig(ServiceConfig):
     idle_wait_s: float = 0.02  # wall: run-loop wait for bus activity between polls
     # Plan and progress survive a restart here (state.json, written atomically); '' = not kept.
     state_dir: str = ""
+    # Sonar: the fan as the executor's second image (auto: whenever a sonar publishes one; on: wait
+    # for it in lockstep, as for the camera frame; off: camera only), and the collision guard.
+    sonar_image: Toggle = "auto"
+    sonar_image_max_age_s: float = 3.0  # clock: an older fan is not shown
+    sonar_wait_s: float = 2.0  # wall, lockstep: how long to wait for the sonar's picture or pings of the paused step
+    guard: GuardConfig = dataclasses.field(default_factory=GuardConfig)
 
     def __post_init__(self) -> None:
-        positive = ("frame_wait_s", "pause_ack_timeout_s", "motion_timeout_s", "plan_timeout_s", "plan_retry_s",
+        positive = ("frame_wait_s", "pause_ack_timeout_s", "sonar_image_max_age_s", "sonar_wait_s", "motion_timeout_s", "plan_timeout_s", "plan_retry_s",
                     "plan_retry_max_s", "hold_refresh_s", "telemetry_period_s", "idle_wait_s", "brain_retry_s",
                     "brain_retry_max_s", "brain_outage_abort_s", "step_s")  # fmt: skip
         for name in positive:

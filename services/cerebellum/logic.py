@@ -10,9 +10,11 @@ they must happen: messages to publish, one model question (`AskModel`, answered 
 notes to count and log, and the state to keep for a restart. The service around it only does I/O.
 
 Step cycle: hold the sim clock (lockstep) -> wait for the pause ack -> pick the newest frame
-rendered at or before the paused step -> ask the executor model -> release the clock -> let
-`think_latency_s` of clock time pass -> publish the decision and the motion command -> wait for
-the MPC to report it done (or a timeout) -> next step. A brain that fails is asked again with
+rendered at or before the paused step (and, with a sonar, the newest fan) -> ask the executor
+model -> release the clock -> let `think_latency_s` of clock time pass -> the collision guard
+(guard.py) checks the command against the sonar's returns and replaces it by hold if it would come
+too close -> publish the decision and the motion command -> wait for the MPC to report it done
+(or a timeout) -> next step. A brain that fails is asked again with
 backoff while the vehicle holds station; after `brain_outage_abort_s` of clock time without one
 good answer the mission ends as a failure that names the brain, the endpoint and the error.
 """
@@ -29,6 +31,7 @@ from typing import Literal
 import numpy as np
 
 from services.cerebellum.config import CerebellumConfig, Rules
+from services.cerebellum.guard import CollisionGuard
 from shared import frames, lockstep
 from shared.clock import Clock
 from shared.frames import FrameError as FrameError  # re-exported: the service catches it from here
@@ -48,6 +51,9 @@ from shared.messages import (
     Plan,
     PlanRequest,
     SimClock,
+    SonarImage,
+    SonarPing,
+    SonarSummary,
     SubTask,
     Telemetry,
 )
@@ -69,6 +75,7 @@ class StepContext:
     frame_seq: int = -1
     model: str = ""
     latency_ms: float = 0.0
+    sonar_image_seq: int = -1
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -245,6 +252,17 @@ class MissionRun:
             ended=self.ended,
         )
 
+    def guarded(self, result: StepResult, reason: str) -> StepResult:
+        """The collision guard replaced this step's motion by a hold: the record and the history say so."""
+        d = result.decision
+        if self.history:
+            self.history[-1] = self._history_line("hold", "low", d.sub_task_done, f"collision guard: {reason}")
+        return dataclasses.replace(
+            result,
+            decision=dataclasses.replace(d, decision="hold", velocity="low", guard_reason=clip(reason, MAX_TEXT)),
+            motion=dataclasses.replace(result.motion, direction="hold", velocity="low"),
+        )
+
     def check_limits(self, elapsed_s: float, time_limit_s: float) -> bool:
         """Before a step: end the run (failure) on its step budget or time limit. True if ended now."""
         if self.ended:
@@ -327,6 +345,7 @@ class MissionRun:
             fallback_reason=clip(fallback_reason, MAX_TEXT),
             frame_seq=max(-1, ctx.frame_seq),
             cmd_id=ctx.cmd_id,
+            sonar_image_seq=max(-1, ctx.sonar_image_seq),
         )
 
 
@@ -347,7 +366,7 @@ class Phase(enum.Enum):
     DONE = "done"  # mission over; holding
 
 
-Output = Literal["hold", "motion", "decision", "plan_request", "telemetry", "status"]
+Output = Literal["hold", "motion", "decision", "plan_request", "telemetry", "status", "sonar_summary"]
 Level = Literal["debug", "info", "warning", "error"]
 
 
@@ -371,6 +390,18 @@ class AskModel:
     state_text: str
     image_jpeg: bytes
     frame_seq: int
+    sonar_jpeg: bytes = b""  # the sonar fan, the second image ('' = none)
+    sonar_note: str = ""  # what the prompt says of it (its geometry and age)
+    sonar_image_seq: int = -1
+
+
+@dataclasses.dataclass(frozen=True)
+class Overridden:
+    """The command the model chose was replaced (the collision guard): tell the model's memory."""
+
+    decision: str
+    velocity: str
+    note: str
 
 
 @dataclasses.dataclass(frozen=True)
@@ -407,7 +438,7 @@ class StepTime:
     model_s: float
 
 
-Action = Send | AskModel | Note | RejectFrame | Save | StepTime
+Action = Send | AskModel | Note | RejectFrame | Save | StepTime | Overridden
 
 
 @dataclasses.dataclass(frozen=True)
@@ -436,6 +467,8 @@ class Inputs:
     plans: Sequence[Plan] = ()
     clock: Sequence[SimClock] = ()
     statuses: Sequence[MotionStatus] = ()
+    sonar_pings: Sequence[SonarPing] = ()
+    sonar_images: Sequence[SonarImage] = ()
 
 
 # Phases in which the cerebellum itself holds no clock (a step's hold starts in READY, ends after LATENCY).
@@ -501,6 +534,13 @@ class StepMachine:
         self._think_started_wall_ns = 0
         self._thinking_ctx: StepContext | None = None
         self._poll_now = 0
+        # Sonar: the guard's returns, the newest ping (its schedule says when the next is due), the fans.
+        self.guard = CollisionGuard(config.guard)
+        self.last_ping: SonarPing | None = None
+        self.sonar_images: deque[SonarImage] = deque(maxlen=4)
+        self.paused_ns = 0  # clock time of the paused step (its pause ack's stamp)
+        self.latency_acked = False
+        self.guard_interventions = 0
 
     # -- the two entry points
     def poll(self, inputs: Inputs) -> list[Action]:
@@ -634,6 +674,13 @@ class StepMachine:
             self.recent_frames.append(frame)
         if inputs.nav is not None:
             self.nav = inputs.nav
+        for p in inputs.sonar_pings:
+            self.guard.add(p)
+            if self.last_ping is None or p.seq >= self.last_ping.seq or p.seq == 0:
+                self.last_ping = p
+        for img in inputs.sonar_images:
+            if self.config.sonar_image != "off":
+                self.sonar_images.append(img)
         for m in inputs.missions:
             self._start_mission(m)
 
@@ -927,6 +974,7 @@ class StepMachine:
             self.phase = Phase.PAUSING
         else:
             self.paused_step = self.nav.seq if self.nav else -1
+            self.paused_ns = now
             self.wait_started_wall_ns = self.wall_ns()
             self.phase = Phase.FRAME_WAIT
 
@@ -940,8 +988,10 @@ class StepMachine:
                 return
             self._note("no pause ack from the simulator; thinking anyway", "warning", count="pause_timeouts")
             self.paused_step = self.nav.seq if self.nav else -1
+            self.paused_ns = self._now()
         else:
             self.paused_step = ack.step
+            self.paused_ns = ack.stamp_ns
         self.wait_started_wall_ns = self.wall_ns()
         self.phase = Phase.FRAME_WAIT
 
@@ -966,6 +1016,9 @@ class StepMachine:
         waited = self.wall_ns() - self.wait_started_wall_ns >= s_to_ns(self.config.frame_wait_s)
         if not fresh and not waited:
             return
+        sonar, sonar_ready = self._sonar_image()
+        if not sonar_ready and self.wall_ns() - self.wait_started_wall_ns < s_to_ns(self.config.sonar_wait_s):
+            return
         if frame is not None and not fresh:
             self._note("stale frame", "debug", count="stale_frames")
             too_old = 0 <= frame.state_seq < self.paused_step - self.config.frame_max_age_steps
@@ -974,9 +1027,37 @@ class StepMachine:
                 self._note("newest frame too old; holding", "warning", frame_step=frame.state_seq,
                            paused_step=self.paused_step)  # fmt: skip
                 frame = None
-        self._think(now, None if frame is None else (frame, image), started_wall_ns=t0)
+        self._think(now, None if frame is None else (frame, image), started_wall_ns=t0, sonar=sonar)
 
-    def _think(self, now: int, frame: tuple[AnyFrame, bytes] | None, started_wall_ns: int) -> None:
+    # -- sonar
+    def _sonar_image(self) -> tuple[SonarImage | None, bool]:
+        """The fan to show with this step (the newest drawn at or before the paused step, not too old),
+        and whether it is final: in lockstep the fan of the paused step may still be on its way (its
+        predecessor says when it is due), so the step waits for it as it does for the camera frame."""
+        if self.config.sonar_image == "off":
+            return None, True
+        step = self.paused_step
+        usable = [i for i in self.sonar_images if step < 0 or i.state_seq <= step]
+        best = max(usable, key=lambda i: (i.state_seq, i.seq), default=None)
+        if best is not None and self.paused_ns - best.stamp_ns > s_to_ns(self.config.sonar_image_max_age_s):
+            best = None
+        if not self.config.lockstep or step < 0:
+            return best, True
+        if best is None:
+            return None, self.config.sonar_image != "on"
+        return best, best.next_image_ns == 0 or best.next_image_ns > self.paused_ns
+
+    def _pings_complete(self, at_ns: int) -> bool:
+        """Lockstep: every ping due by `at_ns` is in (the newest says when the next is due)."""
+        if not self.config.lockstep or not self.guard.active:
+            return True
+        p = self.last_ping
+        if p is None:
+            return self.config.guard.enabled != "on"
+        return p.next_ping_ns == 0 or p.next_ping_ns > at_ns
+
+    def _think(self, now: int, frame: tuple[AnyFrame, bytes] | None, started_wall_ns: int,
+               sonar: SonarImage | None = None) -> None:  # fmt: skip
         run = self.current
         assert run is not None
         self._think_started_wall_ns = started_wall_ns  # the step's cost includes checking and encoding its frame
@@ -984,17 +1065,24 @@ class StepMachine:
         if frame is None:
             self._decided(now, run.on_failure("no_frame", StepContext(stamp_ns=now, cmd_id=cmd_id)), model_s=0.0)
             return
-        self._thinking_ctx = StepContext(stamp_ns=now, cmd_id=cmd_id, frame_seq=frame[0].seq)
+        sonar_note = ""
+        if sonar is not None:
+            age_s = max(0.0, (self.paused_ns - sonar.stamp_ns) / 1e9)
+            sonar_note = f"{sonar.description} ({age_s:.1f} s old)"
+        self._thinking_ctx = StepContext(stamp_ns=now, cmd_id=cmd_id, frame_seq=frame[0].seq,
+                                         sonar_image_seq=sonar.seq if sonar is not None else -1)  # fmt: skip
         self.phase = Phase.THINKING
         self._emit(AskModel(
             mission=run.mission.text, sub_task=run.current_sub_task(), sub_task_index=run.sub_task_index,
             plan=run.plan, history=tuple(run.history), state_text=state_text(self.nav), image_jpeg=frame[1],
-            frame_seq=frame[0].seq,
+            frame_seq=frame[0].seq, sonar_jpeg=sonar.data if sonar is not None else b"", sonar_note=sonar_note,
+            sonar_image_seq=sonar.seq if sonar is not None else -1,
         ))  # fmt: skip
 
     def _decided(self, now: int, result: StepResult, model_s: float) -> None:
         """The step is decided: charge the think latency (a hold at an exact step, or clock time)."""
         self.latency_target_step = -1
+        self.latency_acked = False
         latency_steps = round(self.config.think_latency_s / self.config.step_s)
         if self.config.lockstep and self.config.exact_latency and self.paused_step >= 0 and latency_steps > 0:
             # Charge the think time exactly: time runs for `latency_steps` steps and stops again,
@@ -1020,12 +1108,23 @@ class StepMachine:
         if self.pending is None:
             return
         if self.latency_target_step >= 0:
-            if not any(c.paused and c.step >= self.latency_target_step for c in self._take_clock()):
-                if self.wall_ns() - self.wait_started_wall_ns < s_to_ns(self.config.pause_ack_timeout_s):
-                    return
-                self._note("no pause ack at the end of the think time; sending anyway", "warning",
-                           count="pause_timeouts")  # fmt: skip
+            if not self.latency_acked:
+                ack = next((c for c in self._take_clock() if c.paused and c.step >= self.latency_target_step), None)
+                if ack is None:
+                    if self.wall_ns() - self.wait_started_wall_ns < s_to_ns(self.config.pause_ack_timeout_s):
+                        return
+                    self._note("no pause ack at the end of the think time; sending anyway", "warning",
+                               count="pause_timeouts")  # fmt: skip
+                self.latency_acked = True
+                self.paused_ns = ack.stamp_ns if ack is not None else now
+                self.wait_started_wall_ns = self.wall_ns()
+            # The guard judges on every ping up to this step: wait (bounded) for the last of them.
+            if not self._pings_complete(self.paused_ns) and (
+                self.wall_ns() - self.wait_started_wall_ns < s_to_ns(self.config.sonar_wait_s)
+            ):
+                return
             self.latency_target_step = -1
+            self.latency_acked = False
             self._send_decision(now)
             self._hold_clock(False, "think time charged")
             return
@@ -1038,6 +1137,14 @@ class StepMachine:
         result = self.pending
         self.pending = None
         stamp = self._now()
+        verdict = self.guard.check(result.motion.direction, result.motion.velocity, self.nav, stamp)
+        if not verdict.allowed and self.current is not None:
+            m = result.motion
+            result = self.current.guarded(result, verdict.reason)
+            self.guard_interventions += 1
+            self._note("collision guard: motion replaced by hold", "warning", count="guard", label=m.direction,
+                       direction=m.direction, velocity=m.velocity, reason=verdict.reason, step=result.decision.step)  # fmt: skip
+            self._emit(Overridden("hold", "low", f"collision guard: {verdict.reason}"))
         self.motion_deadline_ns = now + s_to_ns(self.config.motion_timeout_s)
         self.phase = Phase.EXECUTING
         # Saved before it goes out: a kill between the two costs this step's record, never a step number twice.
@@ -1122,6 +1229,10 @@ class StepMachine:
         )
         self._hand_to_link()
         self._emit(Send("telemetry", msg))
+        if self.guard.pings:
+            # 8 bytes of nearest returns per sector: what shore can know of the sonar over an acoustic link.
+            self._hand_to_link()
+            self._emit(Send("sonar_summary", SonarSummary(stamp_ns=now, nearest_dm=self.guard.summary(nav, now))))
 
 
 # --- frames and state --------------------------------------------------------------------------

@@ -1,10 +1,12 @@
 """Cerebellum: the vehicle's executor brain, one model call per step, and the single-brain baseline.
 
 Consumes `mission` / `downlink/mission` (a mission), `downlink/plan` (the cloud brain's plan),
-`camera/enhanced` (or `camera/raw`), `nav/state`, `sim/clock` (the lockstep pause ack) and
-`motion/status`. Produces `uplink/plan_request`, `sim/hold` (lockstep), `decision` (every step's
-record), `motion/cmd` (one discrete command a step), `mission/status` (on every change of the
-mission's state) and `uplink/telemetry`.
+`camera/enhanced` (or `camera/raw`), `nav/state`, `sim/clock` (the lockstep pause ack),
+`motion/status` and, from a sonar, `sonar/ping` (the collision guard's returns) and `sonar/image`
+(the executor's second image). Produces `uplink/plan_request`, `sim/hold` (lockstep), `decision`
+(every step's record), `motion/cmd` (one discrete command a step, after the collision guard),
+`mission/status` (on every change of the mission's state), `uplink/telemetry` and
+`uplink/sonar_summary` (8 bytes of nearest returns, with the telemetry).
 
 This class only does I/O: it drains its inputs into the step machine (`logic.StepMachine`, the
 whole step cycle), publishes the messages the machine returns, asks the executor model when the
@@ -80,6 +82,9 @@ STATE_EVENTS = Counter(
     "State file events: saved, resumed, not_ours, unreadable, save_failed, duplicate_mission",
     ["event"],
 )
+GUARD = Counter("uvla_cerebellum_guard_interventions_total",
+                "Motion commands the collision guard replaced by hold, by the direction refused", ["direction"])
+NEAREST = Gauge("uvla_cerebellum_sonar_nearest_ahead_m", "Nearest sonar return in the corridor ahead (m; -1: none)")
 STEP_GAUGE = Gauge("uvla_cerebellum_step", "Steps taken in the current mission")
 SUB_TASK_GAUGE = Gauge("uvla_cerebellum_sub_task_index", "Index of the sub-task being executed (-1: none)")
 
@@ -87,7 +92,7 @@ _LEVELS = {"debug": logging.DEBUG, "info": logging.INFO, "warning": logging.WARN
 _COUNTED: dict[str, Counter] = {
     "missions": MISSIONS, "plan_requests": PLAN_REQUESTS, "plans": PLANS, "frames_rejected": FRAMES_REJECTED,
     "stale_frames": STALE_FRAMES, "pause_timeouts": PAUSE_TIMEOUTS, "motion_timeouts": MOTION_TIMEOUTS,
-    "motion_aborted": MOTION_ABORTED, "state_events": STATE_EVENTS,
+    "motion_aborted": MOTION_ABORTED, "state_events": STATE_EVENTS, "guard": GUARD,
 }  # fmt: skip
 
 
@@ -114,6 +119,8 @@ class Cerebellum:
         self.navs = bus.subscribe(keys.NAV_STATE)
         self.sim_clock = bus.subscribe(keys.SIM_CLOCK)
         self.statuses = bus.subscribe(keys.MOTION_STATUS)
+        self.sonar_pings = bus.subscribe(keys.SONAR_PING)
+        self.sonar_images = bus.subscribe(keys.SONAR_IMAGE)
         self.outputs: dict[Output, Publisher[Any]] = {
             "plan_request": bus.publisher(keys.UPLINK_PLAN_REQUEST),
             "hold": bus.publisher(keys.SIM_HOLD),
@@ -121,6 +128,7 @@ class Cerebellum:
             "motion": bus.publisher(keys.MOTION_CMD),
             "telemetry": bus.publisher(keys.UPLINK_TELEMETRY),
             "status": bus.publisher(keys.MISSION_STATUS),
+            "sonar_summary": bus.publisher(keys.UPLINK_SONAR_SUMMARY),
         }
         # A state file of another stack (vehicle id, key prefix) is never taken up.
         identity = f"{config.bus.vehicle_id}/{config.bus.key_prefix}"
@@ -169,6 +177,8 @@ class Cerebellum:
             plans=self.plans.drain(),
             clock=self.sim_clock.drain(),
             statuses=self.statuses.drain(),
+            sonar_pings=self.sonar_pings.drain(),
+            sonar_images=self.sonar_images.drain(),
         )
         ask = self._act(self.machine.poll(inputs))
         while ask is not None:
@@ -208,6 +218,10 @@ class Cerebellum:
             elif isinstance(a, logic.StepTime):
                 STEP_SECONDS.observe(a.step_s)
                 OVERHEAD_SECONDS.observe(max(0.0, a.step_s - a.model_s))
+            elif isinstance(a, logic.Overridden):
+                overridden = getattr(self.executor, "overridden", None)
+                if callable(overridden):  # the model's memory must say what really happened
+                    overridden(a.decision, a.velocity, a.note)
         return ask
 
     def _send(self, out: Output, msg: Message) -> None:
@@ -222,6 +236,9 @@ class Cerebellum:
 
     def _count_decision(self, d: Decision) -> None:
         DECISIONS.labels(d.decision).inc()
+        if self.machine.guard.pings:
+            ahead = self.machine.guard.nearest_ahead_m(self.machine.nav, self.clock.now_ns())
+            NEAREST.set(ahead if ahead != float("inf") else -1.0)
         if d.fallback:
             FALLBACKS.labels(d.fallback_reason.split(":", 1)[0][:64]).inc()
         STEP_GAUGE.set(d.step)
@@ -241,10 +258,12 @@ class Cerebellum:
     def _ask_model(self, q: AskModel) -> Answer:
         """The one blocking call of a pass; whatever goes wrong becomes a counted, safe answer (a hold)."""
         t0 = perf_ns()
+        # The sonar fan goes as a second image only when there is one (an executor without it is asked as before).
+        sonar = {"sonar_jpeg": q.sonar_jpeg, "sonar_note": q.sonar_note} if q.sonar_jpeg else {}
         try:
             reply, chat = self.executor.decide(
                 mission=q.mission, sub_task=q.sub_task, sub_task_index=q.sub_task_index, plan=q.plan,
-                history=q.history, state_text=q.state_text, image_jpeg=q.image_jpeg,
+                history=q.history, state_text=q.state_text, image_jpeg=q.image_jpeg, **sonar,
             )  # fmt: skip
         except (VlmError, BadReply) as e:
             latency_ms = (perf_ns() - t0) / 1e6

@@ -165,6 +165,8 @@ CONFIG_CLASSES: dict[str, str] = {
     "services.ardusub_emu": "services.ardusub_emu.service:ArduSubEmuConfig",
     "services.foxglove_live": "services.foxglove_live.config:FoxgloveLiveConfig",
     "services.ros2_bridge": "services.ros2_bridge.config:Ros2BridgeConfig",
+    "services.sonar": "services.sonar.config:SonarConfig",
+    "services.ping360_emu": "services.ping360_emu.service:Ping360EmuConfig",
 }
 
 # (what, ((service, dotted key), ...), zero means "not set"): values that must be equal.

@@ -26,6 +26,8 @@ def mission_parser(prog: str = "uvla mission") -> argparse.ArgumentParser:
     p.add_argument("--turbidity", type=float, default=-1.0, metavar="NTU", help="override the scenario's water")
     p.add_argument("--link", default="", help="underwater link profile (e.g. acoustic_m64, none)")
     p.add_argument("--seed", type=int, default=-1, help="random seed (default: the scenario's)")
+    p.add_argument("--sonar", choices=["on", "off"], default="off",
+                   help="the scanning sonar: its fan as the executor's second image and the collision guard")
     t = p.add_mutually_exclusive_group()
     t.add_argument("--lockstep", dest="lockstep", action="store_true", default=True, help="deterministic (default)")
     t.add_argument("--realtime", dest="lockstep", action="store_false", help="sim on the wall clock")
@@ -76,7 +78,7 @@ def _options(args: argparse.Namespace, _overrides: Callable[[list[str]], dict[st
         enhance=args.enhance == "on", turbidity_ntu=args.turbidity, link=args.link, seed=args.seed,
         lockstep=args.lockstep, report_dir=args.report, local_url=args.local_url, local_model=args.local_model,
         cloud_url=args.cloud_url, cloud_model=args.cloud_model, think_latency_s=args.think_latency,
-        wall_limit_s=args.wall_limit, extra=_overrides(args.set),
+        wall_limit_s=args.wall_limit, sonar=args.sonar == "on", extra=_overrides(args.set),
     )  # fmt: skip
 
 

@@ -6,7 +6,9 @@ delivery); the link emulator charges its delays in sim time and the embedded mod
 through httpx's WSGI transport, so client, prompts and parsing are the real ones. Two
 differences, both invisible to the trajectory: the poll order is fixed (so the run is exactly
 repeatable), and the camera renders only the frames the cerebellum asks for (a frame is a pure
-function of the pose and the step; rendering the unused 90 % would only cost time).
+function of the pose and the step; rendering the unused 90 % would only cost time). With the sonar
+(`MissionOptions.sonar`) the simulated sonar answers every state right after the simulator steps,
+so it pings exactly where the multi-process lockstep has it ping (there the simulator waits for it).
 A parity test (tests/mission/test_parity.py) checks the outcome and trajectory against the
 multi-process Zenoh run for the same scenario and seed.
 """
@@ -31,6 +33,8 @@ from services.mission.benchmark import LOW_LIGHT_IRRADIANCE, EpisodeSpec
 from services.mission.runner import MissionOptions, overrides
 from services.mpc.service import MpcConfig, MpcService
 from services.sim.service import SimConfig, SimService
+from services.sonar.config import SonarConfig
+from services.sonar.service import SonarService
 from shared import keys
 from shared.bus import MemoryBus
 from shared.clock import SimClock, WallClock
@@ -48,15 +52,16 @@ def _cfg(cls: type[Any], name: str, sets: list[str]) -> Any:
     return load(cls, name, file=LOCAL / f"{name}.toml", env={}, overrides=sets)
 
 
-def options_for(spec: EpisodeSpec) -> MissionOptions:
+def options_for(spec: EpisodeSpec, sonar: bool = False) -> MissionOptions:
     sc = load_scenario(spec.scenario)
     return MissionOptions(text=sc.mission, scenario=spec.scenario, mode=spec.mode, controller=spec.controller,
-                          enhance=spec.enhance, turbidity_ntu=spec.ntu, seed=spec.seed)  # fmt: skip
+                          enhance=spec.enhance, turbidity_ntu=spec.ntu, seed=spec.seed, sonar=sonar)  # fmt: skip
 
 
-def run_episode(spec: EpisodeSpec, max_wall_s: float = 600.0) -> dict[str, Any]:
-    """Run one episode to its verdict; returns the benchmark's CSV row fields."""
-    opts = options_for(spec)
+def run_episode(spec: EpisodeSpec, max_wall_s: float = 600.0, *, sonar: bool = False) -> dict[str, Any]:
+    """Run one episode to its verdict; returns the benchmark's CSV row fields. `sonar`: with the
+    simulated sonar, its fan shown to the executor and the collision guard on."""
+    opts = options_for(spec, sonar)
     sets = overrides(opts)
     if spec.low_light:
         sets["camera"].append(f"irradiance_scale={LOW_LIGHT_IRRADIANCE}")
@@ -64,7 +69,8 @@ def run_episode(spec: EpisodeSpec, max_wall_s: float = 600.0) -> dict[str, Any]:
 
 
 def run_composed(opts: MissionOptions, sets: dict[str, list[str]], max_wall_s: float = 600.0,
-                 trajectory: list[NavState] | None = None) -> dict[str, Any]:  # fmt: skip
+                 trajectory: list[NavState] | None = None, executor: Any = None) -> dict[str, Any]:  # fmt: skip
+    """`executor`: a stand-in for the executor model (the embedded one over its HTTP API when None)."""
     bus = MemoryBus()
     clock = SimClock()
     bus.on_message(keys.SIM_CLOCK, lambda m: clock.update(m.stamp_ns))
@@ -73,7 +79,7 @@ def run_composed(opts: MissionOptions, sets: dict[str, list[str]], max_wall_s: f
     if trajectory is not None:
         bus.on_message(keys.NAV_STATE, trajectory.append)
     # The sim does not wait for every camera step here: frames are rendered on demand (see above).
-    sim_cfg = _cfg(SimConfig, "sim", [*sets["sim"], "wait_for_camera=false"])
+    sim_cfg = _cfg(SimConfig, "sim", [*sets["sim"], "wait_for_camera=false", "wait_for_sonar=false"])
     cam_cfg = _cfg(CameraConfig, "camera", sets["camera"])
     mpc_cfg = _cfg(MpcConfig, "mpc", sets["mpc"])
     link_cfg = _cfg(LinkEmuConfig, "link_emu", sets["link_emu"])
@@ -85,6 +91,7 @@ def run_composed(opts: MissionOptions, sets: dict[str, list[str]], max_wall_s: f
     # Image-quality metrics are for people watching, not for the decisions: skipped here (~10 % of the time).
     enhance = EnhanceService(_cfg(EnhanceConfig, "enhance", [*sets["enhance"], "quality_metrics=false"]), bus, clock)
     mpc = MpcService(mpc_cfg, bus, clock)
+    sonar = SonarService(_cfg(SonarConfig, "sonar", sets.get("sonar", [])), bus, clock) if opts.sonar else None
     link = LinkEmu(link_cfg, bus, clock, shore_bus=bus)
     app = App()
     clients = []
@@ -95,7 +102,8 @@ def run_composed(opts: MissionOptions, sets: dict[str, list[str]], max_wall_s: f
         return c
 
     gateway = BrainGateway(gw_cfg, bus, clock, planner=Planner(client(gw_cfg.vlm)))
-    cerebellum = Cerebellum(cb_cfg, bus, clock, executor=Executor(client(cb_cfg.vlm), mode=cb_cfg.mode))
+    cerebellum = Cerebellum(cb_cfg, bus, clock,
+                            executor=executor or Executor(client(cb_cfg.vlm), mode=cb_cfg.mode))  # fmt: skip
     episodes = bus.subscribe(keys.SIM_EPISODE)
     decisions: list[Decision] = []
     bus.on_message(keys.DECISION, decisions.append)
@@ -112,6 +120,8 @@ def run_composed(opts: MissionOptions, sets: dict[str, list[str]], max_wall_s: f
     try:
         while verdict is None:
             sim.poll()
+            if sonar is not None:
+                sonar.poll()
             if not mission_sent:
                 bus.publish(keys.MISSION, Mission(mission_id=1, text=opts.text))
                 mission_sent = True
@@ -145,6 +155,8 @@ def run_composed(opts: MissionOptions, sets: dict[str, list[str]], max_wall_s: f
         "model_calls": len(decisions) + gateway.answered,
         "link_bytes": link_bytes,
         "fallbacks": sum(1 for d in decisions if d.fallback),
+        "guard_interventions": sum(1 for d in decisions if d.guard_reason),
+        "sonar_pings": sonar.pings if sonar is not None else 0,
     }
 
 

@@ -55,6 +55,9 @@ class MissionOptions:
     wall_limit_s: float = 600.0
     stack_file: str = str(DEFAULT_STACK)
     vehicle: str = "auv0"
+    # The scanning sonar (services/sonar, simulated), its fan as the executor's second image and the
+    # collision guard; off: the stack runs without the sonar service.
+    sonar: bool = False
     extra: dict[str, list[str]] = dataclasses.field(default_factory=dict)
 
     def validate(self) -> None:
@@ -87,7 +90,17 @@ def overrides(o: MissionOptions) -> dict[str, list[str]]:
         "link_emu": [f"scenario={_q(o.scenario)}", f"clock={_q(clock)}"],
         "brain_gateway": [],
         "recorder": [f"out_dir={_q(str(Path(o.report_dir).resolve()))}", 'name="mission"'],
+        "sonar": [],
     }
+    if o.sonar:
+        # Lockstep: the simulator waits for each ping, the cerebellum for the fan and the guard's pings.
+        out["sim"].append(f"wait_for_sonar={'true' if o.lockstep else 'false'}")
+        out["sonar"] += [f"scenario={_q(o.scenario)}", f"turbidity_ntu={o.turbidity_ntu}", f"seed={o.seed}",
+                         f"clock={_q(clock)}"]  # fmt: skip
+        out["cerebellum"] += ['sonar_image="on"', 'guard.enabled="on"']
+    else:
+        out["sim"].append("wait_for_sonar=false")
+        out["cerebellum"] += ['sonar_image="off"', 'guard.enabled="off"']
     if o.link:
         out["link_emu"].append(f"underwater_profile={_q(o.link)}")
     if o.local_url:
@@ -245,6 +258,10 @@ def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | Non
         o.validate()  # it may be empty now
         scenario = load_scenario(o.scenario)
         stack = stack or load_stack(o.stack_file)
+        if o.sonar and "sonar" not in stack.names():
+            raise ValueError("--sonar on needs a stack with the sonar service (deploy/local/stack.toml has one)")
+        if not o.sonar and "sonar" in stack.names():
+            stack = stack.select(without=["sonar"])
         sets = overrides(o)
         check_stack(stack, sets)
     except ValueError as e:  # ScenarioError, StackError are ValueErrors
@@ -290,7 +307,8 @@ def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | Non
             result = MissionResult(EXIT_CONFIG, "error", f"the stack did not start: {e}", time.monotonic() - t_start)
             return result
         progress.line(f"mission: {o.text!r} in scenario {scenario.name} ({'lockstep' if o.lockstep else 'real time'},"
-                      f" {o.mode}, {o.controller}, enhance {'on' if o.enhance else 'off'})")  # fmt: skip
+                      f" {o.mode}, {o.controller}, enhance {'on' if o.enhance else 'off'},"
+                      f" sonar {'on' if o.sonar else 'off'})")  # fmt: skip
         cfg = BusConfig(connect=(launcher.endpoint,), vehicle_id=o.vehicle, key_prefix=prefix)
         with ZenohBus.open(cfg) as bus:
             launcher.on_event = _recovery(bus, o, progress)

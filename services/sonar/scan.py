@@ -47,7 +47,8 @@ class Scan:
             transmit_frequency_khz=s.transmit_frequency_khz, range_m=s.bin_m(self.speed_of_sound_mps) * len(data),
             speed_of_sound_mps=self.speed_of_sound_mps, data=data, pose_valid=nav is not None,
             position_ned_m=nav.position_ned_m if nav is not None else (0.0, 0.0, 0.0),
-            yaw_rad=nav.euler_rad[2] if nav is not None else 0.0, next_ping_ns=next_ping_ns, source=source[:256],
+            yaw_rad=nav.euler_rad[2] if nav is not None else 0.0, head_frd_m=self.mount.position_frd_m,
+            next_ping_ns=next_ping_ns, source=source[:256],
         )  # fmt: skip
 
 
@@ -118,8 +119,8 @@ class FanPublisher:
         data = np.frombuffer(ping.data, dtype=np.uint8)
         yaw = ping.yaw_rad if ping.pose_valid else 0.0
         self.acc.add(yaw + ping.bearing_rad, grad_to_rad(ping.step_grad), data, ping.range_m, ping.stamp_ns)
-        if self.acc.pings % self.every:
-            return None
+        if (self.acc.pings - 1) % self.every:
+            return None  # a picture after the first ping, then every `every` pings
         img = self.acc.render(yaw, ping.stamp_ns)
         next_ns = 0
         if self.schedule_ns and ping.next_ping_ns:

@@ -97,6 +97,17 @@ def _plan_text(plan: Sequence[SubTask], current: int) -> str:
     return "\n".join(lines)
 
 
+CAMERA_ONLY = "The attached image is the current forward camera view."
+
+
+def images_text(sonar_note: str) -> str:
+    """What the attached images are: the camera alone, or the camera and the sonar fan (its geometry)."""
+    if not sonar_note:
+        return CAMERA_ONLY
+    return ("The first attached image is the current forward camera view; the second is the "
+            f"{one_line(sonar_note, _FIELD_MAX)}.")  # fmt: skip
+
+
 def _history_text(history: Sequence[str]) -> str:
     recent = list(history)[-MAX_HISTORY:]
     return "\n".join(f"- {one_line(h, _FIELD_MAX)}" for h in recent) if recent else "(none yet)"
@@ -134,12 +145,15 @@ class Executor:
         plan: Sequence[SubTask],
         history: Sequence[str],
         state_text: str,
+        sonar_note: str = "",
     ) -> str:
         last = one_line(self._last, 2 * MAX_TEXT) or "(none yet)"  # the model's memory: never cut
+        images = images_text(sonar_note)
         state = one_line(state_text, _FIELD_MAX) or "(unknown)"
         mission_q = quoted(mission_text(mission))
         if self.mode == "sbm":
-            return self.user_template.render(mission=mission_q, history=_history_text(history), state=state, last=last)
+            return self.user_template.render(mission=mission_q, history=_history_text(history), state=state, last=last,
+                                             images=images)  # fmt: skip
         task = sub_task or SubTask(instruction=mission, done_when="the mission is accomplished")
         return self.user_template.render(
             mission=mission_q,
@@ -151,7 +165,13 @@ class Executor:
             history=_history_text(history),
             state=state,
             last=last,
+            images=images,
         )
+
+    def overridden(self, decision: str, velocity: str, note: str) -> None:
+        """The vehicle did not do what the model said (the collision guard held it): its memory says so."""
+        if self._last:
+            self._last = f"{decision} {velocity}: ({note}) " + self._last.split(": ", 1)[-1]
 
     def decide(
         self,
@@ -162,12 +182,18 @@ class Executor:
         history: Sequence[str],
         state_text: str,
         image_jpeg: bytes,
+        sonar_jpeg: bytes = b"",
+        sonar_note: str = "",
     ) -> tuple[ModelDecision, ChatResult]:
+        """`sonar_jpeg`: the sonar fan, sent as a second image after the camera's; `sonar_note` says
+        what it is (shared/sonar_fan.py FanGeometry.describe and its age)."""
         if mission != self._mission:
             self._mission = mission
             self._last = ""
-        user = self.user_prompt(mission, sub_task, sub_task_index, plan, history, state_text)
-        images = (image_jpeg,) if image_jpeg else ()
+        with_sonar = bool(sonar_jpeg and image_jpeg)
+        user = self.user_prompt(mission, sub_task, sub_task_index, plan, history, state_text,
+                                sonar_note=(sonar_note or "sonar fan") if with_sonar else "")  # fmt: skip
+        images = (image_jpeg, sonar_jpeg) if with_sonar else (image_jpeg,) if image_jpeg else ()
         try:
             reply, result = _ask(
                 self.client, f"executor_{self.mode}", self.system_template.render(), user, images,

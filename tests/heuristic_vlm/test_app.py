@@ -14,6 +14,7 @@ import pytest
 from bench.bombs import jpeg_bomb, png_bomb
 from services.heuristic_vlm.app import IMAGES_REJECTED, App, Faults
 from services.heuristic_vlm.service import HttpServer
+from shared.vlm.brains import CAMERA_ONLY
 from shared.vlm.prompts import render
 from shared.vlm.replies import DECISION_SCHEMA, parse_decision, parse_plan
 from tests.vlm.helpers import MISSION, synthetic_view
@@ -35,7 +36,8 @@ def server() -> Iterator[Callable[..., HttpServer]]:
 
 def executor_messages(image: bytes) -> list[dict[str, Any]]:
     user = render("executor_user", mission=MISSION, plan="(no plan)", number=1, count=1, sub_task=MISSION,
-                  done_when="there", history="(none yet)", state="depth 1.5 m", last="(none yet)")  # fmt: skip
+                  done_when="there", history="(none yet)", state="depth 1.5 m", last="(none yet)",
+                  images=CAMERA_ONLY)  # fmt: skip
     url = "data:image/jpeg;base64," + base64.b64encode(image).decode()
     return [
         {"role": "system", "content": render("executor_system")},

@@ -148,7 +148,7 @@ def test_the_service_on_a_memory_bus_publishes_a_picture_every_n_pings() -> None
         bus.publish(keys.NAV_STATE, nav(k))
         svc.poll()
     expected = 1 + 59 * 20_000_000 // svc.scan.duration_ns  # ping n is due at n x 25.4 ms
-    assert svc.pings == expected and svc.images == expected // 4
+    assert svc.pings == expected and svc.images == (expected + 3) // 4  # after ping 0, 4, 8, ...
     # A re-sent state: its pings again, not drawn twice.
     before = svc.pings
     bus.publish(keys.NAV_STATE, nav(59))
