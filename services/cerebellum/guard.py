@@ -44,7 +44,9 @@ class GuardConfig:
     """`[cerebellum.guard]`."""
 
     enabled: Toggle = "auto"
-    clearance_m: float = 0.5  # hull surface to a return, at the end of (and along) the motion
+    # Hull surface to a return along the motion. Less than the goal radii (0.6-0.8 m from the centre,
+    # 0.3-0.5 m from the hull): the guard keeps the vehicle off things, not from reaching its goal.
+    clearance_m: float = 0.25
     hull_radius_m: float = 0.3  # the vehicle as a vertical cylinder (the simulator's collision hull)
     overshoot_m: float = 0.1  # braking beyond the nominal travel of a cycle
     threshold: int = 110  # sample intensity (0..255) that counts as an echo

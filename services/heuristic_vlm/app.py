@@ -28,9 +28,11 @@ from prometheus_client import Counter, Histogram
 
 from services.heuristic_vlm.planner import make_plan
 from services.heuristic_vlm.policy import PolicyParams, decide, read_prompt
+from services.heuristic_vlm.sonar_view import find_contacts
 from services.heuristic_vlm.vision import decode_image
 from shared import frames
 from shared.config import ConfigError
+from shared.sonar_fan import parse_description
 from shared.text import unquoted
 
 log = logging.getLogger("uvla.heuristic_vlm")
@@ -258,7 +260,10 @@ class HeuristicModel:
             return content, plan.reasoning, role
         if role == "executor":
             view = read_prompt(req.system, req.user)
-            r = decide(view, images[0] if images else None, self.params)
+            # A second image with the prompt's "sonar fan: ..." line is the sonar's (shared/sonar_fan.py).
+            geometry = parse_description(req.user, images[1].shape[1]) if len(images) > 1 else None
+            contacts = find_contacts(images[1], geometry) if geometry is not None else None
+            r = decide(view, images[0] if images else None, self.params, sonar=contacts)
             content = json.dumps(
                 {
                     "reasoning": r.reasoning,

@@ -22,6 +22,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from services.heuristic_vlm.planner import parse_mission
+from services.heuristic_vlm.sonar_view import SEARCHING, Contact, assist
 from services.heuristic_vlm.vision import (
     COLOURS,
     CameraModel,
@@ -396,7 +397,25 @@ def _subtask_kind(text: str) -> str:
     return "approach"
 
 
-def decide(view: PromptView, image: np.ndarray | None, p: PolicyParams) -> PolicyReply:
+def decide(view: PromptView, image: np.ndarray | None, p: PolicyParams,
+           sonar: Sequence[Contact] | None = None) -> PolicyReply:
+    """One decision from the camera image (and, when the request has a sonar fan, its contacts).
+
+    --- sonar: the only place the sonar enters the policy (sonar_view.assist) -----------------------
+    The camera decides as it always has; the sonar's contacts then change that decision in two
+    delimited ways: a forward step into an echo becomes a turn (obstacles it can only hear), and a
+    search rotation turns or moves towards the nearest compact echo out of camera range when the
+    mission goes to a pillar or a buoy (candidate targets). Without a fan (`sonar` None) nothing changes.
+    """
+    reply = _decide_camera(view, image, p)
+    if sonar is None:
+        return reply
+    spec = parse_mission(view.mission)
+    seek = not isinstance(spec, str) and _goal(spec).kind in ("pillar", "buoy")
+    return assist(reply, sonar, seek=seek)
+
+
+def _decide_camera(view: PromptView, image: np.ndarray | None, p: PolicyParams) -> PolicyReply:
     spec = parse_mission(view.mission)
     colours = _mission_colours(spec) if not isinstance(spec, str) else ("yellow",)
     scene: Scene | None = detect(image, p.camera, colours) if image is not None else None
@@ -574,7 +593,7 @@ def _choose_goal(spec: MissionSpec, marks: list[Landmark], p: PolicyParams) -> t
 def _search(view: PromptView, marks: Sequence[Landmark]) -> Choice:
     # Keep turning the same way as last time so a search sweeps the whole circle.
     d = view.last_decision if view.last_decision in ("left", "right") else "right"
-    return Choice(decision=d, velocity="medium", why="nothing to go for in view; rotating to search")
+    return Choice(decision=d, velocity="medium", why=f"nothing to go for in view; {SEARCHING}")
 
 
 BOARD_STOP_RANGE_M = 0.6  # camera to a board's face: in front of it (the hull is then ~0.8 m away)

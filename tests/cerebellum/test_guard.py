@@ -76,16 +76,16 @@ def test_first_return_skips_the_ring_down_and_speckle(tmp_path: Path) -> None:
 
 def test_a_wall_close_ahead_refuses_the_fast_forward_command_only(tmp_path: Path) -> None:
     g = CollisionGuard(GuardConfig(enabled="on"))
-    for p in sweep(write_wall(tmp_path, 1.3)):  # hull surface 0.95 m from the wall face
+    for p in sweep(write_wall(tmp_path, 1.0)):  # the wall's face 0.95 m ahead: 0.65 m from the hull
         g.add(p)
     here, now = nav(stamp_ns=2_000_000_000), 2_000_000_000
-    assert g.check("forward", "low", here, now).allowed  # 0.23 m of travel leaves 0.72 m
-    high = g.check("forward", "high", here, now)
-    assert not high.allowed and "sonar return 1.24 m at +0 deg" in high.reason and "clearance 0.5 m" in high.reason
+    assert g.check("forward", "low", here, now).allowed  # 0.13 m + 0.1 m of braking leaves 0.42 m
+    high = g.check("forward", "high", here, now)  # 0.52 m + 0.1 m leaves 0.03 m
+    assert not high.allowed and "sonar return 0.9" in high.reason and "clearance 0.25 m" in high.reason
     assert g.check("left", "high", here, now).allowed and g.check("hold", "low", here, now).allowed
     assert g.check("backward", "high", here, now).allowed
     # Moved up to the wall (the returns stay where they were heard): now even the slow step is refused...
-    close = nav(x=0.6, stamp_ns=now)
+    close = nav(x=0.4, stamp_ns=now)
     assert not g.check("forward", "low", close, now).allowed
     # ...but backing away is not.
     assert g.check("backward", "low", close, now).allowed
