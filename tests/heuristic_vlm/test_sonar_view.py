@@ -10,7 +10,14 @@ import numpy as np
 import pytest
 
 from services.heuristic_vlm.app import App
-from services.heuristic_vlm.sonar_view import SEARCHING, Contact, SonarParams, assist, blocked_ahead, find_contacts
+from services.heuristic_vlm.sonar_view import (
+    SEARCHING,
+    Contact,
+    SonarParams,
+    assist,
+    blocked_ahead,
+    find_contacts,
+)
 from shared.frames import decode_image, encode_image
 from shared.messages import ModelDecision
 from shared.ping360 import PingSettings, ScanPattern, SonarMount
