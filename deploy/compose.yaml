@@ -61,6 +61,15 @@ services:
       <<: *health
       test: ["CMD", "uvla-healthcheck", "camera", "9102"]
 
+  sonar:
+    <<: *uvla-service
+    command: ["sonar", "--config", "/etc/uvla/vehicle/sonar.toml"]
+    environment:
+      UVLA_SONAR__BUS__CONNECT: '["tcp/zenoh-router:7447"]'
+    healthcheck:
+      <<: *health
+      test: ["CMD", "uvla-healthcheck", "sonar", "9111"]
+
   enhance:
     <<: *uvla-service
     command: ["enhance", "--config", "/etc/uvla/vehicle/enhance.toml"]

@@ -37,7 +37,7 @@ DAYS=${CERT_DAYS:-365}
 FORCE=${FORCE:-0}
 
 # Identities per side: must match the subjects of deploy/zenoh/{vehicle,shore}.json5.
-VEHICLE_IDS="sim camera enhance mpc cerebellum heuristic_vlm link_emu recorder diag operator mavlink_bridge ros2_bridge foxglove_live"
+VEHICLE_IDS="sim camera enhance mpc cerebellum heuristic_vlm link_emu recorder diag operator mavlink_bridge ros2_bridge foxglove_live sonar"
 SHORE_IDS="brain_gateway heuristic_vlm link_emu recorder operator"
 
 command -v openssl >/dev/null || { echo "make_certs: openssl not found" >&2; exit 1; }

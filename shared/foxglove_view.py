@@ -16,6 +16,7 @@ Channels (`{v}` the vehicle id, frames in `shared.transforms`):
     /uvla/{v}/log                      foxglove.Log              decisions, sub-task changes, plans, outcome
     /uvla/{v}/camera/raw/image         foxglove.CompressedImage  frame_id {v}/camera (or RawImage for raw pixels)
     /uvla/{v}/camera/raw/calibration   foxglove.CameraCalibration (also for camera/enhanced)
+    /uvla/{v}/sonar/image/image        foxglove.CompressedImage  the sonar fan (shared/sonar_fan.py), frame_id {v}/sonar
     /uvla/{v}/control                  uvla.ControlReference (JSON) velocity references and measured rates
     /uvla/{v}/thrust                   uvla.Wrench (JSON)        the body wrench tau = B f (FLU) and f
 
@@ -50,6 +51,7 @@ from shared.messages import (
     Plan,
     PlanRequest,
     SimClock,
+    SonarImage,
     ThrusterCmd,
 )
 from shared.motion import Profile, make_profile
@@ -117,6 +119,7 @@ class FoxgloveTopics:
     raw_calibration: str
     enhanced_calibration: str
     snapshot_image: str
+    sonar_image: str
 
     @classmethod
     def of(cls, vehicle: str) -> FoxgloveTopics:
@@ -126,7 +129,8 @@ class FoxgloveTopics:
                    control=f"{base}/control", thrust=f"{base}/thrust", raw_image=f"{raw}/image",
                    enhanced_image=f"{enhanced}/image", raw_calibration=f"{raw}/calibration",
                    enhanced_calibration=f"{enhanced}/calibration",
-                   snapshot_image=f"{own_topic(keys.UPLINK_PLAN_REQUEST, vehicle)}/image")  # fmt: skip
+                   snapshot_image=f"{own_topic(keys.UPLINK_PLAN_REQUEST, vehicle)}/image",
+                   sonar_image=f"{own_topic(keys.SONAR_IMAGE, vehicle)}/image")  # fmt: skip
 
 
 def own_topic(topic: keys.Topic[Any], vehicle: str) -> str:
@@ -423,6 +427,7 @@ class FoxgloveView:
         self.mounts = config.mounts.mounts(vehicle_id)
         self.base = transforms.base_frame(vehicle_id)
         self.camera = transforms.camera_frame(vehicle_id)
+        self.sonar = transforms.sonar_frame(vehicle_id)
         self._scene_ns: int | None = None
         self._trail: list[fm.Pose] = []
         self._trail_last: Vec3 | None = None
@@ -439,6 +444,7 @@ class FoxgloveView:
             PlanRequest: self._on_plan_request, Decision: self._on_decision, Plan: self._on_plan,
             Mission: self._on_mission, Episode: self._on_episode, MotionCmd: self._on_motion_cmd,
             MotionStatus: self._on_motion_status, ThrusterCmd: self._on_thrust, LinkState: self._on_link,
+            SonarImage: self._on_sonar_image,
         }  # fmt: skip
 
     def feed(self, topic: keys.Topic[Any], msg: Message, log_ns: int) -> list[Sample]:
@@ -510,6 +516,14 @@ class FoxgloveView:
         # publish_ns = the frame's own stamp: a reader pairs the image with its frame record by it.
         return [proto_sample(f"{name}/image", img, log_ns, f.stamp_ns),
                 proto_sample(f"{name}/calibration", cal, log_ns, f.stamp_ns)]  # fmt: skip
+
+    def _on_sonar_image(self, name: str, s: SonarImage, log_ns: int) -> list[Sample]:
+        """The fan as it was published (a top-down picture in the sonar head's frame)."""
+        if not s.data or s.encoding not in ("jpeg", "png"):
+            return []
+        img = fm.CompressedImage(timestamp=timestamp(log_ns), frame_id=self.sonar, data=s.data, format=s.encoding)
+        # publish_ns = the image's stamp: a reader pairs the picture with its SonarImage record by it.
+        return [proto_sample(f"{name}/image", img, log_ns, s.stamp_ns)]
 
     def _on_plan_request(self, name: str, r: PlanRequest, log_ns: int) -> list[Sample]:
         if not r.snapshot:

@@ -79,6 +79,18 @@ ROWS: list[tuple[str, list[tuple[str, str, str, list[dict], int]]]] = [
          [q("sum by (reason) (rate(uvla_enhance_frames_rejected_total[$__rate_interval]))", "rejected {{reason}}"),
           q("rate(uvla_cerebellum_stale_frames_total[$__rate_interval])", "decided on a stale frame")], 8),
     ]),
+    ("Sonar and collision guard", [
+        ("Sonar ping rate", "timeseries", "ops",
+         [q("sum by (source) (rate(uvla_sonar_pings_total[$__rate_interval]))", "pings {{source}}"),
+          q("rate(uvla_sonar_images_total[$__rate_interval])", "fan images")], 6),
+        ("Guard interventions", "timeseries", "none",
+         [q("sum by (direction) (increase(uvla_cerebellum_guard_interventions_total[$__rate_interval]))",
+            "held {{direction}}")], 6),
+        ("Nearest sonar return ahead", "timeseries", "m", [q("uvla_cerebellum_sonar_nearest_ahead_m", "ahead")], 6),
+        ("Sonar device problems", "timeseries", "ops",
+         [q("rate(uvla_sonar_device_timeouts_total[$__rate_interval])", "timeouts"),
+          q("sum by (kind) (rate(uvla_sonar_device_errors_total[$__rate_interval]))", "{{kind}}")], 6),
+    ]),
     ("Services", [
         ("Service up", "stat", "none", [q('up{job!="prometheus"}', "{{job}}")], 12),
         ("Bus rejects and drops", "timeseries", "ops",

@@ -38,6 +38,9 @@ scrape_configs:
   - job_name: recorder
     static_configs:
       - targets: ["recorder:9109"]
+  - job_name: sonar
+    static_configs:
+      - targets: ["sonar:9111"]
   - job_name: diag
     static_configs:
       - targets: ["diag:9110"]

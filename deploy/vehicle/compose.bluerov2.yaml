@@ -3,6 +3,8 @@
 #   docker compose -f deploy/vehicle/compose.yaml -f deploy/vehicle/compose.bluerov2.yaml up --build
 # The simulator is left out (profile "sim"); the bridge has its own Zenoh identity
 # (vehicle.mavlink_bridge: it may publish nav/state and vehicle/status) and mounts its bundle only.
+# The sonar service drives the vehicle's Ping360 (Ethernet, through BlueOS's network) instead of
+# the simulated one: deploy/vehicle/config/sonar_ping360.toml.
 x-uvla-service: &uvla-service
   image: ${UVLA_IMAGE:-uvla:latest}
   build:
@@ -38,3 +40,6 @@ services:
     command: ["camera", "--config", "/etc/uvla/vehicle/camera_bluerov2.toml"]
     ports:
       - "5600:5600/udp"     # BlueOS's default video stream
+
+  sonar:
+    command: ["sonar", "--config", "/etc/uvla/vehicle/sonar_ping360.toml"]

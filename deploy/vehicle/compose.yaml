@@ -62,6 +62,18 @@ services:
       <<: *health
       test: ["CMD", "uvla-healthcheck", "camera", "9102"]
 
+  sonar:
+    <<: *uvla-service
+    command: ["sonar", "--config", "/etc/uvla/vehicle/sonar.toml"]
+    volumes:
+      - ./config:/etc/uvla/vehicle:ro
+      - ${UVLA_SECRETS_DIR:-../secrets/deploy}/vehicle/sonar:/etc/uvla/secrets/vehicle/sonar:ro
+    environment:
+      UVLA_SONAR__BUS__ZENOH_CONFIG_FILE: /etc/uvla/secrets/vehicle/sonar/zenoh.json5
+    healthcheck:
+      <<: *health
+      test: ["CMD", "uvla-healthcheck", "sonar", "9111"]
+
   enhance:
     <<: *uvla-service
     command: ["enhance", "--config", "/etc/uvla/vehicle/enhance.toml"]

@@ -44,11 +44,11 @@ class GuardConfig:
     """`[cerebellum.guard]`."""
 
     enabled: Toggle = "auto"
-    # Hull surface to a return along the motion. Less than the goal radii (0.6-0.8 m from the centre,
+    # Hull surface to a return along the motion. Well under the goal radii (0.6-0.8 m from the centre,
     # 0.3-0.5 m from the hull): the guard keeps the vehicle off things, not from reaching its goal.
-    clearance_m: float = 0.25
+    clearance_m: float = 0.2
     hull_radius_m: float = 0.3  # the vehicle as a vertical cylinder (the simulator's collision hull)
-    overshoot_m: float = 0.1  # braking beyond the nominal travel of a cycle
+    overshoot_m: float = 0.05  # beyond the nominal travel of a cycle (the MPC brakes actively)
     threshold: int = 110  # sample intensity (0..255) that counts as an echo
     min_samples: int = 3  # in a row: speckle and noise spikes are shorter
     blank_m: float = 0.6  # ignore echoes closer to the head than this (the transducer's ring-down)

@@ -133,6 +133,8 @@ class Cerebellum:
         # A state file of another stack (vehicle id, key prefix) is never taken up.
         identity = f"{config.bus.vehicle_id}/{config.bus.key_prefix}"
         self.machine = StepMachine(config, clock, wall_ns, identity=identity)
+        for direction in ("forward", "backward"):  # the only commands the guard refuses; at 0 from the start
+            GUARD.labels(direction)
         self._state_path = state_path(config.state_dir) if config.state_dir else None
         self._save_failed = False
         if self._state_path is not None:

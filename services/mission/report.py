@@ -1,9 +1,10 @@
 """The mission report, rebuilt from a recording alone (so `uvla replay` gives the same page).
 
 Sections: outcome and why; top-down trajectory over the scenario map with each step's decision;
-first-person frames (raw and enhanced) at decision points, as the paper's Fig. 3 (A)-(D); the
-plan with its chain-of-thought and every step's reasoning; velocity against the reference
-profile; link events.
+first-person frames (raw and enhanced) at decision points, as the paper's Fig. 3 (A)-(D), with the
+sonar fan the executor was shown beside them when there was a sonar; the plan with its
+chain-of-thought and every step's reasoning (and the collision guard's interventions); velocity
+against the reference profile; link events.
 """
 
 from __future__ import annotations
@@ -45,6 +46,8 @@ class MissionData:
     raw_frames: dict[int, bytes] = field(default_factory=dict)
     enhanced_frames: dict[int, bytes] = field(default_factory=dict)
     enhanced_meta: dict[int, dict[str, Any]] = field(default_factory=dict)
+    sonar_images: dict[int, bytes] = field(default_factory=dict)  # SonarImage.seq -> JPEG
+    sonar_stamps: dict[int, int] = field(default_factory=dict)  # SonarImage.seq -> stamp_ns
 
     @property
     def episode(self) -> dict[str, Any] | None:
@@ -77,10 +80,15 @@ def collect(records: list[Record]) -> MissionData:
         elif t is keys.CAMERA_ENHANCED:
             d.enhanced_meta[int(r.data["seq"])] = r.data
             seqs[(id(d.enhanced_frames), int(r.data["stamp_ns"]))] = int(r.data["seq"])
+        elif t is keys.SONAR_IMAGE:
+            d.sonar_stamps[int(r.data["seq"])] = int(r.data["stamp_ns"])
+            seqs[(id(d.sonar_images), int(r.data["stamp_ns"]))] = int(r.data["seq"])
         elif (image := r.image_topic) is keys.CAMERA_RAW:
             images.append((d.raw_frames, r.stamp_ns, r.data))
         elif image is keys.CAMERA_ENHANCED:
             images.append((d.enhanced_frames, r.stamp_ns, r.data))
+        elif image is keys.SONAR_IMAGE:
+            images.append((d.sonar_images, r.stamp_ns, r.data))
     # An image's publish time is its frame's stamp: that pairs it with the frame's seq.
     for into, stamp_ns, data in images:
         into[seqs.get((id(into), stamp_ns), _seq(data))] = base64.b64decode(data["data"])
@@ -171,16 +179,28 @@ def key_decisions(decisions: list[dict[str, Any]], n: int = 4) -> list[dict[str,
     return [with_frames[i] for i in idx]
 
 
+def sonar_image_for(d: MissionData, dec: dict[str, Any]) -> bytes | None:
+    """The fan the executor was shown at this decision; else the newest published by then."""
+    seq = int(dec.get("sonar_image_seq", -1))
+    if seq in d.sonar_images:
+        return d.sonar_images[seq]
+    before = [k for k, stamp in d.sonar_stamps.items() if stamp <= int(dec.get("stamp_ns", 0)) and k in d.sonar_images]
+    return d.sonar_images[max(before)] if before else None
+
+
 def plot_frames(d: MissionData, path: Path) -> list[dict[str, Any]]:
     chosen = key_decisions(d.decisions)
     if not chosen:
         return []
-    fig, axes = plt.subplots(2, len(chosen), figsize=(3.2 * len(chosen), 5.2), squeeze=False)
+    rows: list[tuple[dict[int, bytes], str]] = [(d.raw_frames, "raw"), (d.enhanced_frames, "enhanced")]
+    if d.sonar_images:
+        rows.append((d.sonar_images, "sonar"))
+    fig, axes = plt.subplots(len(rows), len(chosen), figsize=(3.2 * len(chosen), 2.6 * len(rows)), squeeze=False)
     for i, dec in enumerate(chosen):
         seq = int(dec.get("frame_seq", -1))
-        for row, (frames, label) in enumerate(((d.raw_frames, "raw"), (d.enhanced_frames, "enhanced"))):
+        for row, (frames, label) in enumerate(rows):
             ax = axes[row][i]
-            img = _decode(frames.get(seq))
+            img = _decode(sonar_image_for(d, dec) if label == "sonar" else frames.get(seq))
             if img is not None:
                 ax.imshow(img)
             else:
@@ -264,9 +284,12 @@ def write_report(mcap_path: Path, out_dir: Path, scenario: str = "", title: str 
         f"<p>{e(str(ep.get('reason', 'the recording holds no episode status')))}</p>",
         f"<p>sim time {ep.get('elapsed_s', 0):.1f} s, path {ep.get('path_length_m', 0):.2f} m, collisions "
         f"{ep.get('collisions', 0)}, distance to goal {_fmt(ep.get('distance_to_goal_m'))} m, "
-        f"{len(d.decisions)} decisions ({sum(1 for x in d.decisions if x.get('fallback'))} fallbacks)</p>",
+        f"{len(d.decisions)} decisions ({sum(1 for x in d.decisions if x.get('fallback'))} fallbacks, "
+        f"{sum(1 for x in d.decisions if x.get('guard_reason'))} held by the collision guard)</p>",
         "<h2>Trajectory</h2><img src='trajectory.png'>",
-        "<h2>First-person view at decision points (raw above, enhanced below)</h2><img src='frames.png' width='100%'>",
+        "<h2>First-person view at decision points (raw above, enhanced below"
+        + (", the sonar fan the executor was shown at the bottom" if d.sonar_images else "")
+        + ")</h2><img src='frames.png' width='100%'>",
         "<ol type='A'>" + "".join(f"<li>step {c['step']}: {e(c['reasoning'])}</li>" for c in chosen) + "</ol>",
         "<h2>Plan</h2>",
     ]
@@ -281,6 +304,7 @@ def write_report(mcap_path: Path, out_dir: Path, scenario: str = "", title: str 
                  "<th>latency ms</th><th>reasoning</th></tr>")  # fmt: skip
     for x in d.decisions:
         flag = " (fallback: " + e(x.get("fallback_reason", "")) + ")" if x.get("fallback") else ""
+        flag += " (collision guard: " + e(x.get("guard_reason", "")) + ")" if x.get("guard_reason") else ""
         parts.append(
             f"<tr><td>{x['step']}</td><td>{x['sub_task_index']}: {e(x['sub_task'])}</td>"
             f"<td>{x['decision']} {x['velocity']}{flag}</td><td>{'sub-task ' if x['sub_task_done'] else ''}"

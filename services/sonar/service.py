@@ -41,6 +41,7 @@ PINGS = Counter("uvla_sonar_pings_total", "Pings published", ["source"])
 IMAGES = Counter("uvla_sonar_images_total", "Fan images published")
 TIMEOUTS = Counter("uvla_sonar_device_timeouts_total", "Pings the device did not answer in time")
 DEVICE_ERRORS = Counter("uvla_sonar_device_errors_total", "Device refusals, bad replies and failed opens", ["kind"])
+DEVICE_ERROR_KINDS = ("open", "no_answer", "nack", "bad_reply", "io", "closed")
 PING_SECONDS = Histogram(
     "uvla_sonar_ping_seconds",
     "Wall time to make one ping: the physics (simulated) or the round trip (device)",
@@ -81,6 +82,9 @@ class SonarService:
         self._seq = 0
         self._timeouts = 0
         self._auto = False
+        for kind in DEVICE_ERROR_KINDS:  # every series exists from the start (at 0): dashboards and alerts see them
+            DEVICE_ERRORS.labels(kind)
+        PINGS.labels(self.kind)
         log.info("sonar ready", extra={"source": config.source, "range_m": sc.range_m, "step_grad": sc.step_grad,
                                        "sector_deg": [sc.start_deg, sc.stop_deg], "ping_s": self.scan.duration_ns / 1e9,
                                        "samples": self.scan.settings.number_of_samples})  # fmt: skip
@@ -95,7 +99,11 @@ class SonarService:
             return
         self.last_ping = ping
         if not fresh:
-            return  # a ping sent again for a re-sent state is already in the picture
+            # A ping sent again for a re-sent state is already in the picture; the picture it made is
+            # sent again too (a cerebellum that started after it still gets the fan of this step).
+            if self.last_image is not None and self.last_image.ping_seq == ping.seq:
+                self.image_pub.put(self.last_image)
+            return
         self.pings += 1
         PINGS.labels(self.kind).inc()
         image = self.fan.add(ping)

@@ -79,9 +79,9 @@ def test_a_wall_close_ahead_refuses_the_fast_forward_command_only(tmp_path: Path
     for p in sweep(write_wall(tmp_path, 1.0)):  # the wall's face 0.95 m ahead: 0.65 m from the hull
         g.add(p)
     here, now = nav(stamp_ns=2_000_000_000), 2_000_000_000
-    assert g.check("forward", "low", here, now).allowed  # 0.13 m + 0.1 m of braking leaves 0.42 m
-    high = g.check("forward", "high", here, now)  # 0.52 m + 0.1 m leaves 0.03 m
-    assert not high.allowed and "sonar return 0.9" in high.reason and "clearance 0.25 m" in high.reason
+    assert g.check("forward", "low", here, now).allowed  # 0.13 m + 0.05 m of braking leaves 0.47 m
+    high = g.check("forward", "high", here, now)  # 0.52 m + 0.05 m leaves 0.08 m
+    assert not high.allowed and "sonar return 0.9" in high.reason and "clearance 0.2 m" in high.reason
     assert g.check("left", "high", here, now).allowed and g.check("hold", "low", here, now).allowed
     assert g.check("backward", "high", here, now).allowed
     # Moved up to the wall (the returns stay where they were heard): now even the slow step is refused...

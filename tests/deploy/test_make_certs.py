@@ -14,7 +14,7 @@ import zenoh
 from tests.deploy.conftest import DEPLOY, make_secrets
 
 VEHICLE = {"sim", "camera", "enhance", "mpc", "cerebellum", "heuristic_vlm", "link_emu", "recorder", "diag",
-           "operator", "mavlink_bridge", "ros2_bridge", "foxglove_live"}  # fmt: skip
+           "operator", "mavlink_bridge", "ros2_bridge", "foxglove_live", "sonar"}  # fmt: skip
 SHORE = {"brain_gateway", "heuristic_vlm", "link_emu", "recorder", "operator"}
 
 

@@ -29,7 +29,7 @@ from tests.deploy.conftest import DEPLOY, MOUNT, Secrets, make_secrets
 pytestmark = pytest.mark.integration
 
 VEHICLE_IDS = ("sim", "camera", "enhance", "mpc", "cerebellum", "heuristic_vlm", "link_emu", "recorder", "diag",
-               "operator")  # fmt: skip
+               "operator", "sonar")  # fmt: skip
 SHORE_IDS = ("brain_gateway", "heuristic_vlm", "link_emu", "recorder", "operator")
 DEADLINE_S = 20.0
 # Tokens: a service declares the health token of its own name; tools (operator) declare none.

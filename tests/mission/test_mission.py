@@ -85,3 +85,25 @@ def test_single_brain_baseline_runs_the_case_study_through_zenoh(
         assert SENTINEL.encode() not in p.read_bytes(), f"the API key leaked into {p}"
     # The recording is compressed: search what it holds, decoded.
     assert all(SENTINEL not in str(x.data) for x in records)
+
+
+def test_a_mission_with_the_sonar_through_zenoh(tmp_path: Path) -> None:
+    """`uvla mission --sonar on`: the sonar service in the stack, the simulator waiting for its pings, the
+    executor shown its fan; the recording carries the fan and the {v}/sonar frame, the report shows it."""
+    r = subprocess.run([sys.executable, "-m", "services.cli", "mission", "Go to the farthest pillar while avoiding "
+                        "the middle one.", "--sonar", "on", "--report", str(tmp_path)], cwd=REPO, capture_output=True,
+                       text=True, timeout=400)  # fmt: skip
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "sonar on" in r.stdout and "outcome: SUCCESS" in r.stdout
+    records = read_recording(tmp_path / "mission.mcap")
+    topics = {x.topic for x in records}
+    assert {"/uvla/auv0/sonar/ping", "/uvla/auv0/sonar/image", "/uvla/auv0/sonar/image/image",
+            "/uvla/auv0/uplink/sonar_summary"} <= topics  # fmt: skip
+    decisions = [x.data for x in records if x.topic == "/uvla/auv0/decision"]
+    shown = [d["sonar_image_seq"] for d in decisions]
+    assert shown and all(s >= 0 for s in shown), shown  # every step had the fan as its second image
+    frames = {t["child_frame_id"] for x in records if x.topic == "/tf" for t in x.data["transforms"]}
+    assert "auv0/sonar" in frames
+    assert "the sonar fan the executor was shown" in (tmp_path / "report.html").read_text()
+    summary = [x.data for x in records if x.topic == "/uvla/auv0/uplink/sonar_summary"]
+    assert summary and all(s["nearest_dm"] == {"bytes": 8} for s in summary)  # the recording keeps bytes' length
