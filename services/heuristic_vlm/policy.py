@@ -411,8 +411,9 @@ def decide(view: PromptView, image: np.ndarray | None, p: PolicyParams,
     if sonar is None:
         return reply
     spec = parse_mission(view.mission)
-    seek = not isinstance(spec, str) and _goal(spec).kind in ("pillar", "buoy")
-    return assist(reply, sonar, seek=seek)
+    kind = "" if isinstance(spec, str) else _goal(spec).kind
+    # Close in on a buoy further than on a pillar: its goal radius is smaller (0.6 m against 0.8 m).
+    return assist(reply, sonar, seek=kind in ("pillar", "buoy"), seek_stop_m=0.5 if kind == "buoy" else None)
 
 
 def _decide_camera(view: PromptView, image: np.ndarray | None, p: PolicyParams) -> PolicyReply:

@@ -13,12 +13,12 @@ away; what stands out by `margin` and reaches `threshold` is an echo; echoes clo
 degrees (speckle breaks a wall into pieces) are grouped into connected components, one contact each.
 
 Steering (`assist`, the executor's only use of the sonar, called from policy.decide):
-1. a forward step that would bring the hull within `hull_radius_m + margin_m` of an echo in its
-   path becomes a turn towards the freer side: obstacles it can only hear;
+1. a forward step that would bring the hull within `margin_m` of an echo in its path becomes a turn
+   towards the freer side: obstacles it can only hear (the margin is the collision guard's clearance);
 2. a search rotation (nothing to go for in the camera's view) turns, or moves, towards the nearest
    compact echo beyond the camera's reach, when the mission goes to a pillar or a buoy: candidate
-   targets out of camera range. It stops seeking an echo once within `seek_stop_m` of it, where the
-   camera is to take over.
+   targets out of camera range. It stops seeking an echo once within `seek_stop_m` of it (less for a
+   buoy, whose goal radius is smaller), where the camera is to take over.
 """
 
 from __future__ import annotations
@@ -70,8 +70,11 @@ class SonarParams:
     min_pixels: int = 3
     wall_width_m: float = 1.2  # wider than this across the beam: a wall
     hull_radius_m: float = 0.3
-    margin_m: float = 0.15  # a forward step must leave this between the hull and an echo
-    seek_stop_m: float = 1.3  # from the head: close enough for the camera to take over
+    # A forward step must leave this between the hull and an echo (plus `overshoot_m` of braking):
+    # the collision guard's own clearance, so that it has nothing left to refuse.
+    margin_m: float = 0.2
+    overshoot_m: float = 0.05
+    seek_stop_m: float = 0.9  # from the head: close enough for the camera to tell what it is
     seek_max_m: float = 9.0
 
 
@@ -142,14 +145,16 @@ def _freer_side(contacts: Sequence[Contact]) -> str:
 
 
 def assist(reply: ModelDecision, contacts: Sequence[Contact], p: SonarParams | None = None, *,
-           seek: bool = False) -> ModelDecision:  # fmt: skip
+           seek: bool = False, seek_stop_m: float | None = None) -> ModelDecision:  # fmt: skip
     """The camera's decision, changed by what the sonar hears (see the module docstring)."""
     p = p or SonarParams()
+    if seek_stop_m is not None:
+        p = dataclasses.replace(p, seek_stop_m=seek_stop_m)
     if reply.mission_done or reply.decision == "hold" and reply.sub_task_done:
         return reply
     heard = "; ".join(c.describe() for c in contacts[:4]) or "nothing"
     if reply.decision == "forward":
-        hit = blocked_ahead(contacts, FORWARD_M.get(reply.velocity, 0.52) + 0.1, p)
+        hit = blocked_ahead(contacts, FORWARD_M.get(reply.velocity, 0.52) + p.overshoot_m, p)
         if hit is not None:
             turn = _freer_side(contacts)
             return _changed(reply, turn, "low", f"Sonar: {hit.describe()} is in my way, so I turn {turn} instead.")
@@ -166,7 +171,7 @@ def assist(reply: ModelDecision, contacts: Sequence[Contact], p: SonarParams | N
             return _changed(reply, turn, velocity, why)
         room = c.range_m - p.seek_stop_m
         velocity = "high" if room > 1.5 else "medium" if room > 0.6 else "low"
-        if blocked_ahead(contacts, FORWARD_M[velocity] + 0.1, p) is not None:
+        if blocked_ahead(contacts, FORWARD_M[velocity] + p.overshoot_m, p) is not None:
             return reply
         return _changed(reply, "forward", velocity, f"Sonar hears {heard}; I close in on {c.describe()} to see it.")
     return reply

@@ -120,7 +120,7 @@ def test_a_search_turns_and_closes_in_on_a_compact_echo_out_of_camera_range() ->
     assert (assist(searching, ahead, seek=True).decision, assist(searching, ahead, seek=True).velocity) == ("forward", "high")
     # Walls are not targets; close echoes are the camera's; missions to other things do not seek.
     assert assist(searching, [dataclass_replace(ahead[0], kind="wall")], seek=True) == searching
-    assert assist(searching, [dataclass_replace(ahead[0], range_m=1.0)], seek=True) == searching
+    assert assist(searching, [dataclass_replace(ahead[0], range_m=0.8)], seek=True) == searching
     assert assist(searching, ahead, seek=False) == searching
     # A decision that is not a search is left alone.
     assert assist(reply("left", "low", "passing the pillar"), ahead, seek=True) == reply("left", "low", "passing the pillar")
