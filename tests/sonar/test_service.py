@@ -68,7 +68,11 @@ def test_simulated_source_pings_on_the_states_and_draws_the_fan(router: Router, 
                 time.sleep(0.01)
             got = pings.drain()
         assert len(images) >= 4, svc.log()[-2000:]
-        assert got and all(len(p.data) == 1200 and p.source == "sim:case_study" and p.next_ping_ns > p.stamp_ns for p in got)
+        assert got and all(len(p.data) == 1200 and p.source == "sim:case_study" for p in got)
+        # Each ping says when the next is due, later and later; a ping taken late (its states dropped
+        # as stale on a loaded machine) may find the next one already due, never an earlier one.
+        got.sort(key=lambda p: p.seq)
+        assert all(b.next_ping_ns > a.next_ping_ns and b.stamp_ns >= a.stamp_ns for a, b in zip(got, got[1:], strict=False))
         img = decode_image(images[-1].data)
         assert img.shape == (160, 320, 3) and images[-1].description.startswith("sonar fan: 10.0 m range")
         assert metric_value(svc.metrics(), "uvla_sonar_pings_total", source="sim") >= len(got)
