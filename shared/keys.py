@@ -64,6 +64,7 @@ SIM_HOLD = Topic("uvla/{v}/sim/hold", m.ClockHold, Q, doc="a thinking participan
 THRUSTERS_CMD = Topic("uvla/{v}/thrusters/cmd", m.ThrusterCmd, Q, doc="MPC -> simulator or actuators")
 CAMERA_RAW = Topic("uvla/{v}/camera/raw", m.CameraFrame, L, doc="camera -> enhance")
 CAMERA_ENHANCED = Topic("uvla/{v}/camera/enhanced", m.EnhancedFrame, L, doc="enhance -> cerebellum")
+CAMERA_REQUEST = Topic("uvla/{v}/camera/request", m.FrameRequest, Q, doc="cerebellum -> camera (lockstep, on demand)")
 MOTION_CMD = Topic("uvla/{v}/motion/cmd", m.MotionCmd, Q, doc="cerebellum -> MPC")
 MOTION_STATUS = Topic("uvla/{v}/motion/status", m.MotionStatus, Q, doc="MPC -> cerebellum")
 DECISION = Topic("uvla/{v}/decision", m.Decision, Q, doc="cerebellum -> recorder")
@@ -140,6 +141,7 @@ ALL_TOPICS: tuple[Topic[Message], ...] = (  # type: ignore[assignment]
     NAV_STATE, SIM_CLOCK, SIM_EPISODE, SIM_HOLD, THRUSTERS_CMD, CAMERA_RAW, CAMERA_ENHANCED,
     MOTION_CMD, MOTION_STATUS, DECISION, LINK_STATE, MISSION, MISSION_STATUS, DIAG_PING, DIAG_PONG,
     VEHICLE_STATUS,
+    CAMERA_REQUEST,
     UPLINK_PLAN_REQUEST, UPLINK_TELEMETRY, DOWNLINK_PLAN, DOWNLINK_MISSION,
     SHORE_PLAN_REQUEST, SHORE_TELEMETRY, SHORE_PLAN, SHORE_MISSION,
 )  # fmt: skip

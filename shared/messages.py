@@ -130,6 +130,21 @@ class CameraFrame(Message):
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
+class FrameRequest(Message):
+    """Lockstep: the frame a decision is about to use (a camera that renders on demand renders it).
+
+    The frame of NavState `state_seq` (the last camera step at or before the paused step), or, when
+    the camera no longer has that state (it restarted), of its newest state up to `max_state_seq`.
+    `attempt` > 0 marks a re-sent request: the frame is published again even if it already was.
+    """
+
+    SCHEMA = "uvla.FrameRequest"
+    state_seq: int = spec(ge=0)
+    max_state_seq: int = spec(ge=0)
+    attempt: int = spec(0, ge=0)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class EnhancedFrame(Message):
     """An enhanced frame with image-quality metrics of the raw and the enhanced image."""
 
@@ -371,4 +386,5 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     NavState, SimClock, Episode, ClockHold, ThrusterCmd, CameraFrame, EnhancedFrame, MotionCmd,
     MotionStatus, Decision, MissionStatus, PlanRequest, Plan, Mission, Telemetry, LinkState, Ping, Pong,
     VehicleStatus,
+    FrameRequest,
 )  # fmt: skip

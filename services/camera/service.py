@@ -1,13 +1,24 @@
 """Camera: renders the forward camera from the scenario and the vehicle state, or relays a real camera.
 
-Consumes `nav/state` (rendered source); produces `camera/raw` (CameraFrame, JPEG by default).
-Rendered frames: on every NavState with seq % decimation == 0 (10 Hz at 50 Hz state with the
-default 5), stamped with the state's sim time and `state_seq = seq`, published as soon as the
-render is done (a lockstep simulator may wait for it). In real time, when the newest state has
-already passed a decimation boundary that was not rendered, the newest state is rendered instead
-(counted as a skip). A re-sent state (same seq as the last render) gets the same frame again, so
-a simulator that re-sends after a lost message does not stall. Real sources (device, file, URL
-through OpenCV) publish at `fps` with `state_seq = -1`.
+Consumes `nav/state` and `sim/clock` (rendered source); produces `camera/raw` (CameraFrame, JPEG by
+default). Rendered frames are stamped with the state's sim time and `state_seq = seq`, and published
+as soon as the render is done.
+
+Which states are rendered:
+- lockstep (`sim/clock` says so, or a `camera/request` came) with `lockstep_frames = "demand"`:
+  only what is consumed. The cerebellum asks (FrameRequest) for the frame it is about to decide on,
+  with the clock held: the last camera step at or before the paused step, k - k % decimation; plus,
+  for the recorder, one frame every `record_frame_period_s` of sim time (0: none). A frame is a pure
+  function of the state and its seq, so this is the very frame a 10 Hz camera would have made, and
+  each state is rendered at most once (a re-sent request, `attempt` > 0, gets it published again).
+  States, clocks and requests are taken in their arrival order (one queue), so the set and order of
+  frames is the same on every run.
+- otherwise (real time, or `lockstep_frames = "every"`): on every NavState with
+  seq % decimation == 0 (10 Hz at 50 Hz state with the default 5). In real time, when the newest
+  state has already passed a decimation boundary that was not rendered, the newest state is
+  rendered instead (counted as a skip). A re-sent state (same seq as the last render) gets the same
+  frame again, so a simulator that re-sends after a lost message does not stall.
+Real sources (device, file, URL through OpenCV) publish at `fps` with `state_seq = -1`.
 """
 
 from __future__ import annotations
@@ -16,6 +27,7 @@ import dataclasses
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Literal
@@ -31,7 +43,7 @@ from shared.bus import Bus
 from shared.clock import Clock
 from shared.config import ConfigError, ServiceConfig
 from shared.frames import encode_image
-from shared.messages import CameraFrame, NavState
+from shared.messages import CameraFrame, FrameRequest, NavState, SimClock
 from shared.runtime import RateLoop, run_service
 from shared.scenario import ScenarioError, load_scenario
 
@@ -51,6 +63,12 @@ ENCODE_SECONDS = Histogram(
 )
 
 Encoding = Literal["jpeg", "png", "bgr8"]
+LockstepFrames = Literal["demand", "every"]
+# Camera-step states kept for a requested frame (the clock stops at most a decimation after its step),
+# and frames kept for a re-sent request.
+RING_STATES = 16
+FRAMES_KEPT = 8
+Arrival = NavState | SimClock | FrameRequest
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -71,6 +89,10 @@ class CameraConfig(ServiceConfig):
     loop: bool = False  # file source: start again at the end instead of stopping
     motion_blur: bool = True  # blur rendered frames by the vehicle's turn rates over the exposure
     irradiance_scale: float = 1.0  # scales the scenario's daylight (< 1: dusk, a covered tank; the benchmark's low light)
+    # Lockstep: "demand" renders only the frames a decision uses (the clock stopped) plus the recorder's;
+    # "every": every decimation step, as in real time.
+    lockstep_frames: LockstepFrames = "demand"
+    record_frame_period_s: float = 0.0  # lockstep demand: a frame for the recorder every this much sim time (0: none)
 
     def __post_init__(self) -> None:
         # Checked here, before the service connects: a bad file is exit code 2 at once.
@@ -98,6 +120,8 @@ class CameraConfig(ServiceConfig):
             raise ConfigError("fps: must be in [0.1, 1000]")
         if self.max_render_width < 16:
             raise ConfigError("max_render_width: must be >= 16")
+        if not 0.0 <= self.record_frame_period_s <= 3600.0:
+            raise ConfigError("record_frame_period_s: must be in [0, 3600] (0: no recorder frames)")
 
 
 def render_params(cfg: CameraConfig, scenario_seed: int) -> RenderParams:
@@ -134,6 +158,15 @@ class Camera:
         self.renderer: Renderer | None = None
         self._next_ns = 0
         self._period_ns = int(1e9 / config.fps)
+        # Lockstep demand mode (decided by the first lockstep clock seen).
+        self.on_demand = False
+        self._ring: deque[NavState] = deque(maxlen=RING_STATES)  # recent camera-step states
+        self._newest: NavState | None = None
+        self._pending: FrameRequest | None = None  # a request whose state has not arrived yet
+        self._recent: dict[int, CameraFrame] = {}  # state seq -> its frame (the last FRAMES_KEPT)
+        self._record_period_ns = int(round(config.record_frame_period_s * 1e9))
+        self._last_record_slot = -1
+        self.rendered = 0
         if self.kind == "render":
             try:
                 scenario = load_scenario(config.scenario)
@@ -145,13 +178,102 @@ class Camera:
                 )
                 scenario = dataclasses.replace(scenario, water=water)
             self.renderer = Renderer(scenario, render_params(config, scenario.seed))
-            self.states = bus.subscribe(keys.NAV_STATE)
+            # One queue for states and clocks, in arrival order: which frames a lockstep run renders
+            # then depends only on the order the simulator published them in.
+            self._inbox: deque[Arrival] = deque(maxlen=4096)
+            self._inbox_cond = threading.Condition()
+            bus.on_message(keys.NAV_STATE, self._arrive)
+            bus.on_message(keys.SIM_CLOCK, self._arrive)
+            bus.on_message(keys.CAMERA_REQUEST, self._arrive)
             self.source_name = f"render:{scenario.name}"
         else:
             self.video = VideoSource(config.source, loop=config.loop)
             self.source_name = config.source[:256]
 
     # rendered source ----------------------------------------------------------------------------------
+
+    def _arrive(self, msg: Arrival) -> None:
+        # On the receive thread: queue only (rendering happens in poll/step).
+        with self._inbox_cond:
+            self._inbox.append(msg)
+            self._inbox_cond.notify_all()
+
+    def _take_inbox(self, timeout_s: float = 0.0, stop: threading.Event | None = None) -> list[Arrival]:
+        end = time.monotonic() + timeout_s
+        with self._inbox_cond:
+            while not self._inbox and timeout_s > 0:
+                left = end - time.monotonic()
+                if left <= 0 or (stop is not None and stop.is_set()):
+                    break
+                self._inbox_cond.wait(min(left, 0.05))
+            out = list(self._inbox)
+            self._inbox.clear()
+        return out
+
+    def handle_inputs(self, items: Sequence[Arrival]) -> CameraFrame | None:
+        """States, clocks and requests in arrival order; returns the last frame published, if any."""
+        out: CameraFrame | None = None
+        newest: NavState | None = None
+        for item in items:
+            if isinstance(item, NavState):
+                if self.on_demand:
+                    out = self._note_state(item) or out
+                else:
+                    newest = item
+                continue
+            lockstep = item.mode == "lockstep" if isinstance(item, SimClock) else True
+            if lockstep and not self.on_demand and self.config.lockstep_frames == "demand":
+                self.on_demand = True
+                log.info("lockstep: rendering on demand",
+                         extra={"record_frame_period_s": self.config.record_frame_period_s})  # fmt: skip
+            if isinstance(item, FrameRequest) and self.on_demand:
+                out = self._serve(item) or out
+        if newest is not None:  # every-decimation mode: the newest state only (latest-only semantics)
+            out = self.handle_state(newest) or out
+        return out
+
+    def _note_state(self, state: NavState) -> CameraFrame | None:
+        """Demand mode: keep camera-step states; render the recorder's frame and a pending request."""
+        if self._newest is not None and state.seq < self._newest.seq:
+            self._ring.clear()  # a restarted simulator counts from 0 again
+            self._recent.clear()
+            self._last_record_slot = -1
+        self._newest = state
+        out = None
+        if state.seq % self.config.decimation == 0:
+            if not self._ring or self._ring[-1].seq != state.seq:
+                self._ring.append(state)
+            if self._record_period_ns > 0:
+                slot = state.stamp_ns // self._record_period_ns
+                if slot > self._last_record_slot:
+                    self._last_record_slot = slot
+                    out = self._render_once(state)
+        req = self._pending
+        if req is not None and (state.seq == req.state_seq or req.state_seq < state.seq <= req.max_state_seq):
+            self._pending = None
+            out = self._render_once(state)
+        return out
+
+    def _serve(self, req: FrameRequest) -> CameraFrame | None:
+        """The frame of the requested state (once; again for a re-sent request)."""
+        state = next((s for s in reversed(self._ring) if s.seq == req.state_seq), None)
+        if state is None and self._newest is not None and req.state_seq <= self._newest.seq <= req.max_state_seq:
+            state = self._newest  # started after that step (a restart): the newest state still counts as fresh
+        if state is None:
+            self._pending = req  # its state has not arrived yet
+            return None
+        self._pending = None
+        frame = self._recent.get(state.seq)
+        if frame is None:
+            return self._render(state)
+        if req.attempt > 0:  # the first one may have been lost: send it again
+            self.frames.put(frame)
+            REPUBLISHED.inc()
+            return frame
+        return None  # already published (the recorder's frame of that step)
+
+    def _render_once(self, state: NavState) -> CameraFrame | None:
+        return None if state.seq in self._recent else self._render(state)
 
     def handle_state(self, state: NavState) -> CameraFrame | None:
         """Render and publish for this state if it is due; returns the published frame."""
@@ -164,6 +286,9 @@ class Camera:
             return None
         if state.seq % self.config.decimation != 0:
             SKIPPED.inc()
+        return self._render(state)
+
+    def _render(self, state: NavState) -> CameraFrame:
         assert self.renderer is not None
         t0 = time.perf_counter()
         img = self.renderer.render(
@@ -175,8 +300,12 @@ class Camera:
             else None,
         )
         RENDER_SECONDS.observe(time.perf_counter() - t0)
+        self.rendered += 1
         self.last_state_seq = state.seq
         self.last_frame = self._publish(img, state.seq, state.stamp_ns)
+        self._recent[state.seq] = self.last_frame
+        if len(self._recent) > FRAMES_KEPT:
+            del self._recent[next(iter(self._recent))]
         return self.last_frame
 
     def _publish(self, img: np.ndarray, state_seq: int, stamp_ns: int) -> CameraFrame:
@@ -219,16 +348,16 @@ class Camera:
                 max(self._next_ns + self._period_ns, now) if self._next_ns else now + self._period_ns
             )
             return self.read_real()
-        state = self.states.take()
-        return None if state is None else self.handle_state(state)
+        items = self._take_inbox()
+        return self.handle_inputs(items) if items else None
 
     def _relay_one(self) -> None:
         self.read_real()
 
     def step(self, timeout_s: float, stop: threading.Event) -> CameraFrame | None:
-        """Wait up to `timeout_s` for a state, then handle it (rendered source)."""
-        state = self.states.wait(timeout_s, stop)
-        return None if state is None else self.handle_state(state)
+        """Wait up to `timeout_s` for states or clocks, then handle them (rendered source)."""
+        items = self._take_inbox(timeout_s, stop)
+        return self.handle_inputs(items) if items else None
 
     def run(self, stop: threading.Event) -> None:
         if self.video is not None:

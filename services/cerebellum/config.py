@@ -47,6 +47,9 @@ class CerebellumConfig(ServiceConfig):
     frame_decimation_steps: int = 0  # the camera's decimation; > 0 makes the wanted frame exact (determinism)
     frame_max_age_steps: int = 25  # a frame older than this is stale (decimation 0) and, past the wait, not used
     frame_wait_s: float = 1.0  # wall: how long to wait for a fresh frame before using an older one
+    # Lockstep: ask the camera for the frame a decision (or a plan snapshot) will use (FrameRequest),
+    # again after this much wall time without it (a camera that renders on demand renders nothing else).
+    frame_request_resend_s: float = 0.5
     frames_kept: int = 8
     pause_ack_timeout_s: float = 5.0  # wall: give up waiting for SimClock(paused) and think anyway
     think_latency_s: float = 0.5  # clock time charged for thinking before the command goes out
@@ -72,7 +75,7 @@ class CerebellumConfig(ServiceConfig):
     state_dir: str = ""
 
     def __post_init__(self) -> None:
-        positive = ("frame_wait_s", "pause_ack_timeout_s", "motion_timeout_s", "plan_timeout_s", "plan_retry_s",
+        positive = ("frame_wait_s", "frame_request_resend_s", "pause_ack_timeout_s", "motion_timeout_s", "plan_timeout_s", "plan_retry_s",
                     "plan_retry_max_s", "hold_refresh_s", "telemetry_period_s", "idle_wait_s", "brain_retry_s",
                     "brain_retry_max_s", "brain_outage_abort_s", "step_s")  # fmt: skip
         for name in positive:

@@ -38,6 +38,7 @@ from shared.messages import (
     CameraFrame,
     Decision,
     EnhancedFrame,
+    FrameRequest,
     Mission,
     MissionState,
     MissionStatus,
@@ -347,7 +348,7 @@ class Phase(enum.Enum):
     DONE = "done"  # mission over; holding
 
 
-Output = Literal["hold", "motion", "decision", "plan_request", "telemetry", "status"]
+Output = Literal["hold", "motion", "decision", "plan_request", "telemetry", "status", "frame_request"]
 Level = Literal["debug", "info", "warning", "error"]
 
 
@@ -472,6 +473,7 @@ class StepMachine:
         self.accept_from_id = 1
         self.plan_attempts = 0
         self.plan_started_ns = 0
+        self.plan_wall_started_ns = 0
         self.next_plan_request_ns = 0
         self.plan_reason = "start"
         self.next_hold_ns = 0
@@ -501,6 +503,10 @@ class StepMachine:
         self._think_started_wall_ns = 0
         self._thinking_ctx: StepContext | None = None
         self._poll_now = 0
+        self._frame_req: tuple[int, int] | None = None  # (state_seq, max_state_seq) last asked for
+        self._frame_req_attempt = 0
+        self._frame_req_wall_ns = 0
+        self.clock_step = -1  # the newest step a SimClock named (the current view when nav lags)
 
     # -- the two entry points
     def poll(self, inputs: Inputs) -> list[Action]:
@@ -509,6 +515,8 @@ class StepMachine:
         if self.phase is Phase.THINKING:
             raise RuntimeError("poll() while the model question is unanswered: call answer() first")
         self._clock_in = list(inputs.clock)
+        for c in self._clock_in:
+            self.clock_step = c.step
         self._status_in = list(inputs.statuses)
         self._take_inputs(inputs)
         for plan in inputs.plans:
@@ -608,6 +616,33 @@ class StepMachine:
         self._emit(Send("motion", MotionCmd(stamp_ns=self._now(), cmd_id=self._next_cmd_id(), direction="hold",
                                             velocity="low")))  # fmt: skip
 
+    def _request_frame(self, state_seq: int, max_state_seq: int) -> None:
+        """Lockstep: ask the camera for this frame; again every frame_request_resend_s (wall) while wanted."""
+        if not self.config.lockstep:
+            return
+        want = (max(0, state_seq), max(0, max_state_seq))
+        wall = self.wall_ns()
+        if want == self._frame_req:
+            if wall - self._frame_req_wall_ns < s_to_ns(self.config.frame_request_resend_s):
+                return
+            self._frame_req_attempt += 1
+        else:
+            self._frame_req, self._frame_req_attempt = want, 0
+        self._frame_req_wall_ns = wall
+        self._emit(Send("frame_request", FrameRequest(stamp_ns=self._now(), state_seq=want[0], max_state_seq=want[1],
+                                                      attempt=self._frame_req_attempt)))  # fmt: skip
+
+    def _current_view(self) -> tuple[int, int]:
+        """(the last camera step, the current step): the frame that shows what the vehicle sees now."""
+        step = max(self.nav.seq if self.nav else 0, self.clock_step)
+        return wanted_frame_seq(step, self.config.frame_decimation_steps, self.config.frame_max_age_steps), step
+
+    def _has_view(self, view: tuple[int, int]) -> bool:
+        """A frame of the current view is in (lockstep); any frame at all otherwise."""
+        if not self.config.lockstep:
+            return bool(self.recent_frames)
+        return any(view[0] <= f.state_seq <= view[1] or f.state_seq < 0 for f in self.recent_frames)
+
     def _tail(self, now: int) -> list[Action]:
         if self.current is not None:
             if self.phase is Phase.LATENCY:
@@ -677,6 +712,7 @@ class StepMachine:
         self.phase = Phase.PLAN_WAIT
         self.plan_reason = reason
         self.plan_started_ns = self._now()
+        self.plan_wall_started_ns = self.wall_ns()
         self.plan_attempts = 0
         self.next_plan_request_ns = self.plan_started_ns
         self.next_hold_ns = self.plan_started_ns
@@ -790,6 +826,10 @@ class StepMachine:
         if now - self.plan_started_ns >= s_to_ns(self.config.plan_timeout_s):
             self._plan_fallback("timeout")
             return
+        view = self._current_view()
+        has_view = self.plan_attempts > 0 or self._has_view(view)
+        if not has_view:
+            self._request_frame(*view)  # the snapshot of what the vehicle sees now
         if (self.plan_attempts == 0 and self.holding_clock and not self.recent_frames
                 and self.wall_ns() - self.mission_wall_ns > s_to_ns(self.config.snapshot_wait_wall_s)):  # fmt: skip
             self._hold_clock(False, "no frame for the snapshot")  # let time run; plan without waiting for ever
@@ -798,6 +838,10 @@ class StepMachine:
             if self.plan_attempts == 0 and not self.recent_frames and now - self.plan_started_ns < s_to_ns(
                 self.config.snapshot_wait_s
             ):
+                return
+            # Lockstep, older frames only: the current view's is on its way (asked for), up to frame_wait_s wall.
+            if (not has_view and self.recent_frames
+                    and self.wall_ns() - self.plan_wall_started_ns < s_to_ns(self.config.frame_wait_s)):  # fmt: skip
                 return
             self._send_plan_request(self.plan_reason if self.plan_attempts == 0 else "retry")
             self.next_plan_request_ns = now + s_to_ns(
@@ -879,6 +923,7 @@ class StepMachine:
         assert run is not None
         waited = self.wall_ns() - self.wait_started_wall_ns >= s_to_ns(self.config.frame_wait_s)
         if not self.recent_frames and not waited:
+            self._request_frame(*self._current_view())
             return
         if self.config.mode == "dbm" and (run.plan_source == "none" or run.plan_exhausted):
             reason = self.plan_reason
@@ -944,6 +989,12 @@ class StepMachine:
             self.paused_step = ack.step
         self.wait_started_wall_ns = self.wall_ns()
         self.phase = Phase.FRAME_WAIT
+        self._request_wanted_frame()
+
+    def _request_wanted_frame(self) -> None:
+        if self.paused_step >= 0:
+            want = wanted_frame_seq(self.paused_step, self.config.frame_decimation_steps, self.config.frame_max_age_steps)
+            self._request_frame(want, self.paused_step)
 
     def _poll_frame_wait(self, now: int) -> None:
         image = b""
@@ -965,6 +1016,7 @@ class StepMachine:
         fresh = fresh and (self.nav is None or self.paused_step < 0 or self.nav.seq >= self.paused_step)
         waited = self.wall_ns() - self.wait_started_wall_ns >= s_to_ns(self.config.frame_wait_s)
         if not fresh and not waited:
+            self._request_wanted_frame()  # re-sent after frame_request_resend_s (a camera that restarted)
             return
         if frame is not None and not fresh:
             self._note("stale frame", "debug", count="stale_frames")

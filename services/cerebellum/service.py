@@ -121,6 +121,7 @@ class Cerebellum:
             "motion": bus.publisher(keys.MOTION_CMD),
             "telemetry": bus.publisher(keys.UPLINK_TELEMETRY),
             "status": bus.publisher(keys.MISSION_STATUS),
+            "frame_request": bus.publisher(keys.CAMERA_REQUEST),
         }
         # A state file of another stack (vehicle id, key prefix) is never taken up.
         identity = f"{config.bus.vehicle_id}/{config.bus.key_prefix}"

@@ -2,8 +2,9 @@
 
 Consumes `camera/raw` (latest-only: a slow stage never builds a backlog; frames superseded before
 they are processed are counted as dropped) and publishes `camera/enhanced` with UIQM/UCIQE before
-and after enhancement (computed on a copy downscaled to `metric_width_px`, for speed) and the
-processing time. Frames are decoded by shared/frames.py, which reads the real size from the encoded
+and after enhancement (computed on a copy downscaled to `metric_width_px`, for speed, and at most
+once per `metrics_period_s` of the frames' own time: the first frame of each period has them, the
+others carry 0.0) and the processing time. Frames are decoded by shared/frames.py, which reads the real size from the encoded
 header first, so a decompression bomb is refused undecoded. Bad frames (empty, undecodable, over
 `max_pixels` or unlike their declared size) are counted in `uvla_enhance_frames_rejected_total{reason}`
 and skipped; single-colour frames, and any frame a stage fails on, are passed through unenhanced and
@@ -53,6 +54,9 @@ class EnhanceConfig(ServiceConfig):
     params: PipelineParams = dataclasses.field(default_factory=PipelineParams)
     jpeg_quality: int = 90
     quality_metrics: bool = True  # UIQM/UCIQE before and after (0.0 when off)
+    # Metrics are for people watching, not for decisions: on the first frame of each period of frame
+    # time (sim time in lockstep, so the same frames get them on every run); 0: on every frame.
+    metrics_period_s: float = 1.0
     metric_width_px: int = 320  # metrics run on a copy this wide (area-downscaled); <= 0: full size
     flat_range_dn: int = 2  # a frame whose values span at most this is a single colour: passed through
     max_pixels: int = frames.DEFAULT_MAX_PIXELS  # real (header) size; larger frames are rejected undecoded
@@ -65,6 +69,8 @@ class EnhanceConfig(ServiceConfig):
             raise ConfigError("flat_range_dn: must be >= 0")
         if self.max_pixels < 1:
             raise ConfigError("max_pixels: must be >= 1")
+        if not 0.0 <= self.metrics_period_s <= 3600.0:
+            raise ConfigError("metrics_period_s: must be in [0, 3600] (0: every frame)")
 
 
 def quality(bgr: np.ndarray, metric_width_px: int) -> tuple[float, float]:
@@ -84,6 +90,21 @@ class Enhancer:
         self.config = config
         self.name = pipeline_name(config.stages)
         self._logged: set[tuple[str, str]] = set()
+        self._metrics_period_ns = int(round(config.metrics_period_s * 1e9))
+        self._last_metrics_slot: int | None = None
+        self.metrics_computed = 0
+
+    def metrics_due(self, stamp_ns: int) -> bool:
+        """UIQM/UCIQE for a frame of this stamp? The first one in each period (any other period counts as new)."""
+        if not self.config.quality_metrics:
+            return False
+        if self._metrics_period_ns <= 0:
+            return True
+        slot = stamp_ns // self._metrics_period_ns
+        if slot == self._last_metrics_slot:
+            return False
+        self._last_metrics_slot = slot
+        return True
 
     def note(self, kind: str, reason: str, detail: str) -> None:
         # Log the first occurrence of each reason; the counters carry the rest.
@@ -113,7 +134,8 @@ class Enhancer:
         else:
             data = frames.encode_jpeg(out, cfg.jpeg_quality)
         uiqm_raw = uciqe_raw = uiqm = uciqe = 0.0
-        if cfg.quality_metrics:
+        if self.metrics_due(frame.stamp_ns):
+            self.metrics_computed += 1
             uiqm_raw, uciqe_raw = quality(raw, cfg.metric_width_px)
             uiqm, uciqe = (uiqm_raw, uciqe_raw) if out is raw else quality(out, cfg.metric_width_px)
         process_s = time.perf_counter() - t0

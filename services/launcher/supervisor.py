@@ -50,6 +50,16 @@ def child_env(
     return {k: v for k, v in environ.items() if k in names or k.startswith(("LC_", own))}
 
 
+def process_cpu_s(pid: int) -> float | None:
+    """utime + stime of a process in seconds (its threads included), None if it cannot be read."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = stat[stat.rindex(")") + 2 :].split()  # after "pid (comm) ": state is field 3
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def free_port(host: str = "127.0.0.1") -> int:
     with socket.socket() as s:
         s.bind((host, 0))
@@ -333,6 +343,15 @@ class Launcher:
                 c.proc.wait(5)
             if c.proc.returncode not in (0, None) and not c.failed:
                 self.printer.say(f"{c.name} exited with code {c.proc.returncode}")
+
+    def cpu_seconds(self) -> dict[str, float]:
+        """CPU time (user + system) each running child has used so far, from /proc (Linux; {} elsewhere)."""
+        out = {}
+        for name, pid in self.pids().items():
+            t = process_cpu_s(pid)
+            if t is not None:
+                out[name] = t
+        return out
 
     def pids(self) -> dict[str, int]:
         out = {c.name: c.proc.pid for c in self.children.values() if c.proc is not None}

@@ -3,26 +3,32 @@
 The same service classes as the multi-process stack, built from the same config files and the
 same mission overrides, exchange the same messages on an in-memory bus (`MemoryBus`, synchronous
 delivery); the link emulator charges its delays in sim time and the embedded model is called
-through httpx's WSGI transport, so client, prompts and parsing are the real ones. Two
-differences, both invisible to the trajectory: the poll order is fixed (so the run is exactly
-repeatable), and the camera renders only the frames the cerebellum asks for (a frame is a pure
-function of the pose and the step; rendering the unused 90 % would only cost time).
-A parity test (tests/mission/test_parity.py) checks the outcome and trajectory against the
-multi-process Zenoh run for the same scenario and seed.
+through httpx's WSGI transport, so client, prompts and parsing are the real ones. The poll order
+is fixed, so the run is exactly repeatable.
+
+The work is the multi-process stack's: the camera renders on demand in lockstep in both (the
+frames decisions use, services/camera), enhance computes its quality metrics at the same rate,
+and with `record_dir` the recorder writes the same recording (its frames at the camera's
+`record_frame_period_s`; without a recorder those frames are not rendered). A parity test
+(tests/mission/test_parity.py) checks the outcome and trajectory against the multi-process Zenoh
+run for the same scenario and seed.
+
+`timings`, when given, receives the wall seconds spent in each component (its poll, less the bus
+deliveries it triggered, which are counted under "bus") and in the loop itself ("loop").
 """
 
 from __future__ import annotations
 
 import time
-from collections import deque
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import httpx
 
 from services.brain_gateway.service import BrainGateway, BrainGatewayConfig
 from services.camera.service import Camera, CameraConfig
-from services.cerebellum.service import Cerebellum, CerebellumConfig, Phase
+from services.cerebellum.service import Cerebellum, CerebellumConfig
 from services.enhance.service import EnhanceConfig, EnhanceService
 from services.heuristic_vlm.app import App
 from services.launcher.stack import REPO, check_timing
@@ -30,11 +36,13 @@ from services.link_emu.service import LinkEmu, LinkEmuConfig
 from services.mission.benchmark import LOW_LIGHT_IRRADIANCE, EpisodeSpec
 from services.mission.runner import MissionOptions, overrides
 from services.mpc.service import MpcConfig, MpcService
+from services.recorder.service import Recorder, RecorderConfig
 from services.sim.service import SimConfig, SimService
 from shared import keys
 from shared.bus import MemoryBus
 from shared.clock import SimClock, WallClock
 from shared.config import load
+from shared.keys import Delivery
 from shared.messages import Decision, Episode, Mission, MotionStatus, NavState
 from shared.scenario import load_scenario
 from shared.vlm.brains import Executor, Planner
@@ -63,18 +71,53 @@ def run_episode(spec: EpisodeSpec, max_wall_s: float = 600.0) -> dict[str, Any]:
     return run_composed(opts, sets, max_wall_s)
 
 
+class TimedBus(MemoryBus):
+    """A MemoryBus that adds the time of every delivery (encode excluded) to `bus_s`."""
+
+    bus_s = 0.0
+
+    def _put_raw(self, key: str, data: bytes, delivery: Delivery) -> None:
+        t0 = time.perf_counter()
+        try:
+            super()._put_raw(key, data, delivery)
+        finally:
+            self.bus_s += time.perf_counter() - t0
+
+
+R = TypeVar("R")
+
+
+class Timers:
+    """Wall seconds per component; what a call spent delivering on the bus goes to "bus"."""
+
+    def __init__(self, bus: TimedBus, into: dict[str, float]) -> None:
+        self.bus = bus
+        self.s = into
+        for name in ("sim", "mpc", "camera", "enhance", "cerebellum", "link_emu", "brain_gateway", "recorder",
+                     "bus", "loop"):  # fmt: skip
+            self.s.setdefault(name, 0.0)
+
+    def call(self, name: str, fn: Callable[[], R]) -> R:
+        b0, t0 = self.bus.bus_s, time.perf_counter()
+        try:
+            return fn()
+        finally:
+            dt, db = time.perf_counter() - t0, self.bus.bus_s - b0
+            self.s[name] += dt - db
+            self.s["bus"] += db
+
+
 def run_composed(opts: MissionOptions, sets: dict[str, list[str]], max_wall_s: float = 600.0,
-                 trajectory: list[NavState] | None = None) -> dict[str, Any]:  # fmt: skip
-    bus = MemoryBus()
+                 trajectory: list[NavState] | None = None, record_dir: str = "",
+                 timings: dict[str, float] | None = None) -> dict[str, Any]:  # fmt: skip
+    bus = TimedBus()
     clock = SimClock()
     bus.on_message(keys.SIM_CLOCK, lambda m: clock.update(m.stamp_ns))
-    states: deque[NavState] = deque(maxlen=64)
-    bus.on_message(keys.NAV_STATE, states.append)
     if trajectory is not None:
         bus.on_message(keys.NAV_STATE, trajectory.append)
-    # The sim does not wait for every camera step here: frames are rendered on demand (see above).
     sim_cfg = _cfg(SimConfig, "sim", [*sets["sim"], "wait_for_camera=false"])
-    cam_cfg = _cfg(CameraConfig, "camera", sets["camera"])
+    # The recorder's frames only when there is a recorder (the multi-process stack always has one).
+    cam_cfg = _cfg(CameraConfig, "camera", [*sets["camera"], *([] if record_dir else ["record_frame_period_s=0"])])
     mpc_cfg = _cfg(MpcConfig, "mpc", sets["mpc"])
     link_cfg = _cfg(LinkEmuConfig, "link_emu", sets["link_emu"])
     gw_cfg = _cfg(BrainGatewayConfig, "brain_gateway", [*sets["brain_gateway"], f'vlm.base_url="{EMBEDDED_URL}"'])
@@ -82,10 +125,13 @@ def run_composed(opts: MissionOptions, sets: dict[str, list[str]], max_wall_s: f
     check_timing({"sim": sim_cfg, "camera": cam_cfg, "mpc": mpc_cfg, "link_emu": link_cfg, "cerebellum": cb_cfg})
     sim = SimService(sim_cfg, bus, WallClock())
     camera = Camera(cam_cfg, bus, clock)
-    # Image-quality metrics are for people watching, not for the decisions: skipped here (~10 % of the time).
-    enhance = EnhanceService(_cfg(EnhanceConfig, "enhance", [*sets["enhance"], "quality_metrics=false"]), bus, clock)
+    enhance = EnhanceService(_cfg(EnhanceConfig, "enhance", sets["enhance"]), bus, clock)
     mpc = MpcService(mpc_cfg, bus, clock)
     link = LinkEmu(link_cfg, bus, clock, shore_bus=bus)
+    recorder = None
+    if record_dir:
+        rec_sets = [*sets["recorder"], f'out_dir="{Path(record_dir).resolve()}"']
+        recorder = Recorder(_cfg(RecorderConfig, "recorder", rec_sets), bus, clock)
     app = App()
     clients = []
 
@@ -105,23 +151,24 @@ def run_composed(opts: MissionOptions, sets: dict[str, list[str]], max_wall_s: f
     delivered = [bus.subscribe_raw(bus.key(t)) for t in
                  (keys.SHORE_PLAN_REQUEST, keys.SHORE_TELEMETRY, keys.DOWNLINK_PLAN, keys.DOWNLINK_MISSION)]  # fmt: skip
     link_bytes = 0
-    decimation = cam_cfg.decimation
+    tm = Timers(bus, timings if timings is not None else {})
     t0 = time.perf_counter()
     verdict: Episode | None = None
     mission_sent = False
     try:
         while verdict is None:
-            sim.poll()
+            tm.call("sim", sim.poll)
             if not mission_sent:
                 bus.publish(keys.MISSION, Mission(mission_id=1, text=opts.text))
                 mission_sent = True
-            mpc.poll()
-            if cerebellum.phase in (Phase.FRAME_WAIT, Phase.PLAN_WAIT) or not camera.last_frame:
-                _render_wanted(camera, states, decimation)
-            enhance.poll()
-            cerebellum.poll()
-            link.poll()
-            gateway.poll()
+            tm.call("mpc", mpc.poll)
+            tm.call("camera", camera.poll)
+            tm.call("enhance", enhance.poll)
+            tm.call("cerebellum", cerebellum.poll)
+            tm.call("link_emu", link.poll)
+            tm.call("brain_gateway", gateway.poll)
+            if recorder is not None:
+                tm.call("recorder", recorder.step)
             for inbox in delivered:
                 while (item := inbox.take()) is not None:
                     link_bytes += len(item[1])
@@ -134,6 +181,10 @@ def run_composed(opts: MissionOptions, sets: dict[str, list[str]], max_wall_s: f
         for c in clients:
             c.close()
         sim.close()
+        if recorder is not None:
+            tm.call("recorder", recorder.close)
+        wall = time.perf_counter() - t0
+        tm.s["loop"] += max(0.0, wall - sum(v for k, v in tm.s.items() if k != "loop"))
     return {
         "outcome": verdict.status,
         "reason": verdict.reason,
@@ -145,22 +196,15 @@ def run_composed(opts: MissionOptions, sets: dict[str, list[str]], max_wall_s: f
         "model_calls": len(decisions) + gateway.answered,
         "link_bytes": link_bytes,
         "fallbacks": sum(1 for d in decisions if d.fallback),
+        "frames_rendered": camera.rendered,
+        "frames_enhanced": enhance.published,
+        "metrics_computed": enhance.enhancer.metrics_computed,
     }
 
 
 def _energy(energy: dict[int, float], s: MotionStatus) -> None:
     if s.cmd_id >= 0:
         energy[s.cmd_id] = max(energy.get(s.cmd_id, 0.0), s.energy_j)
-
-
-def _render_wanted(camera: Camera, states: deque[NavState], decimation: int) -> None:
-    """Render the frame of the newest camera step we have a state for, once."""
-    camera.states.drain()
-    for nav in reversed(states):
-        if nav.seq % decimation == 0:
-            if camera.last_state_seq != nav.seq:
-                camera.handle_state(nav)
-            return
 
 
 def main() -> None:  # python -m services.mission.inprocess: one case-study episode, timed

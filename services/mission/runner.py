@@ -114,6 +114,7 @@ class MissionResult:
     sim_s: float = 0.0
     decisions: int = 0
     run_wall_s: float = 0.0  # from the mission's hand-out to the verdict (no stack start or stop)
+    run_cpu_s: dict[str, float] = dataclasses.field(default_factory=dict)  # CPU per process over the same span
     report: Path | None = None
     recording: Path | None = None
 
@@ -183,6 +184,7 @@ class Watch:
     episode: Episode | None = None
     nav: NavState | None = None
     handed_out: float = 0.0  # monotonic time the mission was published
+    cpu_at_hand_out: dict[str, float] = dataclasses.field(default_factory=dict)  # each process's CPU seconds then
 
 
 Hook = Callable[[Watch], None]
@@ -298,6 +300,10 @@ def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | Non
             try:
                 result = _watch(watch, o, progress, t_start, on_tick)
                 result.run_wall_s = time.monotonic() - watch.handed_out
+                cpu = {**launcher.cpu_seconds(), "runner": time.process_time()}
+                before = watch.cpu_at_hand_out
+                # (a process restarted since counts from its start)
+                result.run_cpu_s = {k: v - before[k] if before.get(k, v + 1) <= v else v for k, v in cpu.items()}
             finally:
                 launcher.on_event = None
     finally:
@@ -369,6 +375,7 @@ def _watch(w: Watch, o: MissionOptions, progress: Progress, t_start: float, on_t
     statuses = bus.subscribe(keys.MISSION_STATUS)
     mission = bus.publisher(keys.MISSION)
     time.sleep(0.2)
+    w.cpu_at_hand_out = {**w.launcher.cpu_seconds(), "runner": time.process_time()}
     mission.put(Mission(mission_id=MISSION_ID, text=o.text))
     w.handed_out = time.monotonic()
     progress.started = True
