@@ -17,6 +17,7 @@ $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[dev]'
+	$(PY) -m services.sim.compiled || echo "make: the compiled physics step did not build; the reference path runs"
 	@touch $(STAMP)
 
 setup: $(STAMP)

@@ -1,8 +1,10 @@
 """Simulator speed: one 20 ms control step in process, and lockstep through a real Zenoh router.
 
 - sim_step_us_p50: one control period (4 RK4 substeps of 5 ms, collisions, judge) of the pure
-  Simulator, median over 3000 steps; baseline in the same run: the same step with the matrix-form
-  derivative (`Dynamics.deriv_reference`), reported as a speed-up ratio.
+  Simulator, median over 3000 steps, on its default (compiled, services/sim/compiled.py) path;
+  baselines in the same run: the numpy reference path (`compiled=False`), and that path with the
+  matrix-form derivative (`Dynamics.deriv_reference`), reported as speed-up ratios; and the largest
+  position difference between the compiled and the reference trajectory over those 3000 steps.
 - physics_steps_per_s / sim_rtf_lockstep: control steps per wall second in process, and the
   real-time factor that gives (sim time / wall time) with no bus in the loop.
 - sim_lockstep_rtf_zenoh: the sim as a process in lockstep, a stand-in controller in this process
@@ -31,9 +33,10 @@ FWD = np.array([20.0, 20.0, -20.0, -20.0, 0.0, 0.0, 0.0, 0.0])
 PERIOD_S = 0.02
 
 
-def step_times_us(n: int, reference: bool = False) -> list[float]:
-    sim = Simulator(load_vehicle("bluerov2_heavy"))
-    if reference:
+def step_times_us(n: int, compiled: bool = True, matrix_form: bool = False,
+                  trajectory: list[np.ndarray] | None = None) -> list[float]:  # fmt: skip
+    sim = Simulator(load_vehicle("bluerov2_heavy"), compiled=compiled)
+    if matrix_form:
         sim.dyn.deriv = sim.dyn.deriv_reference  # type: ignore[method-assign]
     sim.reset(load_scenario("pillars_current"))
     out = []
@@ -44,6 +47,8 @@ def step_times_us(n: int, reference: bool = False) -> list[float]:
         sim.step(f, PERIOD_S)
         if k >= 50:
             out.append((perf_ns() - t0) / 1e3)
+        if trajectory is not None:
+            trajectory.append(sim.x[:3].copy())
     return out
 
 
@@ -80,15 +85,22 @@ def lockstep_zenoh_rtf(steps: int) -> float:
 
 
 def main() -> None:
-    fast = step_times_us(3000)
-    ref = step_times_us(600, reference=True)
+    traj_fast: list[np.ndarray] = []
+    traj_ref: list[np.ndarray] = []
+    fast = step_times_us(3000, trajectory=traj_fast)
+    numpy_ref = step_times_us(3000, compiled=False, trajectory=traj_ref)
+    ref = step_times_us(600, compiled=False, matrix_form=True)
     p50 = median(fast)
     steps_per_s = 1e6 / (sum(fast) / len(fast))
     record(
         {
             "sim_step_us_p50": (p50, "us"),
             "sim_step_us_p99": (percentile(fast, 99), "us"),
+            "sim_step_us_p50_reference": (median(numpy_ref), "us (numpy path, same run)"),
+            "sim_step_speedup_vs_reference": (median(numpy_ref) / p50, "x"),
             "sim_step_speedup_vs_matrix_form": (median(ref) / p50, "x"),
+            "sim_step_compiled_max_dev_nm": (1e9 * float(np.abs(np.array(traj_fast) - np.array(traj_ref)).max()),
+                                             "nm over 3050 steps, compiled vs reference (bar: 1 nm)"),
             "physics_steps_per_s": (steps_per_s, "steps/s"),
             "sim_rtf_lockstep": (steps_per_s * PERIOD_S, "x real time"),
             "sim_lockstep_rtf_zenoh": (lockstep_zenoh_rtf(1000), "x real time"),

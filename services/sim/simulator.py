@@ -2,7 +2,8 @@
 
 `Simulator.reset(scenario, seed)` then `step(forces_n, dt_s)` per control period; everything is
 a function of (scenario, seed, command sequence), so the same inputs give a bit-identical
-trajectory on any run.
+trajectory on any run. `step` runs compiled (services/sim/compiled.py: the same equations, to ~1e-12 m
+of the numpy reference over an episode) where numba is there; `compiled=False` keeps the reference.
 
 The optional autopilot stands in for what the vehicle's own flight controller does on a real
 BlueROV2 (ArduSub's depth-hold and stabilise modes): it drives the vertical thrusters to hold the
@@ -18,6 +19,7 @@ import math
 
 import numpy as np
 
+from services.sim import compiled as compiled_step
 from services.sim.dynamics import NU, POS, QUAT, Dynamics, quat_to_euler, quat_to_rot
 from services.sim.world import CollisionWorld, EpisodeJudge, GaussMarkovCurrent, Verdict
 from shared.messages import NavState
@@ -57,10 +59,6 @@ class SimState:
         )  # fmt: skip
 
 
-def _t3(a: np.ndarray) -> tuple[float, float, float]:
-    return (float(a[0]), float(a[1]), float(a[2]))
-
-
 class Simulator:
     """6-DOF vehicle in a scenario world. `step` integrates one control period with RK4 substeps."""
 
@@ -72,6 +70,7 @@ class Simulator:
         radius_m: float = 0.3,
         half_height_m: float = 0.13,
         autopilot: bool = True,
+        compiled: bool = True,
     ) -> None:
         if not 0 < internal_dt_s <= 0.01:
             raise ValueError(f"internal_dt_s must be in (0, 0.01] s, got {internal_dt_s}")
@@ -85,6 +84,8 @@ class Simulator:
         self.vertical = np.flatnonzero(np.abs(dirs[:, 2]) > 0.9)
         self._bv_pinv = np.linalg.pinv(self.dyn.B[2:5][:, self.vertical]) if len(self.vertical) else None
         self.scenario: Scenario | None = None
+        kernel = compiled_step.load() if compiled else None
+        self._fast = compiled_step.CompiledStep(kernel, self) if kernel is not None else None
 
     # --- episode ---------------------------------------------------------------------------
 
@@ -105,22 +106,31 @@ class Simulator:
         self.last_command = np.zeros(self.dyn.n)
         self.last_hits: list[str] = []
         self._xdot = self.dyn.deriv(self.x, self.x[13:], self.current.value())
+        if self._fast is not None:
+            self._fast.reset(self)
         return self.state()
 
+    @property
+    def compiled(self) -> bool:
+        """Whether `step` runs the compiled kernel (else the numpy reference)."""
+        return self._fast is not None
+
     def state(self) -> SimState:
-        q = self.x[QUAT]
-        nu = self.x[NU]
+        # From Python floats (one tolist each): the same values as slicing the arrays, at a third of the cost.
+        x = self.x.tolist()
+        xd = self._xdot.tolist()
+        cur = self.current.value().tolist()
         return SimState(
             step=self.step_index,
             time_s=self.time_s,
-            position_m=_t3(self.x[POS]),
-            euler_rad=quat_to_euler(q),
-            velocity_body_mps=_t3(nu[:3]),
-            angular_velocity_body_radps=_t3(nu[3:]),
-            acceleration_body_mps2=_t3(self._xdot[7:10]),
-            angular_acceleration_body_radps2=_t3(self._xdot[10:13]),
-            thruster_forces_n=tuple(float(f) for f in self.x[13:]),
-            current_ned_mps=_t3(self.current.value()),
+            position_m=(x[0], x[1], x[2]),
+            euler_rad=quat_to_euler(x[3:7]),
+            velocity_body_mps=(x[7], x[8], x[9]),
+            angular_velocity_body_radps=(x[10], x[11], x[12]),
+            acceleration_body_mps2=(xd[7], xd[8], xd[9]),
+            angular_acceleration_body_radps2=(xd[10], xd[11], xd[12]),
+            thruster_forces_n=tuple(x[13:]),
+            current_ned_mps=(cur[0], cur[1], cur[2]),
             collisions=self.world.collisions,
             path_length_m=self.path_length_m,
         )
@@ -161,24 +171,34 @@ class Simulator:
             raise ValueError(f"forces_n: expected {self.dyn.n} finite numbers")
         if not dt_s > 0:
             raise ValueError("dt_s must be > 0")
+        n_sub = max(1, math.ceil(dt_s / self.internal_dt_s - 1e-9))
+        if self._fast is not None:
+            current = self.current.value()
+            self.x = self.x.copy()  # never change an array a caller may hold
+            moved = self._fast.step(self, f_cmd, current, dt_s, n_sub)
+            self.last_command = self._fast.last_cmd.copy()
+            self._xdot = self._fast.xdot
+            return self._finish_step(dt_s, moved)
         self.last_command = self.dyn.saturate(f_cmd)
         if self.autopilot:
             f_cmd = f_cmd + self.autopilot_forces(self.dyn.saturate(f_cmd))
         f_cmd = self.dyn.saturate(f_cmd)
         current = self.current.value()
-        n_sub = max(1, math.ceil(dt_s / self.internal_dt_s - 1e-9))
         h = dt_s / n_sub
         start = self.x[POS].copy()
         for _ in range(n_sub):
             self.x = self.dyn.rk4(self.x, f_cmd, current, h)
             self._collide()
         self._xdot = self.dyn.deriv(self.x, f_cmd, current)
+        return self._finish_step(dt_s, float(np.linalg.norm(self.x[POS] - start)))
+
+    def _finish_step(self, dt_s: float, moved_m: float) -> SimState:
         self.current.advance(dt_s)
         self.step_index += 1
         # Integer ns so sim time never drifts from step * period by float rounding.
         self.time_ns += round(dt_s * 1e9)
         self.time_s = self.time_ns / 1e9
-        self.path_length_m += float(np.linalg.norm(self.x[POS] - start))
+        self.path_length_m += moved_m
         self.last_hits = self.world.take_events()
         self.judge.update(self.x[POS], self.world.collisions, self.last_hits, self.time_s)
         return self.state()
