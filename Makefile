@@ -18,6 +18,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[dev]'
 	$(PY) -m services.sim.compiled || echo "make: the compiled physics step did not build; the reference path runs"
+	$(PY) -m services.mpc.codegen || echo "make: the MPC's generated solver did not build; the CasADi plugin runs"
 	@touch $(STAMP)
 
 setup: $(STAMP)

@@ -16,7 +16,9 @@ Cost per stage (the paper's Eq. 3; the mode chooses the weights and the referenc
   sum_i q_i (x_i - ref_i)^2 + gamma |tau|^2 + delta |D_quad nu|nu||^2, terminal weight on the state.
 
 Two back ends over the same problem: `sqp` (sqpmethod + qrqp with a Gauss-Newton Hessian,
-warm-started, RTI-style when max_iter = 1) and `ipopt` (Opti + IPOPT, for the benchmark).
+warm-started, RTI-style when max_iter = 1) and `ipopt` (Opti + IPOPT, for the benchmark). The `sqp`
+solver runs as CasADi-generated C where it is built (services/mpc/codegen.py: same numbers, ~3/4 of
+the time), else as the plugin; `codegen=False` keeps the plugin.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from typing import Literal
 import casadi as ca
 import numpy as np
 
+from services.mpc import codegen as codegen_mod
 from shared.vehicle import VehicleParams, planar_accel
 
 NX, NU = 6, 3  # state; planar wrench (X, Y, N)
@@ -66,6 +69,7 @@ class PlanarMpc:
         max_iter: int = 1,
         terminal_factor: float = 5.0,
         thrust_margin: float = 0.98,
+        codegen: bool = True,
     ) -> None:
         if horizon_steps < 2:
             raise ValueError("horizon_steps must be >= 2")
@@ -87,8 +91,15 @@ class PlanarMpc:
         # parameters: ref (6 x N+1), q (6), gamma, delta, drag (3)
         self.np_ = NX * (self.n + 1) + NX + 2 + 3
         self._F = self._integrator()
+        self._compiled: ca.Function | None = None
         if backend == "sqp":
             self._build_sqp(terminal_factor, max_iter)
+            self.codegen_key = codegen_mod.problem_key(
+                self.n, self.dt_s, max_iter, terminal_factor, self.f_min, self.f_max, self.mass, self.lin,
+                self.b_h.tolist(),
+            )  # fmt: skip
+            if codegen:
+                self._compiled = codegen_mod.compiled_solver(self._solver, self.codegen_key)
         else:
             self._build_ipopt(terminal_factor)
         self.reset()
@@ -193,6 +204,11 @@ class PlanarMpc:
         self._opti, self._X, self._U, self._P, self._x0p = opti, X, U, P, x0
 
     # -- solving
+    @property
+    def compiled(self) -> bool:
+        """Whether solves run the generated C (else the CasADi plugin)."""
+        return self._compiled is not None
+
     def reset(self) -> None:
         """Forget the warm start (a new frame origin makes the previous plan meaningless)."""
         self._w: np.ndarray | None = None
@@ -242,12 +258,20 @@ class PlanarMpc:
         kw = {"x0": self._initial_guess(x0), "p": p, "lbx": lbx, "ubx": ubx, "lbg": 0.0, "ubg": 0.0}
         if self._lam_g is not None and self._lam_x is not None:
             kw["lam_x0"], kw["lam_g0"] = self._lam_x, self._lam_g
-        sol = self._solver(**kw)
-        stats = self._solver.stats()
-        status = str(stats.get("return_status", ""))
-        w = np.asarray(sol["x"]).reshape(-1)
-        # With max_iter = 1 (RTI) "Maximum_Iterations_Exceeded" is the normal outcome.
-        ok = bool(stats.get("success", False)) or status == "Maximum_Iterations_Exceeded"
+        if self._compiled is not None:
+            sol = self._compiled(**kw)
+            w = np.asarray(sol["x"]).reshape(-1)
+            # Generated code has no stats: a solve failed when its numbers are not finite, or when it
+            # handed back the initial guess unchanged (what it does when the step cannot be taken).
+            ok = bool(np.all(np.isfinite(w)) and np.isfinite(float(sol["f"])) and not np.array_equal(w, kw["x0"]))
+            status = "generated" if ok else "no step (generated solver)"
+        else:
+            sol = self._solver(**kw)
+            stats = self._solver.stats()
+            status = str(stats.get("return_status", ""))
+            w = np.asarray(sol["x"]).reshape(-1)
+            # With max_iter = 1 (RTI) "Maximum_Iterations_Exceeded" is the normal outcome.
+            ok = bool(stats.get("success", False)) or status == "Maximum_Iterations_Exceeded"
         if ok and np.all(np.isfinite(w)):
             self._w = w
             self._lam_x = np.asarray(sol["lam_x"]).reshape(-1)
