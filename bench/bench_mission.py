@@ -1,5 +1,20 @@
-"""Mission figures: the demo's wall time, wall seconds per sim minute for the in-process and the
-Zenoh paths (same scenario and seed), and the short success benchmark.
+"""Mission figures: the demo's wall time, wall seconds per sim minute for the Zenoh and the in-process
+paths (same scenario and seed, the same work), where that time goes, and the benchmark's throughput.
+
+- episode_wall_s_per_sim_min_zenoh(_running): the demo through Zenoh in lockstep (with / without
+  starting and stopping the processes). episode_wall_s_per_sim_min_inprocess: the same episode in
+  one process doing the same work (recorder on, so the same frames rendered and enhanced, the same
+  metrics, the same records); _inprocess_norecord: as the benchmark sweep runs it (no recording).
+  Medians of IN_PROCESS_RUNS; zenoh_vs_inprocess_ratio from the same run.
+- lockstep_ms_per_sim_s_zenoh_<process>: CPU milliseconds each process spent per simulated second
+  over the Zenoh episode (from /proc, hand-out to verdict); _zenoh_wall: wall ms per sim s;
+  _zenoh_wait: the wall time no process's CPU covers (hops, wake-ups, scheduling; 0 when the
+  processes overlap on the cores more than they wait).
+  lockstep_ms_per_sim_s_inprocess_<component>: wall ms per sim s in each service's poll of the
+  in-process episode, bus deliveries apart (`bus`), loop overhead (`loop`).
+- frames_rendered_*, frames_enhanced_*, quality_metrics_*, records_*: the work each path did.
+- bench_episodes_per_min_1_worker / _all_workers: the same BENCH_EPISODES episodes of the sweep
+  with one worker and with one per core available (`bench_workers`).
 
 The short benchmark (a few episodes per cell, main table only) writes its CSV and table to
 bench/success_short/; the full one is `uvla bench success` (see the README).
@@ -7,24 +22,47 @@ bench/success_short/; the full one is `uvla bench success` (see the README).
 
 from __future__ import annotations
 
+import io
+import os
 import shutil
+import statistics
 import tempfile
 import time
 from pathlib import Path
 
 from bench.common import record
 from services.mission.benchmark import EpisodeSpec, load_rows, markdown, matrix, plot, rates, run_matrix
-from services.mission.inprocess import run_episode
-from services.mission.runner import MissionOptions, run_mission
+from services.mission.inprocess import options_for, run_composed
+from services.mission.runner import MissionOptions, overrides, run_mission
+from services.recorder.mcap_log import read_recording
 from shared.scenario import load_scenario
 
 HERE = Path(__file__).resolve().parent
 SHORT_EPISODES = 3
 SHORT_NTU = (0.5, 18.0)
+IN_PROCESS_RUNS = 3
+BENCH_EPISODES = 8
 
 
 def per_sim_minute(wall_s: float, sim_s: float) -> float:
     return wall_s / (sim_s / 60.0) if sim_s > 0 else float("nan")
+
+
+def work_done(recording: Path) -> dict[str, int]:
+    """Frames rendered and enhanced, metrics computed and records written, read from a recording."""
+    out = {"frames_rendered": 0, "frames_enhanced": 0, "quality_metrics": 0, "records": 0}
+    for r in read_recording(recording):
+        out["records"] += 1
+        if r.topic.endswith("/camera/raw"):
+            out["frames_rendered"] += 1
+        elif r.topic.endswith("/camera/enhanced"):
+            out["frames_enhanced"] += 1
+            out["quality_metrics"] += 1 if r.data.get("uiqm_raw", 0.0) != 0.0 else 0
+    return out
+
+
+def available_cores() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 def main() -> None:
@@ -33,27 +71,68 @@ def main() -> None:
     try:
         sc = load_scenario("case_study")
         t0 = time.perf_counter()
-        demo = run_mission(MissionOptions(text=sc.mission, report_dir=str(tmp / "demo")))
+        demo = run_mission(MissionOptions(text=sc.mission, report_dir=str(tmp / "demo")), out=io.StringIO())
         figures["demo_wall_s"] = (time.perf_counter() - t0, "s")
         figures["demo_success"] = (1.0 if demo.status == "success" else 0.0, "bool")
         figures["episode_wall_s_per_sim_min_zenoh"] = (per_sim_minute(demo.wall_s, demo.sim_s), "s")
         # The same run without starting and stopping the ten processes: the steady-state figure.
-        figures["episode_wall_s_per_sim_min_zenoh_running"] = (per_sim_minute(demo.run_wall_s, demo.sim_s), "s")
+        zen_min = per_sim_minute(demo.run_wall_s, demo.sim_s)
+        figures["episode_wall_s_per_sim_min_zenoh_running"] = (zen_min, "s")
+        per_s = 1e3 / demo.sim_s
+        for name, cpu_s in sorted(demo.run_cpu_s.items()):
+            figures[f"lockstep_ms_per_sim_s_zenoh_{name}"] = (cpu_s * per_s, "ms CPU per sim s")
+        wall_ms = demo.run_wall_s * per_s
+        figures["lockstep_ms_per_sim_s_zenoh_wall"] = (wall_ms, "ms wall per sim s")
+        cpu_ms = sum(demo.run_cpu_s.values()) * per_s
+        figures["lockstep_ms_per_sim_s_zenoh_cpu_total"] = (cpu_ms, "ms CPU per sim s, all processes")
+        figures["lockstep_ms_per_sim_s_zenoh_wait"] = (max(0.0, wall_ms - cpu_ms), "ms wall per sim s")
+        if demo.recording is not None:
+            for k, v in work_done(demo.recording).items():
+                figures[f"{k}_zenoh"] = (float(v), "per episode")
+
         spec = EpisodeSpec("case_study", sc.water.turbidity_ntu, seed=sc.seed)
-        t0 = time.perf_counter()
-        r = run_episode(spec)
-        wall = time.perf_counter() - t0
-        figures["episode_wall_s_per_sim_min_inprocess"] = (per_sim_minute(wall, float(r["sim_s"])), "s")
-        figures["inprocess_vs_zenoh_speedup"] = (
-            figures["episode_wall_s_per_sim_min_zenoh"][0] / figures["episode_wall_s_per_sim_min_inprocess"][0], "x")
+        opts = options_for(spec)
+        for label, record_dir in (("", "rec"), ("_norecord", "")):
+            walls, sims, parts = [], [], []
+            for i in range(IN_PROCESS_RUNS):
+                timings: dict[str, float] = {}
+                rdir = str(tmp / f"{record_dir}{i}") if record_dir else ""
+                t0 = time.perf_counter()
+                row = run_composed(opts, overrides(opts), record_dir=rdir, timings=timings)
+                walls.append(time.perf_counter() - t0)
+                sims.append(float(row["sim_s"]))
+                parts.append(timings)
+            k = walls.index(statistics.median(walls))
+            figures[f"episode_wall_s_per_sim_min_inprocess{label}"] = (per_sim_minute(walls[k], sims[k]), "s")
+            if not label:
+                for name, s in sorted(parts[k].items()):
+                    figures[f"lockstep_ms_per_sim_s_inprocess_{name}"] = (s * 1e3 / sims[k], "ms wall per sim s")
+                recs = sorted((tmp / f"{record_dir}{k}").glob("*.mcap"))
+                if recs:
+                    for key, v in work_done(recs[0]).items():
+                        figures[f"{key}_inprocess"] = (float(v), "per episode")
+        ip = figures["episode_wall_s_per_sim_min_inprocess"][0]
+        figures["zenoh_vs_inprocess_ratio"] = (zen_min / ip, "x (running, same work)")
+        figures["inprocess_vs_zenoh_speedup"] = (figures["episode_wall_s_per_sim_min_zenoh"][0] / ip, "x")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+    # The sweep's throughput: the same episodes with one worker and with every core available.
+    cores = available_cores()
+    specs = matrix(SHORT_EPISODES, ntus=SHORT_NTU, ablations=False)
+    sample = specs[:: max(1, len(specs) // BENCH_EPISODES)][:BENCH_EPISODES]  # across tasks and turbidities
+    figures["bench_workers"] = (float(cores), "workers (cores available)")
+    for label, workers in (("1_worker", 1), ("all_workers", cores)):
+        with tempfile.TemporaryDirectory(prefix="uvla-bench-throughput-") as d:
+            t0 = time.perf_counter()
+            run_matrix(sample, Path(d) / "episodes.csv", workers=workers, progress=False)
+            figures[f"bench_episodes_per_min_{label}"] = (len(sample) * 60.0 / (time.perf_counter() - t0), "episodes/min")
+
     out = HERE / "success_short"
     if out.exists():
         shutil.rmtree(out)
-    specs = matrix(SHORT_EPISODES, ntus=SHORT_NTU, ablations=False)
     t0 = time.perf_counter()
-    run_matrix(specs, out / "episodes.csv", workers=2, progress=False)
+    run_matrix(specs, out / "episodes.csv", workers=cores, progress=False)
     figures["success_short_wall_s"] = (time.perf_counter() - t0, "s")
     rows = load_rows(out / "episodes.csv")
     cmd = "make bench (bench/bench_mission.py: 3 episodes a cell, 0.5 and 18 NTU, no ablations)"

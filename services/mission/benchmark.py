@@ -234,7 +234,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--tasks", default=",".join(TASKS), help=f"comma-separated task families (default all: {', '.join(TASKS)})")
     p.add_argument("--ntu", default=",".join(f"{n:g}" for n in TURBIDITY_NTU), help="comma-separated turbidities (NTU)")
     p.add_argument("--no-ablations", action="store_true", help="leave out the PID and enhancement-off ablations")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="episodes run in parallel (default: one per CPU)")
+    p.add_argument("--workers", type=int, default=len(getattr(os, "sched_getaffinity", lambda _: range(os.cpu_count() or 1))(0)), help="episodes run in parallel (default: the cores this process may use)")
     p.add_argument("--out", default="out/bench_success", help="directory for episodes.csv, table.md, plot")
     p.add_argument("--summary-only", action="store_true", help="rebuild the table from the CSV")
     args = p.parse_args(argv)
