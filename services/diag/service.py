@@ -1,5 +1,8 @@
 """Diag: echoes every Ping as a Pong, so `uvla ping` and the bench can time a bus round trip.
 
+The answer is made on the receive path (decode, validate, build, encode, put: microseconds, no
+waiting), so a round trip times the typed bus itself, not a hand-over to the service's thread.
+
 Consumes `diag/ping` (queued); produces `diag/pong`. No other state.
 """
 
@@ -35,20 +38,23 @@ class Diag:
 
     def __init__(self, config: DiagConfig, bus: Bus, clock: Clock) -> None:
         self.config = config
-        self.pings = bus.subscribe(keys.DIAG_PING)
         self.pongs = bus.publisher(keys.DIAG_PONG)
+        self.answered = threading.Event()  # set after each answer (for a caller that waits on one)
+        bus.on_message(keys.DIAG_PING, self._answer)
 
-    def step(self, timeout_s: float, stop: threading.Event) -> bool:
-        ping = self.pings.wait(timeout_s, stop)
-        if ping is None:
-            return False
+    def _answer(self, ping: Ping) -> None:
         self.pongs.put(answer(ping, self.config.responder))
         ECHOED.inc()
-        return True
+        self.answered.set()
+
+    def step(self, timeout_s: float, stop: threading.Event) -> bool:
+        """Wait up to `timeout_s` for the next answer (they are sent as pings arrive)."""
+        got = self.answered.wait(timeout_s)
+        self.answered.clear()
+        return got
 
     def run(self, stop: threading.Event) -> None:
-        while not stop.is_set():
-            self.step(0.5, stop)
+        stop.wait()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

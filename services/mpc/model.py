@@ -261,10 +261,11 @@ class PlanarMpc:
         if self._compiled is not None:
             sol = self._compiled(**kw)
             w = np.asarray(sol["x"]).reshape(-1)
-            # Generated code has no stats: a solve failed when its numbers are not finite, or when it
-            # handed back the initial guess unchanged (what it does when the step cannot be taken).
-            ok = bool(np.all(np.isfinite(w)) and np.isfinite(float(sol["f"])) and not np.array_equal(w, kw["x0"]))
-            status = "generated" if ok else "no step (generated solver)"
+            # Generated code has no stats: an evaluation or QP failure raises (handled in solve()), and a
+            # result that is not finite is a failure too. (Handing back the guess is no failure: an
+            # optimal guess, at rest say, is returned as it is, as the plugin's "Solve_Succeeded".)
+            ok = bool(np.all(np.isfinite(w)) and np.isfinite(float(sol["f"])))
+            status = "generated" if ok else "non-finite result (generated solver)"
         else:
             sol = self._solver(**kw)
             stats = self._solver.stats()

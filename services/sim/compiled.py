@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import threading
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -36,6 +37,7 @@ N_COLS = 10
 TANK, FLOOR = 0, 1  # obstacle ids; objects follow from 2
 _kernel: Any = None
 _tried = False
+_lock = threading.Lock()
 
 
 def _cache_dir() -> Path:
@@ -50,22 +52,29 @@ def _build() -> Any:
 
 
 def load() -> Any:
-    """The compiled step kernel, or None (and a log line saying which path runs)."""
+    """The compiled step kernel, or None (and a log line saying which path runs). Waits for a load in progress."""
     global _kernel, _tried
-    if _tried:
+    with _lock:
+        if _tried:
+            return _kernel
+        _tried = True
+        if os.environ.get("UVLA_SIM_COMPILED", "1") == "0":
+            log.info("physics step: reference (numpy) path", extra={"why": "UVLA_SIM_COMPILED=0"})
+            return None
+        try:
+            _kernel = _build()
+        except Exception as e:  # numba missing or a build failure: the reference path still works
+            log.warning("physics step: reference (numpy) path", extra={"why": f"{type(e).__name__}: {e}"[:300]})
+            _kernel = None
+        else:
+            log.info("physics step: compiled (numba)", extra={"cache": os.environ.get("NUMBA_CACHE_DIR", "")})
         return _kernel
-    _tried = True
-    if os.environ.get("UVLA_SIM_COMPILED", "1") == "0":
-        log.info("physics step: reference (numpy) path", extra={"why": "UVLA_SIM_COMPILED=0"})
-        return None
-    try:
-        _kernel = _build()
-    except Exception as e:  # numba missing or a build failure: the reference path still works
-        log.warning("physics step: reference (numpy) path", extra={"why": f"{type(e).__name__}: {e}"[:300]})
-        _kernel = None
-    else:
-        log.info("physics step: compiled (numba)", extra={"cache": os.environ.get("NUMBA_CACHE_DIR", "")})
-    return _kernel
+
+
+def load_in_background() -> None:
+    """Start loading the kernel (numba's import and cache: most of a second) while the service starts."""
+    if not _tried:
+        threading.Thread(target=load, daemon=True, name="sim-kernel-load").start()
 
 
 class CompiledStep:

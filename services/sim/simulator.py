@@ -84,8 +84,12 @@ class Simulator:
         self.vertical = np.flatnonzero(np.abs(dirs[:, 2]) > 0.9)
         self._bv_pinv = np.linalg.pinv(self.dyn.B[2:5][:, self.vertical]) if len(self.vertical) else None
         self.scenario: Scenario | None = None
-        kernel = compiled_step.load() if compiled else None
-        self._fast = compiled_step.CompiledStep(kernel, self) if kernel is not None else None
+        # The kernel is loaded in the background and taken at the first reset or step (so every step of
+        # an episode runs on the same path, whatever the timing).
+        self._fast: compiled_step.CompiledStep | None = None
+        self._fast_pending = compiled
+        if compiled:
+            compiled_step.load_in_background()
 
     # --- episode ---------------------------------------------------------------------------
 
@@ -106,13 +110,21 @@ class Simulator:
         self.last_command = np.zeros(self.dyn.n)
         self.last_hits: list[str] = []
         self._xdot = self.dyn.deriv(self.x, self.x[13:], self.current.value())
+        self._resolve_fast()
         if self._fast is not None:
             self._fast.reset(self)
         return self.state()
 
+    def _resolve_fast(self) -> None:
+        if self._fast_pending:
+            self._fast_pending = False
+            kernel = compiled_step.load()
+            self._fast = compiled_step.CompiledStep(kernel, self) if kernel is not None else None
+
     @property
     def compiled(self) -> bool:
         """Whether `step` runs the compiled kernel (else the numpy reference)."""
+        self._resolve_fast()
         return self._fast is not None
 
     def state(self) -> SimState:

@@ -411,3 +411,38 @@ def test_a_plan_that_starts_no_step_lets_the_clock_run() -> None:
                         "valid plan (schema)"))  # fmt: skip
     assert rig.poll() is Phase.PLAN_WAIT
     assert (False, "plan handled") in [(h.hold, h.reason) for h in rig.holds[n:]]
+
+
+def test_lockstep_asks_the_camera_for_the_frame_it_will_decide_on() -> None:
+    from shared.messages import FrameRequest
+
+    rig = Rig.make(rules=Rules(mode="sbm"), frame_decimation_steps=5, frame_wait_s=2.0, frame_request_resend_s=0.5)
+    rig.state(None)
+    rig.give(missions=MISSION)
+    for _ in range(6):
+        rig.state(None)  # at step 7: no frame rendered (an on-demand camera renders nothing unasked)
+    assert rig.poll() is Phase.PAUSING
+    assert rig.poll() is Phase.FRAME_WAIT  # the ack: paused at step 7
+    assert [(r.state_seq, r.max_state_seq, r.attempt) for r in rig.sent(FrameRequest)] == [(5, 7, 0)]
+    assert rig.poll() is Phase.FRAME_WAIT
+    assert len(rig.sent(FrameRequest)) == 1  # not again within frame_request_resend_s
+    rig.wall.advance(0.6)
+    assert rig.poll() is Phase.FRAME_WAIT
+    assert [r.attempt for r in rig.sent(FrameRequest)] == [0, 1]  # asked again (a camera that restarted)
+    rig.give(frames=rig.frame(state_seq=5))
+    assert rig.poll() is Phase.LATENCY  # the asked-for frame came: decided on it
+    assert rig.asks[-1].frame_seq >= 0
+
+
+def test_the_first_plan_request_asks_for_its_snapshot() -> None:
+    from shared.messages import FrameRequest
+
+    rig = Rig.make(frame_decimation_steps=5, snapshot_wait_s=2.0)
+    rig.state(None)  # step 1, no frame yet
+    rig.give(missions=MISSION)
+    assert rig.poll() is Phase.PLAN_WAIT
+    assert rig.requests == []  # waiting for the snapshot
+    assert [(r.state_seq, r.max_state_seq) for r in rig.sent(FrameRequest)] == [(0, 1)]
+    rig.give(frames=rig.frame(state_seq=0))
+    assert rig.poll() is Phase.PLAN_WAIT
+    assert len(rig.requests) == 1 and len(rig.requests[0].snapshot) > 0

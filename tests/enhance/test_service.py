@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 
@@ -42,6 +43,7 @@ def frame(seq: int, img: np.ndarray | None = None, **kw: object) -> CameraFrame:
 
 def make(**cfg: object) -> tuple[MemoryBus, EnhanceService]:
     bus = MemoryBus()
+    cfg = {"metrics_period_s": 0.0, **cfg}  # metrics on every frame here (their rate has its own test)
     return bus, EnhanceService(EnhanceConfig(**cfg), bus, WallClock())  # type: ignore[arg-type]
 
 
@@ -175,3 +177,19 @@ def test_config_errors_name_the_key() -> None:
         EnhanceConfig(jpeg_quality=0)
     with pytest.raises(ConfigError, match="unknown stage"):
         EnhanceConfig(stages=("dehaze",))
+
+
+def test_quality_metrics_come_once_per_period_of_frame_time() -> None:
+    bus, svc = make(metrics_period_s=1.0)
+    outs = []
+    for i, stamp_s in enumerate((0.0, 0.5, 0.99, 1.0, 1.7, 3.2, 3.3)):
+        bus.publish(keys.CAMERA_RAW, dataclasses.replace(frame(i), stamp_ns=int(stamp_s * 1e9)))
+        out = svc.poll()
+        assert out is not None
+        outs.append(out)
+    with_metrics = [o.seq for o in outs if o.uiqm_raw != 0.0]
+    assert with_metrics == [0, 3, 5]  # the first frame of seconds 0, 1 and 3
+    assert all(o.uiqm == o.uciqe == 0.0 for o in outs if o.seq not in with_metrics)
+    assert svc.enhancer.metrics_computed == 3
+    with pytest.raises(ConfigError):
+        EnhanceConfig(metrics_period_s=-1.0)
