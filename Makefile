@@ -19,6 +19,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[dev]'
 	$(PY) -m services.sim.compiled || echo "make: the compiled physics step did not build; the reference path runs"
 	$(PY) -m services.mpc.codegen || echo "make: the MPC's generated solver did not build; the CasADi plugin runs"
+	$(PY) -m services.camera.render || echo "make: the renderer's kernels did not build; its numpy path runs"
 	@touch $(STAMP)
 
 setup: $(STAMP)

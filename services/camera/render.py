@@ -26,14 +26,24 @@ Public API (kept stable for the detector and enhance helpers):
     render_with_range(...) -> (image, range_m (H, W) float32, inf where nothing is hit),
     project_point(point_ned_m, position_ned_m, euler_rad, params) -> (u, v) pixel or None,
     Renderer(scenario, params).render(position_ned_m, euler_rad, seq) (reuse for speed).
+
+Speed: the environment pass and the optics' element-wise arithmetic run compiled (numba, kernels in
+`_kernels.py`, cached like the simulator's) where numba is installed; they do numpy's float32
+arithmetic in numpy's order and use numpy's exponentials, so frames are pixel-identical to the
+numpy path (`Renderer(..., compiled=False)`, or UVLA_RENDER_COMPILED=0; tests/camera/
+test_render_compiled.py). A log line says which path runs.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import logging
 import math
+import os
 from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -59,6 +69,28 @@ NTU_TO_C = 1.0 / 0.85  # particle beam attenuation per NTU, m^-1 (reference tabl
 PARTICLE_ALBEDO = 0.85  # single-scattering albedo of mineral turbidity (b/c)
 PARTICLE_ABSORB_RGB = np.array([0.8, 1.0, 1.3], np.float32)  # silt absorbs a little more in the blue
 SNELL_COS = math.cos(math.asin(1.0 / 1.333))  # Snell's window half-angle, 48.6 deg
+log = logging.getLogger("uvla.camera")
+_kernels: Any = None
+_kernels_tried = False
+
+
+def compiled_kernels() -> Any:
+    """services.camera._kernels (numba), or None: numba missing, a failed build, or UVLA_RENDER_COMPILED=0."""
+    global _kernels, _kernels_tried
+    if not _kernels_tried:
+        _kernels_tried = True
+        if os.environ.get("UVLA_RENDER_COMPILED", "1") == "0":
+            log.info("renderer: numpy path", extra={"why": "UVLA_RENDER_COMPILED=0"})
+        else:
+            try:
+                os.environ.setdefault("NUMBA_CACHE_DIR", str(Path.home() / ".cache" / "uvla" / "numba"))
+                from services.camera import _kernels as k  # noqa: PLC0415 - optional
+
+                _kernels = k
+                log.info("renderer: compiled (numba) environment and optics")
+            except Exception as e:  # the numpy path renders the same frames (to the last bit of an exp)
+                log.warning("renderer: numpy path", extra={"why": f"{type(e).__name__}: {e}"[:300]})
+    return _kernels
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -211,10 +243,11 @@ class _Frame:
 class Renderer:
     """Renders one scenario; caches ray directions, optics and textures between frames."""
 
-    def __init__(self, scenario: Scenario, params: RenderParams | None = None) -> None:
+    def __init__(self, scenario: Scenario, params: RenderParams | None = None, *, compiled: bool = True) -> None:
         self.scenario = scenario
         self.params = params or RenderParams()
         p = self.params
+        self._k = compiled_kernels() if compiled else None
         self.w, self.h = _internal_size(p)
         f = p.focal_px * self.w / p.width
         u = (np.arange(self.w, dtype=np.float32) + 0.5 - self.w / 2.0) / f
@@ -239,7 +272,26 @@ class Renderer:
         self.sun = tuple(float(v) for v in sun / np.linalg.norm(sun))
         lut_x = np.linspace(0.0, 1.0, 4096, dtype=np.float32)
         self.gamma_lut = np.round(255.0 * lut_x ** (1.0 / 2.2)).astype(np.uint8)
+        # Per pixel and constant: the lamp's beam (numpy's float32 power, as the numpy path has it).
+        self.beam = (p.lamp_power * self.cos_axis**p.lamp_beam_exp).astype(np.float32) if p.lamp_power > 0 else None
+        t = scenario.tank
+        self._tank = np.array([1.0 if t.open_water else 0.0, t.x_min_m, t.x_max_m, t.y_min_m, t.y_max_m,
+                               t.floor_depth_m])  # fmt: skip
+        self._albedos = np.concatenate([self.floor_albedo, self.wall_albedo]).astype(np.float32)
+        op = self.optics
+        chans = []
+        for k in range(3):
+            c, g, kd, b = (float(v[k]) for v in (op.c, op.g, op.kd, op.b))
+            s0 = 0.3
+            kk = 2.0 * g + 1.0 / s0
+            chans.append([c, g, kd, 0.02 * b * math.exp(-2.0 * g * s0) / (s0 * s0) / kk,
+                          (b / c) * float(scenario.water.surface_irradiance), kk])  # fmt: skip
+        self._chans = np.array(chans)
 
+    @property
+    def compiled(self) -> bool:
+        """Whether the environment and optics run compiled (else numpy)."""
+        return self._k is not None
     # geometry -----------------------------------------------------------------------------------------
 
     def _bbox(self, corners: np.ndarray, cam: Vec3, R: np.ndarray) -> tuple[slice, slice] | None:
@@ -477,16 +529,26 @@ class Renderer:
             )
         # NED ray directions, (3, h, w). Element-wise rather than a BLAS matmul: a 3x3 by 3xN product
         # goes multi-threaded in BLAS and contends for cores for no gain.
-        rx, ry, rz = self.rays_cam
-        d = np.empty((3, self.h, self.w), np.float32)
-        for k in range(3):
-            d[k] = (float(R[k, 0]) * rx + float(R[k, 1]) * ry + float(R[k, 2]) * rz).reshape(self.h, self.w)
         fr = _Frame(self.h, self.w)
-        self._environment(fr, cam, d)
+        d = np.empty((3, self.h, self.w), np.float32)
+        if self._k is not None:
+            n = self.h * self.w
+            self._k.environment(self.rays_cam, R, np.array(cam), self._tank, self._albedos, SNELL_COS, d.reshape(3, n),
+                                fr.t.reshape(n), fr.albedo.reshape(3, n), fr.shade.reshape(n), fr.cos_view.reshape(n),
+                                fr.emissive.reshape(n))  # fmt: skip
+        else:
+            rx, ry, rz = self.rays_cam
+            for k in range(3):
+                d[k] = (float(R[k, 0]) * rx + float(R[k, 1]) * ry + float(R[k, 2]) * rz).reshape(self.h, self.w)
+            self._environment(fr, cam, d)
         for obj in sc.objects:
             {"pillar": self._pillar, "buoy": self._buoy, "board": self._board, "wall": self._wall}[obj.kind](
                 fr, obj, cam, R, d
             )
+        out = np.empty((3, self.h, self.w), np.float32)
+        fwd = np.empty((3, self.h, self.w), np.float32) if p.forward_scatter else None
+        if self._k is not None:
+            return self._optics_compiled(fr, d, cam, out, fwd), fr.t
         t = np.minimum(fr.t, np.float32(1e3))
         dz = d[2]
         e0 = float(sc.water.surface_irradiance)
@@ -501,8 +563,6 @@ class Renderer:
             lamp_geom = beam * fr.cos_view / (tl * tl)
             s0 = 0.3  # lamp-camera baseline: the lamp-lit veil starts here
             t_s0 = np.maximum(t, s0) - s0
-        out = np.empty((3, self.h, self.w), np.float32)
-        fwd = np.empty((3, self.h, self.w), np.float32) if p.forward_scatter else None
         for k in range(3):
             c, g, kd, b = (float(v[k]) for v in (op.c, op.g, op.kd, op.b))
             alb = fr.albedo[k]
@@ -525,9 +585,35 @@ class Renderer:
             out[k] = radiance * att_c + veil
             if fwd is not None:
                 fwd[k] = radiance * (att_g - att_c)
+        return self._forward_scatter(out, fwd, t), fr.t
+
+    def _optics_compiled(self, fr: _Frame, d: np.ndarray, cam: Vec3, out: np.ndarray, fwd: np.ndarray | None) -> np.ndarray:
+        """The optics of `_linear` with its element-wise arithmetic fused (numba); numpy's exponentials."""
+        k, p, op, n = self._k, self.params, self.optics, self.h * self.w
+        lamp_on = p.lamp_power > 0
+        beam = (self.beam if self.beam is not None else self.cos_axis).reshape(n)
+        t, zhit, zveil, veil_dir, lamp_geom, t_s0 = (np.empty(n, np.float32) for _ in range(6))
+        k.optics_pre(fr.t.reshape(n), d[2].reshape(n), fr.cos_view.reshape(n), beam, cam[2], 1.0 / float(op.c[1]),
+                     lamp_on, t, zhit, zveil, veil_dir, lamp_geom, t_s0)  # fmt: skip
+        alb, shade, emissive = fr.albedo.reshape(3, n), fr.shade.reshape(n), fr.emissive.reshape(n)
+        o3 = out.reshape(3, n)
+        f3 = (fwd if fwd is not None else out).reshape(3, n)
+        for ch in range(3):
+            c, g, kd, lamp_scale, veil_scale, kk = (float(v) for v in self._chans[ch])
+            # The same numpy expressions as the numpy path: the same float32 exponentials, bit for bit.
+            att_c, att_g = np.exp(-c * t), np.exp(-g * t)
+            e_hit, e_veil = np.exp(-kd * zhit), np.exp(-kd * zveil)
+            e_lamp = np.exp(-kk * t_s0) if lamp_on else t_s0
+            k.optics_channel(alb[ch], shade, emissive, beam, lamp_geom, veil_dir, att_c, att_g, e_hit, e_veil, e_lamp,
+                             float(self.scenario.water.surface_irradiance), veil_scale, lamp_scale, lamp_on,
+                             fwd is not None, o3[ch], f3[ch])  # fmt: skip
+        return self._forward_scatter(out, fwd, t.reshape(self.h, self.w))
+
+    def _forward_scatter(self, out: np.ndarray, fwd: np.ndarray | None, t: np.ndarray) -> np.ndarray:
+        op = self.optics
         if fwd is not None:
             # Forward scatter: a blur whose width grows with range (two widths blended by b z).
-            wgt = np.clip(float(op.b[1]) / 6.0 * t, 0.0, 1.0)
+            wgt = np.clip(float(op.b[1]) / 6.0 * t, 0.0, 1.0) if self._k is None else t
             sig1, sig2 = 0.01 * self.focal_int, 0.05 * self.focal_int
             half = (max(1, self.w // 2), max(1, self.h // 2))
             for k in range(3):
@@ -537,8 +623,13 @@ class Renderer:
                     cv2.resize(fwd[k], half, interpolation=cv2.INTER_AREA), (0, 0), sig2 / 2
                 )
                 f2 = cv2.resize(small, (self.w, self.h), interpolation=cv2.INTER_LINEAR)
-                out[k] += f1 + wgt * (f2 - f1)
-        return out, fr.t
+                if self._k is not None:
+                    n = self.h * self.w
+                    self._k.forward_add(out[k].reshape(n), f1.reshape(n), f2.reshape(n), t.reshape(n),
+                                        float(op.b[1]) / 6.0)  # fmt: skip
+                else:
+                    out[k] += f1 + wgt * (f2 - f1)
+        return out
 
     def render_linear(
         self, position_ned_m: Sequence[float], euler_rad: Sequence[float], seq: int = 0
@@ -573,15 +664,23 @@ class Renderer:
         gain = total / exposure
         if rates_radps is not None and p.base_exposure_s > 0:
             img = self._motion_blur(img, rates_radps, min(p.base_exposure_s * exposure, p.max_exposure_s))
-        if p.noise:
+        if self._k is not None:  # the same arithmetic fused (numba), written straight into BGR
+            n = self.h * self.w
+            bgr = np.empty((self.h, self.w, 3), np.uint8)
+            noise = self._noise_planes(seq).reshape(3, n) if p.noise else img.reshape(3, n)
+            scale = gain / p.full_well_e if p.noise else total
+            self._k.sensor_out(np.ascontiguousarray(img).reshape(3, n), noise, p.full_well_e * exposure,
+                               p.read_noise_e**2, scale, p.noise, self.gamma_lut, bgr.reshape(n, 3))  # fmt: skip
+        elif p.noise:
             e = img * np.float32(p.full_well_e * exposure)  # electrons collected
             e += self._noise_planes(seq) * np.sqrt(e + np.float32(p.read_noise_e**2))  # shot + read noise
             img = e * np.float32(gain / p.full_well_e)
         else:
             img *= np.float32(total)
-        q = np.clip(img * 4095.0, 0, 4095).astype(np.uint16)  # 12-bit ADC, then gamma to 8 bit
-        lut = self.gamma_lut
-        bgr = cv2.merge([lut[q[2]], lut[q[1]], lut[q[0]]])
+        if self._k is None:
+            q = np.clip(img * 4095.0, 0, 4095).astype(np.uint16)  # 12-bit ADC, then gamma to 8 bit
+            lut = self.gamma_lut
+            bgr = cv2.merge([lut[q[2]], lut[q[1]], lut[q[0]]])
         if (self.w, self.h) != (p.width, p.height):
             bgr = cv2.resize(bgr, (p.width, p.height), interpolation=cv2.INTER_LINEAR)
         return bgr
@@ -666,3 +765,19 @@ def render_with_range(
     return _renderer(scenario, params or RenderParams()).render_with_range(
         position_ned_m, euler_rad, seq, angular_velocity_body_radps=angular_velocity_body_radps
     )
+
+
+def main() -> int:  # python -m services.camera.render: build the compiled kernels' cache (make setup)
+    import sys  # noqa: PLC0415
+
+    from shared.scenario import load_scenario  # noqa: PLC0415
+
+    logging.basicConfig(stream=sys.stdout, level=logging.INFO, format="%(message)s")
+    r = Renderer(load_scenario("case_study"), RenderParams(width=320, height=240))
+    r.render((0.0, 0.0, 1.5), (0.0, 0.0, 0.0), 0, angular_velocity_body_radps=(0.0, 0.3, 0.3))
+    print(f"renderer: {'compiled' if r.compiled else 'numpy'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
