@@ -1,7 +1,8 @@
 """Camera: render rate of the underwater renderer and JPEG encode time, on one core.
 
 The case-study view along a short yaw sweep (three pillars, tank, floor, surface), 0.5 NTU.
-Baseline in the same run: ray casting at the full 640x480 (no internal down-scaling).
+Baselines in the same run: ray casting at the full 640x480 (no internal down-scaling), and the
+numpy path of the renderer (`compiled=False`, pixel-identical frames) at 320x240.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ def main() -> None:
     sc = load_scenario("case_study")
     fps_640 = _fps(Renderer(sc, RenderParams(width=640, height=480)), 120)
     fps_320 = _fps(Renderer(sc, RenderParams(width=320, height=240)), 150)
+    fps_320_numpy = _fps(Renderer(sc, RenderParams(width=320, height=240), compiled=False), 100)
     fps_640_native = _fps(Renderer(sc, RenderParams(width=640, height=480, max_render_width=640)), 40)
     fps_320_turbid = _fps(Renderer(sc, RenderParams(width=320, height=240, turbidity_ntu=18.0)), 100)
     img = Renderer(sc, RenderParams(width=640, height=480)).render((0.0, 0.0, 1.5), (0.0, 0.0, 0.0), 0)
@@ -44,6 +46,8 @@ def main() -> None:
         {
             "camera_render_fps_640x480": (fps_640, "frames/s (1 core, ray-cast at 320x240, upscaled)"),
             "camera_render_fps_320x240": (fps_320, "frames/s (1 core)"),
+            "camera_render_fps_320x240_numpy": (fps_320_numpy, "frames/s (1 core, numpy path: baseline)"),
+            "camera_render_speedup_vs_numpy": (fps_320 / fps_320_numpy, "x (pixel-identical frames)"),
             "camera_render_fps_640x480_native": (
                 fps_640_native,
                 "frames/s (1 core, ray-cast at 640x480: baseline)",
