@@ -129,6 +129,7 @@ class Cerebellum:
             "telemetry": bus.publisher(keys.UPLINK_TELEMETRY),
             "status": bus.publisher(keys.MISSION_STATUS),
             "sonar_summary": bus.publisher(keys.UPLINK_SONAR_SUMMARY),
+            "frame_request": bus.publisher(keys.CAMERA_REQUEST),
         }
         # A state file of another stack (vehicle id, key prefix) is never taken up.
         identity = f"{config.bus.vehicle_id}/{config.bus.key_prefix}"

@@ -410,7 +410,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--no-ablations", action="store_true", help="no SBM and no enhancement-off cells")
     p.add_argument("--fixed", action="store_true", help="the fixed library scenarios instead of generated layouts")
     p.add_argument("--seed0", type=int, default=SEED0, help="first layout seed of every cell")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="episodes run in parallel (default: one per CPU)")
+    p.add_argument("--workers", type=int, default=len(getattr(os, "sched_getaffinity", lambda _: range(os.cpu_count() or 1))(0)),
+                   help="episodes run in parallel (default: the cores this process may use)")  # fmt: skip
     p.add_argument("--out", default="out/bench_success", help="directory for episodes.csv, table.md, plot, layouts/")
     p.add_argument("--summary-only", action="store_true", help="rebuild the table from the CSV")
     args = p.parse_args(argv)
