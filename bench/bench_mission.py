@@ -37,7 +37,16 @@ import time
 from pathlib import Path
 
 from bench.common import record
-from services.mission.benchmark import TASKS, EpisodeSpec, figures, load_rows, markdown, matrix, plot, run_matrix
+from services.mission.benchmark import (
+    TASKS,
+    EpisodeSpec,
+    figures,
+    load_rows,
+    markdown,
+    matrix,
+    plot,
+    run_matrix,
+)
 from services.mission.inprocess import options_for, run_composed, run_episode
 from services.mission.runner import MissionOptions, overrides, run_mission
 from services.recorder.mcap_log import read_recording
