@@ -28,9 +28,9 @@ import os
 import sys
 import time
 from collections import defaultdict
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from services.mission.evaluation.generators import FAMILIES
 
@@ -213,27 +213,71 @@ def _run_one(spec: EpisodeSpec, layout_dir: Path) -> dict[str, object]:
     return row
 
 
-def run_matrix(specs: Iterable[EpisodeSpec], out_csv: Path, workers: int, progress: bool = True) -> int:
-    """Run every spec not yet in `out_csv` (resumable); returns how many ran now."""
+class LocalPool:
+    """The episodes in `workers` spawned processes on this machine, each finished row as it comes."""
+
+    def __init__(self, workers: int) -> None:
+        self.workers = max(1, workers)
+        self.failed: list[tuple[EpisodeSpec, str]] = []  # never filled: _run_one records its own errors
+
+    def run(self, specs: Sequence[EpisodeSpec], layout_dir: Path) -> Iterator[dict[str, object]]:
+        run = functools.partial(_run_one, layout_dir=layout_dir)
+        ctx = mp.get_context("spawn")  # zenoh and CasADi are not fork-safe
+        with ctx.Pool(self.workers) as pool:
+            yield from pool.imap_unordered(run, specs)
+
+
+class Executor(Protocol):
+    """Where the episodes run: `LocalPool` here, `services.mission.ray_backend.RayPool` on a Ray cluster.
+    `run` yields the CSV row of each finished episode (any order); an episode the backend could not
+    run at all (a lost cluster) is left out of the rows and listed in `failed`, so a resume runs it."""
+
+    failed: list[tuple[EpisodeSpec, str]]
+
+    def run(self, specs: Sequence[EpisodeSpec], layout_dir: Path) -> Iterator[dict[str, object]]: ...
+
+
+def _trim_partial_row(path: Path) -> None:
+    """Cut a last line left half-written by a killed run, so the resume appends whole rows only."""
+    if not path.exists() or path.stat().st_size == 0:
+        return
+    with open(path, "rb+") as fh:
+        fh.seek(-1, os.SEEK_END)
+        if fh.read(1) == b"\n":
+            return
+        fh.seek(0)
+        data = fh.read()
+        fh.truncate(data.rfind(b"\n") + 1)
+
+
+def run_matrix(specs: Iterable[EpisodeSpec], out_csv: Path, workers: int = 1, progress: bool = True,
+               executor: Executor | None = None) -> int:  # fmt: skip
+    """Run every spec not yet in `out_csv` (resumable) on `executor` (default: a LocalPool of
+    `workers`); returns how many ran now."""
     out_csv.parent.mkdir(parents=True, exist_ok=True)
+    _trim_partial_row(out_csv)
     done = done_keys(out_csv)
     todo = [s for s in specs if s.key not in done]
-    new_file = not out_csv.exists()
+    new_file = not out_csv.exists() or out_csv.stat().st_size == 0
+    executor = executor or LocalPool(workers)
+    ran = 0
     with open(out_csv, "a", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=CSV_FIELDS, extrasaction="ignore")
         if new_file:
             w.writeheader()
+            fh.flush()
         if not todo:
             return 0
-        run = functools.partial(_run_one, layout_dir=out_csv.parent / "layouts")
-        ctx = mp.get_context("spawn")  # zenoh and CasADi are not fork-safe
-        with ctx.Pool(max(1, workers)) as pool:
-            for i, row in enumerate(pool.imap_unordered(run, todo), 1):
-                w.writerow(row)
-                fh.flush()
-                if progress:
-                    print(f"[{i}/{len(todo)}] {row['key']}: {row['outcome']} {row.get('reason', '')}"[:160], flush=True)
-    return len(todo)
+        # Absolute: a Ray worker runs in another directory (and writes the same layout file there).
+        for i, row in enumerate(executor.run(todo, (out_csv.parent / "layouts").resolve()), 1):
+            w.writerow(row)
+            fh.flush()
+            ran += 1
+            if progress:
+                print(f"[{i}/{len(todo)}] {row['key']}: {row['outcome']} {row.get('reason', '')}"[:160], flush=True)
+    for spec, why in executor.failed:
+        print(f"not run: {spec.key}: {why}"[:300], file=sys.stderr, flush=True)
+    return ran
 
 
 def load_rows(path: Path) -> list[dict[str, str]]:
@@ -413,6 +457,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="episodes run in parallel (default: one per CPU)")
     p.add_argument("--out", default="out/bench_success", help="directory for episodes.csv, table.md, plot, layouts/")
     p.add_argument("--summary-only", action="store_true", help="rebuild the table from the CSV")
+    ray = p.add_argument_group("Ray (each episode a Ray task; needs the `ray` extra)")
+    ray.add_argument("--ray", metavar="ADDRESS", default="", help="local (a cluster in this process, --workers CPUs), "
+                     "auto (the cluster on this machine), HEAD:6379, or ray://HEAD:10001")  # fmt: skip
+    ray.add_argument("--ray-cpus", type=float, default=1.0, help="CPUs per episode task (default 1)")
+    ray.add_argument("--ray-gpus", type=float, default=0.0, help="GPUs per episode task (e.g. 0.25 beside a GPU model server)")
+    ray.add_argument("--ray-resource", action="append", default=[], metavar="NAME=AMOUNT",
+                     help="custom resource per episode task, e.g. model_server=1 (repeatable)")  # fmt: skip
+    ray.add_argument("--ray-retries", type=int, default=3, help="re-runs of a task whose worker or node died")
+    ray.add_argument("--ray-working-dir", default="", help="ship this directory to the workers (runtime_env "
+                     "working_dir) instead of having the project installed on every node")  # fmt: skip
     args = p.parse_args(argv)
     known = TASKS if args.fixed else FAMILIES
     tasks = [t for t in args.tasks.split(",") if t] or list(known)
@@ -433,12 +487,26 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     out = Path(args.out)
     csv_path = out / "episodes.csv"
+    not_run = 0
     if not args.summary_only:
+        from services.mission.ray_backend import RayUnavailable  # imports no Ray itself
+
+        try:
+            executor = _executor(args)
+        except (ValueError, RayUnavailable) as e:
+            print(f"uvla bench success: {e}", file=sys.stderr)
+            return 2
         specs = matrix(args.episodes, tasks, ntus, brains, [] if args.no_ablations else sbm,
                        [] if args.no_ablations else off, args.seed0, "fixed" if args.fixed else "generated")  # fmt: skip
         t0 = time.perf_counter()
-        ran = run_matrix(specs, csv_path, args.workers)
-        print(f"{ran} episodes in {time.perf_counter() - t0:.0f} s ({len(specs) - ran} already done)")
+        try:
+            ran = run_matrix(specs, csv_path, args.workers, executor=executor)
+        except RayUnavailable as e:  # no cluster at the address
+            print(f"uvla bench success: {e}", file=sys.stderr)
+            return 2
+        not_run = len(executor.failed)
+        print(f"{ran} episodes in {time.perf_counter() - t0:.0f} s ({len(specs) - ran - not_run} already done"
+              + (f", {not_run} not run: run the same command again to resume" if not_run else "") + ")")  # fmt: skip
     if not csv_path.exists():
         print(f"no episodes yet: {csv_path}", file=sys.stderr)
         return 2
@@ -447,4 +515,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     (out / "table.md").write_text(markdown(rows, command.strip()))
     plot(rows, out / "success_vs_turbidity.png")
     print((out / "table.md").read_text())
-    return 0
+    return 1 if not_run else 0
+
+
+def _executor(args: argparse.Namespace) -> Executor:
+    """The local pool, or with --ray the Ray executor (services/mission/ray_backend.py)."""
+    if not args.ray:
+        return LocalPool(args.workers)
+    from services.mission.ray_backend import RayOptions, RayPool, import_ray, parse_resources
+
+    import_ray()  # not installed: a clear error now, before anything runs
+    return RayPool(RayOptions(address=args.ray, num_cpus=args.ray_cpus, num_gpus=args.ray_gpus,
+                              resources=parse_resources(args.ray_resource), max_retries=args.ray_retries,
+                              working_dir=args.ray_working_dir,
+                              local_cpus=args.workers if args.ray == "local" else 0))  # fmt: skip

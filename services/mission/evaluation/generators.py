@@ -39,6 +39,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import random
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -665,7 +666,10 @@ def scenario_toml(sc: Scenario) -> str:
 
 def write_scenario(sc: Scenario, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(scenario_toml(sc))
+    # Atomic: parallel episodes (local workers, Ray tasks on one node) write and read the same layout.
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(scenario_toml(sc))
+    tmp.replace(path)
     return path
 
 
