@@ -15,6 +15,7 @@ error, and nothing else imports this module's Ray side.
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -112,15 +113,18 @@ class RayPool:
         self.options = options
         self.failed: list[tuple[EpisodeSpec, str]] = []
         self.cluster_cpus = 0.0  # what the cluster offered when the sweep started
+        self.init_s = 0.0  # ray.init: starting the local cluster, or joining the remote one
 
     def run(self, specs: Sequence[EpisodeSpec], layout_dir: Path) -> Iterator[dict[str, object]]:
         ray = import_ray()
         from ray.exceptions import RayError
 
+        t0 = time.perf_counter()
         try:
             ray.init(**self.options.init_kwargs())
         except (ConnectionError, RuntimeError, ValueError) as e:
             raise RayUnavailable(f"cannot reach the Ray cluster at {self.options.address!r}: {e}") from None
+        self.init_s = time.perf_counter() - t0
         try:
             self.cluster_cpus = float(ray.cluster_resources().get("CPU", 0.0))
             self._check_feasible(ray.nodes())
