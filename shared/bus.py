@@ -170,8 +170,9 @@ class Bus(abc.ABC):
         return health_key(self.vehicle_id, service, self.key_prefix)
 
     # -- typed pub/sub
-    def publisher(self, topic: Topic[M]) -> Publisher[M]:
-        key = self.key(topic)
+    def publisher(self, topic: Topic[M], *, vehicle: str | None = None) -> Publisher[M]:
+        """`vehicle`: another vehicle's key of the topic (the shore gateway answers a whole fleet)."""
+        key = self.key(topic) if vehicle is None else topic.key(vehicle, self.key_prefix)
         with self._lock:
             pub = self._publishers.get(key)
             if pub is None:

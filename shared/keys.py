@@ -54,6 +54,23 @@ def format_key(template: str, vehicle: str, prefix: str = "") -> str:
     return str(zenoh.KeyExpr(key))  # raises on an invalid key expression
 
 
+def any_vehicle_key(topic: Topic[Message], prefix: str = "") -> str:
+    """The topic's key expression for every vehicle (`*` for `{v}`): one subscription serves a fleet."""
+    key = topic.template.format(v="*")
+    return str(zenoh.KeyExpr(f"{prefix.strip('/')}/{key}" if prefix else key))
+
+
+def vehicle_of(topic: Topic[Message], key: str, prefix: str = "") -> str | None:
+    """The vehicle id of a concrete key of `topic` under `prefix`; None if the key is not one of it."""
+    head, _, tail = topic.template.partition("{v}")
+    if prefix:
+        head = f"{prefix.strip('/')}/{head}"
+    if not (key.startswith(head) and key.endswith(tail)) or len(key) <= len(head) + len(tail):
+        return None
+    vehicle = key[len(head) : len(key) - len(tail)]
+    return vehicle if "/" not in vehicle else None
+
+
 L, Q = Delivery.LATEST, Delivery.QUEUED
 V, S = Side.VEHICLE, Side.SHORE
 

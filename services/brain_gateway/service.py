@@ -1,10 +1,14 @@
 """Brain gateway: the shore side of the dual brain; answers plan requests with the cloud VLM.
 
-Consumes `shore/{v}/uplink/plan_request` (what the vehicle sent over the link); produces
-`shore/{v}/downlink/plan` (ordered sub-tasks with the chain-of-thought, cut to fit the link, or
-ok=False with the refusal when the model declines or fails after its retries). A repeated
-request_id is answered again from the cache, without a second model call. Operator missions go
-out on `shore/{v}/downlink/mission` straight from the operator's tool; the gateway does not touch them.
+Consumes `shore/{v}/uplink/plan_request` of every vehicle (`shore/*/uplink/plan_request`: one
+gateway serves a fleet); produces `shore/{v}/downlink/plan` for the vehicle that asked (ordered
+sub-tasks with the chain-of-thought, cut to fit the link, or ok=False with the refusal when the
+model declines or fails after its retries). A repeated request_id is answered again from that
+vehicle's cache, without a second model call. Requests wait in per-vehicle queues served round
+robin (services/brain_gateway/fair.py), `workers` planned at once, one per vehicle at a time; a
+request turned away by a full queue is answered `failed` (the vehicle asks again) and counted in
+`uvla_brain_gateway_rejected_total`. Operator missions go out on `shore/{v}/downlink/mission` straight
+from the operator's tool; the gateway does not touch them.
 """
 
 from __future__ import annotations
@@ -12,14 +16,16 @@ from __future__ import annotations
 import dataclasses
 import logging
 import threading
+from collections import OrderedDict
 from collections.abc import Sequence
 from typing import Any
 
-from prometheus_client import Counter, Histogram
+from prometheus_client import Counter, Gauge, Histogram
 
 from services.brain_gateway import logic
+from services.brain_gateway.fair import FairQueue, Turned
 from services.brain_gateway.logic import AnsweredCache, PlanLimits
-from shared import keys, lockstep
+from shared import keys, lockstep, metrics
 from shared.bus import Bus
 from shared.clock import Clock, perf_ns
 from shared.config import ConfigError, ServiceConfig
@@ -30,16 +36,22 @@ from shared.vlm.brains import Planner
 from shared.vlm.client import VlmClient, VlmError
 from shared.vlm.config import VlmConfig
 from shared.vlm.replies import BadReply
-from shared.wire import encode
+from shared.wire import DecodeError, decode, encode
 
 log = logging.getLogger("uvla.brain_gateway")
 
-PLANS = Counter("uvla_brain_gateway_plans_total", "Plan requests answered, by outcome", ["outcome"])
+# Per vehicle (`uvla_vehicle`: the label name of shared/metrics.py; `vehicle` is a target label).
+PLANS = Counter("uvla_brain_gateway_plans_total", "Plan requests answered, by vehicle and outcome",
+                ["uvla_vehicle", "outcome"])  # fmt: skip
 PLAN_SECONDS = Histogram(
     "uvla_brain_gateway_plan_seconds",
-    "Wall time from a plan request to its answer (model call included)",
+    "Wall time from taking a plan request to its answer (model call included), by vehicle",
+    ["uvla_vehicle"],
     buckets=(0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 120.0),
 )
+REJECTED = Counter("uvla_brain_gateway_rejected_total", "Plan requests turned away by the queue bounds, answered "
+                   "failed (the vehicle asks again)", ["uvla_vehicle", "reason"])  # fmt: skip
+QUEUED = Gauge("uvla_brain_gateway_queue_depth", "Plan requests waiting, by vehicle", ["uvla_vehicle"])
 PLAN_BYTES = Histogram(
     "uvla_brain_gateway_plan_bytes", "Encoded size of the plans sent", buckets=(256, 512, 1024, 2048, 4096, 8192)
 )
@@ -60,8 +72,19 @@ class BrainGatewayConfig(ServiceConfig):
     # with the plan, so planning time never becomes sim time.
     participant: OptionalParticipant = ""
     link_participant: OptionalParticipant = ""
+    # A fleet: plans made at once (each for a different vehicle), and the queue bounds (fair.py).
+    workers: int = 1
+    max_queued_per_vehicle: int = 8
+    max_queued: int = 64
+    max_vehicles: int = 64  # vehicles with requests waiting at once (and per-vehicle caches kept)
 
     def __post_init__(self) -> None:
+        if not 1 <= self.workers <= 64:
+            raise ConfigError("workers: must be in [1, 64]")
+        if self.max_queued_per_vehicle < 1 or self.max_queued < self.max_queued_per_vehicle:
+            raise ConfigError("max_queued_per_vehicle: must be >= 1, and max_queued >= max_queued_per_vehicle")
+        if self.max_vehicles < 1:
+            raise ConfigError("max_vehicles: must be >= 1")
         lim = self.limits
         if lim.max_sub_tasks < 1 or lim.max_instruction_chars < 16 or lim.max_done_when_chars < 0:
             raise ConfigError("limits: max_sub_tasks >= 1, max_instruction_chars >= 16, max_done_when_chars >= 0")
@@ -74,7 +97,7 @@ class BrainGatewayConfig(ServiceConfig):
 
 
 class BrainGateway:
-    """Plan requests in, plans out."""
+    """Plan requests of every vehicle in, each vehicle's plans out to it alone."""
 
     def __init__(self, config: BrainGatewayConfig, bus: Bus, clock: Clock, planner: Any = None) -> None:
         self.config = config
@@ -85,33 +108,54 @@ class BrainGateway:
             self._client = VlmClient(config.vlm)
             planner = Planner(self._client)
         self.planner = planner
-        self.requests = bus.subscribe(keys.SHORE_PLAN_REQUEST)
-        self.pub_plan = bus.publisher(keys.SHORE_PLAN)
-        self.pub_hold = bus.publisher(keys.SIM_HOLD)
-        self.cache = AnsweredCache(config.cache_size)
+        self.intake = bus.subscribe_raw(keys.any_vehicle_key(keys.SHORE_PLAN_REQUEST, bus.key_prefix))
+        self.queue: FairQueue[PlanRequest] = FairQueue(config.max_queued_per_vehicle, config.max_queued,
+                                                       config.max_vehicles)  # fmt: skip
+        self._lock = threading.Lock()  # the queue, the caches and the counters, between workers
+        self._caches: OrderedDict[str, AnsweredCache] = OrderedDict()
         self.last_plan_bytes = 0
         self.answered = 0
+        self.rejected = 0
 
-    def handle(self, req: PlanRequest) -> None:
+    # -- per vehicle
+    def cache_for(self, vehicle: str) -> AnsweredCache:
+        """The vehicle's answered plans: a plan is only ever repeated to the vehicle it was made for."""
+        with self._lock:
+            cache = self._caches.get(vehicle)
+            if cache is None:
+                cache = self._caches[vehicle] = AnsweredCache(self.config.cache_size)
+                while len(self._caches) > self.config.max_vehicles:
+                    self._caches.popitem(last=False)
+            self._caches.move_to_end(vehicle)
+            return cache
+
+    def _hold_pub(self, vehicle: str) -> Any:
+        return self.bus.publisher(keys.SIM_HOLD, vehicle=vehicle)
+
+    def handle(self, req: PlanRequest, vehicle: str | None = None) -> None:
+        vehicle = vehicle or self.bus.vehicle_id
         try:
-            self._handle(req)
+            self._handle(req, vehicle)
         finally:
             if self.config.participant:
-                self.pub_hold.put(lockstep.release(self.config.participant, "planned", stamp_ns=self.clock.now_ns()))
+                now = self.clock.now_ns()
+                self._hold_pub(vehicle).put(lockstep.release(self.config.participant, "planned", stamp_ns=now))
 
-    def _publish(self, plan: Plan) -> None:
+    def _publish(self, plan: Plan, vehicle: str) -> None:
         if self.config.link_participant:
             now = self.clock.now_ns()
-            self.pub_hold.put(lockstep.hold(self.config.link_participant, "downlink message", stamp_ns=now))
-        self.pub_plan.put(plan)
+            self._hold_pub(vehicle).put(lockstep.hold(self.config.link_participant, "downlink message", stamp_ns=now))
+        self.bus.publisher(keys.SHORE_PLAN, vehicle=vehicle).put(plan)
 
-    def _handle(self, req: PlanRequest) -> None:
+    def _handle(self, req: PlanRequest, vehicle: str) -> None:
         t0 = perf_ns()
-        cached = self.cache.get(req)
+        cache = self.cache_for(vehicle)
+        with self._lock:
+            cached = cache.get(req)
         if cached is not None:
-            self._publish(dataclasses.replace(cached, stamp_ns=self.clock.now_ns()))
-            PLANS.labels("repeat").inc()
-            log.info("repeated plan request answered from cache", extra={"request_id": req.request_id})
+            self._publish(dataclasses.replace(cached, stamp_ns=self.clock.now_ns()), vehicle)
+            PLANS.labels(vehicle, "repeat").inc()
+            log.info("repeated plan request answered from cache", extra={"request_id": req.request_id, "vehicle": vehicle})
             return
         model = self.config.vlm.model
         try:
@@ -135,30 +179,105 @@ class BrainGateway:
         if fitted != plan:
             TRIMMED.inc()
         size = len(encode(fitted))
-        self._publish(fitted)
-        self.last_plan_bytes = size
-        self.answered += 1
-        if not outcome.startswith("error"):
-            self.cache.put(req, fitted)  # model failures are not cached: a re-request may get through
+        self._publish(fitted, vehicle)
+        with self._lock:
+            self.last_plan_bytes = size
+            self.answered += 1
+            if not outcome.startswith("error"):
+                cache.put(req, fitted)  # model failures are not cached: a re-request may get through
         elapsed_s = (perf_ns() - t0) / 1e9
-        PLANS.labels(outcome).inc()
-        PLAN_SECONDS.observe(elapsed_s)
+        PLANS.labels(vehicle, outcome).inc()
+        PLAN_SECONDS.labels(vehicle).observe(elapsed_s)
         PLAN_BYTES.observe(size)
         log.info(
             "plan sent",
-            extra={"request_id": req.request_id, "outcome": outcome, "sub_tasks": [s.instruction for s in fitted.sub_tasks],
-                   "refusal": fitted.refusal[:200], "bytes": size, "elapsed_s": round(elapsed_s, 3)},
+            extra={"request_id": req.request_id, "vehicle": vehicle, "outcome": outcome,
+                   "sub_tasks": [s.instruction for s in fitted.sub_tasks], "refusal": fitted.refusal[:200],
+                   "bytes": size, "elapsed_s": round(elapsed_s, 3)},
         )  # fmt: skip
 
+    # -- the queue
+    def _admit(self, first: tuple[str, bytes] | None = None) -> list[Turned]:
+        """Move what arrived into the per-vehicle queues (under the lock); returns what was turned away."""
+        turned: list[Turned] = []
+        item = first if first is not None else self.intake.take()
+        while item is not None:
+            key, data = item
+            vehicle = keys.vehicle_of(keys.SHORE_PLAN_REQUEST, key, self.bus.key_prefix)
+            try:
+                if vehicle is None:
+                    raise DecodeError("bad_key", f"not a plan request key: {key}")
+                req = decode(PlanRequest, data)
+            except DecodeError as e:
+                self.bus.reject(key, e.reason, e.detail)
+            else:
+                metrics.MESSAGES_RECEIVED.labels(key).inc()
+                turned += self.queue.offer(vehicle, req)
+                QUEUED.labels(vehicle).set(self.queue.depth(vehicle))
+            item = self.intake.take()
+        for t in turned:
+            QUEUED.labels(t.vehicle).set(self.queue.depth(t.vehicle))
+        return turned
+
+    def _turn_away(self, turned: list[Turned]) -> None:
+        """Answer each turned-away request `failed`, so the vehicle asks again rather than waits."""
+        for t in turned:
+            assert isinstance(t.item, PlanRequest)
+            with self._lock:
+                self.rejected += 1
+            REJECTED.labels(t.vehicle, t.reason).inc()
+            log.warning("plan request turned away", extra={"vehicle": t.vehicle, "request_id": t.item.request_id,
+                                                           "reason": t.reason})  # fmt: skip
+            plan = logic.failed_plan(t.item, f"shore gateway busy ({t.reason}); ask again", self.config.vlm.model,
+                                     self.clock.now_ns())  # fmt: skip
+            try:
+                self._publish(plan, t.vehicle)
+            finally:
+                if self.config.participant:
+                    now = self.clock.now_ns()
+                    self._hold_pub(t.vehicle).put(lockstep.release(self.config.participant, "turned away", stamp_ns=now))
+
+    def _next(self, timeout_s: float, stop: threading.Event | None) -> tuple[str, PlanRequest] | None:
+        end = perf_ns() + int(timeout_s * 1e9)
+        arrived: tuple[str, bytes] | None = None
+        while True:
+            with self._lock:
+                turned = self._admit(arrived)
+                job = self.queue.take()
+                if job is not None:
+                    QUEUED.labels(job[0]).set(self.queue.depth(job[0]))
+            self._turn_away(turned)
+            if job is not None:
+                return job
+            left_s = (end - perf_ns()) / 1e9
+            if left_s <= 0 or (stop is not None and stop.is_set()):
+                return None
+            # Short slices: a vehicle whose request in flight is answered by another worker may go next.
+            arrived = self.intake.wait(min(left_s, 0.05), stop)
+
     def poll(self, timeout_s: float = 0.0, stop: threading.Event | None = None) -> bool:
-        """Answer the next plan request, if one is there (waiting up to timeout_s). True if one was."""
-        req = self.requests.wait(timeout_s, stop) if timeout_s > 0 else self.requests.take()
-        if req is None:
+        """Answer the next plan request, if one may start (waiting up to timeout_s). True if one was."""
+        job = self._next(timeout_s, stop)
+        if job is None:
             return False
-        self.handle(req)
+        vehicle, req = job
+        try:
+            self.handle(req, vehicle)
+        finally:
+            with self._lock:
+                self.queue.done(vehicle)
         return True
 
     def run(self, stop: threading.Event) -> None:
+        workers = [threading.Thread(target=self._work, args=(stop,), daemon=True, name=f"plan-{i}")
+                   for i in range(1, self.config.workers)]  # fmt: skip
+        for w in workers:
+            w.start()
+        self._work(stop)
+        for w in workers:
+            w.join(timeout=self.config.vlm.timeout_s + 5)
+
+    def _work(self, stop: threading.Event) -> None:
         while not stop.is_set():
             self.poll(self.config.poll_timeout_s, stop)
 

@@ -63,8 +63,8 @@ def test_answered_cache_is_bounded_and_keyed_on_mission() -> None:
     assert cache.get(PlanRequest(request_id=2, mission="b")) is None
 
 
-def _outcome(name: str) -> float:
-    return PLANS.labels(name)._value.get()
+def _outcome(name: str, vehicle: str = "auv0") -> float:
+    return PLANS.labels(vehicle, name)._value.get()
 
 
 _made: list[BrainGateway] = []
@@ -135,7 +135,7 @@ def test_dead_cloud_model_gets_an_answer_and_is_not_cached() -> None:
     gw.poll()
     plans = bus.sent_on(keys.SHORE_PLAN)
     assert len(plans) == 2 and all(not p.ok and p.failed and "unavailable: no connection to http" in p.refusal for p in plans)
-    assert len(gw.cache) == 0
+    assert len(gw.cache_for("auv0")) == 0
 
 
 def test_oversized_plan_is_trimmed_to_the_link() -> None:
