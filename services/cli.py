@@ -9,6 +9,7 @@
     uvla scenarios                        the built-in scenarios
     uvla mission "<text>" [options]       run a mission end to end (see `uvla mission -h`)
     uvla demo                             the paper's case study on the embedded default
+    uvla fleet --vehicles 3 [--scenario S]   several vehicles on one shore (router, gateway, model server)
     uvla replay <file.mcap>               rebuild a mission report from a recording
     uvla export <file.mcap> --ros2-bag DIR   a recording as a ROS 2 bag
     uvla bench success [options]          the success-rate benchmark (see `uvla bench success -h`)
@@ -230,6 +231,7 @@ COMMANDS: dict[str, Callable[[Sequence[str]], int]] = {
     "scenarios": cmd_scenarios,
     "mission": _lazy("services.mission.cli", "cmd_mission"),
     "demo": _lazy("services.mission.cli", "cmd_demo"),
+    "fleet": _lazy("services.mission.fleet", "main"),
     "replay": _lazy("services.mission.cli", "cmd_replay"),
     "export": _lazy("services.mission.export", "main"),
     "foxglove": cmd_foxglove,
