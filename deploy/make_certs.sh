@@ -24,6 +24,13 @@
 #   VEHICLE_ROUTER_SAN / SHORE_ROUTER_SAN             extra subjectAltName entries, e.g. "DNS:shore.example.org"
 #   CONNECT_TIMEOUT_MS   client connect timeout; -1 (default) waits for the router forever
 #   CERT_DAYS            validity of the certificates (default 365)
+#   VEHICLES             a fleet on one shore: "auv0 auv1 auv2" adds per-vehicle identities beside
+#                        the above, so that one vehicle's credentials cannot speak for another:
+#                        deploy/vehicle/<identity>.<v>/ (CN vehicle.<identity>.<v>), the vehicle's router
+#                        deploy/vehicle/router.<v>/, and its link emulator's shore identity
+#                        deploy/shore/link_emu.<v>/ (CN shore.link_emu.<v>). The routers' configs for
+#                        these: python deploy/zenoh/build_fleet.py auv0 auv1 auv2. In VEHICLE_ROUTER_ENDPOINT
+#                        and VEHICLE_ROUTER_SAN, {v} stands for the vehicle id (e.g. tls/{v}-router:7447).
 #   SECRETS_GID          group that may read deploy/ (10001 = the containers' user)
 # Re-running keeps the existing CA and certificates unless FORCE=1.
 set -euo pipefail
@@ -35,10 +42,16 @@ SHORE_EP=${SHORE_ROUTER_ENDPOINT:-tls/shore-router:7447}
 TIMEOUT_MS=${CONNECT_TIMEOUT_MS:--1}
 DAYS=${CERT_DAYS:-365}
 FORCE=${FORCE:-0}
+VEHICLES=${VEHICLES:-}
 
 # Identities per side: must match the subjects of deploy/zenoh/{vehicle,shore}.json5.
 VEHICLE_IDS="sim camera enhance mpc cerebellum heuristic_vlm link_emu recorder diag operator mavlink_bridge ros2_bridge foxglove_live"
 SHORE_IDS="brain_gateway heuristic_vlm link_emu recorder operator"
+# Shore identities that a vehicle carries (one per vehicle in a fleet): deploy/zenoh/build_fleet.py's PER_VEHICLE_ON_SHORE.
+SHORE_PER_VEHICLE_IDS="link_emu"
+for v in $VEHICLES; do
+  [[ "$v" =~ ^[a-z0-9][a-z0-9_-]*$ ]] || { echo "make_certs: vehicle id '$v': lower-case letters, digits, - and _" >&2; exit 2; }
+done
 
 command -v openssl >/dev/null || { echo "make_certs: openssl not found" >&2; exit 1; }
 umask 027
@@ -123,6 +136,21 @@ side() {  # side SIDE ENDPOINT ROUTER_SAN IDS...
 side vehicle "$VEHICLE_EP" "DNS:vehicle-router,DNS:localhost,IP:127.0.0.1${VEHICLE_ROUTER_SAN:+,$VEHICLE_ROUTER_SAN}" $VEHICLE_IDS
 # shellcheck disable=SC2086
 side shore "$SHORE_EP" "DNS:shore-router,DNS:localhost,IP:127.0.0.1${SHORE_ROUTER_SAN:+,$SHORE_ROUTER_SAN}" $SHORE_IDS
+
+for v in $VEHICLES; do  # a fleet: each vehicle's own identities (deploy/zenoh/build_fleet.py names them alike)
+  vep=${VEHICLE_EP//\{v\}/$v}
+  vsan=${VEHICLE_ROUTER_SAN:-}
+  vsan=${vsan//\{v\}/$v}
+  leaf "deploy/vehicle/router.$v" router "vehicle.router.$v" "DNS:vehicle-router,DNS:$v-router,DNS:localhost,IP:127.0.0.1${vsan:+,$vsan}"
+  for id in $VEHICLE_IDS; do
+    leaf "deploy/vehicle/$id.$v" cert "vehicle.$id.$v" "DNS:vehicle.$id.$v"
+    client_config vehicle "$id.$v" "$vep"
+  done
+  for id in $SHORE_PER_VEHICLE_IDS; do
+    leaf "deploy/shore/$id.$v" cert "shore.$id.$v" "DNS:shore.$id.$v"
+    client_config shore "$id.$v" "$SHORE_EP"
+  done
+done
 
 # Owner read/write, group read (umask 027); openssl writes keys 600 whatever the umask. On a Docker
 # host give deploy/ to the containers' group (SECRETS_GID=10001, see docker/Dockerfile) so the

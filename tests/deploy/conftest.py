@@ -36,15 +36,18 @@ class Secrets:
         return self.bundle(side, identity) / "zenoh.json5"
 
 
-def make_secrets(out: Path, vehicle_port: int, shore_port: int, timeout_ms: int = 1500) -> Secrets:
-    """Runs the real deploy/make_certs.sh into `out`, with endpoints on loopback."""
-    v_ep, s_ep = f"tls/localhost:{vehicle_port}", f"tls/localhost:{shore_port}"
+def make_secrets(out: Path, vehicle_port: int, shore_port: int, timeout_ms: int = 1500, vehicles: str = "",
+                 vehicle_endpoint: str = "") -> Secrets:  # fmt: skip
+    """Runs the real deploy/make_certs.sh into `out`, with endpoints on loopback (`vehicles`: a fleet's
+    ids, VEHICLES; `vehicle_endpoint` may hold {v} for each vehicle's router)."""
+    v_ep, s_ep = vehicle_endpoint or f"tls/localhost:{vehicle_port}", f"tls/localhost:{shore_port}"
     env = dict(
         os.environ,
         UVLA_SECRETS_MOUNT=str(out / "deploy"),
         VEHICLE_ROUTER_ENDPOINT=v_ep,
         SHORE_ROUTER_ENDPOINT=s_ep,
         CONNECT_TIMEOUT_MS=str(timeout_ms),
+        VEHICLES=vehicles,
     )
     subprocess.run(
         ["bash", str(DEPLOY / "make_certs.sh"), str(out)], env=env, check=True, capture_output=True
