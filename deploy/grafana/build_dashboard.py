@@ -2,6 +2,12 @@
 
 `python deploy/grafana/build_dashboard.py` regenerates it after a panel changes here. Every
 metric a panel queries is listed in docs/metrics.md (checked by tests/deploy).
+
+One dashboard for one vehicle or a fleet: the `vehicle` selector (a template variable, every
+vehicle by default) filters every panel. A vehicle's services are told apart by the `vehicle`
+target label of their scrape (the launcher's file_sd targets, the compose scrape configs); the
+shore gateway, one process for every vehicle, labels its series `uvla_vehicle`. The first row is
+the fleet overview: missions, success and link state per vehicle, and the gateway's share for each.
 """
 
 from __future__ import annotations
@@ -15,8 +21,29 @@ OUT = Path(__file__).resolve().parent / "dashboards" / "uvla.json"
 REPO = Path(__file__).resolve().parents[2]
 
 
+VEHICLE = 'vehicle=~"$vehicle"'  # the selector, on a vehicle's services' target label
+SHORE_PER_VEHICLE = ("uvla_brain_gateway_",)  # one shore process for every vehicle: `uvla_vehicle` series
+METRIC = re.compile(r"\b((?:uvla_[a-z0-9_]+)|up)(\{[^}]*\})?(?![a-z0-9_(])")
+GROUPING = re.compile(r"\b(?:by|without|on|ignoring)\s*\([^)]*\)")  # label names, not metrics
+
+
+def by_vehicle(expr: str) -> str:
+    """Every metric of `expr` restricted to the selected vehicles."""
+
+    def sub(m: re.Match[str]) -> str:
+        name, labels = m.group(1), (m.group(2) or "{}")[1:-1]
+        sel = VEHICLE.replace("vehicle", "uvla_vehicle", 1) if name.startswith(SHORE_PER_VEHICLE) else VEHICLE
+        return f"{name}{{{sel}{', ' + labels if labels else ''}}}"
+
+    out, at = [], 0
+    for g in GROUPING.finditer(expr):
+        out += [METRIC.sub(sub, expr[at : g.start()]), g.group(0)]
+        at = g.end()
+    return "".join([*out, METRIC.sub(sub, expr[at:])])
+
+
 def q(expr: str, legend: str = "") -> dict:
-    return {"expr": expr, "legendFormat": legend, "datasource": DS}
+    return {"expr": by_vehicle(expr), "legendFormat": legend, "datasource": DS}
 
 
 def p50_p95(metric: str, by: str = "") -> list[dict]:
@@ -29,7 +56,29 @@ def p50_p95(metric: str, by: str = "") -> list[dict]:
 
 
 # (title, kind, unit, targets, width): rows of 24 columns
+SUCCESS = ("sum by (vehicle) (uvla_cerebellum_missions_total{outcome=\"success\"}) or 0 * sum by (vehicle) "
+           "(uvla_cerebellum_missions_total)")  # fmt: skip
 ROWS: list[tuple[str, list[tuple[str, str, str, list[dict], int]]]] = [
+    ("Fleet", [
+        ("Missions per vehicle", "stat", "none",
+         [q("sum by (vehicle, outcome) (uvla_cerebellum_missions_total)", "{{vehicle}} {{outcome}}")], 6),
+        ("Success per vehicle", "stat", "percentunit",
+         [q(f"({SUCCESS}) / sum by (vehicle) (uvla_cerebellum_missions_total)", "{{vehicle}}")], 5),
+        ("Link per vehicle", "stat", "none",
+         [q("max by (vehicle) (uvla_link_surfaced)", "{{vehicle}} surfaced"),
+          q("max by (vehicle, profile) (uvla_link_profile) == 1", "{{vehicle}} {{profile}}")], 5),
+        ("Step per vehicle", "stat", "none", [q("max by (vehicle) (uvla_cerebellum_step)", "{{vehicle}}")], 4),
+        ("Services up per vehicle", "stat", "none", [q("sum by (vehicle) (uvla_service_up)", "{{vehicle}}")], 4),
+        ("Shore gateway: plans per vehicle", "timeseries", "ops",
+         [q("sum by (uvla_vehicle, outcome) (rate(uvla_brain_gateway_plans_total[$__rate_interval]))",
+            "{{uvla_vehicle}} {{outcome}}")], 8),
+        ("Shore gateway: queue per vehicle", "timeseries", "none",
+         [q("max by (uvla_vehicle) (uvla_brain_gateway_queue_depth)", "{{uvla_vehicle}} waiting"),
+          q("sum by (uvla_vehicle, reason) (increase(uvla_brain_gateway_rejected_total[$__rate_interval]))",
+            "{{uvla_vehicle}} turned away ({{reason}})")], 8),
+        ("Shore gateway: plan latency per vehicle", "timeseries", "s",
+         p50_p95("uvla_brain_gateway_plan_seconds", "uvla_vehicle"), 8),
+    ]),
     ("Mission", [
         ("Mission step", "stat", "none", [q("uvla_cerebellum_step", "step")], 4),
         ("Missions ended", "stat", "none", [q("sum by (outcome) (uvla_cerebellum_missions_total)", "{{outcome}}")], 6),
@@ -116,6 +165,23 @@ OPTIONAL: dict[str, list[tuple[tuple[str, ...], tuple[str, str, str, list[dict],
 }  # fmt: skip
 
 
+VEHICLE_VARIABLE = {
+    "name": "vehicle",
+    "label": "vehicle",
+    "type": "query",
+    "datasource": DS,
+    # The vehicles whose cerebellum is scraped (the shore's processes carry no vehicle of their own).
+    "definition": 'label_values(uvla_service_info{uvla_service="cerebellum"}, vehicle)',
+    "query": {"query": 'label_values(uvla_service_info{uvla_service="cerebellum"}, vehicle)', "refId": "vehicles"},
+    "refresh": 2,  # on time range change: a vehicle that joins shows up
+    "multi": True,
+    "includeAll": True,
+    "allValue": ".*",
+    "current": {"selected": True, "text": ["All"], "value": ["$__all"]},
+    "sort": 1,
+}
+
+
 def defined_metrics() -> set[str]:
     """Metric names the code defines (string literals passed to a prometheus_client constructor)."""
     pat = re.compile(r"\b(?:Counter|Gauge|Histogram|Summary)\(\s*\"(uvla_[a-z0-9_]+)\"")
@@ -168,14 +234,14 @@ def dashboard(defined: set[str] | None = None) -> dict:
         y += 7
     return {
         "uid": "uvla-vehicle",
-        "title": "UnderwaterVLA — vehicle",
+        "title": "UnderwaterVLA — vehicle and fleet",
         "tags": ["uvla"],
         "timezone": "utc",
         "schemaVersion": 39,
         "version": 1,
         "refresh": "5s",
         "time": {"from": "now-30m", "to": "now"},
-        "templating": {"list": []},
+        "templating": {"list": [VEHICLE_VARIABLE]},
         "annotations": {"list": []},
         "panels": panels,
     }

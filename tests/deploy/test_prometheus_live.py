@@ -20,7 +20,7 @@ import pytest
 from shared import keys
 from shared.bus import ZenohBus
 from shared.config import BusConfig
-from shared.messages import CameraFrame, ClockHold, Mission
+from shared.messages import CameraFrame, ClockHold, Mission, PlanRequest
 from shared.wire import encode
 from tests.deploy.test_observability import dashboard_exprs
 from tests.support import REPO, free_port, stop_process
@@ -52,8 +52,14 @@ def wait_for(cond, timeout_s: float, what: str, proc: subprocess.Popen[bytes], l
     raise AssertionError(f"{what} (rc={proc.poll()}):\n{log.read_text(errors='replace')[-4000:]}")
 
 
-def inject_faults(bus: ZenohBus, mission_over: bool) -> None:
+def inject_faults(bus: ZenohBus, mission_over: bool, flood: bool = False) -> None:
     bus.publish_raw(bus.key(keys.NAV_STATE), b"\x00 not msgpack")  # every NavState reader rejects it
+    if flood:
+        # A burst of plan requests from another vehicle of the fleet: more than the gateway queues
+        # for one vehicle, so some are turned away (answered busy, counted); nobody listens to the plans.
+        requests = bus.publisher(keys.SHORE_PLAN_REQUEST, vehicle="probe")
+        for i in range(30):
+            requests.put(PlanRequest(request_id=i, mission="Go to the red pillar."))
     if mission_over:
         # A frame that does not decode. Only once the mission is over: in lockstep the simulator
         # waits for the camera's frame of each step, and this one would take its place.
@@ -134,12 +140,15 @@ def test_every_dashboard_expression_returns_data_from_the_local_stack(tmp_path: 
                 return len(res) == n_targets
 
             wait_for(all_up, 60, "Prometheus did not scrape every service", prom, prom_log)
-            exprs = [(t, e.replace("$__rate_interval", RATE_WINDOW)) for t, e in dashboard_exprs()]
+            # Template variables as Grafana fills them: the rate window, every vehicle.
+            exprs = [(t, e.replace("$__rate_interval", RATE_WINDOW).replace("$vehicle", ".*")) for t, e in dashboard_exprs()]
             empty: list[tuple[str, str]] = list(exprs)
+            floods = 0
             deadline = time.monotonic() + 150
             while empty and time.monotonic() < deadline:
                 ended = sum(float(r["value"][1]) for r in prom_query(prom_port, "uvla_cerebellum_missions_total"))
-                inject_faults(bus, ended > 0)
+                inject_faults(bus, ended > 0, flood=floods < 3)
+                floods += 1
                 if ended >= handed_out:  # the mission is over but some panel still waits: another one
                     handed_out += 1
                     missions.put(encode(Mission(mission_id=handed_out, text=text)))
