@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed-stamp
 PYTEST_ARGS ?=
 # Debian packages the tests use, as command:package pairs (a package is missing when its command is).
 SYSTEM_DEPS ?= prometheus:prometheus promtool:prometheus docker-compose:docker-compose openssl:openssl \
-	systemd-analyze:systemd ffmpeg:ffmpeg setpriv:util-linux
+	systemd-analyze:systemd ffmpeg:ffmpeg setpriv:util-linux ip:iproute2
 APT_GET ?= apt-get
 
 .PHONY: setup system-deps test test-all test-slow test-faults test-fuzz lint demo bench bench-success clean
