@@ -74,7 +74,7 @@ test-all: system-deps $(STAMP)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check shared services tests bench
-	$(VENV)/bin/mypy shared
+	$(VENV)/bin/mypy shared services
 	$(PY) -m tools.service_readme --check
 
 demo: $(STAMP)

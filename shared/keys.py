@@ -11,7 +11,7 @@ import enum
 import functools
 import re
 from dataclasses import dataclass
-from typing import Generic, TypeVar
+from typing import Any, Generic, TypeVar
 
 import zenoh
 
@@ -54,13 +54,13 @@ def format_key(template: str, vehicle: str, prefix: str = "") -> str:
     return str(zenoh.KeyExpr(key))  # raises on an invalid key expression
 
 
-def any_vehicle_key(topic: Topic[Message], prefix: str = "") -> str:
+def any_vehicle_key(topic: Topic[Any], prefix: str = "") -> str:
     """The topic's key expression for every vehicle (`*` for `{v}`): one subscription serves a fleet."""
     key = topic.template.format(v="*")
     return str(zenoh.KeyExpr(f"{prefix.strip('/')}/{key}" if prefix else key))
 
 
-def vehicle_of(topic: Topic[Message], key: str, prefix: str = "") -> str | None:
+def vehicle_of(topic: Topic[Any], key: str, prefix: str = "") -> str | None:
     """The vehicle id of a concrete key of `topic` under `prefix`; None if the key is not one of it."""
     head, _, tail = topic.template.partition("{v}")
     if prefix:

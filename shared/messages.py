@@ -43,7 +43,7 @@ class NavState(Message):
     depth_m: float = spec(unit="m", ge=-BIG, le=BIG)
 
 
-ClockMode = Literal["realtime", "lockstep"]
+ClockMode = Literal["realtime", "lockstep", "follow"]  # follow: the vehicle's own time (services/sim/follow.py)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

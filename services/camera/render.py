@@ -590,6 +590,7 @@ class Renderer:
     def _optics_compiled(self, fr: _Frame, d: np.ndarray, cam: Vec3, out: np.ndarray, fwd: np.ndarray | None) -> np.ndarray:
         """The optics of `_linear` with its element-wise arithmetic fused (numba); numpy's exponentials."""
         k, p, op, n = self._k, self.params, self.optics, self.h * self.w
+        assert k is not None  # only called once the kernels are loaded
         lamp_on = p.lamp_power > 0
         beam = (self.beam if self.beam is not None else self.cos_axis).reshape(n)
         t, zhit, zveil, veil_dir, lamp_geom, t_s0 = (np.empty(n, np.float32) for _ in range(6))
@@ -666,7 +667,7 @@ class Renderer:
             img = self._motion_blur(img, rates_radps, min(p.base_exposure_s * exposure, p.max_exposure_s))
         if self._k is not None:  # the same arithmetic fused (numba), written straight into BGR
             n = self.h * self.w
-            bgr = np.empty((self.h, self.w, 3), np.uint8)
+            bgr: np.ndarray = np.empty((self.h, self.w, 3), np.uint8)
             noise = self._noise_planes(seq).reshape(3, n) if p.noise else img.reshape(3, n)
             scale = gain / p.full_well_e if p.noise else total
             self._k.sensor_out(np.ascontiguousarray(img).reshape(3, n), noise, p.full_well_e * exposure,

@@ -130,7 +130,7 @@ def cmd_replay(argv: Sequence[str]) -> int:
     # Checked before anything is written: a report of a file that is no recording would be made up.
     try:
         with path.open("rb") as fh:
-            read_magic(ReadAll(fh))
+            read_magic(ReadAll(fh))  # type: ignore[arg-type]  # mcap types its readers by protocol, ReadAll is one
     except (InvalidMagic, EOFError, OSError) as e:
         print(f"uvla replay: {path} is not an MCAP recording ({type(e).__name__}: {e})", file=sys.stderr)
         return EXIT_CONFIG

@@ -16,6 +16,7 @@ import sys
 from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer
@@ -28,7 +29,7 @@ from shared import keys, transforms
 from shared.foxglove_view import FoxgloveTopics, own_topic
 from shared.runtime import EXIT_CONFIG, EXIT_OK
 from shared.vehicle import load_vehicle
-from shared.wire import DecodeError, Message, from_plain
+from shared.wire import DecodeError, from_plain
 
 SOURCES = (keys.NAV_STATE, keys.THRUSTERS_CMD, keys.DECISION, keys.SIM_CLOCK)
 _NEVER = QosTime(0, 0)
@@ -48,7 +49,7 @@ def export_bag(recording: Path, out: Path, storage: str = "mcap", vehicle_file: 
     meta = read_metadata(recording)
     v = meta.get("vehicle", "auv0")
     conv = Ros2Converter(v, load_vehicle(vehicle_file).allocation_matrix().tolist(), (mounts or transforms.SensorMounts()).mounts(v))
-    by_name = {own_topic(t, v): t for t in SOURCES}
+    by_name: dict[str, keys.Topic[Any]] = {own_topic(t, v): t for t in SOURCES}
     fox = FoxgloveTopics.of(v)
     images = {fox.raw_image: rt.IMAGE_RAW, fox.enhanced_image: rt.IMAGE_ENHANCED}
     store = get_typestore(Stores.ROS2_HUMBLE)
@@ -70,7 +71,7 @@ def export_bag(recording: Path, out: Path, storage: str = "mcap", vehicle_file: 
     return counts
 
 
-def _convert(conv: Ros2Converter, by_name: dict[str, keys.Topic[Message]], images: dict[str, rt.RosTopic],
+def _convert(conv: Ros2Converter, by_name: dict[str, keys.Topic[Any]], images: dict[str, rt.RosTopic],
              r: Record) -> list[tuple[rt.RosTopic, object]]:  # fmt: skip
     image_topic = images.get(r.topic)
     if image_topic is not None:

@@ -143,7 +143,7 @@ def assess(name: str, result: MissionResult, inj: Injector, report_dir: Path) ->
                         statuses_lost, result.wall_s)  # fmt: skip
 
 
-def _thrust_figures(name: str, records: list, report_dir: Path) -> tuple[float | None, int | None]:  # type: ignore[type-arg]
+def _thrust_figures(name: str, records: list, report_dir: Path) -> tuple[float | None, int | None]:
     """(time to zero thrust in ms, sim steps integrated without a command for them)."""
     log_path = report_dir / "services.log"
     text = log_path.read_text(errors="replace") if log_path.exists() else ""

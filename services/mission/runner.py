@@ -24,7 +24,7 @@ import httpx
 from services.launcher.stack import DEFAULT_STACK, Stack, check_stack, load_stack
 from services.launcher.supervisor import Launcher, LaunchOptions, free_port
 from shared import keys
-from shared.bus import ZenohBus
+from shared.bus import Bus, ZenohBus
 from shared.config import BusConfig
 from shared.lockstep import PARTICIPANTS
 from shared.messages import ClockHold, Decision, Episode, LinkState, Mission, MissionStatus, NavState, Plan
@@ -192,7 +192,7 @@ class Watch:
     """What the runner has seen so far; handed to an `on_tick` hook (the fault injector uses it)."""
 
     launcher: Launcher
-    bus: ZenohBus
+    bus: Bus
     decisions: list[Decision] = dataclasses.field(default_factory=list)
     episode: Episode | None = None
     nav: NavState | None = None
@@ -355,7 +355,7 @@ def _declared_failure(statuses: list[MissionStatus]) -> MissionStatus | None:
     return next((s for s in statuses if s.mission_id == MISSION_ID and s.status == "failure"), None)
 
 
-def _recovery(bus: ZenohBus, o: MissionOptions, progress: Progress) -> Callable[[str, str], None]:
+def _recovery(bus: Bus, o: MissionOptions, progress: Progress) -> Callable[[str, str], None]:
     """What the runner does when a service goes or comes back (liveliness, from the launcher).
 
     A participant that died cannot release the sim clock it held: release it on its behalf. A

@@ -40,7 +40,7 @@ def problem_key(*parts: object) -> str:
     """A hash of what defines the generated code: the problem's parameters, CasADi, this package's source."""
     h = hashlib.sha256()
     h.update(repr(parts).encode())
-    h.update(ca.__version__.encode())
+    h.update(str(ca.__version__).encode())  # type: ignore[attr-defined]  # set at run time, not in the stubs
     h.update(" ".join(CFLAGS).encode())
     for path in (HERE / "model.py", HERE / "codegen.py", HERE.parents[1] / "shared" / "vehicle.py"):
         h.update(path.read_bytes())

@@ -26,7 +26,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from typing import Literal
+from typing import Any, Literal
 
 import casadi as ca
 import numpy as np
@@ -34,6 +34,7 @@ import numpy as np
 from services.mpc import codegen as codegen_mod
 from shared.vehicle import VehicleParams, planar_accel
 
+Sym = Any  # a CasADi SX or MX expression (its stubs cannot type the mix of the two)
 NX, NU = 6, 3  # state; planar wrench (X, Y, N)
 Backend = Literal["sqp", "ipopt"]
 PLANAR_ROWS = [0, 1, 5]
@@ -122,13 +123,14 @@ class PlanarMpc:
         k4 = f(x + h * k3)
         return ca.Function("F", [x, tau, drag], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
 
-    def _stage_cost(self, xk: ca.SX, tk: ca.SX, refk: ca.SX, q: ca.SX, gamma: ca.SX, delta: ca.SX, drag: ca.SX) -> ca.SX:
+    # Symbolic arguments are SX (the generated SQP) or MX (the Opti/IPOPT reference): typed Sym.
+    def _stage_cost(self, xk: Sym, tk: Sym, refk: Sym, q: Sym, gamma: Sym, delta: Sym, drag: Sym) -> Sym:
         e = xk - refk
         nu = xk[3:6]
         d = drag * nu * smooth_abs(nu)
         return ca.dot(q * e, e) + gamma * ca.dot(tk, tk) + delta * ca.dot(d, d)
 
-    def _split_p(self, p: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX, ca.SX]:
+    def _split_p(self, p: Sym) -> tuple[Sym, Sym, Sym, Sym, Sym]:
         o = NX * (self.n + 1)
         ref = ca.reshape(p[:o], NX, self.n + 1)
         return ref, p[o : o + NX], p[o + NX], p[o + NX + 1], p[o + NX + 2 : o + NX + 5]
@@ -139,7 +141,7 @@ class PlanarMpc:
         ref, q, gamma, delta, drag = self._split_p(p)
         bh, null = ca.DM(self.b_h), ca.DM(self.null)
         w, g = [], []
-        J = 0
+        J: Any = 0  # becomes an SX/MX expression
         xs = [ca.SX.sym("X0", NX)]
         w.append(xs[0])
         for k in range(n):
@@ -167,9 +169,9 @@ class PlanarMpc:
         quiet = {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False}
         self._solver = ca.nlpsol(
             "mpc", "sqpmethod", nlp,
-            {"qpsol": "qrqp", "qpsol_options": quiet, "hess_lag": hess_gn, "max_iter": max_iter,
+            dict[str, Any]({"qpsol": "qrqp", "qpsol_options": quiet, "hess_lag": hess_gn, "max_iter": max_iter,
              "print_header": False, "print_iteration": False, "print_status": False, "print_time": False,
-             "error_on_fail": False},
+             "error_on_fail": False}),
         )  # fmt: skip
         self._nw = wv.numel()
         self._ng = gv.numel()
@@ -187,7 +189,7 @@ class PlanarMpc:
         x0 = opti.parameter(NX)
         ref, q, gamma, delta, drag = self._split_p(P)
         bh, null = ca.DM(self.b_h), ca.DM(self.null)
-        J = 0
+        J: Any = 0  # becomes an SX/MX expression
         opti.subject_to(X[:, 0] == x0)
         for k in range(n):
             tk = ca.mtimes(bh, U[:, k])
@@ -255,7 +257,7 @@ class PlanarMpc:
     def _solve_sqp(self, x0: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, bool, str]:
         lbx, ubx = self._lbx.copy(), self._ubx.copy()
         lbx[:NX] = ubx[:NX] = x0  # x0 fixed through its bounds
-        kw = {"x0": self._initial_guess(x0), "p": p, "lbx": lbx, "ubx": ubx, "lbg": 0.0, "ubg": 0.0}
+        kw: dict[str, Any] = {"x0": self._initial_guess(x0), "p": p, "lbx": lbx, "ubx": ubx, "lbg": 0.0, "ubg": 0.0}
         if self._lam_g is not None and self._lam_x is not None:
             kw["lam_x0"], kw["lam_g0"] = self._lam_x, self._lam_g
         if self._compiled is not None:

@@ -42,7 +42,7 @@ _TEXT_OR_VARIABLE = frozenset({definitions.COMMON_NACK, definitions.COMMON_ASCII
                                definitions.PING360_AUTO_DEVICE_DATA})
 
 
-class _Message(PingMessage):  # type: ignore[misc]
+class _Message(PingMessage):
     """brping's PingMessage, able to pack an empty variable field (device_data with no samples) and
     to make a NACK (brping starts its text field as the number 0, then takes its len()).
 

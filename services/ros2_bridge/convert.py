@@ -58,7 +58,7 @@ class Ros2Converter:
         self.rejected = 0
 
     def static_tf(self, ns: int = 0) -> idl.TFMessage:
-        return idl.TFMessage(transforms=[transform_stamped(m.transform(self.vehicle), ns) for m in self.mounts])
+        return idl.TFMessage(transforms=[transform_stamped(m.transform(self.vehicle), ns) for m in self.mounts])  # type: ignore[arg-type]  # a list is what Cyclone packs
 
     def feed(self, topic: keys.Topic[Any], msg: Message) -> Out:
         if isinstance(msg, NavState):
@@ -82,7 +82,7 @@ class Ros2Converter:
                                                           angular=_vec(transforms.frd_to_flu(n.angular_velocity_body_radps)))),
         )  # fmt: skip
         body = transforms.Transform(parent=transforms.WORLD_FRAME, child=self.base, translation=position, rotation=q)
-        return [(rt.ODOM, odom), (rt.TF, idl.TFMessage(transforms=[transform_stamped(body, n.stamp_ns)]))]
+        return [(rt.ODOM, odom), (rt.TF, idl.TFMessage(transforms=[transform_stamped(body, n.stamp_ns)]))]  # type: ignore[arg-type]
 
     def image(self, f: CameraFrame | EnhancedFrame, topic: rt.RosTopic) -> Out:
         if f.encoding not in ("jpeg", "png") or not f.data:

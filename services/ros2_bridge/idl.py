@@ -61,7 +61,7 @@ class Pose(IdlStruct, typename="geometry_msgs::msg::dds_::Pose_"):
 @dataclass
 class PoseWithCovariance(IdlStruct, typename="geometry_msgs::msg::dds_::PoseWithCovariance_"):
     pose: Pose = field(default_factory=Pose)
-    covariance: t.array[t.float64, 36] = field(default_factory=lambda: [0.0] * 36)
+    covariance: t.array[t.float64, 36] = field(default_factory=lambda: [0.0] * 36)  # type: ignore[type-arg,valid-type,assignment]  # Cyclone's run-time IDL types
 
 
 @dataclass
@@ -73,7 +73,7 @@ class Twist(IdlStruct, typename="geometry_msgs::msg::dds_::Twist_"):
 @dataclass
 class TwistWithCovariance(IdlStruct, typename="geometry_msgs::msg::dds_::TwistWithCovariance_"):
     twist: Twist = field(default_factory=Twist)
-    covariance: t.array[t.float64, 36] = field(default_factory=lambda: [0.0] * 36)
+    covariance: t.array[t.float64, 36] = field(default_factory=lambda: [0.0] * 36)  # type: ignore[type-arg,valid-type,assignment]  # Cyclone's run-time IDL types
 
 
 @dataclass
@@ -90,7 +90,7 @@ class CompressedImage(IdlStruct, typename="sensor_msgs::msg::dds_::CompressedIma
     format: str = ""
     # Bytes go in as they are (packed as uint8s, ~1.5 ms per 40 KB frame); a plain `bytes` field would
     # copy faster but Cyclone cannot build its XTypes type object, so the topic could not be created.
-    data: t.sequence[t.uint8] = field(default_factory=list)
+    data: t.sequence[t.uint8] = field(default_factory=list)  # type: ignore[type-arg,assignment]  # Cyclone's run-time IDL types
 
 
 @dataclass
@@ -120,7 +120,7 @@ class TransformStamped(IdlStruct, typename="geometry_msgs::msg::dds_::TransformS
 
 @dataclass
 class TFMessage(IdlStruct, typename="tf2_msgs::msg::dds_::TFMessage_"):
-    transforms: t.sequence[TransformStamped] = field(default_factory=list)
+    transforms: t.sequence[TransformStamped] = field(default_factory=list)  # type: ignore[type-arg,assignment]  # Cyclone's run-time IDL types
 
 
 @dataclass
