@@ -152,7 +152,3 @@ def axis_limits(vehicle: VehicleParams) -> AxisLimits:
         raise ValueError(f"vehicle {vehicle.name}: an axis has no thrust ({out})")
     return AxisLimits(*out)
 
-
-def yaw_rate_full_stick_radps(gain: float, acro_yaw_p: float = ACRO_YAW_P) -> float:
-    """Yaw rate target of r = 1000 in STABILIZE / ALT_HOLD (rad/s)."""
-    return math.radians(FULL_STICK_CD * acro_yaw_p / 100.0) * gain

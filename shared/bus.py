@@ -17,8 +17,7 @@ import logging
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from typing import Any, Generic, TypeVar
 
 import zenoh
@@ -493,12 +492,3 @@ class MemoryBus(Bus):
         key = self.key(topic)
         return [decode(topic.msg, d) for k, d in self.sent if k == key]
 
-
-@contextmanager
-def open_bus(cfg: BusConfig) -> Iterator[ZenohBus]:
-    """`with open_bus(cfg) as bus:` closes the session on any exit, so the process never hangs."""
-    bus = ZenohBus.open(cfg)
-    try:
-        yield bus
-    finally:
-        bus.close()

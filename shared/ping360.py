@@ -63,10 +63,6 @@ def grad_to_rad(grad: float) -> float:
     return grad * RAD_PER_GRAD
 
 
-def rad_to_grad(rad: float) -> float:
-    return rad / RAD_PER_GRAD
-
-
 def wrap_grad(grad: int) -> int:
     return grad % GRAD_PER_TURN
 

@@ -223,16 +223,6 @@ class Scenario:
     def goal_distance_m(self, x: float, y: float, z: float | None = None) -> float | None:
         return self.object(self.success.goal).distance_m(x, y, z) if self.success.goal else None
 
-    def nearest_obstacle_m(self, x: float, y: float, z: float | None = None) -> tuple[str, float]:
-        """(id, distance) of the nearest object or tank wall ('tank')."""
-        best = ("tank", self.tank.wall_distance_m(x, y))
-        for o in self.objects:
-            d = o.distance_m(x, y, z)
-            if d < best[1]:
-                best = (o.id, d)
-        return best
-
-
 def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
     try:
         values = dict(data)

@@ -95,9 +95,6 @@ class FairQueue(Generic[T]):
     def vehicles(self) -> list[str]:
         return list(self._queues)
 
-    def in_flight(self) -> set[str]:
-        return set(self._in_flight)
-
     def __len__(self) -> int:
         return self._total
 

@@ -11,7 +11,6 @@ since the last flush.
 
 from __future__ import annotations
 
-import base64
 import json
 import logging
 import struct
@@ -102,11 +101,6 @@ class Record:
         if not self.topic.endswith(IMAGE_SUFFIX):
             return None
         return keys.topic_of(self.topic.removesuffix(IMAGE_SUFFIX))
-
-    def image_bytes(self) -> bytes:
-        """The compressed image of an image channel's record."""
-        return base64.b64decode(self.data["data"])
-
 
 def read_mcap(path: Path) -> list[Record]:
     """Every message of a recording, in log-time order, as decoded JSON.

@@ -34,10 +34,6 @@ def skew(a: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
 
 
-def _cross(a0: float, a1: float, a2: float, b0: float, b1: float, b2: float) -> tuple[float, float, float]:
-    return (a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0)
-
-
 def quat_to_rot(q: np.ndarray) -> np.ndarray:
     """Body -> NED rotation of the unit quaternion (w, x, y, z)."""
     w, x, y, z = q
@@ -167,8 +163,8 @@ class Dynamics:
         gx, gy, gz = self._rg
         ibx, iby, ibz = self._ib_rows
         a0, a1, a2, a3, a4, a5 = self._added
-        # C_RB(nu_r) nu_r (angular part of nu_r is omega). The cross products are written out (the
-        # same expressions as `_cross`, so the same floats): a call per product cost a third of the time.
+        # C_RB(nu_r) nu_r (angular part of nu_r is omega). The cross products are written out
+        # (a x b = (a1 b2 - a2 b1, a2 b0 - a0 b2, a0 b1 - a1 b0)): a call per product cost a third of the time.
         wxv0, wxv1, wxv2 = q * wr - r * vr, r * ur - p * wr, p * vr - q * ur
         rw0, rw1, rw2 = gy * r - gz * q, gz * p - gx * r, gx * q - gy * p  # r_g x omega
         wxrgxw0, wxrgxw1, wxrgxw2 = q * rw2 - r * rw1, r * rw0 - p * rw2, p * rw1 - q * rw0
