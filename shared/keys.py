@@ -84,6 +84,21 @@ SHORE_PLAN_REQUEST = Topic("uvla/shore/{v}/uplink/plan_request", m.PlanRequest, 
 SHORE_TELEMETRY = Topic("uvla/shore/{v}/uplink/telemetry", m.Telemetry, L, S, doc="link -> shore")
 SHORE_PLAN = Topic("uvla/shore/{v}/downlink/plan", m.Plan, Q, S, doc="gateway -> link")
 SHORE_MISSION = Topic("uvla/shore/{v}/downlink/mission", m.Mission, Q, S, doc="operator/gateway -> link")
+# The compact (packed) forms for a narrow link: the side that sends picks the form by `link/state`.
+UPLINK_PLAN_REQUEST_COMPACT = Topic("uvla/{v}/uplink/plan_request_compact", m.PlanRequestCompact, Q,
+                                    doc="cerebellum -> link (narrow link)")  # fmt: skip
+UPLINK_TELEMETRY_COMPACT = Topic("uvla/{v}/uplink/telemetry_compact", m.TelemetryCompact, L,
+                                 doc="cerebellum -> link (narrow link)")  # fmt: skip
+DOWNLINK_PLAN_COMPACT = Topic("uvla/{v}/downlink/plan_compact", m.PlanCompact, Q, doc="link -> cerebellum")
+SHORE_PLAN_REQUEST_COMPACT = Topic("uvla/shore/{v}/uplink/plan_request_compact", m.PlanRequestCompact, Q, S,
+                                   doc="link -> gateway")  # fmt: skip
+SHORE_TELEMETRY_COMPACT = Topic("uvla/shore/{v}/uplink/telemetry_compact", m.TelemetryCompact, L, S,
+                                doc="link -> shore")  # fmt: skip
+SHORE_PLAN_COMPACT = Topic("uvla/shore/{v}/downlink/plan_compact", m.PlanCompact, Q, S, doc="gateway -> link")
+# Shore only: the link as the shore side sees it, and every plan in full (prose, chain-of-thought)
+# whatever form crossed, for the shore's recording and the report.
+SHORE_LINK_STATE = Topic("uvla/shore/{v}/link/state", m.LinkState, L, S, doc="link emulator -> gateway, shore")
+SHORE_PLAN_RECORD = Topic("uvla/shore/{v}/brain/plan", m.Plan, Q, S, doc="gateway -> recorder (never crosses)")
 
 # Wildcards the link emulator subscribes to (raw bytes, forwarded byte-exact).
 VEHICLE_UPLINK_WILDCARD = "uvla/{v}/uplink/**"
@@ -108,6 +123,9 @@ LINK_ROUTES: tuple[Route, ...] = (
     Route(UPLINK_TELEMETRY, SHORE_TELEMETRY, "up", 1),  # type: ignore[arg-type]
     Route(SHORE_PLAN, DOWNLINK_PLAN, "down", 0),  # type: ignore[arg-type]
     Route(SHORE_MISSION, DOWNLINK_MISSION, "down", 0),  # type: ignore[arg-type]
+    Route(UPLINK_PLAN_REQUEST_COMPACT, SHORE_PLAN_REQUEST_COMPACT, "up", 0),  # type: ignore[arg-type]
+    Route(UPLINK_TELEMETRY_COMPACT, SHORE_TELEMETRY_COMPACT, "up", 1),  # type: ignore[arg-type]
+    Route(SHORE_PLAN_COMPACT, DOWNLINK_PLAN_COMPACT, "down", 0),  # type: ignore[arg-type]
 )
 
 # Liveliness: one token per running service; its disappearance means the service is gone.
@@ -142,6 +160,8 @@ ALL_TOPICS: tuple[Topic[Message], ...] = (  # type: ignore[assignment]
     VEHICLE_STATUS,
     UPLINK_PLAN_REQUEST, UPLINK_TELEMETRY, DOWNLINK_PLAN, DOWNLINK_MISSION,
     SHORE_PLAN_REQUEST, SHORE_TELEMETRY, SHORE_PLAN, SHORE_MISSION,
+    UPLINK_PLAN_REQUEST_COMPACT, UPLINK_TELEMETRY_COMPACT, DOWNLINK_PLAN_COMPACT,
+    SHORE_PLAN_REQUEST_COMPACT, SHORE_TELEMETRY_COMPACT, SHORE_PLAN_COMPACT, SHORE_LINK_STATE, SHORE_PLAN_RECORD,
 )  # fmt: skip
 
 

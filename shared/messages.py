@@ -8,8 +8,12 @@ body velocities (u forward, v starboard, w down); angles in rad; `stamp_ns` is t
 from __future__ import annotations
 
 import dataclasses
+import math
+import typing
 from typing import Literal
 
+# A compact plan names objects as the typed mission does.
+from shared.mission_spec import Avoid, Side, TargetRef
 from shared.motion import Direction, VelocityLevel  # the meaning of a decision lives in shared/motion.py
 from shared.wire import Message, Struct, spec
 
@@ -246,6 +250,37 @@ class SubTask(Struct):
     done_when: str = spec("", max_len=1024)
 
 
+# What a typed sub-task asks (shared/plan_text.py renders each as the executor's instruction):
+# find: turn until the target is in view; approach: go to it keeping it centred (stop within
+# distance_cm; done `close`), or until its letter can be read (`readable`, `reported`); read: read
+# its letter and report it; pass_through: go through it keeping to the middle of its opening;
+# align_through: line up with its centre, then go through it; locate: find the objects of the
+# target's kind and identify the obstacle (the target may be hidden behind it); detour: pass the
+# obstacle on `side`, at least distance_cm clear, until the target is in clear view; keep_clear:
+# keep at least distance_cm clear of the obstacle (every one that matches, with `every`), passing
+# it on `side`.
+TaskAction = Literal["find", "approach", "read", "pass_through", "align_through", "locate", "detour", "keep_clear"]
+# How the executor tells the sub-task is done, from the camera: the target is in view; fills the
+# centre of the view (about 0.5 m away); fills a third of the view; the letter is reported; the
+# target has been passed; two or more of the obstacle's kind are in view and the obstacle is
+# identified; the target is visible with a clear path to it; the obstacle is behind or beside.
+DoneWhen = Literal["in_view", "close", "readable", "reported", "passed", "identified", "clear_path", "behind"]
+TASK_ACTIONS: tuple[TaskAction, ...] = typing.get_args(TaskAction)
+DONE_CONDITIONS: tuple[DoneWhen, ...] = typing.get_args(DoneWhen)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SubTaskSpec(Struct):
+    """A sub-task as typed fields, for a narrow link: small enumerations and the typed mission's targets."""
+
+    action: TaskAction
+    target: TargetRef
+    done: DoneWhen
+    distance_cm: int = spec(0, unit="cm", ge=0, le=5000, doc="approach: stop within; detour, keep_clear: clearance")
+    side: Side = spec("", doc="detour, keep_clear: pass the obstacle on this side of it")
+    obstacle: Avoid | None = spec(None, doc="locate, detour, keep_clear: what to keep clear of")
+
+
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class PlanRequest(Message):
     """Vehicle -> shore: ask the cloud brain for a plan (crosses the link; keep it small)."""
@@ -287,6 +322,81 @@ class Mission(Message):
     text: str = spec(max_len=MAX_MISSION_TEXT)
 
 
+PlanStatus = Literal["ok", "refused", "failed", "unknown_mission", "too_large"]
+PlanReason = Literal["start", "retry", "plan_exhausted", "sub_task_budget", "resume"]
+MISSION_DIGEST_MAX = 2**32 - 1
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class PlanCompact(Message):
+    """Shore -> vehicle over a narrow link: the plan as typed sub-tasks, a few frames of an acoustic modem.
+
+    The prose and the chain-of-thought stay on shore (`brain/plan`); the vehicle renders each
+    sub-task into its executor's instruction (shared/plan_text.py). `status`: ok (sub_tasks), refused
+    (the planner declined; `refusal` is the start of its reason), failed (the planner could not
+    plan: ask again), unknown_mission (the shore has no text for this digest: send it), too_large
+    (no form of the plan fits the link within the shore's deadline: the vehicle goes on without one).
+    """
+
+    SCHEMA = "uvla.PlanCompact"
+    WIRE_ID = 1
+    request_id: int = spec(ge=0)
+    mission_digest: int = spec(ge=0, le=MISSION_DIGEST_MAX, doc="shared.plan_text.mission_digest of the mission")
+    status: PlanStatus = "ok"
+    sub_tasks: tuple[SubTaskSpec, ...] = spec((), max_len=16)
+    refusal: str = spec("", max_len=64, doc="refused: the first words of the planner's reason")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class PlanRequestCompact(Message):
+    """Vehicle -> shore over a narrow link: a plan request in one acoustic frame (no snapshot).
+
+    The mission goes by its digest; its text only while the shore may not have it yet (the first
+    request of a mission that came from the vehicle's own runner, or after `unknown_mission`).
+    """
+
+    SCHEMA = "uvla.PlanRequestCompact"
+    WIRE_ID = 2
+    request_id: int = spec(ge=0)
+    mission_digest: int = spec(ge=0, le=MISSION_DIGEST_MAX)
+    reason: PlanReason = "start"
+    steps: int = spec(0, ge=0, doc="decisions taken so far")
+    sub_tasks_done: int = spec(0, ge=0, doc="of the current plan")
+    mission: str = spec("", max_len=MAX_MISSION_TEXT, doc="the mission text, only when the shore may lack it")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SonarSummary(Struct):
+    """The slot for the sonar's summary in telemetry (its fields are the sonar service's to grow)."""
+
+    nearest_range_cm: int = spec(-1, unit="cm", ge=-1, le=1_000_000, doc="nearest return, -1: none")
+    nearest_bearing_deg: int = spec(0, unit="deg", ge=-180, le=180, doc="of the nearest return, + starboard")
+    returns: int = spec(0, ge=0, doc="returns above threshold in the last scan")
+
+
+TelemetryPhase = Literal["idle", "resuming", "plan_wait", "brain_wait", "ready", "pausing", "frame_wait", "thinking",
+                         "latency", "executing", "done"]  # fmt: skip
+RunState = Literal["none", "planning", "running", "success", "failure"]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class TelemetryCompact(Message):
+    """Vehicle -> shore over a narrow link: position, sub-task and health in one acoustic frame (~30 B)."""
+
+    SCHEMA = "uvla.TelemetryCompact"
+    WIRE_ID = 3
+    position_ned_dm: tuple[int, int, int] = spec((0, 0, 0), unit="dm", ge=-10**9, le=10**9)
+    yaw_deg: int = spec(0, unit="deg", ge=-180, le=180)
+    step: int = spec(0, ge=0)
+    sub_task_index: int = spec(0, ge=-1)
+    phase: TelemetryPhase = "idle"
+    run: RunState = "none"
+    fallbacks: int = spec(0, ge=0)
+    executor_ok: bool = spec(True, doc="the executor model answers")
+    planner_ok: bool = spec(True, doc="the planner answers")
+    sonar: SonarSummary | None = None
+
+
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class Telemetry(Message):
     """Vehicle -> shore: a compact status report (fits a few acoustic frames)."""
@@ -303,10 +413,45 @@ class Telemetry(Message):
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
+class LinkBudget(Struct):
+    """One direction of the active link as a sender sizes a message for it (the link model's figures)."""
+
+    rate_bps: float = spec(0.0, unit="bit/s", ge=0.0, le=1e12, doc="0: no link in this direction now")
+    mtu_b: int = spec(0, unit="B", ge=0, doc="payload bytes per frame; 0: a message is one frame")
+    header_b: int = spec(0, unit="B", ge=0, doc="bytes on air per frame beyond the payload")
+    preamble_s: float = spec(0.0, unit="s", ge=0.0, le=1e6, doc="airtime overhead per frame")
+    arq_wait_s: float = spec(0.0, unit="s", ge=0.0, le=1e6, doc="acknowledgement wait per frame (ARQ)")
+    one_way_s: float = spec(0.0, unit="s", ge=0.0, le=1e6)
+    jitter_s: float = spec(0.0, unit="s", ge=0.0, le=1e6, doc="extra delay per message, uniform in [0, jitter_s]")
+    frame_loss: float = spec(0.0, ge=0.0, le=1.0, doc="mean fraction of frames lost")
+    retransmit_max: int = spec(0, ge=0, le=1000, doc="ARQ retries per frame; 0: a lost frame loses the message")
+
+    def frames(self, size_b: int) -> int:
+        return max(1, -(-size_b // self.mtu_b)) if self.mtu_b > 0 else 1
+
+    def delivery_s(self, size_b: int) -> float:
+        """Expected one-way time of a lone message of size_b bytes on an idle link (inf: no link)."""
+        if self.rate_bps <= 0:
+            return math.inf
+        n = self.frames(size_b)
+        payload = [self.mtu_b] * (n - 1) + [size_b - self.mtu_b * (n - 1)] if self.mtu_b > 0 else [size_b]
+        airtime = [self.preamble_s + 8 * (b + self.header_b) / self.rate_bps for b in payload]
+        # With ARQ a lost frame is sent again after the acknowledgement wait: expected retries per frame.
+        retries = sum(self.frame_loss**k for k in range(1, self.retransmit_max + 1))
+        busy = sum(airtime) + (n - 1) * self.arq_wait_s + retries * sum(a + self.arq_wait_s for a in airtime)
+        return busy + self.one_way_s + self.jitter_s / 2
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class LinkState(Message):
-    """State of the vehicle-shore link, from the link emulator."""
+    """State of the vehicle-shore link, from the link emulator (on both sides: `link/state`).
+
+    v2: `wide` and the budget of each direction, so each side picks the form of what it sends
+    (a wide link carries the prose, the chain-of-thought and the snapshot; a narrow one the compact forms).
+    """
 
     SCHEMA = "uvla.LinkState"
+    VERSION = 2
     profile: str = spec(max_len=64)
     surfaced: bool = False
     up_queue_depth: int = spec(0, ge=0)
@@ -315,6 +460,9 @@ class LinkState(Message):
     next_window_s: float | None = spec(None, unit="s", ge=0.0, doc="sim seconds to the next surface window")
     delivered_total: int = spec(0, ge=0)
     dropped_total: int = spec(0, ge=0)
+    wide: bool = spec(False, doc="the active profile carries the full forms (surface radio, tether)")
+    up: LinkBudget | None = spec(None, doc="vehicle -> shore, as the active profile has it")
+    down: LinkBudget | None = spec(None, doc="shore -> vehicle")
 
 
 # --- vehicle bridge ---------------------------------------------------------------------------
@@ -370,5 +518,7 @@ class Pong(Message):
 ALL_MESSAGES: tuple[type[Message], ...] = (
     NavState, SimClock, Episode, ClockHold, ThrusterCmd, CameraFrame, EnhancedFrame, MotionCmd,
     MotionStatus, Decision, MissionStatus, PlanRequest, Plan, Mission, Telemetry, LinkState, Ping, Pong,
-    VehicleStatus,
+    VehicleStatus, PlanCompact, PlanRequestCompact, TelemetryCompact,
 )  # fmt: skip
+# Packed messages (shared/wire.py): each WIRE_ID stands for one schema name, so a number is never reused.
+PACKED_MESSAGES: tuple[type[Message], ...] = tuple(m for m in ALL_MESSAGES if m.WIRE_ID)

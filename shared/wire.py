@@ -71,6 +71,9 @@ class Message(Struct):
 
     SCHEMA: ClassVar[str] = ""
     VERSION: ClassVar[int] = 1
+    # Narrow links: a number > 0 puts the message on the wire packed (see `_pack_struct`), with this
+    # number in the place of SCHEMA (one number per packed schema, registered in shared/messages.py).
+    WIRE_ID: ClassVar[int] = 0
 
     stamp_ns: int = spec(0, unit="ns", ge=0, doc="time the message refers to, on the system clock")
 
@@ -449,6 +452,8 @@ def encode(msg: Message) -> bytes:
     """Validate and serialise a message: a msgpack map with the schema envelope."""
     cls = type(msg)
     body = _top_encoder(cls)(msg, EncodeError)
+    if cls.WIRE_ID:
+        return msgpack.packb([cls.WIRE_ID, cls.VERSION, *_pack_struct(cls, body)], use_bin_type=True)
     body[SCHEMA_KEY] = cls.SCHEMA
     body[VERSION_KEY] = cls.VERSION
     return msgpack.packb(body, use_bin_type=True)
@@ -467,6 +472,8 @@ def unpack(data: bytes | bytearray | memoryview) -> Any:
 def decode(cls: type[M], data: bytes | bytearray | memoryview) -> M:
     """Bytes -> a validated message of type `cls`, or DecodeError."""
     obj = unpack(data)
+    if cls.WIRE_ID:
+        return _decode_packed(cls, obj)
     if not isinstance(obj, dict):
         raise DecodeError("not_a_map", f"top level is {type(obj).__name__}")
     schema = obj.get(SCHEMA_KEY)
@@ -476,6 +483,97 @@ def decode(cls: type[M], data: bytes | bytearray | memoryview) -> M:
     if version != cls.VERSION:
         raise DecodeError("wrong_version", f"{cls.SCHEMA} expected v{cls.VERSION}, got {version!r}"[:200])
     return _top_decoder(cls)(obj)
+
+
+# -- the packed form, for messages that cross a narrow (acoustic) link
+# [WIRE_ID, VERSION, field values in declaration order]: a Literal goes as its index among the
+# allowed values, a Struct as the array of its fields, and trailing fields equal to their defaults
+# are left out. Encoding validates exactly as the map form does (then packs the validated wire
+# values); decoding unpacks to the map form and validates it with the same checks and error reasons.
+
+
+@_per_class
+def _wire_defaults(cls: type) -> tuple[Any, ...]:
+    """Each field's default in packed form (`_REQUIRED` where it has none), for trimming."""
+    out: list[Any] = []
+    for f, df in zip(_fields(cls), dataclasses.fields(cls), strict=True):
+        if df.default is not dataclasses.MISSING:
+            out.append(_pack(f.tp, _convert(f.name, f.tp, f, df.default, EncodeError, True)))
+        elif df.default_factory is not dataclasses.MISSING:
+            out.append(_pack(f.tp, _convert(f.name, f.tp, f, df.default_factory(), EncodeError, True)))
+        else:
+            out.append(_REQUIRED)
+    return tuple(out)
+
+
+_REQUIRED = object()
+
+
+def _pack(tp: Any, v: Any) -> Any:
+    """A validated wire value -> its packed form."""
+    if v is None:
+        return None
+    origin, args = _shape(tp)
+    if origin is types.UnionType or origin is typing.Union:
+        return _pack([a for a in args if a is not type(None)][0], v)
+    if origin is Literal:
+        return args.index(v)
+    if origin is tuple:
+        if len(args) == 2 and args[1] is Ellipsis:
+            return [_pack(args[0], x) for x in v]
+        return [_pack(a, x) for a, x in zip(args, v, strict=True)]
+    if isinstance(tp, type) and issubclass(tp, Struct):
+        return _pack_struct(tp, v)
+    return v
+
+
+def _pack_struct(cls: type, body: Mapping[str, Any]) -> list[Any]:
+    out = [_pack(f.tp, body[f.name]) for f in _fields(cls)]
+    defaults = _wire_defaults(cls)
+    while out and defaults[len(out) - 1] is not _REQUIRED and out[-1] == defaults[len(out) - 1]:
+        out.pop()
+    return out
+
+
+def _unpack(tp: Any, v: Any, path: str) -> Any:
+    """A packed value -> its wire (map) form; what cannot be told apart is left for the validator."""
+    if v is None:
+        return None
+    origin, args = _shape(tp)
+    if origin is types.UnionType or origin is typing.Union:
+        return _unpack([a for a in args if a is not type(None)][0], v, path)
+    if origin is Literal:
+        if type(v) is not int or not 0 <= v < len(args):
+            raise DecodeError("bad_enum", f"{path}: {v!r} is not an index of {args}"[:200])
+        return args[v]
+    if origin is tuple and isinstance(v, list):
+        if len(args) == 2 and args[1] is Ellipsis:
+            return [_unpack(args[0], x, f"{path}[{i}]") for i, x in enumerate(v)]
+        if len(v) == len(args):
+            return [_unpack(a, x, f"{path}[{i}]") for i, (a, x) in enumerate(zip(args, v, strict=True))]
+        return v
+    if isinstance(tp, type) and issubclass(tp, Struct):
+        return _unpack_struct(tp, v, path + ".")
+    return v
+
+
+def _unpack_struct(cls: type, items: Any, prefix: str) -> dict[str, Any]:
+    fields = _fields(cls)
+    if not isinstance(items, list):
+        raise DecodeError("wrong_type", f"{prefix.rstrip('.') or cls.__name__}: expected an array for {cls.__name__}")
+    if len(items) > len(fields):
+        raise DecodeError("unknown_field", f"{prefix}[{len(fields)}]: {cls.__name__} has {len(fields)} fields")
+    return {f.name: _unpack(f.tp, v, f"{prefix}{f.name}") for f, v in zip(fields, items, strict=False)}
+
+
+def _decode_packed(cls: type[M], obj: Any) -> M:
+    if not isinstance(obj, list):
+        raise DecodeError("not_packed", f"{cls.SCHEMA} is packed, got a {type(obj).__name__}")
+    if len(obj) < 2 or type(obj[0]) is not int or obj[0] != cls.WIRE_ID:
+        raise DecodeError("wrong_schema", f"expected {cls.SCHEMA} (#{cls.WIRE_ID}), got {obj[:1]!r}"[:200])
+    if obj[1] != cls.VERSION or type(obj[1]) is not int:
+        raise DecodeError("wrong_version", f"{cls.SCHEMA} expected v{cls.VERSION}, got {obj[1]!r}"[:200])
+    return _top_decoder(cls)(_unpack_struct(cls, obj[2:], ""))
 
 
 def from_plain(cls: type[S], data: Mapping[str, Any]) -> S:

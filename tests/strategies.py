@@ -71,6 +71,11 @@ def corrupted(draw: st.DrawFn, cls: type[Message]) -> bytes:
     """A valid message's wire map with one field replaced by a value of the wrong kind."""
     msg = draw(valid(cls))
     body = msgpack.unpackb(encode(msg), raw=False)
+    if cls.WIRE_ID:  # packed: [id, version, fields...]; replace or add one field
+        i = draw(st.integers(2, len(_fields(cls)) + 1))
+        body += [None] * (i + 1 - len(body))
+        body[i] = draw(_bad_scalars)
+        return msgpack.packb(body, use_bin_type=True)
     names = [f.name for f in _fields(cls)]
     body[draw(st.sampled_from(names))] = draw(_bad_scalars)
     return msgpack.packb(body, use_bin_type=True)
@@ -86,6 +91,16 @@ def truncated(draw: st.DrawFn, cls: type[Message]) -> bytes:
 def envelope_wrong(draw: st.DrawFn, cls: type[Message]) -> bytes:
     body = msgpack.unpackb(encode(draw(valid(cls))), raw=False)
     which = draw(st.sampled_from(["schema", "version", "drop_schema", "extra_field"]))
+    if cls.WIRE_ID:
+        if which == "schema":
+            body[0] = draw(st.integers(-(2**31), 2**31).filter(lambda v: v != cls.WIRE_ID))
+        elif which == "version":
+            body[1] = draw(st.integers(-(2**31), 2**31).filter(lambda v: v != cls.VERSION))
+        elif which == "drop_schema":
+            body = body[1:]
+        else:
+            body += [None] * (len(_fields(cls)) + 2 - len(body)) + [1]
+        return msgpack.packb(body, use_bin_type=True)
     if which == "schema":
         body[SCHEMA_KEY] = draw(st.text(max_size=10).filter(lambda s: s != cls.SCHEMA))
     elif which == "version":
