@@ -32,6 +32,7 @@ from services.heuristic_vlm.vision import decode_image
 from shared import frames
 from shared.config import ConfigError
 from shared.text import unquoted
+from shared.vlm.replies import spec_json
 
 log = logging.getLogger("uvla.heuristic_vlm")
 
@@ -251,7 +252,8 @@ class HeuristicModel:
             content = json.dumps(
                 {
                     "reasoning": plan.reasoning,
-                    "sub_tasks": [{"instruction": s.instruction, "done_when": s.done_when} for s in plan.steps],
+                    "sub_tasks": [{"instruction": s.instruction, "done_when": s.done_when,
+                                   **(spec_json(s.spec) if s.spec is not None else {})} for s in plan.steps],
                     "refusal": plan.refusal,
                 }
             )

@@ -11,7 +11,9 @@ import dataclasses
 
 from services.heuristic_vlm.grammar import Resolver, compact, parse, parse_mission
 from services.heuristic_vlm.vision import CameraModel, Scene, decode_image, describe, detect
+from shared.messages import SubTaskSpec
 from shared.mission_spec import Avoid, MissionSpec, Step, TargetRef
+from shared.plan_text import avoid_phrase, render
 
 __all__ = ["MissionSpec", "PlanStep", "RulePlan", "make_plan", "parse_mission"]
 
@@ -20,6 +22,12 @@ __all__ = ["MissionSpec", "PlanStep", "RulePlan", "make_plan", "parse_mission"]
 class PlanStep:
     instruction: str
     done_when: str
+    spec: SubTaskSpec | None = None  # the typed form (what a narrow link carries); the text is its rendering
+
+
+def _typed(spec: SubTaskSpec) -> PlanStep:
+    sub = render(spec)
+    return PlanStep(instruction=sub.instruction, done_when=sub.done_when, spec=spec)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -50,12 +58,8 @@ def _snapshot_text(scene: Scene | None) -> tuple[str, str]:
 DEFAULT_CAMERA = CameraModel()
 
 
-def _avoid_phrase(a: Avoid) -> str:
-    """'every red buoy, by at least 1.5 m' / 'the middle pillar'."""
-    t = a.target.phrase()
-    if a.every:
-        t = "every " + t.removeprefix("the ")
-    return t + (f" (by at least {a.clearance_m:g} m)" if a.clearance_m else "")
+_avoid_phrase = avoid_phrase  # the words the rendered sub-tasks use
+APPROACH_CM = 80  # stop within 0.8 m of the goal
 
 
 _DOING = {"go_to": "go to", "pass_through": "pass through", "read": "read the letter on"}
@@ -63,15 +67,12 @@ _DOING = {"go_to": "go to", "pass_through": "pass through", "read": "read the le
 
 def _leg(step: Step) -> list[PlanStep]:
     """Sub-tasks of a step that is not the last one."""
-    tp = step.target.phrase()
+    t = step.target
     if step.action == "pass_through":
-        return [PlanStep(instruction=f"Go through {tp}, keeping to the middle of its opening.",
-                         done_when=f"{tp} has been passed")]  # fmt: skip
+        return [_typed(SubTaskSpec(action="pass_through", target=t, done="passed"))]
     if step.action == "read":
-        return [PlanStep(instruction=f"Approach {tp} until its letter is readable, and report the letter.",
-                         done_when="the letter is reported")]  # fmt: skip
-    return [PlanStep(instruction=f"Approach {tp}, keeping it centred, and stop within 0.8 m of it without touching it.",
-                     done_when=f"{tp} fills the centre of the view, about 0.5 m away")]  # fmt: skip
+        return [_typed(SubTaskSpec(action="approach", target=t, done="reported"))]
+    return [_typed(SubTaskSpec(action="approach", target=t, done="close", distance_cm=APPROACH_CM))]
 
 
 def make_plan(mission: str, snapshot: bytes | None, cam: CameraModel = DEFAULT_CAMERA,
@@ -114,48 +115,31 @@ def make_plan(mission: str, snapshot: bytes | None, cam: CameraModel = DEFAULT_C
             f"So: first find the pillars, then detour around {ap} on its {side} side with a safe margin "
             f"until {tp} comes into clear view, then approach it and stop within 0.8 m."
         )
+        obstacle = Avoid(target=middle.target)
         steps += [
-            PlanStep(
-                instruction=f"Find the pillars and identify {ap}; {tp} may be hidden behind it.",
-                done_when="at least two pillars are in view and the middle one is identified",
-            ),
-            PlanStep(
-                instruction=f"Pass {ap} on its {side} side, staying at least {margin:g} m clear of it, until {tp} is in clear view beyond it.",
-                done_when=f"{tp} is visible with a clear path to it",
-            ),
-            PlanStep(
-                instruction=f"Approach {tp}, keeping it centred, and stop within 0.8 m of it without touching it.",
-                done_when=f"{tp} fills the centre of the view, about 0.5 m away",
-            ),
+            _typed(SubTaskSpec(action="locate", target=target, done="identified", obstacle=obstacle)),
+            _typed(SubTaskSpec(action="detour", target=target, done="clear_path", distance_cm=round(margin * 100),
+                               side=side, obstacle=obstacle)),  # fmt: skip
+            _typed(SubTaskSpec(action="approach", target=target, done="close", distance_cm=APPROACH_CM)),
         ]
     elif last.action == "read":
         thoughts.append(f"I need to get close enough to {tp} to read its letter, then report it.")
         steps += [
-            PlanStep(instruction=f"Turn to find {tp}.", done_when=f"{tp} is in view"),
-            PlanStep(instruction=f"Approach {tp} until its letter is readable.", done_when=f"{tp} fills a third of the view"),
-            PlanStep(instruction=f"Read the letter on {tp} and report it as the answer.", done_when="the letter is reported"),
+            _typed(SubTaskSpec(action="find", target=target, done="in_view")),
+            _typed(SubTaskSpec(action="approach", target=target, done="readable")),
+            _typed(SubTaskSpec(action="read", target=target, done="reported")),
         ]
     elif last.action == "pass_through":
         thoughts.append(f"I need to line up with {tp} and pass through its centre.")
         steps += [
-            PlanStep(instruction=f"Turn to find {tp}.", done_when=f"{tp} is in view"),
-            PlanStep(instruction=f"Line up with the centre of {tp} and go through it.", done_when=f"{tp} has been passed"),
+            _typed(SubTaskSpec(action="find", target=target, done="in_view")),
+            _typed(SubTaskSpec(action="align_through", target=target, done="passed")),
         ]
     else:
         thoughts.append(f"I need to find {tp}, then approach it while keeping clear of every other obstacle.")
-        steps.append(PlanStep(instruction=f"Turn to find {tp}.", done_when=f"{tp} is in view"))
+        steps.append(_typed(SubTaskSpec(action="find", target=target, done="in_view")))
         for a in avoid:
-            ap = _avoid_phrase(a)
-            steps.append(
-                PlanStep(
-                    instruction=f"Keep at least {max(0.6, a.clearance_m):g} m clear of {ap}, passing it on its {side} side.",
-                    done_when=f"{a.target.phrase()} is behind or beside the vehicle",
-                )
-            )
-        steps.append(
-            PlanStep(
-                instruction=f"Approach {tp}, keeping it centred, and stop within 0.8 m of it without touching it.",
-                done_when=f"{tp} fills the centre of the view, about 0.5 m away",
-            )
-        )
+            steps.append(_typed(SubTaskSpec(action="keep_clear", target=target, done="behind",
+                                            distance_cm=round(max(0.6, a.clearance_m) * 100), side=side, obstacle=a)))  # fmt: skip
+        steps.append(_typed(SubTaskSpec(action="approach", target=target, done="close", distance_cm=APPROACH_CM)))
     return RulePlan(reasoning=" ".join(thoughts), steps=tuple(steps))

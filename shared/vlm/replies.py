@@ -16,8 +16,10 @@ from typing import Any, Literal
 
 import jsonschema
 
-from shared.messages import MAX_TEXT, ModelDecision, SubTask
+from shared.messages import DONE_CONDITIONS, MAX_TEXT, TASK_ACTIONS, ModelDecision, SubTask, SubTaskSpec
+from shared.mission_spec import COLOURS, KINDS, RANKS
 from shared.motion import DIRECTIONS, VELOCITY_LEVELS
+from shared.wire import DecodeError, from_plain, to_jsonable
 
 BadKind = Literal["no_json", "invalid_json", "schema"]
 
@@ -36,6 +38,41 @@ DECISION_SCHEMA: dict[str, Any] = {
     "additionalProperties": False,
 }
 
+# The typed form of a sub-task (optional: a plan in prose only is valid, but then only a wide link
+# can carry it): what the vehicle renders its instruction from when the plan crosses a narrow link.
+_SIDES = ["", "left", "right"]
+TARGET_SCHEMA: dict[str, Any] = {
+    "type": "object",
+    "properties": {
+        "kind": {"type": "string", "enum": list(KINDS)},
+        "colour": {"type": "string", "enum": ["", *COLOURS]},
+        "letter": {"type": "string", "maxLength": 1},
+        "rank": {"type": "string", "enum": ["", *RANKS]},
+        "ordinal": {"type": "integer", "minimum": 1, "maximum": 9},
+        "side": {"type": "string", "enum": _SIDES},
+    },
+    "required": ["kind"],
+    "additionalProperties": False,
+}
+TYPED_SUB_TASK_PROPERTIES: dict[str, Any] = {
+    "action": {"type": "string", "enum": list(TASK_ACTIONS)},
+    "target": TARGET_SCHEMA,
+    "done": {"type": "string", "enum": list(DONE_CONDITIONS)},
+    "distance_m": {"type": "number", "minimum": 0, "maximum": 50},
+    "side": {"type": "string", "enum": _SIDES},
+    "obstacle": {
+        "type": ["object", "null"],
+        "properties": {
+            "target": TARGET_SCHEMA,
+            "every": {"type": "boolean"},
+            "clearance_m": {"type": "number", "minimum": 0, "maximum": 20},
+        },
+        "required": ["target"],
+        "additionalProperties": False,
+    },
+}
+_TYPED_KEYS = frozenset(TYPED_SUB_TASK_PROPERTIES)
+
 PLAN_SCHEMA: dict[str, Any] = {
     "title": "plan",
     "type": "object",
@@ -49,6 +86,7 @@ PLAN_SCHEMA: dict[str, Any] = {
                 "properties": {
                     "instruction": {"type": "string", "minLength": 1},
                     "done_when": {"type": "string"},
+                    **TYPED_SUB_TASK_PROPERTIES,
                 },
                 "required": ["instruction", "done_when"],
                 "additionalProperties": False,
@@ -90,6 +128,48 @@ class PlanReply:
     reasoning: str
     sub_tasks: tuple[SubTask, ...]
     refusal: str = ""  # non-empty: the planner declined (then sub_tasks is empty)
+    specs: tuple[SubTaskSpec | None, ...] = ()  # the typed form of each sub-task, where the model gave one
+
+    @property
+    def typed(self) -> tuple[SubTaskSpec, ...] | None:
+        """Every sub-task's typed form, or None if a sub-task has none (prose only: no compact plan)."""
+        if not self.sub_tasks or len(self.specs) != len(self.sub_tasks) or any(s is None for s in self.specs):
+            return None
+        return tuple(s for s in self.specs if s is not None)
+
+
+def spec_json(spec: SubTaskSpec) -> dict[str, Any]:
+    """A typed sub-task as the plan reply's JSON carries it (distances in metres, defaults left out)."""
+    out = to_jsonable(spec)
+    out["target"] = {k: v for k, v in out["target"].items() if v not in ("", 1) or k == "kind"}
+    cm = out.pop("distance_cm")
+    if cm:
+        out["distance_m"] = cm / 100
+    if not out["side"]:
+        del out["side"]
+    if out["obstacle"] is None:
+        del out["obstacle"]
+    else:
+        ob = out["obstacle"]
+        ob["target"] = {k: v for k, v in ob["target"].items() if v not in ("", 1) or k == "kind"}
+        out["obstacle"] = {k: v for k, v in ob.items() if k == "target" or v}
+    return out
+
+
+def _spec_from_json(i: int, s: dict[str, Any]) -> SubTaskSpec | None:
+    typed = {k: v for k, v in s.items() if k in _TYPED_KEYS}
+    if not typed:
+        return None
+    missing = [k for k in ("action", "target", "done") if k not in typed]
+    if missing:
+        raise BadReply("schema", f"sub_tasks/{i}: a typed sub-task needs {', '.join(missing)}")
+    data = {k: v for k, v in typed.items() if k != "distance_m"}
+    if "distance_m" in typed:
+        data["distance_cm"] = round(typed["distance_m"] * 100)
+    try:
+        return from_plain(SubTaskSpec, data)
+    except DecodeError as e:
+        raise BadReply("schema", f"sub_tasks/{i}: {e}") from None
 
 
 _FENCE = re.compile(r"```[ \t]*(?:json|JSON|json5)?[ \t]*\n?(.*?)```", re.S)
@@ -309,13 +389,51 @@ def _normalise_plan(v: dict[str, Any]) -> dict[str, Any]:
             if isinstance(s, str):
                 s = {"instruction": s, "done_when": ""}  # a bare instruction is unambiguous
             elif isinstance(s, dict):
-                s = _norm_keys(s, {"instruction", "done_when"})
+                s = _norm_keys(s, {"instruction", "done_when", *_TYPED_KEYS})
                 s.setdefault("done_when", "")
+                _norm_typed(s)
             fixed.append(s)
         obj["sub_tasks"] = fixed
     if obj.get("refusal") is None:
         obj.pop("refusal", None)
     return obj
+
+
+def _lower(v: Any) -> Any:
+    return v.strip().lower() if isinstance(v, str) else v
+
+
+def _norm_target(t: Any) -> Any:
+    if not isinstance(t, dict):
+        return t
+    t = _norm_keys(t, set(TARGET_SCHEMA["properties"]))
+    for k in ("kind", "colour", "rank", "side"):
+        if k in t:
+            t[k] = "" if t[k] is None else _lower(t[k])
+    if isinstance(t.get("letter"), str):
+        t["letter"] = t["letter"].strip().upper()
+    return t
+
+
+def _norm_typed(s: dict[str, Any]) -> None:
+    """Case and empty values of the typed fields (models write "Approach", null for none)."""
+    for k in ("action", "done", "side"):
+        if k in s:
+            s[k] = _lower(s[k])
+    if s.get("side") is None:
+        s.pop("side", None)
+    if s.get("distance_m") is None:
+        s.pop("distance_m", None)
+    if "target" in s:
+        s["target"] = _norm_target(s["target"])
+    ob = s.get("obstacle")
+    if isinstance(ob, dict):
+        ob = _norm_keys(ob, {"target", "every", "clearance_m"})
+        if "target" in ob:
+            ob["target"] = _norm_target(ob["target"])
+        if "every" in ob:
+            ob["every"] = _norm_bool(ob["every"])
+        s["obstacle"] = ob
 
 
 def parse_plan(text: str) -> PlanReply:
@@ -331,4 +449,6 @@ def parse_plan(text: str) -> PlanReply:
         raise BadReply("schema", "sub_tasks: empty, and no refusal given")
     if subs and refusal:
         raise BadReply("schema", "a plan with sub_tasks must not also carry a refusal")
-    return PlanReply(reasoning=obj["reasoning"].strip()[:MAX_TEXT], sub_tasks=subs, refusal=refusal)
+    specs = tuple(_spec_from_json(i, s) for i, s in enumerate(obj["sub_tasks"]))
+    return PlanReply(reasoning=obj["reasoning"].strip()[:MAX_TEXT], sub_tasks=subs, refusal=refusal,
+                     specs=specs if any(x is not None for x in specs) else ())  # fmt: skip

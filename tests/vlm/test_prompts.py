@@ -49,7 +49,7 @@ def test_executor_prompt_carries_plan_and_memory() -> None:
     sbm = Executor(None, "sbm")  # type: ignore[arg-type]
     text = sbm.user_prompt("Go there.", None, 0, [], [], "")
     assert "sub-task" not in text and 'Mission: "Go there."' in text
-    assert Planner(None).prompt_id == "planner_system.v2+planner_user.v1"  # type: ignore[arg-type]
+    assert Planner(None).prompt_id == "planner_system.v3+planner_user.v1"  # type: ignore[arg-type]
     with pytest.raises(ValueError):
         Executor(None, "triple")  # type: ignore[arg-type]
 

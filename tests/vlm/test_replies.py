@@ -10,7 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from shared.messages import SubTask
-from shared.vlm.replies import DECISION_SCHEMA, PLAN_SCHEMA, BadReply, parse_decision, parse_plan
+from shared.mission_spec import Avoid, TargetRef
+from shared.vlm.replies import DECISION_SCHEMA, PLAN_SCHEMA, BadReply, parse_decision, parse_plan, spec_json
 
 GOOD = {"reasoning": "pillar ahead", "decision": "forward", "velocity": "low", "sub_task_done": False, "mission_done": False}
 
@@ -132,3 +133,55 @@ def test_random_objects_never_crash(obj: dict[str, object]) -> None:
         assert e.kind == "schema"
     else:
         assert d.decision in ("forward", "backward", "left", "right", "hold")
+
+
+# --- the typed form of sub-tasks (what a narrow link carries) ---------------------------------
+
+
+def _typed_plan(*subs: dict[str, object]) -> str:
+    return json.dumps({"reasoning": "r", "sub_tasks": list(subs)})
+
+
+def test_typed_sub_tasks_are_read_with_their_case_and_units_normalised() -> None:
+    reply = parse_plan(_typed_plan(
+        {"instruction": "Pass the middle pillar", "done_when": "clear", "action": "Detour", "done": "CLEAR_PATH",
+         "target": {"kind": "Pillar", "rank": "farthest"}, "side": "Right", "distance_m": 0.6,
+         "obstacle": {"target": {"kind": "pillar", "rank": "middle", "colour": None}, "every": "false"}},
+        {"instruction": "Approach the board with the letter r", "action": "approach", "done": "close",
+         "target": {"kind": "board", "letter": "r"}, "distance_m": 0.8},
+    ))  # fmt: skip
+    typed = reply.typed
+    assert typed is not None and len(typed) == 2
+    detour, approach = typed
+    assert (detour.action, detour.done, detour.side, detour.distance_cm) == ("detour", "clear_path", "right", 60)
+    assert detour.target == TargetRef(kind="pillar", rank="farthest")
+    assert detour.obstacle == Avoid(target=TargetRef(kind="pillar", rank="middle"))
+    assert approach.target.letter == "R" and approach.distance_cm == 80
+    assert [s.instruction for s in reply.sub_tasks] == ["Pass the middle pillar", "Approach the board with the letter r"]
+    # And back: the JSON the embedded planner writes parses to the same typed sub-task.
+    again = parse_plan(_typed_plan({"instruction": "x", **spec_json(detour)}))
+    assert again.typed == (detour,)
+
+
+def test_prose_only_plans_still_parse_but_have_no_typed_form() -> None:
+    prose = parse_plan(json.dumps({"reasoning": "r", "sub_tasks": [{"instruction": "go", "done_when": "there"}]}))
+    assert prose.sub_tasks and prose.specs == () and prose.typed is None
+    half = parse_plan(_typed_plan({"instruction": "a", "action": "find", "done": "in_view", "target": {"kind": "buoy"}},
+                                  {"instruction": "b"}))  # fmt: skip
+    assert half.specs[0] is not None and half.specs[1] is None and half.typed is None  # not all typed: no compact form
+
+
+@pytest.mark.parametrize(
+    ("sub", "fragment"),
+    [
+        ({"action": "swim", "done": "in_view", "target": {"kind": "buoy"}}, "sub_tasks/0/action"),
+        ({"action": "find", "target": {"kind": "buoy"}}, "needs done"),
+        ({"action": "find", "done": "in_view", "target": {"kind": "shark"}}, "sub_tasks/0/target/kind"),
+        ({"action": "find", "done": "in_view", "target": {"kind": "buoy", "letter": "AB"}}, "letter"),
+        ({"action": "approach", "done": "close", "target": {"kind": "buoy"}, "distance_m": -1}, "distance_m"),
+    ],
+)
+def test_a_broken_typed_form_is_a_schema_error_fed_back_to_the_model(sub: dict[str, object], fragment: str) -> None:
+    with pytest.raises(BadReply) as e:
+        parse_plan(_typed_plan({"instruction": "x", **sub}))
+    assert e.value.kind == "schema" and fragment in e.value.message
