@@ -162,6 +162,7 @@ class LinkEmu:
         self._inbox_dropped = {"up": 0, "down": 0}
         self.nav = v.subscribe(keys.NAV_STATE) if self.depth is not None else None
         self.state_pub = v.publisher(keys.LINK_STATE)
+        self.shore_state_pub = s.publisher(keys.SHORE_LINK_STATE)  # the shore picks its plan's form by it
         self.hold_pub = v.publisher(keys.SIM_HOLD)
         self._gate: int | None = None  # the step our hold is set for (None: not holding)
         self._gate_dirty = False
@@ -270,6 +271,7 @@ class LinkEmu:
         self.shaper.set_profile(self._profile_for(surfaced), at_ns)
         self._show_profile()
         log.info("link changed", extra={"profile": self.shaper.profile.name, "surfaced": surfaced})
+        self._publish_state(at_ns)  # told before anything is delivered on the new link
 
     def poll(self) -> int:
         """Process what has arrived and deliver what is due; never blocks. Returns the work done."""
@@ -330,9 +332,10 @@ class LinkEmu:
             self.hold_pub.put(lockstep.hold(me, "next link event", stamp_ns=now_ns, at_step=want))
 
     def link_state(self, now_ns: int) -> LinkState:
+        p = self.shaper.profile
         return LinkState(
             stamp_ns=now_ns,
-            profile=self.shaper.profile.name,
+            profile=p.name,
             surfaced=self.surfaced,
             up_queue_depth=self.shaper.queue_depth("up"),
             down_queue_depth=self.shaper.queue_depth("down"),
@@ -340,6 +343,9 @@ class LinkEmu:
             next_window_s=self.next_window_s(now_ns),
             delivered_total=self.delivered_total,
             dropped_total=self.dropped_total,
+            wide=p.wide,
+            up=p.budget("up"),
+            down=p.budget("down"),
         )
 
     def _publish_state(self, now_ns: int) -> None:
@@ -353,7 +359,9 @@ class LinkEmu:
                 or (sig != self._last_state and age_s >= self.config.state_min_interval_s)):  # fmt: skip
             return
         self._last_state, self._last_state_ns = sig, wall
-        self.state_pub.put(self.link_state(now_ns))
+        state = self.link_state(now_ns)
+        self.state_pub.put(state)
+        self.shore_state_pub.put(state)
 
     def _wait_s(self) -> float:
         period = self.config.poll_period_s

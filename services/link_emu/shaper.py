@@ -32,6 +32,7 @@ from collections.abc import Iterator
 from typing import Literal
 
 from shared.config import ConfigError
+from shared.messages import LinkBudget
 
 Direction = Literal["up", "down"]
 DIRECTIONS: tuple[Direction, Direction] = ("up", "down")
@@ -105,6 +106,9 @@ class LinkProfile:
     queue_limit_n: int = 64  # per direction, messages waiting or being sent
     queue_limit_b: int = 1 << 20  # per direction, bytes waiting or being sent
     drop_policy: DropPolicy = "drop_lowest_priority"
+    # A wide link carries the full forms (a plan's prose and chain-of-thought, the snapshot); over a
+    # narrow one each side sends the compact forms (shared/messages.py, packed).
+    wide: bool = False
 
     def __post_init__(self) -> None:
         if not self.name:
@@ -158,6 +162,14 @@ class LinkProfile:
         busy = sum(self.airtime_ns(d, f) for f in frags) + (len(frags) - 1) * self.arq_wait_ns()
         base = (busy + round(self.one_way_s() * NS)) / NS
         return base, base + self.jitter_s / 2, base + self.jitter_s
+
+    def budget(self, d: Direction) -> LinkBudget:
+        """This direction's figures for a sender sizing a message (`LinkBudget.delivery_s`)."""
+        return LinkBudget(
+            rate_bps=self.rate_bps(d), mtu_b=self.mtu_b(d), header_b=self.header_b, preamble_s=self.preamble_s,
+            arq_wait_s=self.arq_wait_ns() / NS, one_way_s=self.one_way_s(), jitter_s=self.jitter_s,
+            frame_loss=self.loss.mean_loss(), retransmit_max=self.retransmit_max,
+        )  # fmt: skip
 
     def message_loss_probability(self, d: Direction, size_b: int) -> float:
         """Bernoulli only: chance that a message is not delivered (every attempt of a fragment lost)."""

@@ -14,7 +14,8 @@ from shared import keys
 from shared.bus import MemoryBus, ZenohBus
 from shared.clock import SimClock
 from shared.config import ConfigError
-from shared.messages import LinkState, NavState, Plan, PlanRequest, SubTask
+from shared.messages import LinkState, NavState, Plan, PlanCompact, PlanRequest, SubTask, SubTaskSpec
+from shared.mission_spec import TargetRef
 from shared.wire import decode, encode
 from tests.support import Router, bus_config, metric_value, start_router, start_service
 
@@ -180,7 +181,8 @@ def test_two_routers_plan_request_up_and_plan_down(router: Router, shore_router:
             state = states.wait(2.0)
             assert isinstance(state, LinkState) and state.profile == "modem" and not state.surfaced
             seen = {k for k, _ in iter(spy.take, None)}
-            assert seen <= {sbus.key(keys.SHORE_PLAN_REQUEST), sbus.key(keys.SHORE_PLAN)}, seen
+            # What crossed, and the link's own state (the shore picks its plan's form by it); no camera frame.
+            assert seen <= {sbus.key(keys.SHORE_PLAN_REQUEST), sbus.key(keys.SHORE_PLAN), sbus.key(keys.SHORE_LINK_STATE)}, seen
         text = sp.metrics()
         assert metric_value(text, "uvla_link_messages_total", direction="up", outcome="delivered") == 1
         assert metric_value(text, "uvla_link_messages_total", direction="down", outcome="delivered") == 1
@@ -244,3 +246,28 @@ def test_bad_profile_file_exits_with_config_error(router: Router, prefix: str, t
                          cwd=REPO, capture_output=True, timeout=60)  # fmt: skip
     assert out.returncode == 2
     assert b"warp" in out.stderr + out.stdout
+
+
+def test_the_link_state_goes_to_both_sides_with_its_form_and_budget_and_compact_plans_cross() -> None:
+    bus, clock = MemoryBus(), SimClock()
+    emu = make(bus, clock, surfacing="schedule", surface_windows_s=((0.0, 5.0),), underwater_profile="acoustic_fsk80")
+    emu.poll()
+    vehicle, shore = bus.sent_on(keys.LINK_STATE)[-1], bus.sent_on(keys.SHORE_LINK_STATE)[-1]
+    assert vehicle == shore and shore.wide and shore.profile == "surface_wifi"
+    clock.update(5 * 1_000 * MS)
+    emu.poll()
+    shore = bus.sent_on(keys.SHORE_LINK_STATE)[-1]
+    fsk = load_profile("acoustic_fsk80")
+    assert not shore.wide and shore.profile == "acoustic_fsk80" and shore.down == fsk.budget("down")
+    # The compact plan (two 32 B frames) crosses in the time its budget says, byte-exact.
+    specs = (SubTaskSpec(action="approach", target=TargetRef(kind="buoy", colour="orange"), done="close", distance_cm=60),)
+    data = encode(PlanCompact(stamp_ns=clock.now_ns(), request_id=1, mission_digest=7, sub_tasks=specs))
+    bus.publish_raw(bus.key(keys.SHORE_PLAN_COMPACT), data)
+    emu.poll()
+    lo, _, hi = fsk.expected_latency_s("down", len(data))
+    clock.update(clock.now_ns() + int(lo * 1e9) - MS)
+    emu.poll()
+    assert raw_on(bus, keys.DOWNLINK_PLAN_COMPACT) == []
+    clock.update(clock.now_ns() + int((hi - lo) * 1e9) + 2 * MS)
+    emu.poll()
+    assert raw_on(bus, keys.DOWNLINK_PLAN_COMPACT) == [data]

@@ -297,3 +297,34 @@ def test_surface_windows_and_depth_hysteresis() -> None:
         True,
         True,
     ]
+
+
+@pytest.mark.parametrize("name", [n for n in PRESETS if n != "none"])
+@pytest.mark.parametrize("size_b", [20, 61, 300, 1400])
+def test_the_budget_a_sender_sizes_by_is_the_models_expected_latency(name: str, size_b: int) -> None:
+    p = load_profile(name)
+    lossless = dataclasses.replace(p, loss=LossModel())
+    for d in ("up", "down"):
+        assert lossless.budget(d).delivery_s(size_b) == pytest.approx(lossless.expected_latency_s(d, size_b)[1], abs=1e-6)
+        # With ARQ, loss adds the expected retries; without, a lost frame loses the message (no time added).
+        assert p.budget(d).delivery_s(size_b) >= lossless.budget(d).delivery_s(size_b)
+    assert p.budget("up").frames(size_b) == len(p.fragments("up", size_b))
+    assert math.isinf(load_profile("none").budget("down").delivery_s(size_b))
+
+
+def test_only_the_surface_radio_and_the_tether_are_wide() -> None:
+    assert {n for n, p in load_presets().items() if p.wide} == {"surface_wifi", "tether"}
+
+
+def test_budget_with_retries_matches_the_shaper_on_average() -> None:
+    p = dataclasses.replace(load_profile("acoustic_psk_mid"), jitter_s=0.0)  # Bernoulli 10 %, 2 retries
+    size = 300
+    sh = LinkShaper(p, 5)
+    gap = round((p.expected_latency_s("up", size)[2] * 4 + 1) * S)
+    got = []
+    for i in range(1000):
+        got += sh.advance(i * gap)
+        sh.offer("up", "k", b"\x00" * size, i * gap)
+    got += sh.run_until_idle()
+    lat = [d.latency_s for d in got]
+    assert len(lat) > 990 and abs(sum(lat) / len(lat) - p.budget("up").delivery_s(size)) < 0.1  # s, of 6.6 s
