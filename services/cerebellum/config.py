@@ -67,6 +67,12 @@ class CerebellumConfig(ServiceConfig):
     snapshot_quality: int = 40
     hold_refresh_s: float = 1.0  # while waiting (plan, model retry), re-send hold this often (each lasts one motion)
     telemetry_period_s: float = 5.0
+    # What crosses the uplink: "auto" picks by `link/state` (a narrow link gets the compact plan
+    # request, without snapshot, and compact telemetry; the full forms before any link state is seen),
+    # "full" or "compact" always. Compact telemetry goes at its own, slower period: one ~30 B frame
+    # every 30 s is 12 % of an 80 bit/s modem's time.
+    uplink_form: Literal["auto", "full", "compact"] = "auto"
+    telemetry_compact_period_s: float = 30.0
     idle_wait_s: float = 0.02  # wall: run-loop wait for bus activity between polls
     # Plan and progress survive a restart here (state.json, written atomically); '' = not kept.
     state_dir: str = ""
@@ -74,6 +80,7 @@ class CerebellumConfig(ServiceConfig):
     def __post_init__(self) -> None:
         positive = ("frame_wait_s", "pause_ack_timeout_s", "motion_timeout_s", "plan_timeout_s", "plan_retry_s",
                     "plan_retry_max_s", "hold_refresh_s", "telemetry_period_s", "idle_wait_s", "brain_retry_s",
+                    "telemetry_compact_period_s",
                     "brain_retry_max_s", "brain_outage_abort_s", "step_s")  # fmt: skip
         for name in positive:
             if not getattr(self, name) > 0:

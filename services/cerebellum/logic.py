@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
+import typing
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from typing import Literal
@@ -38,6 +39,7 @@ from shared.messages import (
     CameraFrame,
     Decision,
     EnhancedFrame,
+    LinkState,
     Mission,
     MissionState,
     MissionStatus,
@@ -46,18 +48,27 @@ from shared.messages import (
     MotionStatus,
     NavState,
     Plan,
+    PlanCompact,
+    PlanReason,
     PlanRequest,
+    PlanRequestCompact,
+    RunState,
     SimClock,
     SubTask,
     Telemetry,
+    TelemetryCompact,
 )
 from shared.motion import DIRECTIONS, VELOCITY_LEVELS
+from shared.plan_text import mission_digest, plan_from_compact
 from shared.text import clip, mission_text
-from shared.wire import Message, Struct, spec
+from shared.wire import Message, Struct, encode, spec
 
 RunStatus = Literal["planning", "running", "success", "failure"]
 PlanSource = Literal["none", "cloud", "fallback", "sbm"]
 CMD_ID_GAP = 1000  # after a restart: ids jump past any command sent after the last save
+# Sizes a plan answer is taken to have when timing a re-request (the case study's: 61 B and 1.3 kB).
+PLAN_COMPACT_TYPICAL_B = 128
+PLAN_FULL_TYPICAL_B = 1400
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -347,7 +358,9 @@ class Phase(enum.Enum):
     DONE = "done"  # mission over; holding
 
 
-Output = Literal["hold", "motion", "decision", "plan_request", "telemetry", "status"]
+Output = Literal["hold", "motion", "decision", "plan_request", "plan_request_compact", "telemetry",
+                 "telemetry_compact", "status"]  # fmt: skip
+_PLAN_REASONS: frozenset[str] = frozenset(typing.get_args(PlanReason))
 Level = Literal["debug", "info", "warning", "error"]
 
 
@@ -433,7 +446,10 @@ class Inputs:
     frames: Sequence[AnyFrame] = ()
     nav: NavState | None = None
     missions: Sequence[Mission] = ()
+    shore_missions: Sequence[Mission] = ()  # from shore, over the link (the shore has their text)
     plans: Sequence[Plan] = ()
+    compact_plans: Sequence[PlanCompact] = ()
+    link: LinkState | None = None
     clock: Sequence[SimClock] = ()
     statuses: Sequence[MotionStatus] = ()
 
@@ -501,6 +517,8 @@ class StepMachine:
         self._think_started_wall_ns = 0
         self._thinking_ctx: StepContext | None = None
         self._poll_now = 0
+        self.link: LinkState | None = None
+        self.shore_has_mission = False  # the shore knows the mission's text: a compact request names it by digest
 
     # -- the two entry points
     def poll(self, inputs: Inputs) -> list[Action]:
@@ -513,6 +531,8 @@ class StepMachine:
         self._take_inputs(inputs)
         for plan in inputs.plans:
             self._on_plan(plan)
+        for compact in inputs.compact_plans:
+            self._on_compact_plan(compact)
         now = self._poll_now = self._now()
         if self.phase in (Phase.RESUMING, Phase.PLAN_WAIT, Phase.BRAIN_WAIT, Phase.DONE, Phase.IDLE) and any(
             s.done for s in self._take_statuses()
@@ -623,7 +643,7 @@ class StepMachine:
         if self._resume is not None:
             saved, self._resume = self._resume, None
             if not any(m.mission_id != saved.mission.mission_id or mission_text(m.text) != saved.mission.text
-                       for m in inputs.missions):  # fmt: skip  (another mission arrived: it replaces the saved one)
+                       for m in (*inputs.missions, *inputs.shore_missions)):  # fmt: skip  (another mission arrived: it replaces the saved one)
                 self._restore(saved)
         for frame in inputs.frames:
             # Frames arrive at camera rate: only a header check here; the decode is done on the one used.
@@ -634,8 +654,13 @@ class StepMachine:
             self.recent_frames.append(frame)
         if inputs.nav is not None:
             self.nav = inputs.nav
+        if inputs.link is not None:
+            self.link = inputs.link
         for m in inputs.missions:
             self._start_mission(m)
+        for m in inputs.shore_missions:
+            self._start_mission(m)
+            self.shore_has_mission = True
 
     def _start_mission(self, mission: Mission) -> None:
         text = mission_text(mission.text)
@@ -660,6 +685,7 @@ class StepMachine:
         self.mission_started_ns = self._now()
         self.pending = None
         self.plan_attempts = 0
+        self.shore_has_mission = False
         self._brain_answered("executor")
         self._brain_answered("planner")
         self._note("mission", mission_id=mission.mission_id, mode=self.config.mode, text=text[:300])
@@ -683,11 +709,33 @@ class StepMachine:
         self.pending_request = None
 
     # -- plans
-    def _send_plan_request(self, reason: str) -> None:
+    def narrow_link(self) -> bool:
+        """Send the compact forms: by config, or by the newest link state (none seen: the full ones)."""
+        form = self.config.uplink_form
+        if form != "auto":
+            return form == "compact"
+        return self.link is not None and not self.link.wide
+
+    def _round_trip_s(self, request_b: int) -> float:
+        """Expected time for the request to cross and a plan to come back, by the link's budget: asking
+        again sooner only queues copies on a slow modem (lost ones are asked for again after it)."""
+        link = self.link
+        if link is None or link.up is None or link.down is None or link.up.rate_bps <= 0 or link.down.rate_bps <= 0:
+            return 0.0  # not known, or waiting for a window: the configured backoff
+        plan_b = PLAN_COMPACT_TYPICAL_B if self.narrow_link() else PLAN_FULL_TYPICAL_B
+        return 1.5 * (link.up.delivery_s(request_b) + link.down.delivery_s(plan_b))
+
+    def _link_unknown(self) -> bool:
+        return self.config.uplink_form == "auto" and self.link is None
+
+    def _send_plan_request(self, reason: str) -> int:
+        """Ask for a plan in the form the link takes; returns the request's size in bytes."""
         assert self.current is not None
         self.request_id += 1
         if reason != "retry":
             self.accept_from_id = self.request_id
+        if self.narrow_link():
+            return self._send_compact_request(reason)
         frame = self.recent_frames[-1] if self.recent_frames else None
         snapshot, w, h = b"", 0, 0
         if frame is not None:
@@ -719,13 +767,70 @@ class StepMachine:
         self._note("plan requested", count="plan_requests", label=reason, request_id=self.request_id, reason=reason,
                    snapshot_bytes=len(snapshot))  # fmt: skip
         self._save()
+        return len(encode(req))
+
+    def _send_compact_request(self, reason: str) -> int:
+        """One acoustic frame: the mission by digest (its text only while the shore may lack it), no snapshot."""
+        run = self.current
+        assert run is not None
+        text = run.mission.text
+        req = PlanRequestCompact(
+            stamp_ns=self._now(), request_id=self.request_id, mission_digest=mission_digest(text),
+            reason=reason if reason in _PLAN_REASONS else "start",  # type: ignore[arg-type]
+            steps=run.steps, sub_tasks_done=max(0, min(run.sub_task_index, len(run.plan))),
+            mission="" if self.shore_has_mission else text,
+        )  # fmt: skip
+        self._hand_to_link()
+        self._emit(Send("plan_request_compact", req))
+        if self.plan_attempts == 0:
+            self._hold_clock(False, "plan requested")  # the link emulator holds it now
+        self.pending_request = self.request_id
+        self._note("plan requested", count="plan_requests", label=reason, request_id=self.request_id, reason=reason,
+                   form="compact", with_text=bool(req.mission))  # fmt: skip
+        self._save()
+        return len(encode(req))
+
+    def _on_compact_plan(self, c: PlanCompact) -> None:
+        run = self.current
+        if run is None or run.ended or self.config.mode == "sbm" or c.mission_digest != mission_digest(run.mission.text):
+            self._note("plan not expected", "debug", count="plans", label="unexpected")
+        elif c.status == "unknown_mission":
+            if self.accept_from_id <= c.request_id <= self.request_id:
+                # The shore has no text for our digest (a restarted gateway): the next request carries it.
+                self._note("the shore lacks the mission text; sending it", count="plans", label="unknown_mission",
+                           request_id=c.request_id)  # fmt: skip
+                self.shore_has_mission = False
+                if self.phase is Phase.PLAN_WAIT:
+                    self.next_plan_request_ns = self._now()
+                else:
+                    self._send_plan_request("retry")
+        elif c.status == "too_large":
+            self.shore_has_mission = True
+            if self.phase is Phase.PLAN_WAIT and self.accept_from_id <= c.request_id <= self.request_id:
+                # No plan crosses this link in time: go on without one rather than wait for a surface window.
+                self._note("the shore cannot send a plan over this link in time", "warning", count="plans",
+                           label="too_large", request_id=c.request_id, why=c.refusal)  # fmt: skip
+                self._brain_answered("planner")
+                self._plan_fallback("too_large_for_link")
+            else:
+                self._note("plan too large for the link; keeping the current plan", "debug", count="plans",
+                           label="too_large")  # fmt: skip
+        else:
+            self.shore_has_mission = True
+            self._take_plan(plan_from_compact(c, run.mission.text))
+        self._after_delivery()
 
     def _on_plan(self, plan: Plan) -> None:
+        if self.current is not None and plan.mission == self.current.mission.text:
+            self.shore_has_mission = True
         self._take_plan(plan)
+        self._after_delivery()
+
+    def _after_delivery(self) -> None:
+        """In lockstep the link holds the clock for us with each delivery (an immediate hold in our name)."""
         if self.phase in _NOT_HOLDING:
-            # In lockstep the link holds the clock for us with each delivery; a plan that does not
-            # start a step now (a failure to ask again about, a late or repeated answer) must let
-            # time run, or the retry (or the running motion) waits for ever.
+            # A plan that does not start a step now (a failure to ask again about, a late or repeated
+            # answer) must let time run, or the retry (or the running motion) waits for ever.
             self._hold_clock(False, "plan handled")
 
     def _take_plan(self, plan: Plan) -> None:
@@ -790,19 +895,18 @@ class StepMachine:
         if now - self.plan_started_ns >= s_to_ns(self.config.plan_timeout_s):
             self._plan_fallback("timeout")
             return
-        if (self.plan_attempts == 0 and self.holding_clock and not self.recent_frames
+        # The first request waits a little for a frame (the cloud brain plans better from a snapshot)
+        # and for the link state (which form to send: a snapshot over an acoustic modem takes minutes).
+        unready = not self.recent_frames or self._link_unknown()
+        if (self.plan_attempts == 0 and self.holding_clock and unready
                 and self.wall_ns() - self.mission_wall_ns > s_to_ns(self.config.snapshot_wait_wall_s)):  # fmt: skip
             self._hold_clock(False, "no frame for the snapshot")  # let time run; plan without waiting for ever
         if now >= self.next_plan_request_ns:
-            # The first request waits a little for a frame: the cloud brain plans better from a snapshot.
-            if self.plan_attempts == 0 and not self.recent_frames and now - self.plan_started_ns < s_to_ns(
-                self.config.snapshot_wait_s
-            ):
+            if self.plan_attempts == 0 and unready and now - self.plan_started_ns < s_to_ns(self.config.snapshot_wait_s):
                 return
-            self._send_plan_request(self.plan_reason if self.plan_attempts == 0 else "retry")
-            self.next_plan_request_ns = now + s_to_ns(
-                backoff_s(self.plan_attempts, self.config.plan_retry_s, self.config.plan_retry_max_s)
-            )
+            size = self._send_plan_request(self.plan_reason if self.plan_attempts == 0 else "retry")
+            retry_s = backoff_s(self.plan_attempts, self.config.plan_retry_s, self.config.plan_retry_max_s)
+            self.next_plan_request_ns = now + s_to_ns(max(retry_s, self._round_trip_s(size)))
             self.plan_attempts += 1
 
     # -- a brain that fails
@@ -1020,7 +1124,13 @@ class StepMachine:
         if self.pending is None:
             return
         if self.latency_target_step >= 0:
-            if not any(c.paused and c.step >= self.latency_target_step for c in self._take_clock()):
+            clocks = self._take_clock()
+            if not any(c.paused and c.step >= self.latency_target_step for c in clocks):
+                if any(c.paused for c in clocks):
+                    # Time stopped short of the think-latency step. A hold in our name (the MPC's when a
+                    # hold-station motion ends, the link's with a delivery) replaced ours: set it again.
+                    self._emit(Send("hold", lockstep.hold(self.config.participant, "think latency", now,
+                                                          at_step=self.latency_target_step)))  # fmt: skip
                 if self.wall_ns() - self.wait_started_wall_ns < s_to_ns(self.config.pause_ack_timeout_s):
                     return
                 self._note("no pause ack at the end of the think time; sending anyway", "warning",
@@ -1106,6 +1216,9 @@ class StepMachine:
     def _telemetry(self, now: int, force: bool = False) -> None:
         if not force and now < self.next_telemetry_ns:
             return
+        if self.narrow_link():
+            self._telemetry_compact(now)
+            return
         self.next_telemetry_ns = now + s_to_ns(self.config.telemetry_period_s)
         run = self.current
         nav = self.nav
@@ -1122,6 +1235,33 @@ class StepMachine:
         )
         self._hand_to_link()
         self._emit(Send("telemetry", msg))
+
+    def _telemetry_compact(self, now: int) -> None:
+        self.next_telemetry_ns = now + s_to_ns(self.config.telemetry_compact_period_s)
+        run = self.current
+        nav = self.nav
+        x, y, z = nav.position_ned_m if nav else (0.0, 0.0, 0.0)
+        yaw = math.degrees(math.atan2(math.sin(yaw_of(nav)), math.cos(yaw_of(nav)))) if nav else 0.0
+        run_state: RunState = "none" if run is None else run.status
+        msg = TelemetryCompact(
+            stamp_ns=now,
+            position_ned_dm=(_dm(x), _dm(y), _dm(z)),
+            yaw_deg=max(-180, min(180, round(yaw))),
+            step=run.steps if run else 0,
+            sub_task_index=run.sub_task_index if run else 0,
+            phase=self.phase.value,  # type: ignore[arg-type]  (TelemetryPhase names the phases: a test keeps them equal)
+            run=run_state,
+            fallbacks=run.fallbacks if run else 0,
+            executor_ok=self.executor_down_since is None,
+            planner_ok=self.planner_down_since is None,
+        )
+        self._hand_to_link()
+        self._emit(Send("telemetry_compact", msg))
+
+
+def _dm(m: float) -> int:
+    """Metres to decimetres for compact telemetry, within the field's range (a NaN position reads 0)."""
+    return max(-10**9, min(10**9, round(m * 10))) if math.isfinite(m) else 0
 
 
 # --- frames and state --------------------------------------------------------------------------

@@ -1,10 +1,12 @@
 """Cerebellum: the vehicle's executor brain, one model call per step, and the single-brain baseline.
 
-Consumes `mission` / `downlink/mission` (a mission), `downlink/plan` (the cloud brain's plan),
+Consumes `mission` / `downlink/mission` (a mission), `downlink/plan` or `downlink/plan_compact`
+(the cloud brain's plan, full or typed), `link/state` (which form the uplink takes),
 `camera/enhanced` (or `camera/raw`), `nav/state`, `sim/clock` (the lockstep pause ack) and
-`motion/status`. Produces `uplink/plan_request`, `sim/hold` (lockstep), `decision` (every step's
-record), `motion/cmd` (one discrete command a step), `mission/status` (on every change of the
-mission's state) and `uplink/telemetry`.
+`motion/status`. Produces `uplink/plan_request` (or, over a narrow link, `.../plan_request_compact`:
+one acoustic frame, no snapshot), `sim/hold` (lockstep), `decision` (every step's record),
+`motion/cmd` (one discrete command a step), `mission/status` (on every change of the mission's
+state) and `uplink/telemetry` (or `.../telemetry_compact`).
 
 This class only does I/O: it drains its inputs into the step machine (`logic.StepMachine`, the
 whole step cycle), publishes the messages the machine returns, asks the executor model when the
@@ -107,6 +109,8 @@ class Cerebellum:
         self.missions = bus.subscribe(keys.MISSION)
         self.downlink_missions = bus.subscribe(keys.DOWNLINK_MISSION)
         self.plans = bus.subscribe(keys.DOWNLINK_PLAN)
+        self.compact_plans = bus.subscribe(keys.DOWNLINK_PLAN_COMPACT)
+        self.link_states = bus.subscribe(keys.LINK_STATE)
         frame_topic: keys.Topic[AnyFrame] = (
             keys.CAMERA_ENHANCED if config.frame_topic == "enhanced" else keys.CAMERA_RAW  # type: ignore[assignment]
         )
@@ -116,10 +120,12 @@ class Cerebellum:
         self.statuses = bus.subscribe(keys.MOTION_STATUS)
         self.outputs: dict[Output, Publisher[Any]] = {
             "plan_request": bus.publisher(keys.UPLINK_PLAN_REQUEST),
+            "plan_request_compact": bus.publisher(keys.UPLINK_PLAN_REQUEST_COMPACT),
             "hold": bus.publisher(keys.SIM_HOLD),
             "decision": bus.publisher(keys.DECISION),
             "motion": bus.publisher(keys.MOTION_CMD),
             "telemetry": bus.publisher(keys.UPLINK_TELEMETRY),
+            "telemetry_compact": bus.publisher(keys.UPLINK_TELEMETRY_COMPACT),
             "status": bus.publisher(keys.MISSION_STATUS),
         }
         # A state file of another stack (vehicle id, key prefix) is never taken up.
@@ -165,8 +171,11 @@ class Cerebellum:
         inputs = Inputs(
             frames=self.frames.drain(),
             nav=self.navs.take(),
-            missions=self.missions.drain() + self.downlink_missions.drain(),
+            missions=self.missions.drain(),
+            shore_missions=self.downlink_missions.drain(),
             plans=self.plans.drain(),
+            compact_plans=self.compact_plans.drain(),
+            link=self.link_states.take(),
             clock=self.sim_clock.drain(),
             statuses=self.statuses.drain(),
         )

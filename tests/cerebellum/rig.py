@@ -33,6 +33,7 @@ from shared.messages import (
     ClockHold,
     Decision,
     EnhancedFrame,
+    LinkState,
     Mission,
     MissionStatus,
     ModelDecision,
@@ -116,8 +117,10 @@ class Rig:
         self.actions: list[Action] = []
         self.asks: list[AskModel] = []
         self._replies: dict[str, list[Any]] = {"clock": [], "statuses": []}
-        self._next: dict[str, list[Any]] = {"frames": [], "missions": [], "plans": []}
+        self._next: dict[str, list[Any]] = {"frames": [], "missions": [], "plans": [], "compact_plans": [],
+                                            "shore_missions": []}  # fmt: skip
         self._nav: NavState | None = None
+        self.link: LinkState | None = None  # the link state handed in on the next poll
 
     @classmethod
     def make(cls, model: Model | None = None, ack: bool = True, answer_motion: bool = True, **cfg: Any) -> Rig:
@@ -153,10 +156,13 @@ class Rig:
     # -- one pass
     def poll(self) -> Phase:
         inputs = Inputs(frames=self._next["frames"], nav=self._nav, missions=self._next["missions"],
-                        plans=self._next["plans"], clock=self._replies["clock"], statuses=self._replies["statuses"])  # fmt: skip
-        self._next = {"frames": [], "missions": [], "plans": []}
+                        plans=self._next["plans"], clock=self._replies["clock"], statuses=self._replies["statuses"],
+                        compact_plans=self._next["compact_plans"], shore_missions=self._next["shore_missions"],
+                        link=self.link)  # fmt: skip
+        self._next = {"frames": [], "missions": [], "plans": [], "compact_plans": [], "shore_missions": []}
         self._replies = {"clock": [], "statuses": []}
         self._nav = None
+        self.link = None
         out = self.m.poll(inputs)
         while out and isinstance(out[-1], AskModel):
             self._record(out)
