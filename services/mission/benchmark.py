@@ -58,6 +58,10 @@ class EpisodeSpec:
     controller: str = "mpc"
     enhance: bool = True
     seed: int = 0
+    # "" the scenario's surface windows and the stack's link profiles; "submerged" (or
+    # "submerged:<profile>", e.g. submerged:acoustic_fsk80): no surface window, only the underwater
+    # link from t=0, so the plan is requested and delivered over the acoustic modem.
+    link: str = ""
 
     @property
     def scenario(self) -> str:
@@ -69,7 +73,8 @@ class EpisodeSpec:
 
     @property
     def key(self) -> str:
-        return f"{self.task}|{self.ntu:g}|{self.mode}|{self.controller}|{'on' if self.enhance else 'off'}|{self.seed}"
+        key = f"{self.task}|{self.ntu:g}|{self.mode}|{self.controller}|{'on' if self.enhance else 'off'}|{self.seed}"
+        return f"{key}|{self.link}" if self.link else key
 
 
 def matrix(episodes: int, tasks: Sequence[str] = tuple(TASKS), ntus: Sequence[float] = TURBIDITY_NTU,

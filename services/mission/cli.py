@@ -25,6 +25,8 @@ def mission_parser(prog: str = "uvla mission") -> argparse.ArgumentParser:
                    help="image enhancement before the cerebellum sees a frame (default on)")
     p.add_argument("--turbidity", type=float, default=-1.0, metavar="NTU", help="override the scenario's water")
     p.add_argument("--link", default="", help="underwater link profile (e.g. acoustic_m64, none)")
+    p.add_argument("--submerged", action="store_true",
+                   help="no surface window: only the underwater link from t=0 (the plan crosses the modem)")
     p.add_argument("--seed", type=int, default=-1, help="random seed (default: the scenario's)")
     t = p.add_mutually_exclusive_group()
     t.add_argument("--lockstep", dest="lockstep", action="store_true", default=True, help="deterministic (default)")
@@ -74,6 +76,7 @@ def _options(args: argparse.Namespace, _overrides: Callable[[list[str]], dict[st
     return MissionOptions(
         text=args.text, scenario=args.scenario, mode=args.mode, controller=args.controller,
         enhance=args.enhance == "on", turbidity_ntu=args.turbidity, link=args.link, seed=args.seed,
+        surfacing="never" if args.submerged else "",
         lockstep=args.lockstep, report_dir=args.report, local_url=args.local_url, local_model=args.local_model,
         cloud_url=args.cloud_url, cloud_model=args.cloud_model, think_latency_s=args.think_latency,
         wall_limit_s=args.wall_limit, extra=_overrides(args.set),

@@ -50,8 +50,12 @@ def _cfg(cls: type[Any], name: str, sets: list[str]) -> Any:
 
 def options_for(spec: EpisodeSpec) -> MissionOptions:
     sc = load_scenario(spec.scenario)
+    link_mode, _, profile = spec.link.partition(":")
+    if link_mode not in ("", "submerged"):
+        raise ValueError(f"episode link {spec.link!r}: '' or 'submerged[:<profile>]'")
     return MissionOptions(text=sc.mission, scenario=spec.scenario, mode=spec.mode, controller=spec.controller,
-                          enhance=spec.enhance, turbidity_ntu=spec.ntu, seed=spec.seed)  # fmt: skip
+                          enhance=spec.enhance, turbidity_ntu=spec.ntu, seed=spec.seed, link=profile,
+                          surfacing="never" if link_mode == "submerged" else "")  # fmt: skip
 
 
 def run_episode(spec: EpisodeSpec, max_wall_s: float = 600.0) -> dict[str, Any]:
@@ -102,13 +106,13 @@ def run_composed(opts: MissionOptions, sets: dict[str, list[str]], max_wall_s: f
     energy: dict[int, float] = {}
     bus.on_message(keys.MOTION_STATUS, lambda s: _energy(energy, s))
     # What the link delivered, on either side (bytes as they crossed).
-    delivered = [bus.subscribe_raw(bus.key(t)) for t in
-                 (keys.SHORE_PLAN_REQUEST, keys.SHORE_TELEMETRY, keys.DOWNLINK_PLAN, keys.DOWNLINK_MISSION)]  # fmt: skip
+    delivered = [bus.subscribe_raw(bus.key(r.dst)) for r in keys.LINK_ROUTES]
     link_bytes = 0
     decimation = cam_cfg.decimation
     t0 = time.perf_counter()
     verdict: Episode | None = None
     mission_sent = False
+    link.poll()  # its state first: the cerebellum picks the form of what it sends by it
     try:
         while verdict is None:
             sim.poll()

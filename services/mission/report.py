@@ -26,9 +26,12 @@ import numpy as np  # noqa: E402
 from services.recorder.mcap_log import Record, read_recording  # noqa: E402
 from shared import keys  # noqa: E402
 from shared.frames import FrameError, decode_image  # noqa: E402
+from shared.messages import PlanCompact  # noqa: E402
 from shared.motion import CYCLE_S, make_profile  # noqa: E402
+from shared.plan_text import plan_from_compact  # noqa: E402
 from shared.scenario import Scenario, ScenarioError, load_scenario  # noqa: E402
 from shared.text import printable  # noqa: E402
+from shared.wire import DecodeError, from_plain  # noqa: E402
 
 ARROWS = {"forward": "^", "backward": "v", "left": "<", "right": ">", "hold": "o"}
 
@@ -40,6 +43,8 @@ class MissionData:
     motion_cmds: list[tuple[int, dict[str, Any]]] = field(default_factory=list)  # (stamp_ns, cmd)
     episodes: list[dict[str, Any]] = field(default_factory=list)
     plans: list[dict[str, Any]] = field(default_factory=list)
+    compact_plans: list[dict[str, Any]] = field(default_factory=list)  # typed plans over a narrow link
+    shore_plans: list[dict[str, Any]] = field(default_factory=list)  # the shore's record: prose, chain-of-thought
     plan_requests: list[tuple[int, dict[str, Any]]] = field(default_factory=list)
     link: list[dict[str, Any]] = field(default_factory=list)
     raw_frames: dict[int, bytes] = field(default_factory=dict)
@@ -67,6 +72,10 @@ def collect(records: list[Record]) -> MissionData:
             d.episodes.append(r.data)
         elif t is keys.DOWNLINK_PLAN:
             d.plans.append(r.data)
+        elif t is keys.DOWNLINK_PLAN_COMPACT:
+            d.compact_plans.append(r.data)
+        elif t is keys.SHORE_PLAN_RECORD:
+            d.shore_plans.append(r.data)
         elif t is keys.UPLINK_PLAN_REQUEST:
             d.plan_requests.append((r.stamp_ns, r.data))
         elif t is keys.LINK_STATE:
@@ -275,6 +284,16 @@ def write_report(mcap_path: Path, out_dir: Path, scenario: str = "", title: str 
         parts.append(f"<p>from {e(p.get('model', ''))}; ok={p.get('ok')} {e(p.get('refusal', ''))}</p><ol>")
         parts += [f"<li>{e(s['instruction'])} <i>(done when: {e(s.get('done_when', ''))})</i></li>" for s in p["sub_tasks"]]
         parts.append(f"</ol><details><summary>chain-of-thought</summary><pre>{e(p.get('reasoning', ''))}</pre></details>")
+    elif d.compact_plans and _compact(d.compact_plans[-1]) is not None:
+        # Over a narrow link only the typed plan crossed; the words are the vehicle's rendering, the
+        # chain-of-thought the shore's record.
+        c = _compact(d.compact_plans[-1])
+        assert c is not None
+        rendered = plan_from_compact(c, "")
+        parts.append(f"<p>typed plan over the narrow link ({e(c.status)} {e(c.refusal)}), as the vehicle rendered it:</p><ol>")
+        parts += [f"<li>{e(s.instruction)} <i>(done when: {e(s.done_when)})</i></li>" for s in rendered.sub_tasks]
+        cot = d.shore_plans[-1].get("reasoning", "") if d.shore_plans else "(not in this recording)"
+        parts.append(f"</ol><details><summary>chain-of-thought (kept on shore)</summary><pre>{e(cot)}</pre></details>")
     else:
         parts.append("<p>No plan was received (single-brain mode, or the link never delivered one).</p>")
     parts.append("<h2>Steps</h2><table><tr><th>step</th><th>sub-task</th><th>decision</th><th>done</th>"
@@ -298,6 +317,13 @@ def write_report(mcap_path: Path, out_dir: Path, scenario: str = "", title: str 
     html_path.write_text("\n".join(parts))
     (out_dir / "summary.json").write_text(json.dumps({"episode": ep, "decisions": len(d.decisions)}, indent=2))
     return html_path
+
+
+def _compact(data: dict[str, Any]) -> PlanCompact | None:
+    try:
+        return from_plain(PlanCompact, data)
+    except DecodeError:  # a recording of another version: the report goes on without it
+        return None
 
 
 def _fmt(v: Any) -> str:

@@ -28,6 +28,7 @@ from shared.bus import ZenohBus
 from shared.config import BusConfig
 from shared.lockstep import PARTICIPANTS
 from shared.messages import ClockHold, Decision, Episode, LinkState, Mission, MissionStatus, NavState, Plan
+from shared.plan_text import plan_from_compact
 from shared.runtime import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK
 from shared.scenario import Scenario, load_scenario
 from shared.text import MISSION_MAX_CHARS, one_line, printable
@@ -44,6 +45,7 @@ class MissionOptions:
     enhance: bool = True
     turbidity_ntu: float = -1.0  # -1: the scenario's
     link: str = ""  # underwater link profile; "" = the stack's default
+    surfacing: str = ""  # the link emulator's surfacing ("never": only the underwater link); "" = the stack's
     seed: int = -1
     lockstep: bool = True
     report_dir: str = "out/mission"
@@ -90,6 +92,8 @@ def overrides(o: MissionOptions) -> dict[str, list[str]]:
     }
     if o.link:
         out["link_emu"].append(f"underwater_profile={_q(o.link)}")
+    if o.surfacing:
+        out["link_emu"].append(f"surfacing={_q(o.surfacing)}")
     if o.local_url:
         out["cerebellum"].append(f"vlm.base_url={_q(o.local_url)}")
     if o.local_model:
@@ -364,6 +368,7 @@ def _watch(w: Watch, o: MissionOptions, progress: Progress, t_start: float, on_t
     episodes = bus.subscribe(keys.SIM_EPISODE)
     decisions = bus.subscribe(keys.DECISION)
     plans = bus.subscribe(keys.DOWNLINK_PLAN)
+    compact_plans = bus.subscribe(keys.DOWNLINK_PLAN_COMPACT)
     links = bus.subscribe(keys.LINK_STATE)
     nav = bus.subscribe(keys.NAV_STATE)
     statuses = bus.subscribe(keys.MISSION_STATUS)
@@ -396,6 +401,8 @@ def _watch(w: Watch, o: MissionOptions, progress: Progress, t_start: float, on_t
                                  now - t_start, sim_s, len(w.decisions))  # fmt: skip
         for p in plans.drain():
             progress.plan(p)
+        for c in compact_plans.drain():
+            progress.plan(dataclasses.replace(plan_from_compact(c, o.text), model="typed plan over the narrow link"))
         link = links.take()
         if link is not None:
             progress.link(link)
