@@ -46,7 +46,7 @@ PAPER_TABLE1 = {
 
 CSV_FIELDS = (
     "key", "task", "scenario", "ntu", "mode", "controller", "enhance", "seed", "outcome", "reason", "steps",
-    "sim_s", "wall_s", "collisions", "path_m", "energy_j", "model_calls", "link_bytes", "fallbacks",
+    "sim_s", "wall_s", "collisions", "path_m", "energy_j", "model_calls", "link_bytes", "fallbacks", "link",
 )  # fmt: skip
 
 
@@ -78,16 +78,22 @@ class EpisodeSpec:
 
 
 def matrix(episodes: int, tasks: Sequence[str] = tuple(TASKS), ntus: Sequence[float] = TURBIDITY_NTU,
-           ablations: bool = True, seed0: int = 1000) -> list[EpisodeSpec]:  # fmt: skip
-    """Main table (MPC, enhancement on) and, at 0.5 and 18 NTU, the PID and enhancement-off ablations."""
+           ablations: bool = True, seed0: int = 1000, modes: Sequence[str] = MODES,
+           link: str = "") -> list[EpisodeSpec]:  # fmt: skip
+    """Main table (MPC, enhancement on) and, at 0.5 and 18 NTU, the PID and enhancement-off ablations.
+
+    `link`: EpisodeSpec.link for every episode ("submerged[:<profile>]": the plan crosses the modem only).
+    """
     specs: list[EpisodeSpec] = []
     for task in tasks:
         for ntu in ntus:
-            for mode in MODES:
-                specs += [EpisodeSpec(task, ntu, mode, seed=seed0 + i) for i in range(episodes)]
+            for mode in modes:
+                specs += [EpisodeSpec(task, ntu, mode, seed=seed0 + i, link=link) for i in range(episodes)]
             if ablations and ntu in ABLATION_NTU:
-                specs += [EpisodeSpec(task, ntu, "dbm", controller="pid", seed=seed0 + i) for i in range(episodes)]
-                specs += [EpisodeSpec(task, ntu, "dbm", enhance=False, seed=seed0 + i) for i in range(episodes)]
+                specs += [EpisodeSpec(task, ntu, "dbm", controller="pid", seed=seed0 + i, link=link)
+                          for i in range(episodes)]  # fmt: skip
+                specs += [EpisodeSpec(task, ntu, "dbm", enhance=False, seed=seed0 + i, link=link)
+                          for i in range(episodes)]  # fmt: skip
     return specs
 
 
@@ -119,7 +125,7 @@ def _run_one(spec: EpisodeSpec) -> dict[str, object]:
     except Exception as e:  # an episode that errors is recorded as such, never silently skipped
         row = {"outcome": "error", "reason": f"{type(e).__name__}: {e}"[:300]}
     row.update(key=spec.key, task=spec.task, scenario=spec.scenario, ntu=spec.ntu, mode=spec.mode,
-               controller=spec.controller, enhance="on" if spec.enhance else "off", seed=spec.seed,
+               controller=spec.controller, enhance="on" if spec.enhance else "off", seed=spec.seed, link=spec.link,
                wall_s=round(time.perf_counter() - t0, 3))  # fmt: skip
     return row
 
@@ -170,6 +176,8 @@ def markdown(rows: Sequence[dict[str, str]], command: str) -> str:
     r = rates(rows)
     tasks = [t for t in TASKS if any(k[0] == t for k in r)]
     ntus = sorted({k[1] for k in r}, key=float)
+    modes = [m for m in MODES if any(k[2] == m for k in r)]
+    links = sorted({x.get("link") or "" for x in rows})
     lines = [
         "# Success rates: simulation, embedded rule-based brain",
         "",
@@ -177,6 +185,8 @@ def markdown(rows: Sequence[dict[str, str]], command: str) -> str:
         "policy and planner behind the OpenAI-compatible API - not the paper's models or vehicle. Success %",
         "with Wilson 95 % intervals. MPC and enhancement on unless the table says otherwise.",
         f"Made by: `{command}`",
+        *([f"Link: {', '.join(x or 'the scenario surface windows' for x in links)} (submerged: no surface window,"
+           " the plan is asked for and delivered over the underwater link only)."] if links != [""] else []),
         "",
         "## Main table: task x turbidity x brain mode",
         "",
@@ -184,7 +194,7 @@ def markdown(rows: Sequence[dict[str, str]], command: str) -> str:
         "| --- | --- | " + " | ".join("---" for _ in ntus) + " | --- | --- |",
     ]
     for t in tasks:
-        for mode in MODES:
+        for mode in modes:
             cells = [_cell(*r.get((t, n, mode, "mpc", "on"), (0, 0))) for n in ntus]
             paper = PAPER_TABLE1.get(t)
             p_sim, p_real = (f"{paper[0]} %", f"{paper[1]} %") if paper and mode == "dbm" else ("", "")
@@ -238,6 +248,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=50, help="episodes per cell")
     p.add_argument("--tasks", default=",".join(TASKS), help=f"comma-separated task families (default all: {', '.join(TASKS)})")
     p.add_argument("--ntu", default=",".join(f"{n:g}" for n in TURBIDITY_NTU), help="comma-separated turbidities (NTU)")
+    p.add_argument("--modes", default=",".join(MODES), help="comma-separated brain modes (default dbm,sbm)")
+    p.add_argument("--link", default="", metavar="submerged[:PROFILE]",
+                   help="no surface window: the plan is asked for and delivered over the underwater link only")
     p.add_argument("--no-ablations", action="store_true", help="leave out the PID and enhancement-off ablations")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="episodes run in parallel (default: one per CPU)")
     p.add_argument("--out", default="out/bench_success", help="directory for episodes.csv, table.md, plot")
@@ -248,10 +261,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     if bad:
         print(f"unknown task {bad[0]!r}; tasks: {', '.join(TASKS)}", file=sys.stderr)
         return 2
+    modes = [m for m in args.modes.split(",") if m]
+    if not modes or any(m not in MODES for m in modes):
+        print(f"--modes {args.modes!r}: a comma-separated subset of {', '.join(MODES)}", file=sys.stderr)
+        return 2
+    if args.link.partition(":")[0] not in ("", "submerged"):
+        print(f"--link {args.link!r}: 'submerged' or 'submerged:<profile>'", file=sys.stderr)
+        return 2
     out = Path(args.out)
     csv_path = out / "episodes.csv"
     if not args.summary_only:
-        specs = matrix(args.episodes, tasks, [float(x) for x in args.ntu.split(",")], not args.no_ablations)
+        specs = matrix(args.episodes, tasks, [float(x) for x in args.ntu.split(",")], not args.no_ablations,
+                       modes=modes, link=args.link)  # fmt: skip
         t0 = time.perf_counter()
         ran = run_matrix(specs, csv_path, args.workers)
         print(f"{ran} episodes in {time.perf_counter() - t0:.0f} s ({len(specs) - ran} already done)")
