@@ -11,7 +11,7 @@ SYSTEM_DEPS ?= prometheus:prometheus promtool:prometheus docker-compose:docker-c
 	systemd-analyze:systemd ffmpeg:ffmpeg setpriv:util-linux
 APT_GET ?= apt-get
 
-.PHONY: setup system-deps test test-all test-slow test-faults test-fuzz lint demo bench clean
+.PHONY: setup system-deps test test-all test-slow test-faults test-fuzz lint demo bench bench-success clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -72,12 +72,20 @@ test-all: system-deps $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check shared services tests bench
 	$(VENV)/bin/mypy shared
+	$(PY) -m tools.service_readme --check
 
 demo: $(STAMP)
 	$(VENV)/bin/uvla demo
 
 bench: $(STAMP)
 	$(PY) -m bench.run
+
+# The short success table: >= 10 generated layouts a cell over every family x {0.5, 5, 10, 18} NTU x
+# {DBM, perception oracle, map oracle}, SBM at 0.5/10 NTU, enhancement off at 5/10 NTU (about 1900
+# episodes, about 3 hours on 2 cores: too long for `make bench`, which runs a one-layout smoke of it).
+# Resumable: run it again to finish an interrupted table.
+bench-success: $(STAMP)
+	$(VENV)/bin/uvla bench success --episodes 10 --workers 2 --out bench/success_short
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache out reports

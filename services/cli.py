@@ -12,6 +12,7 @@
     uvla replay <file.mcap>               rebuild a mission report from a recording
     uvla export <file.mcap> --ros2-bag DIR   a recording as a ROS 2 bag
     uvla bench success [options]          the success-rate benchmark (see `uvla bench success -h`)
+    uvla visibility [--ntu 0.5,5]         measured visibility range per object kind and turbidity
     uvla faults [--faults kill_mpc,...]   fault injection on real missions, with a table of outcomes
 """
 
@@ -234,6 +235,7 @@ COMMANDS: dict[str, Callable[[Sequence[str]], int]] = {
     "foxglove": cmd_foxglove,
     "bench": _lazy("services.mission.cli", "cmd_bench"),
     "faults": _lazy("services.mission.faults", "main"),
+    "visibility": _lazy("services.mission.evaluation.visibility", "main"),
 }
 
 

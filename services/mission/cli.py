@@ -158,10 +158,15 @@ class ReadAll:
 
 
 def cmd_bench(argv: Sequence[str]) -> int:
-    usage = "usage: uvla bench success [options]   (the success-rate benchmark; the micro-benchmarks are `make bench`)"
+    usage = ("usage: uvla bench success|layout [options]   (the success-rate benchmark and its procedural "
+             "layouts; the micro-benchmarks are `make bench`)")  # fmt: skip
     if argv and argv[0] in ("-h", "--help"):
         print(usage)
         return EXIT_OK
+    if argv and argv[0] == "layout":
+        from services.mission.evaluation.generators import main as layout_main
+
+        return layout_main(list(argv[1:]))
     if not argv or argv[0] != "success":
         print(usage, file=sys.stderr)
         return EXIT_CONFIG

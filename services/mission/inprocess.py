@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -50,12 +51,10 @@ def _cfg(cls: type[Any], name: str, sets: list[str]) -> Any:
 
 def options_for(spec: EpisodeSpec) -> MissionOptions:
     sc = load_scenario(spec.scenario)
-    link_mode, _, profile = spec.link.partition(":")
-    if link_mode not in ("", "submerged"):
-        raise ValueError(f"episode link {spec.link!r}: '' or 'submerged[:<profile>]'")
+    profile, surfacing = spec.link_options
     return MissionOptions(text=sc.mission, scenario=spec.scenario, mode=spec.mode, controller=spec.controller,
                           enhance=spec.enhance, turbidity_ntu=spec.ntu, seed=spec.seed, link=profile,
-                          surfacing="never" if link_mode == "submerged" else "")  # fmt: skip
+                          surfacing=surfacing)  # fmt: skip
 
 
 def run_episode(spec: EpisodeSpec, max_wall_s: float = 600.0) -> dict[str, Any]:
@@ -68,7 +67,9 @@ def run_episode(spec: EpisodeSpec, max_wall_s: float = 600.0) -> dict[str, Any]:
 
 
 def run_composed(opts: MissionOptions, sets: dict[str, list[str]], max_wall_s: float = 600.0,
-                 trajectory: list[NavState] | None = None) -> dict[str, Any]:  # fmt: skip
+                 trajectory: list[NavState] | None = None,
+                 executor: Callable[[MemoryBus], Any] | None = None) -> dict[str, Any]:  # fmt: skip
+    """`executor(bus)`, when given, replaces the cerebellum's model client (the benchmark's oracles)."""
     bus = MemoryBus()
     clock = SimClock()
     bus.on_message(keys.SIM_CLOCK, lambda m: clock.update(m.stamp_ns))
@@ -99,7 +100,8 @@ def run_composed(opts: MissionOptions, sets: dict[str, list[str]], max_wall_s: f
         return c
 
     gateway = BrainGateway(gw_cfg, bus, clock, planner=Planner(client(gw_cfg.vlm)))
-    cerebellum = Cerebellum(cb_cfg, bus, clock, executor=Executor(client(cb_cfg.vlm), mode=cb_cfg.mode))
+    brain = executor(bus) if executor is not None else Executor(client(cb_cfg.vlm), mode=cb_cfg.mode)
+    cerebellum = Cerebellum(cb_cfg, bus, clock, executor=brain)
     episodes = bus.subscribe(keys.SIM_EPISODE)
     decisions: list[Decision] = []
     bus.on_message(keys.DECISION, decisions.append)
