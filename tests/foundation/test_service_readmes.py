@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+from shared import keys
 from tools import service_readme as sr
 
 REPO = Path(__file__).resolve().parents[2]
@@ -163,10 +164,9 @@ def test_keys_are_followed_through_names_loops_and_conditions(tmp_path: Path) ->
         ("uvla/{v}/mission", "every sample (callback)", ""),
     }
     outputs = {(r.key, r.when) for r in found.outputs}
-    assert outputs == {
-        ("uvla/shore/{v}/uplink/plan_request", ""), ("uvla/shore/{v}/uplink/telemetry", ""),
-        ("uvla/{v}/downlink/plan", ""), ("uvla/{v}/downlink/mission", ""), ("uvla/{v}/sim/hold", "`config.hold`"),
-    }  # fmt: skip
+    routes = {(r.dst.template, "") for r in keys.LINK_ROUTES}  # the loop is followed through every route
+    assert ("uvla/shore/{v}/uplink/plan_request", "") in routes and ("uvla/{v}/downlink/plan", "") in routes
+    assert outputs == {*routes, ("uvla/{v}/sim/hold", "`config.hold`")}
     assert len(found.unresolved) == 1 and "self.unknown" in found.unresolved[0]
 
 
