@@ -12,9 +12,11 @@
   once the shore has the mission), with the mission text, and the full request with its snapshot.
 - telemetry_*_bytes, telemetry_compact_frames_<profile>, telemetry_compact_channel_pct_<profile>:
   the compact report and the share of the modem's time it takes at its period.
-- success_windows_library, success_submerged_<profile>_library: library missions (the scenario's
-  own water and seed, one episode each, in-process) with the scenario's surface window, and with
-  no window at all (only the acoustic link from t=0: the plan is asked for and delivered submerged).
+- success_windows_library, success_submerged_<profile>_library: the success table's library tasks
+  (services/mission/benchmark.py TASKS; the scenario's own water and seed, one episode each,
+  in-process, DBM) with the scenario's surface window, and with no window at all (only the acoustic
+  link from t=0: the plan is asked for and delivered submerged). `uvla bench success --fixed --link
+  submerged:<profile>` runs the same cells with more episodes.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from services.cerebellum.config import CerebellumConfig
 from services.heuristic_vlm.app import App
 from services.link_emu.profiles import load_profile
 from services.link_emu.shaper import NS, LinkShaper
+from services.mission.benchmark import TASKS
 from services.mission.inprocess import run_composed
 from services.mission.runner import MissionOptions, overrides
 from shared import keys
@@ -117,7 +120,7 @@ def _episode(job: tuple[str, str]) -> tuple[str, str, dict[str, Any]]:
 
 
 def success(profiles: tuple[str, ...]) -> dict[tuple[str, str], dict[str, Any]]:
-    jobs = [(s, p) for s in builtin_scenarios() for p in ("", *profiles)]
+    jobs = [(s, p) for s in TASKS.values() for p in ("", *profiles)]
     workers = max(1, min(len(jobs), os.cpu_count() or 1))
     with mp.get_context("spawn").Pool(workers) as pool:
         return {(s, p): row for s, p, row in pool.imap_unordered(_episode, jobs)}
@@ -171,7 +174,7 @@ def main() -> None:
             won = sum(1 for (_, q), row in rows.items() if q == p and row["outcome"] == "success")
             name = "success_windows_library" if not p else f"success_submerged_{p}_library"
             figures[name] = (won, "episodes")
-        figures["success_library_episodes"] = (len(builtin_scenarios()), "episodes")
+        figures["success_library_episodes"] = (len(TASKS), "episodes")
     record(figures)
 
 
