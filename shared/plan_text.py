@@ -2,7 +2,7 @@
 
 The shore's planner writes its instructions with `render` and the vehicle renders a compact plan
 with the same function, so the executor's prompt says the same whichever form crossed the link
-(tests/vlm/test_plan_text.py compares both for every library mission). Pure: no I/O.
+(tests/heuristic_vlm/test_compact_plan.py compares both for every library mission). Pure: no I/O.
 """
 
 from __future__ import annotations
