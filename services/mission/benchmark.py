@@ -63,7 +63,7 @@ PAPER_TABLE1 = {
 CSV_FIELDS = (
     "key", "task", "layout", "scenario", "ntu", "mode", "controller", "enhance", "seed", "outcome", "kind",
     "reason", "steps", "sim_s", "wall_s", "cpu_s", "collisions", "path_m", "energy_j", "model_calls", "link_bytes",
-    "fallbacks",
+    "fallbacks", "link",
 )  # fmt: skip
 
 
@@ -79,6 +79,18 @@ class EpisodeSpec:
     enhance: bool = True
     seed: int = 0
     layout: str = "fixed"
+    # "" the scenario's surface windows and the stack's link profiles; "submerged" (or
+    # "submerged:<profile>", e.g. submerged:acoustic_fsk80): no surface window, only the underwater
+    # link from t=0, so the plan is requested and delivered over the acoustic modem.
+    link: str = ""
+
+    @property
+    def link_options(self) -> tuple[str, str]:
+        """(underwater profile, link_emu surfacing) for MissionOptions; ("", "") the stack's."""
+        mode, _, profile = self.link.partition(":")
+        if mode not in ("", "submerged"):
+            raise ValueError(f"episode link {self.link!r}: '' or 'submerged[:<profile>]'")
+        return profile, ("never" if mode == "submerged" else "")
 
     @property
     def scenario(self) -> str:
@@ -94,25 +106,26 @@ class EpisodeSpec:
 
     @property
     def key(self) -> str:
-        return (f"{self.task}|{self.layout}|{self.ntu:g}|{self.mode}|{self.controller}|"
-                f"{'on' if self.enhance else 'off'}|{self.seed}")  # fmt: skip
+        key = (f"{self.task}|{self.layout}|{self.ntu:g}|{self.mode}|{self.controller}|"
+               f"{'on' if self.enhance else 'off'}|{self.seed}")  # fmt: skip
+        return f"{key}|{self.link}" if self.link else key
 
 
 def matrix(episodes: int, tasks: Sequence[str] = tuple(FAMILIES), ntus: Sequence[float] = TURBIDITY_NTU,
            brains: Sequence[str] = BRAINS, sbm_ntus: Sequence[float] = SBM_NTU,
            enhance_off_ntus: Sequence[float] = ENHANCE_OFF_NTU, seed0: int = SEED0,
-           layout: str = "generated") -> list[EpisodeSpec]:  # fmt: skip
+           layout: str = "generated", link: str = "") -> list[EpisodeSpec]:  # fmt: skip
     """The main table (family x NTU x brain) plus the SBM and enhancement-off cells, seeds seed0.."""
     specs: list[EpisodeSpec] = []
     seeds = range(seed0, seed0 + episodes)
     for task in tasks:
         for ntu in ntus:
             for brain in brains:
-                specs += [EpisodeSpec(task, ntu, brain, seed=s, layout=layout) for s in seeds]
+                specs += [EpisodeSpec(task, ntu, brain, seed=s, layout=layout, link=link) for s in seeds]
         for ntu in sbm_ntus:
-            specs += [EpisodeSpec(task, ntu, "sbm", seed=s, layout=layout) for s in seeds]
+            specs += [EpisodeSpec(task, ntu, "sbm", seed=s, layout=layout, link=link) for s in seeds]
         for ntu in enhance_off_ntus:
-            specs += [EpisodeSpec(task, ntu, "dbm", enhance=False, seed=s, layout=layout) for s in seeds]
+            specs += [EpisodeSpec(task, ntu, "dbm", enhance=False, seed=s, layout=layout, link=link) for s in seeds]
     return specs
 
 
@@ -188,8 +201,10 @@ def episode_inputs(spec: EpisodeSpec, layout_dir: Path) -> tuple[Any, Any, Any]:
         scenario, text = TASKS[spec.task], load_scenario(TASKS[spec.task]).mission
     # An oracle decides for the whole mission: the cerebellum runs it as one (no cloud plan).
     mode = "sbm" if spec.oracle else spec.mode
+    profile, surfacing = spec.link_options
     opts = MissionOptions(text=text, scenario=scenario, mode=mode, controller=spec.controller,
-                          enhance=spec.enhance, turbidity_ntu=spec.ntu, seed=spec.seed)  # fmt: skip
+                          enhance=spec.enhance, turbidity_ntu=spec.ntu, seed=spec.seed, link=profile,
+                          surfacing=surfacing)  # fmt: skip
     sets = overrides(opts)
     if spec.low_light:
         sets["camera"].append(f"irradiance_scale={LOW_LIGHT_IRRADIANCE}")
@@ -206,7 +221,7 @@ def _run_one(spec: EpisodeSpec, layout_dir: Path) -> dict[str, object]:
         row["scenario"] = str(opts.scenario)
     except Exception as e:  # an episode that errors is recorded as such, never silently skipped
         row = {"outcome": "error", "reason": f"{type(e).__name__}: {e}"[:300], "scenario": spec.scenario}
-    row.update(key=spec.key, task=spec.task, layout=spec.layout, ntu=spec.ntu, mode=spec.mode,
+    row.update(key=spec.key, task=spec.task, layout=spec.layout, link=spec.link, ntu=spec.ntu, mode=spec.mode,
                controller=spec.controller, enhance="on" if spec.enhance else "off", seed=spec.seed,
                kind=classify(str(row["outcome"]), str(row.get("reason", ""))),
                wall_s=round(time.perf_counter() - t0, 3), cpu_s=round(time.process_time() - c0, 3))  # fmt: skip
@@ -342,6 +357,7 @@ def markdown(rows: Sequence[dict[str, str]], command: str) -> str:
     tasks = list(dict.fromkeys(tasks))
     ntus = sorted({k[1] for k in r}, key=float)
     layouts = sorted({x.get("layout", "fixed") for x in rows})
+    links = sorted({x.get("link") or "" for x in rows})
     lines = [
         "# Success rates: simulation, procedural layouts",
         "",
@@ -351,6 +367,8 @@ def markdown(rows: Sequence[dict[str, str]], command: str) -> str:
         "same cerebellum -> MPC -> simulator loop. Success % with Wilson 95 % intervals; collisions (coll) and",
         "time-outs (t/o) counted apart. MPC and enhancement on unless said otherwise; x0.35 daylight at 18 NTU.",
         f"Layouts: {', '.join(layouts)} (generated: episode i of every cell is seed {SEED0}+i of its family).",
+        *([f"Link: {', '.join(x or 'the scenario surface windows' for x in links)} (submerged: no surface window,"
+           " the plan is asked for and delivered over the underwater link only)."] if links != [""] else []),
         f"Made by: `{command}`",
         "",
         "## Main table: family x turbidity x brain",
@@ -452,6 +470,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--enhance-off-ntu", default=",".join(f"{n:g}" for n in ENHANCE_OFF_NTU),
                    help="DBM cells with enhancement off ('' for none)")  # fmt: skip
     p.add_argument("--no-ablations", action="store_true", help="no SBM and no enhancement-off cells")
+    p.add_argument("--link", default="", metavar="submerged[:PROFILE]",
+                   help="no surface window: the plan is asked for and delivered over the underwater link only")
     p.add_argument("--fixed", action="store_true", help="the fixed library scenarios instead of generated layouts")
     p.add_argument("--seed0", type=int, default=SEED0, help="first layout seed of every cell")
     p.add_argument("--workers", type=int, default=len(getattr(os, "sched_getaffinity", lambda _: range(os.cpu_count() or 1))(0)),
@@ -486,6 +506,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as e:
         print(f"bad NTU list: {e}", file=sys.stderr)
         return 2
+    if args.link.partition(":")[0] not in ("", "submerged"):
+        print(f"--link {args.link!r}: 'submerged' or 'submerged:<profile>'", file=sys.stderr)
+        return 2
     out = Path(args.out)
     csv_path = out / "episodes.csv"
     not_run = 0
@@ -498,7 +521,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"uvla bench success: {e}", file=sys.stderr)
             return 2
         specs = matrix(args.episodes, tasks, ntus, brains, [] if args.no_ablations else sbm,
-                       [] if args.no_ablations else off, args.seed0, "fixed" if args.fixed else "generated")  # fmt: skip
+                       [] if args.no_ablations else off, args.seed0, "fixed" if args.fixed else "generated",
+                       link=args.link)  # fmt: skip
         t0 = time.perf_counter()
         try:
             ran = run_matrix(specs, csv_path, args.workers, executor=executor)

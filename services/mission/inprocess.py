@@ -62,8 +62,10 @@ def _cfg(cls: type[Any], name: str, sets: list[str]) -> Any:
 
 def options_for(spec: EpisodeSpec, sonar: bool = False) -> MissionOptions:
     sc = load_scenario(spec.scenario)
+    profile, surfacing = spec.link_options
     return MissionOptions(text=sc.mission, scenario=spec.scenario, mode=spec.mode, controller=spec.controller,
-                          enhance=spec.enhance, turbidity_ntu=spec.ntu, seed=spec.seed, sonar=sonar)  # fmt: skip
+                          enhance=spec.enhance, turbidity_ntu=spec.ntu, seed=spec.seed, sonar=sonar, link=profile,
+                          surfacing=surfacing)  # fmt: skip
 
 
 def run_episode(spec: EpisodeSpec, max_wall_s: float = 600.0, *, sonar: bool = False) -> dict[str, Any]:
@@ -157,13 +159,13 @@ def run_composed(opts: MissionOptions, sets: dict[str, list[str]], max_wall_s: f
     energy: dict[int, float] = {}
     bus.on_message(keys.MOTION_STATUS, lambda s: _energy(energy, s))
     # What the link delivered, on either side (bytes as they crossed).
-    delivered = [bus.subscribe_raw(bus.key(t)) for t in
-                 (keys.SHORE_PLAN_REQUEST, keys.SHORE_TELEMETRY, keys.DOWNLINK_PLAN, keys.DOWNLINK_MISSION)]  # fmt: skip
+    delivered = [bus.subscribe_raw(bus.key(r.dst)) for r in keys.LINK_ROUTES]
     link_bytes = 0
     tm = Timers(bus, timings if timings is not None else {})
     t0 = time.perf_counter()
     verdict: Episode | None = None
     mission_sent = False
+    link.poll()  # its state first: the cerebellum picks the form of what it sends by it
     try:
         while verdict is None:
             tm.call("sim", sim.poll)

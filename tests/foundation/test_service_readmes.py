@@ -164,11 +164,9 @@ def test_keys_are_followed_through_names_loops_and_conditions(tmp_path: Path) ->
         ("uvla/{v}/mission", "every sample (callback)", ""),
     }
     outputs = {(r.key, r.when) for r in found.outputs}
-    # The loop over the link's routes gives one output each (the routes grow with the link's traffic).
-    assert ("uvla/{v}/sim/hold", "`config.hold`") in outputs
-    routes = outputs - {("uvla/{v}/sim/hold", "`config.hold`")}
-    assert len(routes) == len(keys.LINK_ROUTES) and all(when == "" for _, when in routes)
-    assert {("uvla/shore/{v}/uplink/plan_request", ""), ("uvla/{v}/downlink/plan", ""), ("uvla/{v}/downlink/mission", "")} <= routes
+    routes = {(r.dst.template, "") for r in keys.LINK_ROUTES}  # the loop is followed through every route
+    assert ("uvla/shore/{v}/uplink/plan_request", "") in routes and ("uvla/{v}/downlink/plan", "") in routes
+    assert outputs == {*routes, ("uvla/{v}/sim/hold", "`config.hold`")}
     assert len(found.unresolved) == 1 and "self.unknown" in found.unresolved[0]
 
 
