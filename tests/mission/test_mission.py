@@ -101,7 +101,9 @@ def test_a_mission_with_the_sonar_through_zenoh(tmp_path: Path) -> None:
             "/uvla/auv0/uplink/sonar_summary"} <= topics  # fmt: skip
     decisions = [x.data for x in records if x.topic == "/uvla/auv0/decision"]
     shown = [d["sonar_image_seq"] for d in decisions]
-    assert shown and all(s >= 0 for s in shown), shown  # every step had the fan as its second image
+    # Every step had the fan as its second image, but the first: at t = 0 the head has pinged once and
+    # drawn nothing yet (a fan comes every `image.every_pings` pings).
+    assert len(shown) > 1 and all(s >= 0 for s in shown[1:]), shown
     frames = {t["child_frame_id"] for x in records if x.topic == "/tf" for t in x.data["transforms"]}
     assert "auv0/sonar" in frames
     assert "the sonar fan the executor was shown" in (tmp_path / "report.html").read_text()
