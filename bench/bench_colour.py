@@ -1,0 +1,255 @@
+"""Colour as physics sees it: the embedded brain's named colours on rendered frames (issue 22 item 3).
+
+Every colour of the library (red, orange, yellow, green, blue, white) on every object kind
+(pillar, buoy, board, gate: the walls around an opening) is rendered by the camera renderer
+(services/camera/render.py) in a tank at 0.5, 5 and 10 NTU, enhanced by the default pipeline as
+the brain sees it, at a range drawn in [0.3 m, min(0.8 x the kind's visibility range, 6 m)] and a
+bearing in +-30 deg, with the tank's far wall 2-6 m behind the object. The brain's own pipeline
+then names it: the water class from the frame alone (`water.classify_frame`), the detector
+(`vision.detect`, `vision.detect_gap` for gates) and the colour of the detection nearest the true
+bearing. An object the detector misses or whose colour it leaves unnamed counts as wrong.
+
+Figures: `colour_accuracy_<ntu>ntu` (share named right; targets >= 0.95 at 0.5 NTU, >= 0.85 at 5),
+`colour_accuracy_<ntu>ntu_<kind>`, and the confusion matrices in bench/colour/confusion.md.
+
+`python -m bench.bench_colour --calibrate` measures the colour regions and the water classes
+the brain uses (services/heuristic_vlm/calibration.json) on other draws (seed 1; the benchmark
+draws with seed 2), so the figures are measured on poses the calibration never saw.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import random
+import sys
+import time
+from collections import Counter, defaultdict
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from bench.common import record
+from services.camera.render import Renderer, RenderParams
+from services.enhance.pipeline import DEFAULT_STAGES, PipelineParams, enhance
+from services.heuristic_vlm import colour, vision, water
+from services.mission.evaluation import visibility
+from services.mission.evaluation.generators import COLOUR_RGB, FAMILIES, board, buoy, generate, pillar, wall
+from shared.scenario import Scenario, Start, Tank, Water, WorldObject
+
+HERE = Path(__file__).resolve().parent
+KINDS = ("pillar", "buoy", "board", "gate")
+FIGURE_NTUS = (0.5, 5.0, 10.0)
+LETTERS = "ABCDEFGHJKLMNPRSTUVWXYZ"
+CAMERA_X_M = 0.2
+DEPTH_M = 1.5
+CAL_SEED, BENCH_SEED = 1, 2
+CAL_POSES, BENCH_POSES = 8, 8  # per (class, kind, colour)
+WATER_FRAMES = 36  # generated layouts per water class for the water classifier (x2: open and near an object)
+
+
+@dataclasses.dataclass(frozen=True)
+class Draw:
+    kind: str
+    colour: str
+    ntu: float
+    range_m: float  # camera to the object's near surface
+    bearing_rad: float  # right positive
+    behind_m: float  # the tank's far wall beyond the object
+    seed: int
+
+
+def _object(d: Draw, rng: random.Random) -> tuple[WorldObject, ...]:
+    c, s = math.cos(d.bearing_rad), math.sin(d.bearing_rad)
+    if d.kind == "pillar":
+        r = rng.uniform(0.2, 0.3)
+        return (pillar("object", (CAMERA_X_M + (d.range_m + r) * c, (d.range_m + r) * s), d.colour, r),)
+    if d.kind == "buoy":
+        dist = d.range_m + 0.2
+        return (buoy("object", (CAMERA_X_M + dist * c, dist * s), d.colour, rng.uniform(1.35, 1.65)),)
+    if d.kind == "board":
+        letter = rng.choice(LETTERS) if d.colour == "white" else ""
+        return (board("object", (CAMERA_X_M + d.range_m * c, d.range_m * s), letter, d.colour),)
+    # A gate: a barrier across the view at range_m, its opening (1.0-1.6 m) beside the bearing's ray
+    # so a post stands on it (a centred gate's posts leave the view when close).
+    width = rng.uniform(1.0, 1.6)
+    x = CAMERA_X_M + d.range_m
+    y = x * math.tan(d.bearing_rad)
+    side = rng.choice((-1.0, 1.0))
+    a, b = (y, y + side * width) if side > 0 else (y + side * width, y)
+    walls = (wall("left", (x, a), (x, a - 12.0)), wall("right", (x, b), (x, b + 12.0)))
+    return tuple(dataclasses.replace(w, color_rgb=COLOUR_RGB[d.colour]) for w in walls)
+
+
+def render(d: Draw) -> np.ndarray:
+    """The enhanced frame of one draw (640 x 480, as the camera service sends it)."""
+    rng = random.Random(d.seed)
+    objs = _object(d, rng)
+    far = CAMERA_X_M + d.range_m + d.behind_m
+    sc = Scenario(
+        name="colour",
+        tank=Tank(x_min_m=-3.0, x_max_m=far, y_min_m=-rng.uniform(6.0, 10.0), y_max_m=rng.uniform(6.0, 10.0),
+                  floor_depth_m=3.0),  # fmt: skip
+        water=Water(turbidity_ntu=d.ntu, jerlov_type="II", surface_irradiance=visibility.irradiance(d.ntu)),
+        start=Start(position_m=(0.0, 0.0, DEPTH_M)),
+        objects=objs,
+    )
+    raw = Renderer(sc, RenderParams(turbidity_ntu=d.ntu, seed=d.seed)).render((0.0, 0.0, DEPTH_M), (0.0, 0.0, 0.0),
+                                                                              d.seed)  # fmt: skip
+    return enhance(raw, DEFAULT_STAGES, PipelineParams())
+
+
+def draws(seed: int, ntus: Sequence[float], poses: int) -> list[Draw]:
+    rng = random.Random(f"colour:{seed}")
+    out = []
+    for ntu in ntus:
+        for kind in KINDS:
+            vis = visibility.range_for(kind, ntu)
+            for name in colour.NAMES:
+                for _ in range(poses):
+                    r = rng.uniform(0.3, max(0.35, min(0.8 * vis, 6.0)))
+                    out.append(Draw(kind, name, ntu, round(r, 3), math.radians(rng.uniform(-30.0, 30.0)),
+                                    rng.uniform(2.0, 6.0), rng.randrange(1 << 30)))  # fmt: skip
+    return out
+
+
+def read(d: Draw, img: np.ndarray, water_ntu: float) -> tuple[str, tuple[float, float, float] | None]:
+    """(named colour or '' / 'missed', the colour features) of the object of a draw, as the brain reads it."""
+    if d.kind == "gate":
+        g = vision.detect_gap(img, water_ntu=water_ntu)
+        return ("missed", None) if g is None else (g.colour, g.chroma)
+    scene = vision.detect(img, water_ntu=water_ntu)
+    near = [x for x in scene.detections
+            if abs(x.bearing_rad - d.bearing_rad) <= x.half_angle_rad + math.radians(4.0)]  # fmt: skip
+    if not near:
+        return "missed", None
+    best = min(near, key=lambda x: abs(x.bearing_rad - d.bearing_rad))
+    return best.colour, best.chroma
+
+
+def calibrate(path: Path = colour.CALIBRATION) -> None:
+    """Measure the colour regions (per water class, per kind and shared) and the water classifier's
+    reference frames; write them with the visibility ranges to calibration.json."""
+    t0 = time.perf_counter()
+    samples: dict[tuple[float, str, str], list[tuple[float, float, float]]] = defaultdict(list)
+    for d in draws(CAL_SEED, water.WATER_CLASSES, CAL_POSES):
+        _, f = read(d, render(d), d.ntu)  # the true class: the regions are measured, not guessed
+        if f is not None:
+            samples[(d.ntu, d.kind, d.colour)].append(f)
+    regions: dict[str, dict[str, dict[str, list[float]]]] = {}
+    for ntu in water.WATER_CLASSES:
+        by: dict[str, dict[str, list[float]]] = {}
+        for name in colour.NAMES:
+            shared = [f for k in KINDS for f in samples.get((ntu, k, name), [])]
+            if len(shared) >= 3:
+                by[name] = _region(shared)
+            for k in KINDS:
+                own = samples.get((ntu, k, name), [])
+                if len(own) >= 3:
+                    by[f"{k}:{name}"] = _region(own)
+        regions[f"{ntu:g}"] = by
+    data = {"about": "Measured by `python -m bench.bench_colour --calibrate` on rendered frames (services/camera/"
+                     "render.py), never read by the brain at run time except as this table.",
+            "colour": regions, "water": _water_reference()}  # fmt: skip
+    data["water"]["visibility"] = {k: {f"{float(n):g}": r for n, r in by.items()} for k, by in visibility.load_table().items()}
+    path.write_text(json.dumps(data, indent=1) + "\n")
+    colour._table.cache_clear()
+    water._table.cache_clear()
+    print(f"calibration written to {path} in {time.perf_counter() - t0:.0f} s "
+          f"({sum(len(v) for v in samples.values())} colour samples)")  # fmt: skip
+
+
+def _region(fs: list[tuple[float, float, float]]) -> dict[str, list[float]]:
+    a = np.asarray(fs, np.float64)
+    return {"centre": [round(float(v), 4) for v in a.mean(axis=0)],
+            "spread": [round(float(v), 4) for v in a.std(axis=0)], "n": [len(fs)]}  # fmt: skip
+
+
+def _water_reference() -> dict[str, object]:
+    """Features of frames from generated layouts (seeds 20000+, never the benchmark's) at every
+    water class, at random poses and beside an object, enhanced and raw (enhancement can be off)."""
+    rng = random.Random("water:1")
+    feats: list[list[float]] = []
+    classes: list[float] = []
+    fams = list(FAMILIES)
+    for i in range(WATER_FRAMES):
+        sc = generate(fams[i % len(fams)], 20000 + i).scenario
+        objs = [o for o in sc.objects if o.kind != "wall"] or list(sc.objects)
+        for ntu in water.WATER_CLASSES:
+            s2 = dataclasses.replace(sc, water=dataclasses.replace(sc.water, surface_irradiance=visibility.irradiance(ntu)))
+            t = sc.tank
+            poses = [(rng.uniform(t.x_min_m + 0.8, t.x_max_m - 0.8), rng.uniform(t.y_min_m + 0.8, t.y_max_m - 0.8),
+                      rng.uniform(-math.pi, math.pi))]  # fmt: skip
+            o = objs[rng.randrange(len(objs))]
+            dist, ang = rng.uniform(0.5, 1.6), rng.uniform(-math.pi, math.pi)
+            x, y = o.position_m[0] + (dist + o.radius_m) * math.cos(ang), o.position_m[1] + (dist + o.radius_m) * math.sin(ang)
+            poses.append((x, y, math.atan2(o.position_m[1] - y, o.position_m[0] - x) + rng.uniform(-0.4, 0.4)))
+            r = Renderer(s2, RenderParams(turbidity_ntu=ntu, seed=i))
+            for x, y, yaw in poses:
+                raw = r.render((x, y, DEPTH_M), (0.0, 0.0, yaw), i)
+                for img in (raw, enhance(raw, DEFAULT_STAGES, PipelineParams())):
+                    feats.append([round(float(v), 4) for v in water.frame_features(img)])
+                    classes.append(ntu)
+    a = np.asarray(feats, np.float32)
+    return {"features": feats, "classes": classes, "mean": [round(float(v), 4) for v in a.mean(axis=0)],
+            "std": [round(float(v), 4) for v in a.std(axis=0)]}  # fmt: skip
+
+
+def measure(ntus: Sequence[float] = FIGURE_NTUS, poses: int = BENCH_POSES) -> tuple[dict[str, tuple[float, str]], str]:
+    """The figures and the confusion matrices (Markdown)."""
+    conf: dict[float, Counter[tuple[str, str]]] = defaultdict(Counter)
+    per_kind: dict[tuple[float, str], list[bool]] = defaultdict(list)
+    water_right: dict[float, list[bool]] = defaultdict(list)
+    for d in draws(BENCH_SEED, ntus, poses):
+        img = render(d)
+        est = water.classify_frame(img)
+        water_right[d.ntu].append(est == d.ntu)
+        got, _ = read(d, img, est)
+        conf[d.ntu][(d.colour, got or "unsure")] += 1
+        per_kind[(d.ntu, d.kind)].append(got == d.colour)
+    figures: dict[str, tuple[float, str]] = {}
+    cols = [*colour.NAMES, "unsure", "missed"]
+    lines = ["# Colour confusion: the embedded brain's named colours on rendered frames", "",
+             (__doc__ or "").split("\n\n")[1].replace("\n", " "), "",
+             "Made by `python -m bench.bench_colour` (rows: true colour; columns: what the brain named).", ""]  # fmt: skip
+    for ntu in ntus:
+        c = conf[ntu]
+        n = sum(c.values())
+        acc = sum(v for (t, g), v in c.items() if t == g) / max(1, n)
+        figures[f"colour_accuracy_{ntu:g}ntu"] = (acc, "ratio")
+        for k in KINDS:
+            xs = per_kind[(ntu, k)]
+            figures[f"colour_accuracy_{ntu:g}ntu_{k}"] = (sum(xs) / max(1, len(xs)), "ratio")
+        wr = water_right[ntu]
+        lines += [f"## {ntu:g} NTU: accuracy {acc:.3f} (n={n}); " + ", ".join(
+            f"{k} {figures[f'colour_accuracy_{ntu:g}ntu_{k}'][0]:.2f}" for k in KINDS)
+            + f"; water class named right in {sum(wr) / max(1, len(wr)):.2f} of the frames", "",
+            "| true \\ named | " + " | ".join(cols) + " |", "| --- |" + " --- |" * len(cols)]  # fmt: skip
+        for t in colour.NAMES:
+            lines.append(f"| {t} | " + " | ".join(str(c.get((t, g), 0)) for g in cols) + " |")
+        lines.append("")
+    return figures, "\n".join(lines) + "\n"
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    p = argparse.ArgumentParser(prog="python -m bench.bench_colour", description=(__doc__ or "").split("\n\n")[0])
+    p.add_argument("--calibrate", action="store_true", help="measure the brain's colour and water tables first")
+    p.add_argument("--poses", type=int, default=BENCH_POSES, help="draws per (NTU, kind, colour)")
+    args = p.parse_args(list(argv or []))  # bench.run calls main() with its own argv left alone
+    if args.calibrate:
+        calibrate()
+    t0 = time.perf_counter()
+    figures, md = measure(poses=args.poses)
+    out = HERE / "colour"
+    out.mkdir(exist_ok=True)
+    (out / "confusion.md").write_text(md)
+    print(md)
+    figures["colour_bench_wall_s"] = (time.perf_counter() - t0, "s")
+    record(figures)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
