@@ -1,28 +1,15 @@
-"""Rule-based executor: camera image + prompt text -> one JSON decision, with what it saw and why.
+"""Rule-based executor: camera image + prompt text -> one JSON decision, with what it saw.
 
-Everything it knows comes from the request: the mission (read by the grammar into its typed
-steps), the current sub-task, the vehicle state line (position and heading when the navigation
-gives them) and the image; its memory from one step to the next is the end of its own last reply
-(`worldmap`: the objects it has seen with the evidence for each, where it has looked, which
-mission step it is on). Each step:
+It keeps a small map of the pillars it has seen in the vehicle's body frame and writes it at the
+end of its reasoning ("Map: A(x,y,role) ..."). The next prompt carries that reasoning back (the
+executor prompt shows the model its last decision), so the map is propagated by the last
+command's nominal motion and corrected by what the new image shows. Everything it knows comes
+from the request's text and image.
 
-1. **Sees**: the water's murkiness from the frame (`water`), every object in view whatever its
-   colour, each colour named against its local water (`vision`, `colour`), the tank's tiled walls
-   and an opening in a barrier. A detection farther than this water lets anything be seen, or
-   outside the search area, is reported and ignored.
-2. **Remembers**: detections (and any other sensor's contacts, e.g. a sonar's) fuse into tracks in
-   world coordinates; a track counts after `CONFIRM_HITS` frames, its colour and letter after
-   enough agreeing votes; a track that should be in view and is not loses credit. The cells the
-   camera looked at within the visibility range are marked seen.
-3. **Acts** on the mission's steps in order (go to / pass through / read): a confirmed target is
-   approached around every known obstacle (tangent paths, avoid constraints as wider clearances);
-   an unconfirmed candidate is approached to look closer; otherwise it searches: turns and moves
-   towards the nearest part of the search area it has not seen. The speed is the fastest whose one
-   cycle of travel stays within what it can see. `mission_done` comes only with the target
-   confirmed in front of it, or, once every reachable part of the search area has been seen
-   without it, with the answer "not found" and what was seen instead.
-
-Every choice is said in the reasoning.
+Navigation: the goal is a pillar (or, while the farthest pillar is hidden, a point behind the
+pillar that hides it); a pillar in the way is passed through a detour point beside it at a safe
+margin; a turn is chosen when the heading error is large, else the longest forward step that
+keeps clear of every pillar and does not overshoot the goal.
 """
 
 from __future__ import annotations
@@ -30,67 +17,53 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from services.heuristic_vlm import search, water
 from services.heuristic_vlm.planner import parse_mission
-from services.heuristic_vlm.vision import CameraModel, Detection, Gap, Scene, describe, detect, detect_gap
-from services.heuristic_vlm.worldmap import (
-    GRID_HALF_M,
-    Contact,
-    Memory,
-    Pose,
-    Track,
-    dead_reckon,
-    pose_from_state,
-    read_memory,
-    write_memory,
+from services.heuristic_vlm.vision import (
+    COLOURS,
+    CameraModel,
+    Detection,
+    Scene,
+    describe,
+    detect,
+    detect_blobs,
+    detect_boards,
+    detect_gap,
 )
 from shared.messages import ModelDecision
-from shared.mission_spec import MissionSpec, Step, TargetRef
-from shared.motion import VELOCITY_LEVELS, nominal_travel_m, nominal_turn_rad
+from shared.mission_spec import MissionSpec, TargetRef
 from shared.text import unquoted
 
-LEVELS = VELOCITY_LEVELS
-# The convention of the judge (shared/scenario.py NOT_FOUND; that module describes worlds, so the
-# model does not import it): the answer that closes a mission whose target is not there.
-NOT_FOUND = "not found"
+LEVELS = ("low", "medium", "high")
 BUOY_STOP_SURFACE_M = 0.2  # camera to a buoy's surface: reached (the hull is then ~0.4 m from it)
 BUOY_MIN_SURFACE_M = 0.12  # the hull (0.3 m) touches at ~0.1 m
-BOARD_STOP_RANGE_M = 0.6  # camera to a board's face: in front of it (the hull is then ~0.8 m away)
-BOARD_READ_RANGE_M = 1.1  # close enough to report its letter (the answer counts within 1.5 m of the hull)
-WALL_TRUST_M = 3.0  # a tiled wall's range from its grout lines is used up to this far
-SEEN_RANGE_FRACTION = 0.7  # of the visibility range: where the detector still finds an object reliably
-MAX_SEEN_M = 8.0
+VIRTUAL = ("hidden", "start", "board")  # map points that are not pillars (boards: named by their letter)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class PolicyParams:
     camera: CameraModel = dataclasses.field(default_factory=CameraModel)
-    # One cycle's nominal travel and turn at low/medium/high (shared/motion.py).
-    forward_m: tuple[float, ...] = tuple(nominal_travel_m(v) for v in LEVELS)
-    turn_deg: tuple[float, ...] = tuple(math.degrees(nominal_turn_rad(v)) for v in LEVELS)
+    forward_m: tuple[float, float, float] = (0.13, 0.33, 0.52)  # one second at low/medium/high
+    turn_deg: tuple[float, float, float] = (19.0, 37.0, 56.0)
     vehicle_radius_m: float = 0.3
-    pass_margin_m: float = 0.3  # beyond touching, when passing an object (the avoid clearance is 0.2 m)
+    pass_margin_m: float = 0.3  # beyond touching, when passing a pillar (the avoid clearance is 0.2 m)
     stop_surface_m: float = 0.5  # camera to the goal's surface: reached
     min_surface_m: float = 0.3  # never plan to end a step closer than this to any surface
-    hidden_behind_m: float = 2.0  # where a hidden farthest pillar is assumed, beyond the one hiding it
-    search_radius_m: float = GRID_HALF_M  # the search area around the start when the mission names none
+    hidden_behind_m: float = 2.0  # where the hidden farthest pillar is assumed, beyond the one hiding it
 
 
 @dataclasses.dataclass
 class Landmark:
-    """A point to go to or keep clear of, in the body frame of now (x forward, y right)."""
-
     name: str
-    x: float
-    y: float
-    role: str = ""
-    radius: float = 0.25
-    margin: float = 0.3  # kept beyond touching when passing it
-    seen: bool = False
+    x: float  # body frame, m, forward
+    y: float  # right
+    role: str = ""  # far | middle | "" for pillars; hidden, start: virtual points
+    misses: int = 0  # consecutive images in which it should have been seen and was not
+    colour: str = "yellow"
+    seen: bool = False  # matched to a detection in the current image
 
     def dist(self) -> float:
         return math.hypot(self.x, self.y)
@@ -108,10 +81,6 @@ class PromptView:
     last_velocity: str
     last_reasoning: str
     mode: str  # dbm | sbm
-    state: str = ""  # the vehicle state line
-    sub_index: int = 0  # the current sub-task, 1-based (0: none)
-    sub_count: int = 0
-    plan: str = ""
 
 
 _LAST = re.compile(r"^Your last decision:\s*(forward|backward|left|right|hold)\s+(low|medium|high)\b[:.\-\s]*(.*)$", re.M)
@@ -122,37 +91,142 @@ def read_prompt(system: str, user: str) -> PromptView:
         m = re.search(rf"^{prefix}\s*(.*)$", user, re.M)
         return unquoted(m.group(1)) if m else ""  # the prompt quotes the mission and the sub-task as JSON strings
 
-    sub = re.search(r"^Current sub-task(?: \((\d+) of (\d+)\))?[^:]*:\s*(.*)$", user, re.M)
+    sub = re.search(r"^Current sub-task[^:]*:\s*(.*)$", user, re.M)
     last = _LAST.search(user)
-    plan = re.search(r"^Plan:\s*\n((?:.*\n)*?)Current sub-task", user, re.M)
-    state = re.search(r"^Vehicle state:\s*(.*)$", user, re.M)
     return PromptView(
         mission=line("Mission:"),
-        sub_task=unquoted(sub.group(3)) if sub else "",
+        sub_task=unquoted(sub.group(1)) if sub else "",
         done_when=line("Done when:"),
         last_decision=last.group(1) if last else "",
         last_velocity=last.group(2) if last else "",
         last_reasoning=last.group(3) if last else "",
         mode="dbm" if sub else "sbm",
-        state=state.group(1) if state else "",
-        sub_index=int(sub.group(1)) if sub and sub.group(1) else 0,
-        sub_count=int(sub.group(2)) if sub and sub.group(2) else 0,
-        plan=plan.group(1) if plan else "",
     )
 
 
-PolicyReply = ModelDecision  # the one decision type of every brain (shared/messages.py)
+_MAP_ENTRY = re.compile(r"([A-Z])\((-?\d+(?:\.\d+)?),(-?\d+(?:\.\d+)?),([a-z]*)(?:,(\d+))?(?:,([a-z]+))?\)")
 
 
-@dataclasses.dataclass(frozen=True, kw_only=True)
-class Choice:
-    decision: str
-    velocity: str
-    why: str
-    reached: bool = False
+def read_map(text: str) -> list[Landmark]:
+    m = re.search(r"Map:(.*)$", text)
+    if not m:
+        return []
+    return [
+        Landmark(n, float(x), float(y), role, int(miss or 0), colour or "yellow")
+        for n, x, y, role, miss, colour in _MAP_ENTRY.findall(m.group(1))
+    ]
 
 
-# --- geometry of one step (body frame) ---------------------------------------------------------
+def _tail(m: Landmark) -> str:
+    if m.colour != "yellow":
+        return f",{m.misses},{m.colour}"
+    return f",{m.misses}" if m.misses else ""
+
+
+def _goal(spec: MissionSpec) -> TargetRef:
+    """The object the mission ends at (this executor follows one target, after an optional gate)."""
+    return spec.steps[-1].target
+
+
+def _via(spec: MissionSpec) -> TargetRef | None:
+    """A gate to pass through before the goal."""
+    return next((s.target for s in spec.steps[:-1] if s.action == "pass_through"), None)
+
+
+def _mission_colours(spec: MissionSpec) -> tuple[str, ...]:
+    """The colours to look for: those the mission names (target first), else yellow."""
+    named = [t.colour for t in (_goal(spec), *(s.target for s in spec.steps), *(a.target for a in spec.avoid))
+             if t.colour in COLOURS]  # fmt: skip
+    return tuple(dict.fromkeys(named)) or ("yellow",)
+
+
+def write_map(marks: Sequence[Landmark]) -> str:
+    if not marks:
+        return "Map: (empty)"
+    return "Map: " + " ".join(
+        f"{m.name}({m.x:.2f},{m.y:.2f},{m.role}{_tail(m)})" for m in marks
+    )
+
+
+def propagate(marks: list[Landmark], decision: str, velocity: str, p: PolicyParams) -> None:
+    """Move remembered points by the last command's nominal motion (body frame of now)."""
+    if velocity not in LEVELS:
+        return
+    lvl = LEVELS.index(velocity)
+    for m in marks:
+        if decision == "forward":
+            m.x -= p.forward_m[lvl]
+        elif decision == "backward":
+            m.x += p.forward_m[lvl]
+        elif decision in ("left", "right"):
+            th = math.radians(p.turn_deg[lvl]) * (1 if decision == "right" else -1)
+            c, s = math.cos(th), math.sin(th)
+            m.x, m.y = m.x * c + m.y * s, -m.x * s + m.y * c
+
+
+def _next_name(marks: Sequence[Landmark]) -> str:
+    used = {m.name for m in marks}
+    for ch in "ABCDEFGHIJKLMNOPQRSTUVWXYZ":
+        if ch not in used:
+            return ch
+    return "Z"
+
+
+def fuse(marks: list[Landmark], dets: Sequence[Detection], p: PolicyParams) -> list[Landmark]:
+    """Associate this image's pillars with the remembered ones; add new ones; forget stale ones."""
+    cam = p.camera
+    half_fov = math.radians(cam.hfov_deg) / 2.0
+    pillars = [m for m in marks if m.role not in VIRTUAL]
+    # All plausible (detection, landmark) pairs, cheapest first: a greedy global assignment, so a
+    # detection never takes a landmark that fits another detection better.
+    pairs: list[tuple[float, int, str]] = []
+    for i, d in enumerate(dets):
+        bx, by = d.body_xy(cam)
+        reliable = not (d.clipped or d.occluded)
+        for m in pillars:
+            if m.colour != d.colour:
+                continue
+            dth = abs(math.atan2(math.sin(m.bearing() - d.bearing_rad), math.cos(m.bearing() - d.bearing_rad)))
+            if reliable:
+                cost, gate = math.hypot(m.x - bx, m.y - by), max(0.5, 0.25 * d.range_m)
+            else:  # the width (so the range) of a cut or hidden band is a bound: match on bearing
+                cost, gate = dth * max(m.dist(), 1.0), 0.5
+            if cost < gate:
+                pairs.append((cost + (0.0 if reliable else 0.3), i, m.name))
+    by_name = {m.name: m for m in pillars}
+    matched: set[str] = set()
+    used: set[int] = set()
+    for _, i, name in sorted(pairs):
+        if i in used or name in matched:
+            continue
+        used.add(i)
+        matched.add(name)
+        d, best = dets[i], by_name[name]
+        best.misses = 0
+        best.seen = True
+        if not (d.clipped or d.occluded):
+            bx, by = d.body_xy(cam)
+            best.x, best.y = 0.3 * best.x + 0.7 * bx, 0.3 * best.y + 0.7 * by
+        else:
+            r = best.dist()
+            best.x, best.y = r * math.cos(d.bearing_rad), r * math.sin(d.bearing_rad)
+    for i, d in enumerate(dets):
+        if i not in used and not d.clipped:
+            bx, by = d.body_xy(cam)
+            lm = Landmark(_next_name(marks), bx, by, colour=d.colour, seen=True)
+            marks.append(lm)
+            matched.add(lm.name)
+    nearest_seen = min((d.range_m for d in dets), default=math.inf)
+    keep: list[Landmark] = []
+    for m in marks:
+        if m.role not in VIRTUAL and m.name not in matched:
+            in_view = abs(m.bearing()) < half_fov - math.radians(4) and m.x > 0.3
+            if in_view and m.dist() < nearest_seen + 0.3:
+                m.misses += 1  # should have been seen and nothing was in front of it
+            if m.misses >= 2 or m.dist() > 12.0:
+                continue
+        keep.append(m)
+    return keep
 
 
 def _seg_dist(px: float, py: float, gx: float, gy: float) -> tuple[float, float]:
@@ -164,15 +238,19 @@ def _seg_dist(px: float, py: float, gx: float, gy: float) -> tuple[float, float]
     return math.hypot(px - t * gx, py - t * gy), t
 
 
-def _pass_c(o: Landmark, p: PolicyParams) -> float:
-    return o.radius + p.vehicle_radius_m + o.margin
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Choice:
+    decision: str
+    velocity: str
+    why: str
+    reached: bool = False
 
 
-def _clear(ax: float, ay: float, obstacles: Sequence[Landmark], p: PolicyParams, share: float) -> bool:
-    """The straight move origin->a keeps its passing clearance from every obstacle (or does not get closer)."""
+def _clear(ax: float, ay: float, obstacles: Sequence[Landmark], need_m: float) -> bool:
+    """The straight move origin->a keeps `need_m` from every obstacle centre (or does not get closer)."""
     for o in obstacles:
         d, _ = _seg_dist(o.x, o.y, ax, ay)
-        if d < min(_pass_c(o, p) * share, o.dist() - 0.02):
+        if d < min(need_m, o.dist() - 0.02):
             return False
     return True
 
@@ -203,566 +281,436 @@ def _around(o: Landmark, gx: float, gy: float, c: float) -> list[tuple[float, fl
 
 
 def _aim(goal: Landmark, obstacles: Sequence[Landmark], p: PolicyParams, side: str) -> tuple[float, float, str]:
-    """(path length, heading now, why): straight to the goal if clear, else around the first obstacle
-    in the way. `side` (left/right) is where to pass the obstacle labelled middle, if the plan says."""
+    """(path length, heading now, why): straight to the goal if clear, else around the first pillar
+    in the way. `side` (left/right) is where to pass the pillar labelled middle, if the plan says."""
+    r = p.camera.pillar_radius_m
+    pass_c = r + p.vehicle_radius_m + p.pass_margin_m
     gx, gy = goal.x, goal.y
     blockers = []
     for o in obstacles:
         d, t = _seg_dist(o.x, o.y, gx, gy)
-        if d < min(_pass_c(o, p), o.dist() - 0.02) and 0.0 < t < 1.0:
+        if d < min(pass_c, o.dist() - 0.02) and 0.0 < t < 1.0:
             blockers.append((t, o))
     if not blockers:
-        return math.hypot(gx, gy), math.atan2(gy, gx), "heading for it"
+        return math.hypot(gx, gy), math.atan2(gy, gx), "heading for the goal"
     _, o = min(blockers, key=lambda b: b[0])
     best: tuple[float, float, str] | None = None
-    for length, heading, s in _around(o, gx, gy, _pass_c(o, p)):
+    for length, heading, s in _around(o, gx, gy, pass_c):
         if o.role == "middle" and side in ("left", "right") and s != side:
             length += 20.0  # the plan says which side; the other only if nothing else is possible
         probe_x, probe_y = math.cos(heading), math.sin(heading)
-        if not _clear(probe_x, probe_y, [m for m in obstacles if m is not o], p, 0.97):
-            length += 2.0  # another obstacle is in the way of this side
+        if not _clear(probe_x, probe_y, [m for m in obstacles if m is not o], pass_c * 0.97):
+            length += 2.0  # another pillar is in the way of this side
         if best is None or length < best[0]:
-            best = (length, heading, f"passing {o.name} {o.dist():.1f} m away on its {s} side")
+            best = (length, heading, f"passing the pillar {o.dist():.1f} m away on its {s} side")
     assert best is not None
     return best
 
 
 TURN_COST_M_PER_RAD = 1.5  # a heading error costs like this much extra path
 REVERSAL_COST_M = 0.1  # undoing the last turn at once is how a 1-second policy oscillates
-# Extra room to keep ahead at medium/high: ranges from a murky image err, and a fast step carries on
-# a little while braking.
-SPEED_MARGIN_M = (0.0, 0.2, 0.45)
 
 
-def _stop_dist(goal: Landmark, p: PolicyParams) -> float:
-    return goal.radius + p.camera.camera_ahead_m + p.stop_surface_m
-
-
-def _path_cost(goal: Landmark, obstacles: Sequence[Landmark], p: PolicyParams, side: str, goal_is_object: bool) -> tuple[float, str]:
+def _path_cost(goal: Landmark, obstacles: Sequence[Landmark], p: PolicyParams, side: str, goal_is_pillar: bool) -> tuple[float, str]:
     length, heading, why = _aim(goal, obstacles, p, side)
-    stop = _stop_dist(goal, p) if goal_is_object else 0.0
+    stop = p.camera.pillar_radius_m + p.camera.camera_ahead_m + p.stop_surface_m if goal_is_pillar else 0.0
     return max(length - stop, 0.0) + TURN_COST_M_PER_RAD * abs(heading), why
 
 
 def _moved(marks: Sequence[Landmark], decision: str, velocity: str, p: PolicyParams) -> list[Landmark]:
     out = [dataclasses.replace(m) for m in marks]
-    lvl = LEVELS.index(velocity)
-    for m in out:
-        if decision == "forward":
-            m.x -= p.forward_m[lvl]
-        elif decision in ("left", "right"):
-            th = math.radians(p.turn_deg[lvl]) * (1 if decision == "right" else -1)
-            c, s = math.cos(th), math.sin(th)
-            m.x, m.y = m.x * c + m.y * s, -m.x * s + m.y * c
+    propagate(out, decision, velocity, p)
     return out
 
 
-def _forward_safe(step: float, goal: Landmark | None, obstacles: Sequence[Landmark], p: PolicyParams) -> bool:
-    lvl = min(range(3), key=lambda i: abs(p.forward_m[i] - step))
-    margin = SPEED_MARGIN_M[lvl]
-    for o in [*obstacles, goal] if goal is not None else obstacles:
+# Extra room to keep ahead at medium/high: ranges from a murky image err long, and a fast step
+# carries on a little while braking.
+SPEED_MARGIN_M = (0.0, 0.2, 0.45)
+
+
+def _forward_safe(step: float, goal: Landmark, obstacles: Sequence[Landmark], p: PolicyParams, goal_is_pillar: bool) -> bool:
+    r = p.camera.pillar_radius_m
+    margin = SPEED_MARGIN_M[p.forward_m.index(step)] if step in p.forward_m else 0.0
+    for o in [*obstacles, goal] if goal_is_pillar else obstacles:
         d, _ = _seg_dist(o.x, o.y, step, 0.0)
-        surface_after = math.hypot(o.x - step, o.y) - o.radius - p.camera.camera_ahead_m
-        keep = o.radius + p.vehicle_radius_m + 0.05 if o is goal else _pass_c(o, p) * 0.85
+        surface_after = math.hypot(o.x - step, o.y) - r - p.camera.camera_ahead_m
+        keep = r + p.vehicle_radius_m + 0.05 if o is goal else (r + p.vehicle_radius_m + p.pass_margin_m) * 0.85
         ahead = abs(math.atan2(o.y, o.x - step)) < math.radians(45)
         if (d < keep and d < o.dist() - 0.02) or surface_after < p.min_surface_m + (margin if ahead else 0.0):
             return False
-    if goal is not None:
-        surface = goal.dist() - goal.radius - p.camera.camera_ahead_m
+    if goal_is_pillar:
+        surface = goal.dist() - r - p.camera.camera_ahead_m
         if surface - step < p.stop_surface_m - 0.15 + margin:
             return False  # would overshoot into the goal
     return True
 
 
-def navigate(goal: Landmark, obstacles: Sequence[Landmark], p: PolicyParams, side: str, goal_is_object: bool,
-             last_decision: str = "", max_level: int = 2, reversals: int = 0) -> Choice:  # fmt: skip
-    """One-step lookahead over the commands: the one that most shortens the (detour) path to the
-    goal, counting heading error as path, among those that keep clear of every obstacle; forward
-    no faster than `max_level`."""
-    goal_surface = goal.dist() - goal.radius - p.camera.camera_ahead_m
-    if goal_is_object and goal.seen and goal_surface <= p.stop_surface_m and abs(goal.bearing()) < math.radians(25):
-        return Choice(decision="hold", velocity="low", why="it is right in front of me", reached=True)
-    _, why_now = _path_cost(goal, obstacles, p, side, goal_is_object)
-    g = goal if goal_is_object else None
-    if goal_is_object and goal.seen and goal_surface <= p.stop_surface_m + 0.15 and not _forward_safe(
-        p.forward_m[0], g, obstacles, p
+def navigate(
+    goal: Landmark,
+    obstacles: Sequence[Landmark],
+    p: PolicyParams,
+    side: str,
+    goal_is_pillar: bool,
+    last_decision: str = "",
+) -> Choice:
+    """One-step lookahead over the ten commands: the one that most shortens the (detour) path to
+    the goal, counting heading error as path, among those that keep clear of every pillar."""
+    r = p.camera.pillar_radius_m
+    goal_surface = goal.dist() - r - p.camera.camera_ahead_m
+    if goal_is_pillar and goal.seen and goal_surface <= p.stop_surface_m and abs(goal.bearing()) < math.radians(25):
+        return Choice(decision="hold", velocity="low", why="the goal is right in front of me", reached=True)
+    now, why_now = _path_cost(goal, obstacles, p, side, goal_is_pillar)
+    if goal_is_pillar and goal.seen and goal_surface <= p.stop_surface_m + 0.15 and not _forward_safe(
+        p.forward_m[0], goal, obstacles, p, goal_is_pillar
     ):
-        return Choice(decision="hold", velocity="low", why="it is right in front of me", reached=True)
+        return Choice(decision="hold", velocity="low", why="the goal is right in front of me", reached=True)
+    # Rotating in place is always safe, so there is always a move; holding would only wait.
     best = Choice(decision="hold", velocity="low", why=why_now)
     best_cost = math.inf
     for decision in ("forward", "right", "left"):
         for lvl, velocity in enumerate(LEVELS):
-            if decision == "forward" and (lvl > max_level or not _forward_safe(p.forward_m[lvl], g, obstacles, p)):
+            if decision == "forward" and not _forward_safe(p.forward_m[lvl], goal, obstacles, p, goal_is_pillar):
                 continue
             moved = _moved([goal, *obstacles], decision, velocity, p)
-            cost, _ = _path_cost(moved[0], moved[1:], p, side, goal_is_object)
+            cost, why = _path_cost(moved[0], moved[1:], p, side, goal_is_pillar)
             if decision in ("left", "right") and last_decision in ("left", "right") and decision != last_decision:
-                # Undoing the last turn at once is how a 1-second policy dithers: dearer each time.
-                cost += REVERSAL_COST_M * (1 + 4 * reversals)
+                cost += REVERSAL_COST_M
             if cost < best_cost - 1e-6:
                 best, best_cost = Choice(decision=decision, velocity=velocity, why=why_now), cost
     return best
 
 
-# --- seeing and remembering ------------------------------------------------------------------
+PolicyReply = ModelDecision  # the one decision type of every brain (shared/messages.py)
 
 
-@dataclasses.dataclass
-class World:
-    """One step's view of the world: the frame's findings and the memory they were fused into."""
-
-    mem: Memory
-    pose: Pose
-    water_ntu: float
-    scene: Scene | None
-    gap: Gap | None
-    dets: list[Detection]
-    ignored: list[str]
-    p: PolicyParams
-
-    def vis(self, kind: str) -> float:
-        return water.visibility_m(self.water_ntu, kind)
-
-    def seen_range(self, kind: str) -> float:
-        return min(SEEN_RANGE_FRACTION * self.vis(kind), MAX_SEEN_M)
-
-    def max_level(self) -> int:
-        """The fastest forward whose cycle of travel stays within the view beyond the hull."""
-        reach = min(self.vis(k) for k in ("pillar", "buoy", "board", "gate")) - self.p.vehicle_radius_m
-        level = 0
-        for i, d in enumerate(self.p.forward_m):
-            if d <= max(reach, self.p.forward_m[0]):
-                level = i
-        return level
-
-    def body(self, t: Track) -> tuple[float, float]:
-        return self.pose.to_body(t.x, t.y)
+def _subtask_kind(text: str) -> str:
+    t = text.lower()
+    if re.search(r"\b(pass|detour|around|clear of|go past|get past)\b", t):
+        return "pass"
+    if re.search(r"\b(approach|reach|go to|move to|stop within)\b", t):
+        return "approach"
+    if re.search(r"\b(find|locate|search|look|identify|turn to)\b", t):
+        return "locate"
+    if re.search(r"\b(read|report)\b", t):
+        return "read"
+    return "approach"
 
 
-def _kind_radius(kind: str, cam: CameraModel) -> float:
-    return {"pillar": cam.pillar_radius_m, "buoy": cam.buoy_radius_m, "board": 0.0}.get(kind, 0.3)
+def decide(view: PromptView, image: np.ndarray | None, p: PolicyParams) -> PolicyReply:
+    spec = parse_mission(view.mission)
+    colours = _mission_colours(spec) if not isinstance(spec, str) else ("yellow",)
+    scene: Scene | None = detect(image, p.camera, colours) if image is not None else None
+    marks = read_map(view.last_reasoning)
+    propagate(marks, view.last_decision, view.last_velocity, p)
+    if not any(m.role == "start" for m in marks):
+        # Where the mission began: "farthest" and "middle" are measured from here, not from the
+        # vehicle's changing position.
+        marks.append(Landmark("Z", 0.0, 0.0, "start"))
+    buoy_goal = not isinstance(spec, str) and _goal(spec).kind == "buoy"
+    dets = [d for d in scene.detections if d.kind == "pillar"] if scene else []
+    if buoy_goal and image is not None:
+        # A buoy is a small round blob: found in 2-D, not on the column profile that finds pillars.
+        blob_colour = _goal(spec).colour if _goal(spec).colour in COLOURS and _goal(spec).colour != "yellow" else "orange"
+        blobs = detect_blobs(image, p.camera, blob_colour)[:1]
+        dets = [d for d in dets if not any(min(d.x1_px, b.x1_px) > max(d.x0_px, b.x0_px) for b in blobs)] + blobs
+        # Success is measured to the buoy's surface from the hull: come closer than to a pillar.
+        p = dataclasses.replace(p, stop_surface_m=BUOY_STOP_SURFACE_M, min_surface_m=BUOY_MIN_SURFACE_M)
+    marks = fuse(marks, dets, p)
+    nothing = "no buoy" if buoy_goal else "no pillar"
+    seen = "; ".join(describe(d) for d in sorted(dets, key=lambda d: d.bearing_rad)) if dets else nothing
+    said = [f"I see {seen}." if scene is not None else "The image does not decode, so I see nothing."]
+
+    def reply(c: Choice, sub_done: bool, mission_done: bool, extra: str = "") -> PolicyReply:
+        text = " ".join([*said, extra, f"{c.why[0].upper()}{c.why[1:]}: {c.decision} {c.velocity}.", write_map(marks)])
+        return PolicyReply(
+            reasoning=" ".join(text.split()),
+            decision=c.decision,
+            velocity=c.velocity,
+            sub_task_done=sub_done,
+            mission_done=mission_done,
+        )
+
+    if isinstance(spec, str):
+        return reply(Choice(decision="hold", velocity="low", why=f"I cannot act on this mission ({spec})"), False, False)
+    if _goal(spec).kind == "board":
+        return _decide_board(view, spec, image, marks, p)
+    gate_passed_now = False
+    if _via(spec) is not None:
+        to_go = _read_gate(view.last_reasoning, view.last_decision, view.last_velocity, p)
+        if to_go is None or to_go > 0.0:
+            return _decide_gate(view, image, marks, p, to_go)
+        gate_passed_now = "Gate: passed" not in view.last_reasoning
+        said.insert(0, "Gate: passed.")
+        if gate_passed_now and re.search(r"\b(through|tunnel|gate)\b", view.sub_task.lower()):
+            # The gate's sub-task is done; this step already works on the next one.
+            r = _finish(view, spec, scene, dets, marks, p, reply)
+            return dataclasses.replace(r, sub_task_done=True)
+    return _finish(view, spec, scene, dets, marks, p, reply)
 
 
-def _contact(d: Detection, cam: CameraModel) -> Contact:
-    bx, by = d.body_xy(cam)
-    return Contact(range_m=math.hypot(bx, by), bearing_rad=math.atan2(by, bx), kind=d.kind, colour=d.colour,
-                   colour_conf=d.colour_conf, letter=d.letter, radius_m=_kind_radius(d.kind, cam))  # fmt: skip
+def _finish(view: PromptView, spec: MissionSpec, scene: Scene | None, dets: list[Detection], marks: list[Landmark],
+            p: PolicyParams, reply: Callable[..., PolicyReply]) -> PolicyReply:  # fmt: skip
+    """Pillars and buoys: the goal, a path around the pillars in the way, the step along it."""
+    if scene is not None and scene.filled:
+        return reply(Choice(decision="backward", velocity="low", why="a surface fills the whole view; backing off"), False, False)
+    # Never move towards a pillar that fills the centre of the view.
+    for d in dets:
+        if abs(d.bearing_rad) - d.half_angle_rad < math.radians(10) and d.surface_m < p.min_surface_m - 0.05:
+            return reply(Choice(decision="backward", velocity="low", why="a pillar is too close ahead; backing off"), False, False)
+
+    side = ""
+    task_text = view.sub_task or view.mission
+    m = re.search(r"\bon its (left|right)\b", task_text.lower())
+    if m:
+        side = m.group(1)
+    kind = _subtask_kind(view.sub_task) if view.sub_task else "mission"
+
+    goal, note = _choose_goal(spec, marks, p)
+    pillars = [mk for mk in marks if mk.role not in VIRTUAL]
+    if goal is None:
+        c = _search(view, marks)
+        return reply(c, False, False, note)
+    obstacles = [mk for mk in pillars if mk is not goal]
+    c = navigate(goal, obstacles, p, side, goal.role != "hidden", view.last_decision)
+    far_known = any(mk.role == "far" for mk in marks)
+    sub_done = False
+    if kind == "locate":
+        sub_done = len(pillars) >= (2 if spec.avoid else 1)
+    elif kind == "pass":
+        sub_done = far_known
+    elif kind in ("approach", "mission", "read"):
+        sub_done = c.reached
+    mission_done = c.reached and goal.role != "hidden"
+    return reply(c, sub_done or mission_done, mission_done, note)
 
 
-def fuse(w: World, contacts: Sequence[Contact], clipped: Sequence[bool]) -> None:
-    """Associate this step's contacts with the tracks; add new ones; count what should have been seen."""
-    mem, pose = w.mem, w.pose
-    half_fov = math.radians(w.p.camera.hfov_deg) / 2.0
-    pairs: list[tuple[float, int, int]] = []
-    pos = []
-    for ci, c in enumerate(contacts):
-        bx, by = c.range_m * math.cos(c.bearing_rad), c.range_m * math.sin(c.bearing_rad)
-        wx, wy = pose.to_world(bx, by)
-        pos.append((wx, wy))
-        for ti, t in enumerate(mem.tracks):
-            if c.kind != "unknown" and t.kind not in (c.kind, "unknown"):
-                continue
-            tb = math.atan2(*reversed(w.body(t)))
-            if clipped[ci]:  # the width (so the range) of a cut band is a bound: match on bearing
-                dth = abs(math.atan2(math.sin(tb - c.bearing_rad), math.cos(tb - c.bearing_rad)))
-                cost, gate = dth * max(math.hypot(*w.body(t)), 1.0), 0.5
-            else:
-                cost, gate = math.hypot(t.x - wx, t.y - wy), max(0.6, 0.3 * c.range_m)
-            if cost < gate:
-                pairs.append((cost, ci, ti))
-    used_c: set[int] = set()
-    used_t: set[int] = set()
-    for _, ci, ti in sorted(pairs):
-        if ci in used_c or ti in used_t:
-            continue
-        used_c.add(ci)
-        used_t.add(ti)
-        c, t = contacts[ci], mem.tracks[ti]
-        t.hits += 1
-        t.misses = 0
-        t.seen_now = True
-        if t.kind == "unknown" and c.kind != "unknown":
-            t.kind = c.kind
-        if not clipped[ci]:
-            # Nearer sightings measure better: they pull harder.
-            k = 0.7 if c.range_m <= t.near_m + 0.2 else 0.4
-            t.x, t.y = (1 - k) * t.x + k * pos[ci][0], (1 - k) * t.y + k * pos[ci][1]
-            t.near_m = min(t.near_m, c.range_m)
+def _choose_goal(spec: MissionSpec, marks: list[Landmark], p: PolicyParams) -> tuple[Landmark | None, str]:
+    pillars = [m for m in marks if m.role not in VIRTUAL]
+    hidden = [m for m in marks if m.role == "hidden"]
+    start = next((m for m in marks if m.role == "start"), Landmark("Z", 0.0, 0.0, "start"))
+
+    def from_start(m: Landmark) -> float:
+        return math.hypot(m.x - start.x, m.y - start.y)
+
+    sel = _goal(spec).rank
+    if not pillars and not hidden:
+        return None, ""
+    if _goal(spec).colour:
+        # A coloured target: only that colour qualifies; everything else is an obstacle.
+        others = sorted((m for m in pillars if m.colour != _goal(spec).colour), key=from_start)
+        pillars = [m for m in pillars if m.colour == _goal(spec).colour]
+        if pillars:
+            for h in hidden:
+                marks.remove(h)
+        elif hidden:
+            h = hidden[0]
+            if h.dist() < 0.6:
+                marks.remove(h)  # been where it could hide: not there; search
+                return None, f"The {_goal(spec).colour} {_goal(spec).kind} was not behind it either."
+            return h, f"The {_goal(spec).colour} {_goal(spec).kind} may be hidden; I go round the pillar in front."
+        elif others:
+            hider = others[-1]
+            span = max(from_start(hider), 1e-6)
+            ux, uy = (hider.x - start.x) / span, (hider.y - start.y) / span
+            h = Landmark(_next_name(marks), hider.x + ux * p.hidden_behind_m, hider.y + uy * p.hidden_behind_m, "hidden")
+            marks.append(h)
+            start.role = "start"
+            return h, (
+                f"I do not see the {_goal(spec).colour} {_goal(spec).kind}; it may be hidden behind the "
+                f"{hider.colour} pillar, so I go round it."
+            )
         else:
-            bx, by = w.body(t)
-            r = math.hypot(bx, by)
-            t.x, t.y = pose.to_world(r * math.cos(c.bearing_rad), r * math.sin(c.bearing_rad))
-        if c.colour:
-            t.colours[c.colour] = t.colours.get(c.colour, 0) + 1
-        if c.letter:
-            t.letters[c.letter] = t.letters.get(c.letter, 0) + 1
-    for ci, c in enumerate(contacts):
-        if ci in used_c or (clipped[ci] and c.range_m > 1.0):
-            continue
-        t = Track(name=mem.next_name(), kind=c.kind, x=pos[ci][0], y=pos[ci][1], near_m=c.range_m, seen_now=True)
-        if c.colour:
-            t.colours[c.colour] = 1
-        if c.letter:
-            t.letters[c.letter] = 1
-        mem.tracks.append(t)
-    nearest = min((c.range_m for c in contacts if c.source == "camera"), default=math.inf)
-    keep: list[Track] = []
-    for t in mem.tracks:
-        bx, by = w.body(t)
-        r = math.hypot(bx, by)
-        if not t.seen_now:
-            in_view = abs(math.atan2(by, bx)) < half_fov - math.radians(5) and bx > 0.3
-            visible = r - w.p.camera.camera_ahead_m < 0.8 * w.vis(t.kind) and r < nearest + 0.3
-            if in_view and visible:
-                t.misses += 1
-            if (not t.confirmed and t.misses >= 2) or t.misses >= 4:
-                continue  # not there after all (a phantom, or it was somewhere else)
-        if math.hypot(t.x - mem.start.x, t.y - mem.start.y) > GRID_HALF_M * 1.3:
-            continue
-        keep.append(t)
-    # Two tracks of one kind on one spot are one object seen twice.
-    merged: list[Track] = []
-    for t in sorted(keep, key=lambda t: -t.hits):
-        twin = next((m for m in merged if m.kind == t.kind and math.hypot(m.x - t.x, m.y - t.y) < 0.45), None)
-        if twin is None:
-            merged.append(t)
-            continue
-        twin.hits = max(twin.hits, t.hits)
-        for name, n in t.colours.items():
-            twin.colours[name] = twin.colours.get(name, 0) + n
-        for name, n in t.letters.items():
-            twin.letters[name] = twin.letters.get(name, 0) + n
-        twin.seen_now = twin.seen_now or t.seen_now
-    mem.tracks = sorted(merged, key=lambda t: t.name)
+            return None, f"I do not see the {_goal(spec).colour} {_goal(spec).kind} yet."
+    if sel == "farthest":
+        needs_three = any(a.target.rank == "middle" for a in spec.avoid)
+        ranked = sorted(pillars, key=from_start)
+        old_far = next((m for m in pillars if m.role == "far"), None)
+        if ranked and (not needs_three or len(ranked) >= 3 or old_far is not None):
+            far = ranked[-1]
+            if old_far is not None and old_far is not far and from_start(far) < from_start(old_far) + 0.3:
+                far = old_far  # hysteresis: a map that wobbles must not swap the goal back and forth
+            for m in pillars:
+                m.role = ""
+            far.role = "far"
+            others = [m for m in ranked if m is not far]
+            if needs_three and others:
+                others[-1].role = "middle"
+            for h in hidden:
+                marks.remove(h)
+            return far, "The goal is the pillar farthest from where I started."
+        if needs_three and pillars:
+            if hidden:
+                h = hidden[0]
+                if h.dist() < 0.6:
+                    # Reached the point where the hidden pillar should be visible: none is.
+                    marks.remove(h)
+                    ranked[-1].role = "far"
+                    return ranked[-1], "No hidden pillar showed up; the farthest one I know is the goal."
+                return h, "The farthest pillar is still hidden; I keep going around the middle one."
+            hider = ranked[-1]
+            hider.role = "middle"
+            span = max(from_start(hider), 1e-6)
+            ux, uy = (hider.x - start.x) / span, (hider.y - start.y) / span
+            h = Landmark(_next_name(marks), hider.x + ux * p.hidden_behind_m, hider.y + uy * p.hidden_behind_m, "hidden")
+            marks.append(h)
+            return h, (
+                "Fewer than three pillars are in view, so the farthest is probably hidden behind the farthest "
+                "one I see (the middle pillar); I go around it."
+            )
+        return None, ""
+    if not pillars:
+        return None, ""
+    if sel == "nearest":
+        return min(pillars, key=Landmark.dist), "The nearest pillar is the goal."
+    if sel == "leftmost":
+        return min(pillars, key=Landmark.bearing), "The left-most pillar is the goal."
+    if sel == "rightmost":
+        return max(pillars, key=Landmark.bearing), "The right-most pillar is the goal."
+    if sel == "middle" and len(pillars) >= 3:
+        return sorted(pillars, key=Landmark.dist)[len(pillars) // 2], "The middle pillar is the goal."
+    return min(pillars, key=lambda m: abs(m.bearing())), "The pillar closest to my heading is the goal."
 
 
-def perceive(view: PromptView, image: np.ndarray | None, p: PolicyParams,
-             contacts: Sequence[Contact] = ()) -> World:  # fmt: skip
-    """Read the memory, place the vehicle, look at the frame and fuse what it shows."""
-    mem = read_memory(view.last_reasoning)
-    nav = pose_from_state(view.state)
-    pose = nav if nav is not None else dead_reckon(mem.pose, view.last_decision, view.last_velocity, p.forward_m, p.turn_deg)
-    if mem.fresh:
-        mem.start = Pose(pose.x, pose.y, pose.yaw)
-    mem.pose = pose
-    mem.t += 1
-    for t in mem.tracks:
-        t.seen_now = False
-    w = World(mem=mem, pose=pose, water_ntu=water.smoothed(mem.water[-5:]), scene=None, gap=None, dets=[], ignored=[],
-              p=p)  # fmt: skip
-    if image is None:
-        return w
-    mem.water = [*mem.water, water.classify_frame(image)][-6:]
-    w.water_ntu = water.smoothed(mem.water[-5:])
+def _search(view: PromptView, marks: Sequence[Landmark]) -> Choice:
+    # Keep turning the same way as last time so a search sweeps the whole circle.
+    d = view.last_decision if view.last_decision in ("left", "right") else "right"
+    return Choice(decision=d, velocity="medium", why="nothing to go for in view; rotating to search")
+
+
+BOARD_STOP_RANGE_M = 0.6  # camera to a board's face: in front of it (the hull is then ~0.8 m away)
+BOARD_SURVEY_RANGE_M = 2.6  # camera to the middle of a row of boards: all letters readable
+BOARD_READ_RANGE_M = 1.1  # close enough to report its letter (the answer counts within 1.5 m of the hull)
+_BOARD_RADIUS_EQ_M = 0.25  # navigate() measures surfaces with the pillar radius; boards are flat faces
+
+
+def _board_params(p: PolicyParams, stop_range_m: float) -> PolicyParams:
+    return dataclasses.replace(p, stop_surface_m=stop_range_m - _BOARD_RADIUS_EQ_M, min_surface_m=0.25)
+
+
+def _decide_board(view: PromptView, spec: MissionSpec, image: np.ndarray | None, marks: list[Landmark],
+                  p: PolicyParams) -> PolicyReply:  # fmt: skip
+    """Boards: find them, read their letters (remembered by letter in the map), go to the one the
+    mission names, or to the board in front to report its letter."""
     cam = p.camera
-    w.scene = detect(image, cam, w.water_ntu)
-    if not isinstance(spec := parse_mission(view.mission), str) and any(st.action == "pass_through" for st in spec.steps):
-        w.gap = detect_gap(image, cam, water_ntu=w.water_ntu)
-    for d in w.scene.detections:
+    boards = detect_boards(image, cam) if image is not None else []
+    known = {m.name: m for m in marks if m.role == "board"}
+    for d in boards:
+        if d.letter and not d.clipped:
+            bx, by = d.body_xy(cam)
+            m = known.get(d.letter)
+            if m is None:
+                m = Landmark(d.letter, bx, by, "board", colour="white")
+                marks.append(m)
+                known[d.letter] = m
+            else:
+                m.x, m.y = 0.3 * m.x + 0.7 * bx, 0.3 * m.y + 0.7 * by
+            m.seen = True
+
+    def is_known(d: Detection) -> bool:
         bx, by = d.body_xy(cam)
-        wx, wy = pose.to_world(bx, by)
-        # Nothing of this kind stands out of this water beyond its visibility range (a third more for
-        # the range's own error: a thinner pillar than the assumed one reads farther).
-        too_far = d.range_m > 1.3 * w.vis(d.kind) + 0.3
-        outside = max(abs(wx - mem.start.x), abs(wy - mem.start.y)) > GRID_HALF_M
-        if too_far or outside:
-            why = "farther than this water shows anything" if too_far else "outside the search area"
-            w.ignored.append(f"{describe(d)} ({why})")
-            continue
-        w.dets.append(d)
-    cs = [_contact(d, cam) for d in w.dets]
-    flags = [d.clipped or d.occluded for d in w.dets]
-    extra = [c for c in contacts if c.range_m > 0.0]
-    fuse(w, [*cs, *extra], [*flags, *([False] * len(extra))])
-    sought = _sought_kind(view.mission)
-    shadows = [search.Shadow(d.bearing_rad, d.half_angle_rad, d.range_m) for d in w.dets if d.range_m < w.seen_range(sought)]
-    # Walls only where their range is measured well (near) and the water lets them be seen.
-    walls = [search.WallSeen(wl.span_rad[0] - 0.05, wl.span_rad[1] + 0.05, wl.range_m) for wl in w.scene.walls
-             if wl.range_m < min(WALL_TRUST_M, w.vis("gate") * 1.2)]  # fmt: skip
-    search.look(mem, pose, math.radians(cam.hfov_deg), w.seen_range(sought), cam.camera_ahead_m, shadows, walls)
-    # What was remembered beyond a wall now seen cannot be there.
-    for wl in walls:
-        gone = [t for t in mem.tracks if wl.left_rad <= _cam_bearing(w, t) <= wl.right_rad
-                and _cam_range(w, t) > 1.5 * wl.range_m + 1.0]  # fmt: skip
-        mem.tracks = [t for t in mem.tracks if t not in gone]
-    return w
+        return bool(d.letter) or any(math.hypot(m.x - bx, m.y - by) < 0.7 for m in known.values())
 
+    unread = [d for d in boards if not is_known(d)]
+    seen = "; ".join(
+        describe(d) + (f" showing the letter {d.letter}" if d.letter else " (letter not readable yet)") for d in boards
+    ) or "no board"
+    said = f"I see {seen}." if image is not None else "The image does not decode, so I see nothing."
 
-def _cam_bearing(w: World, t: Track) -> float:
-    bx, by = w.body(t)
-    return math.atan2(by, bx - w.p.camera.camera_ahead_m)
+    def reply(c: Choice, done: bool = False, answer: str = "", extra: str = "") -> PolicyReply:
+        text = " ".join([said, extra, f"{c.why[0].upper()}{c.why[1:]}: {c.decision} {c.velocity}.", write_map(marks)])
+        return PolicyReply(reasoning=" ".join(text.split()), decision=c.decision, velocity=c.velocity,
+                           sub_task_done=done, mission_done=done, answer=answer)  # fmt: skip
 
-
-def _cam_range(w: World, t: Track) -> float:
-    bx, by = w.body(t)
-    return math.hypot(bx - w.p.camera.camera_ahead_m, by)
-
-
-def _sought_kind(mission: str) -> str:
-    spec = parse_mission(mission)
-    if isinstance(spec, str) or not spec.steps:
-        return "pillar"
-    kind = spec.steps[-1].target.kind
-    return kind if kind in ("pillar", "buoy", "board") else "gate"
-
-
-# --- what the mission asks ---------------------------------------------------------------------
-
-
-def _matches(t: Track, ref: TargetRef, confirmed: bool) -> bool:
-    """Whether a track is (confirmed: certainly; else: possibly) the object a reference names."""
-    if t.kind != ref.kind:
-        return False
-    if confirmed and not t.confirmed:
-        return False
-    if ref.colour:
-        if confirmed and t.colour != ref.colour:
-            return False
-        if not confirmed and t.colour and t.colour != ref.colour:
-            return False
-    if ref.letter:
-        if confirmed and t.letter != ref.letter:
-            return False
-        if not confirmed and t.letter and t.letter != ref.letter:
-            return False
-    return True
-
-
-def _from_start(mem: Memory, t: Track) -> tuple[float, float]:
-    """(distance, bearing) of a track seen from where the mission began, facing as it began."""
-    bx, by = mem.start.to_body(t.x, t.y)
-    return math.hypot(bx, by), math.atan2(by, bx)
-
-
-def _ranked(mem: Memory, ref: TargetRef, pool: list[Track]) -> list[Track]:
-    if ref.side:
-        pool = [t for t in pool if (_from_start(mem, t)[1] > 0) == (ref.side == "right")]
-    key = {"nearest": lambda t: _from_start(mem, t)[0], "farthest": lambda t: -_from_start(mem, t)[0],
-           "leftmost": lambda t: _from_start(mem, t)[1], "rightmost": lambda t: -_from_start(mem, t)[1]}.get(ref.rank)
-    if key is not None:
-        pool = sorted(pool, key=key)
-        return pool[ref.ordinal - 1 : ref.ordinal] if len(pool) >= ref.ordinal else []
-    if ref.rank == "middle":
-        by_dist = sorted(pool, key=lambda t: _from_start(mem, t)[0])
-        return [by_dist[len(by_dist) // 2]] if len(by_dist) >= 3 else []
-    return pool
-
-
-def _avoided(mem: Memory, spec: MissionSpec) -> dict[str, float]:
-    """Track name -> the clearance its avoid constraint asks (0: the default)."""
-    out: dict[str, float] = {}
-    for a in spec.avoid:
-        pool = [t for t in mem.tracks if _matches(t, dataclasses.replace(a.target, rank="", ordinal=1), False)]
-        chosen = pool if a.every or not a.target.rank else _ranked(mem, a.target, [t for t in pool if t.confirmed])
-        for t in chosen:
-            out[t.name] = max(out.get(t.name, 0.0), a.clearance_m)
-    return out
-
-
-def _landmark(w: World, t: Track, clearance: float | None = None) -> Landmark:
-    bx, by = w.body(t)
-    cam = w.p.camera
-    r = {"pillar": cam.pillar_radius_m, "buoy": cam.buoy_radius_m, "board": 0.35}.get(t.kind, 0.3)
-    margin = w.p.pass_margin_m if clearance is None else max(w.p.pass_margin_m, clearance + 0.15)
-    return Landmark(t.name, bx, by, "", r, margin, t.seen_now)
-
-
-def _wall_marks(w: World, within_m: float = 2.5) -> list[Landmark]:
-    """Cells where a wall was seen, near the vehicle, as small obstacles."""
-    out = []
-    idx = np.argwhere(w.mem.blocked)
-    for i, j in idx:
-        cx, cy = w.mem.centre(int(i), int(j))
-        bx, by = w.pose.to_body(cx, cy)
-        if math.hypot(bx, by) < within_m:
-            out.append(Landmark("wall", bx, by, "wall", 0.25, 0.1, True))
-    return out
-
-
-@dataclasses.dataclass
-class Outcome:
-    """What one mission step decided."""
-
-    choice: Choice
-    done: bool = False  # the step is done
-    answer: str = ""
-    say: str = ""  # what the step reports (goal, search, ...)
-
-
-def _side_from_plan(view: PromptView) -> str:
-    m = re.search(r"\bon its (left|right)\b", (view.sub_task + " " + view.plan + " " + view.mission).lower())
-    return m.group(1) if m else ""
-
-
-def _search_step(w: World, view: PromptView, what: str, near: tuple[float, float] | None = None) -> Outcome:
-    """Look where it has not looked yet; when all the reachable search area is seen: not there."""
-    mem, pose, p = w.mem, w.pose, w.p
-    share, left = search.coverage(mem, pose, p.search_radius_m)
-    wp = mem.waypoint
-    if wp is None or not search.unseen_at(mem, *wp):
-        wp = search.next_look(mem, pose, p.search_radius_m, near)
-        mem.waypoint = wp
-    if wp is None:
-        return Outcome(Choice(decision="hold", velocity="low", why=f"I have seen all of the search area I can reach "
-                                                                     f"({100 * share:.0f} %) and {what} is not in it"),
-                       done=True, answer=NOT_FOUND)  # fmt: skip
-    bx, by = pose.to_body(*wp)
-    dist, bearing = math.hypot(bx, by), math.atan2(by, bx)
-    sr = w.seen_range(_sought_kind(view.mission))
-    stats = f"{100 * share:.0f} % of the search area seen"
-    if dist < sr * 0.8:
-        # Close enough to see it: face it; a spot still unseen when faced is hidden: give it up.
-        if abs(bearing) < math.radians(25):
-            search.mark_seen(mem, *wp)
-            mem.waypoint = None
-            return Outcome(Choice(decision="hold", velocity="low", why=f"searching for {what}: the spot ({wp[0]:.1f}, "
-                                                                        f"{wp[1]:.1f}) is hidden from here; choosing another"),
-                           say=stats)  # fmt: skip
-        level = 2 if abs(bearing) > math.radians(47) else 1 if abs(bearing) > math.radians(28) else 0
-        turn = "right" if bearing > 0 else "left"
-        return Outcome(Choice(decision=turn, velocity=LEVELS[level],
-                              why=f"searching for {what}: turning to look at unseen water {math.degrees(abs(bearing)):.0f} "
-                                  f"deg {turn}"), say=stats)  # fmt: skip
-    goal = Landmark("search", bx, by, "search", 0.0, 0.0, False)
-    obstacles = [_landmark(w, t) for t in mem.tracks] + _wall_marks(w)
-    c = navigate(goal, obstacles, p, "", False, view.last_decision, w.max_level(), w.mem.reversals)
-    return Outcome(dataclasses.replace(c, why=f"searching for {what}: going to look at unseen water {dist:.1f} m "
-                                              f"{_dir(bearing)} ({c.why})"), say=stats)  # fmt: skip
-
-
-def _dir(bearing: float) -> str:
-    if abs(bearing) < math.radians(5):
-        return "ahead"
-    return f"{math.degrees(abs(bearing)):.0f} deg {'right' if bearing > 0 else 'left'}"
-
-
-def _stop_params(p: PolicyParams, kind: str) -> PolicyParams:
-    if kind == "buoy":
-        return dataclasses.replace(p, stop_surface_m=BUOY_STOP_SURFACE_M, min_surface_m=BUOY_MIN_SURFACE_M)
-    if kind == "board":
-        return dataclasses.replace(p, stop_surface_m=BOARD_STOP_RANGE_M, min_surface_m=0.25)
-    return p
-
-
-def _go_to(w: World, view: PromptView, spec: MissionSpec, step: Step) -> Outcome:
-    ref = step.target
-    mem, p = w.mem, w.p
-    what = ref.phrase()
-    avoid = _avoided(mem, spec)
-    side = _side_from_plan(view)
-    confirmed = _ranked(mem, ref, [t for t in mem.tracks if _matches(t, ref, True)])
-    goal: Track | None = None
-    say = ""
-    hidden: Landmark | None = None
-    if ref.rank == "farthest" and any(a.target.rank == "middle" for a in spec.avoid):
-        goal, hidden, say = _farthest_past_middle(w, ref)
-    elif confirmed:
-        goal = confirmed[0]
-        say = f"{goal.name} is {what} (seen {goal.hits} times)."
-    if goal is None and hidden is None:
-        candidates = [t for t in mem.tracks if _matches(t, ref, False) and not _matches(t, ref, True)]
-        if ref.rank and not ref.colour and not ref.letter:
-            candidates = [t for t in candidates if not t.confirmed]
-        if candidates:
-            t = min(candidates, key=lambda t: math.hypot(*w.body(t)))
-            goal = t
-            say = (f"{t.name} may be {what} ({t.kind} seen {t.hits} times, colour "
-                   f"{t.colour or _votes_text(t)}); I go closer to be sure.")  # fmt: skip
-    if goal is None and hidden is None:
-        seen = _seen_summary(mem)
-        out = _search_step(w, view, what)
-        if out.done:
-            out.say = f"I did not find {what}; I saw {seen}."
+    for d in boards:
+        if abs(d.bearing_rad) < math.radians(20) and d.range_m < 0.4:
+            return reply(Choice(decision="backward", velocity="low", why="a board is too close ahead; backing off"))
+    want = _goal(spec).letter
+    others = [m for m in known.values() if m.name != want]
+    if want and want in known:
+        goal = known[want]
+        if goal.dist() - cam.camera_ahead_m <= BOARD_STOP_RANGE_M + 0.05 and abs(goal.bearing()) < math.radians(25):
+            # Too close to see it whole any more: the map says it is right in front.
+            c = Choice(decision="hold", velocity="low", why="the board is right in front of me")
+            return reply(c, True, want, f"The board with the letter {want} is right in front of me.")
+        c = navigate(goal, others, _board_params(p, BOARD_STOP_RANGE_M), "", True, view.last_decision)
+        if c.reached:
+            return reply(c, True, want, f"The board with the letter {want} is right in front of me.")
+        return reply(c, False, "", f"The board with the letter {want} is the goal.")
+    if not want:
+        # Identify: the board in front (the nearest one), read from close enough to report.
+        near = min(boards, key=lambda d: d.range_m, default=None)
+        if near is not None and near.letter and near.range_m <= BOARD_READ_RANGE_M + 0.3:
+            c = Choice(decision="hold", velocity="low", why=f"I can read the board: the letter is {near.letter}")
+            return reply(c, True, near.letter)
+        read = [m for m in known.values() if m.dist() - cam.camera_ahead_m <= BOARD_READ_RANGE_M + 0.3]
+        if read:
+            # Read a little farther away, and now close enough to report (the letter may blur up close).
+            m = min(read, key=Landmark.dist)
+            c = Choice(decision="hold", velocity="low", why=f"I read this board before: the letter is {m.name}")
+            return reply(c, True, m.name)
+        if near is not None:
+            bx, by = near.body_xy(cam)
+            goal = Landmark("B", bx, by, "board")
+            c = navigate(goal, [], _board_params(p, BOARD_READ_RANGE_M - 0.2), "", True, view.last_decision)
+            if c.reached:  # as close as it should get and still no letter: look again a little closer
+                c = Choice(decision="forward", velocity="low", why="the letter is not readable yet; edging closer")
+            return reply(c, extra="I approach the board to read its letter.")
+        return reply(_search(view, marks), extra="I do not see the board yet.")
+    if unread:
+        # Boards stand side by side: from a couple of metres in front of the middle of those in view
+        # every letter is readable, so go there first, then closer to one still unread.
+        pts = [d.body_xy(cam) for d in boards if not d.clipped] or [d.body_xy(cam) for d in unread]
+        cx, cy = sum(x for x, _ in pts) / len(pts), sum(y for _, y in pts) / len(pts)
+        goal = Landmark("B", cx, cy, "board")
+        c = navigate(goal, others, _board_params(p, BOARD_SURVEY_RANGE_M), "", True, view.last_decision)
+        if c.reached or len(pts) == 1:
+            d = min(unread, key=lambda d: abs(d.bearing_rad))
+            bx, by = d.body_xy(cam)
+            goal = Landmark("B", bx, by, "board")
+            c = navigate(goal, others, _board_params(p, BOARD_READ_RANGE_M), "", True, view.last_decision)
+            if c.reached:
+                c = Choice(decision="forward", velocity="low", why="the letter is not readable yet; edging closer")
+        return reply(c, extra=f"I go closer to the boards whose letters I cannot read yet, looking for {want}.")
+    # Every board in view is read and none shows the letter: look further along the row, on the side
+    # away from the boards already read when they all lie on one side.
+    if others:
+        sides = {m.bearing() > 0 for m in others}
+        if view.last_decision in ("left", "right"):
+            turn = view.last_decision  # keep sweeping one way
+        elif len(sides) == 1:
+            turn = "left" if sides == {True} else "right"
         else:
-            out.say = f"I have not found {what} yet ({out.say}); I know of {seen}."
-        return out
-    sp = _stop_params(p, ref.kind)
-    obstacles = [_landmark(w, t, avoid.get(t.name)) for t in mem.tracks if goal is None or t is not goal]
-    for o in obstacles:
-        if avoid.get(o.name) is not None and any(a.target.rank == "middle" for a in spec.avoid):
-            o.role = "middle"
-    obstacles += _wall_marks(w)
-    if hidden is not None:
-        c = navigate(hidden, obstacles, sp, side, False, view.last_decision, w.max_level(), w.mem.reversals)
-        return Outcome(c, say=say)
-    assert goal is not None
-    lm = _landmark(w, goal)
-    c = navigate(lm, obstacles, sp, side, True, view.last_decision, w.max_level(), w.mem.reversals)
-    is_it = goal.confirmed and _matches(goal, dataclasses.replace(ref, rank="", side="", ordinal=1), True)
-    if c.reached and not is_it:
-        # In front of a candidate that is not confirmed yet: hold and look again.
-        c = Choice(decision="hold", velocity="low", why=f"looking at {goal.name} again to be sure it is {what}")
-    return Outcome(c, done=c.reached and is_it, say=say)
-
-
-def _votes_text(t: Track) -> str:
-    if not t.colours:
-        return "not named yet"
-    return "votes " + ", ".join(f"{k} {n}" for k, n in sorted(t.colours.items(), key=lambda kv: -kv[1]))
-
-
-def _seen_summary(mem: Memory) -> str:
-    known = [t for t in mem.tracks if t.confirmed]
-    if not known:
-        return "no object"
-    parts = []
-    for t in known:
-        d, b = _from_start(mem, t)
-        colour = t.colour or "unsure-coloured"
-        letter = f" with the letter {t.letter}" if t.letter else ""
-        parts.append(f"a {colour} {t.kind}{letter} {d:.1f} m from the start")
-    return ", ".join(parts)
-
-
-def _farthest_past_middle(w: World, ref: TargetRef) -> tuple[Track | None, Landmark | None, str]:
-    """'The farthest pillar, avoiding the middle one': with fewer than three in view the farthest
-    hides behind the one that looks farthest; go round that one until it shows."""
-    mem, p = w.mem, w.p
-    pool = [t for t in mem.tracks if _matches(t, dataclasses.replace(ref, rank="", ordinal=1), False) and t.hits >= 2]
-    ranked = sorted(pool, key=lambda t: _from_start(mem, t)[0])
-    if len(ranked) >= 3:
-        far = ranked[-1]
-        mem.note = ""
-        return far, None, f"{far.name} is the farthest of the {len(ranked)} pillars from the start; the middle one is {ranked[-2].name}."
-    if not ranked:
-        return None, None, ""
-    hider = ranked[-1]
-    if mem.note.startswith("hidden"):
-        hx, hy = (float(v) for v in mem.note.split()[1:3])
-    else:
-        d, _ = _from_start(mem, hider)
-        ux, uy = (hider.x - mem.start.x) / max(d, 1e-6), (hider.y - mem.start.y) / max(d, 1e-6)
-        hx, hy = hider.x + ux * p.hidden_behind_m, hider.y + uy * p.hidden_behind_m
-        mem.note = f"hidden {hx:.2f} {hy:.2f}"
-    bx, by = w.pose.to_body(hx, hy)
-    if math.hypot(bx, by) < 0.8:
-        mem.note = "nohidden"
-        return hider, None, f"No pillar showed up behind {hider.name}; the farthest I know, {hider.name}, is the goal."
-    if mem.note == "nohidden":
-        return hider, None, f"{hider.name} is the farthest pillar I know."
-    return None, Landmark("hidden", bx, by, "hidden", 0.0, 0.0, False), (
-        f"Fewer than three pillars are known, so the farthest is probably hidden behind the farthest I see "
-        f"({hider.name}, the middle one); I go around it.")  # fmt: skip
+            turn = "right"
+        c = Choice(decision=turn, velocity="low", why=f"no board in view shows {want}; looking further along")
+        return reply(c, extra=f"I have read {', '.join(sorted(m.name for m in others))}.")
+    return reply(_search(view, marks), extra=f"I do not see a board with the letter {want} yet.")
 
 
 GATE_EXIT_MARGIN_M = 0.5  # beyond the opening's far end before the gate counts as passed
+_GATE = re.compile(r"Gate: (passed|(\d+(?:\.\d+)?) m to go|ahead)")
 
 
-def _pass_through(w: World, view: PromptView, step: Step) -> Outcome:
+def _read_gate(text: str, decision: str, velocity: str, p: PolicyParams) -> float | None:
+    """How far is left to go through the gate (None: not found yet; <= 0: passed), from the last
+    reply, less the last command's forward step."""
+    m = _GATE.search(text)
+    if m is None or m.group(1) == "ahead":
+        return None
+    if m.group(1) == "passed":
+        return 0.0
+    to_go = float(m.group(2))
+    if decision == "forward" and velocity in LEVELS:
+        to_go -= p.forward_m[LEVELS.index(velocity)]
+    elif decision == "backward" and velocity in LEVELS:
+        to_go += p.forward_m[LEVELS.index(velocity)]
+    return max(to_go, 0.0) if to_go > 0.02 else 0.0
+
+
+def _decide_gate(view: PromptView, image: np.ndarray | None, marks: list[Landmark], p: PolicyParams,
+                 to_go: float | None) -> PolicyReply:  # fmt: skip
     """Through an opening in a wall: keep its centre ahead and count down the distance to its far end
     (measured from the opening's apparent width, then dead-reckoned once it fills the view)."""
-    mem, p = w.mem, w.p
-    to_go = mem.gate_to_go
-    if to_go is not None:
-        if view.last_decision == "forward" and view.last_velocity in LEVELS:
-            to_go -= p.forward_m[LEVELS.index(view.last_velocity)]
-        elif view.last_decision == "backward" and view.last_velocity in LEVELS:
-            to_go += p.forward_m[LEVELS.index(view.last_velocity)]
-        if to_go <= 0.02:
-            mem.gate_to_go = None
-            return Outcome(Choice(decision="hold", velocity="low", why="through the opening"), done=True,
-                           say="Gate: passed.")  # fmt: skip
-    gap = w.gap
+    gap = detect_gap(image, p.camera) if image is not None else None
     aim = math.radians(10.0)
     if gap is not None:
         seen = (f"I see an opening in the wall {math.degrees(abs(gap.bearing_rad)):.0f} deg "
@@ -772,155 +720,25 @@ def _pass_through(w: World, view: PromptView, step: Step) -> Outcome:
             to_go = measured if to_go is None else min(to_go, measured)
     else:
         seen = "I see no opening in a wall."
-    mem.gate_to_go = to_go
-    state = "Gate: ahead." if to_go is None else f"Gate: {to_go:.2f} m to go."
+
+    def reply(decision: str, velocity: str, why: str) -> PolicyReply:
+        state = "Gate: ahead." if to_go is None else f"Gate: {to_go:.2f} m to go."
+        text = f"{seen} {why[0].upper()}{why[1:]}: {decision} {velocity}. {state} {write_map(marks)}"
+        return PolicyReply(reasoning=text, decision=decision, velocity=velocity, sub_task_done=False, mission_done=False)
+
+    # A low turn is ~19 deg: inside the opening, or right after turning the other way, a smaller
+    # error is better left alone than overcorrected back and forth.
     tol = math.radians(20.0) if (to_go is not None and to_go < 2.5) else aim
     if gap is not None and abs(gap.bearing_rad) >= tol:
-        turn = "right" if gap.bearing_rad > 0 else "left"
-        if view.last_decision in ("left", "right") and view.last_decision != turn and abs(gap.bearing_rad) < 2 * tol:
-            return Outcome(Choice(decision="forward", velocity="low", why="just turned the other way; edging on through the opening"),
-                           say=f"{seen} {state}")  # fmt: skip
-        return Outcome(Choice(decision=turn, velocity="low", why="turning to line up with the opening"), say=f"{seen} {state}")
+        side = "right" if gap.bearing_rad > 0 else "left"
+        if view.last_decision in ("left", "right") and view.last_decision != side and abs(gap.bearing_rad) < 2 * tol:
+            return reply("forward", "low", "just turned the other way; edging on through the opening")
+        return reply(side, "low", "turning to line up with the opening")
     if gap is not None or to_go is not None:
         rem = to_go if to_go is not None else gap.range_m if gap is not None else 0.0
-        level = 2 if rem > 2.5 and gap is not None and abs(gap.bearing_rad) < math.radians(5) else 1
+        velocity = "high" if rem > 2.5 and gap is not None and abs(gap.bearing_rad) < math.radians(5) else "medium"
         if rem < 1.0:
-            level = 0
-        level = min(level, w.max_level())
-        return Outcome(Choice(decision="forward", velocity=LEVELS[level], why="going through the middle of the opening"),
-                       say=f"{seen} {state}")  # fmt: skip
-    out = _search_step(w, view, step.target.phrase())
-    if out.done:
-        # Everything seen and no opening: say so rather than declare the mission done.
-        out = Outcome(Choice(decision="right", velocity="low", why="no opening found anywhere I can reach; turning to look again"))
-        mem.seen[:] = False
-    out.say = f"{seen} {state} {out.say}"
-    return out
-
-
-def _read(w: World, view: PromptView, step: Step) -> Outcome:
-    """Get close enough to a board to read its letter over several frames, then report it."""
-    ref = step.target
-    mem, p = w.mem, w.p
-    boards = [t for t in mem.tracks if t.kind == "board" and _matches(t, dataclasses.replace(ref, letter=""), False)]
-    pick = _ranked(mem, dataclasses.replace(ref, letter=""), [t for t in boards if t.confirmed]) or boards
-    if not pick:
-        out = _search_step(w, view, ref.phrase())
-        out.say = f"I have not found {ref.phrase()} yet. {out.say}"
-        return out
-    t = min(pick, key=lambda t: math.hypot(*w.body(t)))
-    lm = _landmark(w, t)
-    dist = lm.dist() - p.camera.camera_ahead_m
-    if t.letter and t.confirmed and dist <= BOARD_READ_RANGE_M + 0.3:
-        return Outcome(Choice(decision="hold", velocity="low", why=f"I read the letter {t.letter} on {t.name}"),
-                       done=True, answer=t.letter, say=f"{t.name} shows the letter {t.letter} ({t.letters[t.letter]} reads).")  # fmt: skip
-    sp = _stop_params(p, "board")
-    sp = dataclasses.replace(sp, stop_surface_m=BOARD_READ_RANGE_M - 0.3)
-    obstacles = [_landmark(w, o) for o in mem.tracks if o is not t] + _wall_marks(w)
-    c = navigate(lm, obstacles, sp, "", True, view.last_decision, w.max_level(), w.mem.reversals)
-    if c.reached:
-        c = Choice(decision="hold", velocity="low", why="the letter is not read clearly yet; looking again")
-    reads = ", ".join(f"{k} {n}" for k, n in t.letters.items()) or "none yet"
-    return Outcome(c, say=f"I approach {t.name} to read its letter (reads: {reads}).")
-
-
-# --- the step ------------------------------------------------------------------------------------
-
-
-def _safety(w: World) -> Choice | None:
-    """Something right in front of the lens comes first, whatever the mission."""
-    s = w.scene
-    if s is None:
-        return None
-    if s.filled:
-        return Choice(decision="backward", velocity="low", why="a surface fills the whole view; backing off")
-    for d in s.detections:
-        if abs(d.bearing_rad) - d.half_angle_rad < math.radians(10) and d.surface_m < w.p.min_surface_m - 0.1:
-            return Choice(decision="backward", velocity="low", why=f"a {d.kind} is too close ahead; backing off")
-    for wl in s.walls:
-        if wl.range_m < 0.6 and wl.span_rad[0] < 0.3 and wl.span_rad[1] > -0.3:
-            return Choice(decision="backward", velocity="low", why="the tank wall is right ahead; backing off")
-    return None
-
-
-def _says(w: World) -> str:
-    if w.scene is None:
-        return "The image does not decode, so I see nothing."
-    seen = "; ".join(describe(d) + (f" showing the letter {d.letter}" if d.letter else "") for d in
-                     sorted(w.dets, key=lambda d: d.bearing_rad)) or "no object"  # fmt: skip
-    text = f"I see {seen}."
-    if w.ignored:
-        text += f" I ignore {'; '.join(w.ignored)}."
-    if w.gap is not None and w.gap.colour:
-        text += f" The wall around the opening is {w.gap.colour}."
-    for wl in w.scene.walls:
-        text += f" A tiled wall about {wl.range_m:.1f} m {_dir(wl.bearing_rad)}."
-    vis = w.vis("pillar")
-    text += (f" The water looks like {water.describe(w.water_ntu)} (~{w.water_ntu:g} NTU): I can see about "
-             f"{vis:.1f} m, so at most {LEVELS[w.max_level()]} speed forward.")  # fmt: skip
-    return text
-
-
-def decide(view: PromptView, image: np.ndarray | None, p: PolicyParams, contacts: Sequence[Contact] = ()) -> PolicyReply:
-    """One decision. `contacts`: another sensor's sightings this step (a sonar's), fused like the camera's."""
-    spec = parse_mission(view.mission)
-    w = perceive(view, image, p, contacts)
-    mem = w.mem
-
-    def reply(c: Choice, sub_done: bool = False, mission_done: bool = False, answer: str = "", extra: str = "") -> PolicyReply:
-        turns = ("left", "right")
-        undid = c.decision in turns and view.last_decision in turns and c.decision != view.last_decision
-        mem.reversals = mem.reversals + 1 if undid else 0 if c.decision != view.last_decision or c.decision not in turns else mem.reversals
-        text = " ".join([_says(w), extra, f"{c.why[0].upper()}{c.why[1:]}: {c.decision} {c.velocity}.", write_memory(mem)])
-        return PolicyReply(reasoning=" ".join(text.split()), decision=c.decision, velocity=c.velocity,  # type: ignore[arg-type]
-                           sub_task_done=sub_done, mission_done=mission_done, answer=answer)  # fmt: skip
-
-    if isinstance(spec, str):
-        return reply(Choice(decision="hold", velocity="low", why=f"I cannot act on this mission ({spec})"))
-    if image is None:
-        return reply(Choice(decision="hold", velocity="low", why="no usable image: holding"))
-    safe = _safety(w)
-    if safe is not None:
-        return reply(safe)
-    notes: list[str] = []
-    advanced = False
-    for _ in range(len(spec.steps)):
-        k = min(mem.step, len(spec.steps) - 1)
-        step = spec.steps[k]
-        head = f"Step {k + 1} of {len(spec.steps)}: {step.action.replace('_', ' ')} {step.target.phrase()}."
-        if step.action == "pass_through":
-            out = _pass_through(w, view, step)
-        elif step.action == "read":
-            out = _read(w, view, step)
-        else:
-            out = _go_to(w, view, spec, step)
-        notes += [head, out.say]
-        last = k == len(spec.steps) - 1
-        if out.done and out.answer == NOT_FOUND:
-            return reply(out.choice, False, True, NOT_FOUND, " ".join(notes))
-        if out.done and not last:
-            mem.step = k + 1
-            mem.waypoint = None
-            mem.note = ""
-            advanced = True
-            notes.append(f"Step {k + 1} is done.")
-            continue  # this step already works on the next one
-        if out.done and last:
-            return reply(out.choice, _sub_done(view, True), True, out.answer, " ".join(notes))
-        return reply(out.choice, _sub_done(view, advanced or _locate_done(view, out)), False, "", " ".join(notes))
-    return reply(Choice(decision="hold", velocity="low", why="nothing left to do"), False, False, "", " ".join(notes))
-
-
-def _locate_done(view: PromptView, out: Outcome) -> bool:
-    """A 'find X' sub-task of the plan is done once X is confirmed (the step goes on to approach it)."""
-    if not re.search(r"\b(find|locate|search|look for|identify|turn to)\b", view.sub_task.lower()):
-        return False
-    return " is the " in out.say or "is the farthest" in out.say
-
-
-def _sub_done(view: PromptView, done: bool) -> bool:
-    """The plan's pointer moves on with the mission's steps, but never past its last sub-task (the
-    mission's end is `mission_done`'s to say)."""
-    if view.mode != "dbm" or not done:
-        return False
-    return view.sub_count == 0 or view.sub_index < view.sub_count
+            velocity = "low"
+        return reply("forward", velocity, "going through the middle of the opening")
+    d = view.last_decision if view.last_decision in ("left", "right") else "right"
+    return reply(d, "low", "no opening in view; rotating to search")

@@ -1,23 +1,11 @@
-"""What the rule-based model sees in one camera image: objects against the water, by shape and colour (OpenCV, no I/O).
+"""What the rule-based model sees in one camera image: pillars (and round blobs) by colour (OpenCV, no I/O).
 
-Every object is found the same way whatever its colour: as a region whose colour (CIELAB, the
-lightness at half weight since the lamp and the vignetting vary it smoothly) differs from the water
-beside it, the water estimated from the frame itself with the objects masked out (a running median,
-then the water on either side interpolated across what stood out). Its colour is then named by
-`colour.classify` (the object's colour against that water, corrected for the water's cast), so a
-red pillar and a yellow buoy are found by the same detector and named apart afterwards.
-
-- pillars: vertical bands on the column profile (median over rows, so sensor noise does not
-  matter), their edges where the band falls to a share of its contrast; range from the apparent
-  angular width of a cylinder of known radius: D = r / sin(half angle);
-- buoys and boards: compact regions in 2-D; a board is a filled square panel (its letter read by
-  template correlation), a buoy a round blob; range from the apparent size of a known sphere or
-  panel;
-- walls: the opening in a barrier (`detect_gap`), and the tank's tiled walls from the spacing of
-  their grout lines (`detect_tiles`);
-- a surface right in front of the lens (`Scene.filled`).
-
-Only the image and the camera's field of view are used: no scenario, no simulator state.
+Pillars are vertical bands that stand out from the water in a colour score (yellowness
+(R+G)/2 - B by default; red, orange, blue or green when the mission names them), found on a column
+profile (median over rows, so sensor noise does not matter) above a local water baseline, with
+their edges where the band falls to a share of its contrast. Range comes from the apparent angular
+width of a cylinder of known radius: D = r / sin(half angle). Only the image and the camera's field
+of view are used: no scenario, no simulator state.
 """
 
 from __future__ import annotations
@@ -29,7 +17,6 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from services.heuristic_vlm import colour as colours
 from shared import frames
 
 Kind = Literal["pillar", "board", "buoy"]
@@ -40,7 +27,6 @@ class CameraModel:
     hfov_deg: float = 80.0  # horizontal field of view of the forward camera
     pillar_radius_m: float = 0.25  # known size of the mission's pillars
     buoy_radius_m: float = 0.2
-    board_width_m: float = 0.8
     camera_ahead_m: float = 0.2  # camera in front of the body origin
 
 
@@ -54,14 +40,11 @@ class Detection:
     half_angle_rad: float
     range_m: float  # camera to the object's centre
     surface_m: float  # camera to the object's surface
-    contrast: float  # colour difference from the water (CIELAB units)
+    contrast: float  # peak yellowness over the water
     clipped: bool  # touches the image border: the width (so the range) is a bound
     occluded: bool  # shares an edge with a nearer object
     letter: str = ""
-    colour: str = ""  # the named colour, "" when not sure
-    colour_conf: float = 0.0
-    hue_deg: float = 0.0  # the corrected hue, for the reasoning
-    chroma: tuple[float, float, float] = (0.0, 0.0, 0.0)  # colour.features: what the colour was named from
+    colour: str = "yellow"
 
     def body_xy(self, cam: CameraModel) -> tuple[float, float]:
         """Centre in the body frame (x forward, y right), m."""
@@ -72,40 +55,24 @@ class Detection:
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
-class Wall:
-    """A tiled tank wall: its grout lines' spacing gives its range."""
-
-    bearing_rad: float
-    range_m: float
-    span_rad: tuple[float, float]  # left and right bearing of the part seen
-
-
-@dataclasses.dataclass(frozen=True, kw_only=True)
 class Scene:
     detections: tuple[Detection, ...]
     width_px: int
     height_px: int
-    background: float  # lightness of the water (CIELAB L)
+    background: float  # yellowness of the water
     noise: float
-    filled: bool  # a surface fills the view: something is right in front of the camera
-    walls: tuple[Wall, ...] = ()
-    water_ntu: float = 0.5  # the water class the colours were named for
+    filled: bool  # a yellow surface fills the view: something is right in front of the camera
 
     def pillars(self) -> list[Detection]:
         return [d for d in self.detections if d.kind == "pillar"]
 
-    def of_kind(self, kind: str) -> list[Detection]:
-        return [d for d in self.detections if d.kind == kind]
-
 
 ANALYSIS_WIDTH_PX = 320
-MIN_CONTRAST = 6.0  # CIELAB difference from the water below which a band is water texture
+MIN_CONTRAST = 9.0  # yellowness units (8-bit), below which a band is water texture
 MAX_RANGE_M = 12.0
+MIN_HUE_SCORE = 10.0  # red/blue/...: the band must really be that hue, not just less water-coloured
 EDGE_FRACTION = 0.35  # edges where the band falls to this share of its contrast (lower: ranges err short, the safe side)
 PEAKED_EDGE_FRACTION = 0.12
-L_WEIGHT = 0.5  # lightness counts half: the lamp and the vignetting vary it smoothly over the view
-MAX_PILLAR_WIDTH_FRAC = 0.6  # a band wider than this is a wall or a surface, not a pillar
-HALO_RATIO = 3.0
 
 
 def decode_image(data: bytes) -> np.ndarray | None:
@@ -116,81 +83,29 @@ def decode_image(data: bytes) -> np.ndarray | None:
         return None
 
 
-def _analysis(bgr: np.ndarray) -> np.ndarray:
-    h0, w0 = bgr.shape[:2]
-    if w0 > ANALYSIS_WIDTH_PX:
-        scale = ANALYSIS_WIDTH_PX / w0
-        bgr = cv2.resize(bgr, (ANALYSIS_WIDTH_PX, max(8, round(h0 * scale))), interpolation=cv2.INTER_AREA)
-    return bgr
+def yellowness(bgr: np.ndarray) -> np.ndarray:
+    f = bgr.astype(np.float32)
+    return (f[..., 2] + f[..., 1]) * 0.5 - f[..., 0]
 
 
-def to_lab(bgr: np.ndarray) -> np.ndarray:
-    """CIELAB (L 0..100, a, b) of 8-bit BGR, float32."""
-    return cv2.cvtColor(np.ascontiguousarray(bgr, np.float32) / 255.0, cv2.COLOR_BGR2Lab)
+def colour_score(bgr: np.ndarray, colour: str) -> np.ndarray:
+    """How much each pixel looks like `colour` rather than blue-green water (8-bit units)."""
+    if colour == "yellow":
+        return yellowness(bgr)
+    f = bgr.astype(np.float32)
+    b, g, r = f[..., 0], f[..., 1], f[..., 2]
+    if colour == "red":
+        return r - np.maximum(g, b)
+    if colour == "orange":
+        return r - b
+    if colour == "blue":
+        return b - np.maximum(r, g)
+    if colour == "green":
+        return g - np.maximum(r, b)
+    raise ValueError(f"no colour score for {colour!r}")
 
 
-def delta_e(lab: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    d = lab - ref
-    return np.sqrt((L_WEIGHT * d[..., 0]) ** 2 + d[..., 1] ** 2 + d[..., 2] ** 2)
-
-
-def _running_median(prof: np.ndarray, k: int) -> np.ndarray:
-    """Per-channel running median of a (w, c) profile, window k (edge-padded)."""
-    half = k // 2
-    pad = np.pad(prof, ((half, half), (0, 0)), mode="edge")
-    win = np.lib.stride_tricks.sliding_window_view(pad, k, axis=0)  # (w, c, k)
-    return np.median(win, axis=2)
-
-
-def _edge_segments(lab: np.ndarray, noise_floor: float) -> np.ndarray:
-    """Columns of the profile that lie between two sharp colour edges and differ from the columns on
-    both sides of them: objects, however wide (a near pillar spoils any running median)."""
-    w = lab.shape[0]
-    if w < 12:
-        return np.zeros(w, bool)
-    grad = np.zeros(w, np.float32)
-    grad[2:-2] = delta_e(lab[4:], lab[:-4])
-    thr = max(MIN_CONTRAST, 6.0 * noise_floor)
-    peaks = [i for i in range(1, w - 1) if grad[i] >= thr and grad[i] >= grad[i - 1] and grad[i] > grad[i + 1]]
-    cuts = [0, *peaks, w]
-    segs = [(a, b) for a, b in zip(cuts[:-1], cuts[1:], strict=True) if b - a >= 2]
-    out = np.zeros(w, bool)
-    means = [lab[a:b].mean(axis=0) for a, b in segs]
-    for k, (a, b) in enumerate(segs):
-        if b - a > MAX_PILLAR_WIDTH_FRAC * w:
-            continue
-        if k == 0 or k == len(segs) - 1:
-            # At the border there is one side to compare with: an object cut by the edge is the narrower.
-            j = 1 if k == 0 else k - 1
-            if 0 <= j < len(segs) and j != k and b - a < min(segs[j][1] - segs[j][0], 0.3 * w) \
-                    and float(delta_e(means[k], means[j])) > thr:
-                out[a:b] = True
-            continue
-        near = [means[k - 1], means[k + 1]]
-        if all(float(delta_e(means[k], m)) > thr for m in near):
-            out[a:b] = True
-    return out
-
-
-def _water_profile(prof_bgr: np.ndarray, noise_floor: float) -> tuple[np.ndarray, np.ndarray]:
-    """The water's colour under each column (BGR and Lab) with what stands out masked: a wide
-    running median first, then the water columns on either side interpolated across each object."""
-    w = prof_bgr.shape[0]
-    k = max(3, int(w * 0.8) | 1)
-    lab = to_lab(prof_bgr.reshape(1, w, 3)).reshape(w, 3)
-    bg0 = _running_median(lab, k)
-    d0 = delta_e(lab, bg0)
-    obj = (d0 > max(MIN_CONTRAST * 0.7, 4.0 * noise_floor)) | _edge_segments(lab, noise_floor)
-    obj = cv2.dilate(obj.astype(np.uint8).reshape(1, -1), np.ones((1, 7), np.uint8)).ravel().astype(bool)
-    water = ~obj
-    cols = np.arange(w, dtype=np.float32)
-    if water.sum() >= max(8, int(0.1 * w)):
-        bg_bgr = np.stack([np.interp(cols, cols[water], prof_bgr[water, c]) for c in range(3)], axis=1)
-    else:
-        bg_bgr = np.repeat(np.median(prof_bgr, axis=0, keepdims=True), w, axis=0)
-    sm = max(3, (w // 16) | 1)
-    bg_bgr = cv2.blur(bg_bgr.reshape(1, w, 3).astype(np.float32), (sm, 1), borderType=cv2.BORDER_REPLICATE).reshape(w, 3)
-    return bg_bgr, to_lab(bg_bgr.reshape(1, w, 3)).reshape(w, 3)
+COLOURS = ("yellow", "red", "orange", "blue", "green")
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -233,6 +148,18 @@ def _split_run(prof: np.ndarray, a: int, b: int, bg: float, min_dip: float) -> l
 DEFAULT_CAMERA = CameraModel()
 
 
+def _baseline(prof: np.ndarray) -> np.ndarray:
+    """The water's yellowness under each column: a wide grey opening of the profile (objects
+    narrower than half the image are removed), so an uneven background (vignetting, the lamp,
+    an enhancer's colour cast) does not read as objects."""
+    w = prof.size
+    k = max(3, int(w * 0.8) | 1)
+    pad = np.pad(prof.astype(np.float32), (k, k), mode="edge").reshape(1, -1)
+    kernel = np.ones((1, k), np.uint8)
+    opened = cv2.dilate(cv2.erode(pad, kernel), kernel).ravel()[k:-k]
+    return np.minimum(opened, float(np.percentile(prof, 50)))
+
+
 def _edge(prof: np.ndarray, i_in: int, i_out: int, half: float) -> float:
     """Sub-pixel position (column boundaries at integers) where the profile crosses `half`
     between column i_in (>= half) and its neighbour i_out (< half)."""
@@ -267,67 +194,48 @@ def _edges(rel: np.ndarray, a: int, b: int, w: int, level: float) -> tuple[float
     return left, right, lo, hi
 
 
-def _focal_px(w: int, cam: CameraModel) -> float:
-    return (w / 2.0) / math.tan(math.radians(cam.hfov_deg) / 2.0)
+def detect(bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, colours: tuple[str, ...] = ("yellow",)) -> Scene:
+    """Objects of the given colours (the mission's; yellow when it names none)."""
+    h0, w0 = bgr.shape[:2]
+    if w0 > ANALYSIS_WIDTH_PX:
+        scale = ANALYSIS_WIDTH_PX / w0
+        bgr = cv2.resize(bgr, (ANALYSIS_WIDTH_PX, max(8, round(h0 * scale))), interpolation=cv2.INTER_AREA)
+    scenes = [_detect_colour(bgr, cam, c) for c in dict.fromkeys(colours or ("yellow",))]
+    first = scenes[0]
+    if len(scenes) == 1:
+        return first
+    # One band can score for two colours (yellow is also reddish): the stronger reading wins.
+    merged: list[Detection] = []
+    for d in sorted((d for sc in scenes for d in sc.detections), key=lambda d: -d.contrast):
+        overlap = any(min(d.x1_px, o.x1_px) - max(d.x0_px, o.x0_px) > 0.5 * min(d.x1_px - d.x0_px, o.x1_px - o.x0_px)
+                      for o in merged)  # fmt: skip
+        if not overlap:
+            merged.append(d)
+    merged.sort(key=lambda d: d.x0_px)
+    return dataclasses.replace(first, detections=tuple(merged), filled=any(sc.filled for sc in scenes))
 
 
-def _name(o: np.ndarray, w: np.ndarray, water_ntu: float, kind: str) -> dict[str, object]:
-    """The Detection fields of an object's colour (mean `o` against the water `w` beside it)."""
-    reading = colours.classify(o, w, water_ntu, kind)
-    f = colours.features(o, w)
-    return {"colour": reading.name, "colour_conf": reading.confidence, "hue_deg": colours.hue_deg(o, w),
-            "chroma": (round(float(f[0]), 4), round(float(f[1]), 4), round(float(f[2]), 4))}
-
-
-def detect(bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, water_ntu: float = 0.5) -> Scene:
-    """Every object in view, whatever its colour: pillars, buoys and boards, each with its named
-    colour for water of class `water_ntu` (the policy's estimate, `water.py`), and the tank walls."""
-    bgr = _analysis(bgr)
-    lab = to_lab(bgr)
-    walls, grout = _tiles(bgr, cam)
-    pillars, water_l, noise, filled, prof_rel = _pillars(bgr, lab, cam, water_ntu)
-    # A tiled wall's grout lines are thin dark bands from floor to surface: not pillars.
-    pillars = [p for p in pillars if not any(p.x0_px - 3 <= g <= p.x1_px + 3 for g in grout) or p.x1_px - p.x0_px > 12]
-    compact = _compact(bgr, lab, cam, water_ntu, pillars)
-    # A weak band over or beside a much stronger object is the enhancer's halo around it (its dehazing
-    # and colour balance act locally and tint the water nearby the opposite way), not an object.
-    def halo(p: Detection) -> bool:
-        for c in (*compact, *pillars):
-            if c is p:
-                continue
-            gap = max(c.x0_px - p.x1_px, p.x0_px - c.x1_px)
-            near = gap < max(c.x1_px - c.x0_px, 20.0)
-            if near and (p.contrast < 0.5 * c.contrast if gap < 0 else p.contrast < c.contrast / HALO_RATIO):
-                return True
-        return False
-
-    pillars = [p for p in pillars if not halo(p)]
-    dets = sorted([*pillars, *compact], key=lambda d: d.x0_px)
+def _detect_colour(bgr: np.ndarray, cam: CameraModel, colour: str) -> Scene:
     h, w = bgr.shape[:2]
-    return Scene(detections=tuple(dets), width_px=w, height_px=h, background=water_l, noise=noise, filled=filled,
-                 walls=tuple(walls), water_ntu=water_ntu)  # fmt: skip
-
-
-def _pillars(bgr: np.ndarray, lab: np.ndarray, cam: CameraModel,
-             water_ntu: float) -> tuple[list[Detection], float, float, bool, np.ndarray]:  # fmt: skip
-    h, w = bgr.shape[:2]
-    r0, r1 = int(0.1 * h), max(int(0.9 * h), int(0.1 * h) + 1)
-    prof_bgr = np.median(bgr[r0:r1:3].astype(np.float32), axis=0)  # every 3rd row: as robust, 3x faster
-    prof_bgr = cv2.GaussianBlur(prof_bgr.reshape(1, w, 3), (3, 1), 0).reshape(w, 3)
-    prof_lab = to_lab(prof_bgr.reshape(1, w, 3)).reshape(w, 3)
-    noise = float(np.median(delta_e(prof_lab[1:], prof_lab[:-1]))) * 1.5 + 1e-3
-    bg_bgr, bg_lab = _water_profile(prof_bgr, noise)
-    rel = delta_e(prof_lab, bg_lab)
+    y = colour_score(bgr, colour)
+    band = y[int(0.1 * h) : max(int(0.9 * h), int(0.1 * h) + 1)]
+    prof = np.median(band, axis=0)
+    prof = cv2.GaussianBlur(prof.reshape(1, -1).astype(np.float32), (3, 1), 0).ravel()
+    # Things of the opposite hue (a blue pillar on a red score) dip far below the water; they must
+    # not drag the water level down, or the water itself would read as an object.
+    base = _baseline(np.maximum(prof, np.float32(np.percentile(prof, 25))))
+    rel = prof - base  # score above the local water
+    bg = float(np.median(base))
+    noise = float(np.median(np.abs(np.diff(prof)))) * 1.5 + 1e-3
     thresh = max(MIN_CONTRAST, 6.0 * noise, 0.12 * float(rel.max()))
-    f_px = _focal_px(w, cam)
-    chroma = float(np.median(np.hypot(prof_lab[:, 1], prof_lab[:, 2])))
-    lightness = float(np.median(prof_lab[:, 0]))
-    # A coloured or lit surface filling the view: no water left to compare with.
-    filled = bool(float(rel.max()) < MIN_CONTRAST * 2.0 and chroma > 30.0 and lightness > 35.0)
+    f_px = (w / 2.0) / math.tan(math.radians(cam.hfov_deg) / 2.0)
+
+    # A yellow surface filling the view: nothing water-like left to compare with.
+    filled = bool(float(np.percentile(prof, 10)) > 25.0 and float(rel.max()) < MIN_CONTRAST * 3)
 
     pieces: list[tuple[int, int]] = []
     for a, b in _runs(rel > thresh):
-        pieces.extend(_split_run(rel, a, b, 0.0, max(3.0, 4.0 * noise)))
+        pieces.extend(_split_run(rel, a, b, 0.0, max(4.0, 4.0 * noise)))
     pieces.sort()
     dets: list[Detection] = []
     for i, (a, b) in enumerate(pieces):
@@ -335,205 +243,58 @@ def _pillars(bgr: np.ndarray, lab: np.ndarray, cam: CameraModel,
         contrast = float(seg.max())
         if contrast < MIN_CONTRAST or b - a < 3:
             continue  # a band of one or two columns is noise or a wall seam
+        if colour != "yellow" and (contrast < 2.0 * MIN_CONTRAST or float(prof[a:b].max()) < MIN_HUE_SCORE):
+            # An enhancer's colour cast makes soft humps in the other hues over water that is still
+            # not that colour; an object of the colour scores positive in absolute terms.
+            continue
         left, right, lo, hi = _edges(rel, a, b, w, EDGE_FRACTION * contrast)
         l2, r2, lo2, hi2 = _edges(rel, a, b, w, PEAKED_EDGE_FRACTION * contrast)
         if (r2 - l2) > 1.4 * (right - left):
             # A peaked band (the lamp's hot spot on a near pillar in murky water): its flanks are
             # the pillar's edges; taking the narrow lit part would put the pillar farther than it is.
             left, right, lo, hi = l2, r2, lo2, hi2
-        clipped = left <= 0.5 or right >= w - 0.5
-        if right - left > MAX_PILLAR_WIDTH_FRAC * w:
-            continue  # a wall or a surface across the view, not a pillar
+        half = EDGE_FRACTION * contrast
         mid = (lo + hi) // 2
         cols = slice(max(lo, mid - 1), min(hi + 1, mid + 2))
-        # Row by row against the water beside it at the same height (the water is not the same colour
-        # from the surface down to the floor): a pillar differs at every row, a buoy or a board only at its own.
-        side = _side_columns(rel, thresh, int(math.floor(left)), int(math.ceil(right)), w)
-        beside = np.median(lab[:, side], axis=1) if side else np.repeat(bg_lab[mid][None], h, axis=0)
-        column = delta_e(np.median(lab[:, cols], axis=1), beside)
-        on = column > max(EDGE_FRACTION * contrast, MIN_CONTRAST)
-        if float(np.mean(on[r0:r1])) < 0.5:
-            continue  # not a vertical band from floor to surface: a buoy or a board (found in 2-D)
+        column = np.median(y[:, cols], axis=1) - float(base[mid])
+        vertical = float(np.mean(column > half))
+        clipped = left <= 0.5 or right >= w - 0.5
+        kind: Kind = "pillar" if vertical >= 0.5 else "buoy"
         touching = (i > 0 and pieces[i - 1][1] >= a) or (i + 1 < len(pieces) and pieces[i + 1][0] <= b)
         th_l = math.atan((left - w / 2.0) / f_px)
         th_r = math.atan((right - w / 2.0) / f_px)
         half_angle = max((th_r - th_l) / 2.0, 1e-3)
-        rng = cam.pillar_radius_m / math.sin(min(half_angle, 1.5))
+        radius = cam.pillar_radius_m if kind == "pillar" else cam.buoy_radius_m
+        rng = radius / math.sin(min(half_angle, 1.5))
         if rng > MAX_RANGE_M:
             continue  # too thin to be an object of the known size at any range we can see through
-        o, wat = _band_colours(bgr, rel, thresh, on, int(math.floor(left)), int(math.ceil(right)), lo, hi, bg_bgr)
-        dets.append(Detection(kind="pillar", x0_px=left, x1_px=right, width_px=w, bearing_rad=(th_l + th_r) / 2.0,
-                              half_angle_rad=half_angle, range_m=rng, surface_m=max(rng - cam.pillar_radius_m, 0.0),
-                              contrast=contrast, clipped=clipped, occluded=touching,
-                              **_name(o, wat, water_ntu, "pillar")))  # type: ignore[arg-type]  # fmt: skip
-    # A weak band that shares an edge with a much stronger one is the enhancer's halo beside it
-    # (its dehazing and colour balance act locally), not an object.
-    dets = [d for d in dets if not any(o is not d and o.contrast > HALO_RATIO * d.contrast
-                                       and min(abs(o.x1_px - d.x0_px), abs(o.x0_px - d.x1_px)) < 3 for o in dets)]
+        dets.append(
+            Detection(
+                kind=kind,
+                x0_px=left,
+                x1_px=right,
+                width_px=w,
+                bearing_rad=(th_l + th_r) / 2.0,
+                half_angle_rad=half_angle,
+                range_m=rng,
+                surface_m=max(rng - radius, 0.0),
+                contrast=contrast,
+                clipped=clipped,
+                occluded=touching,
+                colour=colour,
+            )
+        )
     # A band that shares an edge with a nearer band is the occluded one.
     out: list[Detection] = []
     for d in dets:
         if d.occluded:
-            nearer = any(o is not d and o.range_m < d.range_m and min(abs(o.x1_px - d.x0_px), abs(o.x0_px - d.x1_px)) < 3
-                         for o in dets)  # fmt: skip
+            nearer = any(
+                o is not d and o.range_m < d.range_m and min(abs(o.x1_px - d.x0_px), abs(o.x0_px - d.x1_px)) < 3
+                for o in dets
+            )
             d = dataclasses.replace(d, occluded=nearer)
         out.append(d)
-    return out, float(np.median(bg_lab[:, 0])), noise, filled, rel
-
-
-def _side_columns(rel: np.ndarray, thresh: float, x0: int, x1: int, w: int) -> list[int]:
-    """Water columns just left and right of a band (none that belong to another object)."""
-    return [c for c in (*range(x0 - 8, x0 - 2), *range(x1 + 2, x1 + 8)) if 0 <= c < w and rel[c] < thresh]
-
-
-def _band_colours(bgr: np.ndarray, rel: np.ndarray, thresh: float, rows: np.ndarray, x0: int, x1: int, lo: int,
-                  hi: int, bg_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
-    """Mean colour of a band's core (the middle half of its columns, at the rows that stand out) and of
-    the water beside it at the same rows, a little away from its edges (the blur and the enhancer's
-    halo sit right at them)."""
-    h, w = bgr.shape[:2]
-    rows = rows if rows.any() else np.ones(h, bool)
-    q = max(0, (hi - lo) // 4)
-    core = bgr[rows, max(lo + q, 0) : max(hi + 1 - q, lo + q + 1)].reshape(-1, 3).astype(np.float32)
-    gap = max(4, (x1 - x0) // 4)
-    side = [c for c in (*range(x0 - gap - 10, x0 - gap), *range(x1 + gap, x1 + gap + 10)) if 0 <= c < w and rel[c] < thresh]
-    if side:
-        water = bgr[rows][:, side].reshape(-1, 3).astype(np.float32).mean(axis=0)
-    else:
-        water = bg_bgr[max(lo, 0) : hi + 1].mean(axis=0)
-    return core.mean(axis=0), water
-
-
-def _blob_colours(bgr: np.ndarray, de: np.ndarray, thr: float, x: int, y: int, bw: int, bh: int,
-                  comp: np.ndarray, contrast: float, water: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
-    """Mean colour of a compact object's most distinct pixels (a board's dark letter left out) and of
-    the water in a ring around it (not another object)."""
-    h, w = bgr.shape[:2]
-    box = bgr[y : y + bh, x : x + bw].astype(np.float32)
-    strong = comp & (de[y : y + bh, x : x + bw] >= 0.5 * contrast)
-    o = box[strong].mean(axis=0) if strong.sum() >= 3 else box[comp].mean(axis=0)
-    pad = max(4, min(bw, bh) // 2)
-    y0, y1, x0, x1 = max(0, y - pad), min(h, y + bh + pad), max(0, x - pad), min(w, x + bw + pad)
-    ring = np.ones((y1 - y0, x1 - x0), bool)
-    ring[y - y0 : y - y0 + bh, x - x0 : x - x0 + bw] = False
-    ring &= de[y0:y1, x0:x1] < thr
-    if ring.sum() >= 8:
-        return o, bgr[y0:y1, x0:x1][ring].astype(np.float32).mean(axis=0)
-    return o, water[y : y + bh, x : x + bw][comp].mean(axis=0)
-
-
-BLOB_MIN_CONTRAST = 7.0  # CIELAB difference from the local water
-BLOB_MAX_HEIGHT_FRAC = 0.55  # taller than this is a pillar, not a buoy or a board
-BOARD_FILL = 0.86  # a panel fills its bounding box; a sphere ~0.79 of it
-BOARD_MAX_RANGE_M = 9.0
-BOARD_READ_MAX_RANGE_M = 4.0  # a letter read from farther is a guess
-
-
-def _local_water(bgr: np.ndarray) -> np.ndarray:
-    """The water's colour at every pixel with compact objects left out: a median, then a blur of
-    the pixels that did not stand out from it (at a quarter of the resolution)."""
-    h, w = bgr.shape[:2]
-    q = cv2.resize(bgr, (max(8, w // 4), max(8, h // 4)), interpolation=cv2.INTER_AREA)
-    k = max(5, (min(q.shape[:2]) // 2) | 1)
-    med = cv2.medianBlur(q, k)
-    de = delta_e(to_lab(q), to_lab(med))
-    noise = float(np.median(de)) * 1.5 + 1e-3
-    keep = (de < max(BLOB_MIN_CONTRAST * 0.7, 3.0 * noise)).astype(np.float32)
-    keep = cv2.erode(keep, np.ones((3, 3), np.uint8))
-    kb = max(3, (q.shape[1] // 3) | 1)
-    num = cv2.blur(q.astype(np.float32) * keep[..., None], (kb, kb), borderType=cv2.BORDER_REFLECT)
-    den = cv2.blur(keep, (kb, kb), borderType=cv2.BORDER_REFLECT)[..., None]
-    bg = np.where(den > 0.05, num / np.maximum(den, 1e-6), med.astype(np.float32))
-    return cv2.resize(bg, (w, h), interpolation=cv2.INTER_LINEAR)
-
-
-def _filled(mask: np.ndarray) -> np.ndarray:
-    """The mask with its holes filled (a board's letter, a buoy's specular spot): outer contours drawn solid."""
-    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    out = np.zeros(mask.shape, np.uint8)
-    cv2.drawContours(out, contours, -1, 1, thickness=cv2.FILLED)
-    return out.astype(bool)
-
-
-def _compact(bgr: np.ndarray, lab: np.ndarray, cam: CameraModel, water_ntu: float,
-             pillars: list[Detection]) -> list[Detection]:  # fmt: skip
-    """Buoys and boards: compact regions that stand out from the local water."""
-    h, w = bgr.shape[:2]
-    water = _local_water(bgr)
-    # Sensor noise (raised by the enhancer's gains) averaged out first: objects span many pixels.
-    de = delta_e(cv2.GaussianBlur(lab, (5, 5), 0), to_lab(water))
-    noise = float(np.median(de)) * 1.5 + 1e-3
-    thr = max(BLOB_MIN_CONTRAST * 0.6, 3.0 * noise)
-    mask = (de > thr).astype(np.uint8)
-    mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))  # a board's dark letter
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    f_px = _focal_px(w, cam)
-    gray_full = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
-    out: list[Detection] = []
-    for i in range(1, n):
-        x, y, bw, bh, area = (int(v) for v in stats[i])
-        if area < 5 or bh > BLOB_MAX_HEIGHT_FRAC * h or bw > 0.6 * w or not 0.4 <= bw / max(bh, 1) <= 2.5:
-            continue
-        if (y <= 0 or y + bh >= h) and bh < 0.3 * h:
-            continue  # a sliver of the surface or the floor at the border
-        if any(min(x + bw, d.x1_px) - max(x, d.x0_px) > 0.6 * bw for d in pillars):
-            continue  # part of a pillar already found on the column profile
-        comp = labels[y : y + bh, x : x + bw] == i
-        contrast = float(de[y : y + bh, x : x + bw][comp].max())
-        if contrast < max(BLOB_MIN_CONTRAST, 5.0 * noise):
-            continue
-        # Its size where it stands out by a share of its own contrast (the low threshold that found it
-        # also takes in the blur's skirt and the enhancer's halo, which would read as nearer).
-        core = comp & (de[y : y + bh, x : x + bw] >= EDGE_FRACTION * contrast)
-        ys, xs = np.nonzero(core)
-        if ys.size < 4:
-            continue
-        x, y, bw, bh = x + int(xs.min()), y + int(ys.min()), int(np.ptp(xs)) + 1, int(np.ptp(ys)) + 1
-        comp = core[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1]
-        comp = _filled(cv2.morphologyEx(comp.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)))
-        if not 0.4 <= bw / max(bh, 1) <= 2.5:
-            continue
-        fill = float(comp.mean())
-        if fill < 0.5:
-            continue  # a ragged patch (the floor's grid, the surface's glitter), not an object
-        kind: Kind = "board" if (fill >= BOARD_FILL and min(bw, bh) >= 6) else "buoy"
-        letter = ""
-        if kind == "board" and bw >= 8:
-            letter, _ = read_letter(gray_full[y : y + bh, x : x + bw])
-        elif min(bw, bh) >= 12:
-            # A panel seen at a slant fills less of its box: a readable letter still makes it a board.
-            letter, score = read_letter(gray_full[y : y + bh, x : x + bw])
-            if letter and score > 0.7:
-                kind = "board"
-            else:
-                letter = ""
-        left, right = float(x), float(x + bw)
-        if bw < 10:
-            left, right = left - 0.5, right + 0.5  # a small blob's threshold cuts the blur's skirt
-        th_l = math.atan((left - w / 2.0) / f_px)
-        th_r = math.atan((right - w / 2.0) / f_px)
-        half_angle = max((th_r - th_l) / 2.0, 1e-3)
-        if kind == "board":
-            rng = (cam.board_width_m / 2.0) / math.tan(min(half_angle, 1.5))
-            surface = rng
-            if rng > BOARD_MAX_RANGE_M:
-                continue
-            if rng > BOARD_READ_MAX_RANGE_M:
-                letter = ""
-        else:
-            rng = cam.buoy_radius_m / math.sin(min(half_angle, 1.5))
-            surface = max(rng - cam.buoy_radius_m, 0.0)
-            if rng > MAX_RANGE_M:
-                continue
-        o, wat = _blob_colours(bgr, de, thr, x, y, bw, bh, comp, contrast, water)
-        out.append(Detection(kind=kind, x0_px=left, x1_px=right, width_px=w, bearing_rad=(th_l + th_r) / 2.0,
-                             half_angle_rad=half_angle, range_m=rng, surface_m=surface, contrast=contrast,
-                             clipped=x <= 0 or x + bw >= w or y <= 0 or y + bh >= h, occluded=False, letter=letter,
-                             **_name(o, wat, water_ntu, kind)))  # type: ignore[arg-type]  # fmt: skip
-    # A patch inside a bigger one's span (a board's letter, a reflection) is not another object.
-    out = [d for d in out if not any(o is not d and o.x0_px <= d.x0_px and d.x1_px <= o.x1_px
-                                     and o.x1_px - o.x0_px > d.x1_px - d.x0_px for o in out)]  # fmt: skip
-    return out
+    return Scene(detections=tuple(out), width_px=w, height_px=h, background=bg, noise=noise, filled=filled)
 
 
 def describe(det: Detection) -> str:
@@ -541,69 +302,88 @@ def describe(det: Detection) -> str:
     ang = abs(math.degrees(det.bearing_rad))
     where = "straight ahead" if side == "ahead" else f"{ang:.0f} deg {side}"
     extra = " (cut by the image edge)" if det.clipped else (" (partly hidden)" if det.occluded else "")
-    name = f"{det.colour} {det.kind}" if det.colour else f"{det.kind} of unsure colour"
+    name = det.kind if det.colour == "yellow" else f"{det.colour} {det.kind}"
     article = "an" if name[0] in "aeiou" else "a"
     return f"{article} {name} {where}, about {det.surface_m:.1f} m away{extra}"
 
 
-TILE_M = 0.5  # the tank's wall tiles (the renderer's pool tiles)
+BLOB_MIN_CONTRAST = 8.0  # colour score over the local water, 8-bit units
+BLOB_MAX_HEIGHT_FRAC = 0.9  # taller than this is a pillar, not a buoy
 
 
-def detect_tiles(bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA) -> list[Wall]:
-    """A tiled wall ahead: vertical grout lines (dark, thin, evenly spaced) across the middle rows;
-    their spacing s (px) puts the wall at f * TILE_M / s."""
-    return _tiles(_analysis(bgr), cam)[0]
-
-
-def _tiles(bgr: np.ndarray, cam: CameraModel) -> tuple[list[Wall], list[int]]:
-    """(the wall, the columns of its grout lines)."""
+def detect_blobs(bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, colour: str = "orange") -> list[Detection]:
+    """Compact round blobs of `colour` (buoys): the colour score over a wide local average of the
+    water, thresholded, as connected components that are about as wide as tall and do not span the
+    view's height. Range from the apparent diameter of a sphere of known radius."""
+    h0, w0 = bgr.shape[:2]
+    if w0 > ANALYSIS_WIDTH_PX:
+        scale = ANALYSIS_WIDTH_PX / w0
+        bgr = cv2.resize(bgr, (ANALYSIS_WIDTH_PX, max(8, round(h0 * scale))), interpolation=cv2.INTER_AREA)
     h, w = bgr.shape[:2]
-    gray = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY).astype(np.float32)
-    band = gray[int(0.4 * h) : int(0.6 * h)]
-    prof = np.median(band, axis=0)
-    hp = prof - cv2.blur(prof.reshape(1, -1), (9, 1), borderType=cv2.BORDER_REPLICATE).ravel()
-    noise = float(np.median(np.abs(np.diff(prof)))) * 1.5 + 0.3
-    dips = [i for i in range(2, w - 2) if hp[i] < -max(3.0 * noise, 2.0) and hp[i] <= hp[i - 1] and hp[i] <= hp[i + 1]]
-    if len(dips) < 3:
-        return [], []
-    gaps = np.diff(dips)
-    keep = gaps >= 4
-    if keep.sum() < 2:
-        return [], []
-    med = float(np.median(gaps[keep]))
-    regular = np.abs(gaps - med) < 0.25 * med
-    if regular.sum() < 2:
-        return [], []
-    # The dips that belong to the regular run of lines.
-    lines = sorted({dips[k] for k in np.flatnonzero(regular)} | {dips[k + 1] for k in np.flatnonzero(regular)})
-    f_px = _focal_px(w, cam)
-    # A wall seen at a slant shows its vertical lines closer together (that spacing reads long); its
-    # horizontal lines' spacing gives the depth along the camera axis whatever the slant: use those
-    # (rows between the middle two vertical lines) when they show, else the vertical lines'.
-    mid = len(lines) // 2
-    a, b = lines[max(mid - 1, 0)] + 2, lines[mid] - 1
-    rng = math.inf  # a wall shows both sets of lines; vertical ones alone are pillars' edges or the floor's grid
-    if b - a >= 3:
-        rows = np.median(gray[:, a:b], axis=1)
-        hp_r = rows - cv2.blur(rows.reshape(-1, 1), (1, 9), borderType=cv2.BORDER_REPLICATE).ravel()
-        n_r = float(np.median(np.abs(np.diff(rows)))) * 1.5 + 0.3
-        rdips = [i for i in range(2, h - 2) if hp_r[i] < -max(3.0 * n_r, 2.0) and hp_r[i] <= hp_r[i - 1] and hp_r[i] <= hp_r[i + 1]]
-        rg = np.diff(rdips)
-        rg = rg[rg >= 4]
-        if rg.size >= 2:
-            rmed = float(np.median(rg))
-            if (np.abs(rg - rmed) < 0.2 * rmed).sum() >= 2:
-                bearing = math.atan(((a + b) / 2.0 - w / 2.0) / f_px)
-                rng = f_px * TILE_M / rmed / max(math.cos(bearing), 0.3)
-    if not math.isfinite(rng):
-        return [], []
-    th_l = math.atan((lines[0] - med / 2 - w / 2.0) / f_px)
-    th_r = math.atan((lines[-1] + med / 2 - w / 2.0) / f_px)
-    return [Wall(bearing_rad=(th_l + th_r) / 2.0, range_m=rng, span_rad=(th_l, th_r))], lines
+    s = cv2.GaussianBlur(colour_score(bgr, colour), (3, 3), 0)
+    k = max(3, (w // 5) | 1)
+    bg = cv2.blur(s, (k, k), borderType=cv2.BORDER_REFLECT)
+    rel = s - bg
+    noise = float(np.median(np.abs(rel))) * 1.5 + 1e-3
+    peak = float(rel.max())
+    if peak < max(BLOB_MIN_CONTRAST, 5.0 * noise):
+        return []
+    f = bgr.astype(np.float32)
+    # The hue, not only a brighter patch: a white board also rises over blue water in R - B.
+    # Orange (240, 110, 20) is greener than it is blue, a white or grey panel is not; red is redder than green.
+    hue = f[..., 1] - f[..., 0] if colour == "orange" else f[..., 2] - f[..., 1]
+    warm = hue - cv2.blur(hue, (k, k), borderType=cv2.BORDER_REFLECT)
+    mask = (rel > max(0.4 * peak, 0.5 * BLOB_MIN_CONTRAST, 3.0 * noise)).astype(np.uint8)
+    n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    f_px = (w / 2.0) / math.tan(math.radians(cam.hfov_deg) / 2.0)
+    out: list[Detection] = []
+    for i in range(1, n):
+        x, y, bw, bh, area = (int(v) for v in stats[i])
+        if area < 3 or bh > BLOB_MAX_HEIGHT_FRAC * h or not 0.4 <= bw / max(bh, 1) <= 2.5:
+            continue
+        if bw >= 8 and area > 0.9 * bw * bh:
+            continue  # square-filled: a panel, not a sphere
+        comp = rel[y : y + bh, x : x + bw]
+        contrast = float(comp.max())
+        if contrast < max(BLOB_MIN_CONTRAST, 5.0 * noise):
+            continue
+        if colour in ("orange", "red") and float(warm[y : y + bh, x : x + bw].max()) < 0.3 * contrast:
+            continue
+        left, right = float(x), float(x + bw)
+        # A small blob's threshold at 40 % of its peak cuts the blur's skirt: widen a little.
+        if bw < 10:
+            left, right = left - 0.5, right + 0.5
+        th_l = math.atan((left - w / 2.0) / f_px)
+        th_r = math.atan((right - w / 2.0) / f_px)
+        half_angle = max((th_r - th_l) / 2.0, 1e-3)
+        rng = cam.buoy_radius_m / math.sin(min(half_angle, 1.5))
+        if rng > MAX_RANGE_M:
+            continue
+        out.append(
+            Detection(
+                kind="buoy",
+                x0_px=left,
+                x1_px=right,
+                width_px=w,
+                bearing_rad=(th_l + th_r) / 2.0,
+                half_angle_rad=half_angle,
+                range_m=rng,
+                surface_m=max(rng - cam.buoy_radius_m, 0.0),
+                contrast=contrast,
+                clipped=left <= 0.5 or right >= w - 0.5 or y <= 0 or y + bh >= h,
+                occluded=False,
+                colour=colour,
+            )
+        )
+    out.sort(key=lambda d: -d.contrast)
+    return out[:3]
 
 
 LETTERS = "ABCDEFGHIJKLMNOPQRSTUVWXYZ"
 _GLYPH_PX = 24
+BOARD_MIN_CONTRAST = 6.0  # brightness over the local water, 8-bit units
+BOARD_MAX_RANGE_M = 7.0
+BOARD_READ_MAX_RANGE_M = 4.0  # a letter read from farther is a guess
 
 
 def _glyph(binary: np.ndarray) -> np.ndarray | None:
@@ -659,6 +439,65 @@ def read_letter(board_gray: np.ndarray) -> tuple[str, float]:
     return ch, best
 
 
+def detect_boards(bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, board_width_m: float = 0.8) -> list[Detection]:
+    """Bright square panels (boards) and the letter each shows, when it can be read. Range from the
+    apparent width of a board of known size seen face on."""
+    h0, w0 = bgr.shape[:2]
+    full_gray = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY).astype(np.float32)
+    scale = 1.0
+    if w0 > ANALYSIS_WIDTH_PX:
+        scale = ANALYSIS_WIDTH_PX / w0
+        bgr = cv2.resize(bgr, (ANALYSIS_WIDTH_PX, max(8, round(h0 * scale))), interpolation=cv2.INTER_AREA)
+    h, w = bgr.shape[:2]
+    gray = cv2.GaussianBlur(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY).astype(np.float32), (3, 3), 0)
+    k = max(3, (w // 3) | 1)
+    rel = gray - cv2.blur(gray, (k, k), borderType=cv2.BORDER_REFLECT)
+    noise = float(np.median(np.abs(np.diff(gray, axis=1)))) * 1.5 + 1e-3
+    thr = max(BOARD_MIN_CONTRAST, 4.0 * noise)
+    mask = (rel > thr).astype(np.uint8)
+    # The letter is dark: close it into the panel.
+    mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+    n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    f_px = (w / 2.0) / math.tan(math.radians(cam.hfov_deg) / 2.0)
+    out: list[Detection] = []
+    for i in range(1, n):
+        x, y, bw, bh, area = (int(v) for v in stats[i])
+        if bw < 5 or bh < 5 or area < 0.6 * bw * bh or not 0.5 <= bw / bh <= 1.8:
+            continue
+        crop = full_gray[int(y / scale) : int((y + bh) / scale), int(x / scale) : int((x + bw) / scale)]
+        letter, _ = read_letter(crop.astype(np.uint8)) if bw >= 8 else ("", 0.0)
+        th_l = math.atan((x - w / 2.0) / f_px)
+        th_r = math.atan((x + bw - w / 2.0) / f_px)
+        half_angle = max((th_r - th_l) / 2.0, 1e-3)
+        clipped = x <= 0 or x + bw >= w
+        rng = (board_width_m / 2.0) / math.tan(min(half_angle, 1.5))
+        if rng > BOARD_MAX_RANGE_M:
+            continue  # a far bright patch (a tank corner) rather than a board we could read
+        if rng > BOARD_READ_MAX_RANGE_M:
+            letter = ""
+        out.append(
+            Detection(
+                kind="board",
+                x0_px=float(x),
+                x1_px=float(x + bw),
+                width_px=w,
+                bearing_rad=(th_l + th_r) / 2.0,
+                half_angle_rad=half_angle,
+                range_m=rng,
+                surface_m=rng,
+                contrast=float(rel[y : y + bh, x : x + bw].max()),
+                clipped=clipped,
+                occluded=False,
+                letter=letter,
+                colour="white",
+            )
+        )
+    # A bright patch inside a board's span (its letter's counter, a reflection) is not another board.
+    out = [d for d in out if not any(o is not d and o.x0_px <= d.x0_px and d.x1_px <= o.x1_px
+                                     and o.x1_px - o.x0_px > d.x1_px - d.x0_px for o in out)]  # fmt: skip
+    out.sort(key=lambda d: d.x0_px)
+    return out
+
 
 GAP_MIN_CONTRAST = 8.0  # wall over open water in the (B - G) column profile, 8-bit units
 
@@ -669,70 +508,28 @@ class Gap:
     half_angle_rad: float
     range_m: float  # to the opening, from its apparent width
     wall_share: float  # share of the columns that are wall
-    colour: str = ""  # of the wall around the opening
-    chroma: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
-def _two_means(prof: np.ndarray) -> np.ndarray | None:
-    """Columns split into two colour groups (CIELAB), as a boolean array; None if they are alike."""
-    de_far = delta_e(prof, prof[int(np.argmax(delta_e(prof, np.median(prof, axis=0))))])
-    lab = de_far > 0.5 * float(de_far.max())
-    for _ in range(6):
-        if lab.all() or not lab.any():
-            return None
-        c1, c0 = prof[lab].mean(axis=0), prof[~lab].mean(axis=0)
-        new = delta_e(prof, c1) < delta_e(prof, c0)
-        if np.array_equal(new, lab):
-            break
-        lab = new
-    if lab.all() or not lab.any() or float(delta_e(prof[lab].mean(axis=0), prof[~lab].mean(axis=0))) < GAP_MIN_CONTRAST:
-        return None
-    return lab
-
-
-def detect_gap(bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, gap_width_m: float = 1.2,
-               water_ntu: float = 0.5) -> Gap | None:  # fmt: skip
-    """The widest opening in a wall across the view. Walls of the library's blue are bluer than
-    the open water beyond them ((B - G) column profile, relative to its own range, so an enhancer's
-    colour cast does not matter); walls of another colour are the columns of the other colour group
-    (two-means over the CIELAB column profile), the opening the group's run between two walls.
-    None when no wall with an opening is in view."""
+def detect_gap(bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, gap_width_m: float = 1.2) -> Gap | None:
+    """The widest opening in a wall across the view: walls are bluer than the open water beyond
+    them ((B - G) column profile, relative to its own range, so an enhancer's colour cast does not
+    matter). None when no wall with an opening is in view."""
     h0, w0 = bgr.shape[:2]
-    small8 = cv2.resize(bgr, (80, max(8, round(h0 * 80 / w0))), interpolation=cv2.INTER_AREA)
-    small = small8.astype(np.float32)
+    small = cv2.resize(bgr, (80, max(8, round(h0 * 80 / w0))), interpolation=cv2.INTER_AREA).astype(np.float32)
     h, w = small.shape[:2]
-    rows = slice(int(0.2 * h), int(0.8 * h))
     score = small[..., 0] - small[..., 1]
-    prof = np.median(score[rows], axis=0)
+    prof = np.median(score[int(0.2 * h) : int(0.8 * h)], axis=0)
     lo, hi = float(np.percentile(prof, 5)), float(np.percentile(prof, 95))
-    if hi - lo >= GAP_MIN_CONTRAST:
-        open_cols = prof < lo + 0.5 * (hi - lo)
-    else:
-        groups = _two_means(np.median(to_lab(small8)[rows], axis=0))
-        if groups is None:
-            return None
-        # The opening is the group with a run bounded by the other group on both sides.
-        best: np.ndarray | None = None
-        for cand in (groups, ~groups):
-            inner = [r for r in _runs(cand) if r[0] > 0 and r[1] < w and r[1] - r[0] >= 2]
-            if inner and (best is None or float(cand.mean()) < float(best.mean())):
-                best = cand
-        if best is None:
-            return None
-        open_cols = best
+    if hi - lo < GAP_MIN_CONTRAST:
+        return None
+    open_cols = prof < lo + 0.5 * (hi - lo)
     runs = [r for r in _runs(open_cols) if r[1] - r[0] >= 2]
     if not runs or float(np.mean(open_cols)) > 0.9:
         return None
-    # An opening has wall on both sides; open water at the edge of the view may be the barrier's end.
-    inner = [r for r in runs if r[0] > 0 and r[1] < w]
-    a, b = max(inner or runs, key=lambda r: r[1] - r[0])
+    a, b = max(runs, key=lambda r: r[1] - r[0])
     f_px = (w / 2.0) / math.tan(math.radians(cam.hfov_deg) / 2.0)
     th_l = math.atan((a - w / 2.0) / f_px)
     th_r = math.atan((b - w / 2.0) / f_px)
     half = max((th_r - th_l) / 2.0, 1e-3)
-    wall_px = small[rows][:, ~open_cols].reshape(-1, 3)
-    open_px = small[rows, a:b].reshape(-1, 3)
-    named = _name(wall_px.mean(axis=0), open_px.mean(axis=0), water_ntu, "gate")
     return Gap(bearing_rad=(th_l + th_r) / 2.0, half_angle_rad=half, range_m=(gap_width_m / 2.0) / math.tan(half),
-               wall_share=float(1.0 - np.mean(open_cols)), colour=str(named["colour"]),
-               chroma=named["chroma"])  # type: ignore[arg-type]  # fmt: skip
+               wall_share=float(1.0 - np.mean(open_cols)))  # fmt: skip

@@ -10,9 +10,8 @@ import pytest
 
 from services.camera.render import RenderParams, render_view
 from services.enhance.pipeline import DEFAULT_STAGES, PipelineParams, enhance
-from services.heuristic_vlm import water
-from services.heuristic_vlm.vision import CameraModel, decode_image, detect, detect_tiles
-from shared.scenario import Scenario, Start, Tank, Water, load_scenario
+from services.heuristic_vlm.vision import CameraModel, decode_image, detect
+from shared.scenario import load_scenario
 
 SCENARIO = load_scenario("case_study")
 PARAMS = RenderParams(width=320, height=240)
@@ -105,62 +104,14 @@ def test_decode_rejects_garbage() -> None:
     assert decode_image(buf.tobytes()) is not None
 
 
-def test_coloured_pillars_are_named_whatever_the_mission() -> None:
+def test_coloured_pillars_by_the_missions_colours() -> None:
     sc = load_scenario("obstacle_target")  # blue pillar at 2.6 m straight ahead, red one behind it
     img = render_view(sc, (0.0, 0.0, 1.5), (0.0, 0.0, 0.0), PARAMS)
     for frame in (img, enhance(img, DEFAULT_STAGES, PipelineParams())):
-        dets = detect(frame).pillars()
-        ahead = [d for d in dets if abs(math.degrees(d.bearing_rad)) < 3]
-        assert len(ahead) == 1 and ahead[0].colour == "blue", dets
-        assert 1.7 < ahead[0].range_m < 2.6  # 2.4 m; its 0.3 m radius reads as the assumed 0.25 (short: safe)
+        dets = detect(frame, colours=("red", "blue")).pillars()
+        blue = [d for d in dets if d.colour == "blue"]
+        assert len(blue) == 1 and abs(math.degrees(blue[0].bearing_rad)) < 3
+        assert 1.7 < blue[0].range_m < 2.6  # 2.4 m; its 0.3 m radius reads as the assumed 0.25 (short: safe)
         assert not [d for d in dets if d.colour == "red" and d.range_m < 3.0]  # the red one is hidden, far
-
-
-def _one(kind: str, colour: str, range_m: float, ntu: float = 0.5, bearing_deg: float = 8.0) -> np.ndarray:
-    """One object of `kind` and `colour` in a tank, `range_m` from the camera to its near surface."""
-    from services.mission.evaluation.generators import board, buoy, pillar
-
-    b = math.radians(bearing_deg)
-    d = range_m + (0.25 if kind == "pillar" else 0.2 if kind == "buoy" else 0.0)
-    xy = (0.2 + d * math.cos(b), d * math.sin(b))
-    obj = {"pillar": lambda: pillar("o", xy, colour), "buoy": lambda: buoy("o", xy, colour),
-           "board": lambda: board("o", xy, "", colour)}[kind]()  # fmt: skip
-    sc = Scenario(name="one", tank=Tank(x_min_m=-3.0, x_max_m=range_m + 5.0, y_min_m=-6.0, y_max_m=6.0),
-                  water=Water(turbidity_ntu=ntu), start=Start(position_m=(0.0, 0.0, 1.5)), objects=(obj,))  # fmt: skip
-    raw = render_view(sc, (0.0, 0.0, 1.5), (0.0, 0.0, 0.0), RenderParams())
-    return enhance(raw, DEFAULT_STAGES, PipelineParams())
-
-
-@pytest.mark.parametrize(
-    ("kind", "colour"),
-    [("pillar", "red"), ("pillar", "yellow"), ("buoy", "orange"), ("buoy", "yellow"), ("buoy", "green"),
-     ("board", "green"), ("pillar", "blue")],  # fmt: skip
-)
-def test_colours_are_named_in_a_perceptual_space_for_every_kind(kind: str, colour: str) -> None:
-    """The faults of the old scores: a red pillar rated yellow, a yellow buoy searched as orange, an
-    orange buoy called green. One detector finds them all; the colour is named afterwards."""
-    scene = detect(_one(kind, colour, 2.0), water_ntu=0.5)
-    near = [d for d in scene.detections if abs(math.degrees(d.bearing_rad) - 8.0) < 6.0]
-    assert near, scene.detections
-    assert near[0].kind == kind and near[0].colour == colour, near[0]
-
-
-def test_the_water_is_judged_from_the_frame() -> None:
-    clear = water.smoothed([water.classify_frame(view(0.0, 0.0, yaw)) for yaw in (0.0, 90.0, 180.0)])
-    murky = water.smoothed([water.classify_frame(view(0.0, 0.0, yaw, turbidity_ntu=10.0)) for yaw in (0.0, 90.0, 180.0)])
-    assert clear <= 2.0 < 5.0 <= murky
-    assert water.visibility_m(murky) < 2.0 < water.visibility_m(clear)
-
-
-def test_the_tank_wall_is_ranged_by_its_tiles() -> None:
-    sc = load_scenario("case_study")  # the tank's north wall at x = 9 m
-    x_max = sc.tank.x_max_m
-    for dist in (1.0, 2.0):
-        walls = detect_tiles(render_view(sc, (x_max - 0.2 - dist, 0.0, 1.5), (0.0, 0.0, 0.0), PARAMS))
-        assert walls and abs(walls[0].range_m - dist) < 0.25 * dist, walls
-
-
-def test_murky_water_shows_no_phantoms() -> None:
-    for ntu in (5.0, 10.0, 18.0):
-        img = enhance(view(0.0, 0.0, 180.0, turbidity_ntu=ntu), DEFAULT_STAGES, PipelineParams())
-        assert detect(img, water_ntu=ntu).detections == ()
+    # A yellow-only search does not report the blue pillar as yellow.
+    assert all(d.colour == "yellow" for d in detect(img).detections)
