@@ -21,6 +21,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from services.heuristic_vlm import water
 from services.heuristic_vlm.planner import parse_mission
 from services.heuristic_vlm.vision import (
     COLOURS,
@@ -41,6 +42,12 @@ LEVELS = ("low", "medium", "high")
 BUOY_STOP_SURFACE_M = 0.2  # camera to a buoy's surface: reached (the hull is then ~0.4 m from it)
 BUOY_MIN_SURFACE_M = 0.12  # the hull (0.3 m) touches at ~0.1 m
 VIRTUAL = ("hidden", "start", "board")  # map points that are not pillars (boards: named by their letter)
+CONFIRM_HITS = 2  # images a pillar or buoy must be matched in before it counts as reached
+# The judge's convention (shared/scenario.py NOT_FOUND; that module describes worlds, which the
+# model does not see): the answer that ends a mission whose target is not there.
+NOT_FOUND = "not found"
+VIS_FRACTION = 0.8  # one cycle's travel plus its braking margin stays within this share of what it can see
+WATER_MEMORY = 5  # frames over which the water's class is smoothed
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -53,6 +60,8 @@ class PolicyParams:
     stop_surface_m: float = 0.5  # camera to the goal's surface: reached
     min_surface_m: float = 0.3  # never plan to end a step closer than this to any surface
     hidden_behind_m: float = 2.0  # where the hidden farthest pillar is assumed, beyond the one hiding it
+    max_level: int = 2  # the fastest forward level allowed (0 low .. 2 high): set from the visibility each step
+    visibility_m: float = 10.0  # how far a pillar stands out of the water: estimated each step
 
 
 @dataclasses.dataclass
@@ -64,6 +73,7 @@ class Landmark:
     misses: int = 0  # consecutive images in which it should have been seen and was not
     colour: str = "yellow"
     seen: bool = False  # matched to a detection in the current image
+    hits: int = 1  # images it was matched in: the evidence for it (CONFIRM_HITS before it counts as reached)
 
     def dist(self) -> float:
         return math.hypot(self.x, self.y)
@@ -104,7 +114,9 @@ def read_prompt(system: str, user: str) -> PromptView:
     )
 
 
-_MAP_ENTRY = re.compile(r"([A-Z])\((-?\d+(?:\.\d+)?),(-?\d+(?:\.\d+)?),([a-z]*)(?:,(\d+))?(?:,([a-z]+))?\)")
+_MAP_ENTRY = re.compile(
+    r"([A-Z])\((-?\d+(?:\.\d+)?),(-?\d+(?:\.\d+)?),([a-z]*)(?:,(\d+))?(?:,([a-z]+))?(?:,h(\d+))?\)"
+)
 
 
 def read_map(text: str) -> list[Landmark]:
@@ -112,12 +124,14 @@ def read_map(text: str) -> list[Landmark]:
     if not m:
         return []
     return [
-        Landmark(n, float(x), float(y), role, int(miss or 0), colour or "yellow")
-        for n, x, y, role, miss, colour in _MAP_ENTRY.findall(m.group(1))
+        Landmark(n, float(x), float(y), role, int(miss or 0), colour or "yellow", hits=int(hits or 1))
+        for n, x, y, role, miss, colour, hits in _MAP_ENTRY.findall(m.group(1))
     ]
 
 
 def _tail(m: Landmark) -> str:
+    if m.hits > 1 and m.role not in VIRTUAL:
+        return f",{m.misses},{m.colour},h{min(m.hits, 99)}"
     if m.colour != "yellow":
         return f",{m.misses},{m.colour}"
     return f",{m.misses}" if m.misses else ""
@@ -204,6 +218,7 @@ def fuse(marks: list[Landmark], dets: Sequence[Detection], p: PolicyParams) -> l
         d, best = dets[i], by_name[name]
         best.misses = 0
         best.seen = True
+        best.hits += 1
         if not (d.clipped or d.occluded):
             bx, by = d.body_xy(cam)
             best.x, best.y = 0.3 * best.x + 0.7 * bx, 0.3 * best.y + 0.7 * by
@@ -369,7 +384,8 @@ def navigate(
     best_cost = math.inf
     for decision in ("forward", "right", "left"):
         for lvl, velocity in enumerate(LEVELS):
-            if decision == "forward" and not _forward_safe(p.forward_m[lvl], goal, obstacles, p, goal_is_pillar):
+            if decision == "forward" and (lvl > p.max_level
+                                          or not _forward_safe(p.forward_m[lvl], goal, obstacles, p, goal_is_pillar)):
                 continue
             moved = _moved([goal, *obstacles], decision, velocity, p)
             cost, why = _path_cost(moved[0], moved[1:], p, side, goal_is_pillar)
@@ -381,6 +397,37 @@ def navigate(
 
 
 PolicyReply = ModelDecision  # the one decision type of every brain (shared/messages.py)
+
+
+_WATER = re.compile(r"Water: ((?:\d+(?:\.\d+)?)(?:,\d+(?:\.\d+)?)*) NTU")
+
+
+def speed_cap(visibility_m: float, p: PolicyParams) -> int:
+    """The fastest forward level whose one cycle of travel, plus the braking margin kept at that
+    speed, stays within VIS_FRACTION of what the camera can see: an object that comes into view
+    is then still ahead of where this step ends."""
+    ok = [lvl for lvl in range(len(LEVELS)) if p.forward_m[lvl] + SPEED_MARGIN_M[lvl] <= VIS_FRACTION * visibility_m]
+    return max(ok, default=0)
+
+
+def _speed_from_water(view: PromptView, image: np.ndarray | None, p: PolicyParams) -> tuple[PolicyParams, str]:
+    """The water's class from this frame and the last ones (remembered in the reply as "Water: ..."),
+    how far a pillar stands out of it, and so the forward speed allowed this step."""
+    m = _WATER.search(view.last_reasoning)
+    history = [float(x) for x in m.group(1).split(",")] if m else []
+    if image is not None:
+        history.append(water.classify_frame(image))
+    history = history[-WATER_MEMORY:]
+    if not history:
+        return dataclasses.replace(p, max_level=0, visibility_m=0.5), "I cannot tell the water: at most low speed forward."
+    ntu = water.smoothed(history)
+    vis = water.visibility_m(ntu, "pillar")
+    lvl = speed_cap(vis, p)
+    memo = ",".join(f"{c:g}" for c in history)
+    return dataclasses.replace(p, max_level=lvl, visibility_m=vis), (
+        f"The water looks like {water.describe(ntu)} (Water: {memo} NTU over the last frames): a pillar stands out "
+        f"up to about {vis:.1f} m, so at most {LEVELS[lvl]} speed forward."
+    )
 
 
 def _subtask_kind(text: str) -> str:
@@ -419,8 +466,10 @@ def decide(view: PromptView, image: np.ndarray | None, p: PolicyParams) -> Polic
     nothing = "no buoy" if buoy_goal else "no pillar"
     seen = "; ".join(describe(d) for d in sorted(dets, key=lambda d: d.bearing_rad)) if dets else nothing
     said = [f"I see {seen}." if scene is not None else "The image does not decode, so I see nothing."]
+    p, water_said = _speed_from_water(view, image, p)
+    said.append(water_said)
 
-    def reply(c: Choice, sub_done: bool, mission_done: bool, extra: str = "") -> PolicyReply:
+    def reply(c: Choice, sub_done: bool, mission_done: bool, extra: str = "", answer: str = "") -> PolicyReply:
         text = " ".join([*said, extra, f"{c.why[0].upper()}{c.why[1:]}: {c.decision} {c.velocity}.", write_map(marks)])
         return PolicyReply(
             reasoning=" ".join(text.split()),
@@ -428,6 +477,7 @@ def decide(view: PromptView, image: np.ndarray | None, p: PolicyParams) -> Polic
             velocity=c.velocity,
             sub_task_done=sub_done,
             mission_done=mission_done,
+            answer=answer,
         )
 
     if isinstance(spec, str):
@@ -468,11 +518,16 @@ def _finish(view: PromptView, spec: MissionSpec, scene: Scene | None, dets: list
     goal, note = _choose_goal(spec, marks, p)
     pillars = [mk for mk in marks if mk.role not in VIRTUAL]
     if goal is None:
-        c = _search(view, marks)
-        return reply(c, False, False, note)
+        c, state, not_found = _explore(view, pillars, p, _goal(spec))
+        if not_found:
+            return reply(c, True, True, f"{note} {state}", answer=NOT_FOUND)
+        return reply(c, False, False, f"{note} {state}")
     obstacles = [mk for mk in pillars if mk is not goal]
     c = navigate(goal, obstacles, p, side, goal.role != "hidden", view.last_decision)
     far_known = any(mk.role == "far" for mk in marks)
+    if c.reached and goal.hits < CONFIRM_HITS:
+        # One frame is no evidence: hold and look again before saying it is reached.
+        c = dataclasses.replace(c, reached=False, why=f"{c.why}; seen in {goal.hits} frame only, I look once more")
     sub_done = False
     if kind == "locate":
         sub_done = len(pillars) >= (2 if spec.avoid else 1)
@@ -569,6 +624,54 @@ def _choose_goal(spec: MissionSpec, marks: list[Landmark], p: PolicyParams) -> t
     if sel == "middle" and len(pillars) >= 3:
         return sorted(pillars, key=Landmark.dist)[len(pillars) // 2], "The middle pillar is the goal."
     return min(pillars, key=lambda m: abs(m.bearing())), "The pillar closest to my heading is the goal."
+
+
+_SEARCH = re.compile(r"Search: turned (\d+) deg, leg (\d+) of (\d+), (\d+(?:\.\d+)?) m to go")
+SEARCH_LEG_M = 1.2  # one straight leg between two full turns
+CLEAR_VIS_M = 6.0  # seeing this far, a full turn looks over most of the tank: one leg is enough
+
+
+def _explore(view: PromptView, known: Sequence[Landmark], p: PolicyParams,
+             target: TargetRef) -> tuple[Choice, str, bool]:  # fmt: skip
+    """Active search for a target not in view, with its progress remembered in the reply ("Search:
+    turned N deg, leg k of K, d m to go"): a full turn on the spot, then a straight leg along the
+    heading it started from (where the mission's objects lie), then a full turn again, and so on;
+    as many legs as the water needs (one in clear water, where a turn sees most of the tank). When the
+    last turn is done the target is not there: (choice, memory text, not found)."""
+    m = _SEARCH.search(view.last_reasoning)
+    turned, leg, legs, to_go = (int(m.group(1)), int(m.group(2)), int(m.group(3)), float(m.group(4))) if m else (0, 0, -1, 0.0)
+    lvl = LEVELS.index(view.last_velocity) if view.last_velocity in LEVELS else 0
+    if m and view.last_decision in ("left", "right"):
+        turned += round(p.turn_deg[lvl])
+    elif m and view.last_decision == "forward":
+        to_go = max(0.0, to_go - p.forward_m[lvl])
+    if legs < 0:
+        legs = 1 if p.visibility_m >= CLEAR_VIS_M else 3
+    name = f"{target.colour + ' ' if target.colour else ''}{target.kind}"
+    turn = view.last_decision if view.last_decision in ("left", "right") else "right"
+
+    def memo(t: int, k: int, d: float) -> str:
+        return f"Search: turned {t} deg, leg {k} of {legs}, {d:.2f} m to go."
+
+    if to_go > 0.05:
+        step_lvl = max((v for v in range(p.max_level + 1) if p.forward_m[v] <= to_go + 0.1), default=0)
+        if _forward_safe(p.forward_m[step_lvl], Landmark("_", 99.0, 0.0), known, p, False):
+            c = Choice(decision="forward", velocity=LEVELS[step_lvl],
+                       why=f"no {name} in view; searching: leg {leg} of {legs} ahead, {to_go:.1f} m to go")  # fmt: skip
+            return c, memo(turned, leg, to_go), False
+        to_go = 0.0  # something known is in the way of this leg: end it here and look around
+    if turned < 360:
+        c = Choice(decision=turn, velocity="medium", why=f"no {name} in view; searching: turning on the spot, {turned} of 360 deg done")
+        return c, memo(turned, leg, 0.0), False
+    if leg < legs:
+        # A full turn is done; the heading is back where it began: the next leg goes that way.
+        c = Choice(decision="forward", velocity=LEVELS[min(p.max_level, 1)],
+                   why=f"no {name} in a full turn; searching: leg {leg + 1} of {legs} straight ahead")  # fmt: skip
+        return c, memo(0, leg + 1, SEARCH_LEG_M), False
+    seen = ", ".join(sorted({f"a {k.colour} pillar" for k in known})) or "nothing"
+    c = Choice(decision="hold", velocity="low",
+               why=f"I searched with {legs} legs and {legs + 1} full turns and saw no {name}; I saw {seen} instead")  # fmt: skip
+    return c, f"The {name} is not found.", True
 
 
 def _search(view: PromptView, marks: Sequence[Landmark]) -> Choice:
@@ -739,6 +842,7 @@ def _decide_gate(view: PromptView, image: np.ndarray | None, marks: list[Landmar
         velocity = "high" if rem > 2.5 and gap is not None and abs(gap.bearing_rad) < math.radians(5) else "medium"
         if rem < 1.0:
             velocity = "low"
+        velocity = LEVELS[min(LEVELS.index(velocity), p.max_level)]  # no faster than the water lets it see
         return reply("forward", velocity, "going through the middle of the opening")
     d = view.last_decision if view.last_decision in ("left", "right") else "right"
     return reply(d, "low", "no opening in view; rotating to search")

@@ -17,6 +17,7 @@ from typing import Literal
 import cv2
 import numpy as np
 
+from services.heuristic_vlm import colour as colours
 from shared import frames
 
 Kind = Literal["pillar", "board", "buoy"]
@@ -377,6 +378,41 @@ def detect_blobs(bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, colour: str
         )
     out.sort(key=lambda d: -d.contrast)
     return out[:3]
+
+
+def object_colour(bgr: np.ndarray, det: Detection, water_ntu: float = 0.5) -> colours.Reading:
+    """The named colour of a detection whatever colour found it: its mean colour against the water
+    beside it (`object_features`), named by `colour.classify` for water of class `water_ntu` (the
+    cast and the enhancer's gains divided out, see colour.py)."""
+    fw = object_features(bgr, det)
+    if fw is None:
+        return colours.Reading("", 0.0)
+    kind = det.kind if det.kind in ("pillar", "buoy", "board") else ""
+    return colours.classify(fw[0], fw[1], water_ntu, kind)
+
+
+def object_features(bgr: np.ndarray, det: Detection) -> tuple[np.ndarray, np.ndarray] | None:
+    """(object mean colour, water mean colour): the core of a detection (the middle half of its
+    columns, at the rows where it stands out of the water beside it) and the water just left and
+    right of it at the same rows (the water is not one colour from the surface to the floor)."""
+    h0, w0 = bgr.shape[:2]
+    if w0 != det.width_px:
+        bgr = cv2.resize(bgr, (det.width_px, max(8, round(h0 * det.width_px / w0))), interpolation=cv2.INTER_AREA)
+    h, w = bgr.shape[:2]
+    f = bgr.astype(np.float32)
+    x0, x1 = max(0, int(math.floor(det.x0_px))), min(w, int(math.ceil(det.x1_px)))
+    if x1 - x0 < 1:
+        return None
+    q = (x1 - x0) // 4
+    core = f[:, x0 + q : max(x1 - q, x0 + q + 1)].mean(axis=1)
+    gap = max(3, (x1 - x0) // 4)
+    side = [c for c in (*range(x0 - gap - 8, x0 - gap), *range(x1 + gap, x1 + gap + 8)) if 0 <= c < w]
+    if not side:
+        return None
+    water_rows = np.median(f[:, side], axis=1)
+    diff = np.linalg.norm(core - water_rows, axis=1)
+    rows = diff >= 0.5 * float(diff.max()) if float(diff.max()) > 0 else np.ones(h, bool)
+    return core[rows].mean(axis=0), water_rows[rows].mean(axis=0)
 
 
 LETTERS = "ABCDEFGHIJKLMNOPQRSTUVWXYZ"

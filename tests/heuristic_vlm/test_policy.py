@@ -25,6 +25,7 @@ from services.heuristic_vlm.policy import (
     PromptView,
     decide,
     propagate,
+    speed_cap,
     read_map,
     write_map,
 )
@@ -70,10 +71,53 @@ def test_start_view_detours_instead_of_driving_at_the_middle_pillar() -> None:
 
 def test_searches_when_nothing_is_visible() -> None:
     r = decide(view(), render(0.0, 0.0, 180.0), P)
-    assert r.decision in ("left", "right") and "rotating to search" in r.reasoning
-    r2 = decide(view(f"left medium: {r.reasoning}"), render(0.0, 0.0, 180.0), P)
-    assert r2.decision == "left"  # keeps sweeping the same way
+    assert r.decision in ("left", "right") and "searching: turning on the spot" in r.reasoning
+    assert "Search: turned 0 deg" in r.reasoning and not r.mission_done
 
+
+def test_search_turns_goes_on_and_then_says_not_found() -> None:
+    """With nothing ever in view: full turns, a leg straight on between them, and only after the
+    last turn "not found" (clear water: one leg)."""
+    img = render(0.0, 0.0, 180.0)
+    last, decisions, turned = "", [], 0.0
+    for _ in range(60):
+        r = decide(view(last, mission="Go to the red buoy."), img, P)
+        decisions.append(r.decision)
+        if r.mission_done:
+            break
+        turned += TURN[r.velocity] if r.decision in ("left", "right") else 0.0
+        last = f"{r.decision} {r.velocity}: {r.reasoning}"
+    assert r.mission_done and r.answer == "not found" and "not found" in r.reasoning, r.reasoning
+    assert "saw no red buoy" in r.reasoning
+    assert turned >= 2 * 360 - 1  # two full turns
+    first_forward = decisions.index("forward")
+    assert all(d in ("left", "right") for d in decisions[:first_forward])  # a whole turn before the leg
+
+
+def test_a_search_leg_never_drives_into_a_known_pillar() -> None:
+    # Mid-leg, with a remembered pillar 0.6 m ahead: the leg ends and it turns instead.
+    last = ("forward medium: Search: turned 0 deg, leg 1 of 3, 1.00 m to go. "
+            "Map: Z(-1.00,0.00,start) A(0.60,0.00,,0,blue)")  # fmt: skip
+    r = decide(view(last, mission="Go to the red buoy."), render(0.0, 0.0, 180.0), P)
+    assert r.decision in ("left", "right"), r.reasoning
+
+
+def test_speed_follows_what_the_camera_can_see() -> None:
+    # One cycle's travel plus its margin within 0.8 of the visibility (pillar rows of `uvla visibility`).
+    assert [speed_cap(v, P) for v in (10.6, 1.57, 0.86, 0.62, 0.3)] == [2, 2, 1, 0, 0]
+    r = decide(view(), render(0.0, 0.0, 0.0), P)
+    assert "clear water" in r.reasoning and "at most high speed" in r.reasoning
+    murky = decide(view(), None, P)
+    assert "at most low speed" in murky.reasoning
+
+
+def test_one_frame_is_not_enough_to_declare_the_goal() -> None:
+    # In front of a pillar with no memory: seen once, so it holds and looks again before declaring.
+    mission = "Go to the nearest pillar."
+    first = decide(view(mission=mission), render(4.6, 0.3, 0.0), P)
+    assert not first.mission_done and "look once more" in first.reasoning, first.reasoning
+    again = decide(view(f"{first.decision} {first.velocity}: {first.reasoning}", mission), render(4.6, 0.3, 0.0), P)
+    assert again.mission_done and again.decision == "hold", again.reasoning
 
 def test_never_drives_into_a_pillar_filling_the_centre() -> None:
     # 0.5 m from the far pillar's surface, facing it: no forward.
