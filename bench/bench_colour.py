@@ -1,13 +1,15 @@
 """Colour as physics sees it: the embedded brain's named colours on rendered frames (issue 22 item 3).
 
-Every colour of the library (red, orange, yellow, green, blue, white) on every object kind
-(pillar, buoy, board, gate: the walls around an opening) is rendered by the camera renderer
+Every colour of the library (red, orange, yellow, green, blue, white) on the object kinds pillar,
+buoy and board (gates are not measured: the brain names no colour for an opening) is rendered by the camera renderer
 (services/camera/render.py) in a tank at 0.5, 5 and 10 NTU, enhanced by the default pipeline as
 the brain sees it, at a range drawn in [0.3 m, min(0.8 x the kind's visibility range, 6 m)] and a
 bearing in +-30 deg, with the tank's far wall 2-6 m behind the object. The brain's own pipeline
-then names it: the water class from the frame alone (`water.classify_frame`), the detector
-(`vision.detect`, `vision.detect_gap` for gates) and the colour of the detection nearest the true
-bearing. An object the detector misses or whose colour it leaves unnamed counts as wrong.
+then names it: the water class from the frame alone (`water.classify_frame`), the kind's detector
+run with every colour score (the detection nearest the true bearing), and that detection's colour
+against the water beside it (`vision.object_colour`: the colour over the local water, in HSV,
+regions per water class). An object the detector misses or whose colour it leaves unnamed counts
+as wrong.
 
 Figures: `colour_accuracy_<ntu>ntu` (share named right; targets >= 0.95 at 0.5 NTU, >= 0.85 at 5),
 `colour_accuracy_<ntu>ntu_<kind>`, and the confusion matrices in bench/colour/confusion.md.
@@ -41,7 +43,9 @@ from services.mission.evaluation.generators import COLOUR_RGB, FAMILIES, board, 
 from shared.scenario import Scenario, Start, Tank, Water, WorldObject
 
 HERE = Path(__file__).resolve().parent
-KINDS = ("pillar", "buoy", "board", "gate")
+# Gates are left out: the brain finds an opening by the wall's (B - G) profile and names no colour
+# for it yet (`_object` can still draw one).
+KINDS = ("pillar", "buoy", "board")
 FIGURE_NTUS = (0.5, 5.0, 10.0)
 LETTERS = "ABCDEFGHJKLMNPRSTUVWXYZ"
 CAMERA_X_M = 0.2
@@ -116,18 +120,28 @@ def draws(seed: int, ntus: Sequence[float], poses: int) -> list[Draw]:
     return out
 
 
-def read(d: Draw, img: np.ndarray, water_ntu: float) -> tuple[str, tuple[float, float, float] | None]:
-    """(named colour or '' / 'missed', the colour features) of the object of a draw, as the brain reads it."""
-    if d.kind == "gate":
-        g = vision.detect_gap(img, water_ntu=water_ntu)
-        return ("missed", None) if g is None else (g.colour, g.chroma)
-    scene = vision.detect(img, water_ntu=water_ntu)
-    near = [x for x in scene.detections
-            if abs(x.bearing_rad - d.bearing_rad) <= x.half_angle_rad + math.radians(4.0)]  # fmt: skip
-    if not near:
+def _found(d: Draw, img: np.ndarray) -> vision.Detection | None:
+    """The brain's detection of the draw's object: the one nearest its true bearing among what the
+    kind's detector finds with every colour score (pillars: `vision.detect`; buoys: `detect_blobs`;
+    boards: `detect_boards`)."""
+    if d.kind == "pillar":
+        dets = [x for x in vision.detect(img, colours=vision.COLOURS).detections if x.kind == "pillar"]
+    elif d.kind == "buoy":
+        dets = [b for c in vision.COLOURS for b in vision.detect_blobs(img, colour=c)]
+    else:
+        dets = vision.detect_boards(img)
+    near = [x for x in dets if abs(x.bearing_rad - d.bearing_rad) <= x.half_angle_rad + math.radians(4.0)]
+    return min(near, key=lambda x: (abs(x.bearing_rad - d.bearing_rad), -x.contrast), default=None)
+
+
+def read(d: Draw, img: np.ndarray, water_ntu: float) -> tuple[str, tuple[float, ...] | None]:
+    """(named colour, '' when unsure, or 'missed'; the colour features) of a draw's object, as the brain
+    reads it (`vision.object_features`, `colour.classify`)."""
+    det = _found(d, img)
+    fw = vision.object_features(img, det) if det is not None else None
+    if fw is None:
         return "missed", None
-    best = min(near, key=lambda x: abs(x.bearing_rad - d.bearing_rad))
-    return best.colour, best.chroma
+    return colour.classify(fw[0], fw[1], water_ntu, d.kind).name, tuple(float(v) for v in colour.features(*fw))
 
 
 def calibrate(path: Path = colour.CALIBRATION) -> None:
@@ -234,6 +248,55 @@ def measure(ntus: Sequence[float] = FIGURE_NTUS, poses: int = BENCH_POSES) -> tu
     return figures, "\n".join(lines) + "\n"
 
 
+LOW_LIGHT = 0.35  # the benchmark's low-light daylight (services/mission/evaluation/visibility.py)
+RANGE_POSES = 12  # per (kind, colour)
+
+
+def range_lowlight(poses: int = RANGE_POSES) -> tuple[dict[str, tuple[float, str]], str]:
+    """Ranges in low light (issue 22 item 4): pillars and buoys of every colour the brain's detectors
+    score, camera to centre 0.5-2.0 m at +-25 deg, 0.5 NTU and x0.35 daylight, enhanced; the range
+    of the detection nearest the true bearing, found as the policy finds it (the mission's colour),
+    against the true one. p90 of |error| / true range over the detected ones; misses counted apart."""
+    rng = random.Random("range:lowlight")
+    errs: dict[str, list[float]] = defaultdict(list)
+    missed = 0
+    total = 0
+    for kind in ("pillar", "buoy"):
+        for name in vision.COLOURS:
+            for _ in range(poses):
+                centre = rng.uniform(0.5, 2.0)
+                bearing = math.radians(rng.uniform(-25.0, 25.0))
+                seed = rng.randrange(1 << 30)
+                c, s_ = math.cos(bearing), math.sin(bearing)
+                xy = (CAMERA_X_M + centre * c, centre * s_)
+                obj = pillar("object", xy, name, 0.25) if kind == "pillar" else buoy("object", xy, name, DEPTH_M)
+                sc = Scenario(name="range", tank=Tank(x_min_m=-3.0, x_max_m=CAMERA_X_M + centre + rng.uniform(2.0, 6.0),
+                                                      y_min_m=-8.0, y_max_m=8.0, floor_depth_m=3.0),
+                              water=Water(turbidity_ntu=0.5, jerlov_type="II", surface_irradiance=LOW_LIGHT),
+                              start=Start(position_m=(0.0, 0.0, DEPTH_M)), objects=(obj,))  # fmt: skip
+                raw = Renderer(sc, RenderParams(turbidity_ntu=0.5, seed=seed)).render((0.0, 0.0, DEPTH_M), (0.0, 0.0, 0.0), seed)
+                img = enhance(raw, DEFAULT_STAGES, PipelineParams())
+                dets = ([x for x in vision.detect(img, colours=(name,)).detections if x.kind == "pillar"] if kind == "pillar"
+                        else vision.detect_blobs(img, colour=name))  # fmt: skip
+                near = [x for x in dets if abs(x.bearing_rad - bearing) <= x.half_angle_rad + math.radians(4.0)]
+                total += 1
+                if not near:
+                    missed += 1
+                    continue
+                best = min(near, key=lambda x: abs(x.bearing_rad - bearing))
+                errs[kind].append(abs(best.range_m - centre) / centre * 100.0)
+    allv = [e for v in errs.values() for e in v]
+    p90 = float(np.percentile(allv, 90)) if allv else float("nan")
+    figures = {"range_error_pct_p90_lowlight": (p90, "%")}
+    for k, v in errs.items():
+        figures[f"range_error_pct_p90_lowlight_{k}"] = (float(np.percentile(v, 90)), "%")
+    md = (f"## Ranges in low light (0.5 NTU, x{LOW_LIGHT} daylight, 0.5-2.0 m)\n\n"
+          f"p90 |error| {p90:.1f} % over {len(allv)} detections of {total} objects ({missed} missed); "
+          + ", ".join(f"{k}: p90 {np.percentile(v, 90):.1f} %, median {np.median(v):.1f} % (n={len(v)})"
+                      for k, v in errs.items()) + "\n")  # fmt: skip
+    return figures, md
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m bench.bench_colour", description=(__doc__ or "").split("\n\n")[0])
     p.add_argument("--calibrate", action="store_true", help="measure the brain's colour and water tables first")
@@ -243,6 +306,9 @@ def main(argv: Sequence[str] | None = None) -> None:
         calibrate()
     t0 = time.perf_counter()
     figures, md = measure(poses=args.poses)
+    range_figures, range_md = range_lowlight()
+    figures.update(range_figures)
+    md += "\n" + range_md
     out = HERE / "colour"
     out.mkdir(exist_ok=True)
     (out / "confusion.md").write_text(md)

@@ -33,6 +33,7 @@ from services.heuristic_vlm.vision import (
     detect_blobs,
     detect_boards,
     detect_gap,
+    object_colour,
 )
 from shared.messages import ModelDecision
 from shared.mission_spec import MissionSpec, TargetRef
@@ -62,6 +63,7 @@ class PolicyParams:
     hidden_behind_m: float = 2.0  # where the hidden farthest pillar is assumed, beyond the one hiding it
     max_level: int = 2  # the fastest forward level allowed (0 low .. 2 high): set from the visibility each step
     visibility_m: float = 10.0  # how far a pillar stands out of the water: estimated each step
+    water_ntu: float = 0.5  # the water's class (NTU-equivalent): estimated each step
 
 
 @dataclasses.dataclass
@@ -402,6 +404,22 @@ PolicyReply = ModelDecision  # the one decision type of every brain (shared/mess
 _WATER = re.compile(r"Water: ((?:\d+(?:\.\d+)?)(?:,\d+(?:\.\d+)?)*) NTU")
 
 
+def _names_colour(spec: MissionSpec) -> bool:
+    return any(t.colour for t in (*(st.target for st in spec.steps), *(a.target for a in spec.avoid)))
+
+
+def _check_colours(image: np.ndarray, dets: list[Detection], water_ntu: float) -> tuple[list[Detection], list[str]]:
+    out, said = [], []
+    for d in dets:
+        r = object_colour(image, d, water_ntu)
+        if r.name and r.name != d.colour and r.name in COLOURS:
+            said.append(f"The {d.colour}-scoring {d.kind} {math.degrees(d.bearing_rad):+.0f} deg is {r.name} "
+                        f"against its water (confidence {r.confidence:.2f}).")  # fmt: skip
+            d = dataclasses.replace(d, colour=r.name)
+        out.append(d)
+    return out, said
+
+
 def speed_cap(visibility_m: float, p: PolicyParams) -> int:
     """The fastest forward level whose one cycle of travel, plus the braking margin kept at that
     speed, stays within VIS_FRACTION of what the camera can see: an object that comes into view
@@ -419,12 +437,12 @@ def _speed_from_water(view: PromptView, image: np.ndarray | None, p: PolicyParam
         history.append(water.classify_frame(image))
     history = history[-WATER_MEMORY:]
     if not history:
-        return dataclasses.replace(p, max_level=0, visibility_m=0.5), "I cannot tell the water: at most low speed forward."
+        return dataclasses.replace(p, max_level=0, visibility_m=0.5, water_ntu=18.0), "I cannot tell the water: at most low speed forward."
     ntu = water.smoothed(history)
     vis = water.visibility_m(ntu, "pillar")
     lvl = speed_cap(vis, p)
     memo = ",".join(f"{c:g}" for c in history)
-    return dataclasses.replace(p, max_level=lvl, visibility_m=vis), (
+    return dataclasses.replace(p, max_level=lvl, visibility_m=vis, water_ntu=ntu), (
         f"The water looks like {water.describe(ntu)} (Water: {memo} NTU over the last frames): a pillar stands out "
         f"up to about {vis:.1f} m, so at most {LEVELS[lvl]} speed forward."
     )
@@ -457,16 +475,23 @@ def decide(view: PromptView, image: np.ndarray | None, p: PolicyParams) -> Polic
     dets = [d for d in scene.detections if d.kind == "pillar"] if scene else []
     if buoy_goal and image is not None:
         # A buoy is a small round blob: found in 2-D, not on the column profile that finds pillars.
-        blob_colour = _goal(spec).colour if _goal(spec).colour in COLOURS and _goal(spec).colour != "yellow" else "orange"
+        blob_colour = _goal(spec).colour if _goal(spec).colour in COLOURS else "orange"
         blobs = detect_blobs(image, p.camera, blob_colour)[:1]
         dets = [d for d in dets if not any(min(d.x1_px, b.x1_px) > max(d.x0_px, b.x0_px) for b in blobs)] + blobs
         # Success is measured to the buoy's surface from the hull: come closer than to a pillar.
         p = dataclasses.replace(p, stop_surface_m=BUOY_STOP_SURFACE_M, min_surface_m=BUOY_MIN_SURFACE_M)
+    p, water_said = _speed_from_water(view, image, p)
+    recoloured: list[str] = []
+    if image is not None and not isinstance(spec, str) and _names_colour(spec):
+        # A colour score also rises on a neighbouring hue (an orange buoy scores as red, a green
+        # search finds it too): the detection's own colour against its water has the last word;
+        # one named otherwise stays, as that colour, an obstacle.
+        dets, recoloured = _check_colours(image, dets, p.water_ntu)
     marks = fuse(marks, dets, p)
     nothing = "no buoy" if buoy_goal else "no pillar"
     seen = "; ".join(describe(d) for d in sorted(dets, key=lambda d: d.bearing_rad)) if dets else nothing
     said = [f"I see {seen}." if scene is not None else "The image does not decode, so I see nothing."]
-    p, water_said = _speed_from_water(view, image, p)
+    said.extend(recoloured)
     said.append(water_said)
 
     def reply(c: Choice, sub_done: bool, mission_done: bool, extra: str = "", answer: str = "") -> PolicyReply:

@@ -141,3 +141,16 @@ def test_gate_comes_before_the_pillar_and_is_counted_down() -> None:
     done = decide(prompt(mission, last=last, sub_task="Go through the gate."), render("tunnel", 4.9, 0.0, 0.0), P)
     assert done.sub_task_done and "Gate: passed" in done.reasoning
     assert done.decision in ("right", "forward")  # the red pillar is ahead and to the right
+
+
+@pytest.mark.parametrize("named", ["green", "red", "yellow"])
+def test_an_orange_buoy_is_not_the_buoy_of_another_colour(named: str) -> None:
+    # Close in front of the orange buoy, the other colour's score rises on it too; its colour
+    # against the water beside it says orange, so it is an obstacle, never the goal.
+    img = render("open_water_target", 3.5, 1.2, 0.0)
+    r = decide(prompt(f"Go to the {named} buoy."), img, P)
+    assert "is orange against its water" in r.reasoning, r.reasoning
+    assert not r.mission_done and r.decision != "forward"
+    # The orange buoy itself is not re-read as anything else.
+    mine = decide(prompt("Go to the orange buoy."), img, P)
+    assert "against its water" not in mine.reasoning and mine.decision == "forward", mine.reasoning
