@@ -313,7 +313,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     out.mkdir(exist_ok=True)
     (out / "confusion.md").write_text(md)
     print(md)
-    figures["colour_bench_wall_s"] = (time.perf_counter() - t0, "s")
+    print(f"colour bench wall time {time.perf_counter() - t0:.0f} s (not recorded: a shared machine's)")
     record(figures)
 
 
