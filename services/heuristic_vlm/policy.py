@@ -653,7 +653,7 @@ def _choose_goal(spec: MissionSpec, marks: list[Landmark], p: PolicyParams) -> t
 
 _SEARCH = re.compile(r"Search: turned (\d+) deg, leg (\d+) of (\d+), (\d+(?:\.\d+)?) m to go")
 SEARCH_LEG_M = 1.2  # one straight leg between two full turns
-CLEAR_VIS_M = 6.0  # seeing this far, a full turn looks over most of the tank: one leg is enough
+CLEAR_VIS_M = 6.0  # seeing this far, one full turn looks over the tank: no leg
 
 
 def _explore(view: PromptView, known: Sequence[Landmark], p: PolicyParams,
@@ -661,7 +661,8 @@ def _explore(view: PromptView, known: Sequence[Landmark], p: PolicyParams,
     """Active search for a target not in view, with its progress remembered in the reply ("Search:
     turned N deg, leg k of K, d m to go"): a full turn on the spot, then a straight leg along the
     heading it started from (where the mission's objects lie), then a full turn again, and so on;
-    as many legs as the water needs (one in clear water, where a turn sees most of the tank). When the
+    as many legs as the water needs (none in clear water, where one turn sees the tank: a blind leg
+    there only risks the objects of colours it does not look for). When the
     last turn is done the target is not there: (choice, memory text, not found)."""
     m = _SEARCH.search(view.last_reasoning)
     turned, leg, legs, to_go = (int(m.group(1)), int(m.group(2)), int(m.group(3)), float(m.group(4))) if m else (0, 0, -1, 0.0)
@@ -671,7 +672,7 @@ def _explore(view: PromptView, known: Sequence[Landmark], p: PolicyParams,
     elif m and view.last_decision == "forward":
         to_go = max(0.0, to_go - p.forward_m[lvl])
     if legs < 0:
-        legs = 1 if p.visibility_m >= CLEAR_VIS_M else 3
+        legs = 0 if p.visibility_m >= CLEAR_VIS_M else 3
     name = f"{target.colour + ' ' if target.colour else ''}{target.kind}"
     turn = view.last_decision if view.last_decision in ("left", "right") else "right"
 

@@ -25,8 +25,8 @@ from services.heuristic_vlm.policy import (
     PromptView,
     decide,
     propagate,
-    speed_cap,
     read_map,
+    speed_cap,
     write_map,
 )
 from shared.messages import SubTask
@@ -75,23 +75,37 @@ def test_searches_when_nothing_is_visible() -> None:
     assert "Search: turned 0 deg" in r.reasoning and not r.mission_done
 
 
-def test_search_turns_goes_on_and_then_says_not_found() -> None:
-    """With nothing ever in view: full turns, a leg straight on between them, and only after the
-    last turn "not found" (clear water: one leg)."""
+def test_search_in_clear_water_is_one_full_turn_then_not_found() -> None:
     img = render(0.0, 0.0, 180.0)
     last, decisions, turned = "", [], 0.0
-    for _ in range(60):
+    for _ in range(30):
         r = decide(view(last, mission="Go to the red buoy."), img, P)
         decisions.append(r.decision)
         if r.mission_done:
             break
         turned += TURN[r.velocity] if r.decision in ("left", "right") else 0.0
         last = f"{r.decision} {r.velocity}: {r.reasoning}"
-    assert r.mission_done and r.answer == "not found" and "not found" in r.reasoning, r.reasoning
-    assert "saw no red buoy" in r.reasoning
-    assert turned >= 2 * 360 - 1  # two full turns
-    first_forward = decisions.index("forward")
-    assert all(d in ("left", "right") for d in decisions[:first_forward])  # a whole turn before the leg
+    assert r.mission_done and r.answer == "not found" and "saw no red buoy" in r.reasoning, r.reasoning
+    assert 360 <= turned < 360 + max(TURN.values()) and "forward" not in decisions
+
+
+def test_search_in_murky_water_turns_goes_on_and_then_says_not_found() -> None:
+    """Murky water (remembered; no image decodes): full turns with a leg straight on between them,
+    and only after the last turn "not found"."""
+    last, decisions, turned = "right medium: Water: 18,18,18,18,18 NTU over the last frames.", [], 0.0
+    for _ in range(80):
+        r = decide(view(last, mission="Go to the red buoy."), None, P)
+        decisions.append((r.decision, r.velocity))
+        if r.mission_done:
+            break
+        turned += TURN[r.velocity] if r.decision in ("left", "right") else 0.0
+        last = f"{r.decision} {r.velocity}: {r.reasoning}"
+    assert r.mission_done and r.answer == "not found", r.reasoning
+    assert turned >= 4 * 360 - 1  # a turn before and after each of the three legs
+    forwards = [v for d, v in decisions if d == "forward"]
+    assert forwards and set(forwards) == {"low"}  # 0.6 m of visibility: never faster than low
+    first_forward = [d for d, _ in decisions].index("forward")
+    assert all(d in ("left", "right") for d, _ in decisions[:first_forward])  # a whole turn before a leg
 
 
 def test_a_search_leg_never_drives_into_a_known_pillar() -> None:
