@@ -456,15 +456,6 @@ class PlanRequestCompact(Message):
     mission: str = spec("", max_len=MAX_MISSION_TEXT, doc="the mission text, only when the shore may lack it")
 
 
-@dataclasses.dataclass(frozen=True, kw_only=True)
-class SonarSummary(Struct):
-    """The slot for the sonar's summary in telemetry (its fields are the sonar service's to grow)."""
-
-    nearest_range_cm: int = spec(-1, unit="cm", ge=-1, le=1_000_000, doc="nearest return, -1: none")
-    nearest_bearing_deg: int = spec(0, unit="deg", ge=-180, le=180, doc="of the nearest return, + starboard")
-    returns: int = spec(0, ge=0, doc="returns above threshold in the last scan")
-
-
 TelemetryPhase = Literal["idle", "resuming", "plan_wait", "brain_wait", "ready", "pausing", "frame_wait", "thinking",
                          "latency", "executing", "done"]  # fmt: skip
 RunState = Literal["none", "planning", "running", "success", "failure"]
@@ -485,7 +476,8 @@ class TelemetryCompact(Message):
     fallbacks: int = spec(0, ge=0)
     executor_ok: bool = spec(True, doc="the executor model answers")
     planner_ok: bool = spec(True, doc="the planner answers")
-    sonar: SonarSummary | None = None
+    # The sonar summary (SonarSummary.nearest_dm: the nearest return per 45-degree sector), b"": no sonar.
+    sonar_nearest_dm: bytes = spec(b"", max_len=SONAR_SECTORS, doc="as SonarSummary.nearest_dm")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

@@ -1417,6 +1417,7 @@ class StepMachine:
             fallbacks=run.fallbacks if run else 0,
             executor_ok=self.executor_down_since is None,
             planner_ok=self.planner_down_since is None,
+            sonar_nearest_dm=self.guard.summary(nav, now) if self.guard.pings and nav is not None else b"",
         )
         self._hand_to_link()
         self._emit(Send("telemetry_compact", msg))

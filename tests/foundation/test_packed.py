@@ -82,5 +82,5 @@ def test_a_map_message_refuses_the_packed_form_and_encoding_validates() -> None:
         encode(dataclasses.replace(PLAN, refusal="x" * 65))
     assert e.value.reason == "too_long"
     tel = TelemetryCompact(stamp_ns=5, position_ned_dm=(-12, 40, 15), yaw_deg=-170, step=9, sub_task_index=1,
-                           phase="executing", run="running", sonar=messages.SonarSummary(nearest_range_cm=230))  # fmt: skip
+                           phase="executing", run="running", sonar_nearest_dm=bytes([12, 255, 40, 0, 255, 255, 7, 254]))  # fmt: skip
     assert decode(TelemetryCompact, encode(tel)) == tel
