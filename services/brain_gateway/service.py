@@ -198,8 +198,10 @@ class BrainGateway:
         if self.config.link_participant:
             now = self.clock.now_ns()
             self._hold_pub(vehicle).put(lockstep.hold(self.config.link_participant, "downlink message", stamp_ns=now))
-        topic = keys.SHORE_PLAN if isinstance(msg, Plan) else keys.SHORE_PLAN_COMPACT
-        self.bus.publisher(topic, vehicle=vehicle).put(msg)  # type: ignore[arg-type]
+        if isinstance(msg, Plan):
+            self.bus.publisher(keys.SHORE_PLAN, vehicle=vehicle).put(msg)
+        else:
+            self.bus.publisher(keys.SHORE_PLAN_COMPACT, vehicle=vehicle).put(msg)
 
     def _send(self, answered: _Answered, vehicle: str) -> Outgoing:
         """Send the plan in the form the vehicle's link takes now (or the refusal), counted and logged."""
@@ -313,7 +315,7 @@ class BrainGateway:
             if got is not None:
                 self.missions.remember(mission_text(got[1].text))
         turned: list[Turned] = []
-        pending = [(keys.SHORE_PLAN_REQUEST, first)] if first is not None else []
+        pending: list[tuple[keys.Topic[Any], tuple[str, bytes]]] = [(keys.SHORE_PLAN_REQUEST, first)] if first else []
         pending += [(keys.SHORE_PLAN_REQUEST, x) for x in iter(self.intake.take, None)]
         pending += [(keys.SHORE_PLAN_REQUEST_COMPACT, x) for x in iter(self.intake_compact.take, None)]
         for topic, (key, data) in pending:

@@ -1412,7 +1412,7 @@ class StepMachine:
             yaw_deg=max(-180, min(180, round(yaw))),
             step=run.steps if run else 0,
             sub_task_index=run.sub_task_index if run else 0,
-            phase=self.phase.value,  # type: ignore[arg-type]  (TelemetryPhase names the phases: a test keeps them equal)
+            phase=self.phase.value,  # TelemetryPhase names the phases: a test keeps them equal
             run=run_state,
             fallbacks=run.fallbacks if run else 0,
             executor_ok=self.executor_down_since is None,

@@ -8,6 +8,7 @@ the grammar cannot read is refused, naming what it did not understand, rather th
 from __future__ import annotations
 
 import dataclasses
+from typing import Literal
 
 from services.heuristic_vlm.grammar import Resolver, compact, parse, parse_mission
 from services.heuristic_vlm.vision import CameraModel, Scene, decode_image, describe, detect
@@ -37,7 +38,7 @@ class RulePlan:
     refusal: str = ""
 
 
-def _snapshot_text(scene: Scene | None) -> tuple[str, str]:
+def _snapshot_text(scene: Scene | None) -> tuple[str, Literal["left", "right"]]:
     """What the snapshot shows, and the side to pass an obstacle ahead on ('right' by default)."""
     if scene is None:
         return "There is no usable snapshot, so the executor will have to search by rotating.", "right"
@@ -48,7 +49,7 @@ def _snapshot_text(scene: Scene | None) -> tuple[str, str]:
     ahead = max(pillars, key=lambda d: d.range_m)
     others = [d for d in pillars if d is not ahead]
     # Pass on the side away from the other pillars so the detour stays in open water.
-    side = "right"
+    side: Literal["left", "right"] = "right"
     if others:
         mean_other = sum(d.bearing_rad for d in others) / len(others)
         side = "right" if mean_other <= ahead.bearing_rad else "left"

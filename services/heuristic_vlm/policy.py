@@ -18,6 +18,7 @@ import dataclasses
 import math
 import re
 from collections.abc import Callable, Sequence
+from typing import cast
 
 import numpy as np
 
@@ -38,6 +39,7 @@ from services.heuristic_vlm.vision import (
 )
 from shared.messages import ModelDecision
 from shared.mission_spec import MissionSpec, TargetRef
+from shared.motion import DIRECTIONS, VELOCITY_LEVELS, Direction, VelocityLevel
 from shared.text import unquoted
 
 LEVELS = ("low", "medium", "high")
@@ -55,7 +57,9 @@ WATER_MEMORY = 5  # frames over which the water's class is smoothed
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class PolicyParams:
     camera: CameraModel = dataclasses.field(default_factory=CameraModel)
-    forward_m: tuple[float, float, float] = (0.13, 0.33, 0.52)  # one second at low/medium/high
+    # One command's travel at low/medium/high: shared/motion.py's nominal 0.13/0.325/0.52 m and
+    # 18.6/37.2/55.9 deg, rounded as the policy was tuned (its closed-loop tests hold on these values).
+    forward_m: tuple[float, float, float] = (0.13, 0.33, 0.52)
     turn_deg: tuple[float, float, float] = (19.0, 37.0, 56.0)
     vehicle_radius_m: float = 0.3
     pass_margin_m: float = 0.3  # beyond touching, when passing a pillar (the avoid clearance is 0.2 m)
@@ -258,7 +262,7 @@ def _seg_dist(px: float, py: float, gx: float, gy: float) -> tuple[float, float]
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class Choice:
-    decision: str
+    decision: str  # a Direction and a VelocityLevel: checked where the reply is made (_as_reply)
     velocity: str
     why: str
     reached: bool = False
@@ -395,11 +399,23 @@ def navigate(
             if decision in ("left", "right") and last_decision in ("left", "right") and decision != last_decision:
                 cost += REVERSAL_COST_M
             if cost < best_cost - 1e-6:
-                best, best_cost = Choice(decision=decision, velocity=velocity, why=why_now), cost
+                best, best_cost = Choice(decision=_direction(decision), velocity=_level(velocity), why=why_now), cost
     return best
 
 
 PolicyReply = ModelDecision  # the one decision type of every brain (shared/messages.py)
+
+
+def _direction(d: str) -> Direction:
+    if d not in DIRECTIONS:
+        raise ValueError(f"not a direction: {d!r}")
+    return cast(Direction, d)
+
+
+def _level(v: str) -> VelocityLevel:
+    if v not in VELOCITY_LEVELS:
+        raise ValueError(f"not a velocity level: {v!r}")
+    return cast(VelocityLevel, v)
 
 
 _WATER = re.compile(r"Water: ((?:\d+(?:\.\d+)?)(?:,\d+(?:\.\d+)?)*) NTU")
@@ -493,7 +509,7 @@ def _decide_camera(view: PromptView, image: np.ndarray | None, p: PolicyParams) 
         marks.append(Landmark("Z", 0.0, 0.0, "start"))
     buoy_goal = not isinstance(spec, str) and _goal(spec).kind == "buoy"
     dets = [d for d in scene.detections if d.kind == "pillar"] if scene else []
-    if buoy_goal and image is not None:
+    if buoy_goal and image is not None and not isinstance(spec, str):
         # A buoy is a small round blob: found in 2-D, not on the column profile that finds pillars.
         blob_colour = _goal(spec).colour if _goal(spec).colour in COLOURS else "orange"
         blobs = detect_blobs(image, p.camera, blob_colour)[:1]
@@ -518,8 +534,8 @@ def _decide_camera(view: PromptView, image: np.ndarray | None, p: PolicyParams) 
         text = " ".join([*said, extra, f"{c.why[0].upper()}{c.why[1:]}: {c.decision} {c.velocity}.", write_map(marks)])
         return PolicyReply(
             reasoning=" ".join(text.split()),
-            decision=c.decision,
-            velocity=c.velocity,
+            decision=_direction(c.decision),
+            velocity=_level(c.velocity),
             sub_task_done=sub_done,
             mission_done=mission_done,
             answer=answer,
@@ -767,7 +783,7 @@ def _decide_board(view: PromptView, spec: MissionSpec, image: np.ndarray | None,
 
     def reply(c: Choice, done: bool = False, answer: str = "", extra: str = "") -> PolicyReply:
         text = " ".join([said, extra, f"{c.why[0].upper()}{c.why[1:]}: {c.decision} {c.velocity}.", write_map(marks)])
-        return PolicyReply(reasoning=" ".join(text.split()), decision=c.decision, velocity=c.velocity,
+        return PolicyReply(reasoning=" ".join(text.split()), decision=_direction(c.decision), velocity=_level(c.velocity),
                            sub_task_done=done, mission_done=done, answer=answer)  # fmt: skip
 
     for d in boards:
@@ -873,7 +889,7 @@ def _decide_gate(view: PromptView, image: np.ndarray | None, marks: list[Landmar
     def reply(decision: str, velocity: str, why: str) -> PolicyReply:
         state = "Gate: ahead." if to_go is None else f"Gate: {to_go:.2f} m to go."
         text = f"{seen} {why[0].upper()}{why[1:]}: {decision} {velocity}. {state} {write_map(marks)}"
-        return PolicyReply(reasoning=text, decision=decision, velocity=velocity, sub_task_done=False, mission_done=False)
+        return PolicyReply(reasoning=text, decision=_direction(decision), velocity=_level(velocity), sub_task_done=False, mission_done=False)
 
     # A low turn is ~19 deg: inside the opening, or right after turning the other way, a smaller
     # error is better left alone than overcorrected back and forth.

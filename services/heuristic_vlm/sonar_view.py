@@ -32,6 +32,7 @@ import cv2
 import numpy as np
 
 from shared.messages import ModelDecision
+from shared.motion import VELOCITY_LEVELS, VelocityLevel, nominal_travel_m
 from shared.sonar_fan import FanGeometry
 
 ContactKind = Literal["wall", "object"]
@@ -133,7 +134,7 @@ def blocked_ahead(contacts: Sequence[Contact], step_m: float, p: SonarParams, he
     return worst
 
 
-FORWARD_M = {"low": 0.13, "medium": 0.33, "high": 0.52}  # shared/motion.py nominal travel
+FORWARD_M = {level: nominal_travel_m(level) for level in VELOCITY_LEVELS}  # one command's travel (shared/motion.py)
 
 
 def _freer_side(contacts: Sequence[Contact]) -> str:
@@ -166,7 +167,7 @@ def assist(reply: ModelDecision, contacts: Sequence[Contact], p: SonarParams | N
         c = candidates[0]
         if abs(c.bearing_rad) > math.radians(10):
             turn = "right" if c.bearing_rad > 0 else "left"
-            velocity = "low" if abs(c.bearing_rad) < math.radians(30) else "medium"
+            velocity: VelocityLevel = "low" if abs(c.bearing_rad) < math.radians(30) else "medium"
             why = f"Sonar hears {heard}; I turn towards {c.describe()}, out of the camera's reach."
             return _changed(reply, turn, velocity, why)
         room = c.range_m - p.seek_stop_m

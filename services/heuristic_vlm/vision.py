@@ -428,7 +428,7 @@ def _glyph(binary: np.ndarray) -> np.ndarray | None:
     if ys.size < 4:
         return None
     crop = binary[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1].astype(np.float32)
-    g = cv2.resize(crop, (_GLYPH_PX, _GLYPH_PX), interpolation=cv2.INTER_AREA)
+    g = cv2.resize(crop, (_GLYPH_PX, _GLYPH_PX), interpolation=cv2.INTER_AREA).astype(np.float32)
     g -= float(g.mean())
     n = float(np.linalg.norm(g))
     return g / n if n > 1e-6 else None
@@ -490,7 +490,7 @@ def detect_boards(bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, board_widt
     rel = gray - cv2.blur(gray, (k, k), borderType=cv2.BORDER_REFLECT)
     noise = float(np.median(np.abs(np.diff(gray, axis=1)))) * 1.5 + 1e-3
     thr = max(BOARD_MIN_CONTRAST, 4.0 * noise)
-    mask = (rel > thr).astype(np.uint8)
+    mask: np.ndarray = (rel > thr).astype(np.uint8)
     # The letter is dark: close it into the panel.
     mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
     n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
