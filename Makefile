@@ -75,6 +75,7 @@ test-all: system-deps $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check shared services tests bench
 	$(VENV)/bin/mypy shared services
+	$(VENV)/bin/vulture shared services tests bench tools --min-confidence 80
 	$(PY) -m tools.service_readme --check
 
 demo: $(STAMP)

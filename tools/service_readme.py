@@ -113,7 +113,7 @@ def _parse(path: Path) -> ast.Module:
 
 
 @functools.cache
-def _parse_cached(path: Path, mtime_ns: int) -> ast.Module:
+def _parse_cached(path: Path, mtime_ns: int) -> ast.Module:  # mtime_ns: part of the cache key only
     return ast.parse(path.read_text(), str(path))
 
 

@@ -67,12 +67,6 @@ def features(o_bgr: np.ndarray, w_bgr: np.ndarray) -> np.ndarray:
     return np.array([s * math.cos(math.radians(h)), s * math.sin(math.radians(h)), light])
 
 
-def hue_deg(o_bgr: np.ndarray, w_bgr: np.ndarray) -> float:
-    """The corrected hue (for the reasoning text)."""
-    f = features(o_bgr, w_bgr)
-    return math.degrees(math.atan2(f[1], f[0])) % 360.0
-
-
 @dataclasses.dataclass(frozen=True)
 class Region:
     centre: np.ndarray

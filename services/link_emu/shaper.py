@@ -171,12 +171,6 @@ class LinkProfile:
             frame_loss=self.loss.mean_loss(), retransmit_max=self.retransmit_max,
         )  # fmt: skip
 
-    def message_loss_probability(self, d: Direction, size_b: int) -> float:
-        """Bernoulli only: chance that a message is not delivered (every attempt of a fragment lost)."""
-        q = self.loss.mean_loss() ** (self.retransmit_max + 1)
-        return 1.0 - (1.0 - q) ** len(self.fragments(d, size_b))
-
-
 @dataclasses.dataclass(frozen=True)
 class Delivered:
     direction: Direction
@@ -527,9 +521,6 @@ class LinkShaper:
     # -- state
     def queue_depth(self, d: Direction) -> int:
         return self._queue[d].n
-
-    def queued_bytes(self, d: Direction) -> int:
-        return self._queue[d].b
 
     def bytes_in_flight(self) -> int:
         """Bytes on air or propagating: sent fragments of unfinished messages and undelivered messages."""

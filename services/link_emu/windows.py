@@ -35,12 +35,6 @@ class WindowSchedule:
         later = [a for a, _ in self.windows_s if a > t_s]
         return min(later) - t_s if later else None
 
-    def next_change_s(self, t_s: float) -> float | None:
-        """The next time (absolute, s) at which surfaced() changes."""
-        edges = [e for w in self.windows_s for e in w if e > t_s]
-        return min(edges) if edges else None
-
-
 class DepthSurfacing:
     """Surfaced when depth < surface_depth_m; submerged again below surface_depth_m + hysteresis_m."""
 

@@ -40,7 +40,8 @@ def publish_mission(bus: ZenohBus, n: int) -> None:
     bus.publish(keys.CAMERA_RAW, CameraFrame(seq=1, width=32, height=24, data=jpeg()))
 
 
-def wait_count(path: Path, topic_suffix: str, n: int, timeout_s: float = 10.0) -> list[dict[str, object]]:
+def wait_count(path: Path, n: int, timeout_s: float = 10.0) -> list[dict[str, object]]:
+    """The JSON lines of `path` once it has n of them (or what it has at the deadline)."""
     deadline = time.monotonic() + timeout_s
     lines: list[dict[str, object]] = []
     while time.monotonic() < deadline:
@@ -58,7 +59,7 @@ def test_records_everything_and_counts_garbage(router: Router, prefix: str, tmp_
         time.sleep(0.5)
         publish_mission(bus, 20)
         bus.publish_raw(bus.key(keys.DECISION), b"\x00garbage")
-        lines = wait_count(tmp_path / "m1.decisions.jsonl", "decision", 20)
+        lines = wait_count(tmp_path / "m1.decisions.jsonl", 20)
         assert [d["step"] for d in lines] == list(range(20))
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline:
@@ -85,7 +86,7 @@ def test_sigkill_loses_at_most_the_last_flush(router: Router, prefix: str, tmp_p
     with ZenohBus.open(bus_config(router, prefix)) as bus:
         time.sleep(0.5)
         publish_mission(bus, 30)
-        wait_count(tmp_path / "m2.decisions.jsonl", "decision", 30)
+        wait_count(tmp_path / "m2.decisions.jsonl", 30)
         time.sleep(1.0)  # more than a flush interval
         rec.proc.send_signal(signal.SIGKILL)
         rec.proc.wait(10)
@@ -105,7 +106,7 @@ def test_a_restarted_recorder_starts_a_new_segment(router: Router, prefix: str, 
         with ZenohBus.open(bus_config(router, prefix)) as bus:
             time.sleep(0.5)
             publish_mission(bus, 5)
-            wait_count(tmp_path / "m3.decisions.jsonl", "decision", 5 * (run + 1))
+            wait_count(tmp_path / "m3.decisions.jsonl", 5 * (run + 1))
         assert rec.stop() == 0
     assert [p.name for p in segments(tmp_path / "m3.mcap")] == ["m3.mcap", "m3.1.mcap"]
     assert sum(r.topic.endswith("/decision") for r in read_recording(tmp_path / "m3.mcap")) == 10
