@@ -1,4 +1,4 @@
-"""Scheduling priority for the services that close the control loop (sim, mpc), where permitted.
+"""Scheduling priority for the services that close the control loop and decide, where permitted.
 
 On a loaded machine a 50 Hz loop at normal priority misses periods: its wake-ups wait behind
 CPU-bound neighbours. `raise_priority` moves every thread of the process (the main loop and
@@ -9,6 +9,12 @@ RLIMIT_RTPRIO; docker: `cap_add: [SYS_NICE]`; systemd: `CPUSchedulingPolicy=fifo
 started later inherit the policy (these services start no processes), and the kernel's RT
 throttling (sched_rt_runtime_us) still leaves the rest of the machine its share if one of them
 ever spun.
+
+Three tiers (deploy/local/*.toml): the control loop (sim, mpc, router) real-time at `fifo:10`;
+the decision path (camera, enhance, cerebellum, the model server, the planner gateway) with
+`policy = "nice"` at nice -10: ahead of background work at nice 0, behind the control loop,
+and still under the fair scheduler, so a slow render or model call can never starve the machine;
+everything else (recorder, adapters) at normal priority.
 """
 
 from __future__ import annotations
@@ -24,16 +30,16 @@ from shared.config import ConfigError
 
 log = logging.getLogger("uvla.sched")
 
-SchedPolicy = Literal["fifo", "rr"]
+SchedPolicy = Literal["fifo", "rr", "nice"]  # nice: no real-time policy, only the nice value
 HINT = "needs CAP_SYS_NICE (docker: cap_add SYS_NICE) or RLIMIT_RTPRIO / RLIMIT_NICE"
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class SchedulingConfig:
     raise_priority: bool = False  # try the policy below, then the nice value
-    policy: SchedPolicy = "fifo"
+    policy: SchedPolicy = "fifo"  # fifo, rr: real time (nice as the fallback); nice: the nice value only
     rt_priority: int = 10  # 1..99 (SCHED_FIFO/RR); low: above every normal task, below the kernel's own
-    nice: int = -10  # fallback without real-time permission: -20..19, lower runs first
+    nice: int = -10  # policy "nice", or the fallback without real-time permission: -20..19, lower runs first
 
     def __post_init__(self) -> None:
         if not 1 <= self.rt_priority <= 99:
@@ -67,7 +73,9 @@ def raise_priority(cfg: SchedulingConfig, service: str) -> str:
         return "none"
     threads = _threads()
     rt_error = "not supported on this platform"
-    if hasattr(os, "sched_setscheduler"):
+    if cfg.policy == "nice":
+        rt_error = ""  # not asked for: the fair scheduler with a higher weight
+    elif hasattr(os, "sched_setscheduler"):
         # Not SCHED_RESET_ON_FORK: the kernel applies it to new threads too, and Zenoh starts its link
         # threads lazily (a router's when the first client connects); they must inherit the policy.
         policy = os.SCHED_FIFO if cfg.policy == "fifo" else os.SCHED_RR
@@ -80,7 +88,7 @@ def raise_priority(cfg: SchedulingConfig, service: str) -> str:
             got = f"{cfg.policy}:{cfg.rt_priority}"
             log.info("scheduling priority raised", extra={"service": service, "policy": got, "threads": n})
             return got
-    why = {"service": service, "realtime_error": rt_error, "hint": HINT}
+    why = {"service": service, "hint": HINT, **({"realtime_error": rt_error} if rt_error else {})}
     try:
         n = _apply(threads, lambda tid: os.setpriority(os.PRIO_PROCESS, tid, cfg.nice))
     except OSError as e:
@@ -88,6 +96,9 @@ def raise_priority(cfg: SchedulingConfig, service: str) -> str:
         log.warning("cannot raise scheduling priority; running at normal priority", extra=why)
         return "none"
     got = f"nice:{cfg.nice}"
+    if cfg.policy == "nice":
+        log.info("scheduling priority raised", extra={"service": service, "policy": got, "threads": n})
+        return got
     log.warning(
         "real-time scheduling not permitted; raised the nice value instead", extra={**why, "policy": got, "threads": n}
     )

@@ -25,6 +25,7 @@ from shared.config import ConfigError, ServiceConfig
 from shared.mavlink_io import EndpointError, MavlinkLink, parse_endpoint
 from shared.runtime import run_service
 from shared.scenario import ScenarioError, load_scenario
+from shared.sched import SchedulingConfig, raise_priority
 from shared.vehicle import VehicleError, load_vehicle
 
 log = logging.getLogger("uvla.ardusub_emu")
@@ -45,6 +46,8 @@ class ArduSubEmuConfig(ServiceConfig):
     period_s: float = 0.02  # physics step on the wall clock
     internal_dt_s: float = 0.005
     autopilot: AutopilotSettings = dataclasses.field(default_factory=AutopilotSettings)
+    # The vehicle's physics on the wall clock, as the real-time simulator's (shared/sched.py).
+    scheduling: SchedulingConfig = dataclasses.field(default_factory=SchedulingConfig)
 
     def __post_init__(self) -> None:
         try:
@@ -119,6 +122,7 @@ class ArduSubEmuService:
         self._failsafe_seen = e.pilot_failsafe
 
     def run(self, stop: threading.Event) -> None:
+        raise_priority(self.config.scheduling, "ardusub_emu")
         while not stop.is_set():
             self.poll()
             wait_s = self.emu.time_to_next_ns(self.clock.now_ns()) / 1e9

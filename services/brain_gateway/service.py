@@ -26,6 +26,7 @@ from shared.config import ConfigError, ServiceConfig
 from shared.lockstep import OptionalParticipant
 from shared.messages import Plan, PlanRequest
 from shared.runtime import run_service
+from shared.sched import SchedulingConfig, raise_priority
 from shared.vlm.brains import Planner
 from shared.vlm.client import VlmClient, VlmError
 from shared.vlm.config import VlmConfig
@@ -60,6 +61,8 @@ class BrainGatewayConfig(ServiceConfig):
     # with the plan, so planning time never becomes sim time.
     participant: OptionalParticipant = ""
     link_participant: OptionalParticipant = ""
+    # A plan must come back within a surfacing window: ahead of background work (shared/sched.py).
+    scheduling: SchedulingConfig = dataclasses.field(default_factory=SchedulingConfig)
 
     def __post_init__(self) -> None:
         lim = self.limits
@@ -159,6 +162,7 @@ class BrainGateway:
         return True
 
     def run(self, stop: threading.Event) -> None:
+        raise_priority(self.config.scheduling, "brain_gateway")
         while not stop.is_set():
             self.poll(self.config.poll_timeout_s, stop)
 

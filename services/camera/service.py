@@ -34,6 +34,7 @@ from shared.frames import encode_image
 from shared.messages import CameraFrame, NavState
 from shared.runtime import RateLoop, run_service
 from shared.scenario import ScenarioError, load_scenario
+from shared.sched import SchedulingConfig, raise_priority
 
 log = logging.getLogger("uvla.camera")
 
@@ -71,6 +72,8 @@ class CameraConfig(ServiceConfig):
     loop: bool = False  # file source: start again at the end instead of stopping
     motion_blur: bool = True  # blur rendered frames by the vehicle's turn rates over the exposure
     irradiance_scale: float = 1.0  # scales the scenario's daylight (< 1: dusk, a covered tank; the benchmark's low light)
+    # The decision path under load: ahead of background work, behind the control loop (shared/sched.py).
+    scheduling: SchedulingConfig = dataclasses.field(default_factory=SchedulingConfig)
 
     def __post_init__(self) -> None:
         # Checked here, before the service connects: a bad file is exit code 2 at once.
@@ -231,6 +234,7 @@ class Camera:
         return None if state is None else self.handle_state(state)
 
     def run(self, stop: threading.Event) -> None:
+        raise_priority(self.config.scheduling, "camera")
         if self.video is not None:
             log.info("relaying a real source", extra={"source": self.config.source, "fps": self.config.fps})
             try:

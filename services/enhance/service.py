@@ -31,6 +31,7 @@ from shared.clock import Clock
 from shared.config import ConfigError, ServiceConfig
 from shared.messages import CameraFrame, EnhancedFrame
 from shared.runtime import run_service
+from shared.sched import SchedulingConfig, raise_priority
 
 log = logging.getLogger("uvla.enhance")
 
@@ -56,6 +57,8 @@ class EnhanceConfig(ServiceConfig):
     metric_width_px: int = 320  # metrics run on a copy this wide (area-downscaled); <= 0: full size
     flat_range_dn: int = 2  # a frame whose values span at most this is a single colour: passed through
     max_pixels: int = frames.DEFAULT_MAX_PIXELS  # real (header) size; larger frames are rejected undecoded
+    # The decision path under load: ahead of background work, behind the control loop (shared/sched.py).
+    scheduling: SchedulingConfig = dataclasses.field(default_factory=SchedulingConfig)
 
     def __post_init__(self) -> None:
         validate_stages(self.stages)
@@ -183,6 +186,7 @@ class EnhanceService:
         return self.poll() is not None
 
     def run(self, stop: threading.Event) -> None:
+        raise_priority(self.config.scheduling, "enhance")
         while not stop.is_set():
             frame = self.raw.wait(0.5, stop)
             if frame is not None:

@@ -21,6 +21,7 @@ from shared.bus import Bus
 from shared.clock import Clock
 from shared.config import ConfigError, ServiceConfig
 from shared.runtime import run_service
+from shared.sched import SchedulingConfig, raise_priority
 
 log = logging.getLogger("uvla.heuristic_vlm")
 
@@ -38,6 +39,9 @@ class HeuristicVlmConfig(ServiceConfig):
     pass_margin_m: float = 0.3
     # Fault injection, for tests of the clients' fallbacks against a real server ([heuristic_vlm.faults]).
     faults: Faults = dataclasses.field(default_factory=Faults)
+    # The executor's model answers on the decision path: ahead of background work, behind the control
+    # loop (shared/sched.py). Raised once the HTTP side runs, so its request threads inherit it.
+    scheduling: SchedulingConfig = dataclasses.field(default_factory=SchedulingConfig)
 
     def __post_init__(self) -> None:
         if not 0 <= self.port <= 65535:
@@ -102,6 +106,7 @@ class HeuristicVlm:
         self.config = config
 
     def run(self, stop: threading.Event) -> None:
+        raise_priority(self.config.scheduling, "heuristic_vlm")
         stop.wait()
 
 

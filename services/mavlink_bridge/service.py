@@ -46,6 +46,7 @@ from shared.config import ConfigError, ServiceConfig
 from shared.mavlink_io import EndpointError, MavlinkLink, parse_endpoint
 from shared.messages import Mission, NavState, ThrusterCmd, VehicleStatus
 from shared.runtime import run_service
+from shared.sched import SchedulingConfig, raise_priority
 from shared.vehicle import VehicleError, load_vehicle
 from shared.wire import EncodeError
 
@@ -92,6 +93,8 @@ class MavlinkBridgeConfig(ServiceConfig):
     status_period_s: float = 0.5
     mapping: MappingSettings = dataclasses.field(default_factory=MappingSettings)
     nav: NavSettings = dataclasses.field(default_factory=NavSettings)
+    # It closes the control loop (nav/state out, MANUAL_CONTROL out): as the simulator and the MPC do.
+    scheduling: SchedulingConfig = dataclasses.field(default_factory=SchedulingConfig)
 
     def __post_init__(self) -> None:
         try:
@@ -382,6 +385,7 @@ class MavlinkBridge:
         return max(0, min(self.next_control_ns, self.next_heartbeat_ns, self.next_status_ns) - now)
 
     def run(self, stop: threading.Event) -> None:
+        raise_priority(self.config.scheduling, "mavlink_bridge")
         while not stop.is_set():
             self.poll()
             wait = self.time_to_next_ns() / NS

@@ -33,6 +33,9 @@ from shared.scenario import Scenario, load_scenario
 from shared.text import MISSION_MAX_CHARS, one_line, printable
 
 MISSION_ID = 1  # the runner's one mission; re-sent with the same id to a restarted cerebellum
+# The services between a frame and a decision (and the plan in its window): their scheduling priority
+# (`[<svc>.scheduling]`, shared/sched.py) is raised in real time only.
+DECISION_PATH = ("camera", "enhance", "cerebellum", "heuristic_vlm", "brain_gateway")
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -88,6 +91,11 @@ def overrides(o: MissionOptions) -> dict[str, list[str]]:
         "brain_gateway": [],
         "recorder": [f"out_dir={_q(str(Path(o.report_dir).resolve()))}", 'name="mission"'],
     }
+    if o.lockstep:
+        # Lockstep's outcome does not depend on wall speed: the decision path keeps the machine's
+        # normal priority (the control loop, sim and MPC, decides for itself by the mode).
+        for svc in DECISION_PATH:
+            out.setdefault(svc, []).append("scheduling.raise_priority=false")
     if o.link:
         out["link_emu"].append(f"underwater_profile={_q(o.link)}")
     if o.local_url:
