@@ -8,6 +8,7 @@ from typing import Literal
 from shared.config import ConfigError, ServiceConfig
 from shared.lockstep import CEREBELLUM, OptionalParticipant, Participant
 from shared.messages import BrainMode
+from shared.sched import SchedulingConfig
 from shared.vlm.config import VlmConfig
 
 
@@ -70,6 +71,8 @@ class CerebellumConfig(ServiceConfig):
     idle_wait_s: float = 0.02  # wall: run-loop wait for bus activity between polls
     # Plan and progress survive a restart here (state.json, written atomically); '' = not kept.
     state_dir: str = ""
+    # The decision path under load: ahead of background work, behind the control loop (shared/sched.py).
+    scheduling: SchedulingConfig = dataclasses.field(default_factory=SchedulingConfig)
 
     def __post_init__(self) -> None:
         positive = ("frame_wait_s", "pause_ack_timeout_s", "motion_timeout_s", "plan_timeout_s", "plan_retry_s",

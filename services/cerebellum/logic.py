@@ -58,6 +58,7 @@ from shared.wire import Message, Struct, spec
 RunStatus = Literal["planning", "running", "success", "failure"]
 PlanSource = Literal["none", "cloud", "fallback", "sbm"]
 CMD_ID_GAP = 1000  # after a restart: ids jump past any command sent after the last save
+NEWEST = 2**62  # pick_frame's limit for "any state": the newest frame
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -478,6 +479,7 @@ class StepMachine:
         self.mission_started_ns = 0
         self.next_telemetry_ns = 0
         self.paused_step = -1
+        self.step_started_ns = 0  # clock time the step started (real time: the think latency counts from here)
         self.wait_started_wall_ns = 0
         self.pending: StepResult | None = None
         self.send_at_ns = 0
@@ -593,7 +595,14 @@ class StepMachine:
     def _hold_clock(self, hold: bool, reason: str) -> None:
         # A release is always sent: the clock may be held on our behalf by others (the simulator
         # starts held for us, the MPC holds when a motion ends), not only by our own hold.
-        if not self.config.lockstep or (hold and self.holding_clock):
+        if not self.config.lockstep:
+            # Real time: the one hold is the simulator's start hold (sim time starts with the
+            # mission); it is released once, when the mission starts (or its first plan request goes out).
+            if not hold and self.holding_clock:
+                self._emit(Send("hold", lockstep.release(self.config.participant, reason, self._now())))
+                self.holding_clock = False
+            return
+        if hold and self.holding_clock:
             return
         who = self.config.participant
         msg = lockstep.hold(who, reason, self._now()) if hold else lockstep.release(who, reason, self._now())
@@ -648,6 +657,8 @@ class StepMachine:
         if run is not None and not run.ended:
             self._end_run(f"replaced by mission {mission.mission_id}")
         mission = dataclasses.replace(mission, text=text)
+        if not self.config.lockstep and run is None:
+            self.holding_clock = True  # real time: the simulator waits at step 0 for our first mission
         if not (self.config.link_participant and self.config.mode == "dbm"):
             self._hold_clock(False, "new mission")
         else:
@@ -920,6 +931,7 @@ class StepMachine:
             self._hold_clock(False, "waiting to ask the model again")
             self._poll_brain_wait(now)
             return
+        self.step_started_ns = now
         if self.config.lockstep:
             self._take_clock()  # only an ack that comes after our hold counts
             self._hold_clock(True, "thinking")
@@ -950,7 +962,12 @@ class StepMachine:
         t0 = self.wall_ns()
         while True:
             frames = list(self.recent_frames)
-            frame = pick_frame(frames, self.paused_step) if self.paused_step >= 0 else (frames[-1] if frames else None)
+            if self.config.lockstep and self.paused_step >= 0:
+                frame = pick_frame(frames, self.paused_step)  # the paused step's view, exactly
+            else:
+                # Real time: the newest view. One rendered after the step started is fresher still
+                # (under load the camera renders the newest state, not each decimation step).
+                frame = pick_frame(frames, NEWEST)
             if frame is None:
                 break
             try:
@@ -1010,7 +1027,12 @@ class StepMachine:
         self._emit(StepTime(step_s, model_s))
         self.last_model_s, self.last_step_s = model_s, step_s
         self.pending = result
-        self.send_at_ns = self._now() + s_to_ns(self.config.think_latency_s)
+        if self.config.lockstep:
+            self.send_at_ns = self._now() + s_to_ns(self.config.think_latency_s)
+        else:
+            # Real time: the model's time has passed for real; think_latency_s is the least a step's
+            # thinking takes (a fast model emulating a slow one), not an extra wait on top of a slow one.
+            self.send_at_ns = max(self._now(), self.step_started_ns + s_to_ns(self.config.think_latency_s))
         self.phase = Phase.LATENCY
         if result.replan_reason == "sub_task_budget" and self.config.mode == "dbm":
             self._send_plan_request(result.replan_reason)  # keep executing the current plan meanwhile

@@ -39,8 +39,9 @@ from services.cerebellum.state import StateError, load_state, save_state, state_
 from shared import keys, lockstep
 from shared.bus import Bus, Publisher
 from shared.clock import Clock, perf_ns
-from shared.messages import Decision
+from shared.messages import ClockHold, Decision
 from shared.runtime import run_service
+from shared.sched import raise_priority
 from shared.vlm.brains import Executor
 from shared.vlm.client import VlmClient, VlmError
 from shared.vlm.replies import BadReply
@@ -176,6 +177,7 @@ class Cerebellum:
         return self.machine.phase
 
     def run(self, stop: threading.Event) -> None:
+        raise_priority(self.config.scheduling, "cerebellum")
         while not stop.is_set():
             before = self.phase
             self.poll()
@@ -213,8 +215,8 @@ class Cerebellum:
     def _send(self, out: Output, msg: Message) -> None:
         if isinstance(msg, Decision):
             self._count_decision(msg)
-        if not self.config.lockstep and out == "hold":
-            return  # real time: nobody holds the simulator's clock (not even the release on close)
+        if not self.config.lockstep and isinstance(msg, ClockHold) and msg.hold:
+            return  # real time: nobody holds the simulator's clock; only its start hold is released
         try:
             self.outputs[out].put(msg)
         except EncodeError as e:  # a record or a report is lost; the cycle goes on (a motion is always valid)

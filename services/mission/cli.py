@@ -55,12 +55,14 @@ def options_from(args: argparse.Namespace) -> MissionOptions:
 
 def mavlink_options(o: MissionOptions) -> MissionOptions:
     """The same mission through MAVLink: emulator + bridge in the simulator's place, real time only
-    (MAVLink has no lockstep); the simulator follows the vehicle; every service on the wall clock."""
+    (MAVLink has no lockstep); the simulator follows the vehicle; the controller and the thinkers on
+    the wall clock, the link emulator on the episode's clock (the follower's `sim/clock`, from the
+    mission's start), so the scenario's surfacing windows open with the mission, not the stack."""
     from services.launcher.stack import REPO
 
     q = '"' + o.scenario.replace("\\", "\\\\").replace('"', '\\"') + '"'
     extra = {svc: list(items) for svc, items in o.extra.items()}
-    for svc in ("camera", "mpc", "cerebellum", "link_emu"):
+    for svc in ("camera", "mpc", "cerebellum"):
         extra.setdefault(svc, []).insert(0, 'clock="wall"')
     extra.setdefault("sim", []).insert(0, 'mode="follow"')
     extra.setdefault("ardusub_emu", []).extend([f"scenario={q}", f"seed={o.seed}"])

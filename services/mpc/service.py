@@ -114,6 +114,7 @@ class MpcService:
         self.rejected: dict[str, int] = {}
         self.faulted = False
         self._last_nav_wall_ns: int | None = None
+        self._was_paused = False
         self._last_safety_wall_ns = 0
         self._failures_seen = 0
         self._saturations_seen = 0
@@ -232,8 +233,15 @@ class MpcService:
 
     def _check_watchdog(self) -> None:
         if self._last_nav_wall_ns is None or self._source_is_lockstep():
+            self._was_paused = True
             return
         now_ns = self.watchdog_clock.now_ns()
+        if self._was_paused:
+            # Time runs again (a real-time simulator released at the mission's start): states are due
+            # from now on, not counted from the last one before the pause (re-sends do not count).
+            self._was_paused = False
+            self._last_nav_wall_ns = now_ns
+            return
         age = (now_ns - self._last_nav_wall_ns) / 1e9
         if age <= self.config.watchdog_s:
             return
@@ -280,7 +288,9 @@ class MpcService:
         if self._priority_decided or self.last_seq < 0:
             return
         self._priority_decided = True
-        if not self._source_is_lockstep():
+        clk = self._sim_clock.last()
+        # By mode, not by `paused`: a real-time simulator waiting for the mission at step 0 is paused too.
+        if clk is None or clk.mode != "lockstep":
             raise_priority(self.config.scheduling, "mpc")
 
     def run(self, stop: threading.Event) -> None:

@@ -3,11 +3,14 @@
 With a vehicle bridge (services/mavlink_bridge) the vehicle's dynamics belong to the autopilot
 (the ArduSub emulator, or a real BlueROV2), and `nav/state` comes from the bridge. The simulator
 then keeps only the world: it places the vehicle at each NavState's pose, counts contacts with the
-scenario's objects, judges the episode (success, failure, time limit from the first state) and
-publishes `sim/episode`. It publishes neither `nav/state` nor `sim/clock`: time is the vehicle's
-(the NavState stamps, on the wall clock), so the other services run on the wall clock.
-A VehicleStatus with `mission_aborted` (the bridge gave up after a MAVLink link loss) fails the
-episode with that reason.
+scenario's objects, judges the episode (success, failure, time limit) and publishes
+`sim/episode`. It publishes no `nav/state`: time is the vehicle's (the NavState stamps, on the
+wall clock), so the controller and the thinkers run on the wall clock. The episode's time starts
+with the mission, as in real time (`start_held_by`: until the thinker's release, the clock stands
+at 0), and goes out on `sim/clock` with each followed state, so the link emulator can count the
+scenario's surfacing windows from the mission's start (on a loaded machine the stack may take
+20 s to start, longer than the first window). A VehicleStatus with `mission_aborted` (the bridge
+gave up after a MAVLink link loss) fails the episode with that reason.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ import numpy as np
 
 from services.sim.dynamics import NU, POS, QUAT, euler_to_quat, quat_to_rot
 from shared import keys
-from shared.messages import NavState
+from shared.messages import NavState, SimClock
 
 if TYPE_CHECKING:
     from services.sim.service import SimService
@@ -44,8 +47,9 @@ class Follower:
         """Put the vehicle where the NavState says, count contacts, judge."""
         sim = self.svc.sim
         if self.first_stamp_ns is None:
-            self.first_stamp_ns = nav.stamp_ns
             log.info("following the vehicle", extra={"seq": nav.seq, "position_ned_m": nav.position_ned_m})
+        if self.first_stamp_ns is None or self.svc.held:
+            self.first_stamp_ns = nav.stamp_ns  # waiting for the mission: its time has not started
         pos = np.asarray(nav.position_ned_m, dtype=float)
         sim.x[POS] = pos
         sim.x[QUAT] = euler_to_quat(*nav.euler_rad)
@@ -64,6 +68,7 @@ class Follower:
         self.followed += 1
         self.last_seq = nav.seq
         self.svc.state = sim.state()
+        self.svc.clock_pub.put(SimClock(stamp_ns=sim.time_ns, step=self.followed, paused=bool(self.svc.held)))
         for hit in hits:
             log.warning("collision", extra={"obstacle": hit, "total": sim.world.collisions})
 
@@ -71,6 +76,7 @@ class Follower:
         """Handle the newest state and the vehicle's status; True if a state was followed."""
         svc = self.svc
         svc._take_other()  # decisions: mission_done + answer for identify missions
+        svc._take_holds(svc.clock.now_ns())  # the thinker's release of the start hold
         st = self.vehicle.take()
         if st is not None and st.mission_aborted and svc.sim.verdict.status == "running":
             svc.sim.fail(f"vehicle: {st.error or 'mission aborted by the bridge'}")

@@ -12,7 +12,10 @@ the frame of step k has arrived. While waiting, NavState k is re-sent every `res
 controller that started late still gets it) and a wait longer than `stall_timeout_s` is logged
 and counted as a stall (the protocol: shared/lockstep.py).
 
-Real time: step on the wall clock and apply a command only while it answers the current state
+Real time: `start_held_by` holds step 0 (state re-sent every `resend_s`, SimClock paused) until
+the thinker releases it, so sim time, the scenario's surfacing windows and its time limit start
+with the mission, not with the process (on a loaded machine the stack may take 20 s to start);
+after that, holds are ignored. Step on the wall clock and apply a command only while it answers the current state
 or the one before (`k - 1 <= state_seq <= k` when integrating from state k; the rule is
 documented on ThrusterCmd) and is younger than `staleness_timeout_s`; otherwise the thrusters
 are zeroed. So a controller that froze and then works through its backlog never drives the
@@ -90,8 +93,9 @@ class SimConfig(ServiceConfig):
     late_tolerance_s: float = 0.01  # real time: a period stepped later than this after it was due is late
     # Real time: raise the scheduling priority of this process (the loop's timing under load).
     scheduling: SchedulingConfig = dataclasses.field(default_factory=SchedulingConfig)
-    # Lockstep: start as if these participants held the clock, so sim time starts only when the
-    # thinker releases it (the mission's first step is then at step 0 whatever the start-up timing).
+    # Start as if these participants held the clock, so sim time starts only when the thinker
+    # releases it (the mission's first step is then at step 0 whatever the start-up timing). In
+    # real time this is the only hold the simulator honours.
     start_held_by: tuple[Participant, ...] = ()
     camera_decimation: int = 5
     episode_period_s: float = 1.0  # sim seconds between periodic Episode updates
@@ -177,9 +181,8 @@ class SimService:
         self.stale_zeroings = 0
         self._stale_logged_ns: int | None = None
         self.clipped = 0
-        if self.lockstep:
-            for name in config.start_held_by:
-                self.held[name] = ("start", clock.now_ns())
+        for name in config.start_held_by:
+            self.held[name] = ("start", clock.now_ns())
         self.next_step_ns: int | None = None
         self.overruns = 0
         # Counters a test (or the log) can read without scraping metrics.
@@ -279,6 +282,8 @@ class SimService:
         if not self.lockstep:
             if h.hold:
                 log.debug("clock hold ignored in real time", extra={"participant": h.participant})
+            elif self.held.pop(h.participant, None) is not None:  # the start hold: time starts now
+                log.info("clock released", extra={"participant": h.participant, "step": self.state.step})
             return
         self.pending_holds.pop(h.participant, None)
         if h.hold and h.at_step > self.state.step:
@@ -308,11 +313,13 @@ class SimService:
 
     # --- outputs ---------------------------------------------------------------------------
 
-    def _publish_state(self, now_ns: int) -> None:
+    def _publish_state(self, now_ns: int, paused: bool = False) -> None:
         st = self.state
         stamp = self.sim.time_ns
         try:
-            self.clock_pub.put(SimClock(stamp_ns=stamp, step=st.step, mode=self.config.mode, rtf=self.rtf))
+            self.clock_pub.put(
+                SimClock(stamp_ns=stamp, step=st.step, mode=self.config.mode, paused=paused, rtf=self.rtf)
+            )
             self.nav_pub.put(st.nav_state(stamp))
         except EncodeError as e:
             # Only a numerically broken state gets here; end the episode rather than publish garbage.
@@ -442,6 +449,18 @@ class SimService:
 
     def _poll_realtime(self, now: int) -> bool:
         assert self.next_step_ns is not None
+        if self.held:  # the start hold: step 0 waits for the mission (nothing is late meanwhile)
+            if not self.paused_sent or now - self.last_sent_ns >= _ns(self.config.resend_s):
+                # Re-sent (a camera or controller that started later still gets it), its clock
+                # paused: the MPC's stale-state watchdog waits while time stands.
+                self._publish_state(now, paused=True)
+                PAUSED.set(1)
+                self.paused_sent = True
+            self.next_step_ns = now + self.period_ns
+            return False
+        if self.paused_sent:  # released: the next step's clock says so
+            self.paused_sent = False
+            PAUSED.set(0)
         if now < self.next_step_ns:
             return False
         late_ns = now - self.next_step_ns

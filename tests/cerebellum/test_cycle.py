@@ -303,14 +303,70 @@ def test_mission_text_is_normalised_where_it_enters() -> None:
     assert "empty" in empty.statuses[-1].reason and empty.asks == []
 
 
-def test_realtime_mode_never_holds_the_clock() -> None:
+def test_realtime_mode_never_holds_the_clock_and_releases_the_start_once() -> None:
     rig = Rig.make(rules=Rules(mode="sbm"), lockstep=False)
     started(rig)
     assert rig.poll() is Phase.LATENCY
     rig.clock.advance(500_000_000)
     rig.poll()
     assert rig.decisions[0].decision == "forward" and not rig.decisions[0].fallback
-    assert rig.holds == []
+    # The simulator waits at step 0 for the mission (start_held_by): one release, no hold ever.
+    assert [(h.hold, h.reason) for h in rig.holds] == [(False, "new mission")]
+    rig.drive(Phase.LATENCY)
+    rig.clock.advance(500_000_000)
+    rig.poll()
+    assert len(rig.decisions) == 2 and [h.hold for h in rig.holds] == [False]
+
+
+def test_realtime_dbm_start_releases_the_simulator_with_the_first_plan_request() -> None:
+    """Sim time (and the surfacing window) starts when the first request, with its snapshot, goes out."""
+    rig = Rig.make(lockstep=False, link_participant="link_emu", snapshot_wait_s=2.0)
+    rig.give(missions=MISSION)
+    assert rig.poll() is Phase.PLAN_WAIT
+    assert rig.requests == [] and rig.holds == [] and rig.m.holding_clock  # waits for a frame to show
+    rig.wall.advance(5.0)  # the clock stands still meanwhile (the simulator waits at step 0)
+    assert rig.poll() is Phase.PLAN_WAIT and rig.requests == []
+    rig.state(0)  # the step-0 frame arrives
+    assert rig.poll() is Phase.PLAN_WAIT
+    assert len(rig.requests) == 1 and len(rig.requests[0].snapshot) > 0
+    assert [(h.participant, h.hold) for h in rig.holds] == [("cerebellum", False)]  # never held for the link
+    assert not rig.m.holding_clock
+
+
+def test_realtime_step_takes_a_frame_rendered_after_it_started() -> None:
+    """Under load the camera renders the newest state, not each decimation step: a view rendered after
+    the step began is fresh (the vehicle holds still while it decides), not waited past."""
+    rig = Rig.make(rules=Rules(mode="sbm"), lockstep=False, frame_decimation_steps=5, frame_wait_s=2.0)
+    rig.state(1)
+    rig.give(missions=MISSION)
+    rig.seq = 12
+    rig.state(None)  # step 13 starts; the frame of step 10 was never rendered (skipped under load)
+    assert rig.poll() is Phase.FRAME_WAIT
+    rig.give(frames=rig.frame(state_seq=14, seq=60))  # rendered from the state after the step began
+    assert rig.poll() is Phase.LATENCY
+    assert rig.asks[-1].frame_seq == 60 and rig.notes("stale_frames") == []
+
+
+def test_realtime_think_latency_is_a_floor_not_an_extra_wait() -> None:
+    """In real time the model's own time passes on the clock: a slow answer goes out at once; a fast
+    one waits until think_latency_s after the step started."""
+
+    def slow(q: AskModel) -> Answer:
+        rig.clock.advance(800_000_000)  # 0.8 s of real time in the model call
+        return says("left")
+
+    rig = Rig.make(slow, rules=Rules(mode="sbm"), lockstep=False)
+    started(rig)
+    rig.poll()  # asked and answered
+    assert [d.decision for d in rig.decisions] == ["left"]  # 0.8 s > 0.5 s: nothing more to wait
+    fast = Rig.make(rules=Rules(mode="sbm"), lockstep=False)
+    started(fast)
+    assert fast.poll() is Phase.LATENCY
+    fast.clock.advance(499_000_000)
+    assert fast.poll() is Phase.LATENCY and fast.decisions == []
+    fast.clock.advance(1_000_000)
+    fast.poll()
+    assert len(fast.decisions) == 1
 
 
 def test_a_corrupt_newest_frame_is_skipped_for_the_last_good_one() -> None:

@@ -226,7 +226,8 @@ def test_realtime_mode_never_holds_the_clock_and_raw_frames_work() -> None:
         c.close()
         d = bus.sent_on(keys.DECISION)[0]
         assert d.decision == "backward" and d.frame_seq == 4 and not d.fallback
-        assert peer.holds == [] and bus.sent_on(keys.SIM_HOLD) == []
+        # Real time: no hold ever; the simulator's start hold released once, and again on close.
+        assert all(not h.hold for h in bus.sent_on(keys.SIM_HOLD)) and len(bus.sent_on(keys.SIM_HOLD)) == 2
         sent = server.requests[0]["messages"][1]["content"][1]["image_url"]["url"]
         assert sent.startswith("data:image/jpeg;base64,")  # raw bgr8 was encoded for the model
 

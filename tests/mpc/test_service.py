@@ -142,6 +142,33 @@ def test_watchdog_zeroes_thrust_in_realtime_only() -> None:
     assert not svc2.faulted and len(bus2.sent_on(keys.THRUSTERS_CMD)) == 1
 
 
+def test_watchdog_starts_when_a_realtime_clock_runs_again() -> None:
+    """A real-time simulator waits for the mission at step 0 (clock paused, the state re-sent): no
+    fault meanwhile, none at the release (the last new state is seconds old), one after it if silent."""
+    bus, svc, wall = make_timed(watchdog_s=0.2)
+    plant = Plant(VEHICLE)
+    nav = plant.state()
+    bus.publish(keys.SIM_CLOCK, SimClock(step=0, mode="realtime", paused=True))
+    bus.publish(keys.NAV_STATE, nav)
+    svc.poll()
+    bus.publish(keys.MOTION_CMD, MotionCmd(cmd_id=1, direction="hold", velocity="low"))
+    for _ in range(4):  # 4 s held, the same state re-sent each second
+        wall.advance_s(1.0)
+        bus.publish(keys.NAV_STATE, nav)
+        svc.poll()
+    assert not svc.faulted
+    bus.publish(keys.SIM_CLOCK, SimClock(step=1, mode="realtime"))  # released: time runs
+    svc.poll()
+    assert not svc.faulted
+    wall.advance_s(0.1)
+    bus.publish(keys.NAV_STATE, plant.state())
+    svc.poll()
+    assert not svc.faulted and bus.sent_on(keys.MOTION_STATUS)[-1].phase != "fault"
+    wall.advance_s(0.3)  # now a silent source is stale
+    svc.poll()
+    assert svc.faulted
+
+
 def test_config_errors() -> None:
     with pytest.raises(ConfigError, match="horizon_steps"):
         ControllerSettings(horizon_steps=1)

@@ -375,6 +375,34 @@ def test_start_held_by_waits_for_the_thinker_at_step_zero() -> None:
     assert sim.state.step >= 1
 
 
+def test_realtime_start_waits_for_the_mission_then_ignores_holds() -> None:
+    """Real time: sim time (surfacing windows, the time limit) starts with the mission, not the process."""
+    sim, bus, clock = make("realtime", start_held_by=("cerebellum",), resend_s=1.0)
+    ctl = StandIn(bus)
+    sim.poll()
+    for _ in range(150):  # 3 s of a slow stack start-up
+        clock.advance_s(0.02)
+        ctl.step()
+        sim.poll()
+    assert sim.state.step == 0 and sim.periods == 0
+    clocks = bus.sent_on(keys.SIM_CLOCK)
+    assert clocks[-1].paused and clocks[-1].mode == "realtime"
+    assert 3 <= len(bus.sent_on(keys.NAV_STATE)) <= 5  # step 0, re-sent every resend_s for late starters
+    bus.publish(keys.SIM_HOLD, ClockHold(participant="cerebellum", hold=False, reason="plan requested"))
+    for _ in range(10):
+        clock.advance_s(0.02)
+        ctl.step()
+        sim.poll()
+    assert sim.state.step == 10 and sim.late_periods == 0  # the wait is not counted as late periods
+    assert not bus.sent_on(keys.SIM_CLOCK)[-1].paused
+    bus.publish(keys.SIM_HOLD, ClockHold(participant="cerebellum", hold=True, reason="thinking"))
+    for _ in range(5):
+        clock.advance_s(0.02)
+        ctl.step()
+        sim.poll()
+    assert sim.state.step == 15  # once running, real time never stops for a hold
+
+
 def test_a_hold_at_a_later_step_stops_exactly_there() -> None:
     sim, bus, clock = make()
     ctl = StandIn(bus)
