@@ -962,8 +962,8 @@ class StepMachine:
         t0 = self.wall_ns()
         while True:
             frames = list(self.recent_frames)
-            if self.config.lockstep and self.paused_step >= 0:
-                frame = pick_frame(frames, self.paused_step)  # the paused step's view, exactly
+            if self.config.lockstep:  # the paused step's view, exactly; else the last to arrive
+                frame = pick_frame(frames, self.paused_step) if self.paused_step >= 0 else (frames[-1] if frames else None)
             else:
                 # Real time: the newest view. One rendered after the step started is fresher still
                 # (under load the camera renders the newest state, not each decimation step).
