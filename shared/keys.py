@@ -69,7 +69,7 @@ MOTION_STATUS = Topic("uvla/{v}/motion/status", m.MotionStatus, Q, doc="MPC -> c
 DECISION = Topic("uvla/{v}/decision", m.Decision, Q, doc="cerebellum -> recorder")
 LINK_STATE = Topic("uvla/{v}/link/state", m.LinkState, L, doc="link emulator -> all")
 MISSION = Topic("uvla/{v}/mission", m.Mission, Q, doc="local runner -> cerebellum")
-VEHICLE_STATUS = Topic("uvla/{v}/vehicle/status", m.VehicleStatus, L, doc="vehicle bridge -> recorder, operator")
+VEHICLE_STATUS = Topic("uvla/{v}/vehicle/status", m.VehicleStatus, L, doc="vehicle bridge -> recorder, operator, cerebellum")
 MISSION_STATUS = Topic("uvla/{v}/mission/status", m.MissionStatus, Q, doc="cerebellum -> runner, recorder")
 DIAG_PING = Topic("uvla/{v}/diag/ping", m.Ping, Q, doc="uvla ping -> diag")
 DIAG_PONG = Topic("uvla/{v}/diag/pong", m.Pong, Q, doc="diag -> uvla ping")

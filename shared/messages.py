@@ -343,6 +343,7 @@ class VehicleStatus(Message):
     clipped_commands: int = spec(0, ge=0, doc="thruster commands clipped to the vehicle's limits")
     error: str = spec("", max_len=MAX_TEXT, doc="the last refusal or error (COMMAND_ACK, mode, failsafe)")
     mission_aborted: bool = spec(False, doc="the bridge gave the mission up (MAVLink link lost too long)")
+    ready_for_mission: bool = spec(False, doc="the mission's preflight passed (mode set, armed): commands reach the thrusters")
 
 
 # --- diagnostics ------------------------------------------------------------------------------

@@ -38,3 +38,8 @@ services:
     command: ["camera", "--config", "/etc/uvla/vehicle/camera_bluerov2.toml"]
     ports:
       - "5600:5600/udp"     # BlueOS's default video stream
+
+  cerebellum:
+    environment:
+      # No step before the bridge reports the mission's preflight passed (mode set, armed).
+      UVLA_CEREBELLUM__WAIT_FOR_VEHICLE: "true"

@@ -71,13 +71,17 @@ class CerebellumConfig(ServiceConfig):
     idle_wait_s: float = 0.02  # wall: run-loop wait for bus activity between polls
     # Plan and progress survive a restart here (state.json, written atomically); '' = not kept.
     state_dir: str = ""
+    # A real vehicle (a bridge in the simulator's place): a step starts only while the bridge reports the
+    # mission's preflight passed (vehicle/status ready_for_mission); past the timeout the mission fails.
+    wait_for_vehicle: bool = False
+    vehicle_ready_timeout_s: float = 30.0  # wall: how long a step waits for the preflight before the mission fails
     # The decision path under load: ahead of background work, behind the control loop (shared/sched.py).
     scheduling: SchedulingConfig = dataclasses.field(default_factory=SchedulingConfig)
 
     def __post_init__(self) -> None:
         positive = ("frame_wait_s", "pause_ack_timeout_s", "motion_timeout_s", "plan_timeout_s", "plan_retry_s",
                     "plan_retry_max_s", "hold_refresh_s", "telemetry_period_s", "idle_wait_s", "brain_retry_s",
-                    "brain_retry_max_s", "brain_outage_abort_s", "step_s")  # fmt: skip
+                    "brain_retry_max_s", "brain_outage_abort_s", "step_s", "vehicle_ready_timeout_s")  # fmt: skip
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name}: must be > 0")

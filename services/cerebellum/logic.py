@@ -50,6 +50,7 @@ from shared.messages import (
     SimClock,
     SubTask,
     Telemetry,
+    VehicleStatus,
 )
 from shared.motion import DIRECTIONS, VELOCITY_LEVELS
 from shared.text import clip, mission_text
@@ -437,6 +438,7 @@ class Inputs:
     plans: Sequence[Plan] = ()
     clock: Sequence[SimClock] = ()
     statuses: Sequence[MotionStatus] = ()
+    vehicle: VehicleStatus | None = None  # the newest, from a vehicle bridge (wait_for_vehicle)
 
 
 # Phases in which the cerebellum itself holds no clock (a step's hold starts in READY, ends after LATENCY).
@@ -479,6 +481,8 @@ class StepMachine:
         self.mission_started_ns = 0
         self.next_telemetry_ns = 0
         self.paused_step = -1
+        self.vehicle: VehicleStatus | None = None
+        self.vehicle_wait_since_ns: int | None = None  # wall: a step waits for the vehicle's preflight
         self.step_started_ns = 0  # clock time the step started (real time: the think latency counts from here)
         self.wait_started_wall_ns = 0
         self.pending: StepResult | None = None
@@ -643,6 +647,8 @@ class StepMachine:
             self.recent_frames.append(frame)
         if inputs.nav is not None:
             self.nav = inputs.nav
+        if inputs.vehicle is not None:
+            self.vehicle = inputs.vehicle
         for m in inputs.missions:
             self._start_mission(m)
 
@@ -931,6 +937,8 @@ class StepMachine:
             self._hold_clock(False, "waiting to ask the model again")
             self._poll_brain_wait(now)
             return
+        if self.config.wait_for_vehicle and not self._vehicle_ready():
+            return  # READY again next poll: no motion while the vehicle would not carry it out
         self.step_started_ns = now
         if self.config.lockstep:
             self._take_clock()  # only an ack that comes after our hold counts
@@ -941,6 +949,29 @@ class StepMachine:
             self.paused_step = self.nav.seq if self.nav else -1
             self.wait_started_wall_ns = self.wall_ns()
             self.phase = Phase.FRAME_WAIT
+
+    def _vehicle_ready(self) -> bool:
+        """A real vehicle carries a motion out only after its preflight (mode, arming): a step sent before
+        it is a 1 s motion the MPC counts as done while the vehicle stood still, and the plan drifts."""
+        v = self.vehicle
+        if v is not None and v.ready_for_mission:
+            if self.vehicle_wait_since_ns is not None:
+                self._note("vehicle ready; steps go on", mode=v.mode,
+                           waited_s=round((self.wall_ns() - self.vehicle_wait_since_ns) / 1e9, 2))  # fmt: skip
+                self.vehicle_wait_since_ns = None
+            return True
+        wall = self.wall_ns()
+        if self.vehicle_wait_since_ns is None:
+            self.vehicle_wait_since_ns = wall
+            self._note("waiting for the vehicle's preflight",
+                       mode=v.mode if v else "", armed=bool(v and v.armed))  # fmt: skip
+        elif wall - self.vehicle_wait_since_ns >= s_to_ns(self.config.vehicle_ready_timeout_s):
+            why = (v.error or f"mode {v.mode or '?'}, armed {v.armed}") if v else "no vehicle/status from a bridge"
+            self.vehicle_wait_since_ns = None
+            assert self.current is not None
+            self.current.stop(f"vehicle not ready for the mission after {self.config.vehicle_ready_timeout_s:g} s: {why}")
+            self._finish()
+        return False
 
     def _poll_pausing(self) -> None:
         ack = None

@@ -115,6 +115,7 @@ class Cerebellum:
         self.navs = bus.subscribe(keys.NAV_STATE)
         self.sim_clock = bus.subscribe(keys.SIM_CLOCK)
         self.statuses = bus.subscribe(keys.MOTION_STATUS)
+        self.vehicle = bus.subscribe(keys.VEHICLE_STATUS) if config.wait_for_vehicle else None
         self.outputs: dict[Output, Publisher[Any]] = {
             "plan_request": bus.publisher(keys.UPLINK_PLAN_REQUEST),
             "hold": bus.publisher(keys.SIM_HOLD),
@@ -170,6 +171,7 @@ class Cerebellum:
             plans=self.plans.drain(),
             clock=self.sim_clock.drain(),
             statuses=self.statuses.drain(),
+            vehicle=self.vehicle.take() if self.vehicle is not None else None,
         )
         ask = self._act(self.machine.poll(inputs))
         while ask is not None:

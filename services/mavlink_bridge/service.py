@@ -346,6 +346,7 @@ class MavlinkBridge:
             failsafes=tuple(f[:32] for f in m.failsafes())[:32], status_text=m.last_text[:256],
             position_source=m.position_seen, output=self.policy.state, stale_commands=self.gate.stale,
             clipped_commands=self.gate.clipped, error=self.last_error, mission_aborted=self.mission_aborted,
+            ready_for_mission=self.preflight.state == "ready" and not self.mission_aborted,
         )  # fmt: skip
 
     def _status(self, now: int) -> None:

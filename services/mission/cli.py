@@ -64,6 +64,7 @@ def mavlink_options(o: MissionOptions) -> MissionOptions:
     extra = {svc: list(items) for svc, items in o.extra.items()}
     for svc in ("camera", "mpc", "cerebellum"):
         extra.setdefault(svc, []).insert(0, 'clock="wall"')
+    extra["cerebellum"].insert(1, "wait_for_vehicle=true")  # no step before the bridge's preflight passed
     extra.setdefault("sim", []).insert(0, 'mode="follow"')
     extra.setdefault("ardusub_emu", []).extend([f"scenario={q}", f"seed={o.seed}"])
     o.stack_file = str(REPO / "deploy" / "local" / "stack_mavlink.toml")

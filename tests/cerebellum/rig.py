@@ -42,6 +42,7 @@ from shared.messages import (
     Plan,
     PlanRequest,
     SubTask,
+    VehicleStatus,
 )
 from shared.messages import SimClock as SimClockMsg
 from shared.motion import Direction, VelocityLevel
@@ -118,6 +119,7 @@ class Rig:
         self._replies: dict[str, list[Any]] = {"clock": [], "statuses": []}
         self._next: dict[str, list[Any]] = {"frames": [], "missions": [], "plans": []}
         self._nav: NavState | None = None
+        self.vehicle: VehicleStatus | None = None  # the next poll's vehicle/status (a bridge's), then None
 
     @classmethod
     def make(cls, model: Model | None = None, ack: bool = True, answer_motion: bool = True, **cfg: Any) -> Rig:
@@ -153,7 +155,9 @@ class Rig:
     # -- one pass
     def poll(self) -> Phase:
         inputs = Inputs(frames=self._next["frames"], nav=self._nav, missions=self._next["missions"],
-                        plans=self._next["plans"], clock=self._replies["clock"], statuses=self._replies["statuses"])  # fmt: skip
+                        plans=self._next["plans"], clock=self._replies["clock"], statuses=self._replies["statuses"],
+                        vehicle=self.vehicle)  # fmt: skip
+        self.vehicle = None
         self._next = {"frames": [], "missions": [], "plans": []}
         self._replies = {"clock": [], "statuses": []}
         self._nav = None

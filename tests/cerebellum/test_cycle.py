@@ -12,7 +12,7 @@ import pytest
 
 from services.cerebellum.config import Rules
 from services.cerebellum.logic import CMD_ID_GAP, Answer, AskModel, Inputs, Phase
-from shared.messages import ClockHold, Mission, Plan, SubTask, Telemetry
+from shared.messages import ClockHold, Mission, Plan, SubTask, Telemetry, VehicleStatus
 from shared.messages import SimClock as SimClockMsg
 from tests.cerebellum.rig import MISSION, Rig, plan_for, says, script
 
@@ -467,3 +467,37 @@ def test_a_plan_that_starts_no_step_lets_the_clock_run() -> None:
                         "valid plan (schema)"))  # fmt: skip
     assert rig.poll() is Phase.PLAN_WAIT
     assert (False, "plan handled") in [(h.hold, h.reason) for h in rig.holds[n:]]
+
+
+def test_a_real_vehicle_gets_no_step_before_its_preflight_passed() -> None:
+    """Through a bridge the first motion went out while ArduSub was still being armed: the MPC counted it
+    done, the vehicle had not moved, and the plan drifted. Steps now wait for `ready_for_mission`."""
+    rig = Rig.make(rules=Rules(mode="sbm"), lockstep=False, wait_for_vehicle=True)
+    started(rig)
+    rig.vehicle = VehicleStatus(mode="MANUAL", armed=False)  # the bridge's preflight is running
+    for _ in range(5):
+        rig.state(rig.seq + 1)
+        rig.wall.advance(0.5)
+        assert rig.poll() is Phase.READY
+    assert rig.motions == [] and rig.asks == []
+    assert [n.msg for n in rig.notes()].count("waiting for the vehicle's preflight") == 1
+    rig.vehicle = VehicleStatus(mode="ALT_HOLD", armed=True, ready_for_mission=True)
+    rig.state(rig.seq + 1)
+    assert rig.poll() is Phase.LATENCY and len(rig.asks) == 1
+    assert "vehicle ready; steps go on" in [n.msg for n in rig.notes()]
+    rig.clock.advance(500_000_000)
+    rig.poll()
+    assert [d.decision for d in rig.decisions] == ["forward"]
+
+
+def test_a_vehicle_that_never_gets_ready_ends_the_mission_with_the_reason() -> None:
+    rig = Rig.make(rules=Rules(mode="sbm"), lockstep=False, wait_for_vehicle=True, vehicle_ready_timeout_s=10.0)
+    started(rig)
+    rig.vehicle = VehicleStatus(mode="MANUAL", error="COMMAND_ACK MAV_CMD_COMPONENT_ARM_DISARM: DENIED")
+    assert rig.poll() is Phase.READY
+    rig.wall.advance(9.9)
+    assert rig.poll() is Phase.READY and rig.statuses[-1].status == "running"
+    rig.wall.advance(0.2)
+    assert rig.poll() is Phase.DONE
+    assert rig.statuses[-1].status == "failure" and "DENIED" in rig.statuses[-1].reason
+    assert "vehicle not ready for the mission after 10 s" in rig.statuses[-1].reason and rig.motions[-1].direction == "hold"

@@ -101,8 +101,10 @@ def test_mission_arms_and_the_stack_drives_the_emulated_vehicle(router: Router, 
         status = bus.subscribe(keys.VEHICLE_STATUS)
         first = wait_for(lambda: status.last() if status.last() and status.last().link_ok else None, 20, "link")
         assert first.mode == "MANUAL" and not first.armed and first.autopilot == "ardusub"
+        assert not first.ready_for_mission
         bus.publisher(keys.MISSION).put(Mission(mission_id=1, text="go"))
         wait_for(lambda: (s := status.last()) is not None and s.armed and s.mode == "ALT_HOLD", 20, "armed in ALT_HOLD")
+        wait_for(lambda: (s := status.last()) is not None and s.ready_for_mission, 5, "ready for the mission")
         start = bus.subscribe(keys.NAV_STATE).wait(5)
         assert start is not None
         end = drive(bus, 3.0)
