@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 from bench.common import record
-from services.mission.runner import MissionOptions, run_mission
+from services.mission.runner import DECISION_PATH, MissionOptions, run_mission
 from shared import keys
 from shared.bus import ZenohBus
 from shared.messages import MotionCmd
@@ -91,7 +91,8 @@ def loaded_mission(priority: bool, out_dir: Path) -> dict[str, float]:
     """One real-time case-study mission beside BUSY spinning processes; the sim's period figures."""
     sc = load_scenario("case_study")
     flag = "true" if priority else "false"
-    extra = {"sim": [f"scheduling.raise_priority={flag}"], "mpc": [f"scheduling.raise_priority={flag}"]}
+    # The control loop (sim, mpc) and the decision path (camera ... planner gateway): all on, or all off.
+    extra = {svc: [f"scheduling.raise_priority={flag}"] for svc in ("sim", "mpc", *DECISION_PATH)}
     opts = MissionOptions(text=sc.mission, lockstep=False, report_dir=str(out_dir), wall_limit_s=240.0, extra=extra)
     busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(BUSY)]
     load0 = os.getloadavg()[0]
