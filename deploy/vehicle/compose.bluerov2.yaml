@@ -43,3 +43,8 @@ services:
 
   sonar:
     command: ["sonar", "--config", "/etc/uvla/vehicle/sonar_ping360.toml"]
+
+  cerebellum:
+    environment:
+      # No step before the bridge reports the mission's preflight passed (mode set, armed).
+      UVLA_CEREBELLUM__WAIT_FOR_VEHICLE: "true"

@@ -46,6 +46,7 @@ from shared.messages import (
 )
 from shared.runtime import run_service
 from shared.text import mission_text
+from shared.sched import SchedulingConfig, raise_priority
 from shared.vlm.brains import Planner
 from shared.vlm.client import VlmClient, VlmError
 from shared.vlm.config import VlmConfig
@@ -105,6 +106,8 @@ class BrainGatewayConfig(ServiceConfig):
     deadline_s: float = 30.0
     assume_link: Literal["wide", "narrow"] = "wide"  # until a link/state arrives (no link emulator in front)
     missions_kept: int = 64  # mission texts kept by digest, for compact requests
+    # A plan must come back within a surfacing window: ahead of background work (shared/sched.py).
+    scheduling: SchedulingConfig = dataclasses.field(default_factory=SchedulingConfig)
 
     def __post_init__(self) -> None:
         if not 1 <= self.workers <= 64:
@@ -380,6 +383,7 @@ class BrainGateway:
         return True
 
     def run(self, stop: threading.Event) -> None:
+        raise_priority(self.config.scheduling, "brain_gateway")
         workers = [threading.Thread(target=self._work, args=(stop,), daemon=True, name=f"plan-{i}")
                    for i in range(1, self.config.workers)]  # fmt: skip
         for w in workers:

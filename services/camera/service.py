@@ -46,6 +46,7 @@ from shared.frames import encode_image
 from shared.messages import CameraFrame, FrameRequest, NavState, SimClock
 from shared.runtime import RateLoop, run_service
 from shared.scenario import ScenarioError, load_scenario
+from shared.sched import SchedulingConfig, raise_priority
 
 log = logging.getLogger("uvla.camera")
 
@@ -93,6 +94,8 @@ class CameraConfig(ServiceConfig):
     # "every": every decimation step, as in real time.
     lockstep_frames: LockstepFrames = "demand"
     record_frame_period_s: float = 0.0  # lockstep demand: a frame for the recorder every this much sim time (0: none)
+    # The decision path under load: ahead of background work, behind the control loop (shared/sched.py).
+    scheduling: SchedulingConfig = dataclasses.field(default_factory=SchedulingConfig)
 
     def __post_init__(self) -> None:
         # Checked here, before the service connects: a bad file is exit code 2 at once.
@@ -360,6 +363,7 @@ class Camera:
         return self.handle_inputs(items) if items else None
 
     def run(self, stop: threading.Event) -> None:
+        raise_priority(self.config.scheduling, "camera")
         if self.video is not None:
             log.info("relaying a real source", extra={"source": self.config.source, "fps": self.config.fps})
             try:

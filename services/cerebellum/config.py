@@ -9,6 +9,7 @@ from services.cerebellum.guard import GuardConfig, Toggle
 from shared.config import ConfigError, ServiceConfig
 from shared.lockstep import CEREBELLUM, OptionalParticipant, Participant
 from shared.messages import BrainMode
+from shared.sched import SchedulingConfig
 from shared.vlm.config import VlmConfig
 
 
@@ -86,12 +87,18 @@ class CerebellumConfig(ServiceConfig):
     sonar_image_max_age_s: float = 3.0  # clock: an older fan is not shown
     sonar_wait_s: float = 2.0  # wall, lockstep: how long to wait for the sonar's picture or pings of the paused step
     guard: GuardConfig = dataclasses.field(default_factory=GuardConfig)
+    # A real vehicle (a bridge in the simulator's place): a step starts only while the bridge reports the
+    # mission's preflight passed (vehicle/status ready_for_mission); past the timeout the mission fails.
+    wait_for_vehicle: bool = False
+    vehicle_ready_timeout_s: float = 30.0  # wall: how long a step waits for the preflight before the mission fails
+    # The decision path under load: ahead of background work, behind the control loop (shared/sched.py).
+    scheduling: SchedulingConfig = dataclasses.field(default_factory=SchedulingConfig)
 
     def __post_init__(self) -> None:
         positive = ("frame_wait_s", "frame_request_resend_s", "pause_ack_timeout_s", "sonar_image_max_age_s", "sonar_wait_s",
                     "motion_timeout_s", "plan_timeout_s", "plan_retry_s",
                     "plan_retry_max_s", "hold_refresh_s", "telemetry_period_s", "idle_wait_s", "brain_retry_s",
-                    "telemetry_compact_period_s",
+                    "telemetry_compact_period_s", "vehicle_ready_timeout_s",
                     "brain_retry_max_s", "brain_outage_abort_s", "step_s")  # fmt: skip
         for name in positive:
             if not getattr(self, name) > 0:

@@ -64,6 +64,7 @@ from shared.messages import (
     SubTask,
     Telemetry,
     TelemetryCompact,
+    VehicleStatus,
 )
 from shared.motion import DIRECTIONS, VELOCITY_LEVELS
 from shared.plan_text import mission_digest, plan_from_compact
@@ -76,6 +77,7 @@ CMD_ID_GAP = 1000  # after a restart: ids jump past any command sent after the l
 # Sizes a plan answer is taken to have when timing a re-request (the case study's: 61 B and 1.3 kB).
 PLAN_COMPACT_TYPICAL_B = 128
 PLAN_FULL_TYPICAL_B = 1400
+NEWEST = 2**62  # pick_frame's limit for "any state": the newest frame
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -486,6 +488,7 @@ class Inputs:
     statuses: Sequence[MotionStatus] = ()
     sonar_pings: Sequence[SonarPing] = ()
     sonar_images: Sequence[SonarImage] = ()
+    vehicle: VehicleStatus | None = None  # the newest, from a vehicle bridge (wait_for_vehicle)
 
 
 # Phases in which the cerebellum itself holds no clock (a step's hold starts in READY, ends after LATENCY).
@@ -529,6 +532,9 @@ class StepMachine:
         self.mission_started_ns = 0
         self.next_telemetry_ns = 0
         self.paused_step = -1
+        self.vehicle: VehicleStatus | None = None
+        self.vehicle_wait_since_ns: int | None = None  # wall: a step waits for the vehicle's preflight
+        self.step_started_ns = 0  # clock time the step started (real time: the think latency counts from here)
         self.wait_started_wall_ns = 0
         self.pending: StepResult | None = None
         self.send_at_ns = 0
@@ -661,7 +667,14 @@ class StepMachine:
     def _hold_clock(self, hold: bool, reason: str) -> None:
         # A release is always sent: the clock may be held on our behalf by others (the simulator
         # starts held for us, the MPC holds when a motion ends), not only by our own hold.
-        if not self.config.lockstep or (hold and self.holding_clock):
+        if not self.config.lockstep:
+            # Real time: the one hold is the simulator's start hold (sim time starts with the
+            # mission); it is released once, when the mission starts (or its first plan request goes out).
+            if not hold and self.holding_clock:
+                self._emit(Send("hold", lockstep.release(self.config.participant, reason, self._now())))
+                self.holding_clock = False
+            return
+        if hold and self.holding_clock:
             return
         who = self.config.participant
         msg = lockstep.hold(who, reason, self._now()) if hold else lockstep.release(who, reason, self._now())
@@ -738,6 +751,8 @@ class StepMachine:
                 self.sonar_images.append(img)
         if inputs.link is not None:
             self.link = inputs.link
+        if inputs.vehicle is not None:
+            self.vehicle = inputs.vehicle
         for m in inputs.missions:
             self._start_mission(m)
         for m in inputs.shore_missions:
@@ -755,6 +770,8 @@ class StepMachine:
         if run is not None and not run.ended:
             self._end_run(f"replaced by mission {mission.mission_id}")
         mission = dataclasses.replace(mission, text=text)
+        if not self.config.lockstep and run is None:
+            self.holding_clock = True  # real time: the simulator waits at step 0 for our first mission
         if not (self.config.link_participant and self.config.mode == "dbm"):
             self._hold_clock(False, "new mission")
         else:
@@ -1116,6 +1133,9 @@ class StepMachine:
             self._hold_clock(False, "waiting to ask the model again")
             self._poll_brain_wait(now)
             return
+        if self.config.wait_for_vehicle and not self._vehicle_ready():
+            return  # READY again next poll: no motion while the vehicle would not carry it out
+        self.step_started_ns = now
         if self.config.lockstep:
             self._take_clock()  # only an ack that comes after our hold counts
             self._hold_clock(True, "thinking")
@@ -1126,6 +1146,29 @@ class StepMachine:
             self.paused_ns = now
             self.wait_started_wall_ns = self.wall_ns()
             self.phase = Phase.FRAME_WAIT
+
+    def _vehicle_ready(self) -> bool:
+        """A real vehicle carries a motion out only after its preflight (mode, arming): a step sent before
+        it is a 1 s motion the MPC counts as done while the vehicle stood still, and the plan drifts."""
+        v = self.vehicle
+        if v is not None and v.ready_for_mission:
+            if self.vehicle_wait_since_ns is not None:
+                self._note("vehicle ready; steps go on", mode=v.mode,
+                           waited_s=round((self.wall_ns() - self.vehicle_wait_since_ns) / 1e9, 2))  # fmt: skip
+                self.vehicle_wait_since_ns = None
+            return True
+        wall = self.wall_ns()
+        if self.vehicle_wait_since_ns is None:
+            self.vehicle_wait_since_ns = wall
+            self._note("waiting for the vehicle's preflight",
+                       mode=v.mode if v else "", armed=bool(v and v.armed))  # fmt: skip
+        elif wall - self.vehicle_wait_since_ns >= s_to_ns(self.config.vehicle_ready_timeout_s):
+            why = (v.error or f"mode {v.mode or '?'}, armed {v.armed}") if v else "no vehicle/status from a bridge"
+            self.vehicle_wait_since_ns = None
+            assert self.current is not None
+            self.current.stop(f"vehicle not ready for the mission after {self.config.vehicle_ready_timeout_s:g} s: {why}")
+            self._finish()
+        return False
 
     def _poll_pausing(self) -> None:
         ack = None
@@ -1155,7 +1198,12 @@ class StepMachine:
         t0 = self.wall_ns()
         while True:
             frames = list(self.recent_frames)
-            frame = pick_frame(frames, self.paused_step) if self.paused_step >= 0 else (frames[-1] if frames else None)
+            if self.config.lockstep:  # the paused step's view, exactly; else the last to arrive
+                frame = pick_frame(frames, self.paused_step) if self.paused_step >= 0 else (frames[-1] if frames else None)
+            else:
+                # Real time: the newest view. One rendered after the step started is fresher still
+                # (under load the camera renders the newest state, not each decimation step).
+                frame = pick_frame(frames, NEWEST)
             if frame is None:
                 break
             try:
@@ -1254,7 +1302,12 @@ class StepMachine:
         self._emit(StepTime(step_s, model_s))
         self.last_model_s, self.last_step_s = model_s, step_s
         self.pending = result
-        self.send_at_ns = self._now() + s_to_ns(self.config.think_latency_s)
+        if self.config.lockstep:
+            self.send_at_ns = self._now() + s_to_ns(self.config.think_latency_s)
+        else:
+            # Real time: the model's time has passed for real; think_latency_s is the least a step's
+            # thinking takes (a fast model emulating a slow one), not an extra wait on top of a slow one.
+            self.send_at_ns = max(self._now(), self.step_started_ns + s_to_ns(self.config.think_latency_s))
         self.phase = Phase.LATENCY
         if result.replan_reason == "sub_task_budget" and self.config.mode == "dbm":
             self._send_plan_request(result.replan_reason)  # keep executing the current plan meanwhile

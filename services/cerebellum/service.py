@@ -44,8 +44,9 @@ from services.cerebellum.state import StateError, load_state, save_state, state_
 from shared import keys, lockstep
 from shared.bus import Bus, Publisher
 from shared.clock import Clock, perf_ns
-from shared.messages import Decision
+from shared.messages import ClockHold, Decision
 from shared.runtime import run_service
+from shared.sched import raise_priority
 from shared.vlm.brains import Executor
 from shared.vlm.client import VlmClient, VlmError
 from shared.vlm.replies import BadReply
@@ -126,6 +127,7 @@ class Cerebellum:
         self.statuses = bus.subscribe(keys.MOTION_STATUS)
         self.sonar_pings = bus.subscribe(keys.SONAR_PING)
         self.sonar_images = bus.subscribe(keys.SONAR_IMAGE)
+        self.vehicle = bus.subscribe(keys.VEHICLE_STATUS) if config.wait_for_vehicle else None
         self.outputs: dict[Output, Publisher[Any]] = {
             "plan_request": bus.publisher(keys.UPLINK_PLAN_REQUEST),
             "plan_request_compact": bus.publisher(keys.UPLINK_PLAN_REQUEST_COMPACT),
@@ -192,6 +194,7 @@ class Cerebellum:
             statuses=self.statuses.drain(),
             sonar_pings=self.sonar_pings.drain(),
             sonar_images=self.sonar_images.drain(),
+            vehicle=self.vehicle.take() if self.vehicle is not None else None,
         )
         ask = self._act(self.machine.poll(inputs))
         while ask is not None:
@@ -199,6 +202,7 @@ class Cerebellum:
         return self.machine.phase
 
     def run(self, stop: threading.Event) -> None:
+        raise_priority(self.config.scheduling, "cerebellum")
         while not stop.is_set():
             before = self.phase
             self.poll()
@@ -240,8 +244,8 @@ class Cerebellum:
     def _send(self, out: Output, msg: Message) -> None:
         if isinstance(msg, Decision):
             self._count_decision(msg)
-        if not self.config.lockstep and out == "hold":
-            return  # real time: nobody holds the simulator's clock (not even the release on close)
+        if not self.config.lockstep and isinstance(msg, ClockHold) and msg.hold:
+            return  # real time: nobody holds the simulator's clock; only its start hold is released
         try:
             self.outputs[out].put(msg)
         except EncodeError as e:  # a record or a report is lost; the cycle goes on (a motion is always valid)

@@ -43,6 +43,7 @@ from shared.messages import (
     Plan,
     PlanRequest,
     SubTask,
+    VehicleStatus,
 )
 from shared.messages import SimClock as SimClockMsg
 from shared.motion import Direction, VelocityLevel
@@ -121,6 +122,7 @@ class Rig:
                                             "shore_missions": []}  # fmt: skip
         self._nav: NavState | None = None
         self.link: LinkState | None = None  # the link state handed in on the next poll
+        self.vehicle: VehicleStatus | None = None  # the next poll's vehicle/status (a bridge's), then None
 
     @classmethod
     def make(cls, model: Model | None = None, ack: bool = True, answer_motion: bool = True, **cfg: Any) -> Rig:
@@ -158,7 +160,8 @@ class Rig:
         inputs = Inputs(frames=self._next["frames"], nav=self._nav, missions=self._next["missions"],
                         plans=self._next["plans"], clock=self._replies["clock"], statuses=self._replies["statuses"],
                         compact_plans=self._next["compact_plans"], shore_missions=self._next["shore_missions"],
-                        link=self.link)  # fmt: skip
+                        link=self.link, vehicle=self.vehicle)  # fmt: skip
+        self.vehicle = None
         self._next = {"frames": [], "missions": [], "plans": [], "compact_plans": [], "shore_missions": []}
         self._replies = {"clock": [], "statuses": []}
         self._nav = None
