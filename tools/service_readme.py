@@ -237,7 +237,8 @@ class _Resolver:
                 return [(getattr(self.keys, self.direct[node.id]), ())]
             return self._bound(node.id, scope)
         if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.args:
-            if node.func.attr in ("key", "key_of"):  # bus.key(topic), bus.key_of(template): the same key
+            # bus.key(topic), bus.key_of(template): the same key; keys.any_vehicle_key(topic): it for every vehicle
+            if node.func.attr in ("key", "key_of", "any_vehicle_key"):
                 return self.resolve(node.args[0], scope)
             return []
         if isinstance(node, ast.IfExp):

@@ -45,8 +45,8 @@ from shared.messages import (
     SubTaskSpec,
 )
 from shared.runtime import run_service
-from shared.text import mission_text
 from shared.sched import SchedulingConfig, raise_priority
+from shared.text import mission_text
 from shared.vlm.brains import Planner
 from shared.vlm.client import VlmClient, VlmError
 from shared.vlm.config import VlmConfig

@@ -723,7 +723,7 @@ def _explore(view: PromptView, known: Sequence[Landmark], p: PolicyParams,
             return c, memo(turned, leg, to_go), False
         to_go = 0.0  # something known is in the way of this leg: end it here and look around
     if turned < 360:
-        c = Choice(decision=turn, velocity="medium", why=f"no {name} in view; searching: turning on the spot, {turned} of 360 deg done")
+        c = Choice(decision=turn, velocity="medium", why=f"no {name} in view; {SEARCHING}: turning on the spot, {turned} of 360 deg done")
         return c, memo(turned, leg, 0.0), False
     if leg < legs:
         # A full turn is done; the heading is back where it began: the next leg goes that way.

@@ -36,7 +36,7 @@ from shared.motion import VELOCITY_LEVELS, VelocityLevel, nominal_travel_m
 from shared.sonar_fan import FanGeometry
 
 ContactKind = Literal["wall", "object"]
-SEARCHING = "rotating to search"  # what the policy's search rotations say (policy._search)
+SEARCHING = "rotating to search"  # what the policy's search rotations say (policy: the turn on the spot)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

@@ -320,7 +320,7 @@ def test_realtime_mode_never_holds_the_clock_and_releases_the_start_once() -> No
 
 def test_realtime_dbm_start_releases_the_simulator_with_the_first_plan_request() -> None:
     """Sim time (and the surfacing window) starts when the first request, with its snapshot, goes out."""
-    rig = Rig.make(lockstep=False, link_participant="link_emu", snapshot_wait_s=2.0)
+    rig = Rig.make(lockstep=False, link_participant="link_emu", snapshot_wait_s=2.0, uplink_form="full")  # no link state here
     rig.give(missions=MISSION)
     assert rig.poll() is Phase.PLAN_WAIT
     assert rig.requests == [] and rig.holds == [] and rig.m.holding_clock  # waits for a frame to show
@@ -493,7 +493,8 @@ def test_lockstep_asks_the_camera_for_the_frame_it_will_decide_on() -> None:
 def test_the_first_plan_request_asks_for_its_snapshot() -> None:
     from shared.messages import FrameRequest
 
-    rig = Rig.make(frame_decimation_steps=5, snapshot_wait_s=2.0)
+    # uplink_form "full": no wait for the link state (which form to send), only for the snapshot.
+    rig = Rig.make(frame_decimation_steps=5, snapshot_wait_s=2.0, uplink_form="full")
     rig.state(None)  # step 1, no frame yet
     rig.give(missions=MISSION)
     assert rig.poll() is Phase.PLAN_WAIT
@@ -502,6 +503,8 @@ def test_the_first_plan_request_asks_for_its_snapshot() -> None:
     rig.give(frames=rig.frame(state_seq=0))
     assert rig.poll() is Phase.PLAN_WAIT
     assert len(rig.requests) == 1 and len(rig.requests[0].snapshot) > 0
+
+
 def test_a_real_vehicle_gets_no_step_before_its_preflight_passed() -> None:
     """Through a bridge the first motion went out while ArduSub was still being armed: the MPC counted it
     done, the vehicle had not moved, and the plan drifted. Steps now wait for `ready_for_mission`."""

@@ -71,7 +71,7 @@ def test_start_view_detours_instead_of_driving_at_the_middle_pillar() -> None:
 
 def test_searches_when_nothing_is_visible() -> None:
     r = decide(view(), render(0.0, 0.0, 180.0), P)
-    assert r.decision in ("left", "right") and "searching: turning on the spot" in r.reasoning
+    assert r.decision in ("left", "right") and "rotating to search: turning on the spot" in r.reasoning
     assert "Search: turned 0 deg" in r.reasoning and not r.mission_done
 
 
