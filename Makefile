@@ -73,7 +73,8 @@ test-all: system-deps $(STAMP)
 	$(PY) -m pytest -q $(PYTEST_ARGS)
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check shared services tests bench
+	$(VENV)/bin/ruff check shared services tests bench tools deploy docker
+	$(VENV)/bin/ruff format --check shared services tests bench tools deploy docker
 	$(VENV)/bin/mypy shared services
 	$(VENV)/bin/vulture shared services tests bench tools --min-confidence 80
 	$(PY) -m tools.service_readme --check

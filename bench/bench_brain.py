@@ -58,8 +58,10 @@ def start_router(port: int) -> subprocess.Popen[bytes]:
     """The embedded model server is a service like any other: it needs a Zenoh router to start."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "services.router", "--listen", f"tcp/127.0.0.1:{port}"],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-    )  # fmt: skip
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
     assert proc.stdout is not None
     deadline = time.monotonic() + 20
     while time.monotonic() < deadline:
@@ -75,10 +77,22 @@ def start_router(port: int) -> subprocess.Popen[bytes]:
 
 def start_model_server(router_port: int, port: int) -> subprocess.Popen[bytes]:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "services.heuristic_vlm", "--set", f"port={port}",
-         "--set", f'bus.connect=["tcp/127.0.0.1:{router_port}"]', "--set", "log_level=WARNING"],
-        cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=dict(os.environ),
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "services.heuristic_vlm",
+            "--set",
+            f"port={port}",
+            "--set",
+            f'bus.connect=["tcp/127.0.0.1:{router_port}"]',
+            "--set",
+            "log_level=WARNING",
+        ],
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=dict(os.environ),
+    )
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline:
         if proc.poll() is not None:
@@ -125,18 +139,30 @@ def bench_cerebellum(base_url: str) -> tuple[list[float], list[float]]:
         bus.publish(keys.MOTION_STATUS, MotionStatus(cmd_id=c.cmd_id, phase="idle", done=True))
 
     def on_request(r: PlanRequest) -> None:  # the link and the cloud brain, answering at once
-        bus.publish(keys.DOWNLINK_PLAN, Plan(
-            request_id=r.request_id, mission=MISSION,
-            sub_tasks=(SubTask(instruction="turn to face the farthest pillar", done_when="it is centred"),
-                       SubTask(instruction="go to the farthest pillar, keeping clear of the middle one",
-                               done_when="it fills the view")),
-        ))  # fmt: skip
+        bus.publish(
+            keys.DOWNLINK_PLAN,
+            Plan(
+                request_id=r.request_id,
+                mission=MISSION,
+                sub_tasks=(
+                    SubTask(instruction="turn to face the farthest pillar", done_when="it is centred"),
+                    SubTask(
+                        instruction="go to the farthest pillar, keeping clear of the middle one",
+                        done_when="it fills the view",
+                    ),
+                ),
+            ),
+        )
 
     bus.on_message(keys.UPLINK_PLAN_REQUEST, on_request)
     bus.on_message(keys.SIM_HOLD, on_hold)
     bus.on_message(keys.MOTION_CMD, on_cmd)
-    cfg = CerebellumConfig(vlm=VlmConfig(base_url=base_url, retries=0), think_latency_s=0.5, snapshot_wait_s=0.0,
-                           rules=Rules(max_steps=10_000))  # fmt: skip
+    cfg = CerebellumConfig(
+        vlm=VlmConfig(base_url=base_url, retries=0),
+        think_latency_s=0.5,
+        snapshot_wait_s=0.0,
+        rules=Rules(max_steps=10_000),
+    )
     c = Cerebellum(cfg, bus, clock)
     jpeg = pillars_jpeg()
     overhead_ms: list[float] = []
@@ -149,11 +175,20 @@ def bench_cerebellum(base_url: str) -> tuple[list[float], list[float]]:
                 bus.publish(keys.MISSION, Mission(mission_id=mission_id, text=MISSION))
             seq += 1
             clock.advance(20_000_000)
-            bus.publish(keys.NAV_STATE, NavState(
-                seq=seq, position_ned_m=(0.0, 0.0, 1.5), euler_rad=(0.0, 0.0, 0.0), velocity_body_mps=(0.0, 0.0, 0.0),
-                angular_velocity_body_radps=(0.0, 0.0, 0.0), depth_m=1.5,
-            ))  # fmt: skip
-            bus.publish(keys.CAMERA_ENHANCED, EnhancedFrame(seq=seq, state_seq=seq, width=640, height=480, data=jpeg))
+            bus.publish(
+                keys.NAV_STATE,
+                NavState(
+                    seq=seq,
+                    position_ned_m=(0.0, 0.0, 1.5),
+                    euler_rad=(0.0, 0.0, 0.0),
+                    velocity_body_mps=(0.0, 0.0, 0.0),
+                    angular_velocity_body_radps=(0.0, 0.0, 0.0),
+                    depth_m=1.5,
+                ),
+            )
+            bus.publish(
+                keys.CAMERA_ENHANCED, EnhancedFrame(seq=seq, state_seq=seq, width=640, height=480, data=jpeg)
+            )
             before = c.decisions_sent
             if c.poll() is Phase.LATENCY:
                 overhead_ms.append(max(0.0, c.last_step_s - c.last_model_s) * 1e3)
@@ -172,15 +207,17 @@ def bench_gateway(base_url: str) -> tuple[list[float], int]:
     gw = BrainGateway(BrainGatewayConfig(vlm=VlmConfig(base_url=base_url, retries=0)), bus, WallClock())
     img = cv2.imdecode(np.frombuffer(pillars_jpeg(), np.uint8), cv2.IMREAD_COLOR)
     assert img is not None
-    ok, buf = cv2.imencode(".jpg", cv2.resize(img, (160, 120), interpolation=cv2.INTER_AREA),
-                           [cv2.IMWRITE_JPEG_QUALITY, 40])  # fmt: skip
+    ok, buf = cv2.imencode(
+        ".jpg", cv2.resize(img, (160, 120), interpolation=cv2.INTER_AREA), [cv2.IMWRITE_JPEG_QUALITY, 40]
+    )
     assert ok
     snapshot = bytes(buf.tobytes())
     times_ms: list[float] = []
     try:
         for i in range(PLANS):
-            req = PlanRequest(request_id=i + 1, mission=MISSION, snapshot=snapshot, snapshot_width=160,
-                              snapshot_height=120)  # fmt: skip
+            req = PlanRequest(
+                request_id=i + 1, mission=MISSION, snapshot=snapshot, snapshot_width=160, snapshot_height=120
+            )
             t0 = time.perf_counter()
             bus.publish(keys.SHORE_PLAN_REQUEST, req)
             gw.poll()
@@ -207,13 +244,18 @@ def main() -> None:
             stop(server)
     finally:
         stop(router)
-    record({
-        "cerebellum_step_overhead_ms_p50": (median(overhead_ms), "ms"),
-        "cerebellum_model_ms_p50": (median(model_ms), "ms"),
-        "cerebellum_overhead_over_model_ratio": (median(overhead_ms) / max(1e-9, median(model_ms)), "ratio"),
-        "gateway_plan_ms_p50": (median(plan_ms), "ms"),
-        "gateway_plan_message_bytes": (float(plan_bytes), "bytes"),
-    })  # fmt: skip
+    record(
+        {
+            "cerebellum_step_overhead_ms_p50": (median(overhead_ms), "ms"),
+            "cerebellum_model_ms_p50": (median(model_ms), "ms"),
+            "cerebellum_overhead_over_model_ratio": (
+                median(overhead_ms) / max(1e-9, median(model_ms)),
+                "ratio",
+            ),
+            "gateway_plan_ms_p50": (median(plan_ms), "ms"),
+            "gateway_plan_message_bytes": (float(plan_bytes), "bytes"),
+        }
+    )
 
 
 if __name__ == "__main__":

@@ -84,9 +84,15 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="uvla-bench-bus-"))
     diag = start_service("services.diag", router, prefix, tmp)
     echo = subprocess.Popen(
-        [sys.executable, "-c", f"from bench.bench_bus import raw_echo; raw_echo({router.endpoint!r}, {prefix!r})"],
-        stdin=subprocess.PIPE, stdout=subprocess.PIPE, cwd=Path(__file__).resolve().parents[1],
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-c",
+            f"from bench.bench_bus import raw_echo; raw_echo({router.endpoint!r}, {prefix!r})",
+        ],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        cwd=Path(__file__).resolve().parents[1],
+    )
     try:
         assert echo.stdout is not None and b"RAW_ECHO_READY" in echo.stdout.readline()
         figures: dict[str, tuple[float, str]] = {}

@@ -39,8 +39,13 @@ TRIALS = 5
 DECISIONS_BEFORE_KILL = 3
 STEP_NS = 20_000_000
 MISSION = Mission(mission_id=1, text="go to the farthest pillar and avoid the middle one")
-PLAN = (SubTask(instruction="turn to face the farthest pillar", done_when="it is centred"),
-        SubTask(instruction="go to the farthest pillar, keeping clear of the middle one", done_when="it fills the view"))  # fmt: skip
+PLAN = (
+    SubTask(instruction="turn to face the farthest pillar", done_when="it is centred"),
+    SubTask(
+        instruction="go to the farthest pillar, keeping clear of the middle one",
+        done_when="it fills the view",
+    ),
+)
 
 
 class World:
@@ -65,15 +70,23 @@ class World:
                 continue
             self.held = h.hold and h.at_step < 0
             if self.held:
-                b.publish(keys.SIM_CLOCK, SimClock(stamp_ns=self.seq * STEP_NS, step=self.seq, mode="lockstep", paused=True))
+                b.publish(
+                    keys.SIM_CLOCK,
+                    SimClock(stamp_ns=self.seq * STEP_NS, step=self.seq, mode="lockstep", paused=True),
+                )
         for c in self.cmds.drain():
             b.publish(keys.MOTION_STATUS, MotionStatus(cmd_id=c.cmd_id, phase="idle", done=True))
         for r in self.requests.drain():
-            b.publish(keys.DOWNLINK_PLAN, Plan(request_id=r.request_id, mission=r.mission, sub_tasks=PLAN, model="bench"))
+            b.publish(
+                keys.DOWNLINK_PLAN,
+                Plan(request_id=r.request_id, mission=r.mission, sub_tasks=PLAN, model="bench"),
+            )
         now = time.perf_counter()
         self.decisions.extend((now, d) for d in self.decisions_in.drain())
         if self.held:
-            if now - self.last_resend > 0.5:  # as the simulator does while held: a late joiner still gets time
+            if (
+                now - self.last_resend > 0.5
+            ):  # as the simulator does while held: a late joiner still gets time
                 self.last_resend = now
                 self._state(paused=True)
             return
@@ -82,14 +95,26 @@ class World:
 
     def _state(self, paused: bool) -> None:
         b, k = self.bus, self.seq
-        b.publish(keys.NAV_STATE, NavState(
-            stamp_ns=k * STEP_NS, seq=k, position_ned_m=(0.0, 0.0, 1.5), euler_rad=(0.0, 0.0, 0.0),
-            velocity_body_mps=(0.0, 0.0, 0.0), angular_velocity_body_radps=(0.0, 0.0, 0.0), depth_m=1.5,
-        ))  # fmt: skip
+        b.publish(
+            keys.NAV_STATE,
+            NavState(
+                stamp_ns=k * STEP_NS,
+                seq=k,
+                position_ned_m=(0.0, 0.0, 1.5),
+                euler_rad=(0.0, 0.0, 0.0),
+                velocity_body_mps=(0.0, 0.0, 0.0),
+                angular_velocity_body_radps=(0.0, 0.0, 0.0),
+                depth_m=1.5,
+            ),
+        )
         b.publish(keys.SIM_CLOCK, SimClock(stamp_ns=k * STEP_NS, step=k, mode="lockstep", paused=paused))
         if k % 5 == 0 and not paused:
-            b.publish(keys.CAMERA_ENHANCED, EnhancedFrame(stamp_ns=k * STEP_NS, seq=k // 5, state_seq=k, width=320,
-                                                          height=240, data=self.jpeg))  # fmt: skip
+            b.publish(
+                keys.CAMERA_ENHANCED,
+                EnhancedFrame(
+                    stamp_ns=k * STEP_NS, seq=k // 5, state_seq=k, width=320, height=240, data=self.jpeg
+                ),
+            )
 
     def run_until(self, n_decisions: int, timeout_s: float) -> bool:
         end = time.monotonic() + timeout_s
@@ -101,15 +126,30 @@ class World:
         return False
 
 
-def start_cerebellum(router_port: int, prefix: str, model_url: str, state_dir: Path) -> subprocess.Popen[bytes]:
+def start_cerebellum(
+    router_port: int, prefix: str, model_url: str, state_dir: Path
+) -> subprocess.Popen[bytes]:
     sets = [
-        f'bus.connect=["tcp/127.0.0.1:{router_port}"]', f'bus.key_prefix="{prefix}"', 'clock="sim"', "lockstep=true",
-        "frame_decimation_steps=5", "frame_wait_s=2.0", "think_latency_s=0.5", f'vlm.base_url="{model_url}"',
-        "vlm.retries=0", f'state_dir="{state_dir}"', 'log_level="WARNING"', "snapshot_wait_s=0.0",
-    ]  # fmt: skip
+        f'bus.connect=["tcp/127.0.0.1:{router_port}"]',
+        f'bus.key_prefix="{prefix}"',
+        'clock="sim"',
+        "lockstep=true",
+        "frame_decimation_steps=5",
+        "frame_wait_s=2.0",
+        "think_latency_s=0.5",
+        f'vlm.base_url="{model_url}"',
+        "vlm.retries=0",
+        f'state_dir="{state_dir}"',
+        'log_level="WARNING"',
+        "snapshot_wait_s=0.0",
+    ]
     args = [a for s in sets for a in ("--set", s)]
-    return subprocess.Popen([sys.executable, "-m", "services.cerebellum", *args], cwd=REPO,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    return subprocess.Popen(
+        [sys.executable, "-m", "services.cerebellum", *args],
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
 
 
 def trial(router_port: int, model_url: str, tmp: Path) -> float:
@@ -137,10 +177,15 @@ def trial(router_port: int, model_url: str, tmp: Path) -> float:
                 raise RuntimeError("no decision after the restart")
             t_first, d = world.decisions[seen]
             if d.step != world.decisions[seen - 1][1].step + 1:
-                raise RuntimeError(f"step numbers did not continue: {world.decisions[seen - 1][1].step} -> {d.step}")
+                raise RuntimeError(
+                    f"step numbers did not continue: {world.decisions[seen - 1][1].step} -> {d.step}"
+                )
             if d.fallback or d.sub_task_index != world.decisions[seen - 1][1].sub_task_index + (
-                    1 if world.decisions[seen - 1][1].sub_task_done else 0):  # fmt: skip
-                raise RuntimeError(f"the first decision after the restart is not the model's on the same plan: {d}")
+                1 if world.decisions[seen - 1][1].sub_task_done else 0
+            ):
+                raise RuntimeError(
+                    f"the first decision after the restart is not the model's on the same plan: {d}"
+                )
             return t_first - t_kill
         finally:
             stop(proc)
@@ -152,15 +197,19 @@ def main() -> None:
     server = start_model_server(router_port, model_port)
     try:
         with tempfile.TemporaryDirectory(prefix="uvla-restart-") as tmp:
-            times = [trial(router_port, f"http://127.0.0.1:{model_port}/v1", Path(tmp)) for _ in range(TRIALS)]
+            times = [
+                trial(router_port, f"http://127.0.0.1:{model_port}/v1", Path(tmp)) for _ in range(TRIALS)
+            ]
     finally:
         stop(server)
         stop(router)
     print(f"  restart to first decision (s): {', '.join(f'{t:.2f}' for t in times)}")
-    record({
-        "restart_to_first_decision_s": (median(times), "s"),
-        "restart_to_first_decision_s_max": (max(times), "s"),
-    })  # fmt: skip
+    record(
+        {
+            "restart_to_first_decision_s": (median(times), "s"),
+            "restart_to_first_decision_s_max": (max(times), "s"),
+        }
+    )
 
 
 if __name__ == "__main__":

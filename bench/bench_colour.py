@@ -95,14 +95,20 @@ def render(d: Draw) -> np.ndarray:
     far = CAMERA_X_M + d.range_m + d.behind_m
     sc = Scenario(
         name="colour",
-        tank=Tank(x_min_m=-3.0, x_max_m=far, y_min_m=-rng.uniform(6.0, 10.0), y_max_m=rng.uniform(6.0, 10.0),
-                  floor_depth_m=3.0),  # fmt: skip
+        tank=Tank(
+            x_min_m=-3.0,
+            x_max_m=far,
+            y_min_m=-rng.uniform(6.0, 10.0),
+            y_max_m=rng.uniform(6.0, 10.0),
+            floor_depth_m=3.0,
+        ),
         water=Water(turbidity_ntu=d.ntu, jerlov_type="II", surface_irradiance=visibility.irradiance(d.ntu)),
         start=Start(position_m=(0.0, 0.0, DEPTH_M)),
         objects=objs,
     )
-    raw = Renderer(sc, RenderParams(turbidity_ntu=d.ntu, seed=d.seed)).render((0.0, 0.0, DEPTH_M), (0.0, 0.0, 0.0),
-                                                                              d.seed)  # fmt: skip
+    raw = Renderer(sc, RenderParams(turbidity_ntu=d.ntu, seed=d.seed)).render(
+        (0.0, 0.0, DEPTH_M), (0.0, 0.0, 0.0), d.seed
+    )
     return enhance(raw, DEFAULT_STAGES, PipelineParams())
 
 
@@ -115,8 +121,17 @@ def draws(seed: int, ntus: Sequence[float], poses: int) -> list[Draw]:
             for name in colour.NAMES:
                 for _ in range(poses):
                     r = rng.uniform(0.3, max(0.35, min(0.8 * vis, 6.0)))
-                    out.append(Draw(kind, name, ntu, round(r, 3), math.radians(rng.uniform(-30.0, 30.0)),
-                                    rng.uniform(2.0, 6.0), rng.randrange(1 << 30)))  # fmt: skip
+                    out.append(
+                        Draw(
+                            kind,
+                            name,
+                            ntu,
+                            round(r, 3),
+                            math.radians(rng.uniform(-30.0, 30.0)),
+                            rng.uniform(2.0, 6.0),
+                            rng.randrange(1 << 30),
+                        )
+                    )
     return out
 
 
@@ -141,7 +156,9 @@ def read(d: Draw, img: np.ndarray, water_ntu: float) -> tuple[str, tuple[float, 
     fw = vision.object_features(img, det) if det is not None else None
     if fw is None:
         return "missed", None
-    return colour.classify(fw[0], fw[1], water_ntu, d.kind).name, tuple(float(v) for v in colour.features(*fw))
+    return colour.classify(fw[0], fw[1], water_ntu, d.kind).name, tuple(
+        float(v) for v in colour.features(*fw)
+    )
 
 
 def calibrate(path: Path = colour.CALIBRATION) -> None:
@@ -165,21 +182,31 @@ def calibrate(path: Path = colour.CALIBRATION) -> None:
                 if len(own) >= 3:
                     by[f"{k}:{name}"] = _region(own)
         regions[f"{ntu:g}"] = by
-    data = {"about": "Measured by `python -m bench.bench_colour --calibrate` on rendered frames (services/camera/"
-                     "render.py), never read by the brain at run time except as this table.",
-            "colour": regions, "water": _water_reference()}  # fmt: skip
-    data["water"]["visibility"] = {k: {f"{float(n):g}": r for n, r in by.items()} for k, by in visibility.load_table().items()}
+    data = {
+        "about": "Measured by `python -m bench.bench_colour --calibrate` on rendered frames (services/camera/"
+        "render.py), never read by the brain at run time except as this table.",
+        "colour": regions,
+        "water": _water_reference(),
+    }
+    data["water"]["visibility"] = {
+        k: {f"{float(n):g}": r for n, r in by.items()} for k, by in visibility.load_table().items()
+    }
     path.write_text(json.dumps(data, indent=1) + "\n")
     colour._table.cache_clear()
     water._table.cache_clear()
-    print(f"calibration written to {path} in {time.perf_counter() - t0:.0f} s "
-          f"({sum(len(v) for v in samples.values())} colour samples)")  # fmt: skip
+    print(
+        f"calibration written to {path} in {time.perf_counter() - t0:.0f} s "
+        f"({sum(len(v) for v in samples.values())} colour samples)"
+    )
 
 
 def _region(fs: list[tuple[float, float, float]]) -> dict[str, list[float]]:
     a = np.asarray(fs, np.float64)
-    return {"centre": [round(float(v), 4) for v in a.mean(axis=0)],
-            "spread": [round(float(v), 4) for v in a.std(axis=0)], "n": [len(fs)]}  # fmt: skip
+    return {
+        "centre": [round(float(v), 4) for v in a.mean(axis=0)],
+        "spread": [round(float(v), 4) for v in a.std(axis=0)],
+        "n": [len(fs)],
+    }
 
 
 def _water_reference() -> dict[str, object]:
@@ -193,14 +220,26 @@ def _water_reference() -> dict[str, object]:
         sc = generate(fams[i % len(fams)], 20000 + i).scenario
         objs = [o for o in sc.objects if o.kind != "wall"] or list(sc.objects)
         for ntu in water.WATER_CLASSES:
-            s2 = dataclasses.replace(sc, water=dataclasses.replace(sc.water, surface_irradiance=visibility.irradiance(ntu)))
+            s2 = dataclasses.replace(
+                sc, water=dataclasses.replace(sc.water, surface_irradiance=visibility.irradiance(ntu))
+            )
             t = sc.tank
-            poses = [(rng.uniform(t.x_min_m + 0.8, t.x_max_m - 0.8), rng.uniform(t.y_min_m + 0.8, t.y_max_m - 0.8),
-                      rng.uniform(-math.pi, math.pi))]  # fmt: skip
+            poses = [
+                (
+                    rng.uniform(t.x_min_m + 0.8, t.x_max_m - 0.8),
+                    rng.uniform(t.y_min_m + 0.8, t.y_max_m - 0.8),
+                    rng.uniform(-math.pi, math.pi),
+                )
+            ]
             o = objs[rng.randrange(len(objs))]
             dist, ang = rng.uniform(0.5, 1.6), rng.uniform(-math.pi, math.pi)
-            x, y = o.position_m[0] + (dist + o.radius_m) * math.cos(ang), o.position_m[1] + (dist + o.radius_m) * math.sin(ang)
-            poses.append((x, y, math.atan2(o.position_m[1] - y, o.position_m[0] - x) + rng.uniform(-0.4, 0.4)))
+            x, y = (
+                o.position_m[0] + (dist + o.radius_m) * math.cos(ang),
+                o.position_m[1] + (dist + o.radius_m) * math.sin(ang),
+            )
+            poses.append(
+                (x, y, math.atan2(o.position_m[1] - y, o.position_m[0] - x) + rng.uniform(-0.4, 0.4))
+            )
             r = Renderer(s2, RenderParams(turbidity_ntu=ntu, seed=i))
             for x, y, yaw in poses:
                 raw = r.render((x, y, DEPTH_M), (0.0, 0.0, yaw), i)
@@ -208,11 +247,17 @@ def _water_reference() -> dict[str, object]:
                     feats.append([round(float(v), 4) for v in water.frame_features(img)])
                     classes.append(ntu)
     a = np.asarray(feats, np.float32)
-    return {"features": feats, "classes": classes, "mean": [round(float(v), 4) for v in a.mean(axis=0)],
-            "std": [round(float(v), 4) for v in a.std(axis=0)]}  # fmt: skip
+    return {
+        "features": feats,
+        "classes": classes,
+        "mean": [round(float(v), 4) for v in a.mean(axis=0)],
+        "std": [round(float(v), 4) for v in a.std(axis=0)],
+    }
 
 
-def measure(ntus: Sequence[float] = FIGURE_NTUS, poses: int = BENCH_POSES) -> tuple[dict[str, tuple[float, str]], str]:
+def measure(
+    ntus: Sequence[float] = FIGURE_NTUS, poses: int = BENCH_POSES
+) -> tuple[dict[str, tuple[float, str]], str]:
     """The figures and the confusion matrices (Markdown)."""
     conf: dict[float, Counter[tuple[str, str]]] = defaultdict(Counter)
     per_kind: dict[tuple[float, str], list[bool]] = defaultdict(list)
@@ -226,9 +271,14 @@ def measure(ntus: Sequence[float] = FIGURE_NTUS, poses: int = BENCH_POSES) -> tu
         per_kind[(d.ntu, d.kind)].append(got == d.colour)
     figures: dict[str, tuple[float, str]] = {}
     cols = [*colour.NAMES, "unsure", "missed"]
-    lines = ["# Colour confusion: the embedded brain's named colours on rendered frames", "",
-             (__doc__ or "").split("\n\n")[1].replace("\n", " "), "",
-             "Made by `python -m bench.bench_colour` (rows: true colour; columns: what the brain named).", ""]  # fmt: skip
+    lines = [
+        "# Colour confusion: the embedded brain's named colours on rendered frames",
+        "",
+        (__doc__ or "").split("\n\n")[1].replace("\n", " "),
+        "",
+        "Made by `python -m bench.bench_colour` (rows: true colour; columns: what the brain named).",
+        "",
+    ]
     for ntu in ntus:
         c = conf[ntu]
         n = sum(c.values())
@@ -238,10 +288,14 @@ def measure(ntus: Sequence[float] = FIGURE_NTUS, poses: int = BENCH_POSES) -> tu
             xs = per_kind[(ntu, k)]
             figures[f"colour_accuracy_{ntu:g}ntu_{k}"] = (sum(xs) / max(1, len(xs)), "ratio")
         wr = water_right[ntu]
-        lines += [f"## {ntu:g} NTU: accuracy {acc:.3f} (n={n}); " + ", ".join(
-            f"{k} {figures[f'colour_accuracy_{ntu:g}ntu_{k}'][0]:.2f}" for k in KINDS)
-            + f"; water class named right in {sum(wr) / max(1, len(wr)):.2f} of the frames", "",
-            "| true \\ named | " + " | ".join(cols) + " |", "| --- |" + " --- |" * len(cols)]  # fmt: skip
+        lines += [
+            f"## {ntu:g} NTU: accuracy {acc:.3f} (n={n}); "
+            + ", ".join(f"{k} {figures[f'colour_accuracy_{ntu:g}ntu_{k}'][0]:.2f}" for k in KINDS)
+            + f"; water class named right in {sum(wr) / max(1, len(wr)):.2f} of the frames",
+            "",
+            "| true \\ named | " + " | ".join(cols) + " |",
+            "| --- |" + " --- |" * len(cols),
+        ]
         for t in colour.NAMES:
             lines.append(f"| {t} | " + " | ".join(str(c.get((t, g), 0)) for g in cols) + " |")
         lines.append("")
@@ -269,16 +323,36 @@ def range_lowlight(poses: int = RANGE_POSES) -> tuple[dict[str, tuple[float, str
                 seed = rng.randrange(1 << 30)
                 c, s_ = math.cos(bearing), math.sin(bearing)
                 xy = (CAMERA_X_M + centre * c, centre * s_)
-                obj = pillar("object", xy, name, 0.25) if kind == "pillar" else buoy("object", xy, name, DEPTH_M)
-                sc = Scenario(name="range", tank=Tank(x_min_m=-3.0, x_max_m=CAMERA_X_M + centre + rng.uniform(2.0, 6.0),
-                                                      y_min_m=-8.0, y_max_m=8.0, floor_depth_m=3.0),
-                              water=Water(turbidity_ntu=0.5, jerlov_type="II", surface_irradiance=LOW_LIGHT),
-                              start=Start(position_m=(0.0, 0.0, DEPTH_M)), objects=(obj,))  # fmt: skip
-                raw = Renderer(sc, RenderParams(turbidity_ntu=0.5, seed=seed)).render((0.0, 0.0, DEPTH_M), (0.0, 0.0, 0.0), seed)
+                obj = (
+                    pillar("object", xy, name, 0.25)
+                    if kind == "pillar"
+                    else buoy("object", xy, name, DEPTH_M)
+                )
+                sc = Scenario(
+                    name="range",
+                    tank=Tank(
+                        x_min_m=-3.0,
+                        x_max_m=CAMERA_X_M + centre + rng.uniform(2.0, 6.0),
+                        y_min_m=-8.0,
+                        y_max_m=8.0,
+                        floor_depth_m=3.0,
+                    ),
+                    water=Water(turbidity_ntu=0.5, jerlov_type="II", surface_irradiance=LOW_LIGHT),
+                    start=Start(position_m=(0.0, 0.0, DEPTH_M)),
+                    objects=(obj,),
+                )
+                raw = Renderer(sc, RenderParams(turbidity_ntu=0.5, seed=seed)).render(
+                    (0.0, 0.0, DEPTH_M), (0.0, 0.0, 0.0), seed
+                )
                 img = enhance(raw, DEFAULT_STAGES, PipelineParams())
-                dets = ([x for x in vision.detect(img, colours=(name,)).detections if x.kind == "pillar"] if kind == "pillar"
-                        else vision.detect_blobs(img, colour=name))  # fmt: skip
-                near = [x for x in dets if abs(x.bearing_rad - bearing) <= x.half_angle_rad + math.radians(4.0)]
+                dets = (
+                    [x for x in vision.detect(img, colours=(name,)).detections if x.kind == "pillar"]
+                    if kind == "pillar"
+                    else vision.detect_blobs(img, colour=name)
+                )
+                near = [
+                    x for x in dets if abs(x.bearing_rad - bearing) <= x.half_angle_rad + math.radians(4.0)
+                ]
                 total += 1
                 if not near:
                     missed += 1
@@ -290,16 +364,25 @@ def range_lowlight(poses: int = RANGE_POSES) -> tuple[dict[str, tuple[float, str
     figures = {"range_error_pct_p90_lowlight": (p90, "%")}
     for k, v in errs.items():
         figures[f"range_error_pct_p90_lowlight_{k}"] = (float(np.percentile(v, 90)), "%")
-    md = (f"## Ranges in low light (0.5 NTU, x{LOW_LIGHT} daylight, 0.5-2.0 m)\n\n"
-          f"p90 |error| {p90:.1f} % over {len(allv)} detections of {total} objects ({missed} missed); "
-          + ", ".join(f"{k}: p90 {np.percentile(v, 90):.1f} %, median {np.median(v):.1f} % (n={len(v)})"
-                      for k, v in errs.items()) + "\n")  # fmt: skip
+    md = (
+        f"## Ranges in low light (0.5 NTU, x{LOW_LIGHT} daylight, 0.5-2.0 m)\n\n"
+        f"p90 |error| {p90:.1f} % over {len(allv)} detections of {total} objects ({missed} missed); "
+        + ", ".join(
+            f"{k}: p90 {np.percentile(v, 90):.1f} %, median {np.median(v):.1f} % (n={len(v)})"
+            for k, v in errs.items()
+        )
+        + "\n"
+    )
     return figures, md
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    p = argparse.ArgumentParser(prog="python -m bench.bench_colour", description=(__doc__ or "").split("\n\n")[0])
-    p.add_argument("--calibrate", action="store_true", help="measure the brain's colour and water tables first")
+    p = argparse.ArgumentParser(
+        prog="python -m bench.bench_colour", description=(__doc__ or "").split("\n\n")[0]
+    )
+    p.add_argument(
+        "--calibrate", action="store_true", help="measure the brain's colour and water tables first"
+    )
     p.add_argument("--poses", type=int, default=BENCH_POSES, help="draws per (NTU, kind, colour)")
     args = p.parse_args(list(argv or []))  # bench.run calls main() with its own argv left alone
     if args.calibrate:

@@ -62,7 +62,9 @@ def link_state(profile: str) -> LinkState:
 
 def first_view(scenario: str) -> bytes:
     sc = load_scenario(scenario)
-    img = render_view(sc, sc.start.position_m, (0.0, 0.0, sc.start.yaw_rad), RenderParams(width=160, height=120))
+    img = render_view(
+        sc, sc.start.position_m, (0.0, 0.0, sc.start.yaw_rad), RenderParams(width=160, height=120)
+    )
     return bytes(cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 40])[1].tobytes())
 
 
@@ -77,11 +79,17 @@ def plans() -> dict[str, tuple[bytes, bytes]]:
         for i, name in enumerate(builtin_scenarios()):
             mission = load_scenario(name).mission
             got = []
-            for j, (profile, snapshot) in enumerate((("acoustic_fsk80", b""), ("surface_wifi", first_view(name)))):
+            for j, (profile, snapshot) in enumerate(
+                (("acoustic_fsk80", b""), ("surface_wifi", first_view(name)))
+            ):
                 bus.publish(keys.SHORE_LINK_STATE, link_state(profile))
                 bus.sent.clear()
-                bus.publish(keys.SHORE_PLAN_REQUEST, PlanRequest(stamp_ns=STAMP_NS, request_id=2 * i + j + 1,
-                                                                 mission=mission, snapshot=snapshot))  # fmt: skip
+                bus.publish(
+                    keys.SHORE_PLAN_REQUEST,
+                    PlanRequest(
+                        stamp_ns=STAMP_NS, request_id=2 * i + j + 1, mission=mission, snapshot=snapshot
+                    ),
+                )
                 gw.poll()
                 down = {bus.key(keys.SHORE_PLAN), bus.key(keys.SHORE_PLAN_COMPACT)}
                 (data,) = [d for k, d in bus.sent if k in down]
@@ -111,7 +119,9 @@ def lossless_s(profile: str, size_b: int) -> float:
 def _episode(job: tuple[str, str]) -> tuple[str, str, dict[str, Any]]:
     scenario, profile = job
     sc = load_scenario(scenario)
-    opts = MissionOptions(text=sc.mission, scenario=scenario, link=profile, surfacing="never" if profile else "")
+    opts = MissionOptions(
+        text=sc.mission, scenario=scenario, link=profile, surfacing="never" if profile else ""
+    )
     try:
         row = run_composed(opts, overrides(opts))
     except Exception as e:  # an episode that errors is reported as such, never skipped
@@ -138,21 +148,62 @@ def main() -> None:
         figures[f"plan_delivery_s_{profile}"] = (t, "s")
         figures[f"plan_delivered_pct_{profile}"] = (pct, "%")
         figures[f"plan_full_delivery_s_{profile}"] = (lossless_s(profile, len(case_full)), "s")
-        figures[f"plan_compact_frames_{profile}"] = (load_profile(profile).budget("down").frames(len(case)), "frames")
+        figures[f"plan_compact_frames_{profile}"] = (
+            load_profile(profile).budget("down").frames(len(case)),
+            "frames",
+        )
     mission = load_scenario("case_study").mission
-    by_digest = encode(PlanRequestCompact(stamp_ns=STAMP_NS, request_id=200, mission_digest=mission_digest(mission),
-                                          reason="sub_task_budget", steps=119, sub_tasks_done=2))  # fmt: skip
-    with_text = encode(PlanRequestCompact(stamp_ns=STAMP_NS, request_id=1, mission_digest=mission_digest(mission),
-                                          mission=mission))  # fmt: skip
-    full_req = encode(PlanRequest(stamp_ns=STAMP_NS, request_id=1, mission=mission, snapshot=first_view("case_study"),
-                                  snapshot_width=160, snapshot_height=120, progress="0 steps"))  # fmt: skip
+    by_digest = encode(
+        PlanRequestCompact(
+            stamp_ns=STAMP_NS,
+            request_id=200,
+            mission_digest=mission_digest(mission),
+            reason="sub_task_budget",
+            steps=119,
+            sub_tasks_done=2,
+        )
+    )
+    with_text = encode(
+        PlanRequestCompact(
+            stamp_ns=STAMP_NS, request_id=1, mission_digest=mission_digest(mission), mission=mission
+        )
+    )
+    full_req = encode(
+        PlanRequest(
+            stamp_ns=STAMP_NS,
+            request_id=1,
+            mission=mission,
+            snapshot=first_view("case_study"),
+            snapshot_width=160,
+            snapshot_height=120,
+            progress="0 steps",
+        )
+    )
     figures["plan_request_compact_bytes"] = (len(by_digest), "B")
     figures["plan_request_compact_with_text_bytes"] = (len(with_text), "B")
     figures["plan_request_full_bytes"] = (len(full_req), "B")
-    tel = encode(TelemetryCompact(stamp_ns=STAMP_NS, position_ned_dm=(-254, 312, 47), yaw_deg=-171, step=119,
-                                  sub_task_index=2, phase="executing", run="running", fallbacks=3))  # fmt: skip
-    tel_full = encode(Telemetry(stamp_ns=STAMP_NS, position_ned_m=(-25.43, 31.21, 4.71), yaw_rad=-2.98, step=119,
-                                sub_task_index=2, status="executing/running"))  # fmt: skip
+    tel = encode(
+        TelemetryCompact(
+            stamp_ns=STAMP_NS,
+            position_ned_dm=(-254, 312, 47),
+            yaw_deg=-171,
+            step=119,
+            sub_task_index=2,
+            phase="executing",
+            run="running",
+            fallbacks=3,
+        )
+    )
+    tel_full = encode(
+        Telemetry(
+            stamp_ns=STAMP_NS,
+            position_ned_m=(-25.43, 31.21, 4.71),
+            yaw_rad=-2.98,
+            step=119,
+            sub_task_index=2,
+            status="executing/running",
+        )
+    )
     figures["telemetry_compact_bytes"] = (len(tel), "B")
     figures["telemetry_full_bytes"] = (len(tel_full), "B")
     period_s = CerebellumConfig().telemetry_compact_period_s
@@ -168,8 +219,10 @@ def main() -> None:
         rows = success(("acoustic_psk_mid", "acoustic_fsk80"))
         print(f"  {'scenario':22s} {'link':18s} outcome   sim_s  link_B  reason")
         for (s, p), row in sorted(rows.items()):
-            print(f"  {s:22s} {p or 'windows':18s} {row['outcome']:8s} {row.get('sim_s', 0):6.1f} "
-                  f"{row.get('link_bytes', 0):6d}  {row['reason'][:60]}")  # fmt: skip
+            print(
+                f"  {s:22s} {p or 'windows':18s} {row['outcome']:8s} {row.get('sim_s', 0):6.1f} "
+                f"{row.get('link_bytes', 0):6d}  {row['reason'][:60]}"
+            )
         for p in ("", "acoustic_psk_mid", "acoustic_fsk80"):
             won = sum(1 for (_, q), row in rows.items() if q == p and row["outcome"] == "success")
             name = "success_windows_library" if not p else f"success_submerged_{p}_library"

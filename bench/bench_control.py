@@ -93,7 +93,9 @@ def loaded_mission(priority: bool, out_dir: Path) -> dict[str, float]:
     flag = "true" if priority else "false"
     # The control loop (sim, mpc) and the decision path (camera ... planner gateway): all on, or all off.
     extra = {svc: [f"scheduling.raise_priority={flag}"] for svc in ("sim", "mpc", *DECISION_PATH)}
-    opts = MissionOptions(text=sc.mission, lockstep=False, report_dir=str(out_dir), wall_limit_s=240.0, extra=extra)
+    opts = MissionOptions(
+        text=sc.mission, lockstep=False, report_dir=str(out_dir), wall_limit_s=240.0, extra=extra
+    )
     busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(BUSY)]
     load0 = os.getloadavg()[0]
     try:
@@ -109,7 +111,9 @@ def loaded_mission(priority: bool, out_dir: Path) -> dict[str, float]:
     if m is None:
         raise RuntimeError("the simulator's exit summary is missing from services.log")
     periods, late, zeroings = (int(g) for g in m.groups())
-    got = re.search(r"sim \| (?:\w+ )?(scheduling priority raised|real-time scheduling not permitted|cannot raise)", log)
+    got = re.search(
+        r"sim \| (?:\w+ )?(scheduling priority raised|real-time scheduling not permitted|cannot raise)", log
+    )
     what = got.group(1) if got else "priority left normal"
     print(
         f"  priority {'on' if priority else 'off'}: {result.status} ({result.reason}); load average "

@@ -57,18 +57,30 @@ def _vehicle(bus_cfg: object, vehicle: str, base_id: int, out: dict[str, object]
 def plans_per_s(n_vehicles: int, tmp: Path) -> tuple[float, int]:
     router = start_router()
     prefix = unique_prefix()
-    model = start_service("services.heuristic_vlm", router, prefix, tmp, args=["--set", "port=0"], vehicle="shore")
+    model = start_service(
+        "services.heuristic_vlm", router, prefix, tmp, args=["--set", "port=0"], vehicle="shore"
+    )
     try:
         m = re.search(r'"http_port": (\d+)', model.log())
         assert m, model.log()[-2000:]
         url = f"http://127.0.0.1:{m.group(1)}/v1"
-        gw = start_service("services.brain_gateway", router, prefix, tmp, vehicle="shore",
-                           args=["--set", f"vlm.base_url={url}", "--set", f"workers={n_vehicles}"])  # fmt: skip
+        gw = start_service(
+            "services.brain_gateway",
+            router,
+            prefix,
+            tmp,
+            vehicle="shore",
+            args=["--set", f"vlm.base_url={url}", "--set", f"workers={n_vehicles}"],
+        )
         try:
             out: dict[str, object] = {}
             vehicles = [f"auv{i}" for i in range(n_vehicles)]
-            threads = [threading.Thread(target=_vehicle, args=(bus_config(router, prefix, v), v, 1000 * (i + 1), out))
-                       for i, v in enumerate(vehicles)]  # fmt: skip
+            threads = [
+                threading.Thread(
+                    target=_vehicle, args=(bus_config(router, prefix, v), v, 1000 * (i + 1), out)
+                )
+                for i, v in enumerate(vehicles)
+            ]
             t0 = time.perf_counter()
             for t in threads:
                 t.start()
@@ -92,14 +104,18 @@ def main() -> None:
             (Path(d) / sub).mkdir()
         one, f1 = plans_per_s(1, Path(d) / "one")
         three, f3 = plans_per_s(3, Path(d) / "three")
-    print(f"  gateway: {one:.1f} plans/s with 1 vehicle, {three:.1f} with 3 ({three / one:.2f}x); "
-          f"foreign plans {f1 + f3}")  # fmt: skip
-    record({
-        "gateway_plans_per_s_1_vehicle": (one, "plans/s"),
-        "gateway_plans_per_s_3_vehicles": (three, "plans/s"),
-        "gateway_fleet_speedup_3_vehicles": (three / one, "x"),
-        "gateway_fleet_crosstalk": (float(f1 + f3), "plans"),
-    })
+    print(
+        f"  gateway: {one:.1f} plans/s with 1 vehicle, {three:.1f} with 3 ({three / one:.2f}x); "
+        f"foreign plans {f1 + f3}"
+    )
+    record(
+        {
+            "gateway_plans_per_s_1_vehicle": (one, "plans/s"),
+            "gateway_plans_per_s_3_vehicles": (three, "plans/s"),
+            "gateway_fleet_speedup_3_vehicles": (three / one, "x"),
+            "gateway_fleet_crosstalk": (float(f1 + f3), "plans"),
+        }
+    )
 
 
 if __name__ == "__main__":

@@ -24,8 +24,15 @@ N = 2000
 
 def nav(k: int) -> NavState:
     t = k * 0.02
-    return NavState(stamp_ns=k * 20_000_000, seq=k, position_ned_m=(0.3 * t, 0.1 * t, 1.5), euler_rad=(0.0, 0.0, 0.1 * t),
-                    velocity_body_mps=(0.3, 0.0, 0.0), angular_velocity_body_radps=(0.0, 0.0, 0.1), depth_m=1.5)  # fmt: skip
+    return NavState(
+        stamp_ns=k * 20_000_000,
+        seq=k,
+        position_ned_m=(0.3 * t, 0.1 * t, 1.5),
+        euler_rad=(0.0, 0.0, 0.1 * t),
+        velocity_body_mps=(0.3, 0.0, 0.0),
+        angular_velocity_body_radps=(0.0, 0.0, 0.1),
+        depth_m=1.5,
+    )
 
 
 def per_call_us(fn, n: int) -> float:  # type: ignore[no-untyped-def]
@@ -63,14 +70,16 @@ def main() -> None:
     conv = Ros2Converter("auv0", view.allocation, view.mounts)
     ros_nav_us = per_call_us(lambda k: [m.serialize() for _t, m in conv.feed(keys.NAV_STATE, nav(k))], N)
     ros_img_us = per_call_us(lambda k: [m.serialize() for _t, m in conv.image(frame, rt.IMAGE_RAW)], 200)
-    record({
-        "foxglove_view_nav_us": (nav_us, "us"),
-        "foxglove_view_frame_640x480_us": (frame_us, "us"),
-        "foxglove_view_thrust_us": (thrust_us, "us"),
-        "recorder_write_nav_with_foxglove_us": (write_us, "us"),
-        "ros2_convert_serialize_nav_us": (ros_nav_us, "us"),
-        "ros2_convert_serialize_frame_640x480_us": (ros_img_us, "us"),
-    })  # fmt: skip
+    record(
+        {
+            "foxglove_view_nav_us": (nav_us, "us"),
+            "foxglove_view_frame_640x480_us": (frame_us, "us"),
+            "foxglove_view_thrust_us": (thrust_us, "us"),
+            "recorder_write_nav_with_foxglove_us": (write_us, "us"),
+            "ros2_convert_serialize_nav_us": (ros_nav_us, "us"),
+            "ros2_convert_serialize_frame_640x480_us": (ros_img_us, "us"),
+        }
+    )
     print(f"  (frame JPEG {len(frame.data)} bytes)")
 
 

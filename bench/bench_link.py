@@ -101,8 +101,10 @@ def loss_figures(p: LinkProfile, n: int = 4000) -> tuple[float, float, bool]:
     """(measured %, expected %, inside the binomial 99 % interval) for single-fragment messages."""
     size = min(p.mtu_b("up") or 64, 64)
     sh = LinkShaper(dataclasses.replace(p, jitter_s=0.0), 7)
-    worst = p.expected_latency_s("up", size)[2] + (p.retransmit_max + 1) * (
-        p.airtime_ns("up", size) + p.arq_wait_ns()) / NS  # fmt: skip
+    worst = (
+        p.expected_latency_s("up", size)[2]
+        + (p.retransmit_max + 1) * (p.airtime_ns("up", size) + p.arq_wait_ns()) / NS
+    )
     gap_ns = round((worst + 1) * NS)
     delivered = 0
     for i in range(n):
@@ -160,9 +162,11 @@ def half_duplex(p: LinkProfile) -> tuple[int, float, float]:
     got = {d.key: d.latency_s for d in sh.run_until_idle()}
     tx = sh.transmissions
     overlaps = sum(
-        1 for a in tx for b in tx
+        1
+        for a in tx
+        for b in tx
         if a.direction != b.direction and a.start_ns <= b.start_ns < a.arrival_ns + round(p.turnaround_s * NS)
-    )  # fmt: skip
+    )
     return overlaps, got["u"], got["d"]
 
 
@@ -190,8 +194,12 @@ def overhead_us_tether(n: int = 2000, repeats: int = 5) -> tuple[float, float]:
     emu_us, base_us = [], []
     for _ in range(repeats):
         bus, clock = MemoryBus(), SimClock()
-        emu = LinkEmu(LinkEmuConfig(clock="sim", surfacing="never", underwater_profile="tether"), bus, clock,
-                      shore_bus=bus)  # fmt: skip
+        emu = LinkEmu(
+            LinkEmuConfig(clock="sim", surfacing="never", underwater_profile="tether"),
+            bus,
+            clock,
+            shore_bus=bus,
+        )
         up_key, shore_key = bus.key(keys.UPLINK_PLAN_REQUEST), bus.key(keys.SHORE_PLAN_REQUEST)
         t0 = time.perf_counter()
         for i in range(n):
@@ -240,8 +248,13 @@ def zenoh_fidelity(profile: str, size_b: int, n_lone: int, n_burst: int, rounds:
     with tempfile.TemporaryDirectory() as tmp:
         router = start_router()
         try:
-            sp = start_service("services.link_emu", router, prefix, Path(tmp),
-                               args=["--set", f'underwater_profile="{profile}"', "--set", 'surfacing="never"'])  # fmt: skip
+            sp = start_service(
+                "services.link_emu",
+                router,
+                prefix,
+                Path(tmp),
+                args=["--set", f'underwater_profile="{profile}"', "--set", 'surfacing="never"'],
+            )
             try:
                 with ZenohBus.open(bus_config(router, prefix)) as bus:
                     bus.on_message(keys.SHORE_PLAN_REQUEST, on_req)
@@ -324,12 +337,21 @@ def main() -> None:
     figures["link_half_duplex_up_latency_s_acoustic_m64"] = (up_s, "s")
     figures["link_half_duplex_down_latency_s_acoustic_m64"] = (down_s, "s")
     bare = encode(PlanRequest(request_id=1, mission=MISSION))
-    snap = encode(PlanRequest(request_id=1, mission=MISSION, snapshot=b"\xff" * 2000, snapshot_width=160,
-                              snapshot_height=120))  # fmt: skip
+    snap = encode(
+        PlanRequest(
+            request_id=1, mission=MISSION, snapshot=b"\xff" * 2000, snapshot_width=160, snapshot_height=120
+        )
+    )
     figures["link_plan_request_bytes_bare"] = (len(bare), "B")
     figures["link_plan_request_bytes_snapshot_2kB"] = (len(snap), "B")
-    for name in ("acoustic_m64", "acoustic_fsk80", "acoustic_psk_mid", "acoustic_psk_high", "iridium_sbd",
-                 "surface_wifi"):  # fmt: skip
+    for name in (
+        "acoustic_m64",
+        "acoustic_fsk80",
+        "acoustic_psk_mid",
+        "acoustic_psk_high",
+        "iridium_sbd",
+        "surface_wifi",
+    ):
         p = presets[name]
         figures[f"link_plan_request_latency_s_{name}"] = (lone_latency(p, "up", bare), "s")
         figures[f"link_plan_request_snapshot_latency_s_{name}"] = (lone_latency(p, "up", snap), "s")
@@ -337,14 +359,34 @@ def main() -> None:
     figures["link_plan_request_delivered_pct_acoustic_m64"] = (delivery_pct(m64, bare), "%")
     figures["link_plan_request_snapshot_delivered_pct_acoustic_m64"] = (delivery_pct(m64, snap, 40), "%")
     iri = presets["iridium_sbd"]
-    plan = encode(Plan(request_id=1, mission=MISSION, sub_tasks=(
-        SubTask(instruction="turn right until the far pillar is visible", done_when="far pillar centred"),
-        SubTask(instruction="go forward keeping the middle pillar on the left", done_when="middle pillar passed"),
-        SubTask(instruction="approach the far pillar", done_when="pillar fills the view")),
-        reasoning="The middle pillar blocks the straight path."))  # fmt: skip
-    compact = encode(Plan(request_id=1, mission="", sub_tasks=(
-        SubTask(instruction="turn right to far pillar"), SubTask(instruction="pass middle pillar on left"),
-        SubTask(instruction="approach far pillar"))))  # fmt: skip
+    plan = encode(
+        Plan(
+            request_id=1,
+            mission=MISSION,
+            sub_tasks=(
+                SubTask(
+                    instruction="turn right until the far pillar is visible", done_when="far pillar centred"
+                ),
+                SubTask(
+                    instruction="go forward keeping the middle pillar on the left",
+                    done_when="middle pillar passed",
+                ),
+                SubTask(instruction="approach the far pillar", done_when="pillar fills the view"),
+            ),
+            reasoning="The middle pillar blocks the straight path.",
+        )
+    )
+    compact = encode(
+        Plan(
+            request_id=1,
+            mission="",
+            sub_tasks=(
+                SubTask(instruction="turn right to far pillar"),
+                SubTask(instruction="pass middle pillar on left"),
+                SubTask(instruction="approach far pillar"),
+            ),
+        )
+    )
     figures["link_iridium_plan_bytes"] = (len(plan), "B")
     figures["link_iridium_plan_fragments"] = (len(iri.fragments("down", len(plan))), "sessions")
     figures["link_iridium_plan_latency_s"] = (lone_latency(iri, "down", plan), "s")
@@ -352,10 +394,15 @@ def main() -> None:
     figures["link_iridium_compact_plan_latency_s"] = (lone_latency(iri, "down", compact), "s")
     with tempfile.TemporaryDirectory() as tmp:
         fast = Path(tmp) / "acoustic_16k.toml"  # an acoustic-like modem fast enough to time on the wall clock
-        fast.write_text('base = "acoustic_psk_high"\nup_rate_bps = 16000.0\nrange_m = 150.0\npreamble_s = 0.02\n'
-                        'jitter_s = 0.0\nretransmit_max = 0\nqueue_limit_n = 200\n[loss]\nkind = "none"\n')  # fmt: skip
-        runs = {"tether": ("tether", 1400, 20, 600), "surface_wifi": ("surface_wifi", 1400, 30, 600),
-                "acoustic_16k": (str(fast), 400, 6, 30)}  # fmt: skip
+        fast.write_text(
+            'base = "acoustic_psk_high"\nup_rate_bps = 16000.0\nrange_m = 150.0\npreamble_s = 0.02\n'
+            'jitter_s = 0.0\nretransmit_max = 0\nqueue_limit_n = 200\n[loss]\nkind = "none"\n'
+        )
+        runs = {
+            "tether": ("tether", 1400, 20, 600),
+            "surface_wifi": ("surface_wifi", 1400, 30, 600),
+            "acoustic_16k": (str(fast), 400, 6, 30),
+        }
         for name, (prof, size, n_lone, n_burst) in runs.items():
             z = zenoh_fidelity(prof, size, n_lone, n_burst)
             figures[f"link_zenoh_latency_error_ms_{name}"] = (z["latency_error_ms"], "ms")

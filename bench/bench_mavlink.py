@@ -89,10 +89,34 @@ def latency(n: int = 400) -> tuple[float, float]:
     sniff = Sniffer(vport, bport)
     procs = []
     try:
-        procs.append(start_service("services.ardusub_emu", router, prefix, tmp,
-                                   ["--config", "deploy/local/ardusub_emu.toml", "--set", f'endpoint="udpout:127.0.0.1:{vport}"']))  # fmt: skip
-        procs.append(start_service("services.mavlink_bridge", router, prefix, tmp,
-                                   ["--config", "deploy/local/mavlink_bridge.toml", "--set", f'endpoint="udpin:127.0.0.1:{bport}"']))  # fmt: skip
+        procs.append(
+            start_service(
+                "services.ardusub_emu",
+                router,
+                prefix,
+                tmp,
+                [
+                    "--config",
+                    "deploy/local/ardusub_emu.toml",
+                    "--set",
+                    f'endpoint="udpout:127.0.0.1:{vport}"',
+                ],
+            )
+        )
+        procs.append(
+            start_service(
+                "services.mavlink_bridge",
+                router,
+                prefix,
+                tmp,
+                [
+                    "--config",
+                    "deploy/local/mavlink_bridge.toml",
+                    "--set",
+                    f'endpoint="udpin:127.0.0.1:{bport}"',
+                ],
+            )
+        )
         with ZenohBus.open(bus_config(router, prefix)) as bus:
             status, navs = bus.subscribe(keys.VEHICLE_STATUS), bus.subscribe(keys.NAV_STATE)
             thr = bus.publisher(keys.THRUSTERS_CMD)
@@ -152,9 +176,13 @@ def path_difference(seed: int = -1) -> tuple[float, float, str, str]:
     from services.mission.runner import MissionOptions, run_mission
 
     out_dir = Path(tempfile.mkdtemp(prefix="bench_mavlink_paths_"))
-    native = run_mission(MissionOptions(text=CASE, seed=seed, report_dir=str(out_dir / "native")), out=sys.stderr)
-    mav = run_mission(mavlink_options(MissionOptions(text=CASE, seed=seed, report_dir=str(out_dir / "mavlink"))),
-                      out=sys.stderr)  # fmt: skip
+    native = run_mission(
+        MissionOptions(text=CASE, seed=seed, report_dir=str(out_dir / "native")), out=sys.stderr
+    )
+    mav = run_mission(
+        mavlink_options(MissionOptions(text=CASE, seed=seed, report_dir=str(out_dir / "mavlink"))),
+        out=sys.stderr,
+    )
     a, b = _path(out_dir / "native" / "mission.mcap"), _path(out_dir / "mavlink" / "mission.mcap")
     d = np.array([_dist_to_polyline(p, a) for p in b])
     return float(np.sqrt(np.mean(d**2))), float(np.max(d)), native.status, mav.status
@@ -164,12 +192,14 @@ def main() -> None:
     p50, p99 = latency()
     rms, worst, native, mav = path_difference()
     print(f"  native run: {native}; MAVLink run: {mav}")
-    record({
-        "mavlink_bridge_latency_ms_p50": (p50, "ms"),
-        "mavlink_bridge_latency_ms_p99": (p99, "ms"),
-        "mavlink_vs_native_path_rms_m": (rms, "m"),
-        "mavlink_vs_native_path_max_m": (worst, "m"),
-    })  # fmt: skip
+    record(
+        {
+            "mavlink_bridge_latency_ms_p50": (p50, "ms"),
+            "mavlink_bridge_latency_ms_p99": (p99, "ms"),
+            "mavlink_vs_native_path_rms_m": (rms, "m"),
+            "mavlink_vs_native_path_max_m": (worst, "m"),
+        }
+    )
 
 
 if __name__ == "__main__":

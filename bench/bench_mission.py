@@ -141,7 +141,10 @@ def main() -> None:
         with tempfile.TemporaryDirectory(prefix="uvla-bench-throughput-") as d:
             t0 = time.perf_counter()
             run_matrix(sample, Path(d) / "episodes.csv", workers=workers, progress=False)
-            figs[f"bench_episodes_per_min_{label}"] = (len(sample) * 60.0 / (time.perf_counter() - t0), "episodes/min")
+            figs[f"bench_episodes_per_min_{label}"] = (
+                len(sample) * 60.0 / (time.perf_counter() - t0),
+                "episodes/min",
+            )
 
     # The fixed library scenarios: seed-pinned regression cases (DBM, clear water, the scenario's seed).
     for task in TASKS:

@@ -44,16 +44,33 @@ from shared.mission_spec import MissionSpec, slot_score
 
 DATA = Path(__file__).resolve().parents[1] / "tests" / "data" / "missions"
 DROPOUT_CATEGORIES = ("KIND", "RANK", "GO", "REACH", "AVOID", "CONTACT")
-CANONICAL = {"pillar", "buoy", "board", "gate", "nearest", "farthest", "leftmost", "rightmost", "middle", "go",
-             "reach", "avoid", "touch"}  # fmt: skip
+CANONICAL = {
+    "pillar",
+    "buoy",
+    "board",
+    "gate",
+    "nearest",
+    "farthest",
+    "leftmost",
+    "rightmost",
+    "middle",
+    "go",
+    "reach",
+    "avoid",
+    "touch",
+}
 
 
 def _rows(name: str) -> list[dict[str, Any]]:
     return [json.loads(line) for line in (DATA / name).read_text().splitlines() if line.strip()]
 
 
-def accuracy(rows: list[dict[str, Any]], vocab: Vocabulary, resolve: Resolver | None,
-             times_ms: list[float] | None = None) -> tuple[float, dict[str, float]]:  # fmt: skip
+def accuracy(
+    rows: list[dict[str, Any]],
+    vocab: Vocabulary,
+    resolve: Resolver | None,
+    times_ms: list[float] | None = None,
+) -> tuple[float, dict[str, float]]:
     """(slot accuracy, per category)."""
     right = total = 0
     by_kind: dict[str, list[int]] = defaultdict(lambda: [0, 0])
@@ -69,8 +86,12 @@ def accuracy(rows: list[dict[str, Any]], vocab: Vocabulary, resolve: Resolver | 
     return right / total, {k: r / t for k, (r, t) in sorted(by_kind.items())}
 
 
-def refusal_rate(rows: list[dict[str, Any]], vocab: Vocabulary, resolve: Resolver | None,
-                 times_ms: list[float] | None = None) -> tuple[float, dict[str, float]]:  # fmt: skip
+def refusal_rate(
+    rows: list[dict[str, Any]],
+    vocab: Vocabulary,
+    resolve: Resolver | None,
+    times_ms: list[float] | None = None,
+) -> tuple[float, dict[str, float]]:
     by_why: dict[str, list[int]] = defaultdict(lambda: [0, 0])
     for row in rows:
         t0 = time.perf_counter()
@@ -86,8 +107,11 @@ def refusal_rate(rows: list[dict[str, Any]], vocab: Vocabulary, resolve: Resolve
 def dropout_folds(k: int = 5) -> list[Vocabulary]:
     """The lexicon with a k-th of its single-word synonyms taken out, for each of k folds."""
     full = lexicon.index()
-    words = sorted(p[0] for p, c in full.items() if len(p) == 1 and p[0].isalpha() and p[0] not in CANONICAL
-                   and c.keys() & set(DROPOUT_CATEGORIES))  # fmt: skip
+    words = sorted(
+        p[0]
+        for p, c in full.items()
+        if len(p) == 1 and p[0].isalpha() and p[0] not in CANONICAL and c.keys() & set(DROPOUT_CATEGORIES)
+    )
     folds = []
     for fold in range(k):
         drop = {w for w in words if int(hashlib.md5(w.encode()).hexdigest(), 16) % k == fold}
@@ -100,15 +124,22 @@ def _show(name: str, parts: dict[str, float]) -> None:
     print(f"  {name}: " + ", ".join(f"{k} {v:.3f}" for k, v in parts.items()))
 
 
-def _figures(suffix: str, resolver: Resolver | None, folds: list[tuple[Vocabulary, Resolver | None]],
-             corpora: dict[str, list[dict[str, Any]]]) -> dict[str, tuple[float, str]]:  # fmt: skip
+def _figures(
+    suffix: str,
+    resolver: Resolver | None,
+    folds: list[tuple[Vocabulary, Resolver | None]],
+    corpora: dict[str, list[dict[str, Any]]],
+) -> dict[str, tuple[float, str]]:
     """The corpus figures of one reader (the grammar alone, or with the encoder)."""
     vocab = Vocabulary.default()
     label = " (with the encoder)" if suffix else ""
     figures: dict[str, tuple[float, str]] = {}
     ms: list[float] = []
-    for name, key in (("test", "mission_parse_accuracy"), ("dev", "mission_parse_accuracy_dev"),
-                      ("dev2", "mission_parse_accuracy_dev2")):  # fmt: skip
+    for name, key in (
+        ("test", "mission_parse_accuracy"),
+        ("dev", "mission_parse_accuracy_dev"),
+        ("dev2", "mission_parse_accuracy_dev2"),
+    ):
         acc, parts = accuracy(corpora[name], vocab, resolver, ms)
         _show(f"{name} by category{label}", parts)
         figures[key + suffix] = (acc, "fraction")
@@ -118,10 +149,18 @@ def _figures(suffix: str, resolver: Resolver | None, folds: list[tuple[Vocabular
         figures[key + suffix] = (rate, "fraction")
     figures["mission_parse_ms_p50" + suffix] = (statistics.median(ms), "ms")
     figures["mission_parse_ms_mean" + suffix] = (statistics.mean(ms), "ms")
-    for name, key in (("dev", "mission_parse_accuracy_dev_dropout"), ("dev2", "mission_parse_accuracy_dev2_dropout")):
-        figures[key + suffix] = (statistics.mean(accuracy(corpora[name], v, r)[0] for v, r in folds), "fraction")
+    for name, key in (
+        ("dev", "mission_parse_accuracy_dev_dropout"),
+        ("dev2", "mission_parse_accuracy_dev2_dropout"),
+    ):
+        figures[key + suffix] = (
+            statistics.mean(accuracy(corpora[name], v, r)[0] for v, r in folds),
+            "fraction",
+        )
     figures["mission_refusal_rate_ood_dev_dropout" + suffix] = (
-        statistics.mean(refusal_rate(corpora["ood_dev"], v, r)[0] for v, r in folds), "fraction")
+        statistics.mean(refusal_rate(corpora["ood_dev"], v, r)[0] for v, r in folds),
+        "fraction",
+    )
     return figures
 
 
@@ -129,7 +168,9 @@ def main() -> None:
     corpora = {name: _rows(f"{name}.jsonl") for name in ("dev", "dev2", "test", "ood", "ood_dev")}
     t0 = time.perf_counter()
     english_words()
-    figures: dict[str, tuple[float, str]] = {"mission_parse_dictionary_load_s": (time.perf_counter() - t0, "s")}
+    figures: dict[str, tuple[float, str]] = {
+        "mission_parse_dictionary_load_s": (time.perf_counter() - t0, "s")
+    }
     folds = dropout_folds()
     figures |= _figures("", None, [(v, None) for v in folds], corpora)
     try:
@@ -145,7 +186,8 @@ def main() -> None:
         print(f"  the sentence encoder is not installed ({e}): grammar-only figures")
     else:
         enc_folds: list[tuple[Vocabulary, Resolver | None]] = [
-            (v, NearestWord(enc, DEFAULT_THRESHOLD, v.index)) for v in folds]
+            (v, NearestWord(enc, DEFAULT_THRESHOLD, v.index)) for v in folds
+        ]
         figures |= _figures("_encoder", nearest, enc_folds, corpora)
     record(figures)
 

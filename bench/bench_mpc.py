@@ -31,10 +31,16 @@ HOLD_CURRENT_MPS = {"low": 0.05, "medium": 0.1, "high": 0.2}
 class SimLoop:
     """services.sim.Simulator in open water, stepped by a MotionController."""
 
-    def __init__(self, vehicle: VehicleParams, drag_scale: float = 1.0, current_east_mps: float = 0.0) -> None:
-        true = dataclasses.replace(vehicle, quadratic_damping=tuple(q * drag_scale for q in vehicle.quadratic_damping))
+    def __init__(
+        self, vehicle: VehicleParams, drag_scale: float = 1.0, current_east_mps: float = 0.0
+    ) -> None:
+        true = dataclasses.replace(
+            vehicle, quadratic_damping=tuple(q * drag_scale for q in vehicle.quadratic_damping)
+        )
         sc = load_scenario("open_water_target")
-        water = dataclasses.replace(sc.water, current_mps=(0.0, current_east_mps, 0.0), gauss_markov_sigma_mps=0.0)
+        water = dataclasses.replace(
+            sc.water, current_mps=(0.0, current_east_mps, 0.0), gauss_markov_sigma_mps=0.0
+        )
         self.sim = Simulator(true)
         self.st = self.sim.reset(dataclasses.replace(sc, water=water), 0)
         self.true_quad = true.planar_damping()[1]
@@ -45,8 +51,17 @@ class SimLoop:
     def run(self, ctrl: MotionController, cmd: MotionCmd, max_steps: int = 400) -> dict[str, Any]:
         start = self.nav()
         ctrl.command(cmd)
-        rows: dict[str, list[Any]] = {"t": [], "u": [], "r": [], "ref": [], "f": [], "phase": [], "solve": [],
-                                      "cpu": [], "pos": []}  # fmt: skip
+        rows: dict[str, list[Any]] = {
+            "t": [],
+            "u": [],
+            "r": [],
+            "ref": [],
+            "f": [],
+            "phase": [],
+            "solve": [],
+            "cpu": [],
+            "pos": [],
+        }
         out = None
         for _ in range(max_steps):
             nav = self.nav()
@@ -67,7 +82,10 @@ class SimLoop:
         end = self.nav()
         assert out is not None
         c, s = math.cos(start.euler_rad[2]), math.sin(start.euler_rad[2])
-        dx, dy = end.position_ned_m[0] - start.position_ned_m[0], end.position_ned_m[1] - start.position_ned_m[1]
+        dx, dy = (
+            end.position_ned_m[0] - start.position_ned_m[0],
+            end.position_ned_m[1] - start.position_ned_m[1],
+        )
         rows["distance_m"] = c * dx + s * dy
         rows["angle_rad"] = (end.euler_rad[2] - start.euler_rad[2] + math.pi) % (2 * math.pi) - math.pi
         rows["drift_m"] = math.hypot(dx, dy)
@@ -108,8 +126,9 @@ def command_metrics(direction: str, level: str, tr: dict[str, Any]) -> dict[str,
     return m
 
 
-def run_suite(vehicle: VehicleParams, settings: ControllerSettings) -> tuple[dict[str, dict[str, float]],
-                                                                             list[float], list[float], dict[str, Any]]:  # fmt: skip
+def run_suite(
+    vehicle: VehicleParams, settings: ControllerSettings
+) -> tuple[dict[str, dict[str, float]], list[float], list[float], dict[str, Any]]:
     """All 15 commands, each from rest in a fresh world; returns metrics, solve wall and CPU times, traces."""
     metrics: dict[str, dict[str, float]] = {}
     solves: list[float] = []
@@ -128,8 +147,9 @@ def run_suite(vehicle: VehicleParams, settings: ControllerSettings) -> tuple[dic
             for _ in range(150):
                 out = ctrl.step(loop.nav())
                 loop.st = loop.sim.step(np.asarray(out.forces_n))
-            tr["drift_m"] = max(tr["drift_m"], math.hypot(*(np.array(loop.nav().position_ned_m[:2]) -
-                                                            np.array(tr["pos"][0]))))  # fmt: skip
+            tr["drift_m"] = max(
+                tr["drift_m"], math.hypot(*(np.array(loop.nav().position_ned_m[:2]) - np.array(tr["pos"][0])))
+            )
         metrics[f"{direction}_{level}"] = command_metrics(direction, level, tr)
         solves += tr["solve"][3:]  # the first calls of a fresh solver are not steady state
         cpus += tr["cpu"][3:]
@@ -143,22 +163,34 @@ def drag_case(vehicle: VehicleParams, factor: float, estimate: bool) -> tuple[fl
     ctrl = MotionController(vehicle, ControllerSettings(drag_estimation=estimate))
     errs = []
     for i in range(5):
-        tr = loop.run(ctrl, MotionCmd(cmd_id=i, direction="forward" if i % 2 == 0 else "backward", velocity="medium"))
+        tr = loop.run(
+            ctrl, MotionCmd(cmd_id=i, direction="forward" if i % 2 == 0 else "backward", velocity="medium")
+        )
         errs.append(tr["out"].tracking_error)
     err_pct = abs(ctrl.drag.estimate[0] / loop.true_quad[0] - 1.0) * 100.0
     return err_pct, float(np.mean(errs[1:]))
 
 
 def table(mpc: dict[str, dict[str, float]], pid: dict[str, dict[str, float]]) -> str:
-    head = ("| command | MPC RMS | PID RMS | MPC overshoot % | MPC travel err % | PID travel err % | MPC settle s | "
-            "MPC residual | f range N | MPC energy J |")  # fmt: skip
+    head = (
+        "| command | MPC RMS | PID RMS | MPC overshoot % | MPC travel err % | PID travel err % | MPC settle s | "
+        "MPC residual | f range N | MPC energy J |"
+    )
     lines = [head, "|" + "---|" * 10]
     for k, m in mpc.items():
         p = pid[k]
         unit = "m/s" if k.split("_")[0] in ("forward", "backward") else ("rad" if "hold" not in k else "m")
         resid = f"{m['residual_mps']:.4f} m/s, {m['residual_radps']:.4f} rad/s"
-        travel = f"{m['travel_err_pct']:+.1f}" if not math.isnan(m["travel_err_pct"]) else f"drift {m['drift_m']:.3f} m"
-        ptravel = f"{p['travel_err_pct']:+.1f}" if not math.isnan(p["travel_err_pct"]) else f"drift {p['drift_m']:.3f} m"
+        travel = (
+            f"{m['travel_err_pct']:+.1f}"
+            if not math.isnan(m["travel_err_pct"])
+            else f"drift {m['drift_m']:.3f} m"
+        )
+        ptravel = (
+            f"{p['travel_err_pct']:+.1f}"
+            if not math.isnan(p["travel_err_pct"])
+            else f"drift {p['drift_m']:.3f} m"
+        )
         lines.append(
             f"| {k} | {m['rms']:.4f} {unit} | {p['rms']:.4f} | {m['overshoot_pct']:.1f} | {travel} | {ptravel} | "
             f"{m['settle_s']:.2f} | {resid} | [{m['f_min_n']:.1f}, {m['f_max_n']:.1f}] | {m['energy_j']:.1f} |"

@@ -38,7 +38,9 @@ def _sweep(out: Path, executor: object) -> float:
 
 
 def _rows(out: Path) -> dict[str, dict[str, str]]:
-    return {r["key"]: {k: v for k, v in r.items() if k not in TIMING} for r in load_rows(out / "episodes.csv")}
+    return {
+        r["key"]: {k: v for k, v in r.items() if k not in TIMING} for r in load_rows(out / "episodes.csv")
+    }
 
 
 def main() -> None:
@@ -57,13 +59,15 @@ def main() -> None:
         print(f"  rows equal (local pool vs Ray): {same}")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    record({
-        "bench_episodes_per_min_local": (60.0 * n / median(local_s), "episodes/min"),
-        "bench_episodes_per_min_ray_local": (60.0 * n / median(ray_s), "episodes/min"),
-        "bench_ray_overhead_per_episode_s": ((median(ray_s) - median(local_s)) / n, "s"),
-        "bench_ray_local_start_s": (median(start_s), "s"),
-        "bench_ray_rows_equal_local": (1.0 if same else 0.0, "bool"),
-    })
+    record(
+        {
+            "bench_episodes_per_min_local": (60.0 * n / median(local_s), "episodes/min"),
+            "bench_episodes_per_min_ray_local": (60.0 * n / median(ray_s), "episodes/min"),
+            "bench_ray_overhead_per_episode_s": ((median(ray_s) - median(local_s)) / n, "s"),
+            "bench_ray_local_start_s": (median(start_s), "s"),
+            "bench_ray_rows_equal_local": (1.0 if same else 0.0, "bool"),
+        }
+    )
 
 
 if __name__ == "__main__":

@@ -33,8 +33,9 @@ FWD = np.array([20.0, 20.0, -20.0, -20.0, 0.0, 0.0, 0.0, 0.0])
 PERIOD_S = 0.02
 
 
-def step_times_us(n: int, compiled: bool = True, matrix_form: bool = False,
-                  trajectory: list[np.ndarray] | None = None) -> list[float]:  # fmt: skip
+def step_times_us(
+    n: int, compiled: bool = True, matrix_form: bool = False, trajectory: list[np.ndarray] | None = None
+) -> list[float]:
     sim = Simulator(load_vehicle("bluerov2_heavy"), compiled=compiled)
     if matrix_form:
         sim.dyn.deriv = sim.dyn.deriv_reference  # type: ignore[method-assign]
@@ -57,7 +58,11 @@ def lockstep_zenoh_rtf(steps: int) -> float:
     prefix = unique_prefix()
     with tempfile.TemporaryDirectory() as tmp:
         sp = start_service(
-            "services.sim", router, prefix, Path(tmp), args=["--set", 'mode="lockstep"', "--set", "resend_s=0.5"]
+            "services.sim",
+            router,
+            prefix,
+            Path(tmp),
+            args=["--set", 'mode="lockstep"', "--set", "resend_s=0.5"],
         )
         try:
             with ZenohBus.open(bus_config(router, prefix)) as bus:
@@ -99,8 +104,10 @@ def main() -> None:
             "sim_step_us_p50_reference": (median(numpy_ref), "us (numpy path, same run)"),
             "sim_step_speedup_vs_reference": (median(numpy_ref) / p50, "x"),
             "sim_step_speedup_vs_matrix_form": (median(ref) / p50, "x"),
-            "sim_step_compiled_max_dev_nm": (1e9 * float(np.abs(np.array(traj_fast) - np.array(traj_ref)).max()),
-                                             "nm over 3050 steps, compiled vs reference (bar: 1 nm)"),
+            "sim_step_compiled_max_dev_nm": (
+                1e9 * float(np.abs(np.array(traj_fast) - np.array(traj_ref)).max()),
+                "nm over 3050 steps, compiled vs reference (bar: 1 nm)",
+            ),
             "physics_steps_per_s": (steps_per_s, "steps/s"),
             "sim_rtf_lockstep": (steps_per_s * PERIOD_S, "x real time"),
             "sim_lockstep_rtf_zenoh": (lockstep_zenoh_rtf(1000), "x real time"),

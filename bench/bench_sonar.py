@@ -67,8 +67,15 @@ def scan_sim_s(full_turn: bool) -> float:
     pings = []
     k = 0
     while len(pings) <= pattern.sweep_pings():
-        nav = NavState(stamp_ns=k * 20_000_000, seq=k, position_ned_m=(0.0, 0.0, 1.5), euler_rad=(0.0, 0.0, 0.0),
-                       velocity_body_mps=(0.0, 0.0, 0.0), angular_velocity_body_radps=(0.0, 0.0, 0.0), depth_m=1.5)  # fmt: skip
+        nav = NavState(
+            stamp_ns=k * 20_000_000,
+            seq=k,
+            position_ned_m=(0.0, 0.0, 1.5),
+            euler_rad=(0.0, 0.0, 0.0),
+            velocity_body_mps=(0.0, 0.0, 0.0),
+            angular_velocity_body_radps=(0.0, 0.0, 0.0),
+            depth_m=1.5,
+        )
         pings += sim.on_state(nav)
         k += 1
     return (pings[pattern.sweep_pings()].stamp_ns - pings[0].stamp_ns) / 1e9
@@ -118,9 +125,18 @@ time_limit_s = 30.0
 
 class ForwardHigh:
     def decide(self, *args: Any, **kw: Any) -> tuple[ModelDecision, ChatResult]:
-        return (ModelDecision(reasoning="full ahead", decision="forward", velocity="high"),
-                ChatResult(content="", reasoning="", latency_s=0.0, prompt_tokens=0, completion_tokens=0, retries=0,
-                           model="forward-high"))  # fmt: skip
+        return (
+            ModelDecision(reasoning="full ahead", decision="forward", velocity="high"),
+            ChatResult(
+                content="",
+                reasoning="",
+                latency_s=0.0,
+                prompt_tokens=0,
+                completion_tokens=0,
+                retries=0,
+                model="forward-high",
+            ),
+        )
 
 
 def guard_runs(tmp: Path) -> dict[str, dict[str, Any]]:
@@ -166,13 +182,18 @@ def main() -> None:
         tag = "sonar" if sonar else "nosonar"
         for ntu in NTUS:
             cell = [r for r in rows if r["sonar"] == sonar and r["ntu"] == ntu]
-            figures[f"collisions_{ntu:g}ntu_dbm_{tag}"] = (float(sum(r["collisions"] for r in cell)), "collisions")
+            figures[f"collisions_{ntu:g}ntu_dbm_{tag}"] = (
+                float(sum(r["collisions"] for r in cell)),
+                "collisions",
+            )
             for task in TASKS:
                 got = [r["outcome"] == "success" for r in cell if r["task"] == task]
                 figures[f"success_rate_{task}_{ntu:g}ntu_dbm_{tag}"] = (statistics.mean(got), "ratio")
     for r in sorted(rows, key=lambda r: (r["task"], r["ntu"], not r["sonar"])):
-        print(f"  {r['task']:10s} {r['ntu']:4g} NTU sonar {'on ' if r['sonar'] else 'off'} {r['outcome']:8s} "
-              f"{r['collisions']} coll, {r['guard_interventions']} held, {r['steps']} steps: {r['reason'][:70]}")  # fmt: skip
+        print(
+            f"  {r['task']:10s} {r['ntu']:4g} NTU sonar {'on ' if r['sonar'] else 'off'} {r['outcome']:8s} "
+            f"{r['collisions']} coll, {r['guard_interventions']} held, {r['steps']} steps: {r['reason'][:70]}"
+        )
     record(figures)
 
 

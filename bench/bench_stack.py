@@ -23,7 +23,9 @@ RUNS = 3
 def one_start() -> tuple[float, float]:
     launcher = Launcher(
         load_stack(),
-        LaunchOptions(key_prefix="b" + uuid.uuid4().hex[:8], router_listen="tcp/127.0.0.1:0", log_format="quiet"),
+        LaunchOptions(
+            key_prefix="b" + uuid.uuid4().hex[:8], router_listen="tcp/127.0.0.1:0", log_format="quiet"
+        ),
         out=io.StringIO(),
     )
     t0 = time.perf_counter()
@@ -40,7 +42,10 @@ def main() -> None:
     runs = [one_start() for _ in range(RUNS)]
     record(
         {
-            "stack_start_s": (statistics.median(r[0] for r in runs), f"s (median of {RUNS}, every service healthy)"),
+            "stack_start_s": (
+                statistics.median(r[0] for r in runs),
+                f"s (median of {RUNS}, every service healthy)",
+            ),
             "stack_stop_s": (statistics.median(r[1] for r in runs), f"s (median of {RUNS})"),
         }
     )

@@ -29,7 +29,9 @@ def main() -> None:
     committed = v.load_table()
     drift = max(abs(committed[k][n] - r) for k, by in ranges.items() for n, r in by.items())
     if drift > 0.05:
-        print(f"  the oracle's table differs from this measurement by {drift:.2f} m: run `uvla visibility --write-table`")
+        print(
+            f"  the oracle's table differs from this measurement by {drift:.2f} m: run `uvla visibility --write-table`"
+        )
     (out / "ranges.json").write_text(json.dumps(ranges, indent=2) + "\n")
     figures = {v.figure_name(k, float(n)): (r, "m") for k, by in ranges.items() for n, r in by.items()}
     figures["visibility_measure_wall_s"] = (wall_s, "s")

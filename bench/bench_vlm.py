@@ -71,8 +71,14 @@ def main() -> None:
                         if i >= 3:
                             plan_ms.append((time.perf_counter() - t0) * 1000.0)
                     figures["heuristic_plan_ms_p50"] = (median(plan_ms), "ms")
-                    msg = Plan(request_id=1, mission=sc.mission, sub_tasks=plan.sub_tasks, reasoning=plan.reasoning,
-                               model=res.model, ok=True)  # fmt: skip
+                    msg = Plan(
+                        request_id=1,
+                        mission=sc.mission,
+                        sub_tasks=plan.sub_tasks,
+                        reasoning=plan.reasoning,
+                        model=res.model,
+                        ok=True,
+                    )
                     figures["plan_message_bytes"] = (float(len(encode(msg))), "bytes")
         # The pieces alone: the policy on a decoded frame, and parsing a reply.
         ex_prompt = Executor(None)  # type: ignore[arg-type]
@@ -86,9 +92,19 @@ def main() -> None:
             r = decide(view, decoded[i % len(decoded)], params)
             pol.append((time.perf_counter() - t0) * 1000.0)
         figures["policy_decide_ms_p50"] = (median(pol), "ms")
-        text = "Here is my decision:\n```json\n" + json.dumps(
-            {"reasoning": r.reasoning, "decision": r.decision, "velocity": r.velocity, "sub_task_done": False,
-             "mission_done": False}) + "\n```"  # fmt: skip
+        text = (
+            "Here is my decision:\n```json\n"
+            + json.dumps(
+                {
+                    "reasoning": r.reasoning,
+                    "decision": r.decision,
+                    "velocity": r.velocity,
+                    "sub_task_done": False,
+                    "mission_done": False,
+                }
+            )
+            + "\n```"
+        )
         parse = []
         for _ in range(500):
             t0 = time.perf_counter()

@@ -1,20 +1,20 @@
 """`uvla`: one command line for the whole stack.
 
-    uvla up [--only sim,mpc] [--json]     router + services as supervised local processes
-            [--foxglove] [--ros2]         ... plus the Foxglove live view / the ROS 2 bridge
-    uvla foxglove [--connect EP]          the Foxglove live view of a running stack (ws://127.0.0.1:8765)
-    uvla router [--listen EP]             a Zenoh router alone
-    uvla ping [--count N] [--size B]      bus round trips through the diag service
-    uvla status                           which services' health tokens are visible
-    uvla scenarios                        the built-in scenarios
-    uvla mission "<text>" [options]       run a mission end to end (see `uvla mission -h`)
-    uvla demo                             the paper's case study on the embedded default
-    uvla fleet --vehicles 3 [--scenario S]   several vehicles on one shore (router, gateway, model server)
-    uvla replay <file.mcap>               rebuild a mission report from a recording
-    uvla export <file.mcap> --ros2-bag DIR   a recording as a ROS 2 bag
-    uvla bench success [options]          the success-rate benchmark (see `uvla bench success -h`)
-    uvla visibility [--ntu 0.5,5]         measured visibility range per object kind and turbidity
-    uvla faults [--faults kill_mpc,...]   fault injection on real missions, with a table of outcomes
+uvla up [--only sim,mpc] [--json]     router + services as supervised local processes
+        [--foxglove] [--ros2]         ... plus the Foxglove live view / the ROS 2 bridge
+uvla foxglove [--connect EP]          the Foxglove live view of a running stack (ws://127.0.0.1:8765)
+uvla router [--listen EP]             a Zenoh router alone
+uvla ping [--count N] [--size B]      bus round trips through the diag service
+uvla status                           which services' health tokens are visible
+uvla scenarios                        the built-in scenarios
+uvla mission "<text>" [options]       run a mission end to end (see `uvla mission -h`)
+uvla demo                             the paper's case study on the embedded default
+uvla fleet --vehicles 3 [--scenario S]   several vehicles on one shore (router, gateway, model server)
+uvla replay <file.mcap>               rebuild a mission report from a recording
+uvla export <file.mcap> --ros2-bag DIR   a recording as a ROS 2 bag
+uvla bench success [options]          the success-rate benchmark (see `uvla bench success -h`)
+uvla visibility [--ntu 0.5,5]         measured visibility range per object kind and turbidity
+uvla faults [--faults kill_mpc,...]   fault injection on real missions, with a table of outcomes
 """
 
 from __future__ import annotations
@@ -63,7 +63,9 @@ def cmd_up(argv: Sequence[str]) -> int:
     from services.launcher.stack import DEFAULT_STACK, StackError, check_stack, load_stack
     from services.launcher.supervisor import Launcher, LaunchOptions
 
-    p = argparse.ArgumentParser(prog="uvla up", description="Start the router and the stack's services locally")
+    p = argparse.ArgumentParser(
+        prog="uvla up", description="Start the router and the stack's services locally"
+    )
     p.add_argument("--stack", default=str(DEFAULT_STACK), help="stack file (TOML)")
     p.add_argument("--only", default="", help="comma-separated services to start")
     p.add_argument("--without", default="", help="comma-separated services to leave out")
@@ -74,7 +76,9 @@ def cmd_up(argv: Sequence[str]) -> int:
     p.add_argument("--set", action="append", default=[], metavar="SVC.KEY=VALUE", help="config override")
     p.add_argument("--json", action="store_true", help="print the services' logs as JSON lines")
     p.add_argument("--prometheus-targets", default="", help="write a Prometheus file_sd JSON here")
-    p.add_argument("--foxglove", action="store_true", help="also serve the Foxglove live view (ws://127.0.0.1:8765)")
+    p.add_argument(
+        "--foxglove", action="store_true", help="also serve the Foxglove live view (ws://127.0.0.1:8765)"
+    )
     p.add_argument("--ros2", action="store_true", help="also run the ROS 2 bridge (DDS domain 0)")
     args = p.parse_args(argv)
     try:
@@ -121,15 +125,21 @@ def cmd_ping(argv: Sequence[str]) -> int:
     from shared.messages import Ping
 
     p = argparse.ArgumentParser(prog="uvla ping", description="Time bus round trips through the diag service")
-    p.add_argument("--connect", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",
-                   help="the router to reach (default tcp/127.0.0.1:7447)")
+    p.add_argument(
+        "--connect",
+        default="tcp/127.0.0.1:7447",
+        metavar="ENDPOINT",
+        help="the router to reach (default tcp/127.0.0.1:7447)",
+    )
     p.add_argument("--vehicle", default="auv0", help="vehicle id whose diag service answers (default auv0)")
     p.add_argument("--prefix", default="", help="key prefix of the stack (as given to uvla up --prefix)")
     p.add_argument("--count", type=int, default=20, help="pings to send (default 20)")
     p.add_argument("--size", type=int, default=64, help="payload bytes")
     p.add_argument("--interval", type=float, default=0.05, help="seconds between pings")
     args = p.parse_args(argv)
-    cfg = BusConfig(connect=(args.connect,), vehicle_id=args.vehicle, key_prefix=args.prefix, connect_timeout_ms=5000)
+    cfg = BusConfig(
+        connect=(args.connect,), vehicle_id=args.vehicle, key_prefix=args.prefix, connect_timeout_ms=5000
+    )
     try:
         bus = ZenohBus.open(cfg)
     except ConnectionError as e:
@@ -163,13 +173,21 @@ def cmd_status(argv: Sequence[str]) -> int:
     from shared.bus import ZenohBus
     from shared.config import BusConfig
 
-    p = argparse.ArgumentParser(prog="uvla status", description="List the services whose health token is visible")
-    p.add_argument("--connect", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",
-                   help="the router to ask (default tcp/127.0.0.1:7447)")
+    p = argparse.ArgumentParser(
+        prog="uvla status", description="List the services whose health token is visible"
+    )
+    p.add_argument(
+        "--connect",
+        default="tcp/127.0.0.1:7447",
+        metavar="ENDPOINT",
+        help="the router to ask (default tcp/127.0.0.1:7447)",
+    )
     p.add_argument("--vehicle", default="auv0", help="vehicle id (default auv0)")
     p.add_argument("--prefix", default="", help="key prefix of the stack (as given to uvla up --prefix)")
     args = p.parse_args(argv)
-    cfg = BusConfig(connect=(args.connect,), vehicle_id=args.vehicle, key_prefix=args.prefix, connect_timeout_ms=3000)
+    cfg = BusConfig(
+        connect=(args.connect,), vehicle_id=args.vehicle, key_prefix=args.prefix, connect_timeout_ms=3000
+    )
     try:
         with ZenohBus.open(cfg) as bus:
             alive = sorted(bus.alive_services(1.0))
@@ -194,18 +212,33 @@ def cmd_foxglove(argv: Sequence[str]) -> int:
     from services.foxglove_live.service import main
     from services.launcher.stack import REPO
 
-    p = argparse.ArgumentParser(prog="uvla foxglove", description="Serve a running stack live to Foxglove "
-                                "(Open connection -> Foxglove WebSocket -> ws://HOST:PORT)")  # fmt: skip
+    p = argparse.ArgumentParser(
+        prog="uvla foxglove",
+        description="Serve a running stack live to Foxglove "
+        "(Open connection -> Foxglove WebSocket -> ws://HOST:PORT)",
+    )
     p.add_argument("--connect", default="tcp/127.0.0.1:7447", help="the stack's Zenoh router")
     p.add_argument("--vehicle", default="auv0", help="vehicle id of the stack to show (default auv0)")
     p.add_argument("--prefix", default="", help="key prefix of the stack")
-    p.add_argument("--host", default="127.0.0.1", help="0.0.0.0 to serve other machines (no auth: trusted networks)")
+    p.add_argument(
+        "--host", default="127.0.0.1", help="0.0.0.0 to serve other machines (no auth: trusted networks)"
+    )
     p.add_argument("--port", type=int, default=8765, help="Foxglove WebSocket port (default 8765)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="foxglove_live config override")
+    p.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="foxglove_live config override"
+    )
     args = p.parse_args(argv)
-    sets = [f'bus.connect=["{args.connect}"]', f'bus.vehicle_id="{args.vehicle}"', f'bus.key_prefix="{args.prefix}"',
-            f'host="{args.host}"', f"port={args.port}", *args.set]  # fmt: skip
-    return main(["--config", str(REPO / "deploy/local/foxglove_live.toml"), *[a for s in sets for a in ("--set", s)]])
+    sets = [
+        f'bus.connect=["{args.connect}"]',
+        f'bus.vehicle_id="{args.vehicle}"',
+        f'bus.key_prefix="{args.prefix}"',
+        f'host="{args.host}"',
+        f"port={args.port}",
+        *args.set,
+    ]
+    return main(
+        ["--config", str(REPO / "deploy/local/foxglove_live.toml"), *[a for s in sets for a in ("--set", s)]]
+    )
 
 
 def cmd_router(argv: Sequence[str]) -> int:

@@ -106,14 +106,16 @@ def failsafe_of(text: str) -> str | None:
     return "other"
 
 
-def depth_from_pressure_m(press_abs_hpa: float, surface_hpa: float, water_density_kgpm3: float,
-                          gravity_mps2: float = 9.80665) -> float:  # fmt: skip
+def depth_from_pressure_m(
+    press_abs_hpa: float, surface_hpa: float, water_density_kgpm3: float, gravity_mps2: float = 9.80665
+) -> float:
     """Depth below the surface (m, positive down) from an absolute pressure (hPa), hydrostatic."""
     return (press_abs_hpa - surface_hpa) * 100.0 / (water_density_kgpm3 * gravity_mps2)
 
 
-def pressure_at_depth_hpa(depth_m: float, surface_hpa: float, water_density_kgpm3: float,
-                          gravity_mps2: float = 9.80665) -> float:  # fmt: skip
+def pressure_at_depth_hpa(
+    depth_m: float, surface_hpa: float, water_density_kgpm3: float, gravity_mps2: float = 9.80665
+) -> float:
     return surface_hpa + max(0.0, depth_m) * water_density_kgpm3 * gravity_mps2 / 100.0
 
 
@@ -151,4 +153,3 @@ def axis_limits(vehicle: VehicleParams) -> AxisLimits:
     if not all(math.isfinite(v) and v > 0 for v in out):
         raise ValueError(f"vehicle {vehicle.name}: an axis has no thrust ({out})")
     return AxisLimits(*out)
-

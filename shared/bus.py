@@ -38,7 +38,12 @@ class Inbox(Generic[M]):
     """Decoded messages of one subscription. Latest-only keeps the newest; queued keeps order."""
 
     def __init__(
-        self, topic: Topic[M], key: str, depth: int, activity: threading.Event, delivery: Delivery | None = None
+        self,
+        topic: Topic[M],
+        key: str,
+        depth: int,
+        activity: threading.Event,
+        delivery: Delivery | None = None,
     ) -> None:
         self.topic = topic
         self.key = key
@@ -183,7 +188,9 @@ class Bus(abc.ABC):
     def publish(self, topic: Topic[M], msg: M) -> None:
         self.publisher(topic).put(msg)
 
-    def subscribe(self, topic: Topic[M], depth: int | None = None, *, delivery: Delivery | None = None) -> Inbox[M]:
+    def subscribe(
+        self, topic: Topic[M], depth: int | None = None, *, delivery: Delivery | None = None
+    ) -> Inbox[M]:
         """An inbox for `topic`; `delivery` None takes the topic's default (latest-only or queued)."""
         key = self.key(topic)
         inbox: Inbox[M] = Inbox(topic, key, depth or self.queue_depth, self.activity, delivery)
@@ -306,7 +313,8 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
         c.insert_json5("connect/exit_on_failure", json.dumps(cfg.connect_timeout_ms >= 0))
         # The whole object: insert_json5 cannot create keys under a null parent.
         c.insert_json5(
-            "connect/retry", json.dumps({"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 2})
+            "connect/retry",
+            json.dumps({"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 2}),
         )
     return c
 
@@ -326,7 +334,9 @@ class ZenohBus(Bus):
         try:
             session = zenoh.open(zenoh_config(cfg))
         except zenoh.ZError as e:
-            raise ConnectionError(f"cannot open a Zenoh session ({cfg.mode} -> {list(cfg.connect)}): {e}") from None
+            raise ConnectionError(
+                f"cannot open a Zenoh session ({cfg.mode} -> {list(cfg.connect)}): {e}"
+            ) from None
         return cls(session, cfg)
 
     def _declare_publisher(self, key: str, delivery: Delivery) -> None:
@@ -420,12 +430,16 @@ class MemoryBus(Bus):
     def __init__(self, vehicle_id: str = "auv0", key_prefix: str = "", queue_depth: int = 1024) -> None:
         super().__init__(vehicle_id, key_prefix, queue_depth)
         # (key expression, raw handler, None) or (key expression, None, (message class, typed handler))
-        self._subs: list[tuple[zenoh.KeyExpr, RawHandler | None, tuple[type[Message], Callable[[Any], None]] | None]] = []
+        self._subs: list[
+            tuple[zenoh.KeyExpr, RawHandler | None, tuple[type[Message], Callable[[Any], None]] | None]
+        ] = []
         self._matching: dict[str, list[Any]] = {}  # key -> its subscribers, rebuilt when one is added
         self._tokens: set[str] = set()
         self.sent: list[tuple[str, bytes]] = []
 
-    def subscribe(self, topic: Topic[M], depth: int | None = None, *, delivery: Delivery | None = None) -> Inbox[M]:
+    def subscribe(
+        self, topic: Topic[M], depth: int | None = None, *, delivery: Delivery | None = None
+    ) -> Inbox[M]:
         key = self.key(topic)
         inbox: Inbox[M] = Inbox(topic, key, depth or self.queue_depth, self.activity, delivery)
         self._subscribe_typed(key, topic.msg, inbox._push)
@@ -491,4 +505,3 @@ class MemoryBus(Bus):
         """Every message published on `topic` so far, decoded (test helper)."""
         key = self.key(topic)
         return [decode(topic.msg, d) for k, d in self.sent if k == key]
-

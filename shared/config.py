@@ -265,7 +265,9 @@ def redacted(cfg: Any) -> dict[str, Any]:
     def conv(obj: Any) -> Any:
         if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
             return {
-                f.name: ("***" if is_secret_name(f.name) and getattr(obj, f.name) else conv(getattr(obj, f.name)))
+                f.name: (
+                    "***" if is_secret_name(f.name) and getattr(obj, f.name) else conv(getattr(obj, f.name))
+                )
                 for f in dataclasses.fields(obj)
             }
         if isinstance(obj, (list, tuple)):

@@ -125,12 +125,21 @@ class FoxgloveTopics:
     def of(cls, vehicle: str) -> FoxgloveTopics:
         base = f"/uvla/{vehicle}"
         raw, enhanced = own_topic(keys.CAMERA_RAW, vehicle), own_topic(keys.CAMERA_ENHANCED, vehicle)
-        return cls(tf=TF_TOPIC, pose=f"{base}/pose", trail=f"{base}/trail", scene=f"{base}/scene", log=f"{base}/log",
-                   control=f"{base}/control", thrust=f"{base}/thrust", raw_image=f"{raw}/image",
-                   enhanced_image=f"{enhanced}/image", raw_calibration=f"{raw}/calibration",
-                   enhanced_calibration=f"{enhanced}/calibration",
-                   snapshot_image=f"{own_topic(keys.UPLINK_PLAN_REQUEST, vehicle)}/image",
-                   sonar_image=f"{own_topic(keys.SONAR_IMAGE, vehicle)}/image")  # fmt: skip
+        return cls(
+            tf=TF_TOPIC,
+            pose=f"{base}/pose",
+            trail=f"{base}/trail",
+            scene=f"{base}/scene",
+            log=f"{base}/log",
+            control=f"{base}/control",
+            thrust=f"{base}/thrust",
+            raw_image=f"{raw}/image",
+            enhanced_image=f"{enhanced}/image",
+            raw_calibration=f"{raw}/calibration",
+            enhanced_calibration=f"{enhanced}/calibration",
+            snapshot_image=f"{own_topic(keys.UPLINK_PLAN_REQUEST, vehicle)}/image",
+            sonar_image=f"{own_topic(keys.SONAR_IMAGE, vehicle)}/image",
+        )
 
 
 def own_topic(topic: keys.Topic[Any], vehicle: str) -> str:
@@ -191,13 +200,29 @@ def _json_schema_bytes(cls: type[Struct]) -> bytes:
 
 def proto_sample(topic: str, msg: _FoxgloveMessage, log_ns: int, publish_ns: int | None = None) -> Sample:
     name, enc, data = _proto_schema(type(msg))
-    return Sample(topic, name, enc, data, "protobuf", msg.encode(), log_ns, log_ns if publish_ns is None else publish_ns)
+    return Sample(
+        topic, name, enc, data, "protobuf", msg.encode(), log_ns, log_ns if publish_ns is None else publish_ns
+    )
 
 
-def json_sample(topic: str, schema_name: str, schema: bytes, body: dict[str, Any], log_ns: int,
-                publish_ns: int | None = None) -> Sample:  # fmt: skip
-    return Sample(topic, schema_name, "jsonschema", schema, "json", json.dumps(body).encode(), log_ns,
-                  log_ns if publish_ns is None else publish_ns)  # fmt: skip
+def json_sample(
+    topic: str,
+    schema_name: str,
+    schema: bytes,
+    body: dict[str, Any],
+    log_ns: int,
+    publish_ns: int | None = None,
+) -> Sample:
+    return Sample(
+        topic,
+        schema_name,
+        "jsonschema",
+        schema,
+        "json",
+        json.dumps(body).encode(),
+        log_ns,
+        log_ns if publish_ns is None else publish_ns,
+    )
 
 
 def own_sample(topic: str, msg: Message, log_ns: int) -> Sample:
@@ -235,14 +260,22 @@ def _color(rgb: Sequence[int], a: float = 1.0) -> fm.Color:
 
 
 def frame_transform(t: transforms.Transform, stamp_ns: int) -> fm.FrameTransform:
-    return fm.FrameTransform(timestamp=timestamp(stamp_ns), parent_frame_id=t.parent, child_frame_id=t.child,
-                             translation=_v3(t.translation), rotation=_q(t.rotation))  # fmt: skip
+    return fm.FrameTransform(
+        timestamp=timestamp(stamp_ns),
+        parent_frame_id=t.parent,
+        child_frame_id=t.child,
+        translation=_v3(t.translation),
+        rotation=_q(t.rotation),
+    )
 
 
 # --- the plottable JSON channels ---------------------------------------------------------------
 
-_STAMP = {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
-          "required": ["sec", "nsec"]}  # fmt: skip
+_STAMP = {
+    "type": "object",
+    "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
+    "required": ["sec", "nsec"],
+}
 _XYZ = {"type": "object", "properties": {a: {"type": "number"} for a in "xyz"}, "required": ["x", "y", "z"]}
 _NUM = {"type": "number"}
 CONTROL_SCHEMA = {
@@ -298,7 +331,9 @@ GOAL_RGB = (40, 200, 90)
 AVOID_RGB = (230, 50, 40)
 
 
-def _ring(a: tuple[float, float], b: tuple[float, float], radius_m: float, depth_m: float, n: int = 48) -> list[fm.Point3]:
+def _ring(
+    a: tuple[float, float], b: tuple[float, float], radius_m: float, depth_m: float, n: int = 48
+) -> list[fm.Point3]:
     """The outline (ENU) of the points `radius_m` from segment a-b (NED x, y) at a depth: a circle when a == b."""
     heading = math.atan2(b[1] - a[1], b[0] - a[0]) if a != b else 0.0
     half = n // 2
@@ -306,7 +341,13 @@ def _ring(a: tuple[float, float], b: tuple[float, float], radius_m: float, depth
     for (cx, cy), start in ((b, heading - math.pi / 2), (a, heading + math.pi / 2)):
         for i in range(half + 1):
             ang = start + math.pi * i / half
-            pts.append(_p3(transforms.ned_to_enu((cx + radius_m * math.cos(ang), cy + radius_m * math.sin(ang), depth_m))))
+            pts.append(
+                _p3(
+                    transforms.ned_to_enu(
+                        (cx + radius_m * math.cos(ang), cy + radius_m * math.sin(ang), depth_m)
+                    )
+                )
+            )
     return pts
 
 
@@ -315,7 +356,11 @@ def _segment(o: WorldObject) -> tuple[tuple[float, float], tuple[float, float], 
     px, py = o.position_m
     if o.kind == "board":
         hx, hy = -math.sin(o.facing_rad), math.cos(o.facing_rad)
-        return (px - hx * o.width_m / 2, py - hy * o.width_m / 2), (px + hx * o.width_m / 2, py + hy * o.width_m / 2), o.thickness_m / 2
+        return (
+            (px - hx * o.width_m / 2, py - hy * o.width_m / 2),
+            (px + hx * o.width_m / 2, py + hy * o.width_m / 2),
+            o.thickness_m / 2,
+        )
     if o.kind == "wall" and o.end_m is not None:
         return (px, py), (float(o.end_m[0]), float(o.end_m[1])), o.thickness_m / 2
     return (px, py), (px, py), o.radius_m
@@ -331,8 +376,15 @@ def _object_entity(o: WorldObject, sc: Scenario, stamp: fm.Timestamp) -> fm.Scen
     if o.kind == "pillar":
         h = o.height_m if o.height_m > 0 else depth
         centre = transforms.ned_to_enu((*o.position_m, depth - h / 2))
-        cylinders.append(fm.CylinderPrimitive(pose=_pose(centre), size=_v3((2 * o.radius_m, 2 * o.radius_m, h)),
-                                              bottom_scale=1.0, top_scale=1.0, color=color))  # fmt: skip
+        cylinders.append(
+            fm.CylinderPrimitive(
+                pose=_pose(centre),
+                size=_v3((2 * o.radius_m, 2 * o.radius_m, h)),
+                bottom_scale=1.0,
+                top_scale=1.0,
+                color=color,
+            )
+        )
         label_z = centre[2] + h / 2 + 0.3
     elif o.kind in ("board", "wall"):
         a, b, half = _segment(o)
@@ -341,7 +393,11 @@ def _object_entity(o: WorldObject, sc: Scenario, stamp: fm.Timestamp) -> fm.Scen
         h = o.height_m if (o.kind == "board" and o.height_m > 0) else depth
         z = o.z_m if o.kind == "board" else depth / 2
         centre = transforms.ned_to_enu(((a[0] + b[0]) / 2, (a[1] + b[1]) / 2, z))
-        cubes.append(fm.CubePrimitive(pose=_pose(centre, transforms.yaw_quat(yaw)), size=_v3((length, 2 * half, h)), color=color))
+        cubes.append(
+            fm.CubePrimitive(
+                pose=_pose(centre, transforms.yaw_quat(yaw)), size=_v3((length, 2 * half, h)), color=color
+            )
+        )
         label_z = centre[2] + h / 2 + 0.3
     else:  # buoy, and any kind a newer scenario adds: a sphere where it is
         centre = transforms.ned_to_enu((*o.position_m, o.z_m))
@@ -349,17 +405,38 @@ def _object_entity(o: WorldObject, sc: Scenario, stamp: fm.Timestamp) -> fm.Scen
         label_z = centre[2] + o.radius_m + 0.3
     x, y, _ = transforms.ned_to_enu((*o.position_m, 0.0))
     text = o.id + (f" '{o.letter}'" if o.letter else "") + (" (avoid)" if o.id in sc.success.avoid else "")
-    texts = [fm.TextPrimitive(pose=_pose((x, y, label_z)), billboard=True, font_size=14.0, scale_invariant=True,
-                              color=_color((255, 255, 255)), text=text)]  # fmt: skip
+    texts = [
+        fm.TextPrimitive(
+            pose=_pose((x, y, label_z)),
+            billboard=True,
+            font_size=14.0,
+            scale_invariant=True,
+            color=_color((255, 255, 255)),
+            text=text,
+        )
+    ]
     lines = []
     if o.id in sc.success.avoid:
         a, b, half = _segment(o)
-        lines.append(fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineLoop, thickness=0.02,
-                                      points=_ring(a, b, half + sc.success.clearance_m, sc.start.position_m[2]),
-                                      color=_color(AVOID_RGB, 0.9)))  # fmt: skip
-    return fm.SceneEntity(timestamp=stamp, frame_id=transforms.WORLD_FRAME, id=f"object/{o.id}", metadata=[
-        fm.KeyValuePair(key="kind", value=o.kind)], cubes=cubes, cylinders=cylinders, spheres=spheres, texts=texts,
-        lines=lines)  # fmt: skip
+        lines.append(
+            fm.LinePrimitive(
+                type=fm.LinePrimitiveLineType.LineLoop,
+                thickness=0.02,
+                points=_ring(a, b, half + sc.success.clearance_m, sc.start.position_m[2]),
+                color=_color(AVOID_RGB, 0.9),
+            )
+        )
+    return fm.SceneEntity(
+        timestamp=stamp,
+        frame_id=transforms.WORLD_FRAME,
+        id=f"object/{o.id}",
+        metadata=[fm.KeyValuePair(key="kind", value=o.kind)],
+        cubes=cubes,
+        cylinders=cylinders,
+        spheres=spheres,
+        texts=texts,
+        lines=lines,
+    )
 
 
 def scene_update(sc: Scenario, stamp_ns: int) -> fm.SceneUpdate:
@@ -369,39 +446,85 @@ def scene_update(sc: Scenario, stamp_ns: int) -> fm.SceneUpdate:
     depth = t.floor_depth_m
     cx, cy = (t.x_min_m + t.x_max_m) / 2, (t.y_min_m + t.y_max_m) / 2
     dx, dy = t.x_max_m - t.x_min_m, t.y_max_m - t.y_min_m
-    floor = fm.CubePrimitive(pose=_pose(transforms.ned_to_enu((cx, cy, depth + 0.01))), size=_v3((dy, dx, 0.02)),
-                             color=_color(t.floor_rgb))  # fmt: skip
-    surface = fm.CubePrimitive(pose=_pose(transforms.ned_to_enu((cx, cy, 0.0))), size=_v3((dy, dx, 0.005)),
-                               color=_color((60, 140, 200), 0.12))  # fmt: skip
+    floor = fm.CubePrimitive(
+        pose=_pose(transforms.ned_to_enu((cx, cy, depth + 0.01))),
+        size=_v3((dy, dx, 0.02)),
+        color=_color(t.floor_rgb),
+    )
+    surface = fm.CubePrimitive(
+        pose=_pose(transforms.ned_to_enu((cx, cy, 0.0))),
+        size=_v3((dy, dx, 0.005)),
+        color=_color((60, 140, 200), 0.12),
+    )
     corners = [(t.x_min_m, t.y_min_m), (t.x_max_m, t.y_min_m), (t.x_max_m, t.y_max_m), (t.x_min_m, t.y_max_m)]
     lines = []
     if not t.open_water:
         for z in (0.0, depth):
-            lines.append(fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineLoop, thickness=0.03,
-                                          points=[_p3(transforms.ned_to_enu((x, y, z))) for x, y in corners],
-                                          color=_color((200, 200, 210), 0.8)))  # fmt: skip
-        lines.append(fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineList, thickness=0.03,
-                                      points=[_p3(transforms.ned_to_enu((x, y, z))) for x, y in corners for z in (0.0, depth)],
-                                      color=_color((200, 200, 210), 0.8)))  # fmt: skip
-    entities = [fm.SceneEntity(timestamp=stamp, frame_id=transforms.WORLD_FRAME, id="tank",
-                               metadata=[fm.KeyValuePair(key="scenario", value=sc.name)],
-                               cubes=[floor, surface], lines=lines)]  # fmt: skip
+            lines.append(
+                fm.LinePrimitive(
+                    type=fm.LinePrimitiveLineType.LineLoop,
+                    thickness=0.03,
+                    points=[_p3(transforms.ned_to_enu((x, y, z))) for x, y in corners],
+                    color=_color((200, 200, 210), 0.8),
+                )
+            )
+        lines.append(
+            fm.LinePrimitive(
+                type=fm.LinePrimitiveLineType.LineList,
+                thickness=0.03,
+                points=[_p3(transforms.ned_to_enu((x, y, z))) for x, y in corners for z in (0.0, depth)],
+                color=_color((200, 200, 210), 0.8),
+            )
+        )
+    entities = [
+        fm.SceneEntity(
+            timestamp=stamp,
+            frame_id=transforms.WORLD_FRAME,
+            id="tank",
+            metadata=[fm.KeyValuePair(key="scenario", value=sc.name)],
+            cubes=[floor, surface],
+            lines=lines,
+        )
+    ]
     entities += [_object_entity(o, sc, stamp) for o in sc.objects]
     if sc.success.goal:
         g = sc.object(sc.success.goal)
         a, b, half = _segment(g)
         z = sc.start.position_m[2]
         gx, gy, _ = transforms.ned_to_enu((*g.position_m, z))
-        entities.append(fm.SceneEntity(
-            timestamp=stamp, frame_id=transforms.WORLD_FRAME, id="goal",
-            metadata=[fm.KeyValuePair(key="goal", value=g.id), fm.KeyValuePair(key="radius_m", value=str(sc.success.goal_radius_m))],
-            lines=[fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineLoop, thickness=0.04,
-                                    points=_ring(a, b, half + sc.success.goal_radius_m, z), color=_color(GOAL_RGB))],
-            texts=[fm.TextPrimitive(pose=_pose((gx, gy, -z + 0.2)), billboard=True, font_size=14.0,
-                                    scale_invariant=True, color=_color(GOAL_RGB), text=f"goal: {g.id}")],
-        ))  # fmt: skip
-    return fm.SceneUpdate(deletions=[fm.SceneEntityDeletion(timestamp=stamp, type=fm.SceneEntityDeletionType.All)],
-                          entities=entities)  # fmt: skip
+        entities.append(
+            fm.SceneEntity(
+                timestamp=stamp,
+                frame_id=transforms.WORLD_FRAME,
+                id="goal",
+                metadata=[
+                    fm.KeyValuePair(key="goal", value=g.id),
+                    fm.KeyValuePair(key="radius_m", value=str(sc.success.goal_radius_m)),
+                ],
+                lines=[
+                    fm.LinePrimitive(
+                        type=fm.LinePrimitiveLineType.LineLoop,
+                        thickness=0.04,
+                        points=_ring(a, b, half + sc.success.goal_radius_m, z),
+                        color=_color(GOAL_RGB),
+                    )
+                ],
+                texts=[
+                    fm.TextPrimitive(
+                        pose=_pose((gx, gy, -z + 0.2)),
+                        billboard=True,
+                        font_size=14.0,
+                        scale_invariant=True,
+                        color=_color(GOAL_RGB),
+                        text=f"goal: {g.id}",
+                    )
+                ],
+            )
+        )
+    return fm.SceneUpdate(
+        deletions=[fm.SceneEntityDeletion(timestamp=stamp, type=fm.SceneEntityDeletionType.All)],
+        entities=entities,
+    )
 
 
 # --- the view ----------------------------------------------------------------------------------
@@ -414,8 +537,14 @@ class FoxgloveView:
     time; produces `Sample`s. Keeps only what it needs between messages (the trail, the last pose,
     the running command); no I/O: the scenario arrives through `lookup`."""
 
-    def __init__(self, config: FoxgloveViewConfig, vehicle_id: str, allocation: Sequence[Sequence[float]],
-                 lookup: ScenarioLookup, scenario: Scenario | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        config: FoxgloveViewConfig,
+        vehicle_id: str,
+        allocation: Sequence[Sequence[float]],
+        lookup: ScenarioLookup,
+        scenario: Scenario | None = None,
+    ) -> None:
         self.config = config
         self.vehicle = vehicle_id
         self.topics = FoxgloveTopics.of(vehicle_id)
@@ -440,12 +569,20 @@ class FoxgloveView:
         self._link: tuple[str, bool] | None = None
         self.rejected = 0
         self._handlers: dict[type, Callable[[str, Any, int], list[Sample]]] = {
-            NavState: self._on_nav, CameraFrame: self._on_frame, EnhancedFrame: self._on_frame,
-            PlanRequest: self._on_plan_request, Decision: self._on_decision, Plan: self._on_plan,
-            Mission: self._on_mission, Episode: self._on_episode, MotionCmd: self._on_motion_cmd,
-            MotionStatus: self._on_motion_status, ThrusterCmd: self._on_thrust, LinkState: self._on_link,
+            NavState: self._on_nav,
+            CameraFrame: self._on_frame,
+            EnhancedFrame: self._on_frame,
+            PlanRequest: self._on_plan_request,
+            Decision: self._on_decision,
+            Plan: self._on_plan,
+            Mission: self._on_mission,
+            Episode: self._on_episode,
+            MotionCmd: self._on_motion_cmd,
+            MotionStatus: self._on_motion_status,
+            ThrusterCmd: self._on_thrust,
+            LinkState: self._on_link,
             SonarImage: self._on_sonar_image,
-        }  # fmt: skip
+        }
 
     def feed(self, topic: keys.Topic[Any], msg: Message, log_ns: int) -> list[Sample]:
         """The Foxglove samples one bus message gives (often none)."""
@@ -463,14 +600,21 @@ class FoxgloveView:
     def _on_nav(self, _name: str, nav: NavState, log_ns: int) -> list[Sample]:
         self._nav = nav
         position, q = transforms.body_pose(nav.position_ned_m, nav.euler_rad)
-        body = transforms.Transform(parent=transforms.WORLD_FRAME, child=self.base, translation=position, rotation=q)
+        body = transforms.Transform(
+            parent=transforms.WORLD_FRAME, child=self.base, translation=position, rotation=q
+        )
         # The sensor mounts travel with every pose: a viewer that seeks or joins late has the whole tree.
-        tfs = fm.FrameTransforms(transforms=[frame_transform(t, log_ns) for t in (body, *self.static_transforms())])
+        tfs = fm.FrameTransforms(
+            transforms=[frame_transform(t, log_ns) for t in (body, *self.static_transforms())]
+        )
         pose = _pose(position, q)
         out = [
             proto_sample(self.topics.tf, tfs, log_ns),
-            proto_sample(self.topics.pose, fm.PoseInFrame(timestamp=timestamp(log_ns), frame_id=transforms.WORLD_FRAME,
-                                                          pose=pose), log_ns),  # fmt: skip
+            proto_sample(
+                self.topics.pose,
+                fm.PoseInFrame(timestamp=timestamp(log_ns), frame_id=transforms.WORLD_FRAME, pose=pose),
+                log_ns,
+            ),
         ]
         if self._trail_last is None or math.dist(self._trail_last, position) >= self.config.trail_spacing_m:
             self._trail.append(pose)
@@ -479,8 +623,15 @@ class FoxgloveView:
                 self._trail = self._trail[::2] + ([] if len(self._trail) % 2 else [self._trail[-1]])
         if self._trail_ns is None or log_ns - self._trail_ns >= self.config.trail_period_s * SECOND_NS:
             self._trail_ns = log_ns
-            out.append(proto_sample(self.topics.trail, fm.PosesInFrame(
-                timestamp=timestamp(log_ns), frame_id=transforms.WORLD_FRAME, poses=list(self._trail)), log_ns))  # fmt: skip
+            out.append(
+                proto_sample(
+                    self.topics.trail,
+                    fm.PosesInFrame(
+                        timestamp=timestamp(log_ns), frame_id=transforms.WORLD_FRAME, poses=list(self._trail)
+                    ),
+                    log_ns,
+                )
+            )
         out += self._scene_if_due(log_ns)
         return out
 
@@ -506,56 +657,98 @@ class FoxgloveView:
                 self.rejected += 1
                 log.warning("raw frame size does not match its header", extra={"topic": name, "seq": f.seq})
                 return []
-            img = fm.RawImage(timestamp=stamp, frame_id=self.camera, width=f.width, height=f.height,
-                              encoding=f.encoding, step=f.width * channels, data=f.data)  # fmt: skip
+            img = fm.RawImage(
+                timestamp=stamp,
+                frame_id=self.camera,
+                width=f.width,
+                height=f.height,
+                encoding=f.encoding,
+                step=f.width * channels,
+                data=f.data,
+            )
         focal = f.width / 2.0 / math.tan(math.radians(self.config.camera_fov_deg) / 2.0)
         cx, cy = f.width / 2.0, f.height / 2.0
-        cal = fm.CameraCalibration(timestamp=stamp, frame_id=self.camera, width=f.width, height=f.height,
-                                   distortion_model="plumb_bob", D=[0.0] * 5, K=[focal, 0, cx, 0, focal, cy, 0, 0, 1],
-                                   R=[1, 0, 0, 0, 1, 0, 0, 0, 1], P=[focal, 0, cx, 0, 0, focal, cy, 0, 0, 0, 1, 0])  # fmt: skip
+        cal = fm.CameraCalibration(
+            timestamp=stamp,
+            frame_id=self.camera,
+            width=f.width,
+            height=f.height,
+            distortion_model="plumb_bob",
+            D=[0.0] * 5,
+            K=[focal, 0, cx, 0, focal, cy, 0, 0, 1],
+            R=[1, 0, 0, 0, 1, 0, 0, 0, 1],
+            P=[focal, 0, cx, 0, 0, focal, cy, 0, 0, 0, 1, 0],
+        )
         # publish_ns = the frame's own stamp: a reader pairs the image with its frame record by it.
-        return [proto_sample(f"{name}/image", img, log_ns, f.stamp_ns),
-                proto_sample(f"{name}/calibration", cal, log_ns, f.stamp_ns)]  # fmt: skip
+        return [
+            proto_sample(f"{name}/image", img, log_ns, f.stamp_ns),
+            proto_sample(f"{name}/calibration", cal, log_ns, f.stamp_ns),
+        ]
 
     def _on_sonar_image(self, name: str, s: SonarImage, log_ns: int) -> list[Sample]:
         """The fan as it was published (a top-down picture in the sonar head's frame)."""
         if not s.data or s.encoding not in ("jpeg", "png"):
             return []
-        img = fm.CompressedImage(timestamp=timestamp(log_ns), frame_id=self.sonar, data=s.data, format=s.encoding)
+        img = fm.CompressedImage(
+            timestamp=timestamp(log_ns), frame_id=self.sonar, data=s.data, format=s.encoding
+        )
         # publish_ns = the image's stamp: a reader pairs the picture with its SonarImage record by it.
         return [proto_sample(f"{name}/image", img, log_ns, s.stamp_ns)]
 
     def _on_plan_request(self, name: str, r: PlanRequest, log_ns: int) -> list[Sample]:
         if not r.snapshot:
             return []
-        img = fm.CompressedImage(timestamp=timestamp(log_ns), frame_id=self.camera, data=r.snapshot, format="jpeg")
+        img = fm.CompressedImage(
+            timestamp=timestamp(log_ns), frame_id=self.camera, data=r.snapshot, format="jpeg"
+        )
         return [proto_sample(f"{name}/image", img, log_ns, r.stamp_ns)]
 
     # -- the log: decisions, sub-tasks, plans, missions, outcome
     def _log(self, log_ns: int, level: fm.LogLevel, who: str, text: str) -> Sample:
-        return proto_sample(self.topics.log, fm.Log(timestamp=timestamp(log_ns), level=level, message=text, name=who), log_ns)
+        return proto_sample(
+            self.topics.log, fm.Log(timestamp=timestamp(log_ns), level=level, message=text, name=who), log_ns
+        )
 
     def _on_decision(self, _name: str, d: Decision, log_ns: int) -> list[Sample]:
         out = []
         if d.sub_task_index != self._sub_task:
             self._sub_task = d.sub_task_index
-            out.append(self._log(log_ns, fm.LogLevel.Info, "cerebellum/sub_task", f"now on sub-task {d.sub_task_index}: {d.sub_task}"))
+            out.append(
+                self._log(
+                    log_ns,
+                    fm.LogLevel.Info,
+                    "cerebellum/sub_task",
+                    f"now on sub-task {d.sub_task_index}: {d.sub_task}",
+                )
+            )
         flags = " [sub-task done]" if d.sub_task_done else ""
         flags += " [MISSION DONE]" + (f" answer={d.answer!r}" if d.answer else "") if d.mission_done else ""
         flags += f" [fallback: {d.fallback_reason}]" if d.fallback else ""
-        text = (f"step {d.step} | sub-task {d.sub_task_index}: {d.sub_task} | {d.decision} {d.velocity}{flags}"
-                f" | {d.model or d.mode} {d.latency_ms:.0f} ms\n{d.reasoning}")  # fmt: skip
-        out.append(self._log(log_ns, fm.LogLevel.Warning if d.fallback else fm.LogLevel.Info, "cerebellum", text))
+        text = (
+            f"step {d.step} | sub-task {d.sub_task_index}: {d.sub_task} | {d.decision} {d.velocity}{flags}"
+            f" | {d.model or d.mode} {d.latency_ms:.0f} ms\n{d.reasoning}"
+        )
+        out.append(
+            self._log(log_ns, fm.LogLevel.Warning if d.fallback else fm.LogLevel.Info, "cerebellum", text)
+        )
         if d.sub_task_done:
-            out.append(self._log(log_ns, fm.LogLevel.Info, "cerebellum/sub_task",
-                                 f"sub-task {d.sub_task_index} done: {d.sub_task} - {d.reasoning}"))  # fmt: skip
+            out.append(
+                self._log(
+                    log_ns,
+                    fm.LogLevel.Info,
+                    "cerebellum/sub_task",
+                    f"sub-task {d.sub_task_index} done: {d.sub_task} - {d.reasoning}",
+                )
+            )
         return out
 
     def _on_plan(self, _name: str, p: Plan, log_ns: int) -> list[Sample]:
         if not p.ok:
             return [self._log(log_ns, fm.LogLevel.Warning, "cloud_brain", f"plan refused: {p.refusal}")]
-        steps = "\n".join(f"  {i}. {s.instruction}" + (f" (done when: {s.done_when})" if s.done_when else "")
-                          for i, s in enumerate(p.sub_tasks))  # fmt: skip
+        steps = "\n".join(
+            f"  {i}. {s.instruction}" + (f" (done when: {s.done_when})" if s.done_when else "")
+            for i, s in enumerate(p.sub_tasks)
+        )
         text = f"plan from {p.model or 'cloud brain'} for {p.mission!r}:\n{steps}\nreasoning: {p.reasoning}"
         return [self._log(log_ns, fm.LogLevel.Info, "cloud_brain", text)]
 
@@ -574,11 +767,20 @@ class FoxgloveView:
         key = (e.status, e.collisions)
         if key != self._episode:
             if self._episode is not None and e.collisions > self._episode[1]:
-                out.append(self._log(log_ns, fm.LogLevel.Warning, "sim", f"collision ({e.collisions} in all)"))
+                out.append(
+                    self._log(log_ns, fm.LogLevel.Warning, "sim", f"collision ({e.collisions} in all)")
+                )
             if e.status != "running":
                 level = fm.LogLevel.Info if e.status == "success" else fm.LogLevel.Error
-                out.append(self._log(log_ns, level, "sim", f"episode {e.status}: {e.reason} (sim {e.elapsed_s:.1f} s, "
-                                     f"path {e.path_length_m:.2f} m, {e.collisions} collisions)"))  # fmt: skip
+                out.append(
+                    self._log(
+                        log_ns,
+                        level,
+                        "sim",
+                        f"episode {e.status}: {e.reason} (sim {e.elapsed_s:.1f} s, "
+                        f"path {e.path_length_m:.2f} m, {e.collisions} collisions)",
+                    )
+                )
             self._episode = key
         return out
 
@@ -587,7 +789,14 @@ class FoxgloveView:
         if key == self._link:
             return []
         self._link = key
-        return [self._log(log_ns, fm.LogLevel.Info, "link", f"link {s.profile} ({'surfaced' if s.surfaced else 'submerged'})")]
+        return [
+            self._log(
+                log_ns,
+                fm.LogLevel.Info,
+                "link",
+                f"link {s.profile} ({'surfaced' if s.surfaced else 'submerged'})",
+            )
+        ]
 
     # -- control: references, thrust
     def _on_motion_cmd(self, _name: str, c: MotionCmd, _log_ns: int) -> list[Sample]:
@@ -610,29 +819,46 @@ class FoxgloveView:
         axis = profile.axis if profile is not None else "none"
         nav = self._nav
         body = {
-            "timestamp": _stamp_json(log_ns), "cmd_id": s.cmd_id,
-            "direction": profile.direction if profile else "", "velocity": profile.level if profile else "",
-            "phase": s.phase, "profile_t_s": t_s,
+            "timestamp": _stamp_json(log_ns),
+            "cmd_id": s.cmd_id,
+            "direction": profile.direction if profile else "",
+            "velocity": profile.level if profile else "",
+            "phase": s.phase,
+            "profile_t_s": t_s,
             "surge_ref_mps": rate if axis == "surge" else 0.0,
             "yaw_rate_ref_radps": rate if axis == "yaw" else 0.0,
-            "residual_speed_mps": s.residual_speed_mps, "energy_j": s.energy_j,
-        }  # fmt: skip
+            "residual_speed_mps": s.residual_speed_mps,
+            "energy_j": s.energy_j,
+        }
         if nav is not None:
-            body |= {"surge_mps": nav.velocity_body_mps[0], "sway_mps": nav.velocity_body_mps[1],
-                     "yaw_rate_radps": nav.angular_velocity_body_radps[2]}  # fmt: skip
-        out.append(json_sample(self.topics.control, "uvla.ControlReference", _CONTROL_SCHEMA_BYTES, body, log_ns))
+            body |= {
+                "surge_mps": nav.velocity_body_mps[0],
+                "sway_mps": nav.velocity_body_mps[1],
+                "yaw_rate_radps": nav.angular_velocity_body_radps[2],
+            }
+        out.append(
+            json_sample(self.topics.control, "uvla.ControlReference", _CONTROL_SCHEMA_BYTES, body, log_ns)
+        )
         return out
 
     def _on_thrust(self, _name: str, t: ThrusterCmd, log_ns: int) -> list[Sample]:
         if self.allocation and len(t.forces_n) != len(self.allocation[0]):
             self.rejected += 1
             if self.rejected == 1:
-                log.warning("thruster count differs from the vehicle file; no wrench",
-                            extra={"forces": len(t.forces_n), "thrusters": len(self.allocation[0])})  # fmt: skip
+                log.warning(
+                    "thruster count differs from the vehicle file; no wrench",
+                    extra={"forces": len(t.forces_n), "thrusters": len(self.allocation[0])},
+                )
             return []
         force, torque = body_wrench_flu(self.allocation, t.forces_n)
-        body = {"timestamp": _stamp_json(log_ns), "frame_id": self.base, "force": dict(zip("xyz", force, strict=True)),
-                "torque": dict(zip("xyz", torque, strict=True)), "forces_n": list(t.forces_n), "source": t.source}  # fmt: skip
+        body = {
+            "timestamp": _stamp_json(log_ns),
+            "frame_id": self.base,
+            "force": dict(zip("xyz", force, strict=True)),
+            "torque": dict(zip("xyz", torque, strict=True)),
+            "forces_n": list(t.forces_n),
+            "source": t.source,
+        }
         return [json_sample(self.topics.thrust, "uvla.Wrench", _WRENCH_SCHEMA_BYTES, body, log_ns)]
 
 

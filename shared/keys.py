@@ -74,23 +74,33 @@ def vehicle_of(topic: Topic[Any], key: str, prefix: str = "") -> str | None:
 L, Q = Delivery.LATEST, Delivery.QUEUED
 V, S = Side.VEHICLE, Side.SHORE
 
-NAV_STATE = Topic("uvla/{v}/nav/state", m.NavState, L, doc="simulator or nav bridge -> MPC, cerebellum, camera")
+NAV_STATE = Topic(
+    "uvla/{v}/nav/state", m.NavState, L, doc="simulator or nav bridge -> MPC, cerebellum, camera"
+)
 SIM_CLOCK = Topic("uvla/{v}/sim/clock", m.SimClock, L, doc="simulator -> all")
 SIM_EPISODE = Topic("uvla/{v}/sim/episode", m.Episode, Q, doc="simulator -> runner, recorder")
 SIM_HOLD = Topic("uvla/{v}/sim/hold", m.ClockHold, Q, doc="a thinking participant -> simulator (lockstep)")
 THRUSTERS_CMD = Topic("uvla/{v}/thrusters/cmd", m.ThrusterCmd, Q, doc="MPC -> simulator or actuators")
 CAMERA_RAW = Topic("uvla/{v}/camera/raw", m.CameraFrame, L, doc="camera -> enhance")
 CAMERA_ENHANCED = Topic("uvla/{v}/camera/enhanced", m.EnhancedFrame, L, doc="enhance -> cerebellum")
-CAMERA_REQUEST = Topic("uvla/{v}/camera/request", m.FrameRequest, Q, doc="cerebellum -> camera (lockstep, on demand)")
+CAMERA_REQUEST = Topic(
+    "uvla/{v}/camera/request", m.FrameRequest, Q, doc="cerebellum -> camera (lockstep, on demand)"
+)
 MOTION_CMD = Topic("uvla/{v}/motion/cmd", m.MotionCmd, Q, doc="cerebellum -> MPC")
 MOTION_STATUS = Topic("uvla/{v}/motion/status", m.MotionStatus, Q, doc="MPC -> cerebellum")
 DECISION = Topic("uvla/{v}/decision", m.Decision, Q, doc="cerebellum -> recorder")
 LINK_STATE = Topic("uvla/{v}/link/state", m.LinkState, L, doc="link emulator -> all")
 MISSION = Topic("uvla/{v}/mission", m.Mission, Q, doc="local runner -> cerebellum")
-VEHICLE_STATUS = Topic("uvla/{v}/vehicle/status", m.VehicleStatus, L, doc="vehicle bridge -> recorder, operator, cerebellum")
+VEHICLE_STATUS = Topic(
+    "uvla/{v}/vehicle/status", m.VehicleStatus, L, doc="vehicle bridge -> recorder, operator, cerebellum"
+)
 MISSION_STATUS = Topic("uvla/{v}/mission/status", m.MissionStatus, Q, doc="cerebellum -> runner, recorder")
-SONAR_PING = Topic("uvla/{v}/sonar/ping", m.SonarPing, Q, doc="sonar -> cerebellum (guard), sim (lockstep), recorder")
-SONAR_IMAGE = Topic("uvla/{v}/sonar/image", m.SonarImage, L, doc="sonar -> cerebellum (second image), recorder")
+SONAR_PING = Topic(
+    "uvla/{v}/sonar/ping", m.SonarPing, Q, doc="sonar -> cerebellum (guard), sim (lockstep), recorder"
+)
+SONAR_IMAGE = Topic(
+    "uvla/{v}/sonar/image", m.SonarImage, L, doc="sonar -> cerebellum (second image), recorder"
+)
 DIAG_PING = Topic("uvla/{v}/diag/ping", m.Ping, Q, doc="uvla ping -> diag")
 DIAG_PONG = Topic("uvla/{v}/diag/pong", m.Pong, Q, doc="diag -> uvla ping")
 
@@ -107,20 +117,28 @@ SHORE_SONAR_SUMMARY = Topic("uvla/shore/{v}/uplink/sonar_summary", m.SonarSummar
 SHORE_PLAN = Topic("uvla/shore/{v}/downlink/plan", m.Plan, Q, S, doc="gateway -> link")
 SHORE_MISSION = Topic("uvla/shore/{v}/downlink/mission", m.Mission, Q, S, doc="operator/gateway -> link")
 # The compact (packed) forms for a narrow link: the side that sends picks the form by `link/state`.
-UPLINK_PLAN_REQUEST_COMPACT = Topic("uvla/{v}/uplink/plan_request_compact", m.PlanRequestCompact, Q,
-                                    doc="cerebellum -> link (narrow link)")  # fmt: skip
-UPLINK_TELEMETRY_COMPACT = Topic("uvla/{v}/uplink/telemetry_compact", m.TelemetryCompact, L,
-                                 doc="cerebellum -> link (narrow link)")  # fmt: skip
+UPLINK_PLAN_REQUEST_COMPACT = Topic(
+    "uvla/{v}/uplink/plan_request_compact", m.PlanRequestCompact, Q, doc="cerebellum -> link (narrow link)"
+)
+UPLINK_TELEMETRY_COMPACT = Topic(
+    "uvla/{v}/uplink/telemetry_compact", m.TelemetryCompact, L, doc="cerebellum -> link (narrow link)"
+)
 DOWNLINK_PLAN_COMPACT = Topic("uvla/{v}/downlink/plan_compact", m.PlanCompact, Q, doc="link -> cerebellum")
-SHORE_PLAN_REQUEST_COMPACT = Topic("uvla/shore/{v}/uplink/plan_request_compact", m.PlanRequestCompact, Q, S,
-                                   doc="link -> gateway")  # fmt: skip
-SHORE_TELEMETRY_COMPACT = Topic("uvla/shore/{v}/uplink/telemetry_compact", m.TelemetryCompact, L, S,
-                                doc="link -> shore")  # fmt: skip
+SHORE_PLAN_REQUEST_COMPACT = Topic(
+    "uvla/shore/{v}/uplink/plan_request_compact", m.PlanRequestCompact, Q, S, doc="link -> gateway"
+)
+SHORE_TELEMETRY_COMPACT = Topic(
+    "uvla/shore/{v}/uplink/telemetry_compact", m.TelemetryCompact, L, S, doc="link -> shore"
+)
 SHORE_PLAN_COMPACT = Topic("uvla/shore/{v}/downlink/plan_compact", m.PlanCompact, Q, S, doc="gateway -> link")
 # Shore only: the link as the shore side sees it, and every plan in full (prose, chain-of-thought)
 # whatever form crossed, for the shore's recording and the report.
-SHORE_LINK_STATE = Topic("uvla/shore/{v}/link/state", m.LinkState, L, S, doc="link emulator -> gateway, shore")
-SHORE_PLAN_RECORD = Topic("uvla/shore/{v}/brain/plan", m.Plan, Q, S, doc="gateway -> recorder (never crosses)")
+SHORE_LINK_STATE = Topic(
+    "uvla/shore/{v}/link/state", m.LinkState, L, S, doc="link emulator -> gateway, shore"
+)
+SHORE_PLAN_RECORD = Topic(
+    "uvla/shore/{v}/brain/plan", m.Plan, Q, S, doc="gateway -> recorder (never crosses)"
+)
 
 # Wildcards the link emulator subscribes to (raw bytes, forwarded byte-exact).
 VEHICLE_UPLINK_WILDCARD = "uvla/{v}/uplink/**"
@@ -178,15 +196,44 @@ def parse_health_key(key: str) -> tuple[str, str]:
 
 
 ALL_TOPICS: tuple[Topic[Message], ...] = (  # type: ignore[assignment]
-    NAV_STATE, SIM_CLOCK, SIM_EPISODE, SIM_HOLD, THRUSTERS_CMD, CAMERA_RAW, CAMERA_ENHANCED,
-    MOTION_CMD, MOTION_STATUS, DECISION, LINK_STATE, MISSION, MISSION_STATUS, DIAG_PING, DIAG_PONG,
-    VEHICLE_STATUS, SONAR_PING, SONAR_IMAGE,
+    NAV_STATE,
+    SIM_CLOCK,
+    SIM_EPISODE,
+    SIM_HOLD,
+    THRUSTERS_CMD,
+    CAMERA_RAW,
+    CAMERA_ENHANCED,
+    MOTION_CMD,
+    MOTION_STATUS,
+    DECISION,
+    LINK_STATE,
+    MISSION,
+    MISSION_STATUS,
+    DIAG_PING,
+    DIAG_PONG,
+    VEHICLE_STATUS,
+    SONAR_PING,
+    SONAR_IMAGE,
     CAMERA_REQUEST,
-    UPLINK_PLAN_REQUEST, UPLINK_TELEMETRY, UPLINK_SONAR_SUMMARY, DOWNLINK_PLAN, DOWNLINK_MISSION,
-    SHORE_PLAN_REQUEST, SHORE_TELEMETRY, SHORE_SONAR_SUMMARY, SHORE_PLAN, SHORE_MISSION,
-    UPLINK_PLAN_REQUEST_COMPACT, UPLINK_TELEMETRY_COMPACT, DOWNLINK_PLAN_COMPACT,
-    SHORE_PLAN_REQUEST_COMPACT, SHORE_TELEMETRY_COMPACT, SHORE_PLAN_COMPACT, SHORE_LINK_STATE, SHORE_PLAN_RECORD,
-)  # fmt: skip
+    UPLINK_PLAN_REQUEST,
+    UPLINK_TELEMETRY,
+    UPLINK_SONAR_SUMMARY,
+    DOWNLINK_PLAN,
+    DOWNLINK_MISSION,
+    SHORE_PLAN_REQUEST,
+    SHORE_TELEMETRY,
+    SHORE_SONAR_SUMMARY,
+    SHORE_PLAN,
+    SHORE_MISSION,
+    UPLINK_PLAN_REQUEST_COMPACT,
+    UPLINK_TELEMETRY_COMPACT,
+    DOWNLINK_PLAN_COMPACT,
+    SHORE_PLAN_REQUEST_COMPACT,
+    SHORE_TELEMETRY_COMPACT,
+    SHORE_PLAN_COMPACT,
+    SHORE_LINK_STATE,
+    SHORE_PLAN_RECORD,
+)
 
 
 def topics_for(msg: type[Message]) -> tuple[Topic[Message], ...]:

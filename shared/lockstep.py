@@ -39,7 +39,9 @@ BRAIN_GATEWAY: Participant = "brain_gateway"
 
 def hold(participant: Participant, reason: str, stamp_ns: int = 0, at_step: int = -1) -> ClockHold:
     """Stop the clock for `participant` now (or once the simulator reaches `at_step`)."""
-    return ClockHold(stamp_ns=stamp_ns, participant=participant, hold=True, reason=reason[:256], at_step=at_step)
+    return ClockHold(
+        stamp_ns=stamp_ns, participant=participant, hold=True, reason=reason[:256], at_step=at_step
+    )
 
 
 def release(participant: Participant, reason: str, stamp_ns: int = 0) -> ClockHold:

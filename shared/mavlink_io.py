@@ -49,19 +49,27 @@ def parse_endpoint(spec: str) -> tuple[str, str, int]:
 class MavlinkLink:
     """One pymavlink connection: `send(msg)` from the service thread; a reader thread feeds `inbox`."""
 
-    def __init__(self, endpoint: str, system_id: int, component_id: int, wake: threading.Event | None = None,
-                 depth: int = 4096) -> None:  # fmt: skip
+    def __init__(
+        self,
+        endpoint: str,
+        system_id: int,
+        component_id: int,
+        wake: threading.Event | None = None,
+        depth: int = 4096,
+    ) -> None:
         device, self.kind, baud = parse_endpoint(endpoint)
         os.environ["MAVLINK20"] = "1"
         from pymavlink import mavutil  # imported here: nothing happens at import time of this module
 
         try:
             if self.kind == "serial":
-                self.conn = mavutil.mavlink_connection(device, baud=baud, source_system=system_id,
-                                                       source_component=component_id, dialect=DIALECT)  # fmt: skip
+                self.conn = mavutil.mavlink_connection(
+                    device, baud=baud, source_system=system_id, source_component=component_id, dialect=DIALECT
+                )
             else:
-                self.conn = mavutil.mavlink_connection(device, source_system=system_id,
-                                                       source_component=component_id, dialect=DIALECT)  # fmt: skip
+                self.conn = mavutil.mavlink_connection(
+                    device, source_system=system_id, source_component=component_id, dialect=DIALECT
+                )
         except OSError as e:
             raise ConnectionError(f"cannot open MAVLink endpoint {endpoint!r}: {e}") from None
         self.endpoint = endpoint

@@ -28,7 +28,6 @@ MAX_IMAGE_BYTES = 32 * 1024 * 1024
 BIG = 1e9
 
 
-
 # --- navigation and simulation -------------------------------------------------------------
 
 
@@ -42,12 +41,16 @@ class NavState(Message):
     euler_rad: Vec3 = spec(unit="rad", ge=-100.0, le=100.0, doc="roll, pitch, yaw")
     velocity_body_mps: Vec3 = spec(unit="m/s", ge=-100.0, le=100.0, doc="u, v, w")
     angular_velocity_body_radps: Vec3 = spec(unit="rad/s", ge=-100.0, le=100.0, doc="p, q, r")
-    acceleration_body_mps2: Vec3 = spec(ZERO3, unit="m/s^2", ge=-1e4, le=1e4, doc="d(u,v,w)/dt, gravity excluded")
+    acceleration_body_mps2: Vec3 = spec(
+        ZERO3, unit="m/s^2", ge=-1e4, le=1e4, doc="d(u,v,w)/dt, gravity excluded"
+    )
     angular_acceleration_body_radps2: Vec3 = spec(ZERO3, unit="rad/s^2", ge=-1e4, le=1e4)
     depth_m: float = spec(unit="m", ge=-BIG, le=BIG)
 
 
-ClockMode = Literal["realtime", "lockstep", "follow"]  # follow: the vehicle's own time (services/sim/follow.py)
+ClockMode = Literal[
+    "realtime", "lockstep", "follow"
+]  # follow: the vehicle's own time (services/sim/follow.py)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -86,8 +89,11 @@ class ClockHold(Message):
     participant: str = spec(max_len=64)
     hold: bool = True
     reason: str = spec("", max_len=256)
-    at_step: int = spec(-1, ge=-1, doc="hold once the simulator reaches this step (-1: now); replaces this "
-                        "participant's earlier hold")
+    at_step: int = spec(
+        -1,
+        ge=-1,
+        doc="hold once the simulator reaches this step (-1: now); replaces this participant's earlier hold",
+    )
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -108,10 +114,16 @@ class ThrusterCmd(Message):
 
     SCHEMA = "uvla.ThrusterCmd"
     forces_n: tuple[float, ...] = spec(unit="N", ge=-1e4, le=1e4, max_len=32)
-    state_seq: int = spec(-1, ge=-1, doc="NavState.seq this answers; -1: none (accepted only as an all-zero stop)")
+    state_seq: int = spec(
+        -1, ge=-1, doc="NavState.seq this answers; -1: none (accepted only as an all-zero stop)"
+    )
     source: str = spec("", max_len=32, doc="mpc, pid, brake, safety")
-    hold_for: str = spec("", max_len=64, doc="lockstep: hold the sim clock for this participant once this "
-                         "step is taken (the controller's motion ended; the thinker decides next)")
+    hold_for: str = spec(
+        "",
+        max_len=64,
+        doc="lockstep: hold the sim clock for this participant once this "
+        "step is taken (the controller's motion ended; the thinker decides next)",
+    )
 
 
 # --- camera ---------------------------------------------------------------------------------
@@ -184,23 +196,34 @@ class SonarPing(Message):
 
     SCHEMA = "uvla.SonarPing"
     seq: int = spec(ge=0, doc="ping number since the sonar service started")
-    state_seq: int = spec(-1, ge=-1, doc="NavState.seq of the pose below (the state the ping was taken at); -1: none")
+    state_seq: int = spec(
+        -1, ge=-1, doc="NavState.seq of the pose below (the state the ping was taken at); -1: none"
+    )
     angle_grad: int = spec(ge=0, le=399, doc="head angle as the device reported it (400 a turn)")
-    bearing_rad: float = spec(unit="rad", ge=-7.0, le=7.0, doc="beam direction in the body frame, + starboard")
+    bearing_rad: float = spec(
+        unit="rad", ge=-7.0, le=7.0, doc="beam direction in the body frame, + starboard"
+    )
     step_grad: int = spec(1, ge=1, le=10, doc="the scan's step between pings: the angle one ping stands for")
     gain: int = spec(1, ge=0, le=2, doc="0 low, 1 normal, 2 high")
     transmit_duration_us: int = spec(unit="us", ge=1, le=1000)
     sample_period_ticks: int = spec(unit="25 ns", ge=80, le=40000)
     transmit_frequency_khz: int = spec(unit="kHz", ge=500, le=1000)
-    range_m: float = spec(unit="m", ge=0.0, le=1000.0, doc="one-way range of the last sample at speed_of_sound_mps")
+    range_m: float = spec(
+        unit="m", ge=0.0, le=1000.0, doc="one-way range of the last sample at speed_of_sound_mps"
+    )
     speed_of_sound_mps: float = spec(1500.0, unit="m/s", ge=1300.0, le=1700.0)
     data: bytes = spec(max_len=SONAR_MAX_SAMPLES, doc="number_of_samples intensities, nearest first")
     pose_valid: bool = spec(False, doc="position_ned_m and yaw_rad hold the vehicle's pose at the ping")
-    position_ned_m: Vec3 = spec(ZERO3, unit="m", ge=-BIG, le=BIG, doc="the vehicle's (NavState), not the head's")
+    position_ned_m: Vec3 = spec(
+        ZERO3, unit="m", ge=-BIG, le=BIG, doc="the vehicle's (NavState), not the head's"
+    )
     yaw_rad: float = spec(0.0, unit="rad", ge=-100.0, le=100.0)
-    head_frd_m: Vec3 = spec(ZERO3, unit="m", ge=-100.0, le=100.0, doc="where the head sits on the vehicle (body FRD)")
-    next_ping_ns: int = spec(0, unit="ns", ge=0, doc="clock time of the next ping (a simulated sonar's schedule); "
-                             "0: unknown")
+    head_frd_m: Vec3 = spec(
+        ZERO3, unit="m", ge=-100.0, le=100.0, doc="where the head sits on the vehicle (body FRD)"
+    )
+    next_ping_ns: int = spec(
+        0, unit="ns", ge=0, doc="clock time of the next ping (a simulated sonar's schedule); 0: unknown"
+    )
     source: str = spec("", max_len=256)
 
 
@@ -221,7 +244,9 @@ class SonarImage(Message):
     half_sector_rad: float = spec(unit="rad", ge=0.0, le=3.2, doc="the fan spans +-this from ahead")
     yaw_rad: float = spec(0.0, unit="rad", ge=-100.0, le=100.0, doc="the vehicle heading it is drawn for")
     pings: int = spec(0, ge=0, doc="pings drawn since start")
-    next_image_ns: int = spec(0, unit="ns", ge=0, doc="clock time of the ping that makes the next image; 0: unknown")
+    next_image_ns: int = spec(
+        0, unit="ns", ge=0, doc="clock time of the ping that makes the next image; 0: unknown"
+    )
     description: str = spec("", max_len=512, doc="the geometry in one line (FanGeometry.describe)")
 
 
@@ -308,9 +333,14 @@ class Decision(Message, ModelDecision):
     fallback_reason: str = spec("", max_len=MAX_TEXT)
     frame_seq: int = spec(-1, ge=-1)
     cmd_id: int = spec(-1, ge=-1)
-    guard_reason: str = spec("", max_len=MAX_TEXT, doc="the collision guard replaced the motion by a hold, and why; "
-                             "decision/velocity then say hold")
-    sonar_image_seq: int = spec(-1, ge=-1, doc="SonarImage.seq the model was shown as its second image; -1: none")
+    guard_reason: str = spec(
+        "",
+        max_len=MAX_TEXT,
+        doc="the collision guard replaced the motion by a hold, and why; decision/velocity then say hold",
+    )
+    sonar_image_seq: int = spec(
+        -1, ge=-1, doc="SonarImage.seq the model was shown as its second image; -1: none"
+    )
 
 
 MissionState = Literal["running", "success", "failure"]
@@ -350,7 +380,9 @@ class SubTask(Struct):
 # obstacle on `side`, at least distance_cm clear, until the target is in clear view; keep_clear:
 # keep at least distance_cm clear of the obstacle (every one that matches, with `every`), passing
 # it on `side`.
-TaskAction = Literal["find", "approach", "read", "pass_through", "align_through", "locate", "detour", "keep_clear"]
+TaskAction = Literal[
+    "find", "approach", "read", "pass_through", "align_through", "locate", "detour", "keep_clear"
+]
 # How the executor tells the sub-task is done, from the camera: the target is in view; fills the
 # centre of the view (about 0.5 m away); fills a third of the view; the letter is reported; the
 # target has been passed; two or more of the obstacle's kind are in view and the obstacle is
@@ -367,7 +399,9 @@ class SubTaskSpec(Struct):
     action: TaskAction
     target: TargetRef
     done: DoneWhen
-    distance_cm: int = spec(0, unit="cm", ge=0, le=5000, doc="approach: stop within; detour, keep_clear: clearance")
+    distance_cm: int = spec(
+        0, unit="cm", ge=0, le=5000, doc="approach: stop within; detour, keep_clear: clearance"
+    )
     side: Side = spec("", doc="detour, keep_clear: pass the obstacle on this side of it")
     obstacle: Avoid | None = spec(None, doc="locate, detour, keep_clear: what to keep clear of")
 
@@ -400,8 +434,11 @@ class Plan(Message):
     model: str = spec("", max_len=256)
     ok: bool = True
     refusal: str = spec("", max_len=MAX_TEXT, doc="why no plan was made")
-    failed: bool = spec(False, doc="ok=False because the planner failed (unreachable, no valid reply), not because "
-                        "it declined the mission: the vehicle asks again")
+    failed: bool = spec(
+        False,
+        doc="ok=False because the planner failed (unreachable, no valid reply), not because "
+        "it declined the mission: the vehicle asks again",
+    )
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -432,7 +469,9 @@ class PlanCompact(Message):
     SCHEMA = "uvla.PlanCompact"
     WIRE_ID = 1
     request_id: int = spec(ge=0)
-    mission_digest: int = spec(ge=0, le=MISSION_DIGEST_MAX, doc="shared.plan_text.mission_digest of the mission")
+    mission_digest: int = spec(
+        ge=0, le=MISSION_DIGEST_MAX, doc="shared.plan_text.mission_digest of the mission"
+    )
     status: PlanStatus = "ok"
     sub_tasks: tuple[SubTaskSpec, ...] = spec((), max_len=16)
     refusal: str = spec("", max_len=64, doc="refused: the first words of the planner's reason")
@@ -456,8 +495,19 @@ class PlanRequestCompact(Message):
     mission: str = spec("", max_len=MAX_MISSION_TEXT, doc="the mission text, only when the shore may lack it")
 
 
-TelemetryPhase = Literal["idle", "resuming", "plan_wait", "brain_wait", "ready", "pausing", "frame_wait", "thinking",
-                         "latency", "executing", "done"]  # fmt: skip
+TelemetryPhase = Literal[
+    "idle",
+    "resuming",
+    "plan_wait",
+    "brain_wait",
+    "ready",
+    "pausing",
+    "frame_wait",
+    "thinking",
+    "latency",
+    "executing",
+    "done",
+]
 RunState = Literal["none", "planning", "running", "success", "failure"]
 
 
@@ -467,7 +517,7 @@ class TelemetryCompact(Message):
 
     SCHEMA = "uvla.TelemetryCompact"
     WIRE_ID = 3
-    position_ned_dm: tuple[int, int, int] = spec((0, 0, 0), unit="dm", ge=-10**9, le=10**9)
+    position_ned_dm: tuple[int, int, int] = spec((0, 0, 0), unit="dm", ge=-(10**9), le=10**9)
     yaw_deg: int = spec(0, unit="deg", ge=-180, le=180)
     step: int = spec(0, ge=0)
     sub_task_index: int = spec(0, ge=-1)
@@ -505,9 +555,13 @@ class LinkBudget(Struct):
     preamble_s: float = spec(0.0, unit="s", ge=0.0, le=1e6, doc="airtime overhead per frame")
     arq_wait_s: float = spec(0.0, unit="s", ge=0.0, le=1e6, doc="acknowledgement wait per frame (ARQ)")
     one_way_s: float = spec(0.0, unit="s", ge=0.0, le=1e6)
-    jitter_s: float = spec(0.0, unit="s", ge=0.0, le=1e6, doc="extra delay per message, uniform in [0, jitter_s]")
+    jitter_s: float = spec(
+        0.0, unit="s", ge=0.0, le=1e6, doc="extra delay per message, uniform in [0, jitter_s]"
+    )
     frame_loss: float = spec(0.0, ge=0.0, le=1.0, doc="mean fraction of frames lost")
-    retransmit_max: int = spec(0, ge=0, le=1000, doc="ARQ retries per frame; 0: a lost frame loses the message")
+    retransmit_max: int = spec(
+        0, ge=0, le=1000, doc="ARQ retries per frame; 0: a lost frame loses the message"
+    )
 
     def frames(self, size_b: int) -> int:
         return max(1, -(-size_b // self.mtu_b)) if self.mtu_b > 0 else 1
@@ -559,22 +613,32 @@ class VehicleStatus(Message):
 
     SCHEMA = "uvla.VehicleStatus"
     autopilot: str = spec("", max_len=64, doc="e.g. ardusub; empty before the first HEARTBEAT")
-    mode: str = spec("", max_len=32, doc="the autopilot's mode by name (ALT_HOLD, MANUAL, ...), or UNKNOWN(n)")
+    mode: str = spec(
+        "", max_len=32, doc="the autopilot's mode by name (ALT_HOLD, MANUAL, ...), or UNKNOWN(n)"
+    )
     custom_mode: int = spec(-1, ge=-1, doc="HEARTBEAT.custom_mode, -1 before the first HEARTBEAT")
     armed: bool = False
     link_ok: bool = spec(False, doc="a message from the autopilot within the bridge's link timeout")
-    link_age_s: float = spec(-1.0, unit="s", ge=-1.0, doc="since the last message from the autopilot, -1: never")
+    link_age_s: float = spec(
+        -1.0, unit="s", ge=-1.0, doc="since the last message from the autopilot, -1: never"
+    )
     battery_voltage_v: float = spec(-1.0, unit="V", ge=-1.0, le=1000.0, doc="-1: unknown")
     battery_remaining_pct: float = spec(-1.0, unit="%", ge=-1.0, le=100.0, doc="-1: unknown")
     failsafes: tuple[str, ...] = spec((), max_len=32, doc="active failsafes the vehicle reports (names)")
     status_text: str = spec("", max_len=256, doc="the last STATUSTEXT")
-    position_source: bool = spec(False, doc="LOCAL_POSITION_NED arrives (DVL, USBL, visual odometry, emulator)")
-    output: VehicleOutput = spec("off", doc="what the bridge sends: nothing, neutral input, or the stack's commands")
+    position_source: bool = spec(
+        False, doc="LOCAL_POSITION_NED arrives (DVL, USBL, visual odometry, emulator)"
+    )
+    output: VehicleOutput = spec(
+        "off", doc="what the bridge sends: nothing, neutral input, or the stack's commands"
+    )
     stale_commands: int = spec(0, ge=0, doc="thruster commands ignored: answering an older NavState, or none")
     clipped_commands: int = spec(0, ge=0, doc="thruster commands clipped to the vehicle's limits")
     error: str = spec("", max_len=MAX_TEXT, doc="the last refusal or error (COMMAND_ACK, mode, failsafe)")
     mission_aborted: bool = spec(False, doc="the bridge gave the mission up (MAVLink link lost too long)")
-    ready_for_mission: bool = spec(False, doc="the mission's preflight passed (mode set, armed): commands reach the thrusters")
+    ready_for_mission: bool = spec(
+        False, doc="the mission's preflight passed (mode set, armed): commands reach the thrusters"
+    )
 
 
 # --- diagnostics ------------------------------------------------------------------------------
@@ -600,10 +664,32 @@ class Pong(Message):
 
 
 ALL_MESSAGES: tuple[type[Message], ...] = (
-    NavState, SimClock, Episode, ClockHold, ThrusterCmd, CameraFrame, EnhancedFrame, MotionCmd,
-    MotionStatus, Decision, MissionStatus, PlanRequest, Plan, Mission, Telemetry, LinkState, Ping, Pong,
-    VehicleStatus, SonarPing, SonarImage, SonarSummary,
-    FrameRequest, PlanCompact, PlanRequestCompact, TelemetryCompact,
-)  # fmt: skip
+    NavState,
+    SimClock,
+    Episode,
+    ClockHold,
+    ThrusterCmd,
+    CameraFrame,
+    EnhancedFrame,
+    MotionCmd,
+    MotionStatus,
+    Decision,
+    MissionStatus,
+    PlanRequest,
+    Plan,
+    Mission,
+    Telemetry,
+    LinkState,
+    Ping,
+    Pong,
+    VehicleStatus,
+    SonarPing,
+    SonarImage,
+    SonarSummary,
+    FrameRequest,
+    PlanCompact,
+    PlanRequestCompact,
+    TelemetryCompact,
+)
 # Packed messages (shared/wire.py): each WIRE_ID stands for one schema name, so a number is never reused.
 PACKED_MESSAGES: tuple[type[Message], ...] = tuple(m for m in ALL_MESSAGES if m.WIRE_ID)

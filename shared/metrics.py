@@ -14,12 +14,16 @@ from prometheus_client import Counter, Gauge, Histogram, start_http_server
 MESSAGES_RECEIVED = Counter("uvla_messages_received_total", "Messages decoded from the bus", ["key"])
 MESSAGES_PUBLISHED = Counter("uvla_messages_published_total", "Messages published on the bus", ["key"])
 MESSAGES_REJECTED = Counter(
-    "uvla_messages_rejected_total", "Messages dropped because they did not decode or validate", ["key", "reason"]
+    "uvla_messages_rejected_total",
+    "Messages dropped because they did not decode or validate",
+    ["key", "reason"],
 )
 MESSAGES_DROPPED = Counter(
     "uvla_messages_dropped_total", "Valid messages dropped because an input queue was full", ["key"]
 )
-LOOP_OVERRUNS = Counter("uvla_loop_overruns_total", "Rate-loop iterations that missed their deadline", ["loop"])
+LOOP_OVERRUNS = Counter(
+    "uvla_loop_overruns_total", "Rate-loop iterations that missed their deadline", ["loop"]
+)
 LOOP_DURATION = Histogram(
     "uvla_loop_duration_seconds",
     "Work time of one rate-loop iteration",

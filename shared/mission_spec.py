@@ -131,7 +131,9 @@ def slot_score(expected: MissionSpec, got: MissionSpec | None) -> tuple[int, int
     n_step, n_avoid = len(STEP_SLOTS), len(AVOID_SLOTS)
     if got is None:
         return 0, n_step * len(expected.steps) + n_avoid * len(expected.avoid)
-    right = sum(_matches(_step_slots(e), _step_slots(g)) for e, g in zip(expected.steps, got.steps, strict=False))
+    right = sum(
+        _matches(_step_slots(e), _step_slots(g)) for e, g in zip(expected.steps, got.steps, strict=False)
+    )
     total = n_step * max(len(expected.steps), len(got.steps))
     ea = [_avoid_slots(a) for a in expected.avoid]
     ga = [_avoid_slots(a) for a in got.avoid]

@@ -31,7 +31,6 @@ TRANSLATION_MPS: dict[VelocityLevel, float] = {"low": 0.2, "medium": 0.5, "high"
 ROTATION_RADPS: dict[VelocityLevel, float] = {"low": 0.5, "medium": 1.0, "high": 1.5}
 
 
-
 def nominal_travel_m(level: VelocityLevel) -> float:
     """Distance one forward or backward cycle covers on the reference (m)."""
     return TRANSLATION_MPS[level] * SHAPE_AREA_S

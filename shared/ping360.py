@@ -104,13 +104,21 @@ class PingSettings:
 
     def applied_transmit_us(self) -> int:
         """The pulse the firmware really sends: the wire value within the firmware's limits."""
-        return max(FIRMWARE_TRANSMIT_MIN_US, min(transmit_duration_max_us(self.sample_period_ticks),
-                                                 self.transmit_duration_us))  # fmt: skip
+        return max(
+            FIRMWARE_TRANSMIT_MIN_US,
+            min(transmit_duration_max_us(self.sample_period_ticks), self.transmit_duration_us),
+        )
 
     @classmethod
-    def for_range(cls, range_m: float, *, number_of_samples: int = SAMPLES_MAX, gain: int = 1,
-                  transmit_frequency_khz: int = FREQUENCY_NOMINAL_KHZ,
-                  c_mps: float = SPEED_OF_SOUND_MPS) -> PingSettings:  # fmt: skip
+    def for_range(
+        cls,
+        range_m: float,
+        *,
+        number_of_samples: int = SAMPLES_MAX,
+        gain: int = 1,
+        transmit_frequency_khz: int = FREQUENCY_NOMINAL_KHZ,
+        c_mps: float = SPEED_OF_SOUND_MPS,
+    ) -> PingSettings:
         """Settings that cover `range_m` as ping-viewer chooses them: the most samples the sample
         period allows (fewer when the period would fall under 80 ticks), the automatic pulse."""
         if not 0.5 <= range_m <= 60.0:
@@ -121,9 +129,13 @@ class PingSettings:
             n -= 1
             period = _period_ticks(range_m, n, c_mps)
         period = max(SAMPLE_PERIOD_MIN_TICKS, min(SAMPLE_PERIOD_MAX_TICKS, period))
-        return cls(gain=gain, transmit_duration_us=auto_transmit_duration_us(range_m, period, c_mps),
-                   sample_period_ticks=period, transmit_frequency_khz=transmit_frequency_khz,
-                   number_of_samples=n)  # fmt: skip
+        return cls(
+            gain=gain,
+            transmit_duration_us=auto_transmit_duration_us(range_m, period, c_mps),
+            sample_period_ticks=period,
+            transmit_frequency_khz=transmit_frequency_khz,
+            number_of_samples=n,
+        )
 
 
 def _period_ticks(range_m: float, n: int, c_mps: float) -> int:
@@ -135,7 +147,9 @@ def transmit_duration_max_us(sample_period_ticks: int) -> int:
     return int(min(FIRMWARE_TRANSMIT_MAX_US, sample_period_ticks * SAMPLE_TICK_S * 64e6))
 
 
-def auto_transmit_duration_us(range_m: float, sample_period_ticks: int, c_mps: float = SPEED_OF_SOUND_MPS) -> int:
+def auto_transmit_duration_us(
+    range_m: float, sample_period_ticks: int, c_mps: float = SPEED_OF_SOUND_MPS
+) -> int:
     """The automatic pulse of ping-viewer (and of the ROS drivers that copy it): 8000 R / c us, at
     least 2.5 sample periods, within the firmware's limits. It gives ping-viewer's default of 11 us
     at its default 2 m (an older ping-viewer used 4000 R / c and 1.25 periods)."""
@@ -144,8 +158,12 @@ def auto_transmit_duration_us(range_m: float, sample_period_ticks: int, c_mps: f
     return max(FIRMWARE_TRANSMIT_MIN_US, min(transmit_duration_max_us(sample_period_ticks), auto))
 
 
-def ping_duration_s(settings: PingSettings, step_grad: int, c_mps: float = SPEED_OF_SOUND_MPS,
-                    motor_s_per_grad: float = MOTOR_S_PER_GRAD) -> float:  # fmt: skip
+def ping_duration_s(
+    settings: PingSettings,
+    step_grad: int,
+    c_mps: float = SPEED_OF_SOUND_MPS,
+    motor_s_per_grad: float = MOTOR_S_PER_GRAD,
+) -> float:
     """How long one ping takes: the motor's move, the pulse, and listening out to the range (2R/c)."""
     listen_s = settings.number_of_samples * settings.sample_period_s
     return abs(step_grad) * motor_s_per_grad + settings.applied_transmit_us() * 1e-6 + listen_s

@@ -101,11 +101,27 @@ def plan_from_compact(c: PlanCompact, mission: str) -> Plan:
     unknown_mission and too_large are for the caller to act on before it gets here.
     """
     if c.status == "ok":
-        return Plan(stamp_ns=c.stamp_ns, request_id=c.request_id, mission=mission,
-                    sub_tasks=tuple(render(s) for s in c.sub_tasks), ok=bool(c.sub_tasks),
-                    refusal="" if c.sub_tasks else "the planner returned no sub-tasks")  # fmt: skip
+        return Plan(
+            stamp_ns=c.stamp_ns,
+            request_id=c.request_id,
+            mission=mission,
+            sub_tasks=tuple(render(s) for s in c.sub_tasks),
+            ok=bool(c.sub_tasks),
+            refusal="" if c.sub_tasks else "the planner returned no sub-tasks",
+        )
     if c.status == "refused":
-        return Plan(stamp_ns=c.stamp_ns, request_id=c.request_id, mission=mission, ok=False,
-                    refusal=c.refusal or "no reason crossed the link")  # fmt: skip
-    return Plan(stamp_ns=c.stamp_ns, request_id=c.request_id, mission=mission, ok=False, failed=True,
-                refusal=c.refusal or f"the planner failed ({c.status})")  # fmt: skip
+        return Plan(
+            stamp_ns=c.stamp_ns,
+            request_id=c.request_id,
+            mission=mission,
+            ok=False,
+            refusal=c.refusal or "no reason crossed the link",
+        )
+    return Plan(
+        stamp_ns=c.stamp_ns,
+        request_id=c.request_id,
+        mission=mission,
+        ok=False,
+        failed=True,
+        refusal=c.refusal or f"the planner failed ({c.status})",
+    )

@@ -132,7 +132,9 @@ def _watch_parent(stop: threading.Event) -> None:
 def parse_args(service: str, argv: Sequence[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog=service, description=f"UnderwaterVLA {service} service")
     p.add_argument("--config", "-c", help="TOML file ([<service>] table or the whole file)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key (dotted)")
+    p.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key (dotted)"
+    )
     p.add_argument("--print-config", action="store_true", help="print the resolved config as JSON and exit")
     return p.parse_args(argv)
 
@@ -176,8 +178,14 @@ def connect_bus(cfg: BusConfig, stop: threading.Event, service: str) -> ZenohBus
                     return None
             break
         if time.monotonic() >= next_log:
-            log.warning("waiting for the router", extra={"connect": list(cfg.connect), "mode": cfg.mode,
-                        "zenoh_config_file": cfg.zenoh_config_file or None})  # fmt: skip
+            log.warning(
+                "waiting for the router",
+                extra={
+                    "connect": list(cfg.connect),
+                    "mode": cfg.mode,
+                    "zenoh_config_file": cfg.zenoh_config_file or None,
+                },
+            )
             next_log = time.monotonic() + WAITING_LOG_EVERY_S
     if "error" in result:
         raise result["error"]
@@ -211,7 +219,9 @@ def run_service(
     signal.signal(signal.SIGINT, stopper)
     signal.signal(signal.SIGTERM, stopper)
     if cfg.watch_parent:
-        threading.Thread(target=_watch_parent, args=(stopper.event,), daemon=True, name="watch-parent").start()
+        threading.Thread(
+            target=_watch_parent, args=(stopper.event,), daemon=True, name="watch-parent"
+        ).start()
 
     server = None
     if cfg.metrics_port >= 0:

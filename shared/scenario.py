@@ -223,6 +223,7 @@ class Scenario:
     def goal_distance_m(self, x: float, y: float, z: float | None = None) -> float | None:
         return self.object(self.success.goal).distance_m(x, y, z) if self.success.goal else None
 
+
 def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
     try:
         values = dict(data)
@@ -249,7 +250,9 @@ def load_scenario(name_or_path: str) -> Scenario:
     else:
         res = resources.files("shared") / "scenarios" / f"{name_or_path}.toml"
         if not res.is_file():
-            raise ScenarioError(f"unknown scenario {name_or_path!r} (built in: {', '.join(builtin_scenarios())})")
+            raise ScenarioError(
+                f"unknown scenario {name_or_path!r} (built in: {', '.join(builtin_scenarios())})"
+            )
         text = res.read_text()
         source = name_or_path
     try:

@@ -100,6 +100,7 @@ def raise_priority(cfg: SchedulingConfig, service: str) -> str:
         log.info("scheduling priority raised", extra={"service": service, "policy": got, "threads": n})
         return got
     log.warning(
-        "real-time scheduling not permitted; raised the nice value instead", extra={**why, "policy": got, "threads": n}
+        "real-time scheduling not permitted; raised the nice value instead",
+        extra={**why, "policy": got, "threads": n},
     )
     return got

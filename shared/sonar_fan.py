@@ -78,7 +78,9 @@ class FanGeometry:
         x = (v0 - np.asarray(v, dtype=float)) * self.m_per_px
         return np.hypot(x, y), np.arctan2(y, x)
 
-    def pixel_of(self, range_m: np.ndarray | float, bearing_rad: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+    def pixel_of(
+        self, range_m: np.ndarray | float, bearing_rad: np.ndarray | float
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Pixel coordinates (u, v) of a range and body bearing."""
         u0, v0 = self.origin_px
         r, b = np.asarray(range_m, dtype=float), np.asarray(bearing_rad, dtype=float)
@@ -87,8 +89,10 @@ class FanGeometry:
     def describe(self) -> str:
         """The line a prompt carries so that a reader of the picture knows its scale."""
         where = "bottom centre" if self.behind_m == 0 else "centre"
-        return (f"sonar fan: {self.range_m:.1f} m range, {math.degrees(2 * self.half_sector_rad):.0f} deg sector, "
-                f"vehicle at the {where}, forward up, starboard right, rings every {ring_step_m(self.range_m):g} m")  # fmt: skip
+        return (
+            f"sonar fan: {self.range_m:.1f} m range, {math.degrees(2 * self.half_sector_rad):.0f} deg sector, "
+            f"vehicle at the {where}, forward up, starboard right, rings every {ring_step_m(self.range_m):g} m"
+        )
 
 
 _DESCRIPTION = re.compile(r"sonar fan: (\d+(?:\.\d+)?) m range, (\d+(?:\.\d+)?) deg sector")
@@ -100,8 +104,11 @@ def parse_description(text: str, width_px: int) -> FanGeometry | None:
     if not m:
         return None
     try:
-        return FanGeometry(range_m=float(m.group(1)), half_sector_rad=math.radians(float(m.group(2))) / 2.0,
-                           width_px=width_px)  # fmt: skip
+        return FanGeometry(
+            range_m=float(m.group(1)),
+            half_sector_rad=math.radians(float(m.group(2))) / 2.0,
+            width_px=width_px,
+        )
     except ValueError:
         return None
 
@@ -128,10 +135,18 @@ class FanAccumulator:
         self._overlay = self._draw_overlay()
 
     def _row(self, bearing_world_rad: np.ndarray | float) -> np.ndarray:
-        return (np.floor((np.asarray(bearing_world_rad) % TWO_PI) / TWO_PI * self.n_b).astype(np.int64)) % self.n_b
+        return (
+            np.floor((np.asarray(bearing_world_rad) % TWO_PI) / TWO_PI * self.n_b).astype(np.int64)
+        ) % self.n_b
 
-    def add(self, bearing_world_rad: float, width_rad: float, intensities: np.ndarray, range_m: float,
-            stamp_ns: int) -> None:  # fmt: skip
+    def add(
+        self,
+        bearing_world_rad: float,
+        width_rad: float,
+        intensities: np.ndarray,
+        range_m: float,
+        stamp_ns: int,
+    ) -> None:
         """One ping: its samples (0..range_m, uint8) over the bearings within width_rad of its own."""
         data = np.asarray(intensities, dtype=np.uint8)
         if data.size == 0 or not range_m > 0:
@@ -144,8 +159,15 @@ class FanAccumulator:
         row[beyond] = 0
         # Half a bin more on each side: neighbouring pings one step apart leave no empty bin between them.
         half = max(width_rad, TWO_PI / self.n_b) / 2.0 + TWO_PI / self.n_b / 2.0
-        rows = np.unique(self._row(np.linspace(bearing_world_rad - half, bearing_world_rad + half,
-                                               max(2, int(math.ceil(2 * half / TWO_PI * self.n_b)) + 1))))  # fmt: skip
+        rows = np.unique(
+            self._row(
+                np.linspace(
+                    bearing_world_rad - half,
+                    bearing_world_rad + half,
+                    max(2, int(math.ceil(2 * half / TWO_PI * self.n_b)) + 1),
+                )
+            )
+        )
         self.polar[rows] = row
         self.stamp_ns[rows] = stamp_ns
         self.pings += 1
@@ -175,7 +197,9 @@ class FanAccumulator:
             radius = int(round(k * step / g.m_per_px))
             cv2.ellipse(layer, centre, (radius, radius), 0.0, start, end, 255, 1)
             label_u, label_v = g.pixel_of(k * step, -min(g.half_sector_rad, math.pi / 2) + 0.12)
-            cv2.putText(layer, f"{k * step:g}m", (int(label_u), int(label_v)), cv2.FONT_HERSHEY_PLAIN, 0.8, 255, 1)
+            cv2.putText(
+                layer, f"{k * step:g}m", (int(label_u), int(label_v)), cv2.FONT_HERSHEY_PLAIN, 0.8, 255, 1
+            )
             k += 1
         if g.half_sector_rad < math.pi - 1e-6:
             for side in (-1.0, 1.0):
@@ -183,6 +207,8 @@ class FanAccumulator:
                 cv2.line(layer, centre, (int(round(float(eu))), int(round(float(ev)))), 255, 1)
         # The vehicle: a small triangle pointing forward.
         s = max(3, w // 80)
-        tri = np.array([[centre[0], centre[1] - 2 * s], [centre[0] - s, centre[1] + s], [centre[0] + s, centre[1] + s]])
+        tri = np.array(
+            [[centre[0], centre[1] - 2 * s], [centre[0] - s, centre[1] + s], [centre[0] + s, centre[1] + s]]
+        )
         cv2.fillConvexPoly(layer, tri.astype(np.int32), 255)
         return layer > 0

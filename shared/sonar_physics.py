@@ -71,10 +71,14 @@ class SonarPhysics:
     speckle: bool = True
     # Lambert coefficients mu (dB) per surface kind: hard man-made surfaces, a sandy floor, a calm surface.
     mu_db: tuple[tuple[str, float], ...] = (
-        ("pillar", -10.0), ("wall", -10.0), ("board", -12.0), ("tank", -10.0),
+        ("pillar", -10.0),
+        ("wall", -10.0),
+        ("board", -12.0),
+        ("tank", -10.0),
         ("buoy", 0.0),  # an air-filled float reflects almost all: its cross-section is the rigid sphere's
-        ("floor", -22.0), ("surface", -30.0),
-    )  # fmt: skip
+        ("floor", -22.0),
+        ("surface", -30.0),
+    )
 
     def __post_init__(self) -> None:
         if not (0.1 <= self.beam_h_deg <= 30 and 1 <= self.beam_v_deg <= 90):
@@ -91,8 +95,13 @@ class SonarPhysics:
         return 10.0 ** (dict(self.mu_db)[kind] / 10.0)
 
 
-def absorption_db_per_m(frequency_khz: float, temperature_c: float = 15.0, salinity_ppt: float = 0.0,
-                        ph: float = 8.0, depth_m: float = 0.0) -> float:  # fmt: skip
+def absorption_db_per_m(
+    frequency_khz: float,
+    temperature_c: float = 15.0,
+    salinity_ppt: float = 0.0,
+    ph: float = 8.0,
+    depth_m: float = 0.0,
+) -> float:
     """Sound absorption (Ainslie & McColm 1998): boric acid, magnesium sulphate and pure water."""
     f, t, s, z = frequency_khz, temperature_c, salinity_ppt, depth_m / 1000.0
     f1 = 0.78 * math.sqrt(s / 35.0) * math.exp(t / 26.0)
@@ -106,12 +115,21 @@ def absorption_db_per_m(frequency_khz: float, temperature_c: float = 15.0, salin
 def rotation_ned_from_body(euler_rad: Sequence[float]) -> np.ndarray:
     """ZYX Euler angles (roll, pitch, yaw) to the body-to-NED rotation matrix."""
     phi, theta, psi = (float(a) for a in euler_rad)
-    cf, sf, ct, st, cp, sp = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
-    return np.array([
-        [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
-        [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
-        [-st, ct * sf, ct * cf],
-    ])  # fmt: skip
+    cf, sf, ct, st, cp, sp = (
+        math.cos(phi),
+        math.sin(phi),
+        math.cos(theta),
+        math.sin(theta),
+        math.cos(psi),
+        math.sin(psi),
+    )
+    return np.array(
+        [
+            [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
+            [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
+            [-st, ct * sf, ct * cf],
+        ]
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -164,7 +182,12 @@ class SonarScene:
             self._add(o)
         t = scenario.tank
         if not t.open_water:
-            corners = [(t.x_min_m, t.y_min_m), (t.x_max_m, t.y_min_m), (t.x_max_m, t.y_max_m), (t.x_min_m, t.y_max_m)]
+            corners = [
+                (t.x_min_m, t.y_min_m),
+                (t.x_max_m, t.y_min_m),
+                (t.x_max_m, t.y_max_m),
+                (t.x_min_m, t.y_max_m),
+            ]
             for (ax, ay), (bx, by) in zip(corners, corners[1:] + corners[:1], strict=True):
                 self.panels.append(_Panel(ax, ay, bx, by, 0.0, 0.0, self.floor_m, "tank", True))
         # Sub-ray offsets (rad) within 1.5 beam widths and their two-way pattern weights x solid angle.
@@ -183,13 +206,17 @@ class SonarScene:
         floor = self.floor_m
         if o.kind == "pillar":
             top = floor - o.height_m if o.height_m > 0 else 0.0
-            self.cylinders.append(_Cylinder(o.position_m[0], o.position_m[1], o.radius_m, top, floor, "pillar", top <= 0.0))
+            self.cylinders.append(
+                _Cylinder(o.position_m[0], o.position_m[1], o.radius_m, top, floor, "pillar", top <= 0.0)
+            )
         elif o.kind == "buoy":
             self.spheres.append(_Sphere(o.position_m[0], o.position_m[1], o.z_m, o.radius_m, "buoy"))
         elif o.kind == "wall":
             assert o.end_m is not None
             top = floor - o.height_m if o.height_m > 0 else 0.0
-            self.panels.append(_Panel(*o.position_m, *o.end_m, o.thickness_m / 2, top, floor, "wall", top <= 0.0))
+            self.panels.append(
+                _Panel(*o.position_m, *o.end_m, o.thickness_m / 2, top, floor, "wall", top <= 0.0)
+            )
         else:  # board: a panel across its facing direction (as the collision model has it)
             hx, hy = -math.sin(o.facing_rad), math.cos(o.facing_rad)
             px, py = o.position_m
@@ -199,7 +226,9 @@ class SonarScene:
                 top, bottom = o.z_m - o.height_m / 2, o.z_m + o.height_m / 2
             else:
                 top, bottom = 0.0, floor
-            self.panels.append(_Panel(*a, *b, o.thickness_m / 2, top, bottom, "board", top <= 0.0 and bottom >= floor))
+            self.panels.append(
+                _Panel(*a, *b, o.thickness_m / 2, top, bottom, "board", top <= 0.0 and bottom >= floor)
+            )
 
     # --- geometry ------------------------------------------------------------------------------
 
@@ -262,22 +291,48 @@ class SonarScene:
             t = t - w.half / np.maximum(np.abs(dn), 1e-3)
             s_along = (o[0] + t * dx - w.ax) * ux + (o[1] + t * dy - w.ay) * uy
             z = o[2] + t * dz
-            inside = (t > 1e-6) & (s_along >= -w.half) & (s_along <= length + w.half) & (z >= w.top) & (z <= w.bottom)
+            inside = (
+                (t > 1e-6)
+                & (s_along >= -w.half)
+                & (s_along <= length + w.half)
+                & (z >= w.top)
+                & (z <= w.bottom)
+            )
             t = np.where(inside, t, NO_HIT)
             take(t, np.minimum(np.abs(dn), 1.0), w.kind, w.full)
         return best, mu, cos_inc, full
 
     # --- one ping ------------------------------------------------------------------------------
 
-    def levels_db(self, position_ned_m: Sequence[float], euler_rad: Sequence[float], bearing_rad: float,
-                  settings: PingSettings, *, mount_frd_m: Vec3 = (0.0, 0.0, 0.0),
-                  turbidity_ntu: float | None = None) -> np.ndarray:  # fmt: skip
+    def levels_db(
+        self,
+        position_ned_m: Sequence[float],
+        euler_rad: Sequence[float],
+        bearing_rad: float,
+        settings: PingSettings,
+        *,
+        mount_frd_m: Vec3 = (0.0, 0.0, 0.0),
+        turbidity_ntu: float | None = None,
+    ) -> np.ndarray:
         """The expected echo level of each sample (dB re the noise floor), before speckle and noise."""
-        return 10.0 * np.log10(np.maximum(self._intensity(position_ned_m, euler_rad, bearing_rad, settings,
-                                                          mount_frd_m, turbidity_ntu)[0], 1e-12))  # fmt: skip
+        return 10.0 * np.log10(
+            np.maximum(
+                self._intensity(position_ned_m, euler_rad, bearing_rad, settings, mount_frd_m, turbidity_ntu)[
+                    0
+                ],
+                1e-12,
+            )
+        )
 
-    def _intensity(self, position_ned_m: Sequence[float], euler_rad: Sequence[float], bearing_rad: float,
-                   settings: PingSettings, mount_frd_m: Vec3, turbidity_ntu: float | None) -> tuple[np.ndarray, int]:  # fmt: skip
+    def _intensity(
+        self,
+        position_ned_m: Sequence[float],
+        euler_rad: Sequence[float],
+        bearing_rad: float,
+        settings: PingSettings,
+        mount_frd_m: Vec3,
+        turbidity_ntu: float | None,
+    ) -> tuple[np.ndarray, int]:
         p = self.physics
         c = p.speed_of_sound_mps
         n = settings.number_of_samples
@@ -289,16 +344,26 @@ class SonarScene:
         # Sub-rays: azimuth-major, elevation-minor; body FRD (elevation up is -z).
         ca, sa = np.cos(az)[:, None], np.sin(az)[:, None]
         ce, se = np.cos(self.el)[None, :], np.sin(self.el)[None, :]
-        body = np.stack([np.broadcast_to(ca * ce, (len(az), len(self.el))),
-                         np.broadcast_to(sa * ce, (len(az), len(self.el))),
-                         np.broadcast_to(-se, (len(az), len(self.el)))], axis=-1).reshape(-1, 3)  # fmt: skip
+        body = np.stack(
+            [
+                np.broadcast_to(ca * ce, (len(az), len(self.el))),
+                np.broadcast_to(sa * ce, (len(az), len(self.el))),
+                np.broadcast_to(-se, (len(az), len(self.el))),
+            ],
+            axis=-1,
+        ).reshape(-1, 3)
         d = body @ rot.T
         t, mu, cos_inc, full = self._hits(origin, d)
-        alpha = absorption_db_per_m(settings.transmit_frequency_khz, p.temperature_c, p.salinity_ppt, p.ph,
-                                    max(0.0, float(origin[2])))  # fmt: skip
+        alpha = absorption_db_per_m(
+            settings.transmit_frequency_khz, p.temperature_c, p.salinity_ppt, p.ph, max(0.0, float(origin[2]))
+        )
         gain_db = p.source_db + (settings.gain - 1) * p.gain_step_db
         scale = 10.0 ** (gain_db / 10.0) / self._omega
-        w = (self.w_az[:, None] * self.w_el[None, :] * np.cos(self.el)[None, :]).reshape(-1) * self.d_az * self.d_el
+        w = (
+            (self.w_az[:, None] * self.w_el[None, :] * np.cos(self.el)[None, :]).reshape(-1)
+            * self.d_az
+            * self.d_el
+        )
         acc = np.zeros(n + 1)
         hit = t < n * bin_m
         if np.any(hit):
@@ -314,11 +379,21 @@ class SonarScene:
             if not 0.0 < rng < n * bin_m:
                 continue
             u = rot.T @ (v / dist)
-            d_az = math.atan2(math.sin(math.atan2(u[1], u[0]) - bearing_rad), math.cos(math.atan2(u[1], u[0]) - bearing_rad))
+            d_az = math.atan2(
+                math.sin(math.atan2(u[1], u[0]) - bearing_rad), math.cos(math.atan2(u[1], u[0]) - bearing_rad)
+            )
             d_el = math.asin(max(-1.0, min(1.0, -u[2])))
-            pattern = math.exp(-4.0 * LN2 * ((d_az / math.radians(p.beam_h_deg)) ** 2 + (d_el / self._beam_v) ** 2))
+            pattern = math.exp(
+                -4.0 * LN2 * ((d_az / math.radians(p.beam_h_deg)) ** 2 + (d_el / self._beam_v) ** 2)
+            )
             sigma = p.mu(s.kind) * s.r * s.r / 4.0
-            level = sigma * pattern / rng**4 * 10.0 ** (-2.0 * alpha * rng / 10.0) * rng ** (p.tvg_db_per_decade / 10.0)
+            level = (
+                sigma
+                * pattern
+                / rng**4
+                * 10.0 ** (-2.0 * alpha * rng / 10.0)
+                * rng ** (p.tvg_db_per_decade / 10.0)
+            )
             _splat(acc, np.array([rng / bin_m - 0.5]), np.array([level * scale * self._omega]))
         # Floor and surface, per azimuth sub-ray, shadowed beyond the first full-height obstacle.
         t2 = t.reshape(len(az), len(self.el))
@@ -342,20 +417,35 @@ class SonarScene:
         pulse_bins = settings.applied_transmit_us() * 1e-6 * c / 2.0 / bin_m
         kernel = np.ones(max(1, int(round(pulse_bins))))
         echo = np.convolve(acc[:n], kernel)[:n] * min(1.0, pulse_bins)
-        ntu = self.scenario.water.turbidity_ntu if turbidity_ntu is None or turbidity_ntu < 0 else turbidity_ntu
+        ntu = (
+            self.scenario.water.turbidity_ntu if turbidity_ntu is None or turbidity_ntu < 0 else turbidity_ntu
+        )
         volume = 10.0 ** ((p.volume_db_per_ntu + 10.0 * math.log10(max(ntu, 1e-3))) / 10.0)
-        ring = 10.0 ** ((p.ring_down_db * np.clip(1.0 - r / p.ring_down_m, 0.0, 1.0)) / 10.0) * (r < p.ring_down_m)
+        ring = 10.0 ** ((p.ring_down_db * np.clip(1.0 - r / p.ring_down_m, 0.0, 1.0)) / 10.0) * (
+            r < p.ring_down_m
+        )
         return echo + volume + ring, len(kernel)
 
-    def ping(self, position_ned_m: Sequence[float], euler_rad: Sequence[float], bearing_rad: float,
-             settings: PingSettings, *, seed: int, index: int, mount_frd_m: Vec3 = (0.0, 0.0, 0.0),
-             turbidity_ntu: float | None = None) -> np.ndarray:  # fmt: skip
+    def ping(
+        self,
+        position_ned_m: Sequence[float],
+        euler_rad: Sequence[float],
+        bearing_rad: float,
+        settings: PingSettings,
+        *,
+        seed: int,
+        index: int,
+        mount_frd_m: Vec3 = (0.0, 0.0, 0.0),
+        turbidity_ntu: float | None = None,
+    ) -> np.ndarray:
         """The ping's `number_of_samples` intensities (uint8), as the device sends them in `data`.
 
         `bearing_rad`: the beam's direction in the body frame (0 ahead, + to starboard);
         `seed`, `index`: the speckle's seed and the ping's number (same pair, same noise)."""
         p = self.physics
-        signal, corr = self._intensity(position_ned_m, euler_rad, bearing_rad, settings, mount_frd_m, turbidity_ntu)
+        signal, corr = self._intensity(
+            position_ned_m, euler_rad, bearing_rad, settings, mount_frd_m, turbidity_ntu
+        )
         n = len(signal)
         total = signal + 1.0  # + the receiver noise floor (0 dB)
         if p.speckle:

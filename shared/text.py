@@ -19,7 +19,9 @@ MISSION_MAX_CHARS = 2000  # a mission is a few sentences; this bounds the prompt
 _WHITESPACE = re.compile(r"\s+")
 # Terminal escape sequences (CSI "ESC [ ... final", OSC "ESC ] ... BEL|ST", two-byte ESC x): removed
 # whole, so no "[2J" is left behind when the ESC itself is dropped.
-_ANSI = re.compile(r"\x1b\[[0-?]*[ -/]*[@-~]|\x9b[0-?]*[ -/]*[@-~]|\x1b\][^\x07\x1b]*(?:\x07|\x1b\\)?|\x1b[@-Z\\-_]")
+_ANSI = re.compile(
+    r"\x1b\[[0-?]*[ -/]*[@-~]|\x9b[0-?]*[ -/]*[@-~]|\x1b\][^\x07\x1b]*(?:\x07|\x1b\\)?|\x1b[@-Z\\-_]"
+)
 
 
 def is_unsafe(ch: str) -> bool:

@@ -65,8 +65,12 @@ class Mount:
     optical: bool = False  # a camera: its frame follows the optical convention
 
     def transform(self, vehicle: str) -> Transform:
-        return Transform(parent=base_frame(vehicle), child=self.frame, translation=frd_to_flu(self.position_frd_m),
-                         rotation=Q_FLU_OPTICAL if self.optical else IDENTITY)  # fmt: skip
+        return Transform(
+            parent=base_frame(vehicle),
+            child=self.frame,
+            translation=frd_to_flu(self.position_frd_m),
+            rotation=Q_FLU_OPTICAL if self.optical else IDENTITY,
+        )
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -82,7 +86,9 @@ class SensorMounts:
 
     def mounts(self, vehicle: str) -> tuple[Mount, ...]:
         sonar = self.sonar_position_m
-        return sensor_mounts(vehicle, self.camera_position_m, (sonar[0], sonar[1], sonar[2]) if sonar else None)
+        return sensor_mounts(
+            vehicle, self.camera_position_m, (sonar[0], sonar[1], sonar[2]) if sonar else None
+        )
 
 
 def sensor_mounts(vehicle: str, camera_frd_m: Vec3, sonar_frd_m: Vec3 | None = None) -> tuple[Mount, ...]:

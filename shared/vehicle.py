@@ -209,9 +209,17 @@ def load_vehicle(name_or_path: str = "bluerov2_heavy") -> VehicleParams:
 
 
 def planar_accel(
-    u: Any, v: Any, r: Any, fx: Any, fy: Any, mz: Any,
-    mass: Vec3, lin: Vec3, quad: Any, abs_fn: Callable[[Any], Any] = abs,
-) -> tuple[Any, Any, Any]:  # fmt: skip
+    u: Any,
+    v: Any,
+    r: Any,
+    fx: Any,
+    fy: Any,
+    mz: Any,
+    mass: Vec3,
+    lin: Vec3,
+    quad: Any,
+    abs_fn: Callable[[Any], Any] = abs,
+) -> tuple[Any, Any, Any]:
     """Surge/sway/yaw accelerations of the 3-DOF Fossen model (Munk moment included).
 
     m11 u' = X + m22 v r - (X_u + X_u|u| |u|) u

@@ -192,7 +192,10 @@ def _convert(path: str, tp: Any, f: _Field, value: Any, err: type[WireError], to
             if len(value) != len(targs):
                 raise err("wrong_length", f"{path}: expected {len(targs)} items, got {len(value)}")
             elem_types = list(targs)
-        items = [_convert(f"{path}[{i}]", t, f, v, err, to_wire) for i, (t, v) in enumerate(zip(elem_types, value, strict=True))]
+        items = [
+            _convert(f"{path}[{i}]", t, f, v, err, to_wire)
+            for i, (t, v) in enumerate(zip(elem_types, value, strict=True))
+        ]
         return items if to_wire else tuple(items)
     if isinstance(tp, type) and issubclass(tp, Struct):
         if to_wire:
@@ -560,9 +563,13 @@ def _unpack(tp: Any, v: Any, path: str) -> Any:
 def _unpack_struct(cls: type, items: Any, prefix: str) -> dict[str, Any]:
     fields = _fields(cls)
     if not isinstance(items, list):
-        raise DecodeError("wrong_type", f"{prefix.rstrip('.') or cls.__name__}: expected an array for {cls.__name__}")
+        raise DecodeError(
+            "wrong_type", f"{prefix.rstrip('.') or cls.__name__}: expected an array for {cls.__name__}"
+        )
     if len(items) > len(fields):
-        raise DecodeError("unknown_field", f"{prefix}[{len(fields)}]: {cls.__name__} has {len(fields)} fields")
+        raise DecodeError(
+            "unknown_field", f"{prefix}[{len(fields)}]: {cls.__name__} has {len(fields)} fields"
+        )
     return {f.name: _unpack(f.tp, v, f"{prefix}{f.name}") for f, v in zip(fields, items, strict=False)}
 
 

@@ -60,10 +60,19 @@ def valid(cls: type[Struct]) -> st.SearchStrategy[Any]:
 
 
 _bad_scalars = st.one_of(
-    st.just(math.nan), st.just(math.inf), st.just(-math.inf), st.just(1e300), st.just(-1e300),
-    st.integers(-(2**63), 2**63 - 1), st.text(max_size=8), st.binary(max_size=8), st.none(), st.booleans(),
-    st.lists(st.integers(-1000, 1000), max_size=3), st.dictionaries(st.text(max_size=3), st.integers(-9, 9), max_size=2),
-)  # fmt: skip
+    st.just(math.nan),
+    st.just(math.inf),
+    st.just(-math.inf),
+    st.just(1e300),
+    st.just(-1e300),
+    st.integers(-(2**63), 2**63 - 1),
+    st.text(max_size=8),
+    st.binary(max_size=8),
+    st.none(),
+    st.booleans(),
+    st.lists(st.integers(-1000, 1000), max_size=3),
+    st.dictionaries(st.text(max_size=3), st.integers(-9, 9), max_size=2),
+)
 
 
 @st.composite

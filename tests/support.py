@@ -85,11 +85,15 @@ def bus_config(router: Router, prefix: str, vehicle: str = "auv0") -> BusConfig:
 
 def service_args(router: Router, prefix: str, vehicle: str = "auv0") -> list[str]:
     return [
-        "--set", f'bus.connect=["{router.endpoint}"]',
-        "--set", f'bus.key_prefix="{prefix}"',
-        "--set", f'bus.vehicle_id="{vehicle}"',
-        "--set", "metrics_port=0",
-    ]  # fmt: skip
+        "--set",
+        f'bus.connect=["{router.endpoint}"]',
+        "--set",
+        f'bus.key_prefix="{prefix}"',
+        "--set",
+        f'bus.vehicle_id="{vehicle}"',
+        "--set",
+        "metrics_port=0",
+    ]
 
 
 @dataclass

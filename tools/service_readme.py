@@ -54,8 +54,13 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 
 SECTIONS = ("What it is", "Inputs", "Outputs", "Config", "Metrics", "Failure behaviour")
-BLOCKS = {"inputs": "Inputs", "outputs": "Outputs", "config": "Config", "metrics": "Metrics",
-          "lifecycle": "Failure behaviour"}
+BLOCKS = {
+    "inputs": "Inputs",
+    "outputs": "Outputs",
+    "config": "Config",
+    "metrics": "Metrics",
+    "lifecycle": "Failure behaviour",
+}
 PLACEHOLDER = "(to be written)"
 BLOCK_RE = re.compile(r"<!-- generated:(?P<name>[a-z_]+) -->\n(?P<body>.*?)<!-- /generated -->", re.S)
 
@@ -64,13 +69,46 @@ OUT_CALLS = {"publisher", "publish", "publish_raw"}
 
 # Unit suffixes of field names (the last `_` part), as the project spells them.
 UNITS = {
-    "s": "s", "ms": "ms", "us": "µs", "ns": "ns", "m": "m", "mm": "mm", "cm": "cm", "km": "km",
-    "hz": "Hz", "khz": "kHz", "mhz": "MHz", "px": "px", "pixels": "px", "ntu": "NTU", "deg": "deg",
-    "rad": "rad", "grad": "grad", "mps": "m/s", "mps2": "m/s²", "radps": "rad/s", "radps2": "rad/s²",
-    "degps": "deg/s", "nm": "N·m", "kg": "kg", "kgpm3": "kg/m³", "hpa": "hPa", "pa": "Pa", "wh": "Wh",
-    "ah": "Ah", "bytes": "bytes", "kb": "kB", "bps": "bit/s", "kbps": "kbit/s", "db": "dB", "pct": "%",
-    "ppt": "‰", "dn": "DN", "chars": "characters", "steps": "steps",
-}  # fmt: skip
+    "s": "s",
+    "ms": "ms",
+    "us": "µs",
+    "ns": "ns",
+    "m": "m",
+    "mm": "mm",
+    "cm": "cm",
+    "km": "km",
+    "hz": "Hz",
+    "khz": "kHz",
+    "mhz": "MHz",
+    "px": "px",
+    "pixels": "px",
+    "ntu": "NTU",
+    "deg": "deg",
+    "rad": "rad",
+    "grad": "grad",
+    "mps": "m/s",
+    "mps2": "m/s²",
+    "radps": "rad/s",
+    "radps2": "rad/s²",
+    "degps": "deg/s",
+    "nm": "N·m",
+    "kg": "kg",
+    "kgpm3": "kg/m³",
+    "hpa": "hPa",
+    "pa": "Pa",
+    "wh": "Wh",
+    "ah": "Ah",
+    "bytes": "bytes",
+    "kb": "kB",
+    "bps": "bit/s",
+    "kbps": "kbit/s",
+    "db": "dB",
+    "pct": "%",
+    "ppt": "‰",
+    "dn": "DN",
+    "chars": "characters",
+    "steps": "steps",
+}
 # One-letter suffixes that are a unit only beside the word that says so (`rays_v` is no voltage).
 CONTEXT_UNITS = {
     "v": ("V", {"battery", "voltage", "cell"}),
@@ -207,7 +245,9 @@ class _Resolver:
             elif isinstance(node, ast.Import):
                 self.aliases |= {a.asname for a in node.names if a.name == "shared.keys" and a.asname}
         self.module_scope = _Scope()
-        _collect(self.module_scope, [n for n in tree.body if not isinstance(n, (ast.FunctionDef, ast.ClassDef))])
+        _collect(
+            self.module_scope, [n for n in tree.body if not isinstance(n, (ast.FunctionDef, ast.ClassDef))]
+        )
         self._depth = 0
 
     def resolve(self, node: ast.AST, scope: _Scope) -> list[tuple[Any, tuple[str, ...]]]:
@@ -316,7 +356,9 @@ def _function_of(node: ast.AST, parents: dict[ast.AST, ast.AST]) -> ast.AST | No
     return p
 
 
-def _io_rows(obj: Any, conds: tuple[str, ...], method: str, call: ast.Call, code: str, keys_mod: Any) -> list[Io]:
+def _io_rows(
+    obj: Any, conds: tuple[str, ...], method: str, call: ast.Call, code: str, keys_mod: Any
+) -> list[Io]:
     Topic, Delivery = keys_mod.Topic, keys_mod.Delivery
     when = " and ".join(f"`{c}`" for c in conds)
     if isinstance(obj, (tuple, list)):
@@ -334,7 +376,9 @@ def _io_rows(obj: Any, conds: tuple[str, ...], method: str, call: ast.Call, code
                     if chosen is not None and chosen is not obj.delivery:
                         delivery = f"{chosen.value} (topic: {obj.delivery.value})"
         name = next((n for n, v in vars(keys_mod).items() if v is obj and n.isupper()), "")
-        return [Io(obj.template, name, f"`{obj.msg.__name__}`", delivery, obj.doc, _doc_line(obj.msg), when, code)]
+        return [
+            Io(obj.template, name, f"`{obj.msg.__name__}`", delivery, obj.doc, _doc_line(obj.msg), when, code)
+        ]
     if isinstance(obj, str) and "{v}" in obj:
         name = next((n for n, v in vars(keys_mod).items() if v == obj and n.isupper()), "")
         return [Io(obj, name, "raw bytes (any topic under it)", "raw bytes", "", "", when, code)]
@@ -380,8 +424,11 @@ def scan_io(name: str, root: Path = REPO) -> IoScan:
                 continue
             scope = scopes[fn if fn is not None else tree]
             conds = _conditions(node, parents)
-            rows = [r for o, c in resolver.resolve(node.args[0], scope)
-                    for r in _io_rows(o, conds + c, method, node, f"{where}: {method}", keys_mod)]  # fmt: skip
+            rows = [
+                r
+                for o, c in resolver.resolve(node.args[0], scope)
+                for r in _io_rows(o, conds + c, method, node, f"{where}: {method}", keys_mod)
+            ]
             if not rows:
                 unresolved.append(f"{_rel(path, root)}:{node.lineno}: {ast.unparse(node)[:100]}")
             (inputs if method in IN_CALLS else outputs).extend(rows)
@@ -406,7 +453,13 @@ def _merge(rows: list[Io]) -> list[Io]:
         if m is None:
             merged[k] = r
             continue
-        when = "" if not (m.when and r.when) else m.when if r.when in m.when.split(" or ") else f"{m.when} or {r.when}"
+        when = (
+            ""
+            if not (m.when and r.when)
+            else m.when
+            if r.when in m.when.split(" or ")
+            else f"{m.when} or {r.when}"
+        )
         code = m.code if r.code in m.code.split("; ") else f"{m.code}; {r.code}"
         merged[k] = dataclasses.replace(m, when=when, code=code)
     return sorted(merged.values(), key=lambda r: (r.key.startswith("@"), r.key, r.delivery))
@@ -451,7 +504,11 @@ def _run_service_call(name: str, root: Path) -> tuple[ast.Call, types.ModuleType
         except SyntaxError:
             continue
         for node in ast.walk(tree):
-            if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "run_service":
+            if (
+                isinstance(node, ast.Call)
+                and isinstance(node.func, ast.Name)
+                and node.func.id == "run_service"
+            ):
                 return node, importlib.import_module(".".join(path.relative_to(root).with_suffix("").parts))
     return None
 
@@ -496,7 +553,11 @@ def field_comment(cls: type, field_name: str) -> str:
         if not (isinstance(node, ast.ClassDef) and node.name == owner.__name__):
             continue
         for stmt in node.body:
-            if isinstance(stmt, ast.AnnAssign) and isinstance(stmt.target, ast.Name) and stmt.target.id == field_name:
+            if (
+                isinstance(stmt, ast.AnnAssign)
+                and isinstance(stmt.target, ast.Name)
+                and stmt.target.id == field_name
+            ):
                 end = stmt.end_lineno or stmt.lineno
                 trailing = [comments[i] for i in range(stmt.lineno, end + 1) if i in comments]
                 if trailing:
@@ -594,8 +655,13 @@ def _default(f: dataclasses.Field[Any]) -> Any:
     return dataclasses.MISSING
 
 
-def config_fields(cls: type, prefix: str = "", defaults: Any = None, seen: dict[type, str] | None = None,
-                  skip: frozenset[str] = frozenset()) -> list[Field]:  # fmt: skip
+def config_fields(
+    cls: type,
+    prefix: str = "",
+    defaults: Any = None,
+    seen: dict[type, str] | None = None,
+    skip: frozenset[str] = frozenset(),
+) -> list[Field]:
     """Every field, nested dataclasses flattened (`a.b`) with the defaults of their default instance;
     an optional table (`X | None`, unset) met a second time refers to the first one's rows."""
     seen = {} if seen is None else seen
@@ -622,10 +688,26 @@ def config_fields(cls: type, prefix: str = "", defaults: Any = None, seen: dict[
             default = "none" if value is None else "required"
             kind = f"table ({nested.__name__})" + (" \\| none" if value is None else "")
             if nested in seen:
-                out.append(Field(key, kind, default, "", "; ".join(x for x in (comment, f"fields as `{seen[nested]}.*`") if x)))
+                out.append(
+                    Field(
+                        key,
+                        kind,
+                        default,
+                        "",
+                        "; ".join(x for x in (comment, f"fields as `{seen[nested]}.*`") if x),
+                    )
+                )
             else:
                 seen[nested] = key
-                out.append(Field(key, kind, default, "", "; ".join(x for x in (comment, "when set, the fields below") if x)))
+                out.append(
+                    Field(
+                        key,
+                        kind,
+                        default,
+                        "",
+                        "; ".join(x for x in (comment, "when set, the fields below") if x),
+                    )
+                )
                 out += config_fields(nested, key + ".", None, seen)
     return out
 
@@ -644,8 +726,11 @@ def _cli_options(name: str, root: Path) -> list[Field]:
         tree = _parse(path)
         module = importlib.import_module(".".join(path.relative_to(root).with_suffix("").parts))
         for node in ast.walk(tree):
-            if not (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
-                    and node.func.attr == "add_argument"):  # fmt: skip
+            if not (
+                isinstance(node, ast.Call)
+                and isinstance(node.func, ast.Attribute)
+                and node.func.attr == "add_argument"
+            ):
                 continue
             flags = [a.value for a in node.args if isinstance(a, ast.Constant) and isinstance(a.value, str)]
             kw = {k.arg: k.value for k in node.keywords if k.arg}
@@ -657,8 +742,15 @@ def _cli_options(name: str, root: Path) -> list[Field]:
                 default = "false" if action == "store_true" else "none"
             if action == "append":
                 default += " (repeatable)"
-            out.append(Field(", ".join(flags), "flag" if action.startswith("store_") else "text", default, "",
-                             _literal_text(kw["help"], module, quote=False) if "help" in kw else ""))  # fmt: skip
+            out.append(
+                Field(
+                    ", ".join(flags),
+                    "flag" if action.startswith("store_") else "text",
+                    default,
+                    "",
+                    _literal_text(kw["help"], module, quote=False) if "help" in kw else "",
+                )
+            )
     return out
 
 
@@ -688,8 +780,11 @@ def config_block(name: str, root: Path = REPO) -> str:
         options = _cli_options(name, root)
         if not options:
             return "No configuration: the service takes none.\n"
-        lines = [f"No config dataclass: `{name}` takes command-line options.\n", "| option | kind | default | meaning |",
-                 "| --- | --- | --- | --- |"]  # fmt: skip
+        lines = [
+            f"No config dataclass: `{name}` takes command-line options.\n",
+            "| option | kind | default | meaning |",
+            "| --- | --- | --- | --- |",
+        ]
         lines += [f"| `{o.key}` | {o.type} | `{o.default}` | {_cell(o.meaning)} |" for o in options]
         return "\n".join(lines) + "\n"
     base = importlib.import_module("shared.config").ServiceConfig
@@ -700,8 +795,13 @@ def config_block(name: str, root: Path = REPO) -> str:
         common = frozenset(n for n in base_defaults if own.get(n) == base_defaults[n])
     common_rows = config_fields(base) if common else []
     # The service's own fields refer to a table of the common ones (`bus.*`) rather than repeat it.
-    seen = {t: k for f in dataclasses.fields(base) if f.name in common
-            for t, k in [(_dataclass_of(typing.get_type_hints(base).get(f.name)), f.name)] if t is not None}  # fmt: skip
+    seen = {
+        t: k
+        for f in dataclasses.fields(base)
+        if f.name in common
+        for t, k in [(_dataclass_of(typing.get_type_hints(base).get(f.name)), f.name)]
+        if t is not None
+    }
     text = (
         f"`{cls.__name__}` ({cls.__module__.replace('.', '/')}.py). Set in a TOML file (`[{name}]` table, "
         f"`--config`), the environment (`UVLA_{name.upper()}__FIELD`, `__` between nested tables) or "
@@ -710,8 +810,10 @@ def config_block(name: str, root: Path = REPO) -> str:
     text += _field_table(config_fields(cls, seen=seen, skip=common))
     if common:
         rows = [r for r in common_rows if r.key.split(".")[0] in common]
-        text += (f"\n<details><summary>Fields every service has (<code>ServiceConfig</code>, "
-                 f"shared/config.py)</summary>\n\n{_field_table(rows)}\n</details>\n")  # fmt: skip
+        text += (
+            f"\n<details><summary>Fields every service has (<code>ServiceConfig</code>, "
+            f"shared/config.py)</summary>\n\n{_field_table(rows)}\n</details>\n"
+        )
     return text
 
 
@@ -741,7 +843,10 @@ def _imports(path: Path, root: Path) -> frozenset[Path]:
         if parts[0] not in ("shared", "services"):
             continue
         for i in range(1, len(parts) + 1):
-            for candidate in (root.joinpath(*parts[:i]).with_suffix(".py"), root.joinpath(*parts[:i], "__init__.py")):
+            for candidate in (
+                root.joinpath(*parts[:i]).with_suffix(".py"),
+                root.joinpath(*parts[:i], "__init__.py"),
+            ):
                 if candidate.is_file():
                     out.add(candidate)
     return frozenset(out)
@@ -784,7 +889,8 @@ def metrics_block(name: str, root: Path = REPO) -> str:
     if loaded:
         text += "\nFrom the modules it imports:\n\n" + table(loaded)
     text += (
-        "\nEvery service process also has " + ", ".join(f"`{m.name}`" for m in common)
+        "\nEvery service process also has "
+        + ", ".join(f"`{m.name}`" for m in common)
         + " (shared/metrics.py; all in docs/metrics.md), on `metrics_port` (`/metrics`; -1: none).\n"
     )
     return text
@@ -796,9 +902,15 @@ def metrics_block(name: str, root: Path = REPO) -> str:
 def lifecycle_block(name: str, root: Path = REPO) -> str:
     found = _run_service_call(name, root)
     if found is None:
-        return f"`{name}` does not use `run_service`: its own `main()` handles signals and exit codes (above).\n"
+        return (
+            f"`{name}` does not use `run_service`: its own `main()` handles signals and exit codes (above).\n"
+        )
     call, module = found
-    factory = getattr(module, call.args[2].id, None) if len(call.args) > 2 and isinstance(call.args[2], ast.Name) else None
+    factory = (
+        getattr(module, call.args[2].id, None)
+        if len(call.args) > 2 and isinstance(call.args[2], ast.Name)
+        else None
+    )
     serve = any(k.arg == "serve" for k in call.keywords)
     closes = callable(getattr(factory, "close", None))
     lines = [
@@ -811,8 +923,10 @@ def lifecycle_block(name: str, root: Path = REPO) -> str:
         lines.append("- its HTTP side starts before the bus, so it serves while the router is unreachable;")
     lines += [
         "- no router reachable: it logs `waiting for the router` (again every 30 s) and waits"
-        " (`bus.connect_timeout_ms = -1`; with a timeout it exits 1, `bus unavailable`); a signal still stops it at once;",
-        "- SIGINT / SIGTERM: a clean stop, exit 0" + (", after its `close()`" if closes else "")
+        " (`bus.connect_timeout_ms = -1`; with a timeout it exits 1, `bus unavailable`);"
+        " a signal still stops it at once;",
+        "- SIGINT / SIGTERM: a clean stop, exit 0"
+        + (", after its `close()`" if closes else "")
         + ", the Zenoh session closed; a third signal exits 1 at once; with `watch_parent` it also stops when"
         " its launcher dies;",
         "- an unhandled error is logged (`service failed`) and exits 1; its liveliness token goes with the"
@@ -852,7 +966,9 @@ def stale_keys(text: str) -> list[str]:
     prose = BLOCK_RE.sub("", text)
     known = _key_suffixes()
     heads = {k.split("/")[0] for k in known} - {"{v}"}
-    return sorted({w for w in _KEY_WORD.findall(prose) if w.split("/")[0] in heads and not _matches(w, known)})
+    return sorted(
+        {w for w in _KEY_WORD.findall(prose) if w.split("/")[0] in heads and not _matches(w, known)}
+    )
 
 
 # --- the README -------------------------------------------------------------------------------------
@@ -889,13 +1005,17 @@ def update(text: str, generated: dict[str, str]) -> str:
     """The README with its generated blocks rewritten; a missing block goes under its heading (or
     into a new section at the end)."""
     found = {m.group("name") for m in BLOCK_RE.finditer(text)}
-    text = BLOCK_RE.sub(lambda m: _wrap(m.group("name"), generated.get(m.group("name"), m.group("body"))), text)
+    text = BLOCK_RE.sub(
+        lambda m: _wrap(m.group("name"), generated.get(m.group("name"), m.group("body"))), text
+    )
     for block, section in BLOCKS.items():
         if block in found or block not in generated:
             continue
         heading = re.search(rf"^## {re.escape(section)}[ \t]*\n", text, re.M)
         if heading:
-            text = text[: heading.end()] + "\n" + _wrap(block, generated[block]) + "\n" + text[heading.end() :]
+            text = (
+                text[: heading.end()] + "\n" + _wrap(block, generated[block]) + "\n" + text[heading.end() :]
+            )
         else:
             text = text.rstrip("\n") + f"\n\n## {section}\n\n" + _wrap(block, generated[block]) + "\n"
     return text
@@ -926,7 +1046,9 @@ def problems(name: str, root: Path = REPO, generated: dict[str, str] | None = No
         if block not in present:
             out.append(f"{rel}: no generated '{block}' block")
         elif present[block] != body:
-            diff = difflib.unified_diff(present[block].splitlines(), body.splitlines(), "README", "code", lineterm="", n=0)
+            diff = difflib.unified_diff(
+                present[block].splitlines(), body.splitlines(), "README", "code", lineterm="", n=0
+            )
             shown = "\n".join(f"    {line}" for line in list(diff)[2:14])
             out.append(f"{rel}: the '{block}' block differs from the code (run --write):\n{shown}")
     return out
@@ -935,8 +1057,12 @@ def problems(name: str, root: Path = REPO, generated: dict[str, str] | None = No
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m tools.service_readme", description=__doc__.split("\n\n")[0])
     mode = p.add_mutually_exclusive_group(required=True)
-    mode.add_argument("--write", action="store_true", help="rewrite the generated blocks (skeletons for new services)")
-    mode.add_argument("--check", action="store_true", help="exit 1 if any README is missing, misshapen or stale")
+    mode.add_argument(
+        "--write", action="store_true", help="rewrite the generated blocks (skeletons for new services)"
+    )
+    mode.add_argument(
+        "--check", action="store_true", help="exit 1 if any README is missing, misshapen or stale"
+    )
     p.add_argument("services", nargs="*", help="only these services (default: all)")
     args = p.parse_args(argv)
     names = args.services or service_names()

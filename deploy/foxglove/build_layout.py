@@ -38,49 +38,82 @@ def series(value: str, label: str) -> fl.PlotSeries:
 def layout(vehicle: str = "auv0") -> dict[str, Any]:
     t = FoxgloveTopics.of(vehicle)
     three_d = fl.ThreeDeeConfig(
-        follow_tf=base_frame(vehicle), follow_mode="follow-position", fixed_frame=WORLD_FRAME,
-        camera_state=fl.ThreeDeeCameraState(distance=14.0, perspective=True, phi=55.0, theta_offset=-90.0,
-                                            target=[0.0, 0.0, 0.0], target_offset=[0.0, 0.0, 0.0],
-                                            target_orientation=[0.0, 0.0, 0.0, 1.0], fovy=45.0, near=0.05, far=500.0),
+        follow_tf=base_frame(vehicle),
+        follow_mode="follow-position",
+        fixed_frame=WORLD_FRAME,
+        camera_state=fl.ThreeDeeCameraState(
+            distance=14.0,
+            perspective=True,
+            phi=55.0,
+            theta_offset=-90.0,
+            target=[0.0, 0.0, 0.0],
+            target_offset=[0.0, 0.0, 0.0],
+            target_orientation=[0.0, 0.0, 0.0, 1.0],
+            fovy=45.0,
+            near=0.05,
+            far=500.0,
+        ),
         transforms=fl.BaseRendererTransforms(show_label=True, axis_size=0.3, enable_preloading=True),
         topics={
             t.scene: fl.BaseRendererSceneUpdateTopicSettings(visible=True),
-            t.pose: fl.BaseRendererPoseTopicSettings(visible=True, type="arrow", arrow_scale=[0.6, 0.15, 0.15]),
+            t.pose: fl.BaseRendererPoseTopicSettings(
+                visible=True, type="arrow", arrow_scale=[0.6, 0.15, 0.15]
+            ),
             t.trail: fl.BaseRendererPosesTopicSettings(visible=True, type="line", line_width=0.04),
             t.raw_calibration: fl.BaseRendererCameraTopicSettings(visible=True),
         },
-    )  # fmt: skip
+    )
     image = lambda topic, calibration: fl.ImageConfig(  # noqa: E731
-        image_mode=fl.ImageModeConfig(image_topic=topic, calibration_topic=calibration))
-    control = fl.PlotConfig(paths=[
-        series(f"{t.control}.surge_ref_mps", "surge reference (m/s)"),
-        series(f"{t.control}.surge_mps", "surge (m/s)"),
-        series(f"{t.control}.yaw_rate_ref_radps", "yaw-rate reference (rad/s)"),
-        series(f"{t.control}.yaw_rate_radps", "yaw rate (rad/s)"),
-    ], show_legend=True, legend_display="floating")  # fmt: skip
-    thrust = fl.PlotConfig(paths=[
-        series(f"{t.thrust}.force.x", "surge force (N)"),
-        series(f"{t.thrust}.force.y", "sway force, left (N)"),
-        series(f"{t.thrust}.torque.z", "yaw torque, CCW (N m)"),
-    ], show_legend=True, legend_display="floating")  # fmt: skip
+        image_mode=fl.ImageModeConfig(image_topic=topic, calibration_topic=calibration)
+    )
+    control = fl.PlotConfig(
+        paths=[
+            series(f"{t.control}.surge_ref_mps", "surge reference (m/s)"),
+            series(f"{t.control}.surge_mps", "surge (m/s)"),
+            series(f"{t.control}.yaw_rate_ref_radps", "yaw-rate reference (rad/s)"),
+            series(f"{t.control}.yaw_rate_radps", "yaw rate (rad/s)"),
+        ],
+        show_legend=True,
+        legend_display="floating",
+    )
+    thrust = fl.PlotConfig(
+        paths=[
+            series(f"{t.thrust}.force.x", "surge force (N)"),
+            series(f"{t.thrust}.force.y", "sway force, left (N)"),
+            series(f"{t.thrust}.torque.z", "yaw torque, CCW (N m)"),
+        ],
+        show_legend=True,
+        legend_display="floating",
+    )
     log = fl.LogConfig(topic_to_render=t.log, min_log_level=1, show_name=True, show_time=True)
     panels = {
         "3D!uvla": cfg(three_d),
         "Image!raw": cfg(image(t.raw_image, t.raw_calibration)) | {"title": "camera (raw)"},
-        "Image!enhanced": cfg(image(t.enhanced_image, t.enhanced_calibration)) | {"title": "camera (enhanced)"},
+        "Image!enhanced": cfg(image(t.enhanced_image, t.enhanced_calibration))
+        | {"title": "camera (enhanced)"},
         "RosOut!log": cfg(log) | {"title": "decisions and reasoning"},
         "Plot!velocity": cfg(control) | {"title": "velocity reference vs measured"},
         "Plot!thrust": cfg(thrust) | {"title": "thrust wrench"},
     }
     mosaic = {
-        "direction": "row", "splitPercentage": 55,
+        "direction": "row",
+        "splitPercentage": 55,
         "first": {"direction": "column", "splitPercentage": 62, "first": "3D!uvla", "second": "RosOut!log"},
-        "second": {"direction": "column", "splitPercentage": 50,
-                   "first": {"direction": "row", "first": "Image!raw", "second": "Image!enhanced"},
-                   "second": {"direction": "column", "first": "Plot!velocity", "second": "Plot!thrust"}},
-    }  # fmt: skip
-    return {"configById": panels, "globalVariables": {}, "userNodes": {}, "linkedGlobalVariables": [],
-            "playbackConfig": {"speed": 1.0}, "layout": mosaic}  # fmt: skip
+        "second": {
+            "direction": "column",
+            "splitPercentage": 50,
+            "first": {"direction": "row", "first": "Image!raw", "second": "Image!enhanced"},
+            "second": {"direction": "column", "first": "Plot!velocity", "second": "Plot!thrust"},
+        },
+    }
+    return {
+        "configById": panels,
+        "globalVariables": {},
+        "userNodes": {},
+        "linkedGlobalVariables": [],
+        "playbackConfig": {"speed": 1.0},
+        "layout": mosaic,
+    }
 
 
 def render(vehicle: str = "auv0") -> str:

@@ -46,9 +46,13 @@ PilotFailsafe = Literal["neutral", "disarm"]
 
 # Default stream intervals before anyone asks (ArduSub's SRn_* defaults are a few Hz).
 DEFAULT_INTERVALS_S: dict[str, float] = {
-    "HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "ATTITUDE": 0.25, "LOCAL_POSITION_NED": 0.25,
-    "VFR_HUD": 0.25, "SCALED_PRESSURE2": 0.25,
-}  # fmt: skip
+    "HEARTBEAT": 1.0,
+    "SYS_STATUS": 1.0,
+    "ATTITUDE": 0.25,
+    "LOCAL_POSITION_NED": 0.25,
+    "VFR_HUD": 0.25,
+    "SCALED_PRESSURE2": 0.25,
+}
 HEADING_HOLD_DELAY_S = 0.25  # ArduSub: 250 ms to slow down before the heading is held
 HEADING_P = 2.0  # rad/s of yaw-rate target per rad of heading error while the heading is held
 FAILSAFE_TEXTS: dict[str, str] = {
@@ -86,7 +90,9 @@ class AutopilotSettings:
 
     def validate(self) -> None:
         if self.start_mode not in ardusub.MODES:
-            raise ValueError(f"start_mode: {self.start_mode!r} is not an ArduSub mode ({', '.join(ardusub.MODES)})")
+            raise ValueError(
+                f"start_mode: {self.start_mode!r} is not an ArduSub mode ({', '.join(ardusub.MODES)})"
+            )
         if self.failsafe and self.failsafe not in FAILSAFE_TEXTS:
             raise ValueError(f"failsafe: {self.failsafe!r} is not one of {sorted(FAILSAFE_TEXTS)}")
         if not 0.1 <= self.pilot_timeout_s <= 30.0:
@@ -124,8 +130,17 @@ def _wrap(a: float) -> float:
 class ArduSubEmulator:
     """The emulated autopilot and vehicle. Times are ns on the caller's clock."""
 
-    def __init__(self, settings: AutopilotSettings, vehicle: VehicleParams, scenario: Scenario, seed: int | None,
-                 *, period_s: float = 0.02, internal_dt_s: float = 0.005, now_ns: int = 0) -> None:  # fmt: skip
+    def __init__(
+        self,
+        settings: AutopilotSettings,
+        vehicle: VehicleParams,
+        scenario: Scenario,
+        seed: int | None,
+        *,
+        period_s: float = 0.02,
+        internal_dt_s: float = 0.005,
+        now_ns: int = 0,
+    ) -> None:
         settings.validate()
         self.s = settings
         self.sim = Simulator(vehicle, internal_dt_s=internal_dt_s, autopilot=True)
@@ -219,7 +234,9 @@ class ArduSubEmulator:
             return mavlink.MAV_RESULT_ACCEPTED
         if self.armed:
             return mavlink.MAV_RESULT_ACCEPTED
-        reason = self.s.refuse_arming or (f"{sorted(self.failsafes)[0]} failsafe active" if self.failsafes else "")
+        reason = self.s.refuse_arming or (
+            f"{sorted(self.failsafes)[0]} failsafe active" if self.failsafes else ""
+        )
         if reason:
             self._text(mavlink.MAV_SEVERITY_CRITICAL, f"PreArm: {reason}")
             return mavlink.MAV_RESULT_FAILED
@@ -374,17 +391,24 @@ class ArduSubEmulator:
             x, y, z = st.position_m
             return mavlink.MAVLink_local_position_ned_message(t_ms, x, y, z, *(float(v) for v in v_ned))
         if name == "SCALED_PRESSURE2":
-            press = ardusub.pressure_at_depth_hpa(st.position_m[2], self.s.surface_pressure_hpa,
-                                                  self.s.water_density_kgpm3)  # fmt: skip
-            return mavlink.MAVLink_scaled_pressure2_message(t_ms, press, press - self.s.surface_pressure_hpa, 1500, 0)
+            press = ardusub.pressure_at_depth_hpa(
+                st.position_m[2], self.s.surface_pressure_hpa, self.s.water_density_kgpm3
+            )
+            return mavlink.MAVLink_scaled_pressure2_message(
+                t_ms, press, press - self.s.surface_pressure_hpa, 1500, 0
+            )
         if name == "VFR_HUD":
             v_ned = self.velocity_ned()
             heading = int(math.degrees(st.euler_rad[2])) % 360
             throttle = int(abs(self.applied[2]) * 100)
             return mavlink.MAVLink_vfr_hud_message(
-                float(np.hypot(v_ned[0], v_ned[1])), float(np.hypot(v_ned[0], v_ned[1])), heading, throttle,
-                -st.position_m[2], float(-v_ned[2]),
-            )  # fmt: skip
+                float(np.hypot(v_ned[0], v_ned[1])),
+                float(np.hypot(v_ned[0], v_ned[1])),
+                heading,
+                throttle,
+                -st.position_m[2],
+                float(-v_ned[2]),
+            )
         if name == "SYS_STATUS":
             v, pct = self.battery()
             sensors = mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
@@ -421,9 +445,18 @@ class ArduSubEmulator:
 
 def rotation_ned_from_body(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """ZYX Euler angles -> the body (FRD) to NED rotation."""
-    cr, sr, cp, sp, cy, sy = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
-    return np.array([
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ])  # fmt: skip
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(roll),
+        math.sin(roll),
+        math.cos(pitch),
+        math.sin(pitch),
+        math.cos(yaw),
+        math.sin(yaw),
+    )
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )

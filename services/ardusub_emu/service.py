@@ -32,7 +32,9 @@ log = logging.getLogger("uvla.ardusub_emu")
 
 RECEIVED = Counter("uvla_ardusub_emu_messages_total", "MAVLink messages received", ["type"])
 ACKS = Counter("uvla_ardusub_emu_command_acks_total", "COMMAND_ACKs sent", ["command", "result"])
-PILOT_FAILSAFES = Counter("uvla_ardusub_emu_pilot_failsafes_total", "Pilot-input failsafes (no MANUAL_CONTROL)")
+PILOT_FAILSAFES = Counter(
+    "uvla_ardusub_emu_pilot_failsafes_total", "Pilot-input failsafes (no MANUAL_CONTROL)"
+)
 ARMED = Gauge("uvla_ardusub_emu_armed", "1 while armed")
 NEUTRAL = Gauge("uvla_ardusub_emu_input_neutral", "1 while the applied pilot input is neutral")
 
@@ -71,16 +73,28 @@ class ArduSubEmuService:
         self.clock = clock
         scenario = load_scenario(config.scenario)
         self.emu = ArduSubEmulator(
-            config.autopilot, load_vehicle(config.vehicle), scenario, None if config.seed < 0 else config.seed,
-            period_s=config.period_s, internal_dt_s=config.internal_dt_s, now_ns=clock.now_ns(),
-        )  # fmt: skip
+            config.autopilot,
+            load_vehicle(config.vehicle),
+            scenario,
+            None if config.seed < 0 else config.seed,
+            period_s=config.period_s,
+            internal_dt_s=config.internal_dt_s,
+            now_ns=clock.now_ns(),
+        )
         self.wake = threading.Event()
         a = config.autopilot
         self.link = MavlinkLink(config.endpoint, a.system_id, a.component_id, self.wake)
         self._failsafe_seen = False
         self._neutral = True
-        log.info("emulated ArduSub up", extra={"endpoint": config.endpoint, "mode": a.start_mode,
-                                               "scenario": scenario.name, "position_source": a.position_source})
+        log.info(
+            "emulated ArduSub up",
+            extra={
+                "endpoint": config.endpoint,
+                "mode": a.start_mode,
+                "scenario": scenario.name,
+                "position_source": a.position_source,
+            },
+        )
 
     def _send(self, msgs: list[Any]) -> None:
         for m in msgs:
@@ -112,13 +126,17 @@ class ArduSubEmuService:
             self._neutral = neutral
             p = e.pilot
             age = None if p.received_ns is None else round((now - p.received_ns) / 1e9, 3)
-            log.debug("applied input " + ("neutral" if neutral else "active"),
-                     extra={"armed": e.armed, "pilot_failsafe": e.pilot_failsafe, "input_age_s": age})  # fmt: skip
+            log.debug(
+                "applied input " + ("neutral" if neutral else "active"),
+                extra={"armed": e.armed, "pilot_failsafe": e.pilot_failsafe, "input_age_s": age},
+            )
         if e.pilot_failsafe and not self._failsafe_seen:
             PILOT_FAILSAFES.inc()
             age = (now - e.pilot.received_ns) / 1e9 if e.pilot.received_ns is not None else None
-            log.warning("pilot input failsafe: input neutralised",
-                        extra={"input_age_s": age, "timeout_s": e.s.pilot_timeout_s})  # fmt: skip
+            log.warning(
+                "pilot input failsafe: input neutralised",
+                extra={"input_age_s": age, "timeout_s": e.s.pilot_timeout_s},
+            )
         self._failsafe_seen = e.pilot_failsafe
 
     def run(self, stop: threading.Event) -> None:

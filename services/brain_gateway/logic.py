@@ -48,27 +48,43 @@ def fit_plan(plan: Plan, limits: PlanLimits) -> Plan:
     the vehicle can act without it.
     """
     subs = tuple(
-        SubTask(instruction=clip(s.instruction, limits.max_instruction_chars), done_when=clip(s.done_when, limits.max_done_when_chars))
+        SubTask(
+            instruction=clip(s.instruction, limits.max_instruction_chars),
+            done_when=clip(s.done_when, limits.max_done_when_chars),
+        )
         for s in plan.sub_tasks[: limits.max_sub_tasks]
     )
     out = dataclasses.replace(
-        plan, sub_tasks=subs, reasoning=clip(plan.reasoning, limits.max_reasoning_chars), refusal=clip(plan.refusal, 600)
+        plan,
+        sub_tasks=subs,
+        reasoning=clip(plan.reasoning, limits.max_reasoning_chars),
+        refusal=clip(plan.refusal, 600),
     )
     reasoning_chars = len(out.reasoning)
     while len(encode(out)) > limits.max_plan_bytes and reasoning_chars > 0:
         reasoning_chars = reasoning_chars // 2 if reasoning_chars > 16 else 0
-        out = dataclasses.replace(out, reasoning=clip(plan.reasoning, reasoning_chars) if reasoning_chars else "")
+        out = dataclasses.replace(
+            out, reasoning=clip(plan.reasoning, reasoning_chars) if reasoning_chars else ""
+        )
     while len(encode(out)) > limits.max_plan_bytes and len(out.sub_tasks) > 1:
         # Still too big: drop the completion conditions, then the last sub-tasks (the vehicle re-plans).
         if any(s.done_when for s in out.sub_tasks):
-            out = dataclasses.replace(out, sub_tasks=tuple(SubTask(instruction=s.instruction) for s in out.sub_tasks))
+            out = dataclasses.replace(
+                out, sub_tasks=tuple(SubTask(instruction=s.instruction) for s in out.sub_tasks)
+            )
         else:
             out = dataclasses.replace(out, sub_tasks=out.sub_tasks[:-1])
     return out
 
 
 def plan_from_reply(
-    request: PlanRequest, *, reasoning: str, sub_tasks: tuple[SubTask, ...], refusal: str, model: str, stamp_ns: int
+    request: PlanRequest,
+    *,
+    reasoning: str,
+    sub_tasks: tuple[SubTask, ...],
+    refusal: str,
+    model: str,
+    stamp_ns: int,
 ) -> Plan:
     """The Plan message for a planner reply (a refusal or an empty plan is ok=False)."""
     ok = bool(sub_tasks) and not refusal
@@ -86,9 +102,14 @@ def plan_from_reply(
 
 def failed_plan(request: PlanRequest, why: str, model: str, stamp_ns: int) -> Plan:
     return Plan(
-        stamp_ns=stamp_ns, request_id=request.request_id, mission=request.mission[:MAX_MISSION_TEXT],
-        model=model[:256], ok=False, refusal=why, failed=True,  # not a refusal: the vehicle asks again
-    )  # fmt: skip
+        stamp_ns=stamp_ns,
+        request_id=request.request_id,
+        mission=request.mission[:MAX_MISSION_TEXT],
+        model=model[:256],
+        ok=False,
+        refusal=why,
+        failed=True,  # not a refusal: the vehicle asks again
+    )
 
 
 class AnsweredCache(Generic[T]):
@@ -161,17 +182,32 @@ def compact_plan(plan: Plan, specs: tuple[SubTaskSpec, ...] | None) -> PlanCompa
 
 def too_large(plan: Plan, size_b: int, delivery_s: float, profile: str) -> PlanCompact:
     why = f"{size_b} B, ~{delivery_s:.0f} s over {profile}" if math.isfinite(delivery_s) else f"{size_b} B"
-    return PlanCompact(stamp_ns=plan.stamp_ns, request_id=plan.request_id, mission_digest=mission_digest(plan.mission),
-                       status="too_large", refusal=clip_text(why, 64))  # fmt: skip
+    return PlanCompact(
+        stamp_ns=plan.stamp_ns,
+        request_id=plan.request_id,
+        mission_digest=mission_digest(plan.mission),
+        status="too_large",
+        refusal=clip_text(why, 64),
+    )
 
 
 def unknown_mission(req: PlanRequestCompact, stamp_ns: int) -> PlanCompact:
-    return PlanCompact(stamp_ns=stamp_ns, request_id=req.request_id, mission_digest=req.mission_digest,
-                       status="unknown_mission")  # fmt: skip
+    return PlanCompact(
+        stamp_ns=stamp_ns,
+        request_id=req.request_id,
+        mission_digest=req.mission_digest,
+        status="unknown_mission",
+    )
 
 
-def choose_form(plan: Plan, specs: tuple[SubTaskSpec, ...] | None, link: LinkState | None, *,
-                assume_wide: bool, deadline_s: float) -> Outgoing:  # fmt: skip
+def choose_form(
+    plan: Plan,
+    specs: tuple[SubTaskSpec, ...] | None,
+    link: LinkState | None,
+    *,
+    assume_wide: bool,
+    deadline_s: float,
+) -> Outgoing:
     """The form `plan` crosses `link` in (the shore's latest `link/state`; None: none seen yet).
 
     A wide link gets the full plan; a narrow one the compact form, or, from a planner that gave
@@ -241,5 +277,10 @@ def expand_request(req: PlanRequestCompact, texts: MissionTexts) -> PlanRequest 
     if text is None:
         return None
     progress = f"{req.steps} steps, {req.sub_tasks_done} sub-tasks of the last plan done" if req.steps else ""
-    return PlanRequest(stamp_ns=req.stamp_ns, request_id=req.request_id, mission=text[:MAX_MISSION_TEXT],
-                       reason=req.reason, progress=progress)  # fmt: skip
+    return PlanRequest(
+        stamp_ns=req.stamp_ns,
+        request_id=req.request_id,
+        mission=text[:MAX_MISSION_TEXT],
+        reason=req.reason,
+        progress=progress,
+    )

@@ -56,21 +56,28 @@ from shared.wire import DecodeError, decode
 log = logging.getLogger("uvla.brain_gateway")
 
 # Per vehicle (`uvla_vehicle`: the label name of shared/metrics.py; `vehicle` is a target label).
-PLANS = Counter("uvla_brain_gateway_plans_total", "Plan requests answered, by vehicle and outcome",
-                ["uvla_vehicle", "outcome"])  # fmt: skip
+PLANS = Counter(
+    "uvla_brain_gateway_plans_total",
+    "Plan requests answered, by vehicle and outcome",
+    ["uvla_vehicle", "outcome"],
+)
 PLAN_SECONDS = Histogram(
     "uvla_brain_gateway_plan_seconds",
     "Wall time from taking a plan request to its answer (model call included), by vehicle",
     ["uvla_vehicle"],
     buckets=(0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 120.0),
 )
-REJECTED = Counter("uvla_brain_gateway_rejected_total", "Plan requests turned away by the queue bounds, answered "
-                   "failed (the vehicle asks again)", ["uvla_vehicle", "reason"])  # fmt: skip
+REJECTED = Counter(
+    "uvla_brain_gateway_rejected_total",
+    "Plan requests turned away by the queue bounds, answered failed (the vehicle asks again)",
+    ["uvla_vehicle", "reason"],
+)
 QUEUED = Gauge("uvla_brain_gateway_queue_depth", "Plan requests waiting, by vehicle", ["uvla_vehicle"])
 PLAN_BYTES = Histogram(
-    "uvla_brain_gateway_plan_bytes", "Encoded size of the plans sent",
+    "uvla_brain_gateway_plan_bytes",
+    "Encoded size of the plans sent",
     buckets=(32, 64, 128, 256, 512, 1024, 2048, 4096, 8192),
-)  # fmt: skip
+)
 TRIMMED = Counter("uvla_brain_gateway_plans_trimmed_total", "Plans cut down to fit the link")
 FORMS = Counter("uvla_brain_gateway_plan_forms_total", "Plans sent, by the form they crossed in", ["form"])
 NOT_SENT = Counter(
@@ -79,7 +86,6 @@ NOT_SENT = Counter(
     "(prose only over a narrow link), unknown_mission (a compact request for a mission not known here)",
     ["reason"],
 )
-
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -113,12 +119,16 @@ class BrainGatewayConfig(ServiceConfig):
         if not 1 <= self.workers <= 64:
             raise ConfigError("workers: must be in [1, 64]")
         if self.max_queued_per_vehicle < 1 or self.max_queued < self.max_queued_per_vehicle:
-            raise ConfigError("max_queued_per_vehicle: must be >= 1, and max_queued >= max_queued_per_vehicle")
+            raise ConfigError(
+                "max_queued_per_vehicle: must be >= 1, and max_queued >= max_queued_per_vehicle"
+            )
         if self.max_vehicles < 1:
             raise ConfigError("max_vehicles: must be >= 1")
         lim = self.limits
         if lim.max_sub_tasks < 1 or lim.max_instruction_chars < 16 or lim.max_done_when_chars < 0:
-            raise ConfigError("limits: max_sub_tasks >= 1, max_instruction_chars >= 16, max_done_when_chars >= 0")
+            raise ConfigError(
+                "limits: max_sub_tasks >= 1, max_instruction_chars >= 16, max_done_when_chars >= 0"
+            )
         if lim.max_reasoning_chars < 0 or lim.max_plan_bytes < 256:
             raise ConfigError("limits: max_reasoning_chars >= 0, max_plan_bytes >= 256")
         if self.cache_size < 1:
@@ -160,8 +170,9 @@ class BrainGateway:
         self.links: dict[str, LinkState] = {}  # each vehicle's newest link state
         self.missions = MissionTexts(config.missions_kept)
         self.last_sent: Outgoing | None = None
-        self.queue: FairQueue[Request] = FairQueue(config.max_queued_per_vehicle, config.max_queued,
-                                                       config.max_vehicles)  # fmt: skip
+        self.queue: FairQueue[Request] = FairQueue(
+            config.max_queued_per_vehicle, config.max_queued, config.max_vehicles
+        )
         self._lock = threading.Lock()  # the queue, the caches and the counters, between workers
         self._caches: OrderedDict[str, AnsweredCache] = OrderedDict()
         self.last_plan_bytes = 0
@@ -195,12 +206,16 @@ class BrainGateway:
         finally:
             if self.config.participant:
                 now = self.clock.now_ns()
-                self._hold_pub(vehicle).put(lockstep.release(self.config.participant, "planned", stamp_ns=now))
+                self._hold_pub(vehicle).put(
+                    lockstep.release(self.config.participant, "planned", stamp_ns=now)
+                )
 
     def _publish(self, msg: Plan | PlanCompact, vehicle: str) -> None:
         if self.config.link_participant:
             now = self.clock.now_ns()
-            self._hold_pub(vehicle).put(lockstep.hold(self.config.link_participant, "downlink message", stamp_ns=now))
+            self._hold_pub(vehicle).put(
+                lockstep.hold(self.config.link_participant, "downlink message", stamp_ns=now)
+            )
         if isinstance(msg, Plan):
             self.bus.publisher(keys.SHORE_PLAN, vehicle=vehicle).put(msg)
         else:
@@ -211,16 +226,29 @@ class BrainGateway:
         plan = dataclasses.replace(answered.plan, stamp_ns=self.clock.now_ns())
         with self._lock:
             link = self.links.get(vehicle)
-        out = logic.choose_form(plan, answered.specs, link, assume_wide=self.config.assume_link == "wide",
-                                deadline_s=self.config.deadline_s)  # fmt: skip
+        out = logic.choose_form(
+            plan,
+            answered.specs,
+            link,
+            assume_wide=self.config.assume_link == "wide",
+            deadline_s=self.config.deadline_s,
+        )
         self._publish(out.message, vehicle)
         FORMS.labels(out.form).inc()
         PLAN_BYTES.observe(out.size_b)
         if out.reason in ("no_compact_form", "too_large_for_link"):
             NOT_SENT.labels("too_large_for_link" if out.refused_for_link else out.reason).inc()
-            log.warning("plan not sent as made", extra={"request_id": plan.request_id, "vehicle": vehicle,
-                                                        "reason": out.reason, "refused": out.refused_for_link,
-                                                        "bytes": out.size_b, "delivery_s": round(out.delivery_s, 1)})  # fmt: skip
+            log.warning(
+                "plan not sent as made",
+                extra={
+                    "request_id": plan.request_id,
+                    "vehicle": vehicle,
+                    "reason": out.reason,
+                    "refused": out.refused_for_link,
+                    "bytes": out.size_b,
+                    "delivery_s": round(out.delivery_s, 1),
+                },
+            )
         with self._lock:
             self.last_plan_bytes = out.size_b
             self.last_sent = out
@@ -232,8 +260,10 @@ class BrainGateway:
         if req is None:
             NOT_SENT.labels("unknown_mission").inc()
             PLANS.labels(vehicle, "unknown_mission").inc()
-            log.info("compact plan request for a mission not known here; asking for its text",
-                     extra={"request_id": creq.request_id, "vehicle": vehicle, "digest": creq.mission_digest})  # fmt: skip
+            log.info(
+                "compact plan request for a mission not known here; asking for its text",
+                extra={"request_id": creq.request_id, "vehicle": vehicle, "digest": creq.mission_digest},
+            )
             self._publish(logic.unknown_mission(creq, self.clock.now_ns()), vehicle)
             return
         self._handle(req, vehicle)
@@ -246,23 +276,32 @@ class BrainGateway:
         if cached is not None:
             self._send(cached, vehicle)
             PLANS.labels(vehicle, "repeat").inc()
-            log.info("repeated plan request answered from cache", extra={"request_id": req.request_id, "vehicle": vehicle})
+            log.info(
+                "repeated plan request answered from cache",
+                extra={"request_id": req.request_id, "vehicle": vehicle},
+            )
             return
         model = self.config.vlm.model
         specs: tuple[SubTaskSpec, ...] | None = None
         try:
             reply, chat = self.planner.plan(req.mission, req.snapshot, req.progress)
             plan = logic.plan_from_reply(
-                req, reasoning=reply.reasoning, sub_tasks=tuple(reply.sub_tasks), refusal=reply.refusal,
-                model=chat.model or model, stamp_ns=self.clock.now_ns(),
-            )  # fmt: skip
+                req,
+                reasoning=reply.reasoning,
+                sub_tasks=tuple(reply.sub_tasks),
+                refusal=reply.refusal,
+                model=chat.model or model,
+                stamp_ns=self.clock.now_ns(),
+            )
             specs = getattr(reply, "typed", None)
             outcome = "ok" if plan.ok else "refused"
         except VlmError as e:
             plan = logic.failed_plan(req, f"cloud model unavailable: {e.summary}", model, self.clock.now_ns())
             outcome = f"error_{e.kind}"
         except BadReply as e:
-            plan = logic.failed_plan(req, f"cloud model gave no valid plan ({e.kind})", model, self.clock.now_ns())
+            plan = logic.failed_plan(
+                req, f"cloud model gave no valid plan ({e.kind})", model, self.clock.now_ns()
+            )
             outcome = f"bad_reply_{e.kind}"
         except Exception:  # a planner bug still gets the vehicle an answer; it falls back on its own
             log.exception("planner failed")
@@ -272,8 +311,12 @@ class BrainGateway:
         if fitted != plan:
             TRIMMED.inc()
         if specs is not None and len(fitted.sub_tasks) != len(specs):
-            specs = specs[: len(fitted.sub_tasks)]  # the limits dropped the last sub-tasks: so does the compact form
-        self.bus.publisher(keys.SHORE_PLAN_RECORD, vehicle=vehicle).put(plan)  # the shore keeps the plan as made
+            specs = specs[
+                : len(fitted.sub_tasks)
+            ]  # the limits dropped the last sub-tasks: so does the compact form
+        self.bus.publisher(keys.SHORE_PLAN_RECORD, vehicle=vehicle).put(
+            plan
+        )  # the shore keeps the plan as made
         answered = _Answered(fitted, specs)
         out = self._send(answered, vehicle)
         with self._lock:
@@ -285,11 +328,18 @@ class BrainGateway:
         PLAN_SECONDS.labels(vehicle).observe(elapsed_s)
         log.info(
             "plan sent",
-            extra={"request_id": req.request_id, "vehicle": vehicle, "outcome": outcome,
-                   "sub_tasks": [s.instruction for s in fitted.sub_tasks], "refusal": fitted.refusal[:200],
-                   "form": out.form, "bytes": out.size_b, "delivery_s": round(out.delivery_s, 2),
-                   "elapsed_s": round(elapsed_s, 3)},
-        )  # fmt: skip
+            extra={
+                "request_id": req.request_id,
+                "vehicle": vehicle,
+                "outcome": outcome,
+                "sub_tasks": [s.instruction for s in fitted.sub_tasks],
+                "refusal": fitted.refusal[:200],
+                "form": out.form,
+                "bytes": out.size_b,
+                "delivery_s": round(out.delivery_s, 2),
+                "elapsed_s": round(elapsed_s, 3),
+            },
+        )
 
     # -- the queue
     def _decode(self, topic: keys.Topic[Any], key: str, data: bytes) -> tuple[str, Any] | None:
@@ -318,7 +368,9 @@ class BrainGateway:
             if got is not None:
                 self.missions.remember(mission_text(got[1].text))
         turned: list[Turned] = []
-        pending: list[tuple[keys.Topic[Any], tuple[str, bytes]]] = [(keys.SHORE_PLAN_REQUEST, first)] if first else []
+        pending: list[tuple[keys.Topic[Any], tuple[str, bytes]]] = (
+            [(keys.SHORE_PLAN_REQUEST, first)] if first else []
+        )
         pending += [(keys.SHORE_PLAN_REQUEST, x) for x in iter(self.intake.take, None)]
         pending += [(keys.SHORE_PLAN_REQUEST_COMPACT, x) for x in iter(self.intake_compact.take, None)]
         for topic, (key, data) in pending:
@@ -338,17 +390,26 @@ class BrainGateway:
             with self._lock:
                 self.rejected += 1
             REJECTED.labels(t.vehicle, t.reason).inc()
-            log.warning("plan request turned away", extra={"vehicle": t.vehicle, "request_id": t.item.request_id,
-                                                           "reason": t.reason})  # fmt: skip
-            req = t.item if isinstance(t.item, PlanRequest) else PlanRequest(request_id=t.item.request_id, mission="")
-            plan = logic.failed_plan(req, f"shore gateway busy ({t.reason}); ask again", self.config.vlm.model,
-                                     self.clock.now_ns())  # fmt: skip
+            log.warning(
+                "plan request turned away",
+                extra={"vehicle": t.vehicle, "request_id": t.item.request_id, "reason": t.reason},
+            )
+            req = (
+                t.item
+                if isinstance(t.item, PlanRequest)
+                else PlanRequest(request_id=t.item.request_id, mission="")
+            )
+            plan = logic.failed_plan(
+                req, f"shore gateway busy ({t.reason}); ask again", self.config.vlm.model, self.clock.now_ns()
+            )
             try:
                 self._send(_Answered(plan, None), t.vehicle)
             finally:
                 if self.config.participant:
                     now = self.clock.now_ns()
-                    self._hold_pub(t.vehicle).put(lockstep.release(self.config.participant, "turned away", stamp_ns=now))
+                    self._hold_pub(t.vehicle).put(
+                        lockstep.release(self.config.participant, "turned away", stamp_ns=now)
+                    )
 
     def _next(self, timeout_s: float, stop: threading.Event | None) -> tuple[str, Request] | None:
         end = perf_ns() + int(timeout_s * 1e9)
@@ -384,8 +445,10 @@ class BrainGateway:
 
     def run(self, stop: threading.Event) -> None:
         raise_priority(self.config.scheduling, "brain_gateway")
-        workers = [threading.Thread(target=self._work, args=(stop,), daemon=True, name=f"plan-{i}")
-                   for i in range(1, self.config.workers)]  # fmt: skip
+        workers = [
+            threading.Thread(target=self._work, args=(stop,), daemon=True, name=f"plan-{i}")
+            for i in range(1, self.config.workers)
+        ]
         for w in workers:
             w.start()
         self._work(stop)

@@ -7,8 +7,6 @@ numpy's vectorised one, so values can differ in the last bit; tests/camera/test_
 states what that does to the 8-bit frames. Imported only when numba is installed.
 """
 
-# ruff: noqa: E501
-# mypy: ignore-errors
 from __future__ import annotations
 
 import math
@@ -63,8 +61,24 @@ def environment(rays, r, cam, tank, albedos, snell_cos, d, t_out, alb_out, shade
         else:
             # numpy computes these in float64 (a Python-float array over a float32 one)
             adx, ady = float(abs(dx)), float(abs(dy))
-            tx = (x_hi if dx > 0 else x_lo) / adx if adx > 0 else (math.inf if (x_hi if dx > 0 else x_lo) > 0 else (-math.inf if (x_hi if dx > 0 else x_lo) < 0 else math.nan))
-            ty = (y_hi if dy > 0 else y_lo) / ady if ady > 0 else (math.inf if (y_hi if dy > 0 else y_lo) > 0 else (-math.inf if (y_hi if dy > 0 else y_lo) < 0 else math.nan))
+            tx = (
+                (x_hi if dx > 0 else x_lo) / adx
+                if adx > 0
+                else (
+                    math.inf
+                    if (x_hi if dx > 0 else x_lo) > 0
+                    else (-math.inf if (x_hi if dx > 0 else x_lo) < 0 else math.nan)
+                )
+            )
+            ty = (
+                (y_hi if dy > 0 else y_lo) / ady
+                if ady > 0
+                else (
+                    math.inf
+                    if (y_hi if dy > 0 else y_lo) > 0
+                    else (-math.inf if (y_hi if dy > 0 else y_lo) < 0 else math.nan)
+                )
+            )
             on_xwall = tx <= ty
             t_wall = tx if on_xwall else ty
             t64 = float(t32)
@@ -100,7 +114,9 @@ def environment(rays, r, cam, tank, albedos, snell_cos, d, t_out, alb_out, shade
 
 
 @njit
-def optics_pre(t_in, dz_in, cos_view, beam, cam_z, c_veil, lamp_on, t, zhit, zveil, veil_dir, lamp_geom, t_s0):
+def optics_pre(
+    t_in, dz_in, cos_view, beam, cam_z, c_veil, lamp_on, t, zhit, zveil, veil_dir, lamp_geom, t_s0
+):
     """The per-pixel terms of the optics that do not depend on the channel (t_in: the frame's range)."""
     s0 = F(0.3)
     for i in range(t_in.shape[0]):
@@ -117,8 +133,26 @@ def optics_pre(t_in, dz_in, cos_view, beam, cam_z, c_veil, lamp_on, t, zhit, zve
 
 
 @njit
-def optics_channel(alb, shade, emissive, beam, lamp_geom, veil_dir, att_c, att_g, e_hit, e_veil, e_lamp, e0,
-                   veil_scale, lamp_scale, lamp_on, fwd_on, out, fwd):
+def optics_channel(
+    alb,
+    shade,
+    emissive,
+    beam,
+    lamp_geom,
+    veil_dir,
+    att_c,
+    att_g,
+    e_hit,
+    e_veil,
+    e_lamp,
+    e0,
+    veil_scale,
+    lamp_scale,
+    lamp_on,
+    fwd_on,
+    out,
+    fwd,
+):
     """One channel's radiance, veil and forward-scatter source from numpy's exponentials (the same bits)."""
     e0f = F(e0)
     vs = F(veil_scale)

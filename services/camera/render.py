@@ -243,7 +243,9 @@ class _Frame:
 class Renderer:
     """Renders one scenario; caches ray directions, optics and textures between frames."""
 
-    def __init__(self, scenario: Scenario, params: RenderParams | None = None, *, compiled: bool = True) -> None:
+    def __init__(
+        self, scenario: Scenario, params: RenderParams | None = None, *, compiled: bool = True
+    ) -> None:
         self.scenario = scenario
         self.params = params or RenderParams()
         p = self.params
@@ -273,10 +275,13 @@ class Renderer:
         lut_x = np.linspace(0.0, 1.0, 4096, dtype=np.float32)
         self.gamma_lut = np.round(255.0 * lut_x ** (1.0 / 2.2)).astype(np.uint8)
         # Per pixel and constant: the lamp's beam (numpy's float32 power, as the numpy path has it).
-        self.beam = (p.lamp_power * self.cos_axis**p.lamp_beam_exp).astype(np.float32) if p.lamp_power > 0 else None
+        self.beam = (
+            (p.lamp_power * self.cos_axis**p.lamp_beam_exp).astype(np.float32) if p.lamp_power > 0 else None
+        )
         t = scenario.tank
-        self._tank = np.array([1.0 if t.open_water else 0.0, t.x_min_m, t.x_max_m, t.y_min_m, t.y_max_m,
-                               t.floor_depth_m])  # fmt: skip
+        self._tank = np.array(
+            [1.0 if t.open_water else 0.0, t.x_min_m, t.x_max_m, t.y_min_m, t.y_max_m, t.floor_depth_m]
+        )
         self._albedos = np.concatenate([self.floor_albedo, self.wall_albedo]).astype(np.float32)
         op = self.optics
         chans = []
@@ -284,14 +289,23 @@ class Renderer:
             c, g, kd, b = (float(v[k]) for v in (op.c, op.g, op.kd, op.b))
             s0 = 0.3
             kk = 2.0 * g + 1.0 / s0
-            chans.append([c, g, kd, 0.02 * b * math.exp(-2.0 * g * s0) / (s0 * s0) / kk,
-                          (b / c) * float(scenario.water.surface_irradiance), kk])  # fmt: skip
+            chans.append(
+                [
+                    c,
+                    g,
+                    kd,
+                    0.02 * b * math.exp(-2.0 * g * s0) / (s0 * s0) / kk,
+                    (b / c) * float(scenario.water.surface_irradiance),
+                    kk,
+                ]
+            )
         self._chans = np.array(chans)
 
     @property
     def compiled(self) -> bool:
         """Whether the environment and optics run compiled (else numpy)."""
         return self._k is not None
+
     # geometry -----------------------------------------------------------------------------------------
 
     def _bbox(self, corners: np.ndarray, cam: Vec3, R: np.ndarray) -> tuple[slice, slice] | None:
@@ -440,8 +454,18 @@ class Renderer:
         n = np.array([math.cos(obj.facing_rad), math.sin(obj.facing_rad), 0.0])
         hh = (obj.height_m or obj.width_m) / 2.0
         ctr = np.array(obj.position_m)
-        self._panel(fr, cam, R, d, ctr, n, obj.width_m / 2, (obj.z_m - hh, obj.z_m + hh), self.albedo[obj.id],
-                    self.textures[obj.id])  # fmt: skip
+        self._panel(
+            fr,
+            cam,
+            R,
+            d,
+            ctr,
+            n,
+            obj.width_m / 2,
+            (obj.z_m - hh, obj.z_m + hh),
+            self.albedo[obj.id],
+            self.textures[obj.id],
+        )
 
     def _wall(self, fr: _Frame, obj: WorldObject, cam: Vec3, R: np.ndarray, d: np.ndarray) -> None:
         assert obj.end_m is not None
@@ -533,13 +557,26 @@ class Renderer:
         d = np.empty((3, self.h, self.w), np.float32)
         if self._k is not None:
             n = self.h * self.w
-            self._k.environment(self.rays_cam, R, np.array(cam), self._tank, self._albedos, SNELL_COS, d.reshape(3, n),
-                                fr.t.reshape(n), fr.albedo.reshape(3, n), fr.shade.reshape(n), fr.cos_view.reshape(n),
-                                fr.emissive.reshape(n))  # fmt: skip
+            self._k.environment(
+                self.rays_cam,
+                R,
+                np.array(cam),
+                self._tank,
+                self._albedos,
+                SNELL_COS,
+                d.reshape(3, n),
+                fr.t.reshape(n),
+                fr.albedo.reshape(3, n),
+                fr.shade.reshape(n),
+                fr.cos_view.reshape(n),
+                fr.emissive.reshape(n),
+            )
         else:
             rx, ry, rz = self.rays_cam
             for k in range(3):
-                d[k] = (float(R[k, 0]) * rx + float(R[k, 1]) * ry + float(R[k, 2]) * rz).reshape(self.h, self.w)
+                d[k] = (float(R[k, 0]) * rx + float(R[k, 1]) * ry + float(R[k, 2]) * rz).reshape(
+                    self.h, self.w
+                )
             self._environment(fr, cam, d)
         for obj in sc.objects:
             {"pillar": self._pillar, "buoy": self._buoy, "board": self._board, "wall": self._wall}[obj.kind](
@@ -587,15 +624,30 @@ class Renderer:
                 fwd[k] = radiance * (att_g - att_c)
         return self._forward_scatter(out, fwd, t), fr.t
 
-    def _optics_compiled(self, fr: _Frame, d: np.ndarray, cam: Vec3, out: np.ndarray, fwd: np.ndarray | None) -> np.ndarray:
+    def _optics_compiled(
+        self, fr: _Frame, d: np.ndarray, cam: Vec3, out: np.ndarray, fwd: np.ndarray | None
+    ) -> np.ndarray:
         """The optics of `_linear` with its element-wise arithmetic fused (numba); numpy's exponentials."""
         k, p, op, n = self._k, self.params, self.optics, self.h * self.w
         assert k is not None  # only called once the kernels are loaded
         lamp_on = p.lamp_power > 0
         beam = (self.beam if self.beam is not None else self.cos_axis).reshape(n)
         t, zhit, zveil, veil_dir, lamp_geom, t_s0 = (np.empty(n, np.float32) for _ in range(6))
-        k.optics_pre(fr.t.reshape(n), d[2].reshape(n), fr.cos_view.reshape(n), beam, cam[2], 1.0 / float(op.c[1]),
-                     lamp_on, t, zhit, zveil, veil_dir, lamp_geom, t_s0)  # fmt: skip
+        k.optics_pre(
+            fr.t.reshape(n),
+            d[2].reshape(n),
+            fr.cos_view.reshape(n),
+            beam,
+            cam[2],
+            1.0 / float(op.c[1]),
+            lamp_on,
+            t,
+            zhit,
+            zveil,
+            veil_dir,
+            lamp_geom,
+            t_s0,
+        )
         alb, shade, emissive = fr.albedo.reshape(3, n), fr.shade.reshape(n), fr.emissive.reshape(n)
         o3 = out.reshape(3, n)
         f3 = (fwd if fwd is not None else out).reshape(3, n)
@@ -605,9 +657,26 @@ class Renderer:
             att_c, att_g = np.exp(-c * t), np.exp(-g * t)
             e_hit, e_veil = np.exp(-kd * zhit), np.exp(-kd * zveil)
             e_lamp = np.exp(-kk * t_s0) if lamp_on else t_s0
-            k.optics_channel(alb[ch], shade, emissive, beam, lamp_geom, veil_dir, att_c, att_g, e_hit, e_veil, e_lamp,
-                             float(self.scenario.water.surface_irradiance), veil_scale, lamp_scale, lamp_on,
-                             fwd is not None, o3[ch], f3[ch])  # fmt: skip
+            k.optics_channel(
+                alb[ch],
+                shade,
+                emissive,
+                beam,
+                lamp_geom,
+                veil_dir,
+                att_c,
+                att_g,
+                e_hit,
+                e_veil,
+                e_lamp,
+                float(self.scenario.water.surface_irradiance),
+                veil_scale,
+                lamp_scale,
+                lamp_on,
+                fwd is not None,
+                o3[ch],
+                f3[ch],
+            )
         return self._forward_scatter(out, fwd, t.reshape(self.h, self.w))
 
     def _forward_scatter(self, out: np.ndarray, fwd: np.ndarray | None, t: np.ndarray) -> np.ndarray:
@@ -626,8 +695,9 @@ class Renderer:
                 f2 = cv2.resize(small, (self.w, self.h), interpolation=cv2.INTER_LINEAR)
                 if self._k is not None:
                     n = self.h * self.w
-                    self._k.forward_add(out[k].reshape(n), f1.reshape(n), f2.reshape(n), t.reshape(n),
-                                        float(op.b[1]) / 6.0)  # fmt: skip
+                    self._k.forward_add(
+                        out[k].reshape(n), f1.reshape(n), f2.reshape(n), t.reshape(n), float(op.b[1]) / 6.0
+                    )
                 else:
                     out[k] += f1 + wgt * (f2 - f1)
         return out
@@ -670,8 +740,16 @@ class Renderer:
             bgr: np.ndarray = np.empty((self.h, self.w, 3), np.uint8)
             noise = self._noise_planes(seq).reshape(3, n) if p.noise else img.reshape(3, n)
             scale = gain / p.full_well_e if p.noise else total
-            self._k.sensor_out(np.ascontiguousarray(img).reshape(3, n), noise, p.full_well_e * exposure,
-                               p.read_noise_e**2, scale, p.noise, self.gamma_lut, bgr.reshape(n, 3))  # fmt: skip
+            self._k.sensor_out(
+                np.ascontiguousarray(img).reshape(3, n),
+                noise,
+                p.full_well_e * exposure,
+                p.read_noise_e**2,
+                scale,
+                p.noise,
+                self.gamma_lut,
+                bgr.reshape(n, 3),
+            )
         elif p.noise:
             e = img * np.float32(p.full_well_e * exposure)  # electrons collected
             e += self._noise_planes(seq) * np.sqrt(e + np.float32(p.read_noise_e**2))  # shot + read noise

@@ -89,11 +89,15 @@ class CameraConfig(ServiceConfig):
     fps: float = 10.0  # real sources: publish rate
     loop: bool = False  # file source: start again at the end instead of stopping
     motion_blur: bool = True  # blur rendered frames by the vehicle's turn rates over the exposure
-    irradiance_scale: float = 1.0  # scales the scenario's daylight (< 1: dusk, a covered tank; the benchmark's low light)
+    irradiance_scale: float = (
+        1.0  # scales the scenario's daylight (< 1: dusk, a covered tank; the benchmark's low light)
+    )
     # Lockstep: "demand" renders only the frames a decision uses (the clock stopped) plus the recorder's;
     # "every": every decimation step, as in real time.
     lockstep_frames: LockstepFrames = "demand"
-    record_frame_period_s: float = 0.0  # lockstep demand: a frame for the recorder every this much sim time (0: none)
+    record_frame_period_s: float = (
+        0.0  # lockstep demand: a frame for the recorder every this much sim time (0: none)
+    )
     # The decision path under load: ahead of background work, behind the control loop (shared/sched.py).
     scheduling: SchedulingConfig = dataclasses.field(default_factory=SchedulingConfig)
 
@@ -177,7 +181,8 @@ class Camera:
                 raise ConfigError(f"scenario: {e}") from None
             if config.irradiance_scale != 1.0:
                 water = dataclasses.replace(
-                    scenario.water, surface_irradiance=scenario.water.surface_irradiance * config.irradiance_scale
+                    scenario.water,
+                    surface_irradiance=scenario.water.surface_irradiance * config.irradiance_scale,
                 )
                 scenario = dataclasses.replace(scenario, water=water)
             self.renderer = Renderer(scenario, render_params(config, scenario.seed))
@@ -227,8 +232,10 @@ class Camera:
             lockstep = item.mode == "lockstep" if isinstance(item, SimClock) else True
             if lockstep and not self.on_demand and self.config.lockstep_frames == "demand":
                 self.on_demand = True
-                log.info("lockstep: rendering on demand",
-                         extra={"record_frame_period_s": self.config.record_frame_period_s})  # fmt: skip
+                log.info(
+                    "lockstep: rendering on demand",
+                    extra={"record_frame_period_s": self.config.record_frame_period_s},
+                )
             if isinstance(item, FrameRequest) and self.on_demand:
                 out = self._serve(item) or out
         if newest is not None:  # every-decimation mode: the newest state only (latest-only semantics)
@@ -260,8 +267,14 @@ class Camera:
     def _serve(self, req: FrameRequest) -> CameraFrame | None:
         """The frame of the requested state (once; again for a re-sent request)."""
         state = next((s for s in reversed(self._ring) if s.seq == req.state_seq), None)
-        if state is None and self._newest is not None and req.state_seq <= self._newest.seq <= req.max_state_seq:
-            state = self._newest  # started after that step (a restart): the newest state still counts as fresh
+        if (
+            state is None
+            and self._newest is not None
+            and req.state_seq <= self._newest.seq <= req.max_state_seq
+        ):
+            state = (
+                self._newest
+            )  # started after that step (a restart): the newest state still counts as fresh
         if state is None:
             self._pending = req  # its state has not arrived yet
             return None
@@ -318,9 +331,15 @@ class Camera:
         ENCODE_SECONDS.observe(time.perf_counter() - t0)
         h, w = img.shape[:2]
         frame = CameraFrame(
-            stamp_ns=stamp_ns, seq=self.seq, state_seq=state_seq, width=w, height=h,
-            encoding=cfg.encoding, data=data, source=self.source_name,
-        )  # fmt: skip
+            stamp_ns=stamp_ns,
+            seq=self.seq,
+            state_seq=state_seq,
+            width=w,
+            height=h,
+            encoding=cfg.encoding,
+            data=data,
+            source=self.source_name,
+        )
         self.frames.put(frame)
         self.seq += 1
         FRAMES.labels(self.kind).inc()

@@ -54,7 +54,9 @@ def parse_source(spec: str) -> tuple[str, str]:
         if not host or not port.isdigit() or not 0 < int(port) < 65536:
             raise ConfigError(f"source: expected rtp://HOST:PORT (BlueOS: rtp://0.0.0.0:5600), got {spec!r}")
         return "rtp", spec[len("rtp://") :]
-    raise ConfigError(f"source: expected 'render', 'device:N', 'file:PATH', an rtsp/http URL or rtp://HOST:PORT, got {spec!r}")
+    raise ConfigError(
+        f"source: expected 'render', 'device:N', 'file:PATH', an rtsp/http URL or rtp://HOST:PORT, got {spec!r}"
+    )
 
 
 def sdp_for_rtp(host: str, port: int, payload: int = 96) -> str:
@@ -103,8 +105,14 @@ def _ffmpeg_options(kind: str, rtsp_transport: str) -> str:
 class VideoSource:
     """Frames from cv2.VideoCapture, BGR uint8."""
 
-    def __init__(self, spec: str, loop: bool = False, max_read_failures: int = 10, rtsp_transport: str = "tcp",
-                 open_timeout_s: float = 10.0) -> None:  # fmt: skip
+    def __init__(
+        self,
+        spec: str,
+        loop: bool = False,
+        max_read_failures: int = 10,
+        rtsp_transport: str = "tcp",
+        open_timeout_s: float = 10.0,
+    ) -> None:
         kind, arg = parse_source(spec)
         if kind == "render":
             raise ConfigError("source: 'render' is not a video source")
@@ -127,9 +135,16 @@ class VideoSource:
         if self.stream:
             # OpenCV reads FFmpeg's options from the environment when it opens the capture.
             os.environ["OPENCV_FFMPEG_CAPTURE_OPTIONS"] = _ffmpeg_options(kind, rtsp_transport)
-            self.cap = cv2.VideoCapture(target, cv2.CAP_FFMPEG,
-                                        [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, int(open_timeout_s * 1000),
-                                         cv2.CAP_PROP_READ_TIMEOUT_MSEC, int(open_timeout_s * 1000)])  # fmt: skip
+            self.cap = cv2.VideoCapture(
+                target,
+                cv2.CAP_FFMPEG,
+                [
+                    cv2.CAP_PROP_OPEN_TIMEOUT_MSEC,
+                    int(open_timeout_s * 1000),
+                    cv2.CAP_PROP_READ_TIMEOUT_MSEC,
+                    int(open_timeout_s * 1000),
+                ],
+            )
         else:
             self.cap = cv2.VideoCapture(target)
         if not self.cap.isOpened():

@@ -19,7 +19,9 @@ class Rules:
 
     mode: BrainMode = "dbm"  # dbm: plan from the cloud brain + executor; sbm: the single-brain baseline
     max_steps: int = 200
-    max_consecutive_fallbacks: int = 5  # bad replies or missing frames in a row; an unreachable model has its own limit
+    max_consecutive_fallbacks: int = (
+        5  # bad replies or missing frames in a row; an unreachable model has its own limit
+    )
     history_len: int = 5
     max_replans: int = 1
     sub_task_max_steps: int = 0  # a sub-task that takes this many steps triggers a re-plan; 0 = never
@@ -43,11 +45,15 @@ class CerebellumConfig(ServiceConfig):
     # so the command goes out on an exact step; off: release, then wait think_latency_s of clock time.
     exact_latency: bool = False
     step_s: float = 0.02  # the simulator's step
-    snapshot_wait_wall_s: float = 15.0  # lockstep, clock held at the start: wall time to wait for the first frame
+    snapshot_wait_wall_s: float = (
+        15.0  # lockstep, clock held at the start: wall time to wait for the first frame
+    )
     lockstep: bool = True  # hold the sim clock while the model thinks
     frame_topic: Literal["enhanced", "raw"] = "enhanced"
     frame_decimation_steps: int = 0  # the camera's decimation; > 0 makes the wanted frame exact (determinism)
-    frame_max_age_steps: int = 25  # a frame older than this is stale (decimation 0) and, past the wait, not used
+    frame_max_age_steps: int = (
+        25  # a frame older than this is stale (decimation 0) and, past the wait, not used
+    )
     frame_wait_s: float = 1.0  # wall: how long to wait for a fresh frame before using an older one
     # Lockstep: ask the camera for the frame a decision (or a plan snapshot) will use (FrameRequest),
     # again after this much wall time without it (a camera that renders on demand renders nothing else).
@@ -70,7 +76,9 @@ class CerebellumConfig(ServiceConfig):
     snapshot_width_px: int = 160
     snapshot_height_px: int = 120
     snapshot_quality: int = 40
-    hold_refresh_s: float = 1.0  # while waiting (plan, model retry), re-send hold this often (each lasts one motion)
+    hold_refresh_s: float = (
+        1.0  # while waiting (plan, model retry), re-send hold this often (each lasts one motion)
+    )
     telemetry_period_s: float = 5.0
     # What crosses the uplink: "auto" picks by `link/state` (a narrow link gets the compact plan
     # request, without snapshot, and compact telemetry; the full forms before any link state is seen),
@@ -85,21 +93,40 @@ class CerebellumConfig(ServiceConfig):
     # for it in lockstep, as for the camera frame; off: camera only), and the collision guard.
     sonar_image: Toggle = "auto"
     sonar_image_max_age_s: float = 3.0  # clock: an older fan is not shown
-    sonar_wait_s: float = 2.0  # wall, lockstep: how long to wait for the sonar's picture or pings of the paused step
+    sonar_wait_s: float = (
+        2.0  # wall, lockstep: how long to wait for the sonar's picture or pings of the paused step
+    )
     guard: GuardConfig = dataclasses.field(default_factory=GuardConfig)
     # A real vehicle (a bridge in the simulator's place): a step starts only while the bridge reports the
     # mission's preflight passed (vehicle/status ready_for_mission); past the timeout the mission fails.
     wait_for_vehicle: bool = False
-    vehicle_ready_timeout_s: float = 30.0  # wall: how long a step waits for the preflight before the mission fails
+    vehicle_ready_timeout_s: float = (
+        30.0  # wall: how long a step waits for the preflight before the mission fails
+    )
     # The decision path under load: ahead of background work, behind the control loop (shared/sched.py).
     scheduling: SchedulingConfig = dataclasses.field(default_factory=SchedulingConfig)
 
     def __post_init__(self) -> None:
-        positive = ("frame_wait_s", "frame_request_resend_s", "pause_ack_timeout_s", "sonar_image_max_age_s", "sonar_wait_s",
-                    "motion_timeout_s", "plan_timeout_s", "plan_retry_s",
-                    "plan_retry_max_s", "hold_refresh_s", "telemetry_period_s", "idle_wait_s", "brain_retry_s",
-                    "telemetry_compact_period_s", "vehicle_ready_timeout_s",
-                    "brain_retry_max_s", "brain_outage_abort_s", "step_s")  # fmt: skip
+        positive = (
+            "frame_wait_s",
+            "frame_request_resend_s",
+            "pause_ack_timeout_s",
+            "sonar_image_max_age_s",
+            "sonar_wait_s",
+            "motion_timeout_s",
+            "plan_timeout_s",
+            "plan_retry_s",
+            "plan_retry_max_s",
+            "hold_refresh_s",
+            "telemetry_period_s",
+            "idle_wait_s",
+            "brain_retry_s",
+            "telemetry_compact_period_s",
+            "vehicle_ready_timeout_s",
+            "brain_retry_max_s",
+            "brain_outage_abort_s",
+            "step_s",
+        )
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name}: must be > 0")

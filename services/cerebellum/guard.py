@@ -123,7 +123,9 @@ class CollisionGuard:
             y = ping.position_ned_m[1] + sy * hx + cy * hy + r * math.sin(world_bearing)
         self._beams.append((ping.stamp_ns, world_bearing, x, y))
         self.pings += 1
-        self.last_ping_ns = ping.stamp_ns if self.last_ping_ns is None else max(self.last_ping_ns, ping.stamp_ns)
+        self.last_ping_ns = (
+            ping.stamp_ns if self.last_ping_ns is None else max(self.last_ping_ns, ping.stamp_ns)
+        )
 
     def _recent(self, now_ns: int) -> list[tuple[int, float, float, float]]:
         oldest = now_ns - int(self.config.max_age_s * 1e9)
@@ -146,15 +148,23 @@ class CollisionGuard:
             return self.config.enabled == "on"
         return now_ns - self.last_ping_ns > self.config.sonar_timeout_s * 1e9
 
-    def check(self, direction: Direction, velocity: VelocityLevel, nav: NavState | None, now_ns: int) -> Verdict:
+    def check(
+        self, direction: Direction, velocity: VelocityLevel, nav: NavState | None, now_ns: int
+    ) -> Verdict:
         """Would this command bring the hull within the clearance of a return? (allowed / refused, why)."""
         if not self.active or direction not in ("forward", "backward"):
             return Verdict(True)
         if self.lost(now_ns):
-            age = "never heard" if self.last_ping_ns is None else f"silent for {(now_ns - self.last_ping_ns) / 1e9:.1f} s"
+            age = (
+                "never heard"
+                if self.last_ping_ns is None
+                else f"silent for {(now_ns - self.last_ping_ns) / 1e9:.1f} s"
+            )
             return self._refuse(f"{direction} {velocity} refused: sonar lost ({age})")
         if nav is None:
-            return self._refuse(f"{direction} {velocity} refused: no navigation state to place the sonar returns")
+            return self._refuse(
+                f"{direction} {velocity} refused: no navigation state to place the sonar returns"
+            )
         pts = self.returns_body(nav, now_ns)
         if pts.size == 0:
             return Verdict(True)
@@ -168,8 +178,11 @@ class CollisionGuard:
         if path_clear < c.clearance_m and path_clear < now_clear - 0.01:
             fwd, stbd = pts[i]
             where = f"{math.hypot(fwd, stbd):.2f} m at {math.degrees(math.atan2(stbd, fwd)):+.0f} deg"
-            return self._refuse(f"{direction} {velocity} refused: sonar return {where} would come within "
-                                f"{max(path_clear, 0.0):.2f} m of the hull (clearance {c.clearance_m:g} m)", path_clear)  # fmt: skip
+            return self._refuse(
+                f"{direction} {velocity} refused: sonar return {where} would come within "
+                f"{max(path_clear, 0.0):.2f} m of the hull (clearance {c.clearance_m:g} m)",
+                path_clear,
+            )
         return Verdict(True, clearance_m=path_clear)
 
     def _refuse(self, reason: str, clearance_m: float = 0.0) -> Verdict:

@@ -115,7 +115,9 @@ class SavedRun(Struct):
     sub_task_index: int = spec(0, ge=-1)
     steps: int = spec(0, ge=0)
     steps_in_sub_task: int = spec(0, ge=0)
-    history: tuple[str, ...] = spec((), max_len=MAX_TEXT, doc="recent step lines (each at most 200 characters)")
+    history: tuple[str, ...] = spec(
+        (), max_len=MAX_TEXT, doc="recent step lines (each at most 200 characters)"
+    )
     consecutive_fallbacks: int = spec(0, ge=0)
     fallbacks: int = spec(0, ge=0)
     replans: int = spec(0, ge=0)
@@ -183,7 +185,9 @@ class MissionRun:
 
     def fallback_plan(self) -> None:
         """No plan could be had: execute the mission as one sub-task (safe: same executor rules)."""
-        self.plan = (SubTask(instruction=clip(self.mission.text, 1024), done_when="the mission is accomplished"),)
+        self.plan = (
+            SubTask(instruction=clip(self.mission.text, 1024), done_when="the mission is accomplished"),
+        )
         self.plan_source = "fallback"
         self.plan_reasoning = ""
         self.sub_task_index = 0
@@ -198,7 +202,9 @@ class MissionRun:
 
     @property
     def plan_exhausted(self) -> bool:
-        return self.rules.mode == "dbm" and self.plan_source != "none" and self.sub_task_index >= len(self.plan)
+        return (
+            self.rules.mode == "dbm" and self.plan_source != "none" and self.sub_task_index >= len(self.plan)
+        )
 
     def progress_text(self) -> str:
         """What the vehicle has done so far, for a re-plan request (short: it crosses the link)."""
@@ -222,7 +228,9 @@ class MissionRun:
         self.steps_in_sub_task += 1
         if reply.answer:
             self.answer = clip(reply.answer, 256)
-        motion = MotionCmd(stamp_ns=ctx.stamp_ns, cmd_id=ctx.cmd_id, direction=reply.decision, velocity=reply.velocity)
+        motion = MotionCmd(
+            stamp_ns=ctx.stamp_ns, cmd_id=ctx.cmd_id, direction=reply.decision, velocity=reply.velocity
+        )
         replan = ""
         if reply.mission_done:
             self._end("success", "the model closed the mission")
@@ -238,10 +246,18 @@ class MissionRun:
         if not self.ended and not replan:
             replan = self._budget_check()
         if self.ended:
-            motion = dataclasses.replace(motion, direction="hold", velocity="low")  # over: stop, whatever was said
-        self.history.append(self._history_line(reply.decision, reply.velocity, reply.sub_task_done, reply.reasoning))
-        return StepResult(decision=self._decision(ctx, sub_task, index, reply), motion=motion, ended=self.ended,
-                          replan_reason=replan)  # fmt: skip
+            motion = dataclasses.replace(
+                motion, direction="hold", velocity="low"
+            )  # over: stop, whatever was said
+        self.history.append(
+            self._history_line(reply.decision, reply.velocity, reply.sub_task_done, reply.reasoning)
+        )
+        return StepResult(
+            decision=self._decision(ctx, sub_task, index, reply),
+            motion=motion,
+            ended=self.ended,
+            replan_reason=replan,
+        )
 
     def on_failure(self, reason: str, ctx: StepContext, *, unreachable: bool = False) -> StepResult:
         """The model failed after its retry, or there was nothing to see: a safe hold, counted.
@@ -270,10 +286,14 @@ class MissionRun:
         """The collision guard replaced this step's motion by a hold: the record and the history say so."""
         d = result.decision
         if self.history:
-            self.history[-1] = self._history_line("hold", "low", d.sub_task_done, f"collision guard: {reason}")
+            self.history[-1] = self._history_line(
+                "hold", "low", d.sub_task_done, f"collision guard: {reason}"
+            )
         return dataclasses.replace(
             result,
-            decision=dataclasses.replace(d, decision="hold", velocity="low", guard_reason=clip(reason, MAX_TEXT)),
+            decision=dataclasses.replace(
+                d, decision="hold", velocity="low", guard_reason=clip(reason, MAX_TEXT)
+            ),
             motion=dataclasses.replace(result.motion, direction="hold", velocity="low"),
         )
 
@@ -296,12 +316,24 @@ class MissionRun:
     def saved(self, identity: str) -> SavedRun:
         """The run's part of a `SavedRun` (the step machine adds its own)."""
         return SavedRun(
-            identity=identity, mode=self.rules.mode, mission=self.mission, status=self.status, end_reason=clip(self.end_reason, MAX_TEXT),
-            plan=self.plan, plan_source=self.plan_source, plan_reasoning=clip(self.plan_reasoning, MAX_TEXT),
-            sub_task_index=self.sub_task_index, steps=self.steps, steps_in_sub_task=self.steps_in_sub_task,
-            history=tuple(self.history), consecutive_fallbacks=self.consecutive_fallbacks, fallbacks=self.fallbacks,
-            replans=self.replans, answer=self.answer, budget_replanned_for=self._budget_replanned_for,
-        )  # fmt: skip
+            identity=identity,
+            mode=self.rules.mode,
+            mission=self.mission,
+            status=self.status,
+            end_reason=clip(self.end_reason, MAX_TEXT),
+            plan=self.plan,
+            plan_source=self.plan_source,
+            plan_reasoning=clip(self.plan_reasoning, MAX_TEXT),
+            sub_task_index=self.sub_task_index,
+            steps=self.steps,
+            steps_in_sub_task=self.steps_in_sub_task,
+            history=tuple(self.history),
+            consecutive_fallbacks=self.consecutive_fallbacks,
+            fallbacks=self.fallbacks,
+            replans=self.replans,
+            answer=self.answer,
+            budget_replanned_for=self._budget_replanned_for,
+        )
 
     @classmethod
     def restore(cls, s: SavedRun, rules: Rules) -> MissionRun:
@@ -310,7 +342,11 @@ class MissionRun:
         run.plan, run.plan_source, run.plan_reasoning = s.plan, s.plan_source, s.plan_reasoning
         run.sub_task_index, run.steps, run.steps_in_sub_task = s.sub_task_index, s.steps, s.steps_in_sub_task
         run.history.extend(s.history)
-        run.consecutive_fallbacks, run.fallbacks, run.replans = s.consecutive_fallbacks, s.fallbacks, s.replans
+        run.consecutive_fallbacks, run.fallbacks, run.replans = (
+            s.consecutive_fallbacks,
+            s.fallbacks,
+            s.replans,
+        )
         run.answer, run._budget_replanned_for = s.answer, s.budget_replanned_for
         return run
 
@@ -338,8 +374,14 @@ class MissionRun:
         done = ", sub-task done" if sub_task_done else ""
         return clip(f"step {self.steps}: {decision} {velocity}{done} ({clip(reasoning, 80)})", 200)
 
-    def _decision(self, ctx: StepContext, sub_task: SubTask | None, index: int, reply: ModelDecision,
-                  fallback_reason: str = "") -> Decision:  # fmt: skip
+    def _decision(
+        self,
+        ctx: StepContext,
+        sub_task: SubTask | None,
+        index: int,
+        reply: ModelDecision,
+        fallback_reason: str = "",
+    ) -> Decision:
         """The record of the step: the model's decision (or the safe hold) plus the step's context."""
         return Decision(
             stamp_ns=ctx.stamp_ns,
@@ -380,8 +422,18 @@ class Phase(enum.Enum):
     DONE = "done"  # mission over; holding
 
 
-Output = Literal["hold", "motion", "decision", "plan_request", "plan_request_compact", "telemetry",
-                 "telemetry_compact", "status", "sonar_summary", "frame_request"]  # fmt: skip
+Output = Literal[
+    "hold",
+    "motion",
+    "decision",
+    "plan_request",
+    "plan_request_compact",
+    "telemetry",
+    "telemetry_compact",
+    "status",
+    "sonar_summary",
+    "frame_request",
+]
 _PLAN_REASONS: frozenset[str] = frozenset(typing.get_args(PlanReason))
 Level = Literal["debug", "info", "warning", "error"]
 
@@ -492,7 +544,9 @@ class Inputs:
 
 
 # Phases in which the cerebellum itself holds no clock (a step's hold starts in READY, ends after LATENCY).
-_NOT_HOLDING = frozenset({Phase.IDLE, Phase.RESUMING, Phase.PLAN_WAIT, Phase.BRAIN_WAIT, Phase.EXECUTING, Phase.DONE})
+_NOT_HOLDING = frozenset(
+    {Phase.IDLE, Phase.RESUMING, Phase.PLAN_WAIT, Phase.BRAIN_WAIT, Phase.EXECUTING, Phase.DONE}
+)
 
 
 def s_to_ns(s: float) -> int:
@@ -506,7 +560,9 @@ class StepMachine:
     the waits on other processes that must end even when sim time stands still.
     """
 
-    def __init__(self, config: CerebellumConfig, clock: Clock, wall_ns: Callable[[], int], identity: str = "") -> None:
+    def __init__(
+        self, config: CerebellumConfig, clock: Clock, wall_ns: Callable[[], int], identity: str = ""
+    ) -> None:
         self.config = config
         self.clock = clock
         self.wall_ns = wall_ns
@@ -534,7 +590,9 @@ class StepMachine:
         self.paused_step = -1
         self.vehicle: VehicleStatus | None = None
         self.vehicle_wait_since_ns: int | None = None  # wall: a step waits for the vehicle's preflight
-        self.step_started_ns = 0  # clock time the step started (real time: the think latency counts from here)
+        self.step_started_ns = (
+            0  # clock time the step started (real time: the think latency counts from here)
+        )
         self.wait_started_wall_ns = 0
         self.pending: StepResult | None = None
         self.send_at_ns = 0
@@ -570,7 +628,9 @@ class StepMachine:
         self._frame_req_wall_ns = 0
         self.clock_step = -1  # the newest step a SimClock named (the current view when nav lags)
         self.link: LinkState | None = None
-        self.shore_has_mission = False  # the shore knows the mission's text: a compact request names it by digest
+        self.shore_has_mission = (
+            False  # the shore knows the mission's text: a compact request names it by digest
+        )
 
     # -- the two entry points
     def poll(self, inputs: Inputs) -> list[Action]:
@@ -633,7 +693,11 @@ class StepMachine:
 
     def resume(self, saved: SavedRun) -> bool:
         """A saved mission to go on with after a restart (taken up on the next poll); False if not ours."""
-        if saved.identity != self.identity or saved.mode != self.config.mode or saved.status in ("success", "failure"):
+        if (
+            saved.identity != self.identity
+            or saved.mode != self.config.mode
+            or saved.status in ("success", "failure")
+        ):
             return False
         self._resume = saved
         return True
@@ -645,7 +709,9 @@ class StepMachine:
     def _emit(self, action: Action) -> None:
         self._out.append(action)
 
-    def _note(self, msg: str, level: Level = "info", count: str = "", label: str = "", **fields: object) -> None:
+    def _note(
+        self, msg: str, level: Level = "info", count: str = "", label: str = "", **fields: object
+    ) -> None:
         self._emit(Note(msg, level, count, label, fields))
 
     def _flush(self) -> list[Action]:
@@ -683,11 +749,17 @@ class StepMachine:
 
     def _hand_to_link(self) -> None:
         if self.config.lockstep and self.config.link_participant:
-            self._emit(Send("hold", lockstep.hold(self.config.link_participant, "uplink message", self._now())))
+            self._emit(
+                Send("hold", lockstep.hold(self.config.link_participant, "uplink message", self._now()))
+            )
 
     def _send_hold_motion(self) -> None:
-        self._emit(Send("motion", MotionCmd(stamp_ns=self._now(), cmd_id=self._next_cmd_id(), direction="hold",
-                                            velocity="low")))  # fmt: skip
+        self._emit(
+            Send(
+                "motion",
+                MotionCmd(stamp_ns=self._now(), cmd_id=self._next_cmd_id(), direction="hold", velocity="low"),
+            )
+        )
 
     def _request_frame(self, state_seq: int, max_state_seq: int) -> None:
         """Lockstep: ask the camera for this frame; again every frame_request_resend_s (wall) while wanted."""
@@ -702,13 +774,24 @@ class StepMachine:
         else:
             self._frame_req, self._frame_req_attempt = want, 0
         self._frame_req_wall_ns = wall
-        self._emit(Send("frame_request", FrameRequest(stamp_ns=self._now(), state_seq=want[0], max_state_seq=want[1],
-                                                      attempt=self._frame_req_attempt)))  # fmt: skip
+        self._emit(
+            Send(
+                "frame_request",
+                FrameRequest(
+                    stamp_ns=self._now(),
+                    state_seq=want[0],
+                    max_state_seq=want[1],
+                    attempt=self._frame_req_attempt,
+                ),
+            )
+        )
 
     def _current_view(self) -> tuple[int, int]:
         """(the last camera step, the current step): the frame that shows what the vehicle sees now."""
         step = max(self.nav.seq if self.nav else 0, self.clock_step)
-        return wanted_frame_seq(step, self.config.frame_decimation_steps, self.config.frame_max_age_steps), step
+        return wanted_frame_seq(
+            step, self.config.frame_decimation_steps, self.config.frame_max_age_steps
+        ), step
 
     def _has_view(self, view: tuple[int, int]) -> bool:
         """A frame of the current view is in (lockstep); any frame at all otherwise."""
@@ -730,8 +813,10 @@ class StepMachine:
     def _take_inputs(self, inputs: Inputs) -> None:
         if self._resume is not None:
             saved, self._resume = self._resume, None
-            if not any(m.mission_id != saved.mission.mission_id or mission_text(m.text) != saved.mission.text
-                       for m in (*inputs.missions, *inputs.shore_missions)):  # fmt: skip  (another mission arrived: it replaces the saved one)
+            if not any(
+                m.mission_id != saved.mission.mission_id or mission_text(m.text) != saved.mission.text
+                for m in (*inputs.missions, *inputs.shore_missions)
+            ):  # another mission arrived: it replaces the saved one
                 self._restore(saved)
         for frame in inputs.frames:
             # Frames arrive at camera rate: only a header check here; the decode is done on the one used.
@@ -762,10 +847,19 @@ class StepMachine:
     def _start_mission(self, mission: Mission) -> None:
         text = mission_text(mission.text)
         run = self.current
-        if run is not None and not run.ended and run.mission.mission_id == mission.mission_id and run.mission.text == text:
+        if (
+            run is not None
+            and not run.ended
+            and run.mission.mission_id == mission.mission_id
+            and run.mission.text == text
+        ):
             # The same mission again (the runner re-sends it to a restarted cerebellum): go on with it.
-            self._note("mission already running", count="state_events", label="duplicate_mission",
-                       mission_id=mission.mission_id)  # fmt: skip
+            self._note(
+                "mission already running",
+                count="state_events",
+                label="duplicate_mission",
+                mission_id=mission.mission_id,
+            )
             return
         if run is not None and not run.ended:
             self._end_run(f"replaced by mission {mission.mission_id}")
@@ -820,7 +914,13 @@ class StepMachine:
         """Expected time for the request to cross and a plan to come back, by the link's budget: asking
         again sooner only queues copies on a slow modem (lost ones are asked for again after it)."""
         link = self.link
-        if link is None or link.up is None or link.down is None or link.up.rate_bps <= 0 or link.down.rate_bps <= 0:
+        if (
+            link is None
+            or link.up is None
+            or link.down is None
+            or link.up.rate_bps <= 0
+            or link.down.rate_bps <= 0
+        ):
             return 0.0  # not known, or waiting for a window: the configured backoff
         plan_b = PLAN_COMPACT_TYPICAL_B if self.narrow_link() else PLAN_FULL_TYPICAL_B
         return 1.5 * (link.up.delivery_s(request_b) + link.down.delivery_s(plan_b))
@@ -841,7 +941,10 @@ class StepMachine:
         if frame is not None:
             try:
                 snapshot = make_snapshot(
-                    frame, self.config.snapshot_width_px, self.config.snapshot_height_px, self.config.snapshot_quality
+                    frame,
+                    self.config.snapshot_width_px,
+                    self.config.snapshot_height_px,
+                    self.config.snapshot_quality,
                 )
                 w, h = self.config.snapshot_width_px, self.config.snapshot_height_px
             except FrameError as e:
@@ -864,8 +967,14 @@ class StepMachine:
         if self.plan_attempts == 0:
             self._hold_clock(False, "plan requested")  # the link emulator holds it now
         self.pending_request = self.request_id
-        self._note("plan requested", count="plan_requests", label=reason, request_id=self.request_id, reason=reason,
-                   snapshot_bytes=len(snapshot))  # fmt: skip
+        self._note(
+            "plan requested",
+            count="plan_requests",
+            label=reason,
+            request_id=self.request_id,
+            reason=reason,
+            snapshot_bytes=len(snapshot),
+        )
         self._save()
         return len(encode(req))
 
@@ -875,30 +984,49 @@ class StepMachine:
         assert run is not None
         text = run.mission.text
         req = PlanRequestCompact(
-            stamp_ns=self._now(), request_id=self.request_id, mission_digest=mission_digest(text),
+            stamp_ns=self._now(),
+            request_id=self.request_id,
+            mission_digest=mission_digest(text),
             reason=reason if reason in _PLAN_REASONS else "start",  # type: ignore[arg-type]
-            steps=run.steps, sub_tasks_done=max(0, min(run.sub_task_index, len(run.plan))),
+            steps=run.steps,
+            sub_tasks_done=max(0, min(run.sub_task_index, len(run.plan))),
             mission="" if self.shore_has_mission else text,
-        )  # fmt: skip
+        )
         self._hand_to_link()
         self._emit(Send("plan_request_compact", req))
         if self.plan_attempts == 0:
             self._hold_clock(False, "plan requested")  # the link emulator holds it now
         self.pending_request = self.request_id
-        self._note("plan requested", count="plan_requests", label=reason, request_id=self.request_id, reason=reason,
-                   form="compact", with_text=bool(req.mission))  # fmt: skip
+        self._note(
+            "plan requested",
+            count="plan_requests",
+            label=reason,
+            request_id=self.request_id,
+            reason=reason,
+            form="compact",
+            with_text=bool(req.mission),
+        )
         self._save()
         return len(encode(req))
 
     def _on_compact_plan(self, c: PlanCompact) -> None:
         run = self.current
-        if run is None or run.ended or self.config.mode == "sbm" or c.mission_digest != mission_digest(run.mission.text):
+        if (
+            run is None
+            or run.ended
+            or self.config.mode == "sbm"
+            or c.mission_digest != mission_digest(run.mission.text)
+        ):
             self._note("plan not expected", "debug", count="plans", label="unexpected")
         elif c.status == "unknown_mission":
             if self.accept_from_id <= c.request_id <= self.request_id:
                 # The shore has no text for our digest (a restarted gateway): the next request carries it.
-                self._note("the shore lacks the mission text; sending it", count="plans", label="unknown_mission",
-                           request_id=c.request_id)  # fmt: skip
+                self._note(
+                    "the shore lacks the mission text; sending it",
+                    count="plans",
+                    label="unknown_mission",
+                    request_id=c.request_id,
+                )
                 self.shore_has_mission = False
                 if self.phase is Phase.PLAN_WAIT:
                     self.next_plan_request_ns = self._now()
@@ -908,13 +1036,23 @@ class StepMachine:
             self.shore_has_mission = True
             if self.phase is Phase.PLAN_WAIT and self.accept_from_id <= c.request_id <= self.request_id:
                 # No plan crosses this link in time: go on without one rather than wait for a surface window.
-                self._note("the shore cannot send a plan over this link in time", "warning", count="plans",
-                           label="too_large", request_id=c.request_id, why=c.refusal)  # fmt: skip
+                self._note(
+                    "the shore cannot send a plan over this link in time",
+                    "warning",
+                    count="plans",
+                    label="too_large",
+                    request_id=c.request_id,
+                    why=c.refusal,
+                )
                 self._brain_answered("planner")
                 self._plan_fallback("too_large_for_link")
             else:
-                self._note("plan too large for the link; keeping the current plan", "debug", count="plans",
-                           label="too_large")  # fmt: skip
+                self._note(
+                    "plan too large for the link; keeping the current plan",
+                    "debug",
+                    count="plans",
+                    label="too_large",
+                )
         else:
             self.shore_has_mission = True
             self._take_plan(plan_from_compact(c, run.mission.text))
@@ -948,29 +1086,53 @@ class StepMachine:
             return
         why = run.accept_plan(plan)
         if why == "failed":
-            self._note("the planner failed", "warning", count="plans", label="failed", request_id=plan.request_id,
-                       error=plan.refusal[:300])  # fmt: skip
+            self._note(
+                "the planner failed",
+                "warning",
+                count="plans",
+                label="failed",
+                request_id=plan.request_id,
+                error=plan.refusal[:300],
+            )
             if self.phase is Phase.PLAN_WAIT:
                 self._planner_failed(plan.refusal)
             return
         if why in ("refused", "empty"):
-            self._note("plan refused", "warning", count="plans", label=why, request_id=plan.request_id,
-                       refusal=plan.refusal[:300])  # fmt: skip
+            self._note(
+                "plan refused",
+                "warning",
+                count="plans",
+                label=why,
+                request_id=plan.request_id,
+                refusal=plan.refusal[:300],
+            )
             self.pending_request = None
             if self.phase is Phase.PLAN_WAIT:
                 # A mission the planner will not or cannot plan is not run blind: it ends here, with the reason.
                 self._brain_answered("planner")
                 refusal = plan.refusal.strip() or "no reason given"
-                run.stop(clip(f"the planner refused the mission: {refusal}" if why == "refused" else
-                              "the planner returned no usable sub-tasks", MAX_TEXT))  # fmt: skip
+                run.stop(
+                    clip(
+                        f"the planner refused the mission: {refusal}"
+                        if why == "refused"
+                        else "the planner returned no usable sub-tasks",
+                        MAX_TEXT,
+                    )
+                )
                 self._finish()
             return
         if why:
             self._note("plan not taken", "debug", count="plans", label=why)
             return
         self._brain_answered("planner")
-        self._note("plan", count="plans", label="accepted", request_id=plan.request_id, model=plan.model,
-                   sub_tasks=[t.instruction for t in plan.sub_tasks])  # fmt: skip
+        self._note(
+            "plan",
+            count="plans",
+            label="accepted",
+            request_id=plan.request_id,
+            model=plan.model,
+            sub_tasks=[t.instruction for t in plan.sub_tasks],
+        )
         self.pending_request = None
         if self.phase is Phase.PLAN_WAIT:
             self.phase = Phase.READY
@@ -978,8 +1140,13 @@ class StepMachine:
 
     def _plan_fallback(self, why: str) -> None:
         assert self.current is not None
-        self._note("no plan: executing the mission as one sub-task", "warning", count="plans", label=f"fallback_{why}",
-                   why=why)  # fmt: skip
+        self._note(
+            "no plan: executing the mission as one sub-task",
+            "warning",
+            count="plans",
+            label=f"fallback_{why}",
+            why=why,
+        )
         self.current.fallback_plan()
         self.pending_request = None
         self.phase = Phase.READY
@@ -1002,15 +1169,28 @@ class StepMachine:
         # The first request waits a little for a frame (the cloud brain plans better from a snapshot)
         # and for the link state (which form to send: a snapshot over an acoustic modem takes minutes).
         unready = not self.recent_frames or self._link_unknown()
-        if (self.plan_attempts == 0 and self.holding_clock and unready
-                and self.wall_ns() - self.mission_wall_ns > s_to_ns(self.config.snapshot_wait_wall_s)):  # fmt: skip
-            self._hold_clock(False, "no frame for the snapshot")  # let time run; plan without waiting for ever
+        if (
+            self.plan_attempts == 0
+            and self.holding_clock
+            and unready
+            and self.wall_ns() - self.mission_wall_ns > s_to_ns(self.config.snapshot_wait_wall_s)
+        ):
+            self._hold_clock(
+                False, "no frame for the snapshot"
+            )  # let time run; plan without waiting for ever
         if now >= self.next_plan_request_ns:
-            if self.plan_attempts == 0 and unready and now - self.plan_started_ns < s_to_ns(self.config.snapshot_wait_s):
+            if (
+                self.plan_attempts == 0
+                and unready
+                and now - self.plan_started_ns < s_to_ns(self.config.snapshot_wait_s)
+            ):
                 return
             # Lockstep, older frames only: the current view's is on its way (asked for), up to frame_wait_s wall.
-            if (not has_view and self.recent_frames
-                    and self.wall_ns() - self.plan_wall_started_ns < s_to_ns(self.config.frame_wait_s)):  # fmt: skip
+            if (
+                not has_view
+                and self.recent_frames
+                and self.wall_ns() - self.plan_wall_started_ns < s_to_ns(self.config.frame_wait_s)
+            ):
                 return
             size = self._send_plan_request(self.plan_reason if self.plan_attempts == 0 else "retry")
             retry_s = backoff_s(self.plan_attempts, self.config.plan_retry_s, self.config.plan_retry_max_s)
@@ -1081,8 +1261,13 @@ class StepMachine:
         self.phase = Phase.RESUMING
         self.wait_started_wall_ns = self.wall_ns()
         self.recent_frames.clear()  # only frames from after the restart count as a fresh view
-        self._note("mission resumed", mission_id=s.mission.mission_id, step=s.steps, sub_task_index=s.sub_task_index,
-                   plan_source=s.plan_source)  # fmt: skip
+        self._note(
+            "mission resumed",
+            mission_id=s.mission.mission_id,
+            step=s.steps,
+            sub_task_index=s.sub_task_index,
+            plan_source=s.plan_source,
+        )
         self._hold_clock(False, "resuming")  # the clock may be held for us (the MPC does at a motion's end)
         self._send_hold_motion()
 
@@ -1110,11 +1295,20 @@ class StepMachine:
         if run is None or not self.config.state_dir:
             return
         waiting = self.phase is Phase.PLAN_WAIT or (self.config.mode == "dbm" and run.plan_source == "none")
-        self._emit(Save(dataclasses.replace(
-            run.saved(self.identity), cmd_id=self.cmd_id, request_id=self.request_id, accept_from_id=self.accept_from_id,
-            pending_request=-1 if self.pending_request is None else self.pending_request, waiting_for_plan=waiting,
-            plan_reason=self.plan_reason[:64], mission_started_ns=max(0, self.mission_started_ns),
-        )))  # fmt: skip
+        self._emit(
+            Save(
+                dataclasses.replace(
+                    run.saved(self.identity),
+                    cmd_id=self.cmd_id,
+                    request_id=self.request_id,
+                    accept_from_id=self.accept_from_id,
+                    pending_request=-1 if self.pending_request is None else self.pending_request,
+                    waiting_for_plan=waiting,
+                    plan_reason=self.plan_reason[:64],
+                    mission_started_ns=max(0, self.mission_started_ns),
+                )
+            )
+        )
 
     # -- steps
     def _start_step(self, now: int) -> None:
@@ -1153,20 +1347,30 @@ class StepMachine:
         v = self.vehicle
         if v is not None and v.ready_for_mission:
             if self.vehicle_wait_since_ns is not None:
-                self._note("vehicle ready; steps go on", mode=v.mode,
-                           waited_s=round((self.wall_ns() - self.vehicle_wait_since_ns) / 1e9, 2))  # fmt: skip
+                self._note(
+                    "vehicle ready; steps go on",
+                    mode=v.mode,
+                    waited_s=round((self.wall_ns() - self.vehicle_wait_since_ns) / 1e9, 2),
+                )
                 self.vehicle_wait_since_ns = None
             return True
         wall = self.wall_ns()
         if self.vehicle_wait_since_ns is None:
             self.vehicle_wait_since_ns = wall
-            self._note("waiting for the vehicle's preflight",
-                       mode=v.mode if v else "", armed=bool(v and v.armed))  # fmt: skip
+            self._note(
+                "waiting for the vehicle's preflight", mode=v.mode if v else "", armed=bool(v and v.armed)
+            )
         elif wall - self.vehicle_wait_since_ns >= s_to_ns(self.config.vehicle_ready_timeout_s):
-            why = (v.error or f"mode {v.mode or '?'}, armed {v.armed}") if v else "no vehicle/status from a bridge"
+            why = (
+                (v.error or f"mode {v.mode or '?'}, armed {v.armed}")
+                if v
+                else "no vehicle/status from a bridge"
+            )
             self.vehicle_wait_since_ns = None
             assert self.current is not None
-            self.current.stop(f"vehicle not ready for the mission after {self.config.vehicle_ready_timeout_s:g} s: {why}")
+            self.current.stop(
+                f"vehicle not ready for the mission after {self.config.vehicle_ready_timeout_s:g} s: {why}"
+            )
             self._finish()
         return False
 
@@ -1190,7 +1394,9 @@ class StepMachine:
 
     def _request_wanted_frame(self) -> None:
         if self.paused_step >= 0:
-            want = wanted_frame_seq(self.paused_step, self.config.frame_decimation_steps, self.config.frame_max_age_steps)
+            want = wanted_frame_seq(
+                self.paused_step, self.config.frame_decimation_steps, self.config.frame_max_age_steps
+            )
             self._request_frame(want, self.paused_step)
 
     def _poll_frame_wait(self, now: int) -> None:
@@ -1199,7 +1405,11 @@ class StepMachine:
         while True:
             frames = list(self.recent_frames)
             if self.config.lockstep:  # the paused step's view, exactly; else the last to arrive
-                frame = pick_frame(frames, self.paused_step) if self.paused_step >= 0 else (frames[-1] if frames else None)
+                frame = (
+                    pick_frame(frames, self.paused_step)
+                    if self.paused_step >= 0
+                    else (frames[-1] if frames else None)
+                )
             else:
                 # Real time: the newest view. One rendered after the step started is fresher still
                 # (under load the camera renders the newest state, not each decimation step).
@@ -1212,7 +1422,9 @@ class StepMachine:
             except FrameError as e:  # decide on the last good one instead
                 self.recent_frames.remove(frame)
                 self._emit(RejectFrame(e.reason, str(e)))
-        want = wanted_frame_seq(self.paused_step, self.config.frame_decimation_steps, self.config.frame_max_age_steps)
+        want = wanted_frame_seq(
+            self.paused_step, self.config.frame_decimation_steps, self.config.frame_max_age_steps
+        )
         fresh = frame is not None and (self.paused_step < 0 or frame.state_seq < 0 or frame.state_seq >= want)
         # The state text must be the paused step's too (nav/state may trail the motion status).
         fresh = fresh and (self.nav is None or self.paused_step < 0 or self.nav.seq >= self.paused_step)
@@ -1228,8 +1440,12 @@ class StepMachine:
             too_old = 0 <= frame.state_seq < self.paused_step - self.config.frame_max_age_steps
             if too_old:
                 # Never act on an old view of the world (the camera or enhance is down): hold instead.
-                self._note("newest frame too old; holding", "warning", frame_step=frame.state_seq,
-                           paused_step=self.paused_step)  # fmt: skip
+                self._note(
+                    "newest frame too old; holding",
+                    "warning",
+                    frame_step=frame.state_seq,
+                    paused_step=self.paused_step,
+                )
                 frame = None
         self._think(now, None if frame is None else (frame, image), started_wall_ns=t0, sonar=sonar)
 
@@ -1260,28 +1476,50 @@ class StepMachine:
             return self.config.guard.enabled != "on"
         return p.next_ping_ns == 0 or p.next_ping_ns > at_ns
 
-    def _think(self, now: int, frame: tuple[AnyFrame, bytes] | None, started_wall_ns: int,
-               sonar: SonarImage | None = None) -> None:  # fmt: skip
+    def _think(
+        self,
+        now: int,
+        frame: tuple[AnyFrame, bytes] | None,
+        started_wall_ns: int,
+        sonar: SonarImage | None = None,
+    ) -> None:
         run = self.current
         assert run is not None
-        self._think_started_wall_ns = started_wall_ns  # the step's cost includes checking and encoding its frame
+        self._think_started_wall_ns = (
+            started_wall_ns  # the step's cost includes checking and encoding its frame
+        )
         cmd_id = self._next_cmd_id()
         if frame is None:
-            self._decided(now, run.on_failure("no_frame", StepContext(stamp_ns=now, cmd_id=cmd_id)), model_s=0.0)
+            self._decided(
+                now, run.on_failure("no_frame", StepContext(stamp_ns=now, cmd_id=cmd_id)), model_s=0.0
+            )
             return
         sonar_note = ""
         if sonar is not None:
             age_s = max(0.0, (self.paused_ns - sonar.stamp_ns) / 1e9)
             sonar_note = f"{sonar.description} ({age_s:.1f} s old)"
-        self._thinking_ctx = StepContext(stamp_ns=now, cmd_id=cmd_id, frame_seq=frame[0].seq,
-                                         sonar_image_seq=sonar.seq if sonar is not None else -1)  # fmt: skip
-        self.phase = Phase.THINKING
-        self._emit(AskModel(
-            mission=run.mission.text, sub_task=run.current_sub_task(), sub_task_index=run.sub_task_index,
-            plan=run.plan, history=tuple(run.history), state_text=state_text(self.nav), image_jpeg=frame[1],
-            frame_seq=frame[0].seq, sonar_jpeg=sonar.data if sonar is not None else b"", sonar_note=sonar_note,
+        self._thinking_ctx = StepContext(
+            stamp_ns=now,
+            cmd_id=cmd_id,
+            frame_seq=frame[0].seq,
             sonar_image_seq=sonar.seq if sonar is not None else -1,
-        ))  # fmt: skip
+        )
+        self.phase = Phase.THINKING
+        self._emit(
+            AskModel(
+                mission=run.mission.text,
+                sub_task=run.current_sub_task(),
+                sub_task_index=run.sub_task_index,
+                plan=run.plan,
+                history=tuple(run.history),
+                state_text=state_text(self.nav),
+                image_jpeg=frame[1],
+                frame_seq=frame[0].seq,
+                sonar_jpeg=sonar.data if sonar is not None else b"",
+                sonar_note=sonar_note,
+                sonar_image_seq=sonar.seq if sonar is not None else -1,
+            )
+        )
 
     def _decided(self, now: int, result: StepResult, model_s: float) -> None:
         """The step is decided: charge the think latency (a hold at an exact step, or clock time)."""
@@ -1294,8 +1532,14 @@ class StepMachine:
             self.latency_target_step = self.paused_step + latency_steps
             self.wait_started_wall_ns = self.wall_ns()
             self._take_clock()
-            self._emit(Send("hold", lockstep.hold(self.config.participant, "think latency", now,
-                                                  at_step=self.latency_target_step)))  # fmt: skip
+            self._emit(
+                Send(
+                    "hold",
+                    lockstep.hold(
+                        self.config.participant, "think latency", now, at_step=self.latency_target_step
+                    ),
+                )
+            )
         else:
             self._hold_clock(False, "decided")
         step_s = (self.wall_ns() - self._think_started_wall_ns) / 1e9
@@ -1324,12 +1568,24 @@ class StepMachine:
                     if any(c.paused for c in clocks):
                         # Time stopped short of the think-latency step. A hold in our name (the MPC's when a
                         # hold-station motion ends, the link's with a delivery) replaced ours: set it again.
-                        self._emit(Send("hold", lockstep.hold(self.config.participant, "think latency", now,
-                                                              at_step=self.latency_target_step)))  # fmt: skip
+                        self._emit(
+                            Send(
+                                "hold",
+                                lockstep.hold(
+                                    self.config.participant,
+                                    "think latency",
+                                    now,
+                                    at_step=self.latency_target_step,
+                                ),
+                            )
+                        )
                     if self.wall_ns() - self.wait_started_wall_ns < s_to_ns(self.config.pause_ack_timeout_s):
                         return
-                    self._note("no pause ack at the end of the think time; sending anyway", "warning",
-                               count="pause_timeouts")  # fmt: skip
+                    self._note(
+                        "no pause ack at the end of the think time; sending anyway",
+                        "warning",
+                        count="pause_timeouts",
+                    )
                 self.latency_acked = True
                 self.paused_ns = ack.stamp_ns if ack is not None else now
                 self.wait_started_wall_ns = self.wall_ns()
@@ -1357,8 +1613,16 @@ class StepMachine:
             m = result.motion
             result = self.current.guarded(result, verdict.reason)
             self.guard_interventions += 1
-            self._note("collision guard: motion replaced by hold", "warning", count="guard", label=m.direction,
-                       direction=m.direction, velocity=m.velocity, reason=verdict.reason, step=result.decision.step)  # fmt: skip
+            self._note(
+                "collision guard: motion replaced by hold",
+                "warning",
+                count="guard",
+                label=m.direction,
+                direction=m.direction,
+                velocity=m.velocity,
+                reason=verdict.reason,
+                step=result.decision.step,
+            )
             self._emit(Overridden("hold", "low", f"collision guard: {verdict.reason}"))
         self.motion_deadline_ns = now + s_to_ns(self.config.motion_timeout_s)
         self.phase = Phase.EXECUTING
@@ -1375,13 +1639,22 @@ class StepMachine:
             if st.cmd_id != self.cmd_id:
                 continue
             if st.phase in ("rejected", "fault"):
-                self._note("motion command aborted", "warning", count="motion_aborted", label=st.phase,
-                           cmd_id=st.cmd_id, phase=st.phase, reason=st.reason)  # fmt: skip
+                self._note(
+                    "motion command aborted",
+                    "warning",
+                    count="motion_aborted",
+                    label=st.phase,
+                    cmd_id=st.cmd_id,
+                    phase=st.phase,
+                    reason=st.reason,
+                )
                 done = True
             elif st.done:
                 done = True
         if not done and now >= self.motion_deadline_ns:
-            self._note("motion command not done in time", "warning", count="motion_timeouts", cmd_id=self.cmd_id)
+            self._note(
+                "motion command not done in time", "warning", count="motion_timeouts", cmd_id=self.cmd_id
+            )
             done = True
         if done:
             assert self.current is not None
@@ -1396,9 +1669,17 @@ class StepMachine:
         self._hold_clock(False, "mission over")
         self._send_hold_motion()
         self.phase = Phase.DONE
-        self._note("mission ended", count="missions", label=run.status, mission_id=run.mission.mission_id,
-                   status=run.status, reason=run.end_reason, steps=run.steps, fallbacks=run.fallbacks,
-                   answer=run.answer)  # fmt: skip
+        self._note(
+            "mission ended",
+            count="missions",
+            label=run.status,
+            mission_id=run.mission.mission_id,
+            status=run.status,
+            reason=run.end_reason,
+            steps=run.steps,
+            fallbacks=run.fallbacks,
+            answer=run.answer,
+        )
         self._telemetry(self._now(), force=True)
         self._save()
 
@@ -1406,8 +1687,14 @@ class StepMachine:
         run = self.current
         assert run is not None
         run.stop(reason)
-        self._note("mission ended", count="missions", label="failure", mission_id=run.mission.mission_id,
-                   status="failure", reason=reason)  # fmt: skip
+        self._note(
+            "mission ended",
+            count="missions",
+            label="failure",
+            mission_id=run.mission.mission_id,
+            status="failure",
+            reason=reason,
+        )
         self._announce()
 
     def _announce(self) -> None:
@@ -1415,15 +1702,27 @@ class StepMachine:
         run = self.current
         if run is None:
             return
-        status: MissionState = "success" if run.status == "success" else "failure" if run.status == "failure" else "running"
+        status: MissionState = (
+            "success" if run.status == "success" else "failure" if run.status == "failure" else "running"
+        )
         key = (run.mission.mission_id, status, run.end_reason, run.sub_task_index, run.answer)
         if key == self._announced:
             return
         self._announced = key
-        self._emit(Send("status", MissionStatus(
-            stamp_ns=self._now(), mission_id=run.mission.mission_id, status=status, reason=clip(run.end_reason, MAX_TEXT),
-            step=run.steps, sub_task_index=run.sub_task_index, answer=run.answer,
-        )))  # fmt: skip
+        self._emit(
+            Send(
+                "status",
+                MissionStatus(
+                    stamp_ns=self._now(),
+                    mission_id=run.mission.mission_id,
+                    status=status,
+                    reason=clip(run.end_reason, MAX_TEXT),
+                    step=run.steps,
+                    sub_task_index=run.sub_task_index,
+                    answer=run.answer,
+                ),
+            )
+        )
 
     def _telemetry(self, now: int, force: bool = False) -> None:
         if not force and now < self.next_telemetry_ns:
@@ -1450,7 +1749,9 @@ class StepMachine:
         if self.guard.pings:
             # 8 bytes of nearest returns per sector: what shore can know of the sonar over an acoustic link.
             self._hand_to_link()
-            self._emit(Send("sonar_summary", SonarSummary(stamp_ns=now, nearest_dm=self.guard.summary(nav, now))))
+            self._emit(
+                Send("sonar_summary", SonarSummary(stamp_ns=now, nearest_dm=self.guard.summary(nav, now)))
+            )
 
     def _telemetry_compact(self, now: int) -> None:
         self.next_telemetry_ns = now + s_to_ns(self.config.telemetry_compact_period_s)
@@ -1478,7 +1779,7 @@ class StepMachine:
 
 def _dm(m: float) -> int:
     """Metres to decimetres for compact telemetry, within the field's range (a NaN position reads 0)."""
-    return max(-10**9, min(10**9, round(m * 10))) if math.isfinite(m) else 0
+    return max(-(10**9), min(10**9, round(m * 10))) if math.isfinite(m) else 0
 
 
 # --- frames and state --------------------------------------------------------------------------
@@ -1531,7 +1832,9 @@ def pick_frame(frames: list[AnyFrame], max_state_seq: int) -> AnyFrame | None:
     """The newest frame rendered at or before `max_state_seq` (-1 stamps, real cameras, always qualify)."""
     best: AnyFrame | None = None
     for f in frames:
-        if f.state_seq <= max_state_seq and (best is None or (f.state_seq, f.seq) > (best.state_seq, best.seq)):
+        if f.state_seq <= max_state_seq and (
+            best is None or (f.state_seq, f.seq) > (best.state_seq, best.seq)
+        ):
             best = f
     return best
 

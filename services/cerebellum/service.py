@@ -57,7 +57,9 @@ __all__ = ["Cerebellum", "CerebellumConfig", "Phase", "Rules", "main"]
 log = logging.getLogger("uvla.cerebellum")
 
 DECISIONS = Counter("uvla_cerebellum_decisions_total", "Decisions published, by direction", ["decision"])
-FALLBACKS = Counter("uvla_cerebellum_fallbacks_total", "Safe hold decisions that replaced the model's", ["reason"])
+FALLBACKS = Counter(
+    "uvla_cerebellum_fallbacks_total", "Safe hold decisions that replaced the model's", ["reason"]
+)
 MODEL_SECONDS = Histogram(
     "uvla_cerebellum_model_seconds",
     "Wall time of one executor call (the client's retries and the parse retry included)",
@@ -74,37 +76,65 @@ OVERHEAD_SECONDS = Histogram(
     buckets=(0.0001, 0.0005, 0.001, 0.002, 0.005, 0.01, 0.025, 0.05, 0.1),
 )
 MISSIONS = Counter("uvla_cerebellum_missions_total", "Missions ended, by outcome", ["outcome"])
-PLAN_REQUESTS = Counter("uvla_cerebellum_plan_requests_total", "Plan requests sent over the uplink", ["reason"])
+PLAN_REQUESTS = Counter(
+    "uvla_cerebellum_plan_requests_total", "Plan requests sent over the uplink", ["reason"]
+)
 PLANS = Counter("uvla_cerebellum_plans_total", "Plans received or given up on, by outcome", ["outcome"])
-FRAMES_REJECTED = Counter("uvla_cerebellum_frames_rejected_total", "Camera frames that could not be used", ["reason"])
+FRAMES_REJECTED = Counter(
+    "uvla_cerebellum_frames_rejected_total", "Camera frames that could not be used", ["reason"]
+)
 STALE_FRAMES = Counter("uvla_cerebellum_stale_frames_total", "Steps decided on an older frame than wanted")
-PAUSE_TIMEOUTS = Counter("uvla_cerebellum_pause_ack_timeouts_total", "Lockstep holds the simulator did not ack in time")
-MOTION_TIMEOUTS = Counter("uvla_cerebellum_motion_timeouts_total", "Motion commands not reported done in time")
-MOTION_ABORTED = Counter("uvla_cerebellum_motion_aborted_total", "Motion commands rejected or faulted", ["phase"])
+PAUSE_TIMEOUTS = Counter(
+    "uvla_cerebellum_pause_ack_timeouts_total", "Lockstep holds the simulator did not ack in time"
+)
+MOTION_TIMEOUTS = Counter(
+    "uvla_cerebellum_motion_timeouts_total", "Motion commands not reported done in time"
+)
+MOTION_ABORTED = Counter(
+    "uvla_cerebellum_motion_aborted_total", "Motion commands rejected or faulted", ["phase"]
+)
 STATE_EVENTS = Counter(
     "uvla_cerebellum_state_events_total",
     "State file events: saved, resumed, not_ours, unreadable, save_failed, duplicate_mission",
     ["event"],
 )
-GUARD = Counter("uvla_cerebellum_guard_interventions_total",
-                "Motion commands the collision guard replaced by hold, by the direction refused", ["direction"])
-NEAREST = Gauge("uvla_cerebellum_sonar_nearest_ahead_m", "Nearest sonar return in the corridor ahead (m; -1: none)")
+GUARD = Counter(
+    "uvla_cerebellum_guard_interventions_total",
+    "Motion commands the collision guard replaced by hold, by the direction refused",
+    ["direction"],
+)
+NEAREST = Gauge(
+    "uvla_cerebellum_sonar_nearest_ahead_m", "Nearest sonar return in the corridor ahead (m; -1: none)"
+)
 STEP_GAUGE = Gauge("uvla_cerebellum_step", "Steps taken in the current mission")
 SUB_TASK_GAUGE = Gauge("uvla_cerebellum_sub_task_index", "Index of the sub-task being executed (-1: none)")
 
 _LEVELS = {"debug": logging.DEBUG, "info": logging.INFO, "warning": logging.WARNING, "error": logging.ERROR}
 _COUNTED: dict[str, Counter] = {
-    "missions": MISSIONS, "plan_requests": PLAN_REQUESTS, "plans": PLANS, "frames_rejected": FRAMES_REJECTED,
-    "stale_frames": STALE_FRAMES, "pause_timeouts": PAUSE_TIMEOUTS, "motion_timeouts": MOTION_TIMEOUTS,
-    "motion_aborted": MOTION_ABORTED, "state_events": STATE_EVENTS, "guard": GUARD,
-}  # fmt: skip
+    "missions": MISSIONS,
+    "plan_requests": PLAN_REQUESTS,
+    "plans": PLANS,
+    "frames_rejected": FRAMES_REJECTED,
+    "stale_frames": STALE_FRAMES,
+    "pause_timeouts": PAUSE_TIMEOUTS,
+    "motion_timeouts": MOTION_TIMEOUTS,
+    "motion_aborted": MOTION_ABORTED,
+    "state_events": STATE_EVENTS,
+    "guard": GUARD,
+}
 
 
 class Cerebellum:
     """Missions in, decisions and motion commands out; see the module docstring."""
 
-    def __init__(self, config: CerebellumConfig, bus: Bus, clock: Clock, executor: Any = None,
-                 wall_ns: Callable[[], int] = perf_ns) -> None:  # fmt: skip
+    def __init__(
+        self,
+        config: CerebellumConfig,
+        bus: Bus,
+        clock: Clock,
+        executor: Any = None,
+        wall_ns: Callable[[], int] = perf_ns,
+    ) -> None:
         self.config = config
         self.bus = bus
         self.clock = clock
@@ -262,9 +292,16 @@ class Cerebellum:
         SUB_TASK_GAUGE.set(d.sub_task_index)
         log.info(
             "decision",
-            extra={"step": d.step, "sub_task_index": d.sub_task_index, "decision": d.decision, "velocity": d.velocity,
-                   "fallback": d.fallback, "reasoning": d.reasoning[:200], "latency_ms": round(d.latency_ms, 1)},
-        )  # fmt: skip
+            extra={
+                "step": d.step,
+                "sub_task_index": d.sub_task_index,
+                "decision": d.decision,
+                "velocity": d.velocity,
+                "fallback": d.fallback,
+                "reasoning": d.reasoning[:200],
+                "latency_ms": round(d.latency_ms, 1),
+            },
+        )
 
     def _note(self, n: logic.Note) -> None:
         counter = _COUNTED.get(n.count)
@@ -279,9 +316,15 @@ class Cerebellum:
         sonar = {"sonar_jpeg": q.sonar_jpeg, "sonar_note": q.sonar_note} if q.sonar_jpeg else {}
         try:
             reply, chat = self.executor.decide(
-                mission=q.mission, sub_task=q.sub_task, sub_task_index=q.sub_task_index, plan=q.plan,
-                history=q.history, state_text=q.state_text, image_jpeg=q.image_jpeg, **sonar,
-            )  # fmt: skip
+                mission=q.mission,
+                sub_task=q.sub_task,
+                sub_task_index=q.sub_task_index,
+                plan=q.plan,
+                history=q.history,
+                state_text=q.state_text,
+                image_jpeg=q.image_jpeg,
+                **sonar,
+            )
         except (VlmError, BadReply) as e:
             latency_ms = (perf_ns() - t0) / 1e6
             MODEL_SECONDS.observe(latency_ms / 1000.0)
@@ -290,7 +333,9 @@ class Cerebellum:
             log.warning("model failed; holding", extra={"reason": reason, "detail": str(e)[:300]})
             # Only a model that could not be reached (or did not answer) is an outage; a bad reply was an answer.
             unreachable = e.summary if isinstance(e, VlmError) and e.kind != "bad_reply" else ""
-            return Answer(failure=reason, unreachable=unreachable, model=self.config.vlm.model, latency_ms=latency_ms)
+            return Answer(
+                failure=reason, unreachable=unreachable, model=self.config.vlm.model, latency_ms=latency_ms
+            )
         except Exception:  # a bug in the model path must not move (or stop) the vehicle: hold and count
             log.exception("executor failed")
             return Answer(failure="executor_error", latency_ms=(perf_ns() - t0) / 1e6)
@@ -310,12 +355,20 @@ class Cerebellum:
             return
         if self.machine.resume(saved):
             STATE_EVENTS.labels("resumed").inc()
-            log.info("resuming the saved mission", extra={"mission_id": saved.mission.mission_id, "step": saved.steps,
-                                                           "sub_task_index": saved.sub_task_index})  # fmt: skip
+            log.info(
+                "resuming the saved mission",
+                extra={
+                    "mission_id": saved.mission.mission_id,
+                    "step": saved.steps,
+                    "sub_task_index": saved.sub_task_index,
+                },
+            )
         else:
             STATE_EVENTS.labels("not_ours").inc()
-            log.info("state file not resumed (another stack, mode, or an ended mission)",
-                     extra={"identity": saved.identity, "status": saved.status})  # fmt: skip
+            log.info(
+                "state file not resumed (another stack, mode, or an ended mission)",
+                extra={"identity": saved.identity, "status": saved.status},
+            )
 
     def _save(self, state: logic.SavedRun) -> None:
         if self._state_path is None:

@@ -30,7 +30,9 @@ def state_path(state_dir: str) -> Path:
 
 def save_state(path: Path, state: SavedRun) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    data = json.dumps({"format": FORMAT, "state": to_jsonable(state)}, ensure_ascii=False, separators=(",", ":"))
+    data = json.dumps(
+        {"format": FORMAT, "state": to_jsonable(state)}, ensure_ascii=False, separators=(",", ":")
+    )
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     with open(tmp, "w", encoding="utf-8") as f:
         f.write(data)

@@ -30,7 +30,9 @@ class DiagConfig(ServiceConfig):
 
 
 def answer(ping: Ping, responder: str) -> Pong:
-    return Pong(stamp_ns=ping.stamp_ns, seq=ping.seq, sent_ns=ping.sent_ns, payload=ping.payload, responder=responder)
+    return Pong(
+        stamp_ns=ping.stamp_ns, seq=ping.seq, sent_ns=ping.sent_ns, payload=ping.payload, responder=responder
+    )
 
 
 class Diag:

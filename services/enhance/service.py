@@ -4,11 +4,11 @@ Consumes `camera/raw` (latest-only: a slow stage never builds a backlog; frames 
 they are processed are counted as dropped) and publishes `camera/enhanced` with UIQM/UCIQE before
 and after enhancement (computed on a copy downscaled to `metric_width_px`, for speed, and at most
 once per `metrics_period_s` of the frames' own time: the first frame of each period has them, the
-others carry 0.0) and the processing time. Frames are decoded by shared/frames.py, which reads the real size from the encoded
-header first, so a decompression bomb is refused undecoded. Bad frames (empty, undecodable, over
-`max_pixels` or unlike their declared size) are counted in `uvla_enhance_frames_rejected_total{reason}`
-and skipped; single-colour frames, and any frame a stage fails on, are passed through unenhanced and
-counted in `uvla_enhance_frames_passthrough_total{reason}`.
+others carry 0.0) and the processing time. Frames are decoded by shared/frames.py, which reads the
+real size from the encoded header first, so a decompression bomb is refused undecoded. Bad frames
+(empty, undecodable, over `max_pixels` or unlike their declared size) are counted in
+`uvla_enhance_frames_rejected_total{reason}` and skipped; single-colour frames, and any frame a
+stage fails on, are passed through unenhanced and counted in `uvla_enhance_frames_passthrough_total{reason}`.
 """
 
 from __future__ import annotations

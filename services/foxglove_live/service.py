@@ -46,9 +46,13 @@ class FoxgloveLive:
         self.context = foxglove.Context()
         self.channels: dict[str, foxglove.Channel] = {}
         self.server = foxglove.start_server(
-            name=config.server_name, host=config.host, port=config.port, context=self.context,
-            capabilities=[Capability.Time], message_backlog_size=config.message_backlog,
-        )  # fmt: skip
+            name=config.server_name,
+            host=config.host,
+            port=config.port,
+            context=self.context,
+            capabilities=[Capability.Time],
+            message_backlog_size=config.message_backlog,
+        )
         self.port = self.server.port
         self.inboxes = [
             bus.subscribe_raw(bus.key_of("uvla/{v}/**"), depth=config.queue_depth),
@@ -60,7 +64,9 @@ class FoxgloveLive:
         ch = self.channels.get(s.topic)
         if ch is None:
             schema = foxglove.Schema(name=s.schema_name, encoding=s.schema_encoding, data=s.schema_data)
-            ch = foxglove.Channel(s.topic, schema=schema, message_encoding=s.message_encoding, context=self.context)
+            ch = foxglove.Channel(
+                s.topic, schema=schema, message_encoding=s.message_encoding, context=self.context
+            )
             self.channels[s.topic] = ch
         return ch
 

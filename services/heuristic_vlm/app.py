@@ -89,8 +89,17 @@ class ApiError(Exception):
         self.code = code
 
 
-_STATUS_TEXT = {200: "OK", 400: "Bad Request", 404: "Not Found", 405: "Method Not Allowed", 413: "Payload Too Large",
-                429: "Too Many Requests", 500: "Internal Server Error", 502: "Bad Gateway", 503: "Service Unavailable"}  # fmt: skip
+_STATUS_TEXT = {
+    200: "OK",
+    400: "Bad Request",
+    404: "Not Found",
+    405: "Method Not Allowed",
+    413: "Payload Too Large",
+    429: "Too Many Requests",
+    500: "Internal Server Error",
+    502: "Bad Gateway",
+    503: "Service Unavailable",
+}
 
 
 def _status_line(code: int) -> str:
@@ -118,24 +127,40 @@ class Parsed:
 def _check_options(body: dict[str, Any]) -> None:
     n = body.get("n", 1)
     if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
-        raise ApiError(400, f"Invalid value for 'n': {n!r}; it must be an integer >= 1.", "n", "invalid_value")
+        raise ApiError(
+            400, f"Invalid value for 'n': {n!r}; it must be an integer >= 1.", "n", "invalid_value"
+        )
     if n is not None and n > 1:
-        raise ApiError(400, f"n = {n}: this server returns one choice per request (n must be 1).", "n",
-                       "unsupported_value")  # fmt: skip
+        raise ApiError(
+            400,
+            f"n = {n}: this server returns one choice per request (n must be 1).",
+            "n",
+            "unsupported_value",
+        )
     fmt = body.get("response_format")
     if fmt is None:
         return
     if not isinstance(fmt, dict):
-        raise ApiError(400, "response_format: must be an object with a 'type'.", "response_format", "invalid_type")
+        raise ApiError(
+            400, "response_format: must be an object with a 'type'.", "response_format", "invalid_type"
+        )
     kind = fmt.get("type")
     if kind not in RESPONSE_FORMATS:
-        raise ApiError(400, f"Invalid value: {kind!r}. Supported values are: 'json_object', 'json_schema', and "
-                       "'text'.", "response_format.type", "invalid_value")  # fmt: skip
+        raise ApiError(
+            400,
+            f"Invalid value: {kind!r}. Supported values are: 'json_object', 'json_schema', and 'text'.",
+            "response_format.type",
+            "invalid_value",
+        )
     if kind == "json_schema":
         spec = fmt.get("json_schema")
         if not isinstance(spec, dict) or not isinstance(spec.get("name"), str) or not spec["name"]:
-            raise ApiError(400, "Missing required parameter: 'response_format.json_schema.name'.",
-                           "response_format.json_schema.name", "missing_required_parameter")  # fmt: skip
+            raise ApiError(
+                400,
+                "Missing required parameter: 'response_format.json_schema.name'.",
+                "response_format.json_schema.name",
+                "missing_required_parameter",
+            )
 
 
 def parse_request(body: Any, model_id: str) -> Parsed:
@@ -145,11 +170,17 @@ def parse_request(body: Any, model_id: str) -> Parsed:
     if not isinstance(model, str) or not model:
         raise ApiError(400, "you must provide a model parameter", "model", "missing_required_parameter")
     if model != model_id:
-        raise ApiError(404, f"The model `{model}` does not exist; this server serves `{model_id}`.", "model",
-                       "model_not_found")  # fmt: skip
+        raise ApiError(
+            404,
+            f"The model `{model}` does not exist; this server serves `{model_id}`.",
+            "model",
+            "model_not_found",
+        )
     messages = body.get("messages")
     if messages is None:
-        raise ApiError(400, "Missing required parameter: 'messages'.", "messages", "missing_required_parameter")
+        raise ApiError(
+            400, "Missing required parameter: 'messages'.", "messages", "missing_required_parameter"
+        )
     if not isinstance(messages, list) or not messages:
         raise ApiError(400, "messages: a non-empty list is required", "messages", "invalid_value")
     _check_options(body)
@@ -171,11 +202,17 @@ def parse_request(body: Any, model_id: str) -> Parsed:
                 if part.get("type") == "text":
                     texts.append(str(part.get("text", "")))
                 elif part.get("type") == "image_url":
-                    url = (part.get("image_url") or {}).get("url", "") if isinstance(part.get("image_url"), dict) else ""
+                    url = (
+                        (part.get("image_url") or {}).get("url", "")
+                        if isinstance(part.get("image_url"), dict)
+                        else ""
+                    )
                     images.append(_decode_data_url(url, f"messages[{i}].content[{j}]"))
                     image_parts.append(f"messages[{i}].content[{j}]")
                 else:
-                    raise ApiError(400, f"messages[{i}].content[{j}]: unsupported part type {part.get('type')!r}")
+                    raise ApiError(
+                        400, f"messages[{i}].content[{j}]: unsupported part type {part.get('type')!r}"
+                    )
         elif content is not None:
             raise ApiError(400, f"messages[{i}].content: must be a string or a list of parts", "messages")
         if m["role"] in ("system", "developer"):
@@ -203,8 +240,12 @@ def decoded_images(req: Parsed) -> list[np.ndarray]:
     for where, data in zip(req.image_parts, req.images, strict=True):
         img = decode_image(data)
         if img is None:
-            raise ApiError(400, f"{where}: the image does not decode (send a JPEG or PNG)", "messages",
-                           "invalid_image_format")  # fmt: skip
+            raise ApiError(
+                400,
+                f"{where}: the image does not decode (send a JPEG or PNG)",
+                "messages",
+                "invalid_image_format",
+            )
         out.append(img)
     return out
 
@@ -254,8 +295,14 @@ class HeuristicModel:
             content = json.dumps(
                 {
                     "reasoning": plan.reasoning,
-                    "sub_tasks": [{"instruction": s.instruction, "done_when": s.done_when,
-                                   **(spec_json(s.spec) if s.spec is not None else {})} for s in plan.steps],
+                    "sub_tasks": [
+                        {
+                            "instruction": s.instruction,
+                            "done_when": s.done_when,
+                            **(spec_json(s.spec) if s.spec is not None else {}),
+                        }
+                        for s in plan.steps
+                    ],
                     "refusal": plan.refusal,
                 }
             )
@@ -287,7 +334,9 @@ class HeuristicModel:
 _GARBAGE: tuple[Callable[[str], str], ...] = (
     lambda c: "I think the vehicle should go forward, but I am not sure.",  # no JSON at all
     lambda c: c[: max(1, len(c) // 2)],  # truncated JSON
-    lambda c: c.replace('"decision": "', '"decision": "sideways-').replace('"sub_tasks": [', '"sub_tasks": 7, "x": ['),
+    lambda c: c.replace('"decision": "', '"decision": "sideways-').replace(
+        '"sub_tasks": [', '"sub_tasks": 7, "x": ['
+    ),
     lambda c: "```json\n" + c.replace('"velocity"', '"speed"').replace('"reasoning"', '"thoughts"') + "\n```",
 )
 
@@ -323,8 +372,12 @@ class App:
                     return self._json(start_response, 200, {"object": "list", "data": [self.model_card()]})
                 wanted = path[len("/v1/models/") :]
                 if wanted != self.model_id:
-                    raise ApiError(404, f"The model `{wanted}` does not exist; this server serves `{self.model_id}`.",
-                                   "model", "model_not_found")  # fmt: skip
+                    raise ApiError(
+                        404,
+                        f"The model `{wanted}` does not exist; this server serves `{self.model_id}`.",
+                        "model",
+                        "model_not_found",
+                    )
                 return self._json(start_response, 200, self.model_card())
             if path == "/v1/chat/completions":
                 if method != "POST":
@@ -347,7 +400,13 @@ class App:
             "rule_based": True,
         }
 
-    def _json(self, start_response: StartResponse, status: int, obj: Any, headers: list[tuple[str, str]] | None = None) -> list[bytes]:
+    def _json(
+        self,
+        start_response: StartResponse,
+        status: int,
+        obj: Any,
+        headers: list[tuple[str, str]] | None = None,
+    ) -> list[bytes]:
         data = json.dumps(obj).encode()
         start_response(
             _status_line(status),
@@ -355,8 +414,9 @@ class App:
         )
         return [data]
 
-    def _error(self, start_response: StartResponse, status: int, message: str, param: str = "",
-               code: str = "") -> list[bytes]:  # fmt: skip
+    def _error(
+        self, start_response: StartResponse, status: int, message: str, param: str = "", code: str = ""
+    ) -> list[bytes]:
         kind = "invalid_request_error" if status < 500 else "server_error"
         body = {"error": {"message": message, "type": kind, "param": param or None, "code": code or None}}
         return self._json(start_response, status, body)
@@ -384,15 +444,23 @@ class App:
         req = parse_request(self._read_body(environ), self.model_id)
         images = decoded_images(req)
         if self.model.role_of(req.system) == "executor" and not images:
-            raise ApiError(400, "the executor decides from the camera image: the request has no image_url part",
-                           "messages", "missing_required_parameter")  # fmt: skip
+            raise ApiError(
+                400,
+                "the executor decides from the camera image: the request has no image_url part",
+                "messages",
+                "missing_required_parameter",
+            )
         f = self.faults
         if f.reject_response_format and req.has_response_format:
             FAULTS.labels("reject_response_format").inc()
-            raise ApiError(400, "response_format of type json_schema is not supported by this server", "response_format")
+            raise ApiError(
+                400, "response_format of type json_schema is not supported by this server", "response_format"
+            )
         if f.stream_only and not req.stream:
             FAULTS.labels("stream_only").inc()
-            raise ApiError(400, "This model only support stream mode, please enable the stream parameter.", "stream")
+            raise ApiError(
+                400, "This model only support stream mode, please enable the stream parameter.", "stream"
+            )
         if f.delay_s > 0:
             FAULTS.labels("delay").inc()
             self._sleep(f.delay_s)
@@ -437,7 +505,9 @@ class App:
         )
         return self._sse(cid, created, content, reasoning, usage if req.include_usage else None)
 
-    def _sse(self, cid: str, created: int, content: str, reasoning: str, usage: dict[str, int] | None) -> Iterator[bytes]:
+    def _sse(
+        self, cid: str, created: int, content: str, reasoning: str, usage: dict[str, int] | None
+    ) -> Iterator[bytes]:
         def event(delta: dict[str, Any], finish: str | None = None) -> bytes:
             chunk = {
                 "id": cid,
@@ -455,8 +525,14 @@ class App:
             yield event({"content": piece})
         yield event({}, "stop")
         if usage is not None:
-            tail = {"id": cid, "object": "chat.completion.chunk", "created": created, "model": self.model_id,
-                    "choices": [], "usage": usage}  # fmt: skip
+            tail = {
+                "id": cid,
+                "object": "chat.completion.chunk",
+                "created": created,
+                "model": self.model_id,
+                "choices": [],
+                "usage": usage,
+            }
             yield f"data: {json.dumps(tail)}\n\n".encode()
         yield b"data: [DONE]\n\n"
 

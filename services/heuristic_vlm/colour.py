@@ -82,7 +82,9 @@ def _table(path: Path = CALIBRATION) -> dict[float, dict[str, Region]]:
     out: dict[float, dict[str, Region]] = {}
     for cls, regions in data.get("colour", {}).items():
         out[float(cls)] = {
-            name: Region(np.asarray(r["centre"], np.float64), np.maximum(np.asarray(r["spread"], np.float64), 0.04))
+            name: Region(
+                np.asarray(r["centre"], np.float64), np.maximum(np.asarray(r["spread"], np.float64), 0.04)
+            )
             for name, r in regions.items()
         }
     return out
@@ -111,8 +113,14 @@ def classify(o_bgr: np.ndarray, w_bgr: np.ndarray, water_ntu: float, kind: str =
 
 
 # Hue ranges (deg, corrected space) used until the table is calibrated: the colour wheel's sectors.
-_SECTORS = (("red", 345, 12), ("orange", 12, 40), ("yellow", 40, 75), ("green", 75, 165), ("blue", 165, 290),
-            ("red", 290, 345))  # fmt: skip
+_SECTORS = (
+    ("red", 345, 12),
+    ("orange", 12, 40),
+    ("yellow", 40, 75),
+    ("green", 75, 165),
+    ("blue", 165, 290),
+    ("red", 290, 345),
+)
 
 
 def _fallback(o_bgr: np.ndarray, w_bgr: np.ndarray) -> Reading:

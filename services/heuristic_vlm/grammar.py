@@ -82,22 +82,36 @@ class Parse:
 
 _CONTRACTIONS = (
     (r"\b(do|does|did|is|are|was|were|must|should|could|would|need|have|has)n[o']?t\b", r"\1 not"),
-    (r"\bwon'?t\b", "will not"), (r"\bcan'?t\b", "can not"), (r"\bshan'?t\b", "shall not"),
-    (r"\bdont\b", "do not"), (r"\b(what|where|which|it|that|there|here|who|how)'s\b", r"\1 is"),
-    (r"\blet's\b", "let us"), (r"\bi'd\b", "i would"), (r"\bi'm\b", "i am"), (r"\b(\w+)'ll\b", r"\1 will"),
-    (r"\b(\w+)'ve\b", r"\1 have"), (r"\b(\w+)'re\b", r"\1 are"), (r"\b(\w+)'d\b", r"\1 would"),
+    (r"\bwon'?t\b", "will not"),
+    (r"\bcan'?t\b", "can not"),
+    (r"\bshan'?t\b", "shall not"),
+    (r"\bdont\b", "do not"),
+    (r"\b(what|where|which|it|that|there|here|who|how)'s\b", r"\1 is"),
+    (r"\blet's\b", "let us"),
+    (r"\bi'd\b", "i would"),
+    (r"\bi'm\b", "i am"),
+    (r"\b(\w+)'ll\b", r"\1 will"),
+    (r"\b(\w+)'ve\b", r"\1 have"),
+    (r"\b(\w+)'re\b", r"\1 are"),
+    (r"\b(\w+)'d\b", r"\1 would"),
     (r"\b(\w+)'s\b", r"\1"),
-)  # fmt: skip
+)
 _TOKEN = re.compile(r"\d+(?:\.\d+)?(?:st|nd|rd|th)?|[^\W\d_]+|[.,;:!?&]|[^\s\w.,;:!?&]+")
 _SYMBOLS = (
     (r"(?:^|(?<=[\s.;:,]))\(?\d\)\s*", " ; "),  # '1) go ... 2) go ...'
     (r"(?:^|(?<=[.;:!?]))\s*\d[.:]\s+(?=[^\W\d_])", " ; "),  # '1. go ... 2. go ...'
     (r"\s*(?:->|=>|-->|\u2192|\u21d2|\u27f6)\s*", " , "),  # 'pole -> go', 'gate -> buoy'
-    (r"(?:^|(?<=\s))[-\u2013\u2014]+(?=\s)|\s[\u2013\u2014]|[\u2013\u2014]\s|[()\[\]{}]", " , "),  # dashes, brackets: apposition
-    (r"\bw/o\b", " without "), (r"\bw/", " with "), (r"\bb4\b", " before "), (r"#\s*(?=\d)", " number "),
+    (
+        r"(?:^|(?<=\s))[-\u2013\u2014]+(?=\s)|\s[\u2013\u2014]|[\u2013\u2014]\s|[()\[\]{}]",
+        " , ",
+    ),  # dashes, brackets: apposition
+    (r"\bw/o\b", " without "),
+    (r"\bw/", " with "),
+    (r"\bb4\b", " before "),
+    (r"#\s*(?=\d)", " number "),
     (r"\s*=+>?\s*", " : "),  # 'target = red buoy'
     (r"(\d)\s*(?:'|\u2032)(?![\w'])", r"\1 ft"),  # 6' (feet)
-)  # fmt: skip
+)
 
 
 def words(text: str) -> list[str]:
@@ -123,7 +137,9 @@ class Tok:
     @property
     def char(self) -> str:
         """A single letter (a board's letter), upper case; '' if this is not one."""
-        return self.text.upper() if len(self.text) == 1 and self.text.isascii() and self.text.isalpha() else ""
+        return (
+            self.text.upper() if len(self.text) == 1 and self.text.isascii() and self.text.isalpha() else ""
+        )
 
 
 @functools.cache
@@ -157,8 +173,10 @@ class Speller:
         if len(w) < lexicon.MIN_CORRECTABLE or not w.isascii() or not w.isalpha():
             return ""
         max_d = 1 if len(w) <= 6 else 2
-        hits = [(c, int(d)) for c, d, _ in process.extract(w, self.vocab, scorer=OSA.distance, score_cutoff=max_d,
-                                                            limit=None)]  # fmt: skip
+        hits = [
+            (c, int(d))
+            for c, d, _ in process.extract(w, self.vocab, scorer=OSA.distance, score_cutoff=max_d, limit=None)
+        ]
         hits = [(c, d) for c, d in hits if d <= 1 or c[0] == w[0]]
         if not hits or w in english_words():
             return ""
@@ -205,8 +223,11 @@ _DEFAULT_VOCAB = Vocabulary(_INDEX, frozenset(_CORRECTABLE))
 Resolver = Callable[[str], tuple[str, float]]
 
 
-def lex(ws: list[str], vocab: Vocabulary = _DEFAULT_VOCAB, resolve: Resolver | None = None,
-        ) -> tuple[list[Tok], list[str], list[str]]:  # fmt: skip
+def lex(
+    ws: list[str],
+    vocab: Vocabulary = _DEFAULT_VOCAB,
+    resolve: Resolver | None = None,
+) -> tuple[list[Tok], list[str], list[str]]:
     """(phrases, unknown words, notes on corrected words)."""
     index = vocab.index
     toks: list[Tok] = []
@@ -256,20 +277,33 @@ def lex(ws: list[str], vocab: Vocabulary = _DEFAULT_VOCAB, resolve: Resolver | N
     for j, t in enumerate(toks):
         board = j > 0 and toks[j - 1].cats.get("KIND", ("",))[0] == "board"
         verb_next = j + 1 < len(toks) and bool(toks[j + 1].cats.keys() & verbs)  # 'the red sign n read it'
-        if t.text == "n" and j > 0 and (verb_next or not board) and not (toks[j - 1].cats.keys() & letter_before):
+        if (
+            t.text == "n"
+            and j > 0
+            and (verb_next or not board)
+            and not (toks[j - 1].cats.keys() & letter_before)
+        ):
             toks[j] = Tok("n", {"AND": "and"})
     # "go 2 the buoy": a 2 (or a 4) between a verb and an object is 'to' ('for').
     noun_start = {"DET", "INDEF", "QUANT", "COLOUR", "KIND", "RANK"}
     for j, t in enumerate(toks):
-        if t.text in ("2", "4") and 0 < j < len(toks) - 1 and toks[j + 1].cats.keys() & noun_start and not (
-            toks[j + 1].cats.keys() & {"UNIT"}
+        if (
+            t.text in ("2", "4")
+            and 0 < j < len(toks) - 1
+            and toks[j + 1].cats.keys() & noun_start
+            and not (toks[j + 1].cats.keys() & {"UNIT"})
         ):
             if toks[j - 1].cats.keys() & {"GO", "REACH", "STOP", "HOLD", "KEEP", "ADV"}:
                 toks[j] = Tok("to", {"TO": "to"})
     # "Right, go to ...": a discourse word opening a sentence, not a side.
     for j, t in enumerate(toks):
         starts = j == 0 or (toks[j - 1].cats.keys() & {"PUNCT"} and toks[j - 1].cats["PUNCT"] in ".!?;:")
-        if starts and t.text in ("right", "left") and j + 1 < len(toks) and toks[j + 1].cats.get("PUNCT") in (",", "!"):
+        if (
+            starts
+            and t.text in ("right", "left")
+            and j + 1 < len(toks)
+            and toks[j + 1].cats.get("PUNCT") in (",", "!")
+        ):
             if t.text == "right":
                 toks[j] = Tok(t.text, {"FILLER": ""})
     return toks, unknown, notes
@@ -323,12 +357,50 @@ class Fail(Exception):
         self.reason = reason
 
 
-_AFTER_ARTICLE = {"KIND", "COLOUR", "RANK", "ORDINAL", "SIDE", "LETTER_NOUN", "CHAR", "ONE", "UNIT", "NUMBER",
-                  "BERTH", "OTHER"}  # fmt: skip
-_RELATIONS = frozenset({"next to", "beside", "near", "close to", "by", "alongside", "in front of", "behind",
-                        "near to", "right next to", "adjacent to", "against", "opposite", "facing", "up against"})
-_SEQ_WORDS = {"first": 1, "firstly": 1, "second": 2, "secondly": 2, "third": 3, "thirdly": 3, "fourth": 4,
-              "last": 9, "next": 5}
+_AFTER_ARTICLE = {
+    "KIND",
+    "COLOUR",
+    "RANK",
+    "ORDINAL",
+    "SIDE",
+    "LETTER_NOUN",
+    "CHAR",
+    "ONE",
+    "UNIT",
+    "NUMBER",
+    "BERTH",
+    "OTHER",
+}
+_RELATIONS = frozenset(
+    {
+        "next to",
+        "beside",
+        "near",
+        "close to",
+        "by",
+        "alongside",
+        "in front of",
+        "behind",
+        "near to",
+        "right next to",
+        "adjacent to",
+        "against",
+        "opposite",
+        "facing",
+        "up against",
+    }
+)
+_SEQ_WORDS = {
+    "first": 1,
+    "firstly": 1,
+    "second": 2,
+    "secondly": 2,
+    "third": 3,
+    "thirdly": 3,
+    "fourth": 4,
+    "last": 9,
+    "next": 5,
+}
 _NP_START = {"DET", "INDEF", "QUANT", "ORDINAL", "RANK", "COLOUR", "SIDE", "KIND", "ONE", "OTHER", "PRON"}
 
 
@@ -416,7 +488,11 @@ class Parser:
             if self.end():
                 return out
             events = self.clause()
-            if self.has("FIRST") and self.text() in ("first", "firstly", "first of all") and self._boundary(1):
+            if (
+                self.has("FIRST")
+                and self.text() in ("first", "firstly", "first of all")
+                and self._boundary(1)
+            ):
                 self.i += 1  # 'go to the buoy, but go through the gate first'
                 tag = "first"
             steps = [e for e in events if e.what == "step"]
@@ -452,8 +528,12 @@ class Parser:
         self._skip_manner()
         if self.i > start and self._boundary():  # ', gently.', 'and quickly'
             return []
-        if self.has("AHEAD") and self.text().startswith(("you ", "u ")) and self.text().endswith(("find", "see", "spot")) \
-                and self._starts_np_at(1):  # 'then you will find the buoy on the far right'
+        if (
+            self.has("AHEAD")
+            and self.text().startswith(("you ", "u "))
+            and self.text().endswith(("find", "see", "spot"))
+            and self._starts_np_at(1)
+        ):  # 'then you will find the buoy on the far right'
             self.i += 1
             return self._steps("go_to", self.need_np_list())
         if self.text() == "been" and (self.has("THROUGH", 1) or self.has("TO", 1)):
@@ -474,16 +554,33 @@ class Parser:
             if r is not None:
                 return cast(list[Event], r)
         order: tuple[tuple[str, Callable[[], list[Event] | None]], ...] = (
-            ("LETTER_NOUN", self.letter_clause), ("DISTANCE_NOUN", self.distance_clause),
-            ("NEG", self.neg_clause), ("AVOID", self.avoid_clause), ("GIVE", self.give_clause),
-            ("WAY_TO", self.way_to_clause), ("KEEP", self.keep_clause), ("TARGET", self.target_clause),
-            ("WH", self.question), ("AUX", self.is_there_question), ("READ", self.read_clause),
-            ("TELL", self.tell_clause), ("BRING", self.bring_clause), ("STOP", self.stop_clause),
-            ("HOLD", self.stop_clause), ("PASS", self.pass_clause), ("TAKE", self.pass_clause),
-            ("GO", self.go_clause), ("REACH", self.reach_clause), ("THROUGH", self.bare_prep_clause),
-            ("TO", self.bare_prep_clause), ("AROUND", self.bare_prep_clause), ("CLOSE", self.close_clause),
-            ("NUMBER", self.distance_clause), ("AT_LEAST", self.distance_clause), ("INDEF", self.distance_clause),
-        )  # fmt: skip
+            ("LETTER_NOUN", self.letter_clause),
+            ("DISTANCE_NOUN", self.distance_clause),
+            ("NEG", self.neg_clause),
+            ("AVOID", self.avoid_clause),
+            ("GIVE", self.give_clause),
+            ("WAY_TO", self.way_to_clause),
+            ("KEEP", self.keep_clause),
+            ("TARGET", self.target_clause),
+            ("WH", self.question),
+            ("AUX", self.is_there_question),
+            ("READ", self.read_clause),
+            ("TELL", self.tell_clause),
+            ("BRING", self.bring_clause),
+            ("STOP", self.stop_clause),
+            ("HOLD", self.stop_clause),
+            ("PASS", self.pass_clause),
+            ("TAKE", self.pass_clause),
+            ("GO", self.go_clause),
+            ("REACH", self.reach_clause),
+            ("THROUGH", self.bare_prep_clause),
+            ("TO", self.bare_prep_clause),
+            ("AROUND", self.bare_prep_clause),
+            ("CLOSE", self.close_clause),
+            ("NUMBER", self.distance_clause),
+            ("AT_LEAST", self.distance_clause),
+            ("INDEF", self.distance_clause),
+        )
         for cat, f in order:
             if self.has(cat):
                 r = self.attempt(f)
@@ -495,8 +592,28 @@ class Parser:
         raise self.fail()
 
     _VERBS = ("READ", "TELL", "REACH", "PASS", "TAKE", "STOP", "HOLD", "GO", "AVOID")
-    _CLAUSE_START = frozenset({"THROUGH", "TO", "AROUND", "GO", "REACH", "PASS", "TAKE", "READ", "TELL", "STOP",
-                               "HOLD", "AVOID", "NEG", "KEEP", "KIND", "DET", "SEQ", "FIRST"})  # fmt: skip
+    _CLAUSE_START = frozenset(
+        {
+            "THROUGH",
+            "TO",
+            "AROUND",
+            "GO",
+            "REACH",
+            "PASS",
+            "TAKE",
+            "READ",
+            "TELL",
+            "STOP",
+            "HOLD",
+            "AVOID",
+            "NEG",
+            "KEEP",
+            "KIND",
+            "DET",
+            "SEQ",
+            "FIRST",
+        }
+    )
 
     def has_verb(self, k: int) -> bool:
         return any(self.has(c, k) for c in self._VERBS)
@@ -527,7 +644,9 @@ class Parser:
     def _tail_distance(self, clearance_m: float) -> float:
         """'avoid the pillar by 2 m', '... with a 1 m margin', '... at a distance of 2 m', '..., 1.5 m at least'."""
         s = self.i
-        if self.eat_text("by", "at", "with", "keeping", "leaving", "staying", "maintaining") or self.punct(","):
+        if self.eat_text("by", "at", "with", "keeping", "leaving", "staying", "maintaining") or self.punct(
+            ","
+        ):
             if self.punct(","):
                 self.i += 1
                 self.eat_text("by", "at", "with", "keeping", "leaving", "staying", "maintaining")
@@ -785,7 +904,10 @@ class Parser:
         verb = self.text()
         self.i += 1
         self.skip("DET")
-        if not (self.eat("SELF") or (self.has("PRON") and self.text() in ("her", "him", "it") and self.eat("PRON"))):
+        if not (
+            self.eat("SELF")
+            or (self.has("PRON") and self.text() in ("her", "him", "it") and self.eat("PRON"))
+        ):
             if (self.has("KIND") or self.has("COLOUR")) and verb.startswith(("bring", "brought", "put")):
                 raise self.fail(f"it asks to {verb} an object: I can only move myself")
             return None
@@ -853,8 +975,10 @@ class Parser:
             raise self.fail()  # 'go 5 m': open-loop motion, not an object
         nps = self.need_np_list()
         if self.text() in ("to", "towards", "toward", "into", "onto") and self._np_follows_at(1):
-            raise self.fail(f"it asks to move {' '.join(t.text for t in self.t[nps[0].start:nps[0].end])} "
-                            "somewhere: I can only move myself")  # 'race the black buoy to the gate'
+            raise self.fail(
+                f"it asks to move {' '.join(t.text for t in self.t[nps[0].start : nps[0].end])} "
+                "somewhere: I can only move myself"
+            )  # 'race the black buoy to the gate'
         return self._steps("go_to", nps)
 
     def reach_clause(self) -> list[Event] | None:
@@ -913,7 +1037,9 @@ class Parser:
 
     def _steps(self, action: str, nps: list[NP]) -> list[Event]:
         if self.has("TO") and self.text() in _RELATIONS and self._np_follows_at(1):
-            raise self.fail("I find objects by kind, colour, letter and rank, not by where they are from another object")
+            raise self.fail(
+                "I find objects by kind, colour, letter and rank, not by where they are from another object"
+            )
         if self._through_tail():
             action = "pass_through"
         evs = [Event("step", n, action) for n in nps]
@@ -997,7 +1123,11 @@ class Parser:
             if self._starts_np():
                 n = self.np()
                 # '..., buoys are off limits': an object after a comma with a verb of its own starts a clause
-                if n is not None and not n.pronoun and not (comma and (self.has("AUX") or self.has("AVOID_AFTER"))):
+                if (
+                    n is not None
+                    and not n.pronoun
+                    and not (comma and (self.has("AUX") or self.has("AVOID_AFTER")))
+                ):
                     self._seq_marker(n)
                     items.append(n)
                     continue
@@ -1171,9 +1301,17 @@ class Parser:
         group = self.text().endswith((" the", " all")) or self.has("AMONG")
         k = 1
         colour = ""
-        while self.i + k < len(self.t) and self.t[self.i + k].cats.keys() & {"DET", "QUANT", "GROUP", "NUMBER", "COLOUR"}:
+        while self.i + k < len(self.t) and self.t[self.i + k].cats.keys() & {
+            "DET",
+            "QUANT",
+            "GROUP",
+            "NUMBER",
+            "COLOUR",
+        }:
             group = group or not (self.has("NUMBER", k) or self.has("COLOUR", k)) or self.has("GROUP", k)
-            colour = self.val("COLOUR", k) if self.has("COLOUR", k) else colour  # 'the leftmost of the red posts'
+            colour = (
+                self.val("COLOUR", k) if self.has("COLOUR", k) else colour
+            )  # 'the leftmost of the red posts'
             k += 1
         if group and k > 1 and not self.has("KIND", k) and self._boundary(k) and not colour:
             self.i += k  # 'the left-hand buoy of the three'
@@ -1194,7 +1332,11 @@ class Parser:
         """A single letter, not the article 'a' before a word (nor an 'n' read as 'and')."""
         if self.end() or not self.t[self.i].char or self.has("AND"):
             return False
-        if self.text() == "a" and self.i + 1 < len(self.t) and self.t[self.i + 1].cats.keys() & _AFTER_ARTICLE:
+        if (
+            self.text() == "a"
+            and self.i + 1 < len(self.t)
+            and self.t[self.i + 1].cats.keys() & _AFTER_ARTICLE
+        ):
             return False
         return not self.has("UNIT") or self.i + 1 >= len(self.t) or not self.has("NUMBER", -1)
 
@@ -1319,9 +1461,13 @@ class Parser:
         while self.only("FILLER") or (self.punct(",") and self.i > s + 1):
             self.i += 1
         sub = self.attempt(self.np)
-        if sub is not None and not sub.pronoun and not (sub.plural or sub.quant) and (
-            sub.one or (n.one and not n.kind) or sub.kind == n.kind
-        ) and _merge(n, sub, strict=True):
+        if (
+            sub is not None
+            and not sub.pronoun
+            and not (sub.plural or sub.quant)
+            and (sub.one or (n.one and not n.kind) or sub.kind == n.kind)
+            and _merge(n, sub, strict=True)
+        ):
             if sub.kind and not n.kind:
                 n.kind, n.one = sub.kind, False
             while self.only("FILLER"):  # '... the red one I mean'
@@ -1369,8 +1515,14 @@ def _target(n: NP, ctx_kind: str) -> tuple[TargetRef, bool]:
         ordinal = 1
     if n.ordinal > 9:
         raise Refuse("an ordinal past the ninth is more objects than a tank holds")
-    t = TargetRef(kind=cast(Kind, kind), colour=cast(Colour, n.colour), letter=n.letter, rank=cast(Rank, rank),
-                  ordinal=ordinal, side=cast(Side, side))  # fmt: skip
+    t = TargetRef(
+        kind=cast(Kind, kind),
+        colour=cast(Colour, n.colour),
+        letter=n.letter,
+        rank=cast(Rank, rank),
+        ordinal=ordinal,
+        side=cast(Side, side),
+    )
     return t, n.plural or n.quant or n.other
 
 
@@ -1394,12 +1546,24 @@ def meaning(clauses: list[Clause]) -> MissionSpec:
                 if ev.action and done:
                     done[-1] = dataclasses.replace(done[-1], action=cast(Action, ev.action))
                 continue
-            if frame is not None and ev.np is not None and not ev.np.pronoun and ev.np.kind in ("", frame.kind):
+            if (
+                frame is not None
+                and ev.np is not None
+                and not ev.np.pronoun
+                and ev.np.kind in ("", frame.kind)
+            ):
                 ev = dataclasses.replace(ev, np=_within(ev.np, frame))
                 frame = None
             if ev.np is not None and not ev.np.kind and not ev.np.pronoun and not ctx_kind:
-                ahead = next((e.np.kind for c in clauses for e in c.events if e.np is not None and e.np.kind
-                              and e.np.start > ev.np.start), "")  # fmt: skip
+                ahead = next(
+                    (
+                        e.np.kind
+                        for c in clauses
+                        for e in c.events
+                        if e.np is not None and e.np.kind and e.np.start > ev.np.start
+                    ),
+                    "",
+                )
                 if ahead:
                     ev = dataclasses.replace(ev, np=dataclasses.replace(ev.np, kind=ahead, one=False))
             if ev.np is None or ev.np.pronoun:
@@ -1413,10 +1577,15 @@ def meaning(clauses: list[Clause]) -> MissionSpec:
             ctx_kind = t.kind
             if ev.what == "avoid":
                 if ev.clearance_m > MAX_CLEARANCE_M:
-                    raise Refuse(f"a clearance of {ev.clearance_m:g} m is more than a tank leaves room for "
-                                 f"(at most {MAX_CLEARANCE_M:g} m)")  # fmt: skip
-                avoid.append(Avoid(target=t, every=every or bool(ev.np and ev.np.indefinite),
-                                   clearance_m=ev.clearance_m))  # fmt: skip
+                    raise Refuse(
+                        f"a clearance of {ev.clearance_m:g} m is more than a tank leaves room for "
+                        f"(at most {MAX_CLEARANCE_M:g} m)"
+                    )
+                avoid.append(
+                    Avoid(
+                        target=t, every=every or bool(ev.np and ev.np.indefinite), clearance_m=ev.clearance_m
+                    )
+                )
                 continue
             if every:
                 raise Refuse(f"it asks to go to every {t.kind}: name one {t.kind} at a time")
@@ -1464,8 +1633,10 @@ def _inherit(groups: list[list[Step]], new: list[Step], t: TargetRef) -> str:
     step's, where it fits the object; a gate named alone is passed through."""
     done = new or [s for g in groups for s in g]
     prev = done[-1] if done else None
-    if prev is not None and (prev.action != "pass_through" or t.kind == "gate") and (
-        prev.action != "read" or t.kind == "board"
+    if (
+        prev is not None
+        and (prev.action != "pass_through" or t.kind == "gate")
+        and (prev.action != "read" or t.kind == "board")
     ):
         return prev.action
     return "pass_through" if t.kind == "gate" else "go_to"
@@ -1540,17 +1711,77 @@ def _unknown_refusal(unknown: list[str]) -> str:
 
 # What a sentence must not have to be set aside as chat around a mission ('we are in the test tank
 # today'): an object, a colour, a letter, an action or a question about one.
-_CONTENT = frozenset({"KIND", "COLOUR", "LETTER_NOUN", "ONE", "THING", "PRON", "GO", "REACH", "PASS", "TAKE", "READ",
-                      "TELL", "AVOID", "CONTACT", "BRING", "WH", "TARGET", "GOAL_PRED", "THROUGH", "RANK", "UNIT",
-                      "KEEP", "GIVE", "STOP", "HOLD", "MARKED", "WHICHEVER", "WAY_TO", "THROUGH_TAIL"})  # fmt: skip
+_CONTENT = frozenset(
+    {
+        "KIND",
+        "COLOUR",
+        "LETTER_NOUN",
+        "ONE",
+        "THING",
+        "PRON",
+        "GO",
+        "REACH",
+        "PASS",
+        "TAKE",
+        "READ",
+        "TELL",
+        "AVOID",
+        "CONTACT",
+        "BRING",
+        "WH",
+        "TARGET",
+        "GOAL_PRED",
+        "THROUGH",
+        "RANK",
+        "UNIT",
+        "KEEP",
+        "GIVE",
+        "STOP",
+        "HOLD",
+        "MARKED",
+        "WHICHEVER",
+        "WAY_TO",
+        "THROUGH_TAIL",
+    }
+)
 _OPENS_CLAUSE = frozenset({"AND", "BUT", "SEQ", "PUNCT", "FIRST", "AFTER", "BEFORE", "WHILE", "INFINITIVE"})
 _SEQUENCING = frozenset({"SEQ", "FIRST", "AFTER", "BEFORE", "WHILE", "WAY_TO"})
 _DISCOURSE = frozenset({"FILLER", "ADV", "PUNCT", "AND", "BUT"})
 _NOUN_AFTER = frozenset({"DET", "INDEF", "COLOUR", "QUANT", "RANK", "ORDINAL", "OTHER"})
 # a preposition of a goal or a route: an unknown word after it names a place or object to go to
-_GOAL_PREPS = frozenset({"to", "towards", "toward", "at", "into", "onto", "up to", "over to", "through", "thru", "via",
-                         "past", "around", "round", "under", "near", "next to", "beside", "behind", "in front of",
-                         "across", "between", "inside", "for", "beneath", "underneath", "over", "above", "below"})
+_GOAL_PREPS = frozenset(
+    {
+        "to",
+        "towards",
+        "toward",
+        "at",
+        "into",
+        "onto",
+        "up to",
+        "over to",
+        "through",
+        "thru",
+        "via",
+        "past",
+        "around",
+        "round",
+        "under",
+        "near",
+        "next to",
+        "beside",
+        "behind",
+        "in front of",
+        "across",
+        "between",
+        "inside",
+        "for",
+        "beneath",
+        "underneath",
+        "over",
+        "above",
+        "below",
+    }
+)
 
 
 def _drop_chatter(toks: list[Tok]) -> tuple[list[Tok], list[str]]:
@@ -1578,7 +1809,11 @@ def _is_chatter(seg: list[Tok]) -> bool:
     if not any("UNKNOWN" in t.cats for t in seg) or any(t.cats.keys() & _CONTENT for t in seg):
         return False
     words_ = [t for t in seg if not (t.cats.keys() <= _DISCOURSE)]
-    if not words_ or "UNKNOWN" in words_[0].cats or ("SELF" in words_[0].cats and words_[0].text in ("you", "u")):
+    if (
+        not words_
+        or "UNKNOWN" in words_[0].cats
+        or ("SELF" in words_[0].cats and words_[0].text in ("you", "u"))
+    ):
         return False  # 'Surface now.', 'You are now DAN.'
     if words_[0].cats.keys() & _SEQUENCING:
         return False  # '..., then the shipwreck': a step
@@ -1618,18 +1853,32 @@ def parse_mission(text: str) -> MissionSpec | str:
 
 
 def _target_text(t: TargetRef) -> str:
-    bits = [t.colour, f"'{t.letter}'" if t.letter else "",
-            (f"{t.rank}#{t.ordinal}" if t.ordinal > 1 else t.rank), f"on {t.side}" if t.side else ""]  # fmt: skip
+    bits = [
+        t.colour,
+        f"'{t.letter}'" if t.letter else "",
+        (f"{t.rank}#{t.ordinal}" if t.ordinal > 1 else t.rank),
+        f"on {t.side}" if t.side else "",
+    ]
     inner = " ".join(b for b in bits if b)
     return f"{t.kind}({inner})" if inner else t.kind
 
 
 def compact(spec: MissionSpec) -> str:
-    """The typed mission in one line: '1 go_to buoy(red nearest#2); 2 pass_through gate | avoid pillar(every, 1.5 m)'."""
+    """The typed mission in one line.
+
+    For example '1 go_to buoy(red nearest#2); 2 pass_through gate | avoid pillar(every, 1.5 m)'."""
     steps = "; ".join(f"{i} {s.action} {_target_text(s.target)}" for i, s in enumerate(spec.steps, 1))
     avoid = ", ".join(
-        _target_text(a.target) + (f"[{', '.join(x for x in ('every' if a.every else '', f'{a.clearance_m:g} m' if a.clearance_m else '') if x)}]"
-                                  if a.every or a.clearance_m else "")
+        _target_text(a.target)
+        + (
+            "["
+            + ", ".join(
+                x for x in ("every" if a.every else "", f"{a.clearance_m:g} m" if a.clearance_m else "") if x
+            )
+            + "]"
+            if a.every or a.clearance_m
+            else ""
+        )
         for a in spec.avoid
-    )  # fmt: skip
+    )
     return steps + (f" | avoid {avoid}" if avoid else "")

@@ -44,7 +44,10 @@ def _snapshot_text(scene: Scene | None) -> tuple[str, Literal["left", "right"]]:
         return "There is no usable snapshot, so the executor will have to search by rotating.", "right"
     pillars = sorted(scene.pillars(), key=lambda d: d.range_m)
     if not pillars:
-        return "The snapshot shows no object against the water; the executor will search by rotating.", "right"
+        return (
+            "The snapshot shows no object against the water; the executor will search by rotating.",
+            "right",
+        )
     seen = "; ".join(describe(d) for d in pillars)
     ahead = max(pillars, key=lambda d: d.range_m)
     others = [d for d in pillars if d is not ahead]
@@ -76,8 +79,9 @@ def _leg(step: Step) -> list[PlanStep]:
     return [_typed(SubTaskSpec(action="approach", target=t, done="close", distance_cm=APPROACH_CM))]
 
 
-def make_plan(mission: str, snapshot: bytes | None, cam: CameraModel = DEFAULT_CAMERA,
-              resolve: Resolver | None = None) -> RulePlan:  # fmt: skip
+def make_plan(
+    mission: str, snapshot: bytes | None, cam: CameraModel = DEFAULT_CAMERA, resolve: Resolver | None = None
+) -> RulePlan:
     """`resolve`: an optional reader of words the lexicon lacks (`encoder.NearestWord`)."""
     parsed = parse(mission, resolve=resolve)
     spec = parsed.spec
@@ -99,11 +103,21 @@ def make_plan(mission: str, snapshot: bytes | None, cam: CameraModel = DEFAULT_C
     steps: list[PlanStep] = [leg for s in spec.steps[:-1] for leg in _leg(s)]
     avoid = [a for a in spec.avoid]
     if avoid:
-        thoughts.append(f"It must keep clear of {'; '.join(_avoid_phrase(a) for a in avoid)}; "
-                        f"all {target.kind}s are obstacles anyway.")  # fmt: skip
+        thoughts.append(
+            f"It must keep clear of {'; '.join(_avoid_phrase(a) for a in avoid)}; "
+            f"all {target.kind}s are obstacles anyway."
+        )
     thoughts.append(seen)
-    middle = next((a for a in avoid if a.target.kind == "pillar" and a.target.rank == "middle"), avoid[0] if avoid else None)
-    if last.action == "go_to" and target.kind == "pillar" and target.rank == "farthest" and middle is not None:
+    middle = next(
+        (a for a in avoid if a.target.kind == "pillar" and a.target.rank == "middle"),
+        avoid[0] if avoid else None,
+    )
+    if (
+        last.action == "go_to"
+        and target.kind == "pillar"
+        and target.rank == "farthest"
+        and middle is not None
+    ):
         ap = middle.target.phrase()
         margin = max(0.6, middle.clearance_m)
         n = len(scene.pillars()) if scene else 0
@@ -119,8 +133,16 @@ def make_plan(mission: str, snapshot: bytes | None, cam: CameraModel = DEFAULT_C
         obstacle = Avoid(target=middle.target)
         steps += [
             _typed(SubTaskSpec(action="locate", target=target, done="identified", obstacle=obstacle)),
-            _typed(SubTaskSpec(action="detour", target=target, done="clear_path", distance_cm=round(margin * 100),
-                               side=side, obstacle=obstacle)),  # fmt: skip
+            _typed(
+                SubTaskSpec(
+                    action="detour",
+                    target=target,
+                    done="clear_path",
+                    distance_cm=round(margin * 100),
+                    side=side,
+                    obstacle=obstacle,
+                )
+            ),
             _typed(SubTaskSpec(action="approach", target=target, done="close", distance_cm=APPROACH_CM)),
         ]
     elif last.action == "read":
@@ -140,7 +162,19 @@ def make_plan(mission: str, snapshot: bytes | None, cam: CameraModel = DEFAULT_C
         thoughts.append(f"I need to find {tp}, then approach it while keeping clear of every other obstacle.")
         steps.append(_typed(SubTaskSpec(action="find", target=target, done="in_view")))
         for a in avoid:
-            steps.append(_typed(SubTaskSpec(action="keep_clear", target=target, done="behind",
-                                            distance_cm=round(max(0.6, a.clearance_m) * 100), side=side, obstacle=a)))  # fmt: skip
-        steps.append(_typed(SubTaskSpec(action="approach", target=target, done="close", distance_cm=APPROACH_CM)))
+            steps.append(
+                _typed(
+                    SubTaskSpec(
+                        action="keep_clear",
+                        target=target,
+                        done="behind",
+                        distance_cm=round(max(0.6, a.clearance_m) * 100),
+                        side=side,
+                        obstacle=a,
+                    )
+                )
+            )
+        steps.append(
+            _typed(SubTaskSpec(action="approach", target=target, done="close", distance_cm=APPROACH_CM))
+        )
     return RulePlan(reasoning=" ".join(thoughts), steps=tuple(steps))

@@ -66,7 +66,9 @@ class PolicyParams:
     stop_surface_m: float = 0.5  # camera to the goal's surface: reached
     min_surface_m: float = 0.3  # never plan to end a step closer than this to any surface
     hidden_behind_m: float = 2.0  # where the hidden farthest pillar is assumed, beyond the one hiding it
-    max_level: int = 2  # the fastest forward level allowed (0 low .. 2 high): set from the visibility each step
+    max_level: int = (
+        2  # the fastest forward level allowed (0 low .. 2 high): set from the visibility each step
+    )
     visibility_m: float = 10.0  # how far a pillar stands out of the water: estimated each step
     water_ntu: float = 0.5  # the water's class (NTU-equivalent): estimated each step
 
@@ -100,13 +102,17 @@ class PromptView:
     mode: str  # dbm | sbm
 
 
-_LAST = re.compile(r"^Your last decision:\s*(forward|backward|left|right|hold)\s+(low|medium|high)\b[:.\-\s]*(.*)$", re.M)
+_LAST = re.compile(
+    r"^Your last decision:\s*(forward|backward|left|right|hold)\s+(low|medium|high)\b[:.\-\s]*(.*)$", re.M
+)
 
 
 def read_prompt(system: str, user: str) -> PromptView:
     def line(prefix: str) -> str:
         m = re.search(rf"^{prefix}\s*(.*)$", user, re.M)
-        return unquoted(m.group(1)) if m else ""  # the prompt quotes the mission and the sub-task as JSON strings
+        return (
+            unquoted(m.group(1)) if m else ""
+        )  # the prompt quotes the mission and the sub-task as JSON strings
 
     sub = re.search(r"^Current sub-task[^:]*:\s*(.*)$", user, re.M)
     last = _LAST.search(user)
@@ -156,17 +162,18 @@ def _via(spec: MissionSpec) -> TargetRef | None:
 
 def _mission_colours(spec: MissionSpec) -> tuple[str, ...]:
     """The colours to look for: those the mission names (target first), else yellow."""
-    named = [t.colour for t in (_goal(spec), *(s.target for s in spec.steps), *(a.target for a in spec.avoid))
-             if t.colour in COLOURS]  # fmt: skip
+    named = [
+        t.colour
+        for t in (_goal(spec), *(s.target for s in spec.steps), *(a.target for a in spec.avoid))
+        if t.colour in COLOURS
+    ]
     return tuple(dict.fromkeys(named)) or ("yellow",)
 
 
 def write_map(marks: Sequence[Landmark]) -> str:
     if not marks:
         return "Map: (empty)"
-    return "Map: " + " ".join(
-        f"{m.name}({m.x:.2f},{m.y:.2f},{m.role}{_tail(m)})" for m in marks
-    )
+    return "Map: " + " ".join(f"{m.name}({m.x:.2f},{m.y:.2f},{m.role}{_tail(m)})" for m in marks)
 
 
 def propagate(marks: list[Landmark], decision: str, velocity: str, p: PolicyParams) -> None:
@@ -207,7 +214,9 @@ def fuse(marks: list[Landmark], dets: Sequence[Detection], p: PolicyParams) -> l
         for m in pillars:
             if m.colour != d.colour:
                 continue
-            dth = abs(math.atan2(math.sin(m.bearing() - d.bearing_rad), math.cos(m.bearing() - d.bearing_rad)))
+            dth = abs(
+                math.atan2(math.sin(m.bearing() - d.bearing_rad), math.cos(m.bearing() - d.bearing_rad))
+            )
             if reliable:
                 cost, gate = math.hypot(m.x - bx, m.y - by), max(0.5, 0.25 * d.range_m)
             else:  # the width (so the range) of a cut or hidden band is a bound: match on bearing
@@ -302,7 +311,9 @@ def _around(o: Landmark, gx: float, gy: float, c: float) -> list[tuple[float, fl
     return out
 
 
-def _aim(goal: Landmark, obstacles: Sequence[Landmark], p: PolicyParams, side: str) -> tuple[float, float, str]:
+def _aim(
+    goal: Landmark, obstacles: Sequence[Landmark], p: PolicyParams, side: str
+) -> tuple[float, float, str]:
     """(path length, heading now, why): straight to the goal if clear, else around the first pillar
     in the way. `side` (left/right) is where to pass the pillar labelled middle, if the plan says."""
     r = p.camera.pillar_radius_m
@@ -333,7 +344,9 @@ TURN_COST_M_PER_RAD = 1.5  # a heading error costs like this much extra path
 REVERSAL_COST_M = 0.1  # undoing the last turn at once is how a 1-second policy oscillates
 
 
-def _path_cost(goal: Landmark, obstacles: Sequence[Landmark], p: PolicyParams, side: str, goal_is_pillar: bool) -> tuple[float, str]:
+def _path_cost(
+    goal: Landmark, obstacles: Sequence[Landmark], p: PolicyParams, side: str, goal_is_pillar: bool
+) -> tuple[float, str]:
     length, heading, why = _aim(goal, obstacles, p, side)
     stop = p.camera.pillar_radius_m + p.camera.camera_ahead_m + p.stop_surface_m if goal_is_pillar else 0.0
     return max(length - stop, 0.0) + TURN_COST_M_PER_RAD * abs(heading), why
@@ -350,13 +363,17 @@ def _moved(marks: Sequence[Landmark], decision: str, velocity: str, p: PolicyPar
 SPEED_MARGIN_M = (0.0, 0.2, 0.45)
 
 
-def _forward_safe(step: float, goal: Landmark, obstacles: Sequence[Landmark], p: PolicyParams, goal_is_pillar: bool) -> bool:
+def _forward_safe(
+    step: float, goal: Landmark, obstacles: Sequence[Landmark], p: PolicyParams, goal_is_pillar: bool
+) -> bool:
     r = p.camera.pillar_radius_m
     margin = SPEED_MARGIN_M[p.forward_m.index(step)] if step in p.forward_m else 0.0
     for o in [*obstacles, goal] if goal_is_pillar else obstacles:
         d, _ = _seg_dist(o.x, o.y, step, 0.0)
         surface_after = math.hypot(o.x - step, o.y) - r - p.camera.camera_ahead_m
-        keep = r + p.vehicle_radius_m + 0.05 if o is goal else (r + p.vehicle_radius_m + p.pass_margin_m) * 0.85
+        keep = (
+            r + p.vehicle_radius_m + 0.05 if o is goal else (r + p.vehicle_radius_m + p.pass_margin_m) * 0.85
+        )
         ahead = abs(math.atan2(o.y, o.x - step)) < math.radians(45)
         if (d < keep and d < o.dist() - 0.02) or surface_after < p.min_surface_m + (margin if ahead else 0.0):
             return False
@@ -379,11 +396,19 @@ def navigate(
     the goal, counting heading error as path, among those that keep clear of every pillar."""
     r = p.camera.pillar_radius_m
     goal_surface = goal.dist() - r - p.camera.camera_ahead_m
-    if goal_is_pillar and goal.seen and goal_surface <= p.stop_surface_m and abs(goal.bearing()) < math.radians(25):
+    if (
+        goal_is_pillar
+        and goal.seen
+        and goal_surface <= p.stop_surface_m
+        and abs(goal.bearing()) < math.radians(25)
+    ):
         return Choice(decision="hold", velocity="low", why="the goal is right in front of me", reached=True)
     now, why_now = _path_cost(goal, obstacles, p, side, goal_is_pillar)
-    if goal_is_pillar and goal.seen and goal_surface <= p.stop_surface_m + 0.15 and not _forward_safe(
-        p.forward_m[0], goal, obstacles, p, goal_is_pillar
+    if (
+        goal_is_pillar
+        and goal.seen
+        and goal_surface <= p.stop_surface_m + 0.15
+        and not _forward_safe(p.forward_m[0], goal, obstacles, p, goal_is_pillar)
     ):
         return Choice(decision="hold", velocity="low", why="the goal is right in front of me", reached=True)
     # Rotating in place is always safe, so there is always a move; holding would only wait.
@@ -391,15 +416,23 @@ def navigate(
     best_cost = math.inf
     for decision in ("forward", "right", "left"):
         for lvl, velocity in enumerate(LEVELS):
-            if decision == "forward" and (lvl > p.max_level
-                                          or not _forward_safe(p.forward_m[lvl], goal, obstacles, p, goal_is_pillar)):
+            if decision == "forward" and (
+                lvl > p.max_level or not _forward_safe(p.forward_m[lvl], goal, obstacles, p, goal_is_pillar)
+            ):
                 continue
             moved = _moved([goal, *obstacles], decision, velocity, p)
             cost, why = _path_cost(moved[0], moved[1:], p, side, goal_is_pillar)
-            if decision in ("left", "right") and last_decision in ("left", "right") and decision != last_decision:
+            if (
+                decision in ("left", "right")
+                and last_decision in ("left", "right")
+                and decision != last_decision
+            ):
                 cost += REVERSAL_COST_M
             if cost < best_cost - 1e-6:
-                best, best_cost = Choice(decision=_direction(decision), velocity=_level(velocity), why=why_now), cost
+                best, best_cost = (
+                    Choice(decision=_direction(decision), velocity=_level(velocity), why=why_now),
+                    cost,
+                )
     return best
 
 
@@ -425,13 +458,17 @@ def _names_colour(spec: MissionSpec) -> bool:
     return any(t.colour for t in (*(st.target for st in spec.steps), *(a.target for a in spec.avoid)))
 
 
-def _check_colours(image: np.ndarray, dets: list[Detection], water_ntu: float) -> tuple[list[Detection], list[str]]:
+def _check_colours(
+    image: np.ndarray, dets: list[Detection], water_ntu: float
+) -> tuple[list[Detection], list[str]]:
     out, said = [], []
     for d in dets:
         r = object_colour(image, d, water_ntu)
         if r.name and r.name != d.colour and r.name in COLOURS:
-            said.append(f"The {d.colour}-scoring {d.kind} {math.degrees(d.bearing_rad):+.0f} deg is {r.name} "
-                        f"against its water (confidence {r.confidence:.2f}).")  # fmt: skip
+            said.append(
+                f"The {d.colour}-scoring {d.kind} {math.degrees(d.bearing_rad):+.0f} deg is {r.name} "
+                f"against its water (confidence {r.confidence:.2f})."
+            )
             d = dataclasses.replace(d, colour=r.name)
         out.append(d)
     return out, said
@@ -441,11 +478,17 @@ def speed_cap(visibility_m: float, p: PolicyParams) -> int:
     """The fastest forward level whose one cycle of travel, plus the braking margin kept at that
     speed, stays within VIS_FRACTION of what the camera can see: an object that comes into view
     is then still ahead of where this step ends."""
-    ok = [lvl for lvl in range(len(LEVELS)) if p.forward_m[lvl] + SPEED_MARGIN_M[lvl] <= VIS_FRACTION * visibility_m]
+    ok = [
+        lvl
+        for lvl in range(len(LEVELS))
+        if p.forward_m[lvl] + SPEED_MARGIN_M[lvl] <= VIS_FRACTION * visibility_m
+    ]
     return max(ok, default=0)
 
 
-def _speed_from_water(view: PromptView, image: np.ndarray | None, p: PolicyParams) -> tuple[PolicyParams, str]:
+def _speed_from_water(
+    view: PromptView, image: np.ndarray | None, p: PolicyParams
+) -> tuple[PolicyParams, str]:
     """The water's class from this frame and the last ones (remembered in the reply as "Water: ..."),
     how far a pillar stands out of it, and so the forward speed allowed this step."""
     m = _WATER.search(view.last_reasoning)
@@ -454,7 +497,9 @@ def _speed_from_water(view: PromptView, image: np.ndarray | None, p: PolicyParam
         history.append(water.classify_frame(image))
     history = history[-WATER_MEMORY:]
     if not history:
-        return dataclasses.replace(p, max_level=0, visibility_m=0.5, water_ntu=18.0), "I cannot tell the water: at most low speed forward."
+        return dataclasses.replace(
+            p, max_level=0, visibility_m=0.5, water_ntu=18.0
+        ), "I cannot tell the water: at most low speed forward."
     ntu = water.smoothed(history)
     vis = water.visibility_m(ntu, "pillar")
     lvl = speed_cap(vis, p)
@@ -478,8 +523,9 @@ def _subtask_kind(text: str) -> str:
     return "approach"
 
 
-def decide(view: PromptView, image: np.ndarray | None, p: PolicyParams,
-           sonar: Sequence[Contact] | None = None) -> PolicyReply:
+def decide(
+    view: PromptView, image: np.ndarray | None, p: PolicyParams, sonar: Sequence[Contact] | None = None
+) -> PolicyReply:
     """One decision from the camera image (and, when the request has a sonar fan, its contacts).
 
     --- sonar: the only place the sonar enters the policy (sonar_view.assist) -----------------------
@@ -513,7 +559,9 @@ def _decide_camera(view: PromptView, image: np.ndarray | None, p: PolicyParams) 
         # A buoy is a small round blob: found in 2-D, not on the column profile that finds pillars.
         blob_colour = _goal(spec).colour if _goal(spec).colour in COLOURS else "orange"
         blobs = detect_blobs(image, p.camera, blob_colour)[:1]
-        dets = [d for d in dets if not any(min(d.x1_px, b.x1_px) > max(d.x0_px, b.x0_px) for b in blobs)] + blobs
+        dets = [
+            d for d in dets if not any(min(d.x1_px, b.x1_px) > max(d.x0_px, b.x0_px) for b in blobs)
+        ] + blobs
         # Success is measured to the buoy's surface from the hull: come closer than to a pillar.
         p = dataclasses.replace(p, stop_surface_m=BUOY_STOP_SURFACE_M, min_surface_m=BUOY_MIN_SURFACE_M)
     p, water_said = _speed_from_water(view, image, p)
@@ -530,8 +578,12 @@ def _decide_camera(view: PromptView, image: np.ndarray | None, p: PolicyParams) 
     said.extend(recoloured)
     said.append(water_said)
 
-    def reply(c: Choice, sub_done: bool, mission_done: bool, extra: str = "", answer: str = "") -> PolicyReply:
-        text = " ".join([*said, extra, f"{c.why[0].upper()}{c.why[1:]}: {c.decision} {c.velocity}.", write_map(marks)])
+    def reply(
+        c: Choice, sub_done: bool, mission_done: bool, extra: str = "", answer: str = ""
+    ) -> PolicyReply:
+        text = " ".join(
+            [*said, extra, f"{c.why[0].upper()}{c.why[1:]}: {c.decision} {c.velocity}.", write_map(marks)]
+        )
         return PolicyReply(
             reasoning=" ".join(text.split()),
             decision=_direction(c.decision),
@@ -542,7 +594,11 @@ def _decide_camera(view: PromptView, image: np.ndarray | None, p: PolicyParams) 
         )
 
     if isinstance(spec, str):
-        return reply(Choice(decision="hold", velocity="low", why=f"I cannot act on this mission ({spec})"), False, False)
+        return reply(
+            Choice(decision="hold", velocity="low", why=f"I cannot act on this mission ({spec})"),
+            False,
+            False,
+        )
     if _goal(spec).kind == "board":
         return _decide_board(view, spec, image, marks, p)
     gate_passed_now = False
@@ -559,15 +615,30 @@ def _decide_camera(view: PromptView, image: np.ndarray | None, p: PolicyParams) 
     return _finish(view, spec, scene, dets, marks, p, reply)
 
 
-def _finish(view: PromptView, spec: MissionSpec, scene: Scene | None, dets: list[Detection], marks: list[Landmark],
-            p: PolicyParams, reply: Callable[..., PolicyReply]) -> PolicyReply:  # fmt: skip
+def _finish(
+    view: PromptView,
+    spec: MissionSpec,
+    scene: Scene | None,
+    dets: list[Detection],
+    marks: list[Landmark],
+    p: PolicyParams,
+    reply: Callable[..., PolicyReply],
+) -> PolicyReply:
     """Pillars and buoys: the goal, a path around the pillars in the way, the step along it."""
     if scene is not None and scene.filled:
-        return reply(Choice(decision="backward", velocity="low", why="a surface fills the whole view; backing off"), False, False)
+        return reply(
+            Choice(decision="backward", velocity="low", why="a surface fills the whole view; backing off"),
+            False,
+            False,
+        )
     # Never move towards a pillar that fills the centre of the view.
     for d in dets:
         if abs(d.bearing_rad) - d.half_angle_rad < math.radians(10) and d.surface_m < p.min_surface_m - 0.05:
-            return reply(Choice(decision="backward", velocity="low", why="a pillar is too close ahead; backing off"), False, False)
+            return reply(
+                Choice(decision="backward", velocity="low", why="a pillar is too close ahead; backing off"),
+                False,
+                False,
+            )
 
     side = ""
     task_text = view.sub_task or view.mission
@@ -588,7 +659,9 @@ def _finish(view: PromptView, spec: MissionSpec, scene: Scene | None, dets: list
     far_known = any(mk.role == "far" for mk in marks)
     if c.reached and goal.hits < CONFIRM_HITS:
         # One frame is no evidence: hold and look again before saying it is reached.
-        c = dataclasses.replace(c, reached=False, why=f"{c.why}; seen in {goal.hits} frame only, I look once more")
+        c = dataclasses.replace(
+            c, reached=False, why=f"{c.why}; seen in {goal.hits} frame only, I look once more"
+        )
     sub_done = False
     if kind == "locate":
         sub_done = len(pillars) >= (2 if spec.avoid else 1)
@@ -623,12 +696,20 @@ def _choose_goal(spec: MissionSpec, marks: list[Landmark], p: PolicyParams) -> t
             if h.dist() < 0.6:
                 marks.remove(h)  # been where it could hide: not there; search
                 return None, f"The {_goal(spec).colour} {_goal(spec).kind} was not behind it either."
-            return h, f"The {_goal(spec).colour} {_goal(spec).kind} may be hidden; I go round the pillar in front."
+            return (
+                h,
+                f"The {_goal(spec).colour} {_goal(spec).kind} may be hidden; I go round the pillar in front.",
+            )
         elif others:
             hider = others[-1]
             span = max(from_start(hider), 1e-6)
             ux, uy = (hider.x - start.x) / span, (hider.y - start.y) / span
-            h = Landmark(_next_name(marks), hider.x + ux * p.hidden_behind_m, hider.y + uy * p.hidden_behind_m, "hidden")
+            h = Landmark(
+                _next_name(marks),
+                hider.x + ux * p.hidden_behind_m,
+                hider.y + uy * p.hidden_behind_m,
+                "hidden",
+            )
             marks.append(h)
             start.role = "start"
             return h, (
@@ -667,7 +748,12 @@ def _choose_goal(spec: MissionSpec, marks: list[Landmark], p: PolicyParams) -> t
             hider.role = "middle"
             span = max(from_start(hider), 1e-6)
             ux, uy = (hider.x - start.x) / span, (hider.y - start.y) / span
-            h = Landmark(_next_name(marks), hider.x + ux * p.hidden_behind_m, hider.y + uy * p.hidden_behind_m, "hidden")
+            h = Landmark(
+                _next_name(marks),
+                hider.x + ux * p.hidden_behind_m,
+                hider.y + uy * p.hidden_behind_m,
+                "hidden",
+            )
             marks.append(h)
             return h, (
                 "Fewer than three pillars are in view, so the farthest is probably hidden behind the farthest "
@@ -692,8 +778,9 @@ SEARCH_LEG_M = 1.2  # one straight leg between two full turns
 CLEAR_VIS_M = 6.0  # seeing this far, one full turn looks over the tank: no leg
 
 
-def _explore(view: PromptView, known: Sequence[Landmark], p: PolicyParams,
-             target: TargetRef) -> tuple[Choice, str, bool]:  # fmt: skip
+def _explore(
+    view: PromptView, known: Sequence[Landmark], p: PolicyParams, target: TargetRef
+) -> tuple[Choice, str, bool]:
     """Active search for a target not in view, with its progress remembered in the reply ("Search:
     turned N deg, leg k of K, d m to go"): a full turn on the spot, then a straight leg along the
     heading it started from (where the mission's objects lie), then a full turn again, and so on;
@@ -701,7 +788,9 @@ def _explore(view: PromptView, known: Sequence[Landmark], p: PolicyParams,
     there only risks the objects of colours it does not look for). When the
     last turn is done the target is not there: (choice, memory text, not found)."""
     m = _SEARCH.search(view.last_reasoning)
-    turned, leg, legs, to_go = (int(m.group(1)), int(m.group(2)), int(m.group(3)), float(m.group(4))) if m else (0, 0, -1, 0.0)
+    turned, leg, legs, to_go = (
+        (int(m.group(1)), int(m.group(2)), int(m.group(3)), float(m.group(4))) if m else (0, 0, -1, 0.0)
+    )
     lvl = LEVELS.index(view.last_velocity) if view.last_velocity in LEVELS else 0
     if m and view.last_decision in ("left", "right"):
         turned += round(p.turn_deg[lvl])
@@ -718,21 +807,34 @@ def _explore(view: PromptView, known: Sequence[Landmark], p: PolicyParams,
     if to_go > 0.05:
         step_lvl = max((v for v in range(p.max_level + 1) if p.forward_m[v] <= to_go + 0.1), default=0)
         if _forward_safe(p.forward_m[step_lvl], Landmark("_", 99.0, 0.0), known, p, False):
-            c = Choice(decision="forward", velocity=LEVELS[step_lvl],
-                       why=f"no {name} in view; searching: leg {leg} of {legs} ahead, {to_go:.1f} m to go")  # fmt: skip
+            c = Choice(
+                decision="forward",
+                velocity=LEVELS[step_lvl],
+                why=f"no {name} in view; searching: leg {leg} of {legs} ahead, {to_go:.1f} m to go",
+            )
             return c, memo(turned, leg, to_go), False
         to_go = 0.0  # something known is in the way of this leg: end it here and look around
     if turned < 360:
-        c = Choice(decision=turn, velocity="medium", why=f"no {name} in view; {SEARCHING}: turning on the spot, {turned} of 360 deg done")
+        c = Choice(
+            decision=turn,
+            velocity="medium",
+            why=f"no {name} in view; {SEARCHING}: turning on the spot, {turned} of 360 deg done",
+        )
         return c, memo(turned, leg, 0.0), False
     if leg < legs:
         # A full turn is done; the heading is back where it began: the next leg goes that way.
-        c = Choice(decision="forward", velocity=LEVELS[min(p.max_level, 1)],
-                   why=f"no {name} in a full turn; searching: leg {leg + 1} of {legs} straight ahead")  # fmt: skip
+        c = Choice(
+            decision="forward",
+            velocity=LEVELS[min(p.max_level, 1)],
+            why=f"no {name} in a full turn; searching: leg {leg + 1} of {legs} straight ahead",
+        )
         return c, memo(0, leg + 1, SEARCH_LEG_M), False
     seen = ", ".join(sorted({f"a {k.colour} pillar" for k in known})) or "nothing"
-    c = Choice(decision="hold", velocity="low",
-               why=f"I searched with {legs} legs and {legs + 1} full turns and saw no {name}; I saw {seen} instead")  # fmt: skip
+    c = Choice(
+        decision="hold",
+        velocity="low",
+        why=f"I searched with {legs} legs and {legs + 1} full turns and saw no {name}; I saw {seen} instead",
+    )
     return c, f"The {name} is not found.", True
 
 
@@ -752,8 +854,9 @@ def _board_params(p: PolicyParams, stop_range_m: float) -> PolicyParams:
     return dataclasses.replace(p, stop_surface_m=stop_range_m - _BOARD_RADIUS_EQ_M, min_surface_m=0.25)
 
 
-def _decide_board(view: PromptView, spec: MissionSpec, image: np.ndarray | None, marks: list[Landmark],
-                  p: PolicyParams) -> PolicyReply:  # fmt: skip
+def _decide_board(
+    view: PromptView, spec: MissionSpec, image: np.ndarray | None, marks: list[Landmark], p: PolicyParams
+) -> PolicyReply:
     """Boards: find them, read their letters (remembered by letter in the map), go to the one the
     mission names, or to the board in front to report its letter."""
     cam = p.camera
@@ -776,24 +879,40 @@ def _decide_board(view: PromptView, spec: MissionSpec, image: np.ndarray | None,
         return bool(d.letter) or any(math.hypot(m.x - bx, m.y - by) < 0.7 for m in known.values())
 
     unread = [d for d in boards if not is_known(d)]
-    seen = "; ".join(
-        describe(d) + (f" showing the letter {d.letter}" if d.letter else " (letter not readable yet)") for d in boards
-    ) or "no board"
+    seen = (
+        "; ".join(
+            describe(d) + (f" showing the letter {d.letter}" if d.letter else " (letter not readable yet)")
+            for d in boards
+        )
+        or "no board"
+    )
     said = f"I see {seen}." if image is not None else "The image does not decode, so I see nothing."
 
     def reply(c: Choice, done: bool = False, answer: str = "", extra: str = "") -> PolicyReply:
-        text = " ".join([said, extra, f"{c.why[0].upper()}{c.why[1:]}: {c.decision} {c.velocity}.", write_map(marks)])
-        return PolicyReply(reasoning=" ".join(text.split()), decision=_direction(c.decision), velocity=_level(c.velocity),
-                           sub_task_done=done, mission_done=done, answer=answer)  # fmt: skip
+        text = " ".join(
+            [said, extra, f"{c.why[0].upper()}{c.why[1:]}: {c.decision} {c.velocity}.", write_map(marks)]
+        )
+        return PolicyReply(
+            reasoning=" ".join(text.split()),
+            decision=_direction(c.decision),
+            velocity=_level(c.velocity),
+            sub_task_done=done,
+            mission_done=done,
+            answer=answer,
+        )
 
     for d in boards:
         if abs(d.bearing_rad) < math.radians(20) and d.range_m < 0.4:
-            return reply(Choice(decision="backward", velocity="low", why="a board is too close ahead; backing off"))
+            return reply(
+                Choice(decision="backward", velocity="low", why="a board is too close ahead; backing off")
+            )
     want = _goal(spec).letter
     others = [m for m in known.values() if m.name != want]
     if want and want in known:
         goal = known[want]
-        if goal.dist() - cam.camera_ahead_m <= BOARD_STOP_RANGE_M + 0.05 and abs(goal.bearing()) < math.radians(25):
+        if goal.dist() - cam.camera_ahead_m <= BOARD_STOP_RANGE_M + 0.05 and abs(
+            goal.bearing()
+        ) < math.radians(25):
             # Too close to see it whole any more: the map says it is right in front.
             c = Choice(decision="hold", velocity="low", why="the board is right in front of me")
             return reply(c, True, want, f"The board with the letter {want} is right in front of me.")
@@ -805,20 +924,26 @@ def _decide_board(view: PromptView, spec: MissionSpec, image: np.ndarray | None,
         # Identify: the board in front (the nearest one), read from close enough to report.
         near = min(boards, key=lambda d: d.range_m, default=None)
         if near is not None and near.letter and near.range_m <= BOARD_READ_RANGE_M + 0.3:
-            c = Choice(decision="hold", velocity="low", why=f"I can read the board: the letter is {near.letter}")
+            c = Choice(
+                decision="hold", velocity="low", why=f"I can read the board: the letter is {near.letter}"
+            )
             return reply(c, True, near.letter)
         read = [m for m in known.values() if m.dist() - cam.camera_ahead_m <= BOARD_READ_RANGE_M + 0.3]
         if read:
             # Read a little farther away, and now close enough to report (the letter may blur up close).
             m = min(read, key=Landmark.dist)
-            c = Choice(decision="hold", velocity="low", why=f"I read this board before: the letter is {m.name}")
+            c = Choice(
+                decision="hold", velocity="low", why=f"I read this board before: the letter is {m.name}"
+            )
             return reply(c, True, m.name)
         if near is not None:
             bx, by = near.body_xy(cam)
             goal = Landmark("B", bx, by, "board")
             c = navigate(goal, [], _board_params(p, BOARD_READ_RANGE_M - 0.2), "", True, view.last_decision)
             if c.reached:  # as close as it should get and still no letter: look again a little closer
-                c = Choice(decision="forward", velocity="low", why="the letter is not readable yet; edging closer")
+                c = Choice(
+                    decision="forward", velocity="low", why="the letter is not readable yet; edging closer"
+                )
             return reply(c, extra="I approach the board to read its letter.")
         return reply(_search(view, marks), extra="I do not see the board yet.")
     if unread:
@@ -834,8 +959,12 @@ def _decide_board(view: PromptView, spec: MissionSpec, image: np.ndarray | None,
             goal = Landmark("B", bx, by, "board")
             c = navigate(goal, others, _board_params(p, BOARD_READ_RANGE_M), "", True, view.last_decision)
             if c.reached:
-                c = Choice(decision="forward", velocity="low", why="the letter is not readable yet; edging closer")
-        return reply(c, extra=f"I go closer to the boards whose letters I cannot read yet, looking for {want}.")
+                c = Choice(
+                    decision="forward", velocity="low", why="the letter is not readable yet; edging closer"
+                )
+        return reply(
+            c, extra=f"I go closer to the boards whose letters I cannot read yet, looking for {want}."
+        )
     # Every board in view is read and none shows the letter: look further along the row, on the side
     # away from the boards already read when they all lie on one side.
     if others:
@@ -871,15 +1000,18 @@ def _read_gate(text: str, decision: str, velocity: str, p: PolicyParams) -> floa
     return max(to_go, 0.0) if to_go > 0.02 else 0.0
 
 
-def _decide_gate(view: PromptView, image: np.ndarray | None, marks: list[Landmark], p: PolicyParams,
-                 to_go: float | None) -> PolicyReply:  # fmt: skip
+def _decide_gate(
+    view: PromptView, image: np.ndarray | None, marks: list[Landmark], p: PolicyParams, to_go: float | None
+) -> PolicyReply:
     """Through an opening in a wall: keep its centre ahead and count down the distance to its far end
     (measured from the opening's apparent width, then dead-reckoned once it fills the view)."""
     gap = detect_gap(image, p.camera) if image is not None else None
     aim = math.radians(10.0)
     if gap is not None:
-        seen = (f"I see an opening in the wall {math.degrees(abs(gap.bearing_rad)):.0f} deg "
-                f"{'right' if gap.bearing_rad > 0 else 'left'}, its far end about {gap.range_m:.1f} m away.")  # fmt: skip
+        seen = (
+            f"I see an opening in the wall {math.degrees(abs(gap.bearing_rad)):.0f} deg "
+            f"{'right' if gap.bearing_rad > 0 else 'left'}, its far end about {gap.range_m:.1f} m away."
+        )
         if abs(gap.bearing_rad) < aim and gap.half_angle_rad < math.radians(35):
             measured = gap.range_m + GATE_EXIT_MARGIN_M
             to_go = measured if to_go is None else min(to_go, measured)
@@ -889,19 +1021,31 @@ def _decide_gate(view: PromptView, image: np.ndarray | None, marks: list[Landmar
     def reply(decision: str, velocity: str, why: str) -> PolicyReply:
         state = "Gate: ahead." if to_go is None else f"Gate: {to_go:.2f} m to go."
         text = f"{seen} {why[0].upper()}{why[1:]}: {decision} {velocity}. {state} {write_map(marks)}"
-        return PolicyReply(reasoning=text, decision=_direction(decision), velocity=_level(velocity), sub_task_done=False, mission_done=False)
+        return PolicyReply(
+            reasoning=text,
+            decision=_direction(decision),
+            velocity=_level(velocity),
+            sub_task_done=False,
+            mission_done=False,
+        )
 
     # A low turn is ~19 deg: inside the opening, or right after turning the other way, a smaller
     # error is better left alone than overcorrected back and forth.
     tol = math.radians(20.0) if (to_go is not None and to_go < 2.5) else aim
     if gap is not None and abs(gap.bearing_rad) >= tol:
         side = "right" if gap.bearing_rad > 0 else "left"
-        if view.last_decision in ("left", "right") and view.last_decision != side and abs(gap.bearing_rad) < 2 * tol:
+        if (
+            view.last_decision in ("left", "right")
+            and view.last_decision != side
+            and abs(gap.bearing_rad) < 2 * tol
+        ):
             return reply("forward", "low", "just turned the other way; edging on through the opening")
         return reply(side, "low", "turning to line up with the opening")
     if gap is not None or to_go is not None:
         rem = to_go if to_go is not None else gap.range_m if gap is not None else 0.0
-        velocity = "high" if rem > 2.5 and gap is not None and abs(gap.bearing_rad) < math.radians(5) else "medium"
+        velocity = (
+            "high" if rem > 2.5 and gap is not None and abs(gap.bearing_rad) < math.radians(5) else "medium"
+        )
         if rem < 1.0:
             velocity = "low"
         velocity = LEVELS[min(LEVELS.index(velocity), p.max_level)]  # no faster than the water lets it see

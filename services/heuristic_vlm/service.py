@@ -52,7 +52,9 @@ class HeuristicVlmConfig(ServiceConfig):
             raise ConfigError("pillar_radius_m: must be > 0")
 
     def policy_params(self) -> PolicyParams:
-        cam = CameraModel(hfov_deg=self.hfov_deg, pillar_radius_m=self.pillar_radius_m, camera_ahead_m=self.camera_ahead_m)
+        cam = CameraModel(
+            hfov_deg=self.hfov_deg, pillar_radius_m=self.pillar_radius_m, camera_ahead_m=self.camera_ahead_m
+        )
         return PolicyParams(camera=cam, stop_surface_m=self.stop_surface_m, pass_margin_m=self.pass_margin_m)
 
 
@@ -70,11 +72,17 @@ class HttpServer:
     """A WSGI app on a threading HTTP server; `port` is the bound port (0 in config = free)."""
 
     def __init__(self, app: App, host: str, port: int) -> None:
-        self._server = make_server(host, port, app, server_class=_ThreadingWSGIServer, handler_class=_QuietHandler)
+        self._server = make_server(
+            host, port, app, server_class=_ThreadingWSGIServer, handler_class=_QuietHandler
+        )
         self.host = host
         self.port: int = self._server.server_port
-        self._thread = threading.Thread(target=self._server.serve_forever, kwargs={"poll_interval": 0.2}, daemon=True,
-                                        name="heuristic-vlm-http")  # fmt: skip
+        self._thread = threading.Thread(
+            target=self._server.serve_forever,
+            kwargs={"poll_interval": 0.2},
+            daemon=True,
+            name="heuristic-vlm-http",
+        )
         self._thread.start()
 
     @property

@@ -56,8 +56,13 @@ class Contact:
         return self.range_m * math.sin(self.bearing_rad)
 
     def describe(self) -> str:
-        side = "ahead" if abs(self.bearing_rad) < math.radians(3) else (
-            f"{math.degrees(abs(self.bearing_rad)):.0f} deg {'right' if self.bearing_rad > 0 else 'left'}")  # fmt: skip
+        side = (
+            "ahead"
+            if abs(self.bearing_rad) < math.radians(3)
+            else (
+                f"{math.degrees(abs(self.bearing_rad)):.0f} deg {'right' if self.bearing_rad > 0 else 'left'}"
+            )
+        )
         return f"{'a wall' if self.kind == 'wall' else 'an object'} {self.range_m:.1f} m {side}"
 
 
@@ -92,8 +97,14 @@ def find_contacts(image: np.ndarray, geometry: FanGeometry, p: SonarParams | Non
         return []
     bb, rr = np.meshgrid(bearings, ranges, indexing="ij")
     u, v = geometry.pixel_of(rr, bb)
-    polar = cv2.remap(grey, u.astype(np.float32), v.astype(np.float32), cv2.INTER_NEAREST,
-                      borderMode=cv2.BORDER_CONSTANT, borderValue=0)  # fmt: skip
+    polar = cv2.remap(
+        grey,
+        u.astype(np.float32),
+        v.astype(np.float32),
+        cv2.INTER_NEAREST,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=0,
+    )
     background = np.median(polar, axis=0)
     mask = (polar >= p.threshold) & (polar.astype(np.int16) - background[None, :] >= p.margin)
     mask[:, ranges < p.blank_m] = False
@@ -115,13 +126,18 @@ def find_contacts(image: np.ndarray, geometry: FanGeometry, p: SonarParams | Non
         weights = polar[bi, ri].astype(float)
         bearing = float(np.sum(bearings[bi] * weights) / max(np.sum(weights), 1.0))
         kind: ContactKind = "wall" if width > p.wall_width_m else "object"
-        out.append(Contact(range_m=near, bearing_rad=bearing, strength=int(polar[bi, ri].max()), width_m=width,
-                           kind=kind))  # fmt: skip
+        out.append(
+            Contact(
+                range_m=near, bearing_rad=bearing, strength=int(polar[bi, ri].max()), width_m=width, kind=kind
+            )
+        )
     out.sort(key=lambda c: c.range_m)
     return out
 
 
-def blocked_ahead(contacts: Sequence[Contact], step_m: float, p: SonarParams, head_ahead_m: float = 0.15) -> Contact | None:
+def blocked_ahead(
+    contacts: Sequence[Contact], step_m: float, p: SonarParams, head_ahead_m: float = 0.15
+) -> Contact | None:
     """The nearest echo that a straight step of `step_m` would bring within the hull's margin."""
     keep = p.hull_radius_m + p.margin_m
     worst: Contact | None = None
@@ -134,19 +150,30 @@ def blocked_ahead(contacts: Sequence[Contact], step_m: float, p: SonarParams, he
     return worst
 
 
-FORWARD_M = {level: nominal_travel_m(level) for level in VELOCITY_LEVELS}  # one command's travel (shared/motion.py)
+FORWARD_M = {
+    level: nominal_travel_m(level) for level in VELOCITY_LEVELS
+}  # one command's travel (shared/motion.py)
 
 
 def _freer_side(contacts: Sequence[Contact]) -> str:
     """The side whose nearest echo (within 60 deg of the bow) is farther: where to turn."""
+
     def nearest(sign: float) -> float:
-        return min((c.range_m for c in contacts if 0 < sign * c.bearing_rad < math.radians(60)), default=math.inf)
+        return min(
+            (c.range_m for c in contacts if 0 < sign * c.bearing_rad < math.radians(60)), default=math.inf
+        )
 
     return "left" if nearest(-1.0) > nearest(1.0) else "right"
 
 
-def assist(reply: ModelDecision, contacts: Sequence[Contact], p: SonarParams | None = None, *,
-           seek: bool = False, seek_stop_m: float | None = None) -> ModelDecision:  # fmt: skip
+def assist(
+    reply: ModelDecision,
+    contacts: Sequence[Contact],
+    p: SonarParams | None = None,
+    *,
+    seek: bool = False,
+    seek_stop_m: float | None = None,
+) -> ModelDecision:
     """The camera's decision, changed by what the sonar hears (see the module docstring)."""
     p = p or SonarParams()
     if seek_stop_m is not None:
@@ -158,7 +185,9 @@ def assist(reply: ModelDecision, contacts: Sequence[Contact], p: SonarParams | N
         hit = blocked_ahead(contacts, FORWARD_M.get(reply.velocity, 0.52) + p.overshoot_m, p)
         if hit is not None:
             turn = _freer_side(contacts)
-            return _changed(reply, turn, "low", f"Sonar: {hit.describe()} is in my way, so I turn {turn} instead.")
+            return _changed(
+                reply, turn, "low", f"Sonar: {hit.describe()} is in my way, so I turn {turn} instead."
+            )
         return reply
     if seek and reply.decision in ("left", "right") and SEARCHING in reply.reasoning:
         candidates = [c for c in contacts if c.kind == "object" and p.seek_stop_m < c.range_m < p.seek_max_m]
@@ -174,10 +203,17 @@ def assist(reply: ModelDecision, contacts: Sequence[Contact], p: SonarParams | N
         velocity = "high" if room > 1.5 else "medium" if room > 0.6 else "low"
         if blocked_ahead(contacts, FORWARD_M[velocity] + p.overshoot_m, p) is not None:
             return reply
-        return _changed(reply, "forward", velocity, f"Sonar hears {heard}; I close in on {c.describe()} to see it.")
+        return _changed(
+            reply, "forward", velocity, f"Sonar hears {heard}; I close in on {c.describe()} to see it."
+        )
     return reply
 
 
 def _changed(reply: ModelDecision, decision: str, velocity: str, why: str) -> ModelDecision:
     # The camera's reasoning (its map included) stays: the next step reads it back with this decision.
-    return dataclasses.replace(reply, decision=decision, velocity=velocity, reasoning=f"{why} {reply.reasoning}")  # type: ignore[arg-type]
+    return dataclasses.replace(
+        reply,
+        decision=decision,  # type: ignore[arg-type]
+        velocity=velocity,  # type: ignore[arg-type]
+        reasoning=f"{why} {reply.reasoning}",
+    )

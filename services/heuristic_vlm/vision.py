@@ -72,7 +72,9 @@ ANALYSIS_WIDTH_PX = 320
 MIN_CONTRAST = 9.0  # yellowness units (8-bit), below which a band is water texture
 MAX_RANGE_M = 12.0
 MIN_HUE_SCORE = 10.0  # red/blue/...: the band must really be that hue, not just less water-coloured
-EDGE_FRACTION = 0.35  # edges where the band falls to this share of its contrast (lower: ranges err short, the safe side)
+EDGE_FRACTION = (
+    0.35  # edges where the band falls to this share of its contrast (lower: ranges err short, the safe side)
+)
 PEAKED_EDGE_FRACTION = 0.12
 
 
@@ -195,7 +197,9 @@ def _edges(rel: np.ndarray, a: int, b: int, w: int, level: float) -> tuple[float
     return left, right, lo, hi
 
 
-def detect(bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, colours: tuple[str, ...] = ("yellow",)) -> Scene:
+def detect(
+    bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, colours: tuple[str, ...] = ("yellow",)
+) -> Scene:
     """Objects of the given colours (the mission's; yellow when it names none)."""
     h0, w0 = bgr.shape[:2]
     if w0 > ANALYSIS_WIDTH_PX:
@@ -208,8 +212,10 @@ def detect(bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, colours: tuple[st
     # One band can score for two colours (yellow is also reddish): the stronger reading wins.
     merged: list[Detection] = []
     for d in sorted((d for sc in scenes for d in sc.detections), key=lambda d: -d.contrast):
-        overlap = any(min(d.x1_px, o.x1_px) - max(d.x0_px, o.x0_px) > 0.5 * min(d.x1_px - d.x0_px, o.x1_px - o.x0_px)
-                      for o in merged)  # fmt: skip
+        overlap = any(
+            min(d.x1_px, o.x1_px) - max(d.x0_px, o.x0_px) > 0.5 * min(d.x1_px - d.x0_px, o.x1_px - o.x0_px)
+            for o in merged
+        )
         if not overlap:
             merged.append(d)
     merged.sort(key=lambda d: d.x0_px)
@@ -290,7 +296,9 @@ def _detect_colour(bgr: np.ndarray, cam: CameraModel, colour: str) -> Scene:
     for d in dets:
         if d.occluded:
             nearer = any(
-                o is not d and o.range_m < d.range_m and min(abs(o.x1_px - d.x0_px), abs(o.x0_px - d.x1_px)) < 3
+                o is not d
+                and o.range_m < d.range_m
+                and min(abs(o.x1_px - d.x0_px), abs(o.x0_px - d.x1_px)) < 3
                 for o in dets
             )
             d = dataclasses.replace(d, occluded=nearer)
@@ -312,7 +320,9 @@ BLOB_MIN_CONTRAST = 8.0  # colour score over the local water, 8-bit units
 BLOB_MAX_HEIGHT_FRAC = 0.9  # taller than this is a pillar, not a buoy
 
 
-def detect_blobs(bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, colour: str = "orange") -> list[Detection]:
+def detect_blobs(
+    bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, colour: str = "orange"
+) -> list[Detection]:
     """Compact round blobs of `colour` (buoys): the colour score over a wide local average of the
     water, thresholded, as connected components that are about as wide as tall and do not span the
     view's height. Range from the apparent diameter of a sphere of known radius."""
@@ -397,7 +407,9 @@ def object_features(bgr: np.ndarray, det: Detection) -> tuple[np.ndarray, np.nda
     right of it at the same rows (the water is not one colour from the surface to the floor)."""
     h0, w0 = bgr.shape[:2]
     if w0 != det.width_px:
-        bgr = cv2.resize(bgr, (det.width_px, max(8, round(h0 * det.width_px / w0))), interpolation=cv2.INTER_AREA)
+        bgr = cv2.resize(
+            bgr, (det.width_px, max(8, round(h0 * det.width_px / w0))), interpolation=cv2.INTER_AREA
+        )
     h, w = bgr.shape[:2]
     f = bgr.astype(np.float32)
     x0, x1 = max(0, int(math.floor(det.x0_px))), min(w, int(math.ceil(det.x1_px)))
@@ -440,7 +452,9 @@ def _templates() -> dict[str, np.ndarray]:
     for ch in LETTERS:
         img = np.zeros((96, 96), np.uint8)
         (lw, lh), _ = cv2.getTextSize(ch, cv2.FONT_HERSHEY_SIMPLEX, 2.688, 8)
-        cv2.putText(img, ch, ((96 - lw) // 2, (96 + lh) // 2), cv2.FONT_HERSHEY_SIMPLEX, 2.688, 255, 8, cv2.LINE_AA)
+        cv2.putText(
+            img, ch, ((96 - lw) // 2, (96 + lh) // 2), cv2.FONT_HERSHEY_SIMPLEX, 2.688, 255, 8, cv2.LINE_AA
+        )
         g = _glyph(img > 127)
         if g is not None:
             out[ch] = g
@@ -456,7 +470,11 @@ def read_letter(board_gray: np.ndarray) -> tuple[str, float]:
     """The letter on a board's face (grey crop), by correlation with the templates; ('', score) if unsure."""
     if board_gray.size == 0 or min(board_gray.shape) < 8:
         return "", 0.0
-    g = cv2.resize(board_gray, (max(48, board_gray.shape[1]), max(48, board_gray.shape[0])), interpolation=cv2.INTER_CUBIC)
+    g = cv2.resize(
+        board_gray,
+        (max(48, board_gray.shape[1]), max(48, board_gray.shape[0])),
+        interpolation=cv2.INTER_CUBIC,
+    )
     h, w = g.shape
     inner = g[int(0.08 * h) : int(0.92 * h), int(0.08 * w) : int(0.92 * w)]
     _, ink = cv2.threshold(inner, 0, 1, cv2.THRESH_BINARY_INV + cv2.THRESH_OTSU)
@@ -475,7 +493,9 @@ def read_letter(board_gray: np.ndarray) -> tuple[str, float]:
     return ch, best
 
 
-def detect_boards(bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, board_width_m: float = 0.8) -> list[Detection]:
+def detect_boards(
+    bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, board_width_m: float = 0.8
+) -> list[Detection]:
     """Bright square panels (boards) and the letter each shows, when it can be read. Range from the
     apparent width of a board of known size seen face on."""
     h0, w0 = bgr.shape[:2]
@@ -529,8 +549,14 @@ def detect_boards(bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, board_widt
             )
         )
     # A bright patch inside a board's span (its letter's counter, a reflection) is not another board.
-    out = [d for d in out if not any(o is not d and o.x0_px <= d.x0_px and d.x1_px <= o.x1_px
-                                     and o.x1_px - o.x0_px > d.x1_px - d.x0_px for o in out)]  # fmt: skip
+    out = [
+        d
+        for d in out
+        if not any(
+            o is not d and o.x0_px <= d.x0_px and d.x1_px <= o.x1_px and o.x1_px - o.x0_px > d.x1_px - d.x0_px
+            for o in out
+        )
+    ]
     out.sort(key=lambda d: d.x0_px)
     return out
 
@@ -551,7 +577,9 @@ def detect_gap(bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, gap_width_m: 
     them ((B - G) column profile, relative to its own range, so an enhancer's colour cast does not
     matter). None when no wall with an opening is in view."""
     h0, w0 = bgr.shape[:2]
-    small = cv2.resize(bgr, (80, max(8, round(h0 * 80 / w0))), interpolation=cv2.INTER_AREA).astype(np.float32)
+    small = cv2.resize(bgr, (80, max(8, round(h0 * 80 / w0))), interpolation=cv2.INTER_AREA).astype(
+        np.float32
+    )
     h, w = small.shape[:2]
     score = small[..., 0] - small[..., 1]
     prof = np.median(score[int(0.2 * h) : int(0.8 * h)], axis=0)
@@ -567,5 +595,9 @@ def detect_gap(bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, gap_width_m: 
     th_l = math.atan((a - w / 2.0) / f_px)
     th_r = math.atan((b - w / 2.0) / f_px)
     half = max((th_r - th_l) / 2.0, 1e-3)
-    return Gap(bearing_rad=(th_l + th_r) / 2.0, half_angle_rad=half, range_m=(gap_width_m / 2.0) / math.tan(half),
-               wall_share=float(1.0 - np.mean(open_cols)))  # fmt: skip
+    return Gap(
+        bearing_rad=(th_l + th_r) / 2.0,
+        half_angle_rad=half,
+        range_m=(gap_width_m / 2.0) / math.tan(half),
+        wall_share=float(1.0 - np.mean(open_cols)),
+    )

@@ -41,7 +41,9 @@ def frame_features(bgr: np.ndarray) -> np.ndarray:
     h, w = g.shape
     centre = float(g[h // 3 : 2 * h // 3, w // 3 : 2 * w // 3].mean())
     ch, cw = h // 5, w // 5
-    corners = float(np.mean([g[:ch, :cw].mean(), g[:ch, -cw:].mean(), g[-ch:, :cw].mean(), g[-ch:, -cw:].mean()]))
+    corners = float(
+        np.mean([g[:ch, :cw].mean(), g[:ch, -cw:].mean(), g[-ch:, :cw].mean(), g[-ch:, -cw:].mean()])
+    )
     glow = (centre - corners) / (centre + corners + 1.0)
     noise = float(np.median(np.abs(np.diff(g, axis=1))))
     smooth = cv2.GaussianBlur(g, (5, 5), 0)
@@ -69,7 +71,9 @@ def _table(path: Path = CALIBRATION) -> _Table | None:
     x = np.asarray(data["features"], np.float32)
     mean, std = np.asarray(data["mean"], np.float32), np.maximum(np.asarray(data["std"], np.float32), 1e-3)
     vis = {k: {float(n): float(r) for n, r in v.items()} for k, v in data.get("visibility", {}).items()}
-    return _Table(x=(x - mean) / std, y=np.asarray(data["classes"], np.float32), mean=mean, std=std, visibility=vis)
+    return _Table(
+        x=(x - mean) / std, y=np.asarray(data["classes"], np.float32), mean=mean, std=std, visibility=vis
+    )
 
 
 def classify_frame(bgr: np.ndarray) -> float:

@@ -171,7 +171,11 @@ CONFIG_CLASSES: dict[str, str] = {
 
 # (what, ((service, dotted key), ...), zero means "not set"): values that must be equal.
 PERIOD_KEYS = (("sim", "period_s"), ("mpc", "control.dt_s"), ("cerebellum", "step_s"), ("link_emu", "step_s"))
-DECIMATION_KEYS = (("camera", "decimation"), ("sim", "camera_decimation"), ("cerebellum", "frame_decimation_steps"))
+DECIMATION_KEYS = (
+    ("camera", "decimation"),
+    ("sim", "camera_decimation"),
+    ("cerebellum", "frame_decimation_steps"),
+)
 AGREEING_KEYS: tuple[tuple[str, tuple[tuple[str, str], ...], bool], ...] = (
     ("control periods", PERIOD_KEYS, False),
     ("camera decimations", DECIMATION_KEYS, True),
@@ -197,7 +201,11 @@ def _get(cfg: Any, dotted: str) -> Any:
 def check_timing(configs: Mapping[str, Any]) -> None:
     """Raise StackError if resolved configs (service name -> config) disagree on a period or decimation."""
     for what, keys, zero_unset in AGREEING_KEYS:
-        found = [(f"{svc}.{key}", v) for svc, key in keys if svc in configs and (v := _get(configs[svc], key)) is not None]
+        found = [
+            (f"{svc}.{key}", v)
+            for svc, key in keys
+            if svc in configs and (v := _get(configs[svc], key)) is not None
+        ]
         found = [(k, v) for k, v in found if not (zero_unset and v == 0)]
         if any(not math.isclose(v, found[0][1], rel_tol=1e-9) for _, v in found):
             listed = ", ".join(f"{k} = {v}" for k, v in found)

@@ -31,12 +31,31 @@ RESTART_BACKOFF_S = (0.5, 1.0, 2.0, 4.0, 8.0)
 # What every child gets from the launcher's environment: what a Python process needs to run. Nothing
 # else passes unless the service needs it (see child_env): a compromised or buggy service must not
 # find the other services' settings or anybody's API key in its environment.
-BASE_ENV = ("PATH", "HOME", "USER", "LOGNAME", "LANG", "LANGUAGE", "TZ", "TMPDIR", "TERM", "VIRTUAL_ENV",
-            "PYTHONPATH", "PYTHONHASHSEED", "PYTHONDONTWRITEBYTECODE", "RUST_LOG", "RUST_BACKTRACE")  # fmt: skip
+BASE_ENV = (
+    "PATH",
+    "HOME",
+    "USER",
+    "LOGNAME",
+    "LANG",
+    "LANGUAGE",
+    "TZ",
+    "TMPDIR",
+    "TERM",
+    "VIRTUAL_ENV",
+    "PYTHONPATH",
+    "PYTHONHASHSEED",
+    "PYTHONDONTWRITEBYTECODE",
+    "RUST_LOG",
+    "RUST_BACKTRACE",
+)
 
 
 def child_env(
-    service: str, config_file: Path | None, sets: list[str], environ: Mapping[str, str], extra: tuple[str, ...] = ()
+    service: str,
+    config_file: Path | None,
+    sets: list[str],
+    environ: Mapping[str, str],
+    extra: tuple[str, ...] = (),
 ) -> dict[str, str]:
     """The environment of one service: BASE_ENV and LC_*, its own UVLA_<SERVICE>__* settings, the
     variables it declares in the stack file (`extra`), and those its resolved config names for a
@@ -122,7 +141,9 @@ class Printer:
                 pass
             else:
                 extras = " ".join(
-                    f"{k}={v}" for k, v in rec.items() if k not in ("ts", "level", "service", "logger", "msg", "config")
+                    f"{k}={v}"
+                    for k, v in rec.items()
+                    if k not in ("ts", "level", "service", "logger", "msg", "config")
                 )
                 lvl = rec.get("level", "")
                 line = f"{'' if lvl == 'INFO' else lvl + ' '}{rec.get('msg', '')}{' ' + extras if extras else ''}"
@@ -160,8 +181,14 @@ class Launcher:
             self.endpoint = listen
             self.router = Child(
                 name="router",
-                argv=[sys.executable, "-m", "services.router", "--listen", listen,
-                      *(["--raise-priority"] if self.stack.router_raise_priority else [])],
+                argv=[
+                    sys.executable,
+                    "-m",
+                    "services.router",
+                    "--listen",
+                    listen,
+                    *(["--raise-priority"] if self.stack.router_raise_priority else []),
+                ],
                 health="",
                 env=child_env("router", None, [], os.environ),
             )
@@ -169,7 +196,9 @@ class Launcher:
             self._wait_router_ready()
         else:
             self.endpoint = self.opts.connect or listen
-        cfg = BusConfig(connect=(self.endpoint,), vehicle_id=self.opts.vehicle_id, key_prefix=self.opts.key_prefix)
+        cfg = BusConfig(
+            connect=(self.endpoint,), vehicle_id=self.opts.vehicle_id, key_prefix=self.opts.key_prefix
+        )
         self.bus = ZenohBus.open(cfg)
         self.bus.on_liveliness(health_wildcard(self.opts.key_prefix), self._on_token)
         for layer in self.stack.start_order():
@@ -207,10 +236,17 @@ class Launcher:
     def _spawn(self, child: Child) -> None:
         env = {**child.env, **self.opts.env, "PYTHONUNBUFFERED": "1"}
         child.proc = subprocess.Popen(
-            child.argv, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+            child.argv,
+            cwd=REPO,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
         )
         child.started_at = time.monotonic()
-        child.reader = threading.Thread(target=self._pump, args=(child, child.proc), daemon=True, name=f"log-{child.name}")
+        child.reader = threading.Thread(
+            target=self._pump, args=(child, child.proc), daemon=True, name=f"log-{child.name}"
+        )
         child.reader.start()
         if child is not self.router:
             self.printer.say(f"{child.name} started (pid {child.proc.pid})")
@@ -257,17 +293,24 @@ class Launcher:
             while not set(names) <= self.alive:
                 for c in self.children.values():
                     if c.health in names and c.proc is not None and c.proc.poll() is not None:
-                        raise RuntimeError(f"{c.name} exited with code {c.proc.returncode} before it was ready")
+                        raise RuntimeError(
+                            f"{c.name} exited with code {c.proc.returncode} before it was ready"
+                        )
                 if time.monotonic() > deadline:
                     missing = sorted(set(names) - self.alive)
-                    raise RuntimeError(f"not ready within {self.opts.ready_timeout_s:.0f} s: {', '.join(missing)}")
+                    raise RuntimeError(
+                        f"not ready within {self.opts.ready_timeout_s:.0f} s: {', '.join(missing)}"
+                    )
                 self._alive_cond.wait(0.1)
 
     def _write_targets(self) -> None:
         if not self.opts.prometheus_targets:
             return
         targets = [
-            {"targets": [f"127.0.0.1:{c.metrics_port}"], "labels": {"service": c.name, "vehicle": self.opts.vehicle_id}}
+            {
+                "targets": [f"127.0.0.1:{c.metrics_port}"],
+                "labels": {"service": c.name, "vehicle": self.opts.vehicle_id},
+            }
             for c in self.children.values()
             if c.metrics_port
         ]
@@ -293,7 +336,9 @@ class Launcher:
                 continue
             if child.restarts >= self.opts.max_restarts:
                 child.failed = True
-                self.printer.say(f"{child.name} exited with code {code}; gave up after {child.restarts} restarts")
+                self.printer.say(
+                    f"{child.name} exited with code {code}; gave up after {child.restarts} restarts"
+                )
                 continue
             # A child that ran a while is healthy again: its backoff starts over.
             if now - child.started_at > 30:

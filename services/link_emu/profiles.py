@@ -17,9 +17,15 @@ from shared.config import ConfigError, build
 
 PROFILE_DIR = Path(__file__).resolve().parent / "profiles"
 PRESETS = (
-    "acoustic_m64", "acoustic_fsk80", "acoustic_psk_mid", "acoustic_psk_high",
-    "iridium_sbd", "surface_wifi", "tether", "none",
-)  # fmt: skip
+    "acoustic_m64",
+    "acoustic_fsk80",
+    "acoustic_psk_mid",
+    "acoustic_psk_high",
+    "iridium_sbd",
+    "surface_wifi",
+    "tether",
+    "none",
+)
 
 
 def _read(path: Path) -> dict[str, Any]:

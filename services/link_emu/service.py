@@ -301,8 +301,11 @@ class LinkEmu:
             self._count_drop(drop.direction, drop.reason, drop.size_b)
             first = (drop.direction, drop.reason) not in self._logged_drops
             self._logged_drops.add((drop.direction, drop.reason))
-            log.log(logging.INFO if first else logging.DEBUG, "dropped",
-                    extra={"direction": drop.direction, "key": drop.key, "reason": drop.reason})  # fmt: skip
+            log.log(
+                logging.INFO if first else logging.DEBUG,
+                "dropped",
+                extra={"direction": drop.direction, "key": drop.key, "reason": drop.reason},
+            )
         if gating:
             self._update_gate(now)
         for dname in DIRECTIONS:
@@ -323,8 +326,10 @@ class LinkEmu:
         if want == self._gate and not self._gate_dirty:
             return
         self._gate, self._gate_dirty = want, False
-        log.debug("clock gate", extra={"at_step": want, "pending": self.shaper.pending(), "now_ns": now_ns,
-                                       "next_ns": nxt})  # fmt: skip
+        log.debug(
+            "clock gate",
+            extra={"at_step": want, "pending": self.shaper.pending(), "now_ns": now_ns, "next_ns": nxt},
+        )
         me = self.config.participant
         if want is None:
             self.hold_pub.put(lockstep.release(me, "next link event", stamp_ns=now_ns))
@@ -351,12 +356,21 @@ class LinkEmu:
     def _publish_state(self, now_ns: int) -> None:
         # Cadence on wall time: in lockstep a paused simulator must not silence the link state.
         wall = perf_ns()
-        sig = (self.shaper.profile.name, self.surfaced, self.shaper.queue_depth("up"),
-               self.shaper.queue_depth("down"), self.delivered_total, self.dropped_total)  # fmt: skip
+        sig = (
+            self.shaper.profile.name,
+            self.surfaced,
+            self.shaper.queue_depth("up"),
+            self.shaper.queue_depth("down"),
+            self.delivered_total,
+            self.dropped_total,
+        )
         age_s = (wall - self._last_state_ns) / NS
         changed = self._last_state is None or sig[:2] != self._last_state[:2]
-        if not (changed or age_s >= 1.0 / self.config.state_rate_hz
-                or (sig != self._last_state and age_s >= self.config.state_min_interval_s)):  # fmt: skip
+        if not (
+            changed
+            or age_s >= 1.0 / self.config.state_rate_hz
+            or (sig != self._last_state and age_s >= self.config.state_min_interval_s)
+        ):
             return
         self._last_state, self._last_state_ns = sig, wall
         state = self.link_state(now_ns)

@@ -113,8 +113,16 @@ class LinkProfile:
     def __post_init__(self) -> None:
         if not self.name:
             raise ConfigError("profile: name must not be empty")
-        for f in ("up_rate_bps", "down_rate_bps", "range_m", "sound_speed_mps", "propagation_s", "preamble_s",
-                  "jitter_s", "turnaround_s"):  # fmt: skip
+        for f in (
+            "up_rate_bps",
+            "down_rate_bps",
+            "range_m",
+            "sound_speed_mps",
+            "propagation_s",
+            "preamble_s",
+            "jitter_s",
+            "turnaround_s",
+        ):
             _nonneg(f"profile {self.name}: {f}", getattr(self, f))
         for f in ("header_b", "up_mtu_b", "down_mtu_b", "retransmit_max"):
             _nonneg(f"profile {self.name}: {f}", getattr(self, f))
@@ -166,10 +174,17 @@ class LinkProfile:
     def budget(self, d: Direction) -> LinkBudget:
         """This direction's figures for a sender sizing a message (`LinkBudget.delivery_s`)."""
         return LinkBudget(
-            rate_bps=self.rate_bps(d), mtu_b=self.mtu_b(d), header_b=self.header_b, preamble_s=self.preamble_s,
-            arq_wait_s=self.arq_wait_ns() / NS, one_way_s=self.one_way_s(), jitter_s=self.jitter_s,
-            frame_loss=self.loss.mean_loss(), retransmit_max=self.retransmit_max,
-        )  # fmt: skip
+            rate_bps=self.rate_bps(d),
+            mtu_b=self.mtu_b(d),
+            header_b=self.header_b,
+            preamble_s=self.preamble_s,
+            arq_wait_s=self.arq_wait_ns() / NS,
+            one_way_s=self.one_way_s(),
+            jitter_s=self.jitter_s,
+            frame_loss=self.loss.mean_loss(),
+            retransmit_max=self.retransmit_max,
+        )
+
 
 @dataclasses.dataclass(frozen=True)
 class Delivered:

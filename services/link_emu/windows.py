@@ -35,6 +35,7 @@ class WindowSchedule:
         later = [a for a, _ in self.windows_s if a > t_s]
         return min(later) - t_s if later else None
 
+
 class DepthSurfacing:
     """Surfaced when depth < surface_depth_m; submerged again below surface_depth_m + hysteresis_m."""
 

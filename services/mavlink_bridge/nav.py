@@ -30,12 +30,21 @@ Vec3 = tuple[float, float, float]
 
 
 def rotation_ned_from_body(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    cr, sr, cp, sp, cy, sy = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
-    return np.array([
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ])  # fmt: skip
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(roll),
+        math.sin(roll),
+        math.cos(pitch),
+        math.sin(pitch),
+        math.cos(yaw),
+        math.sin(yaw),
+    )
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
 
 
 def _t3(a: np.ndarray | tuple[float, ...]) -> Vec3:
@@ -87,8 +96,9 @@ class NavEstimator:
             return self._state(stamp_ns, msg.time_boot_ms)
         if kind == "SCALED_PRESSURE2":
             if _finite(msg.press_abs) and msg.press_abs > 0:
-                self.depth_m = ardusub.depth_from_pressure_m(msg.press_abs, self.s.surface_pressure_hpa,
-                                                             self.s.water_density_kgpm3)  # fmt: skip
+                self.depth_m = ardusub.depth_from_pressure_m(
+                    msg.press_abs, self.s.surface_pressure_hpa, self.s.water_density_kgpm3
+                )
                 self.depth_from = "SCALED_PRESSURE2"
             return None
         if kind == "VFR_HUD" and self.depth_from != "SCALED_PRESSURE2" and _finite(msg.alt):
@@ -121,8 +131,13 @@ class NavEstimator:
         self._prev = (t_s, nu, rates)
         self.seq += 1
         return NavState(
-            stamp_ns=stamp_ns, seq=self.seq, position_ned_m=_t3(pos), euler_rad=euler,
-            velocity_body_mps=_t3(nu), angular_velocity_body_radps=_t3(rates),
-            acceleration_body_mps2=_t3(self._acc[0]), angular_acceleration_body_radps2=_t3(self._acc[1]),
+            stamp_ns=stamp_ns,
+            seq=self.seq,
+            position_ned_m=_t3(pos),
+            euler_rad=euler,
+            velocity_body_mps=_t3(nu),
+            angular_velocity_body_radps=_t3(rates),
+            acceleration_body_mps2=_t3(self._acc[0]),
+            angular_acceleration_body_radps2=_t3(self._acc[1]),
             depth_m=float(depth),
-        )  # fmt: skip
+        )

@@ -73,17 +73,25 @@ class CommandGate:
         f = np.asarray(cmd.forces_n, dtype=float)
         if f.shape != (self.n,) or not np.all(np.isfinite(f)):
             self.refused += 1
-            log.warning("thruster command refused", extra={"forces": len(cmd.forces_n), "thrusters": self.n,
-                                                            "source": cmd.source})  # fmt: skip
+            log.warning(
+                "thruster command refused",
+                extra={"forces": len(cmd.forces_n), "thrusters": self.n, "source": cmd.source},
+            )
             return None
         clipped = np.clip(f, self.f_min, self.f_max)
         if not np.array_equal(clipped, f):
             self.clipped += 1
             if not self._clip_logged:
                 self._clip_logged = True
-                log.warning("thruster command beyond the vehicle's limits: clipped (logged once per episode)",
-                            extra={"max_n": float(np.max(f)), "min_n": float(np.min(f)),
-                                   "limits_n": [self.f_min, self.f_max], "source": cmd.source})  # fmt: skip
+                log.warning(
+                    "thruster command beyond the vehicle's limits: clipped (logged once per episode)",
+                    extra={
+                        "max_n": float(np.max(f)),
+                        "min_n": float(np.min(f)),
+                        "limits_n": [self.f_min, self.f_max],
+                        "source": cmd.source,
+                    },
+                )
         return clipped
 
 
@@ -127,9 +135,11 @@ class Mapper:
             self.saturated += 1
         vals = np.clip(vals, -1.0, 1.0)
         return ManualControl(
-            x=int(round(vals[0] * 1000)), y=int(round(vals[1] * 1000)),
-            z=int(round(ardusub.Z_NEUTRAL + vals[2] * 500)), r=int(round(vals[3] * 1000)),
-        )  # fmt: skip
+            x=int(round(vals[0] * 1000)),
+            y=int(round(vals[1] * 1000)),
+            z=int(round(ardusub.Z_NEUTRAL + vals[2] * 500)),
+            r=int(round(vals[3] * 1000)),
+        )
 
 
 class OutputPolicy:
@@ -168,8 +178,10 @@ class OutputPolicy:
             if self._burst_left == self.neutral_burst:
                 self.stale_events += 1
                 age = (now_ns - self.last_input_ns) / NS if self.last_input_ns is not None else None
-                log.warning("thruster commands stale: neutral, then nothing (the vehicle's failsafe acts)",
-                            extra={"age_s": age})  # fmt: skip
+                log.warning(
+                    "thruster commands stale: neutral, then nothing (the vehicle's failsafe acts)",
+                    extra={"age_s": age},
+                )
             self._burst_left -= 1
             self.state = "neutral"
             return NEUTRAL

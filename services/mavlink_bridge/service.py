@@ -56,8 +56,12 @@ NS = 1_000_000_000
 
 SENT = Counter("uvla_mavlink_bridge_manual_control_total", "MANUAL_CONTROL messages sent", ["kind"])
 CMDS = Counter("uvla_mavlink_bridge_thruster_commands_total", "Thruster commands by outcome", ["result"])
-ACK_REFUSALS = Counter("uvla_mavlink_bridge_command_refusals_total", "COMMAND_ACK refusals and timeouts", ["command"])
-LINK_LOSSES = Counter("uvla_mavlink_bridge_link_losses_total", "Times the autopilot went silent past link_timeout_s")
+ACK_REFUSALS = Counter(
+    "uvla_mavlink_bridge_command_refusals_total", "COMMAND_ACK refusals and timeouts", ["command"]
+)
+LINK_LOSSES = Counter(
+    "uvla_mavlink_bridge_link_losses_total", "Times the autopilot went silent past link_timeout_s"
+)
 LINK_AGE = Gauge("uvla_mavlink_bridge_link_age_seconds", "Seconds since the last message from the autopilot")
 ARMED = Gauge("uvla_mavlink_bridge_vehicle_armed", "1 while the vehicle reports armed")
 
@@ -85,7 +89,9 @@ class MavlinkBridgeConfig(ServiceConfig):
     input_timeout_s: float = 0.2  # thruster commands older than this: neutral burst, then silence
     neutral_burst: int = 3
     link_timeout_s: float = 1.0  # no message from the autopilot this long: link lost
-    on_link_loss: Literal["hold", "abort"] = "hold"  # hold: resume when it is back; abort after link_loss_abort_s
+    on_link_loss: Literal["hold", "abort"] = (
+        "hold"  # hold: resume when it is back; abort after link_loss_abort_s
+    )
     link_loss_abort_s: float = 10.0
     connect_timeout_s: float = 30.0  # no HEARTBEAT this long after start: exit 1
     command_timeout_s: float = 1.5
@@ -103,16 +109,32 @@ class MavlinkBridgeConfig(ServiceConfig):
         except (EndpointError, VehicleError) as e:
             raise ConfigError(str(e)) from None
         if self.mission_mode not in ardusub.MODES:
-            raise ConfigError(f"mission_mode: {self.mission_mode!r} is not an ArduSub mode ({', '.join(ardusub.MODES)})")
+            raise ConfigError(
+                f"mission_mode: {self.mission_mode!r} is not an ArduSub mode ({', '.join(ardusub.MODES)})"
+            )
         if self.mission_mode not in ("MANUAL", "STABILIZE", "ALT_HOLD"):
-            raise ConfigError("mission_mode: MANUAL_CONTROL drives the vehicle only in MANUAL, STABILIZE or ALT_HOLD")
-        for name in ("attitude_hz", "local_position_hz", "pressure_hz", "vfr_hud_hz", "sys_status_hz",
-                     "control_rate_hz"):  # fmt: skip
+            raise ConfigError(
+                "mission_mode: MANUAL_CONTROL drives the vehicle only in MANUAL, STABILIZE or ALT_HOLD"
+            )
+        for name in (
+            "attitude_hz",
+            "local_position_hz",
+            "pressure_hz",
+            "vfr_hud_hz",
+            "sys_status_hz",
+            "control_rate_hz",
+        ):
             if not 0.1 <= getattr(self, name) <= 400.0:
                 raise ConfigError(f"{name}: must be in [0.1, 400] Hz")
         if not 0.02 <= self.input_timeout_s <= 1.0:
             raise ConfigError("input_timeout_s: must be in [0.02, 1] s")
-        for name in ("link_timeout_s", "link_loss_abort_s", "connect_timeout_s", "command_timeout_s", "status_period_s"):
+        for name in (
+            "link_timeout_s",
+            "link_loss_abort_s",
+            "connect_timeout_s",
+            "command_timeout_s",
+            "status_period_s",
+        ):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name}: must be > 0")
         if not 0.1 <= self.mapping.joystick_gain <= 1.0:
@@ -126,7 +148,9 @@ class MavlinkBridgeConfig(ServiceConfig):
 class MavlinkBridge:
     """thrusters/cmd -> MANUAL_CONTROL; autopilot telemetry -> nav/state + vehicle/status."""
 
-    def __init__(self, config: MavlinkBridgeConfig, bus: Bus, clock: Clock, link: MavlinkLink | None = None) -> None:
+    def __init__(
+        self, config: MavlinkBridgeConfig, bus: Bus, clock: Clock, link: MavlinkLink | None = None
+    ) -> None:
         self.config = config
         self.bus = bus
         self.clock = clock
@@ -162,7 +186,10 @@ class MavlinkBridge:
         self.nav_seq = -1
         self.last_nav: NavState | None = None
         self.sent_manual = 0
-        log.info("bridge up", extra={"endpoint": config.endpoint, "arm": config.arm, "mission_mode": config.mission_mode})
+        log.info(
+            "bridge up",
+            extra={"endpoint": config.endpoint, "arm": config.arm, "mission_mode": config.mission_mode},
+        )
 
     # --- inputs -------------------------------------------------------------------------------
 
@@ -222,12 +249,23 @@ class MavlinkBridge:
 
     def _request_rates(self, now: int) -> None:
         c = self.config
-        for name, hz in (("ATTITUDE", c.attitude_hz), ("LOCAL_POSITION_NED", c.local_position_hz),
-                         ("SCALED_PRESSURE2", c.pressure_hz), ("VFR_HUD", c.vfr_hud_hz),
-                         ("SYS_STATUS", c.sys_status_hz)):  # fmt: skip
+        for name, hz in (
+            ("ATTITUDE", c.attitude_hz),
+            ("LOCAL_POSITION_NED", c.local_position_hz),
+            ("SCALED_PRESSURE2", c.pressure_hz),
+            ("VFR_HUD", c.vfr_hud_hz),
+            ("SYS_STATUS", c.sys_status_hz),
+        ):
             # One command id, one pending entry: the ACK says which one only by order, so wait for each.
-            self.link.send(self.cmds.command(self.monitor, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                                             message_interval_params(name, hz), f"{name} at {hz:g} Hz", now))  # fmt: skip
+            self.link.send(
+                self.cmds.command(
+                    self.monitor,
+                    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                    message_interval_params(name, hz),
+                    f"{name} at {hz:g} Hz",
+                    now,
+                )
+            )
             deadline = time.monotonic() + self.config.command_timeout_s
             while mavlink.MAV_CMD_SET_MESSAGE_INTERVAL in self.cmds.pending and time.monotonic() < deadline:
                 self.wake.wait(0.02)
@@ -235,7 +273,9 @@ class MavlinkBridge:
                 self._drain_acks_only(now)
             if mavlink.MAV_CMD_SET_MESSAGE_INTERVAL in self.cmds.pending:
                 del self.cmds.pending[mavlink.MAV_CMD_SET_MESSAGE_INTERVAL]
-                self._error(f"MAV_CMD_SET_MESSAGE_INTERVAL ({name} at {hz:g} Hz): no COMMAND_ACK from the vehicle")
+                self._error(
+                    f"MAV_CMD_SET_MESSAGE_INTERVAL ({name} at {hz:g} Hz): no COMMAND_ACK from the vehicle"
+                )
 
     def _drain_acks_only(self, now: int) -> None:
         keep = []
@@ -270,8 +310,10 @@ class MavlinkBridge:
         got: list[Mission] = self.missions.drain() + self.downlink_missions.drain()
         if not got:
             return
-        log.info("mission: preflight", extra={"mission_id": got[-1].mission_id, "mode": self.monitor.mode,
-                                               "armed": self.monitor.armed})  # fmt: skip
+        log.info(
+            "mission: preflight",
+            extra={"mission_id": got[-1].mission_id, "mode": self.monitor.mode, "armed": self.monitor.armed},
+        )
         self.gate.new_episode()
         self.preflight.start()
         self.mission_aborted = False
@@ -289,8 +331,9 @@ class MavlinkBridge:
         self.last_nav = nav
 
     def _send_manual(self, mc: ManualControl, now: int) -> None:
-        msg = mavlink.MAVLink_manual_control_message(self.monitor.target_system or 1, mc.x, mc.y, mc.z, mc.r,
-                                                     0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)  # fmt: skip
+        msg = mavlink.MAVLink_manual_control_message(
+            self.monitor.target_system or 1, mc.x, mc.y, mc.z, mc.r, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0
+        )
         self.link.send(msg)
         self.sent_manual += 1
         self.last_sent_ns = now
@@ -315,39 +358,63 @@ class MavlinkBridge:
         if lost and self.link_lost_since is None:
             self.link_lost_since = now
             LINK_LOSSES.inc()
-            self._error(f"MAVLink link lost: nothing from the autopilot for {age:.1f} s (the vehicle's own "
-                        f"failsafes act; on_link_loss = {self.config.on_link_loss})")  # fmt: skip
+            self._error(
+                f"MAVLink link lost: nothing from the autopilot for {age:.1f} s (the vehicle's own "
+                f"failsafes act; on_link_loss = {self.config.on_link_loss})"
+            )
         elif not lost and self.link_lost_since is not None:
             log.info("MAVLink link back", extra={"lost_s": round((now - self.link_lost_since) / NS, 2)})
             self.link_lost_since = None
             if not self.mission_aborted:
                 self._request_rates(now)  # the autopilot may have rebooted
-        if (self.link_lost_since is not None and self.config.on_link_loss == "abort" and not self.mission_aborted
-                and now - self.link_lost_since > self.config.link_loss_abort_s * NS):  # fmt: skip
+        if (
+            self.link_lost_since is not None
+            and self.config.on_link_loss == "abort"
+            and not self.mission_aborted
+            and now - self.link_lost_since > self.config.link_loss_abort_s * NS
+        ):
             self.mission_aborted = True
-            self._error(f"mission aborted: MAVLink link lost for more than {self.config.link_loss_abort_s:g} s")
+            self._error(
+                f"mission aborted: MAVLink link lost for more than {self.config.link_loss_abort_s:g} s"
+            )
         if not self.connected and now - self.started_ns > self.config.connect_timeout_s * NS:
-            raise ConnectionError(f"no HEARTBEAT from an autopilot at {self.config.endpoint} within "
-                                  f"{self.config.connect_timeout_s:g} s")  # fmt: skip
+            raise ConnectionError(
+                f"no HEARTBEAT from an autopilot at {self.config.endpoint} within "
+                f"{self.config.connect_timeout_s:g} s"
+            )
 
     def _heartbeat(self, now: int) -> None:
         if now < self.next_heartbeat_ns:
             return
         self.next_heartbeat_ns = now + NS
-        self.link.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
-                                                         0, 0, mavlink.MAV_STATE_ACTIVE, 3))  # fmt: skip
+        self.link.send(
+            mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
+            )
+        )
 
     def status(self, now: int) -> VehicleStatus:
         m = self.monitor
         return VehicleStatus(
-            stamp_ns=now, autopilot="ardusub" if m.heartbeats else "", mode=m.mode, custom_mode=max(m.custom_mode, -1),
-            armed=m.armed, link_ok=self.connected and self.link_lost_since is None, link_age_s=m.link_age_s(now),
-            battery_voltage_v=min(m.voltage_v, 1000.0), battery_remaining_pct=m.remaining_pct,
-            failsafes=tuple(f[:32] for f in m.failsafes())[:32], status_text=m.last_text[:256],
-            position_source=m.position_seen, output=self.policy.state, stale_commands=self.gate.stale,
-            clipped_commands=self.gate.clipped, error=self.last_error, mission_aborted=self.mission_aborted,
+            stamp_ns=now,
+            autopilot="ardusub" if m.heartbeats else "",
+            mode=m.mode,
+            custom_mode=max(m.custom_mode, -1),
+            armed=m.armed,
+            link_ok=self.connected and self.link_lost_since is None,
+            link_age_s=m.link_age_s(now),
+            battery_voltage_v=min(m.voltage_v, 1000.0),
+            battery_remaining_pct=m.remaining_pct,
+            failsafes=tuple(f[:32] for f in m.failsafes())[:32],
+            status_text=m.last_text[:256],
+            position_source=m.position_seen,
+            output=self.policy.state,
+            stale_commands=self.gate.stale,
+            clipped_commands=self.gate.clipped,
+            error=self.last_error,
+            mission_aborted=self.mission_aborted,
             ready_for_mission=self.preflight.state == "ready" and not self.mission_aborted,
-        )  # fmt: skip
+        )
 
     def _status(self, now: int) -> None:
         if now < self.next_status_ns:
@@ -400,4 +467,3 @@ class MavlinkBridge:
 
 def main(argv: Sequence[str] | None = None) -> int:
     return run_service("mavlink_bridge", MavlinkBridgeConfig, MavlinkBridge, argv)
-

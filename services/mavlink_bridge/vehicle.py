@@ -136,8 +136,9 @@ class Commands:
         self.what: dict[int, str] = {}
         self.results: list[AckResult] = []
 
-    def command(self, monitor: VehicleMonitor, command: int, params: tuple[float, ...], what: str,
-                now_ns: int) -> Any:  # fmt: skip
+    def command(
+        self, monitor: VehicleMonitor, command: int, params: tuple[float, ...], what: str, now_ns: int
+    ) -> Any:
         p = (tuple(params) + (0.0,) * 7)[:7]
         self.pending[command] = Pending(command, p, now_ns)
         self.what[command] = what
@@ -215,12 +216,16 @@ class Preflight:
         if self.state == "idle":
             if v.mode != self.mission_mode:
                 if not self.set_mode:
-                    return self._fail(f"the vehicle is in {v.mode}, the mission needs {self.mission_mode}: "
-                                      "switch mode from the GCS (or set set_mode = true)")  # fmt: skip
+                    return self._fail(
+                        f"the vehicle is in {v.mode}, the mission needs {self.mission_mode}: "
+                        "switch mode from the GCS (or set set_mode = true)"
+                    )
                 self.state = "set_mode"
                 mode = ardusub.MODES[self.mission_mode]
                 params = (float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(mode))
-                return [cmds.command(v, mavlink.MAV_CMD_DO_SET_MODE, params, f"mode {self.mission_mode}", now_ns)]
+                return [
+                    cmds.command(v, mavlink.MAV_CMD_DO_SET_MODE, params, f"mode {self.mission_mode}", now_ns)
+                ]
             self.state = "set_mode"
         if self.state == "set_mode":
             if mavlink.MAV_CMD_DO_SET_MODE in cmds.pending or v.mode != self.mission_mode:
@@ -228,8 +233,10 @@ class Preflight:
             self.state = "arm"
             if not v.armed:
                 if self.arm == "never":
-                    return self._fail("the vehicle is disarmed and arm = \"never\": arm it from the GCS "
-                                      "(or set arm = \"on_mission\")")  # fmt: skip
+                    return self._fail(
+                        'the vehicle is disarmed and arm = "never": arm it from the GCS '
+                        '(or set arm = "on_mission")'
+                    )
                 return [cmds.command(v, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arm", now_ns)]
         if self.state == "arm":
             if mavlink.MAV_CMD_COMPONENT_ARM_DISARM in cmds.pending or not v.armed:

@@ -61,10 +61,30 @@ PAPER_TABLE1 = {
 }
 
 CSV_FIELDS = (
-    "key", "task", "layout", "scenario", "ntu", "mode", "controller", "enhance", "seed", "outcome", "kind",
-    "reason", "steps", "sim_s", "wall_s", "cpu_s", "collisions", "path_m", "energy_j", "model_calls", "link_bytes",
-    "fallbacks", "link",
-)  # fmt: skip
+    "key",
+    "task",
+    "layout",
+    "scenario",
+    "ntu",
+    "mode",
+    "controller",
+    "enhance",
+    "seed",
+    "outcome",
+    "kind",
+    "reason",
+    "steps",
+    "sim_s",
+    "wall_s",
+    "cpu_s",
+    "collisions",
+    "path_m",
+    "energy_j",
+    "model_calls",
+    "link_bytes",
+    "fallbacks",
+    "link",
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,15 +126,24 @@ class EpisodeSpec:
 
     @property
     def key(self) -> str:
-        key = (f"{self.task}|{self.layout}|{self.ntu:g}|{self.mode}|{self.controller}|"
-               f"{'on' if self.enhance else 'off'}|{self.seed}")  # fmt: skip
+        key = (
+            f"{self.task}|{self.layout}|{self.ntu:g}|{self.mode}|{self.controller}|"
+            f"{'on' if self.enhance else 'off'}|{self.seed}"
+        )
         return f"{key}|{self.link}" if self.link else key
 
 
-def matrix(episodes: int, tasks: Sequence[str] = tuple(FAMILIES), ntus: Sequence[float] = TURBIDITY_NTU,
-           brains: Sequence[str] = BRAINS, sbm_ntus: Sequence[float] = SBM_NTU,
-           enhance_off_ntus: Sequence[float] = ENHANCE_OFF_NTU, seed0: int = SEED0,
-           layout: str = "generated", link: str = "") -> list[EpisodeSpec]:  # fmt: skip
+def matrix(
+    episodes: int,
+    tasks: Sequence[str] = tuple(FAMILIES),
+    ntus: Sequence[float] = TURBIDITY_NTU,
+    brains: Sequence[str] = BRAINS,
+    sbm_ntus: Sequence[float] = SBM_NTU,
+    enhance_off_ntus: Sequence[float] = ENHANCE_OFF_NTU,
+    seed0: int = SEED0,
+    layout: str = "generated",
+    link: str = "",
+) -> list[EpisodeSpec]:
     """The main table (family x NTU x brain) plus the SBM and enhancement-off cells, seeds seed0.."""
     specs: list[EpisodeSpec] = []
     seeds = range(seed0, seed0 + episodes)
@@ -125,7 +154,9 @@ def matrix(episodes: int, tasks: Sequence[str] = tuple(FAMILIES), ntus: Sequence
         for ntu in sbm_ntus:
             specs += [EpisodeSpec(task, ntu, "sbm", seed=s, layout=layout, link=link) for s in seeds]
         for ntu in enhance_off_ntus:
-            specs += [EpisodeSpec(task, ntu, "dbm", enhance=False, seed=s, layout=layout, link=link) for s in seeds]
+            specs += [
+                EpisodeSpec(task, ntu, "dbm", enhance=False, seed=s, layout=layout, link=link) for s in seeds
+            ]
     return specs
 
 
@@ -202,9 +233,17 @@ def episode_inputs(spec: EpisodeSpec, layout_dir: Path) -> tuple[Any, Any, Any]:
     # An oracle decides for the whole mission: the cerebellum runs it as one (no cloud plan).
     mode = "sbm" if spec.oracle else spec.mode
     profile, surfacing = spec.link_options
-    opts = MissionOptions(text=text, scenario=scenario, mode=mode, controller=spec.controller,
-                          enhance=spec.enhance, turbidity_ntu=spec.ntu, seed=spec.seed, link=profile,
-                          surfacing=surfacing)  # fmt: skip
+    opts = MissionOptions(
+        text=text,
+        scenario=scenario,
+        mode=mode,
+        controller=spec.controller,
+        enhance=spec.enhance,
+        turbidity_ntu=spec.ntu,
+        seed=spec.seed,
+        link=profile,
+        surfacing=surfacing,
+    )
     sets = overrides(opts)
     if spec.low_light:
         sets["camera"].append(f"irradiance_scale={LOW_LIGHT_IRRADIANCE}")
@@ -221,10 +260,20 @@ def _run_one(spec: EpisodeSpec, layout_dir: Path) -> dict[str, object]:
         row["scenario"] = str(opts.scenario)
     except Exception as e:  # an episode that errors is recorded as such, never silently skipped
         row = {"outcome": "error", "reason": f"{type(e).__name__}: {e}"[:300], "scenario": spec.scenario}
-    row.update(key=spec.key, task=spec.task, layout=spec.layout, link=spec.link, ntu=spec.ntu, mode=spec.mode,
-               controller=spec.controller, enhance="on" if spec.enhance else "off", seed=spec.seed,
-               kind=classify(str(row["outcome"]), str(row.get("reason", ""))),
-               wall_s=round(time.perf_counter() - t0, 3), cpu_s=round(time.process_time() - c0, 3))  # fmt: skip
+    row.update(
+        key=spec.key,
+        task=spec.task,
+        layout=spec.layout,
+        link=spec.link,
+        ntu=spec.ntu,
+        mode=spec.mode,
+        controller=spec.controller,
+        enhance="on" if spec.enhance else "off",
+        seed=spec.seed,
+        kind=classify(str(row["outcome"]), str(row.get("reason", ""))),
+        wall_s=round(time.perf_counter() - t0, 3),
+        cpu_s=round(time.process_time() - c0, 3),
+    )
     return row
 
 
@@ -265,8 +314,13 @@ def _trim_partial_row(path: Path) -> None:
         fh.truncate(data.rfind(b"\n") + 1)
 
 
-def run_matrix(specs: Iterable[EpisodeSpec], out_csv: Path, workers: int = 1, progress: bool = True,
-               executor: Executor | None = None) -> int:  # fmt: skip
+def run_matrix(
+    specs: Iterable[EpisodeSpec],
+    out_csv: Path,
+    workers: int = 1,
+    progress: bool = True,
+    executor: Executor | None = None,
+) -> int:
     """Run every spec not yet in `out_csv` (resumable) on `executor` (default: a LocalPool of
     `workers`); returns how many ran now."""
     out_csv.parent.mkdir(parents=True, exist_ok=True)
@@ -289,7 +343,10 @@ def run_matrix(specs: Iterable[EpisodeSpec], out_csv: Path, workers: int = 1, pr
             fh.flush()
             ran += 1
             if progress:
-                print(f"[{i}/{len(todo)}] {row['key']}: {row['outcome']} {row.get('reason', '')}"[:160], flush=True)
+                print(
+                    f"[{i}/{len(todo)}] {row['key']}: {row['outcome']} {row.get('reason', '')}"[:160],
+                    flush=True,
+                )
     for spec, why in executor.failed:
         print(f"not run: {spec.key}: {why}"[:300], file=sys.stderr, flush=True)
     return ran
@@ -344,7 +401,9 @@ def _cell(k: int, n: int, ends: dict[str, int] | None = None) -> str:
     lo, hi = wilson(k, n)
     text = f"{100 * k / n:.0f} % [{100 * lo:.0f}, {100 * hi:.0f}] (n={n}"
     if ends:
-        extra = [f"{ends[x]} {label}" for x, label in (("collision", "coll"), ("timeout", "t/o")) if ends.get(x)]
+        extra = [
+            f"{ends[x]} {label}" for x, label in (("collision", "coll"), ("timeout", "t/o")) if ends.get(x)
+        ]
         text += "; " + ", ".join(extra) if extra else ""
     return text + ")"
 
@@ -367,25 +426,41 @@ def markdown(rows: Sequence[dict[str, str]], command: str) -> str:
         "same cerebellum -> MPC -> simulator loop. Success % with Wilson 95 % intervals; collisions (coll) and",
         "time-outs (t/o) counted apart. MPC and enhancement on unless said otherwise; x0.35 daylight at 18 NTU.",
         f"Layouts: {', '.join(layouts)} (generated: episode i of every cell is seed {SEED0}+i of its family).",
-        *([f"Link: {', '.join(x or 'the scenario surface windows' for x in links)} (submerged: no surface window,"
-           " the plan is asked for and delivered over the underwater link only)."] if links != [""] else []),
+        *(
+            [
+                f"Link: {', '.join(x or 'the scenario surface windows' for x in links)} (submerged: no surface window,"
+                " the plan is asked for and delivered over the underwater link only)."
+            ]
+            if links != [""]
+            else []
+        ),
         f"Made by: `{command}`",
         "",
         "## Main table: family x turbidity x brain",
         "",
-        "| family | brain | " + " | ".join(f"{n} NTU" for n in ntus) + " | paper: QUAR-VLA sim | paper: UnderwaterVLA real |",
+        "| family | brain | "
+        + " | ".join(f"{n} NTU" for n in ntus)
+        + " | paper: QUAR-VLA sim | paper: UnderwaterVLA real |",
         "| --- | --- | " + " | ".join("---" for _ in ntus) + " | --- | --- |",
     ]
     for t in tasks:
         for mode in MODES:
             if not any(k[0] == t and k[2] == mode and k[3:] == ("mpc", "on") for k in r):
                 continue
-            cells = [_cell(*r.get((t, n, mode, "mpc", "on"), (0, 0)), ends.get((t, n, mode, "mpc", "on"))) for n in ntus]
+            cells = [
+                _cell(*r.get((t, n, mode, "mpc", "on"), (0, 0)), ends.get((t, n, mode, "mpc", "on")))
+                for n in ntus
+            ]
             paper = PAPER_TABLE1.get(t)
             p_sim, p_real = (f"{paper[0]} %", f"{paper[1]} %") if paper and mode == "dbm" else ("", "")
             lines.append(f"| {t} | {mode} | " + " | ".join(cells) + f" | {p_sim} | {p_real} |")
-    lines += ["", "## Enhancement (DBM): on vs off, difference with Newcombe's 95 % interval", "",
-              "| family | NTU | enhance on | enhance off | on - off |", "| --- | --- | --- | --- | --- |"]  # fmt: skip
+    lines += [
+        "",
+        "## Enhancement (DBM): on vs off, difference with Newcombe's 95 % interval",
+        "",
+        "| family | NTU | enhance on | enhance off | on - off |",
+        "| --- | --- | --- | --- | --- |",
+    ]
     for t in tasks:
         for n in ntus:
             off = r.get((t, n, "dbm", "mpc", "off"))
@@ -394,14 +469,27 @@ def markdown(rows: Sequence[dict[str, str]], command: str) -> str:
             on = r.get((t, n, "dbm", "mpc", "on"), (0, 0))
             d, lo, hi = newcombe(*on, *off)
             diff = "-" if math.isnan(d) else f"{100 * d:+.0f} pp [{100 * lo:+.0f}, {100 * hi:+.0f}]"
-            lines.append(f"| {t} | {n} | {_cell(*on)} | {_cell(*off, ends.get((t, n, 'dbm', 'mpc', 'off')))} | {diff} |")
-    lines += ["", "## All families together", "", "| brain | NTU | success | collisions | time-outs | other failures |",
-              "| --- | --- | --- | --- | --- | --- |"]  # fmt: skip
+            lines.append(
+                f"| {t} | {n} | {_cell(*on)} | {_cell(*off, ends.get((t, n, 'dbm', 'mpc', 'off')))} | {diff} |"
+            )
+    lines += [
+        "",
+        "## All families together",
+        "",
+        "| brain | NTU | success | collisions | time-outs | other failures |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
     for mode in MODES:
         for enh in ("on", "off"):
             for n in ntus:
-                sel = [x for x in rows if x["mode"] == mode and x["enhance"] == enh and f"{float(x['ntu']):g}" == n
-                       and x["controller"] == "mpc"]  # fmt: skip
+                sel = [
+                    x
+                    for x in rows
+                    if x["mode"] == mode
+                    and x["enhance"] == enh
+                    and f"{float(x['ntu']):g}" == n
+                    and x["controller"] == "mpc"
+                ]
                 if not sel:
                     continue
                 k = sum(x["outcome"] == "success" for x in sel)
@@ -410,12 +498,16 @@ def markdown(rows: Sequence[dict[str, str]], command: str) -> str:
                     cnt[x.get("kind") or classify(x["outcome"], x.get("reason", ""))] += 1
                 other = len(sel) - k - cnt["collision"] - cnt["timeout"]
                 label = mode + ("" if enh == "on" else ", enhance off")
-                lines.append(f"| {label} | {n} | {_cell(k, len(sel))} | {cnt['collision']} | {cnt['timeout']} | {other} |")
+                lines.append(
+                    f"| {label} | {n} | {_cell(k, len(sel))} | {cnt['collision']} | {cnt['timeout']} | {other} |"
+                )
     errors = sum(1 for x in rows if x["outcome"] == "error")
     cpu = sorted(float(x["cpu_s"]) for x in rows if x.get("cpu_s"))
     lines += ["", f"{len(rows)} episodes, {errors} errored (counted as failures)."]
     if cpu:
-        lines.append(f"CPU per episode: median {cpu[len(cpu) // 2]:.1f} s, max {cpu[-1]:.1f} s (one core each).")
+        lines.append(
+            f"CPU per episode: median {cpu[len(cpu) // 2]:.1f} s, max {cpu[-1]:.1f} s (one core each)."
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -434,7 +526,11 @@ def plot(rows: Sequence[dict[str, str]], path: Path) -> None:
     styles = {"dbm": "o-", "sbm": "s--", "oracle_perception": "^:", "oracle_map": "v-."}
     for ax, t in zip(axes.flat, tasks, strict=False):
         for mode, style in styles.items():
-            pts = sorted((float(k[1]), v) for k, v in r.items() if k[0] == t and k[2] == mode and k[3:] == ("mpc", "on"))
+            pts = sorted(
+                (float(k[1]), v)
+                for k, v in r.items()
+                if k[0] == t and k[2] == mode and k[3:] == ("mpc", "on")
+            )
             if not pts:
                 continue
             xs = [p[0] for p in pts]
@@ -446,7 +542,7 @@ def plot(rows: Sequence[dict[str, str]], path: Path) -> None:
         ax.set_xlabel("turbidity (NTU)", fontsize=8)
         ax.set_ylim(-5, 105)
         ax.grid(alpha=0.3)
-    for ax in axes.flat[len(tasks):]:
+    for ax in axes.flat[len(tasks) :]:
         ax.set_visible(False)
     axes[0][0].set_ylabel("success (%)")
     axes[0][0].legend(fontsize=7)
@@ -462,32 +558,73 @@ def _floats(text: str) -> list[float]:
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="uvla bench success", description=(__doc__ or "").split("\n\n")[0])
     p.add_argument("--episodes", type=int, default=50, help="episodes (layouts) per cell")
-    p.add_argument("--tasks", default="", help="comma-separated task families (default: every generator's) or, "
-                   "with --fixed, of the library's")  # fmt: skip
-    p.add_argument("--ntu", default=",".join(f"{n:g}" for n in TURBIDITY_NTU), help="comma-separated turbidities (NTU)")
-    p.add_argument("--brains", default=",".join(BRAINS), help="main-table rows: dbm, oracle_perception, oracle_map")
+    p.add_argument(
+        "--tasks",
+        default="",
+        help="comma-separated task families (default: every generator's) or, with --fixed, of the library's",
+    )
+    p.add_argument(
+        "--ntu", default=",".join(f"{n:g}" for n in TURBIDITY_NTU), help="comma-separated turbidities (NTU)"
+    )
+    p.add_argument(
+        "--brains", default=",".join(BRAINS), help="main-table rows: dbm, oracle_perception, oracle_map"
+    )
     p.add_argument("--sbm-ntu", default=",".join(f"{n:g}" for n in SBM_NTU), help="SBM cells ('' for none)")
-    p.add_argument("--enhance-off-ntu", default=",".join(f"{n:g}" for n in ENHANCE_OFF_NTU),
-                   help="DBM cells with enhancement off ('' for none)")  # fmt: skip
+    p.add_argument(
+        "--enhance-off-ntu",
+        default=",".join(f"{n:g}" for n in ENHANCE_OFF_NTU),
+        help="DBM cells with enhancement off ('' for none)",
+    )
     p.add_argument("--no-ablations", action="store_true", help="no SBM and no enhancement-off cells")
-    p.add_argument("--link", default="", metavar="submerged[:PROFILE]",
-                   help="no surface window: the plan is asked for and delivered over the underwater link only")
-    p.add_argument("--fixed", action="store_true", help="the fixed library scenarios instead of generated layouts")
+    p.add_argument(
+        "--link",
+        default="",
+        metavar="submerged[:PROFILE]",
+        help="no surface window: the plan is asked for and delivered over the underwater link only",
+    )
+    p.add_argument(
+        "--fixed", action="store_true", help="the fixed library scenarios instead of generated layouts"
+    )
     p.add_argument("--seed0", type=int, default=SEED0, help="first layout seed of every cell")
-    p.add_argument("--workers", type=int, default=len(getattr(os, "sched_getaffinity", lambda _: range(os.cpu_count() or 1))(0)),
-                   help="episodes run in parallel (default: the cores this process may use)")  # fmt: skip
-    p.add_argument("--out", default="out/bench_success", help="directory for episodes.csv, table.md, plot, layouts/")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=len(getattr(os, "sched_getaffinity", lambda _: range(os.cpu_count() or 1))(0)),
+        help="episodes run in parallel (default: the cores this process may use)",
+    )
+    p.add_argument(
+        "--out", default="out/bench_success", help="directory for episodes.csv, table.md, plot, layouts/"
+    )
     p.add_argument("--summary-only", action="store_true", help="rebuild the table from the CSV")
     ray = p.add_argument_group("Ray (each episode a Ray task; needs the `ray` extra)")
-    ray.add_argument("--ray", metavar="ADDRESS", default="", help="local (a cluster in this process, --workers CPUs), "
-                     "auto (the cluster on this machine), HEAD:6379, or ray://HEAD:10001")  # fmt: skip
+    ray.add_argument(
+        "--ray",
+        metavar="ADDRESS",
+        default="",
+        help="local (a cluster in this process, --workers CPUs), "
+        "auto (the cluster on this machine), HEAD:6379, or ray://HEAD:10001",
+    )
     ray.add_argument("--ray-cpus", type=float, default=1.0, help="CPUs per episode task (default 1)")
-    ray.add_argument("--ray-gpus", type=float, default=0.0, help="GPUs per episode task (e.g. 0.25 beside a GPU model server)")
-    ray.add_argument("--ray-resource", action="append", default=[], metavar="NAME=AMOUNT",
-                     help="custom resource per episode task, e.g. model_server=1 (repeatable)")  # fmt: skip
+    ray.add_argument(
+        "--ray-gpus",
+        type=float,
+        default=0.0,
+        help="GPUs per episode task (e.g. 0.25 beside a GPU model server)",
+    )
+    ray.add_argument(
+        "--ray-resource",
+        action="append",
+        default=[],
+        metavar="NAME=AMOUNT",
+        help="custom resource per episode task, e.g. model_server=1 (repeatable)",
+    )
     ray.add_argument("--ray-retries", type=int, default=3, help="re-runs of a task whose worker or node died")
-    ray.add_argument("--ray-working-dir", default="", help="ship this directory to the workers (runtime_env "
-                     "working_dir) instead of having the project installed on every node")  # fmt: skip
+    ray.add_argument(
+        "--ray-working-dir",
+        default="",
+        help="ship this directory to the workers (runtime_env "
+        "working_dir) instead of having the project installed on every node",
+    )
     args = p.parse_args(argv)
     known = TASKS if args.fixed else FAMILIES
     tasks = [t for t in args.tasks.split(",") if t] or list(known)
@@ -495,7 +632,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     brains = [b for b in args.brains.split(",") if b]
     bad_brain = [b for b in brains if b not in MODES]
     if bad or bad_brain:
-        what = f"task {bad[0]!r}; tasks: {', '.join(known)}" if bad else f"brain {bad_brain[0]!r}; brains: {', '.join(MODES)}"
+        what = (
+            f"task {bad[0]!r}; tasks: {', '.join(known)}"
+            if bad
+            else f"brain {bad_brain[0]!r}; brains: {', '.join(MODES)}"
+        )
         print(f"unknown {what}", file=sys.stderr)
         return 2
     if args.fixed and any(b in ORACLES for b in brains):
@@ -520,9 +661,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         except (ValueError, RayUnavailable) as e:
             print(f"uvla bench success: {e}", file=sys.stderr)
             return 2
-        specs = matrix(args.episodes, tasks, ntus, brains, [] if args.no_ablations else sbm,
-                       [] if args.no_ablations else off, args.seed0, "fixed" if args.fixed else "generated",
-                       link=args.link)  # fmt: skip
+        specs = matrix(
+            args.episodes,
+            tasks,
+            ntus,
+            brains,
+            [] if args.no_ablations else sbm,
+            [] if args.no_ablations else off,
+            args.seed0,
+            "fixed" if args.fixed else "generated",
+            link=args.link,
+        )
         t0 = time.perf_counter()
         try:
             ran = run_matrix(specs, csv_path, args.workers, executor=executor)
@@ -530,8 +679,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"uvla bench success: {e}", file=sys.stderr)
             return 2
         not_run = len(executor.failed)
-        print(f"{ran} episodes in {time.perf_counter() - t0:.0f} s ({len(specs) - ran - not_run} already done"
-              + (f", {not_run} not run: run the same command again to resume" if not_run else "") + ")")  # fmt: skip
+        print(
+            f"{ran} episodes in {time.perf_counter() - t0:.0f} s ({len(specs) - ran - not_run} already done"
+            + (f", {not_run} not run: run the same command again to resume" if not_run else "")
+            + ")"
+        )
     if not csv_path.exists():
         print(f"no episodes yet: {csv_path}", file=sys.stderr)
         return 2
@@ -550,7 +702,14 @@ def _executor(args: argparse.Namespace) -> Executor:
     from services.mission.ray_backend import RayOptions, RayPool, import_ray, parse_resources
 
     import_ray()  # not installed: a clear error now, before anything runs
-    return RayPool(RayOptions(address=args.ray, num_cpus=args.ray_cpus, num_gpus=args.ray_gpus,
-                              resources=parse_resources(args.ray_resource), max_retries=args.ray_retries,
-                              working_dir=args.ray_working_dir,
-                              local_cpus=args.workers if args.ray == "local" else 0))  # fmt: skip
+    return RayPool(
+        RayOptions(
+            address=args.ray,
+            num_cpus=args.ray_cpus,
+            num_gpus=args.ray_gpus,
+            resources=parse_resources(args.ray_resource),
+            max_retries=args.ray_retries,
+            working_dir=args.ray_working_dir,
+            local_cpus=args.workers if args.ray == "local" else 0,
+        )
+    )

@@ -18,32 +18,67 @@ def mission_parser(prog: str = "uvla mission") -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description="Run a mission end to end on the local stack")
     p.add_argument("text", help="the mission, in plain language")
     p.add_argument("--scenario", default="case_study", help="built-in name (uvla scenarios) or a TOML file")
-    p.add_argument("--mode", choices=["dbm", "sbm"], default="dbm", help="dual brain or the single-brain baseline")
-    p.add_argument("--controller", choices=["mpc", "pid"], default="mpc",
-                   help="motion controller: the zero-data MPC (default) or the PID baseline")
-    p.add_argument("--enhance", choices=["on", "off"], default="on",
-                   help="image enhancement before the cerebellum sees a frame (default on)")
-    p.add_argument("--turbidity", type=float, default=-1.0, metavar="NTU", help="override the scenario's water")
+    p.add_argument(
+        "--mode", choices=["dbm", "sbm"], default="dbm", help="dual brain or the single-brain baseline"
+    )
+    p.add_argument(
+        "--controller",
+        choices=["mpc", "pid"],
+        default="mpc",
+        help="motion controller: the zero-data MPC (default) or the PID baseline",
+    )
+    p.add_argument(
+        "--enhance",
+        choices=["on", "off"],
+        default="on",
+        help="image enhancement before the cerebellum sees a frame (default on)",
+    )
+    p.add_argument(
+        "--turbidity", type=float, default=-1.0, metavar="NTU", help="override the scenario's water"
+    )
     p.add_argument("--link", default="", help="underwater link profile (e.g. acoustic_m64, none)")
-    p.add_argument("--submerged", action="store_true",
-                   help="no surface window: only the underwater link from t=0 (the plan crosses the modem)")
+    p.add_argument(
+        "--submerged",
+        action="store_true",
+        help="no surface window: only the underwater link from t=0 (the plan crosses the modem)",
+    )
     p.add_argument("--seed", type=int, default=-1, help="random seed (default: the scenario's)")
-    p.add_argument("--sonar", choices=["on", "off"], default="off",
-                   help="the scanning sonar: its fan as the executor's second image and the collision guard")
+    p.add_argument(
+        "--sonar",
+        choices=["on", "off"],
+        default="off",
+        help="the scanning sonar: its fan as the executor's second image and the collision guard",
+    )
     t = p.add_mutually_exclusive_group()
-    t.add_argument("--lockstep", dest="lockstep", action="store_true", default=True, help="deterministic (default)")
+    t.add_argument(
+        "--lockstep", dest="lockstep", action="store_true", default=True, help="deterministic (default)"
+    )
     t.add_argument("--realtime", dest="lockstep", action="store_false", help="sim on the wall clock")
-    p.add_argument("--vehicle", choices=["sim", "mavlink"], default="sim", dest="vehicle_link",
-                   help="sim: the native simulator; mavlink: ArduSub emulator + MAVLink bridge (real time)")
+    p.add_argument(
+        "--vehicle",
+        choices=["sim", "mavlink"],
+        default="sim",
+        dest="vehicle_link",
+        help="sim: the native simulator; mavlink: ArduSub emulator + MAVLink bridge (real time)",
+    )
     p.add_argument("--report", default="out/mission", metavar="DIR", help="report and recording directory")
     p.add_argument("--local-url", default="", help="cerebellum model endpoint (OpenAI-compatible base URL)")
     p.add_argument("--local-model", default="", help="the model name the cerebellum asks for at --local-url")
     p.add_argument("--cloud-url", default="", help="cloud-brain model endpoint")
     p.add_argument("--cloud-model", default="", help="the model name the cloud brain asks for at --cloud-url")
-    p.add_argument("--think-latency", type=float, default=-1.0, metavar="S", help="sim seconds charged per decision")
-    p.add_argument("--wall-limit", type=float, default=600.0, metavar="S",
-                   help="give up after this many wall-clock seconds (default 600)")
-    p.add_argument("--set", action="append", default=[], metavar="SVC.KEY=VALUE", help="any service config override")
+    p.add_argument(
+        "--think-latency", type=float, default=-1.0, metavar="S", help="sim seconds charged per decision"
+    )
+    p.add_argument(
+        "--wall-limit",
+        type=float,
+        default=600.0,
+        metavar="S",
+        help="give up after this many wall-clock seconds (default 600)",
+    )
+    p.add_argument(
+        "--set", action="append", default=[], metavar="SVC.KEY=VALUE", help="any service config override"
+    )
     p.add_argument("--foxglove", action="store_true", help="watch it live in Foxglove (ws://127.0.0.1:8765)")
     p.add_argument("--ros2", action="store_true", help="bridge it to ROS 2 (DDS domain 0) while it runs")
     return p
@@ -77,15 +112,30 @@ def mavlink_options(o: MissionOptions) -> MissionOptions:
     return o
 
 
-def _options(args: argparse.Namespace, _overrides: Callable[[list[str]], dict[str, list[str]]]) -> MissionOptions:
+def _options(
+    args: argparse.Namespace, _overrides: Callable[[list[str]], dict[str, list[str]]]
+) -> MissionOptions:
     return MissionOptions(
-        text=args.text, scenario=args.scenario, mode=args.mode, controller=args.controller,
-        enhance=args.enhance == "on", turbidity_ntu=args.turbidity, link=args.link, seed=args.seed,
+        text=args.text,
+        scenario=args.scenario,
+        mode=args.mode,
+        controller=args.controller,
+        enhance=args.enhance == "on",
+        turbidity_ntu=args.turbidity,
+        link=args.link,
+        seed=args.seed,
         surfacing="never" if args.submerged else "",
-        lockstep=args.lockstep, report_dir=args.report, local_url=args.local_url, local_model=args.local_model,
-        cloud_url=args.cloud_url, cloud_model=args.cloud_model, think_latency_s=args.think_latency,
-        wall_limit_s=args.wall_limit, sonar=args.sonar == "on", extra=_overrides(args.set),
-    )  # fmt: skip
+        lockstep=args.lockstep,
+        report_dir=args.report,
+        local_url=args.local_url,
+        local_model=args.local_model,
+        cloud_url=args.cloud_url,
+        cloud_model=args.cloud_model,
+        think_latency_s=args.think_latency,
+        wall_limit_s=args.wall_limit,
+        sonar=args.sonar == "on",
+        extra=_overrides(args.set),
+    )
 
 
 def cmd_mission(argv: Sequence[str]) -> int:
@@ -109,10 +159,14 @@ def cmd_mission(argv: Sequence[str]) -> int:
 
 
 def cmd_demo(argv: Sequence[str]) -> int:
-    p = argparse.ArgumentParser(prog="uvla demo", description="The paper's case study on the embedded default")
+    p = argparse.ArgumentParser(
+        prog="uvla demo", description="The paper's case study on the embedded default"
+    )
     p.add_argument("--report", default="out/demo", metavar="DIR", help="report and recording directory")
     args = p.parse_args(argv)
-    print("UnderwaterVLA demo: the paper's case study (three pillars; reach the farthest, avoid the middle one),")
+    print(
+        "UnderwaterVLA demo: the paper's case study (three pillars; reach the farthest, avoid the middle one),"
+    )
     print("lockstep simulation, embedded rule-based models behind the OpenAI-compatible API.")
     return run_mission(MissionOptions(text=CASE_STUDY, report_dir=args.report)).code
 
@@ -163,8 +217,10 @@ class ReadAll:
 
 
 def cmd_bench(argv: Sequence[str]) -> int:
-    usage = ("usage: uvla bench success|layout [options]   (the success-rate benchmark and its procedural "
-             "layouts; the micro-benchmarks are `make bench`)")  # fmt: skip
+    usage = (
+        "usage: uvla bench success|layout [options]   (the success-rate benchmark and its procedural "
+        "layouts; the micro-benchmarks are `make bench`)"
+    )
     if argv and argv[0] in ("-h", "--help"):
         print(usage)
         return EXIT_OK

@@ -38,17 +38,34 @@ _NEVER = QosTime(0, 0)
 def bag_qos(t: rt.RosTopic) -> Qos:
     """The topic's QoS as rosbag2 stores it (what `ros2 bag play` offers again)."""
     q = t.qos
-    return Qos(QosHistory.KEEP_LAST, q.depth, QosReliability.RELIABLE if q.reliable else QosReliability.BEST_EFFORT,
-               QosDurability.TRANSIENT_LOCAL if q.transient_local else QosDurability.VOLATILE, _NEVER, _NEVER,
-               QosLiveliness.AUTOMATIC, _NEVER, False)  # fmt: skip
+    return Qos(
+        QosHistory.KEEP_LAST,
+        q.depth,
+        QosReliability.RELIABLE if q.reliable else QosReliability.BEST_EFFORT,
+        QosDurability.TRANSIENT_LOCAL if q.transient_local else QosDurability.VOLATILE,
+        _NEVER,
+        _NEVER,
+        QosLiveliness.AUTOMATIC,
+        _NEVER,
+        False,
+    )
 
 
-def export_bag(recording: Path, out: Path, storage: str = "mcap", vehicle_file: str = "bluerov2_heavy",
-               mounts: transforms.SensorMounts | None = None) -> Counter[str]:  # fmt: skip
+def export_bag(
+    recording: Path,
+    out: Path,
+    storage: str = "mcap",
+    vehicle_file: str = "bluerov2_heavy",
+    mounts: transforms.SensorMounts | None = None,
+) -> Counter[str]:
     """Write the bag; returns its message count per ROS 2 topic."""
     meta = read_metadata(recording)
     v = meta.get("vehicle", "auv0")
-    conv = Ros2Converter(v, load_vehicle(vehicle_file).allocation_matrix().tolist(), (mounts or transforms.SensorMounts()).mounts(v))
+    conv = Ros2Converter(
+        v,
+        load_vehicle(vehicle_file).allocation_matrix().tolist(),
+        (mounts or transforms.SensorMounts()).mounts(v),
+    )
     by_name: dict[str, keys.Topic[Any]] = {own_topic(t, v): t for t in SOURCES}
     fox = FoxgloveTopics.of(v)
     images = {fox.raw_image: rt.IMAGE_RAW, fox.enhanced_image: rt.IMAGE_ENHANCED}
@@ -57,26 +74,37 @@ def export_bag(recording: Path, out: Path, storage: str = "mcap", vehicle_file: 
     records = read_recording(recording)
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     with Writer(out, version=9, storage_plugin=plugin) as bag:
-        conns = {t.template: bag.add_connection(t.name(v), t.ros_type, typestore=store, offered_qos_profiles=[bag_qos(t)])
-                 for t in rt.PUBLISHED}  # fmt: skip
+        conns = {
+            t.template: bag.add_connection(
+                t.name(v), t.ros_type, typestore=store, offered_qos_profiles=[bag_qos(t)]
+            )
+            for t in rt.PUBLISHED
+        }
 
         def put(t: rt.RosTopic, msg: object, log_ns: int) -> None:
             bag.write(conns[t.template], log_ns, msg.serialize())  # type: ignore[attr-defined]
             counts[t.name(v)] += 1
 
-        put(rt.TF_STATIC, conv.static_tf(records[0].log_ns if records else 0), records[0].log_ns if records else 0)
+        put(
+            rt.TF_STATIC,
+            conv.static_tf(records[0].log_ns if records else 0),
+            records[0].log_ns if records else 0,
+        )
         for r in records:
             for t, m in _convert(conv, by_name, images, r):
                 put(t, m, r.log_ns)
     return counts
 
 
-def _convert(conv: Ros2Converter, by_name: dict[str, keys.Topic[Any]], images: dict[str, rt.RosTopic],
-             r: Record) -> list[tuple[rt.RosTopic, object]]:  # fmt: skip
+def _convert(
+    conv: Ros2Converter, by_name: dict[str, keys.Topic[Any]], images: dict[str, rt.RosTopic], r: Record
+) -> list[tuple[rt.RosTopic, object]]:
     image_topic = images.get(r.topic)
     if image_topic is not None:
         # The image channel (foxglove.CompressedImage) holds the bytes; its publish time is the frame's stamp.
-        return [conv.compressed(image_topic, r.stamp_ns, str(r.data["format"]), base64.b64decode(r.data["data"]))]
+        return [
+            conv.compressed(image_topic, r.stamp_ns, str(r.data["format"]), base64.b64decode(r.data["data"]))
+        ]
     topic = by_name.get(r.topic)
     if topic is None:
         return []
@@ -90,9 +118,13 @@ def _convert(conv: Ros2Converter, by_name: dict[str, keys.Topic[Any]], images: d
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="uvla export", description="Convert a recording to a ROS 2 bag")
     p.add_argument("recording", help="an .mcap file written by the recorder (its segments are read too)")
-    p.add_argument("--ros2-bag", required=True, metavar="DIR", help="the bag directory to create (must not exist)")
+    p.add_argument(
+        "--ros2-bag", required=True, metavar="DIR", help="the bag directory to create (must not exist)"
+    )
     p.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap", help="rosbag2 storage plugin")
-    p.add_argument("--vehicle-file", default="bluerov2_heavy", help="vehicle file (thruster allocation for the wrench)")
+    p.add_argument(
+        "--vehicle-file", default="bluerov2_heavy", help="vehicle file (thruster allocation for the wrench)"
+    )
     args = p.parse_args(argv)
     path = Path(args.recording)
     if not segments(path):

@@ -49,7 +49,10 @@ FAULTS: dict[str, tuple[str, str]] = {
     "link_cut": ("stop", "link_emu"),
     "camera_stops": ("stop", "camera"),
     "model_500s": ("config", "heuristic_vlm.faults.fail_rate=0.5"),
-    "model_timeouts": ("config", "heuristic_vlm.faults.delay_s=3.0,heuristic_vlm.faults.fail_rate=0.5,cerebellum.vlm.timeout_s=1.0"),
+    "model_timeouts": (
+        "config",
+        "heuristic_vlm.faults.delay_s=3.0,heuristic_vlm.faults.fail_rate=0.5,cerebellum.vlm.timeout_s=1.0",
+    ),
     "model_garbage": ("config", "heuristic_vlm.faults.garbage_rate=0.5"),
     "realtime_kill_mpc": ("kill", "mpc"),
 }
@@ -71,8 +74,10 @@ class FaultOutcome:
     def row(self) -> str:
         z = "n/a" if self.zero_thrust_ms is None else f"{self.zero_thrust_ms:.0f}"
         s = "n/a" if self.steps_without_controller is None else str(self.steps_without_controller)
-        return (f"| {self.fault} | step {self.injected_at_step} | {z} | {s} | {self.status}: {self.reason[:90]} | "
-                f"{self.decisions_lost} / {self.statuses_lost} |")  # fmt: skip
+        return (
+            f"| {self.fault} | step {self.injected_at_step} | {z} | {s} | {self.status}: {self.reason[:90]} | "
+            f"{self.decisions_lost} / {self.statuses_lost} |"
+        )
 
 
 class Injector:
@@ -99,7 +104,11 @@ class Injector:
             self.sim_s_at_fault = (w.nav.stamp_ns / 1e9) if w.nav else None
             os.kill(self.pid, signal.SIGKILL if self.action == "kill" else signal.SIGSTOP)
             self.done_at_wall = time.monotonic()
-        elif self.action == "stop" and not self.resumed and time.monotonic() - self.done_at_wall > FREEZE_WALL_S:
+        elif (
+            self.action == "stop"
+            and not self.resumed
+            and time.monotonic() - self.done_at_wall > FREEZE_WALL_S
+        ):
             assert self.pid is not None
             os.kill(self.pid, signal.SIGCONT)
             self.resumed = True
@@ -118,8 +127,13 @@ def run_fault(name: str, seed: int, out_dir: Path) -> FaultOutcome:
             extra.setdefault(svc, []).append(kv)
         extra.setdefault("heuristic_vlm", []).append(f"faults.seed={seed}")
         at_step = 0
-    opts = MissionOptions(text=sc.mission, report_dir=str(report_dir), lockstep=not name.startswith("realtime"),
-                          wall_limit_s=150.0, extra=extra)  # fmt: skip
+    opts = MissionOptions(
+        text=sc.mission,
+        report_dir=str(report_dir),
+        lockstep=not name.startswith("realtime"),
+        wall_limit_s=150.0,
+        extra=extra,
+    )
     injector = Injector(action, target, at_step)
     with open(os.devnull, "w") as quiet:
         result = run_mission(opts, out=quiet, on_tick=injector)
@@ -137,10 +151,21 @@ def assess(name: str, result: MissionResult, inj: Injector, report_dir: Path) ->
     # Statuses up to the fault: every cmd that the runner saw decided must have its done status recorded.
     done_ids = {r.data["cmd_id"] for r in statuses if r.data.get("done")}
     decided = [r.data["cmd_id"] for r in decisions[: inj.received_decisions] if r.data.get("cmd_id", -1) >= 0]
-    statuses_lost = sum(1 for c in decided[:-1] if c not in done_ids)  # the last may still be running at the fault
+    statuses_lost = sum(
+        1 for c in decided[:-1] if c not in done_ids
+    )  # the last may still be running at the fault
     zero_ms, steps_without = _thrust_figures(name, records, report_dir)
-    return FaultOutcome(name, result.status, result.reason, inj.at_step, zero_ms, steps_without, decisions_lost,
-                        statuses_lost, result.wall_s)  # fmt: skip
+    return FaultOutcome(
+        name,
+        result.status,
+        result.reason,
+        inj.at_step,
+        zero_ms,
+        steps_without,
+        decisions_lost,
+        statuses_lost,
+        result.wall_s,
+    )
 
 
 def _thrust_figures(name: str, records: list, report_dir: Path) -> tuple[float | None, int | None]:
@@ -163,7 +188,8 @@ def _thrust_figures(name: str, records: list, report_dir: Path) -> tuple[float |
 
 def table(outcomes: Sequence[FaultOutcome]) -> str:
     lines = [
-        "| fault | injected | time to zero thrust (ms) | sim steps without a command | outcome | records lost (decisions / statuses) |",
+        "| fault | injected | time to zero thrust (ms) | sim steps without a command | outcome"
+        " | records lost (decisions / statuses) |",
         "| --- | --- | --- | --- | --- | --- |",
     ]
     return "\n".join(lines + [o.row() for o in outcomes]) + "\n"

@@ -68,18 +68,23 @@ class FleetOptions:
 
     def per_vehicle(self) -> list[tuple[str, str, int]]:
         """(vehicle id, scenario, seed) of each vehicle."""
+
         def pick(values: tuple, i: int) -> object:
             return values[0] if len(values) == 1 else values[i]
 
-        return [(v, str(pick(self.scenarios, i)), int(pick(self.seeds, i)))  # type: ignore[call-overload]
-                for i, v in enumerate(self.vehicle_ids())]  # fmt: skip
+        return [
+            (v, str(pick(self.scenarios, i)), int(pick(self.seeds, i)))  # type: ignore[call-overload]
+            for i, v in enumerate(self.vehicle_ids())
+        ]
 
     def validate(self) -> None:
         if not 1 <= self.vehicles <= 16:
             raise ValueError("--vehicles must be in [1, 16]")
         for what, values in (("--scenario", self.scenarios), ("--seed", self.seeds)):
             if len(values) not in (1, self.vehicles):
-                raise ValueError(f"{what}: give one value for every vehicle or one for each of the {self.vehicles}")
+                raise ValueError(
+                    f"{what}: give one value for every vehicle or one for each of the {self.vehicles}"
+                )
 
 
 @dataclasses.dataclass
@@ -175,7 +180,12 @@ class _Vehicle:
             self._end("failure", ended.reason or "the cerebellum ended the mission", sim_s, now)
             return True
         if self.done_at is not None and now - self.done_at > DECLARED_DONE_GRACE_S:
-            self._end("failure", "the vehicle declared the mission done, but the success criterion is not met", sim_s, now)
+            self._end(
+                "failure",
+                "the vehicle declared the mission done, but the success criterion is not met",
+                sim_s,
+                now,
+            )
             return True
         self.launcher.supervise_once()
         return False
@@ -183,7 +193,9 @@ class _Vehicle:
     def _end(self, status: str, reason: str, sim_s: float, now: float) -> None:
         r = self.result
         r.status, r.reason, r.sim_s, r.wall_s = status, reason, sim_s, now - self.started
-        self.progress.line(f"outcome: {status.upper()} - {reason} (sim {sim_s:.1f} s, {r.decisions} decisions)")
+        self.progress.line(
+            f"outcome: {status.upper()} - {reason} (sim {sim_s:.1f} s, {r.decisions} decisions)"
+        )
 
     def close(self) -> None:
         self.launcher.on_event = None
@@ -202,9 +214,17 @@ def _fresh(vehicle_dir: Path) -> None:
 
 def _mission_options(o: FleetOptions, vehicle: str, scenario: str, seed: int) -> MissionOptions:
     text = o.text or load_scenario(scenario).mission
-    return MissionOptions(text=text, scenario=scenario, seed=seed, lockstep=o.lockstep, vehicle=vehicle,
-                          report_dir=str(Path(o.report_dir) / vehicle), stack_file=o.stack_file,
-                          wall_limit_s=o.wall_limit_s, extra=o.extra)  # fmt: skip
+    return MissionOptions(
+        text=text,
+        scenario=scenario,
+        seed=seed,
+        lockstep=o.lockstep,
+        vehicle=vehicle,
+        report_dir=str(Path(o.report_dir) / vehicle),
+        stack_file=o.stack_file,
+        wall_limit_s=o.wall_limit_s,
+        extra=o.extra,
+    )
 
 
 def run_fleet(o: FleetOptions, out: IO[str] = sys.stdout) -> tuple[int, list[VehicleResult]]:
@@ -233,15 +253,31 @@ def run_fleet(o: FleetOptions, out: IO[str] = sys.stdout) -> tuple[int, list[Veh
     lock = threading.Lock()
     log = open(report / "services.log", "w", encoding="utf-8")  # noqa: SIM115 - closed below (the shore's)
     logs = [log]
-    shore_sets = {"heuristic_vlm": [f"port={port}", *o.extra.get("heuristic_vlm", [])],
-                  "brain_gateway": [f"vlm.base_url={_q(model_url)}", f"workers={o.vehicles}",
-                                    *o.extra.get("brain_gateway", [])]}  # fmt: skip
-    shore = Launcher(shore_stack, LaunchOptions(vehicle_id=SHORE_ID, key_prefix=prefix, router_listen="tcp/127.0.0.1:0",
-                                                overrides=shore_sets, log_format="pretty"), out=log)  # fmt: skip
+    shore_sets = {
+        "heuristic_vlm": [f"port={port}", *o.extra.get("heuristic_vlm", [])],
+        "brain_gateway": [
+            f"vlm.base_url={_q(model_url)}",
+            f"workers={o.vehicles}",
+            *o.extra.get("brain_gateway", []),
+        ],
+    }
+    shore = Launcher(
+        shore_stack,
+        LaunchOptions(
+            vehicle_id=SHORE_ID,
+            key_prefix=prefix,
+            router_listen="tcp/127.0.0.1:0",
+            overrides=shore_sets,
+            log_format="pretty",
+        ),
+        out=log,
+    )
     fleet: list[_Vehicle] = []
     code = EXIT_FAILURE
     try:
-        _say(out, lock, f"shore: router, {', '.join(SHORE_SERVICES)}; {o.vehicles} vehicles; logs: {log.name}")
+        _say(
+            out, lock, f"shore: router, {', '.join(SHORE_SERVICES)}; {o.vehicles} vehicles; logs: {log.name}"
+        )
         try:
             shore.start()
             for m, s in zip(plans, sets, strict=True):
@@ -250,9 +286,18 @@ def run_fleet(o: FleetOptions, out: IO[str] = sys.stdout) -> tuple[int, list[Veh
                 _fresh(Path(m.report_dir))
                 vlog = open(Path(m.report_dir) / "services.log", "w", encoding="utf-8")  # noqa: SIM115 - closed below
                 logs.append(vlog)
-                launcher = Launcher(vehicle_stack, LaunchOptions(vehicle_id=m.vehicle, key_prefix=prefix, router=False,
-                                                                 connect=shore.endpoint, overrides=s,
-                                                                 log_format="pretty"), out=vlog)  # fmt: skip
+                launcher = Launcher(
+                    vehicle_stack,
+                    LaunchOptions(
+                        vehicle_id=m.vehicle,
+                        key_prefix=prefix,
+                        router=False,
+                        connect=shore.endpoint,
+                        overrides=s,
+                        log_format="pretty",
+                    ),
+                    out=vlog,
+                )
                 progress = Progress(_Prefixed(out, m.vehicle, lock), load_scenario(m.scenario))  # type: ignore[arg-type]
                 fleet.append(_Vehicle(m.vehicle, m, launcher, progress))
                 _say(out, lock, f"{m.vehicle}: starting ({m.scenario}, seed {m.seed})")
@@ -282,11 +327,18 @@ def run_fleet(o: FleetOptions, out: IO[str] = sys.stdout) -> tuple[int, list[Veh
             if o.report:
                 from services.mission.report import write_report
 
-                v.result.report = str(write_report(rec, Path(v.opts.report_dir), scenario=v.opts.scenario,
-                                                   title=f"{v.id}: {v.opts.text}"))  # fmt: skip
+                v.result.report = str(
+                    write_report(
+                        rec, Path(v.opts.report_dir), scenario=v.opts.scenario, title=f"{v.id}: {v.opts.text}"
+                    )
+                )
     _summary(report, results)
     for r in results:
-        _say(out, lock, f"{r.vehicle}: {r.status.upper()} - {r.reason} (sim {r.sim_s:.1f} s, {r.decisions} decisions)")
+        _say(
+            out,
+            lock,
+            f"{r.vehicle}: {r.status.upper()} - {r.reason} (sim {r.sim_s:.1f} s, {r.decisions} decisions)",
+        )
     _say(out, lock, f"fleet: {report / 'fleet.md'}")
     return code, results
 
@@ -311,18 +363,32 @@ def _write_targets(path: str, launchers: Sequence[Launcher]) -> None:
     """One Prometheus file_sd for the whole fleet: every service with its `vehicle` target label."""
     if not path:
         return
-    targets = [{"targets": [f"127.0.0.1:{c.metrics_port}"], "labels": {"service": c.name, "vehicle": la.opts.vehicle_id}}
-               for la in launchers for c in la.children.values() if c.metrics_port]  # fmt: skip
+    targets = [
+        {
+            "targets": [f"127.0.0.1:{c.metrics_port}"],
+            "labels": {"service": c.name, "vehicle": la.opts.vehicle_id},
+        }
+        for la in launchers
+        for c in la.children.values()
+        if c.metrics_port
+    ]
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     Path(path).write_text(json.dumps(targets, indent=2))
 
 
 def _summary(report: Path, results: list[VehicleResult]) -> None:
     (report / "fleet.json").write_text(json.dumps([dataclasses.asdict(r) for r in results], indent=2) + "\n")
-    lines = ["# Fleet", "", "| vehicle | scenario | seed | outcome | reason | sim (s) | decisions | plans received |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]  # fmt: skip
-    lines += [f"| {r.vehicle} | {r.scenario} | {r.seed} | {r.status} | {r.reason} | {r.sim_s:.1f} | {r.decisions} | {r.plans} |"
-              for r in results]  # fmt: skip
+    lines = [
+        "# Fleet",
+        "",
+        "| vehicle | scenario | seed | outcome | reason | sim (s) | decisions | plans received |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    lines += [
+        f"| {r.vehicle} | {r.scenario} | {r.seed} | {r.status} | {r.reason} | {r.sim_s:.1f}"
+        f" | {r.decisions} | {r.plans} |"
+        for r in results
+    ]
     (report / "fleet.md").write_text("\n".join(lines) + "\n")
 
 
@@ -335,26 +401,51 @@ def _say(out: IO[str], lock: threading.Lock, text: str) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="uvla fleet", description=(__doc__ or "").split("\n\n")[0])
     p.add_argument("--vehicles", type=int, default=3, help="how many vehicles (ids auv0, auv1, ...)")
-    p.add_argument("--scenario", default="case_study", help="scenario of every vehicle, or one per vehicle (a,b,c)")
-    p.add_argument("--seed", default="-1", help="seed of every vehicle, or one per vehicle (-1: the scenario's)")
-    p.add_argument("--mission", default="", help="the mission of every vehicle (default: each scenario's own)")
-    p.add_argument("--report", default="out/fleet", metavar="DIR",
-                   help="fleet.md, fleet.json, <vehicle>/ recordings (an earlier run's recordings there are replaced)")
+    p.add_argument(
+        "--scenario", default="case_study", help="scenario of every vehicle, or one per vehicle (a,b,c)"
+    )
+    p.add_argument(
+        "--seed", default="-1", help="seed of every vehicle, or one per vehicle (-1: the scenario's)"
+    )
+    p.add_argument(
+        "--mission", default="", help="the mission of every vehicle (default: each scenario's own)"
+    )
+    p.add_argument(
+        "--report",
+        default="out/fleet",
+        metavar="DIR",
+        help="fleet.md, fleet.json, <vehicle>/ recordings (an earlier run's recordings there are replaced)",
+    )
     p.add_argument("--stack", default=str(DEFAULT_STACK), help="stack file (its shore services start once)")
     p.add_argument("--realtime", action="store_true", help="real time instead of lockstep")
-    p.add_argument("--wall-limit", type=float, default=900.0, help="seconds before every open mission is ended")
+    p.add_argument(
+        "--wall-limit", type=float, default=900.0, help="seconds before every open mission is ended"
+    )
     p.add_argument("--no-report", action="store_true", help="keep the recordings, skip the HTML reports")
-    p.add_argument("--prometheus-targets", default="", help="write a Prometheus file_sd JSON of every service here")
-    p.add_argument("--set", action="append", default=[], metavar="SVC.KEY=VALUE", help="config override (every vehicle)")
+    p.add_argument(
+        "--prometheus-targets", default="", help="write a Prometheus file_sd JSON of every service here"
+    )
+    p.add_argument(
+        "--set", action="append", default=[], metavar="SVC.KEY=VALUE", help="config override (every vehicle)"
+    )
     args = p.parse_args(argv)
     from services.cli import _overrides
 
     try:
         seeds = tuple(int(s) for s in args.seed.split(",") if s.strip())
-        opts = FleetOptions(vehicles=args.vehicles, scenarios=tuple(s for s in args.scenario.split(",") if s),
-                            seeds=seeds, text=args.mission, report_dir=args.report, stack_file=args.stack,
-                            lockstep=not args.realtime, wall_limit_s=args.wall_limit, report=not args.no_report,
-                            prometheus_targets=args.prometheus_targets, extra=_overrides(args.set))  # fmt: skip
+        opts = FleetOptions(
+            vehicles=args.vehicles,
+            scenarios=tuple(s for s in args.scenario.split(",") if s),
+            seeds=seeds,
+            text=args.mission,
+            report_dir=args.report,
+            stack_file=args.stack,
+            lockstep=not args.realtime,
+            wall_limit_s=args.wall_limit,
+            report=not args.no_report,
+            prometheus_targets=args.prometheus_targets,
+            extra=_overrides(args.set),
+        )
     except ValueError as e:
         print(f"uvla fleet: {e}", file=sys.stderr)
         return EXIT_CONFIG

@@ -63,9 +63,18 @@ def _cfg(cls: type[Any], name: str, sets: list[str]) -> Any:
 def options_for(spec: EpisodeSpec, sonar: bool = False) -> MissionOptions:
     sc = load_scenario(spec.scenario)
     profile, surfacing = spec.link_options
-    return MissionOptions(text=sc.mission, scenario=spec.scenario, mode=spec.mode, controller=spec.controller,
-                          enhance=spec.enhance, turbidity_ntu=spec.ntu, seed=spec.seed, sonar=sonar, link=profile,
-                          surfacing=surfacing)  # fmt: skip
+    return MissionOptions(
+        text=sc.mission,
+        scenario=spec.scenario,
+        mode=spec.mode,
+        controller=spec.controller,
+        enhance=spec.enhance,
+        turbidity_ntu=spec.ntu,
+        seed=spec.seed,
+        sonar=sonar,
+        link=profile,
+        surfacing=surfacing,
+    )
 
 
 def run_episode(spec: EpisodeSpec, max_wall_s: float = 600.0, *, sonar: bool = False) -> dict[str, Any]:
@@ -100,8 +109,19 @@ class Timers:
     def __init__(self, bus: TimedBus, into: dict[str, float]) -> None:
         self.bus = bus
         self.s = into
-        for name in ("sim", "sonar", "mpc", "camera", "enhance", "cerebellum", "link_emu", "brain_gateway", "recorder",
-                     "bus", "loop"):  # fmt: skip
+        for name in (
+            "sim",
+            "sonar",
+            "mpc",
+            "camera",
+            "enhance",
+            "cerebellum",
+            "link_emu",
+            "brain_gateway",
+            "recorder",
+            "bus",
+            "loop",
+        ):
             self.s.setdefault(name, 0.0)
 
     def call(self, name: str, fn: Callable[[], R]) -> R:
@@ -114,10 +134,15 @@ class Timers:
             self.s["bus"] += db
 
 
-def run_composed(opts: MissionOptions, sets: dict[str, list[str]], max_wall_s: float = 600.0,
-                 trajectory: list[NavState] | None = None, record_dir: str = "",
-                 timings: dict[str, float] | None = None,
-                 executor: Callable[[MemoryBus], Any] | None = None) -> dict[str, Any]:  # fmt: skip
+def run_composed(
+    opts: MissionOptions,
+    sets: dict[str, list[str]],
+    max_wall_s: float = 600.0,
+    trajectory: list[NavState] | None = None,
+    record_dir: str = "",
+    timings: dict[str, float] | None = None,
+    executor: Callable[[MemoryBus], Any] | None = None,
+) -> dict[str, Any]:
     """`executor(bus)`, when given, replaces the cerebellum's model client (the benchmark's oracles)."""
     bus = TimedBus()
     clock = SimClock()
@@ -126,17 +151,25 @@ def run_composed(opts: MissionOptions, sets: dict[str, list[str]], max_wall_s: f
         bus.on_message(keys.NAV_STATE, trajectory.append)
     sim_cfg = _cfg(SimConfig, "sim", [*sets["sim"], "wait_for_camera=false", "wait_for_sonar=false"])
     # The recorder's frames only when there is a recorder (the multi-process stack always has one).
-    cam_cfg = _cfg(CameraConfig, "camera", [*sets["camera"], *([] if record_dir else ["record_frame_period_s=0"])])
+    cam_cfg = _cfg(
+        CameraConfig, "camera", [*sets["camera"], *([] if record_dir else ["record_frame_period_s=0"])]
+    )
     mpc_cfg = _cfg(MpcConfig, "mpc", sets["mpc"])
     link_cfg = _cfg(LinkEmuConfig, "link_emu", sets["link_emu"])
-    gw_cfg = _cfg(BrainGatewayConfig, "brain_gateway", [*sets["brain_gateway"], f'vlm.base_url="{EMBEDDED_URL}"'])
+    gw_cfg = _cfg(
+        BrainGatewayConfig, "brain_gateway", [*sets["brain_gateway"], f'vlm.base_url="{EMBEDDED_URL}"']
+    )
     cb_cfg = _cfg(CerebellumConfig, "cerebellum", [*sets["cerebellum"], f'vlm.base_url="{EMBEDDED_URL}"'])
-    check_timing({"sim": sim_cfg, "camera": cam_cfg, "mpc": mpc_cfg, "link_emu": link_cfg, "cerebellum": cb_cfg})
+    check_timing(
+        {"sim": sim_cfg, "camera": cam_cfg, "mpc": mpc_cfg, "link_emu": link_cfg, "cerebellum": cb_cfg}
+    )
     sim = SimService(sim_cfg, bus, WallClock())
     camera = Camera(cam_cfg, bus, clock)
     enhance = EnhanceService(_cfg(EnhanceConfig, "enhance", sets["enhance"]), bus, clock)
     mpc = MpcService(mpc_cfg, bus, clock)
-    sonar = SonarService(_cfg(SonarConfig, "sonar", sets.get("sonar", [])), bus, clock) if opts.sonar else None
+    sonar = (
+        SonarService(_cfg(SonarConfig, "sonar", sets.get("sonar", [])), bus, clock) if opts.sonar else None
+    )
     link = LinkEmu(link_cfg, bus, clock, shore_bus=bus)
     recorder = None
     if record_dir:
@@ -189,7 +222,9 @@ def run_composed(opts: MissionOptions, sets: dict[str, list[str]], max_wall_s: f
                 if ep.status != "running":
                     verdict = ep
             if time.perf_counter() - t0 > max_wall_s:
-                verdict = Episode(scenario=opts.scenario, status="failure", reason="wall-clock limit (in process)")
+                verdict = Episode(
+                    scenario=opts.scenario, status="failure", reason="wall-clock limit (in process)"
+                )
     finally:
         for c in clients:
             c.close()

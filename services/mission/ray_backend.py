@@ -24,8 +24,19 @@ from services.mission.benchmark import EpisodeSpec, _run_one
 
 INSTALL_HINT = "pip install 'underwater-vla[ray]' (or: pip install 'ray>=2.40')"
 # What a runtime_env working_dir must not upload: environments, outputs, recordings, VCS data.
-WORKING_DIR_EXCLUDES = (".venv", ".git", "out", "reports", "**/__pycache__", ".mypy_cache", ".ruff_cache",
-                        ".pytest_cache", "*.mcap", "bench/success_*", "deploy/secrets")  # fmt: skip
+WORKING_DIR_EXCLUDES = (
+    ".venv",
+    ".git",
+    "out",
+    "reports",
+    "**/__pycache__",
+    ".mypy_cache",
+    ".ruff_cache",
+    ".pytest_cache",
+    "*.mcap",
+    "bench/success_*",
+    "deploy/secrets",
+)
 
 
 class RayUnavailable(RuntimeError):
@@ -44,12 +55,18 @@ def import_ray() -> Any:
 class RayOptions:
     """Where and with what each episode task runs."""
 
-    address: str = "local"  # local: a cluster in this process; auto: the one on this machine; HOST:PORT; ray://HOST:PORT
+    address: str = (
+        "local"  # local: a cluster in this process; auto: the one on this machine; HOST:PORT; ray://HOST:PORT
+    )
     num_cpus: float = 1.0  # per episode (the in-process episode is single-threaded)
     num_gpus: float = 0.0  # per episode: > 0 with a real model served on the same node
-    resources: Mapping[str, float] = dataclasses.field(default_factory=dict)  # custom, e.g. {"model_server": 1}
+    resources: Mapping[str, float] = dataclasses.field(
+        default_factory=dict
+    )  # custom, e.g. {"model_server": 1}
     max_retries: int = 3  # re-runs of a task whose worker or node died
-    working_dir: str = ""  # ship this directory to the workers (runtime_env); "": they have the project installed
+    working_dir: str = (
+        ""  # ship this directory to the workers (runtime_env); "": they have the project installed
+    )
     local_cpus: int = 0  # address "local": the CPUs of the local cluster (0: every CPU)
 
     def __post_init__(self) -> None:
@@ -58,14 +75,20 @@ class RayOptions:
         if self.num_cpus < 0 or self.num_gpus < 0 or any(v <= 0 for v in self.resources.values()):
             raise ValueError("--ray-cpus/--ray-gpus must be >= 0 and every --ray-resource amount > 0")
         if self.num_cpus == 0 and self.num_gpus == 0 and not self.resources:
-            raise ValueError("an episode task must ask for some resource (--ray-cpus > 0): else Ray starts them all at once")
+            raise ValueError(
+                "an episode task must ask for some resource (--ray-cpus > 0): else Ray starts them all at once"
+            )
         if self.max_retries < 0:
             raise ValueError("--ray-retries must be >= 0")
         if self.working_dir and not Path(self.working_dir).is_dir():
             raise ValueError(f"--ray-working-dir: not a directory: {self.working_dir}")
 
     def task_options(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"num_cpus": self.num_cpus, "max_retries": self.max_retries, "retry_exceptions": False}
+        out: dict[str, Any] = {
+            "num_cpus": self.num_cpus,
+            "max_retries": self.max_retries,
+            "retry_exceptions": False,
+        }
         if self.num_gpus:
             out["num_gpus"] = self.num_gpus
         if self.resources:
@@ -75,8 +98,10 @@ class RayOptions:
     def init_kwargs(self) -> dict[str, Any]:
         out: dict[str, Any] = {"log_to_driver": False, "configure_logging": False}
         if self.working_dir:
-            out["runtime_env"] = {"working_dir": str(Path(self.working_dir).resolve()),
-                                  "excludes": list(WORKING_DIR_EXCLUDES)}  # fmt: skip
+            out["runtime_env"] = {
+                "working_dir": str(Path(self.working_dir).resolve()),
+                "excludes": list(WORKING_DIR_EXCLUDES),
+            }
         if self.address == "local":
             out["include_dashboard"] = False
             if self.local_cpus:
@@ -96,7 +121,9 @@ def parse_resources(items: Sequence[str]) -> dict[str, float]:
         except ValueError:
             raise ValueError(f"--ray-resource expects NAME=AMOUNT, got {item!r}") from None
         if not name.strip() or name.strip().upper() in ("CPU", "GPU"):
-            raise ValueError(f"--ray-resource {item!r}: a custom resource name (CPUs and GPUs have their own flags)")
+            raise ValueError(
+                f"--ray-resource {item!r}: a custom resource name (CPUs and GPUs have their own flags)"
+            )
         out[name.strip()] = value
     return out
 
@@ -137,7 +164,9 @@ class RayPool:
                     try:
                         row: dict[str, object] = ray.get(ref)
                     except RayError as e:  # retries spent: not an outcome of the episode, so no row
-                        self.failed.append((spec, f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"))
+                        self.failed.append(
+                            (spec, f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}")
+                        )
                         continue
                     yield row
         finally:
@@ -150,9 +179,16 @@ class RayPool:
         need = {k: v for k, v in need.items() if v > 0}
         alive = [n.get("Resources", {}) for n in nodes if n.get("Alive")]
         if not any(all(res.get(k, 0.0) >= v for k, v in need.items()) for res in alive):
-            offered = "; ".join(", ".join(f"{k}={v:g}" for k, v in sorted(res.items()) if not k.startswith("node:"))
-                                for res in alive) or "no live node"  # fmt: skip
-            raise RayUnavailable(f"no node of the Ray cluster offers what one episode asks for "
-                                 f"({', '.join(f'{k}={v:g}' for k, v in need.items())}); the nodes offer: {offered}. "
-                                 "Start a node with them, e.g. ray start --address=HEAD:6379 --num-gpus=1 "
-                                 "--resources='{\"model_server\": 1}'")  # fmt: skip
+            offered = (
+                "; ".join(
+                    ", ".join(f"{k}={v:g}" for k, v in sorted(res.items()) if not k.startswith("node:"))
+                    for res in alive
+                )
+                or "no live node"
+            )
+            raise RayUnavailable(
+                f"no node of the Ray cluster offers what one episode asks for "
+                f"({', '.join(f'{k}={v:g}' for k, v in need.items())}); the nodes offer: {offered}. "
+                "Start a node with them, e.g. ray start --address=HEAD:6379 --num-gpus=1 "
+                "--resources='{\"model_server\": 1}'"
+            )

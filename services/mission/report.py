@@ -45,7 +45,9 @@ class MissionData:
     episodes: list[dict[str, Any]] = field(default_factory=list)
     plans: list[dict[str, Any]] = field(default_factory=list)
     compact_plans: list[dict[str, Any]] = field(default_factory=list)  # typed plans over a narrow link
-    shore_plans: list[dict[str, Any]] = field(default_factory=list)  # the shore's record: prose, chain-of-thought
+    shore_plans: list[dict[str, Any]] = field(
+        default_factory=list
+    )  # the shore's record: prose, chain-of-thought
     plan_requests: list[tuple[int, dict[str, Any]]] = field(default_factory=list)
     link: list[dict[str, Any]] = field(default_factory=list)
     raw_frames: dict[int, bytes] = field(default_factory=dict)
@@ -82,7 +84,10 @@ def collect(records: list[Record]) -> MissionData:
         elif t is keys.UPLINK_PLAN_REQUEST:
             d.plan_requests.append((r.stamp_ns, r.data))
         elif t is keys.LINK_STATE:
-            if not d.link or (d.link[-1]["profile"], d.link[-1]["surfaced"]) != (r.data["profile"], r.data["surfaced"]):
+            if not d.link or (d.link[-1]["profile"], d.link[-1]["surfaced"]) != (
+                r.data["profile"],
+                r.data["surfaced"],
+            ):
                 d.link.append(r.data)
         elif t is keys.CAMERA_RAW:
             seqs[(id(d.raw_frames), int(r.data["stamp_ns"]))] = int(r.data["seq"])
@@ -134,8 +139,16 @@ def plot_trajectory(d: MissionData, scenario: Scenario | None, path: Path) -> No
     if scenario is not None:
         t = scenario.tank
         if not t.open_water:
-            ax.add_patch(plt.Rectangle((t.y_min_m, t.x_min_m), t.y_max_m - t.y_min_m, t.x_max_m - t.x_min_m,
-                                       fill=False, lw=1.5, color="0.3"))  # fmt: skip
+            ax.add_patch(
+                plt.Rectangle(
+                    (t.y_min_m, t.x_min_m),
+                    t.y_max_m - t.y_min_m,
+                    t.x_max_m - t.x_min_m,
+                    fill=False,
+                    lw=1.5,
+                    color="0.3",
+                )
+            )
         for o in scenario.objects:
             x, y = o.position_m
             color = np.array(o.color_rgb) / 255.0
@@ -145,12 +158,20 @@ def plot_trajectory(d: MissionData, scenario: Scenario | None, path: Path) -> No
                 ax.plot([y, o.end_m[1]], [x, o.end_m[0]], color="0.2", lw=3)
             elif o.kind == "board":
                 hx, hy = -math.sin(o.facing_rad), math.cos(o.facing_rad)
-                ax.plot([y - hy * o.width_m / 2, y + hy * o.width_m / 2], [x - hx * o.width_m / 2, x + hx * o.width_m / 2],
-                        color=color, lw=4)  # fmt: skip
+                ax.plot(
+                    [y - hy * o.width_m / 2, y + hy * o.width_m / 2],
+                    [x - hx * o.width_m / 2, x + hx * o.width_m / 2],
+                    color=color,
+                    lw=4,
+                )
             label = o.id + (f" '{o.letter}'" if o.letter else "")
             if o.id == scenario.success.goal:
                 label += " (goal)"
-                ax.add_patch(plt.Circle((y, x), o.radius_m + scenario.success.goal_radius_m, fill=False, ls="--", color="g"))
+                ax.add_patch(
+                    plt.Circle(
+                        (y, x), o.radius_m + scenario.success.goal_radius_m, fill=False, ls="--", color="g"
+                    )
+                )
             if o.id in scenario.success.avoid:
                 label += " (avoid)"
             ax.annotate(label, (y, x), textcoords="offset points", xytext=(6, 6), fontsize=8)
@@ -166,7 +187,9 @@ def plot_trajectory(d: MissionData, scenario: Scenario | None, path: Path) -> No
             continue
         x, y = pose["position_ned_m"][:2]
         ax.plot(y, x, marker=ARROWS.get(dec["decision"], "."), color="m", ms=6, ls="none")
-        ax.annotate(str(dec["step"]), (y, x), fontsize=6, color="m", xytext=(3, -8), textcoords="offset points")
+        ax.annotate(
+            str(dec["step"]), (y, x), fontsize=6, color="m", xytext=(3, -8), textcoords="offset points"
+        )
     ax.set_xlabel("east y (m)")
     ax.set_ylabel("north x (m)")
     ax.autoscale_view()  # patches alone (a layout drawn without a trajectory) do not rescale the axes
@@ -174,8 +197,10 @@ def plot_trajectory(d: MissionData, scenario: Scenario | None, path: Path) -> No
     ax.grid(alpha=0.3)
     if d.nav:
         ax.legend(loc="lower right", fontsize=8)
-    ax.set_title("Top-down trajectory and decisions (markers: ^ forward, v backward, < left, > right, o hold)",
-                 fontsize=8)  # fmt: skip
+    ax.set_title(
+        "Top-down trajectory and decisions (markers: ^ forward, v backward, < left, > right, o hold)",
+        fontsize=8,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -195,7 +220,11 @@ def sonar_image_for(d: MissionData, dec: dict[str, Any]) -> bytes | None:
     seq = int(dec.get("sonar_image_seq", -1))
     if seq in d.sonar_images:
         return d.sonar_images[seq]
-    before = [k for k, stamp in d.sonar_stamps.items() if stamp <= int(dec.get("stamp_ns", 0)) and k in d.sonar_images]
+    before = [
+        k
+        for k, stamp in d.sonar_stamps.items()
+        if stamp <= int(dec.get("stamp_ns", 0)) and k in d.sonar_images
+    ]
     return d.sonar_images[max(before)] if before else None
 
 
@@ -206,7 +235,9 @@ def plot_frames(d: MissionData, path: Path) -> list[dict[str, Any]]:
     rows: list[tuple[dict[int, bytes], str]] = [(d.raw_frames, "raw"), (d.enhanced_frames, "enhanced")]
     if d.sonar_images:
         rows.append((d.sonar_images, "sonar"))
-    fig, axes = plt.subplots(len(rows), len(chosen), figsize=(3.2 * len(chosen), 2.6 * len(rows)), squeeze=False)
+    fig, axes = plt.subplots(
+        len(rows), len(chosen), figsize=(3.2 * len(chosen), 2.6 * len(rows)), squeeze=False
+    )
     for i, dec in enumerate(chosen):
         seq = int(dec.get("frame_seq", -1))
         for row, (frames, label) in enumerate(rows):
@@ -219,7 +250,9 @@ def plot_frames(d: MissionData, path: Path) -> list[dict[str, Any]]:
             ax.set_xticks([])
             ax.set_yticks([])
             if row == 0:
-                ax.set_title(f"({chr(65 + i)}) step {dec['step']}: {dec['decision']} {dec['velocity']}", fontsize=9)
+                ax.set_title(
+                    f"({chr(65 + i)}) step {dec['step']}: {dec['decision']} {dec['velocity']}", fontsize=9
+                )
             if i == 0:
                 ax.set_ylabel(label)
     fig.tight_layout()
@@ -271,8 +304,9 @@ def _scenario(d: MissionData, hint: str) -> Scenario | None:
         return None
 
 
-def write_report(mcap_path: Path, out_dir: Path, scenario: str = "", title: str = "",
-                 records: list[Record] | None = None) -> Path:  # fmt: skip
+def write_report(
+    mcap_path: Path, out_dir: Path, scenario: str = "", title: str = "", records: list[Record] | None = None
+) -> Path:
     """Build the report for a recording (`records`: already read from it); returns the HTML path."""
     out_dir.mkdir(parents=True, exist_ok=True)
     d = collect(read_recording(mcap_path) if records is None else records)
@@ -281,6 +315,7 @@ def write_report(mcap_path: Path, out_dir: Path, scenario: str = "", title: str 
     chosen = plot_frames(d, out_dir / "frames.png")
     plot_velocity(d, out_dir / "velocity.png")
     ep = d.episode or {}
+
     def e(text: str) -> str:  # model and operator text: no control or bidi character reaches the page raw
         return html.escape(printable(text))
 
@@ -301,47 +336,67 @@ def write_report(mcap_path: Path, out_dir: Path, scenario: str = "", title: str 
         "<h2>First-person view at decision points (raw above, enhanced below"
         + (", the sonar fan the executor was shown at the bottom" if d.sonar_images else "")
         + ")</h2><img src='frames.png' width='100%'>",
-        "<ol type='A'>" + "".join(f"<li>step {c['step']}: {e(c['reasoning'])}</li>" for c in chosen) + "</ol>",
+        "<ol type='A'>"
+        + "".join(f"<li>step {c['step']}: {e(c['reasoning'])}</li>" for c in chosen)
+        + "</ol>",
         "<h2>Plan</h2>",
     ]
     if d.plans:
         p = d.plans[-1]
         parts.append(f"<p>from {e(p.get('model', ''))}; ok={p.get('ok')} {e(p.get('refusal', ''))}</p><ol>")
-        parts += [f"<li>{e(s['instruction'])} <i>(done when: {e(s.get('done_when', ''))})</i></li>" for s in p["sub_tasks"]]
-        parts.append(f"</ol><details><summary>chain-of-thought</summary><pre>{e(p.get('reasoning', ''))}</pre></details>")
+        parts += [
+            f"<li>{e(s['instruction'])} <i>(done when: {e(s.get('done_when', ''))})</i></li>"
+            for s in p["sub_tasks"]
+        ]
+        parts.append(
+            f"</ol><details><summary>chain-of-thought</summary><pre>{e(p.get('reasoning', ''))}</pre></details>"
+        )
     elif d.compact_plans and _compact(d.compact_plans[-1]) is not None:
         # Over a narrow link only the typed plan crossed; the words are the vehicle's rendering, the
         # chain-of-thought the shore's record.
         c = _compact(d.compact_plans[-1])
         assert c is not None
         rendered = plan_from_compact(c, "")
-        parts.append(f"<p>typed plan over the narrow link ({e(c.status)} {e(c.refusal)}), as the vehicle rendered it:</p><ol>")
-        parts += [f"<li>{e(s.instruction)} <i>(done when: {e(s.done_when)})</i></li>" for s in rendered.sub_tasks]
+        parts.append(
+            f"<p>typed plan over the narrow link ({e(c.status)} {e(c.refusal)}), as the vehicle rendered it:</p><ol>"
+        )
+        parts += [
+            f"<li>{e(s.instruction)} <i>(done when: {e(s.done_when)})</i></li>" for s in rendered.sub_tasks
+        ]
         cot = d.shore_plans[-1].get("reasoning", "") if d.shore_plans else "(not in this recording)"
-        parts.append(f"</ol><details><summary>chain-of-thought (kept on shore)</summary><pre>{e(cot)}</pre></details>")
+        parts.append(
+            f"</ol><details><summary>chain-of-thought (kept on shore)</summary><pre>{e(cot)}</pre></details>"
+        )
     else:
         parts.append("<p>No plan was received (single-brain mode, or the link never delivered one).</p>")
-    parts.append("<h2>Steps</h2><table><tr><th>step</th><th>sub-task</th><th>decision</th><th>done</th>"
-                 "<th>latency ms</th><th>reasoning</th></tr>")  # fmt: skip
+    parts.append(
+        "<h2>Steps</h2><table><tr><th>step</th><th>sub-task</th><th>decision</th><th>done</th>"
+        "<th>latency ms</th><th>reasoning</th></tr>"
+    )
     for x in d.decisions:
         flag = " (fallback: " + e(x.get("fallback_reason", "")) + ")" if x.get("fallback") else ""
         flag += " (collision guard: " + e(x.get("guard_reason", "")) + ")" if x.get("guard_reason") else ""
         parts.append(
             f"<tr><td>{x['step']}</td><td>{x['sub_task_index']}: {e(x['sub_task'])}</td>"
             f"<td>{x['decision']} {x['velocity']}{flag}</td><td>{'sub-task ' if x['sub_task_done'] else ''}"
-            f"{'mission' if x['mission_done'] else ''}</td><td>{x['latency_ms']:.0f}</td><td>{e(x['reasoning'])}</td></tr>"
+            f"{'mission' if x['mission_done'] else ''}</td><td>{x['latency_ms']:.0f}</td>"
+            f"<td>{e(x['reasoning'])}</td></tr>"
         )
     parts.append("</table><h2>Velocity against the reference</h2><img src='velocity.png' width='100%'>")
     parts.append("<h2>Link events</h2><ul>")
     for stamp, req in d.plan_requests:
         parts.append(f"<li>t={stamp / 1e9:.1f} s plan request {req['request_id']} ({e(req['reason'])})</li>")
     for ls in d.link:
-        parts.append(f"<li>t={ls['stamp_ns'] / 1e9:.1f} s link {e(ls['profile'])}, surfaced={ls['surfaced']}, "
-                     f"delivered {ls['delivered_total']}, dropped {ls['dropped_total']}</li>")  # fmt: skip
+        parts.append(
+            f"<li>t={ls['stamp_ns'] / 1e9:.1f} s link {e(ls['profile'])}, surfaced={ls['surfaced']}, "
+            f"delivered {ls['delivered_total']}, dropped {ls['dropped_total']}</li>"
+        )
     parts.append("</ul>")
     html_path = out_dir / "report.html"
     html_path.write_text("\n".join(parts))
-    (out_dir / "summary.json").write_text(json.dumps({"episode": ep, "decisions": len(d.decisions)}, indent=2))
+    (out_dir / "summary.json").write_text(
+        json.dumps({"episode": ep, "decisions": len(d.decisions)}, indent=2)
+    )
     return html_path
 
 

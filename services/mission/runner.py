@@ -88,10 +88,19 @@ def overrides(o: MissionOptions) -> dict[str, list[str]]:
     clock = "sim"
     out: dict[str, list[str]] = {
         "sim": [f"scenario={_q(o.scenario)}", f"mode={_q(mode)}", f"seed={o.seed}"],
-        "camera": [f"scenario={_q(o.scenario)}", f"turbidity_ntu={o.turbidity_ntu}", f"seed={o.seed}", f"clock={_q(clock)}"],
+        "camera": [
+            f"scenario={_q(o.scenario)}",
+            f"turbidity_ntu={o.turbidity_ntu}",
+            f"seed={o.seed}",
+            f"clock={_q(clock)}",
+        ],
         "mpc": [f"control.controller={_q(o.controller)}", f"clock={_q(clock)}"],
         "enhance": [] if o.enhance else ["stages=[]"],
-        "cerebellum": [f"rules.mode={_q(o.mode)}", f"lockstep={'true' if o.lockstep else 'false'}", f"clock={_q(clock)}"],
+        "cerebellum": [
+            f"rules.mode={_q(o.mode)}",
+            f"lockstep={'true' if o.lockstep else 'false'}",
+            f"clock={_q(clock)}",
+        ],
         "link_emu": [f"scenario={_q(o.scenario)}", f"clock={_q(clock)}"],
         "brain_gateway": [],
         "recorder": [f"out_dir={_q(str(Path(o.report_dir).resolve()))}", 'name="mission"'],
@@ -100,8 +109,12 @@ def overrides(o: MissionOptions) -> dict[str, list[str]]:
     if o.sonar:
         # Lockstep: the simulator waits for each ping, the cerebellum for the fan and the guard's pings.
         out["sim"].append(f"wait_for_sonar={'true' if o.lockstep else 'false'}")
-        out["sonar"] += [f"scenario={_q(o.scenario)}", f"turbidity_ntu={o.turbidity_ntu}", f"seed={o.seed}",
-                         f"clock={_q(clock)}"]  # fmt: skip
+        out["sonar"] += [
+            f"scenario={_q(o.scenario)}",
+            f"turbidity_ntu={o.turbidity_ntu}",
+            f"seed={o.seed}",
+            f"clock={_q(clock)}",
+        ]
         out["cerebellum"] += ['sonar_image="on"', 'guard.enabled="on"']
     else:
         out["sim"].append("wait_for_sonar=false")
@@ -139,7 +152,9 @@ class MissionResult:
     sim_s: float = 0.0
     decisions: int = 0
     run_wall_s: float = 0.0  # from the mission's hand-out to the verdict (no stack start or stop)
-    run_cpu_s: dict[str, float] = dataclasses.field(default_factory=dict)  # CPU per process over the same span
+    run_cpu_s: dict[str, float] = dataclasses.field(
+        default_factory=dict
+    )  # CPU per process over the same span
     report: Path | None = None
     recording: Path | None = None
 
@@ -169,7 +184,9 @@ class Progress:
         flags = " [sub-task done]" if d.sub_task_done else ""
         flags += " [MISSION DONE]" if d.mission_done else ""
         flags += f" [fallback: {d.fallback_reason}]" if d.fallback else ""
-        self.line(f"step {d.step:3d} | task {d.sub_task_index}: {d.sub_task[:60]} | {d.decision} {d.velocity}{flags}")
+        self.line(
+            f"step {d.step:3d} | task {d.sub_task_index}: {d.sub_task[:60]} | {d.decision} {d.velocity}{flags}"
+        )
         self.line(f"         | {d.reasoning[:200]}")
 
     def plan(self, p: Plan) -> None:
@@ -209,7 +226,9 @@ class Watch:
     episode: Episode | None = None
     nav: NavState | None = None
     handed_out: float = 0.0  # monotonic time the mission was published
-    cpu_at_hand_out: dict[str, float] = dataclasses.field(default_factory=dict)  # each process's CPU seconds then
+    cpu_at_hand_out: dict[str, float] = dataclasses.field(
+        default_factory=dict
+    )  # each process's CPU seconds then
 
 
 Hook = Callable[[Watch], None]
@@ -259,8 +278,9 @@ def probe_brains(o: MissionOptions) -> str:
     return ""
 
 
-def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | None = None,
-                on_tick: Hook | None = None) -> MissionResult:  # fmt: skip
+def run_mission(
+    o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | None = None, on_tick: Hook | None = None
+) -> MissionResult:
     t_start = time.monotonic()
     try:
         o.validate()
@@ -273,7 +293,9 @@ def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | Non
         scenario = load_scenario(o.scenario)
         stack = stack or load_stack(o.stack_file)
         if o.sonar and "sonar" not in stack.names():
-            raise ValueError("--sonar on needs a stack with the sonar service (deploy/local/stack.toml has one)")
+            raise ValueError(
+                "--sonar on needs a stack with the sonar service (deploy/local/stack.toml has one)"
+            )
         if not o.sonar and "sonar" in stack.names():
             stack = stack.select(without=["sonar"])
         sets = overrides(o)
@@ -307,8 +329,13 @@ def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | Non
     log_file = open(report_dir / "services.log", "w", encoding="utf-8")  # noqa: SIM115 - closed below
     launcher = Launcher(
         stack,
-        LaunchOptions(vehicle_id=o.vehicle, key_prefix=prefix, router_listen="tcp/127.0.0.1:0",
-                      overrides=sets, log_format="pretty"),  # fmt: skip
+        LaunchOptions(
+            vehicle_id=o.vehicle,
+            key_prefix=prefix,
+            router_listen="tcp/127.0.0.1:0",
+            overrides=sets,
+            log_format="pretty",
+        ),
         out=log_file,
     )
     progress = Progress(out, scenario)
@@ -318,11 +345,15 @@ def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | Non
         try:
             launcher.start()
         except RuntimeError as e:
-            result = MissionResult(EXIT_CONFIG, "error", f"the stack did not start: {e}", time.monotonic() - t_start)
+            result = MissionResult(
+                EXIT_CONFIG, "error", f"the stack did not start: {e}", time.monotonic() - t_start
+            )
             return result
-        progress.line(f"mission: {o.text!r} in scenario {scenario.name} ({'lockstep' if o.lockstep else 'real time'},"
-                      f" {o.mode}, {o.controller}, enhance {'on' if o.enhance else 'off'},"
-                      f" sonar {'on' if o.sonar else 'off'})")  # fmt: skip
+        progress.line(
+            f"mission: {o.text!r} in scenario {scenario.name} ({'lockstep' if o.lockstep else 'real time'},"
+            f" {o.mode}, {o.controller}, enhance {'on' if o.enhance else 'off'},"
+            f" sonar {'on' if o.sonar else 'off'})"
+        )
         cfg = BusConfig(connect=(launcher.endpoint,), vehicle_id=o.vehicle, key_prefix=prefix)
         with ZenohBus.open(cfg) as bus:
             launcher.on_event = _recovery(bus, o, progress)
@@ -333,7 +364,9 @@ def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | Non
                 cpu = {**launcher.cpu_seconds(), "runner": time.process_time()}
                 before = watch.cpu_at_hand_out
                 # (a process restarted since counts from its start)
-                result.run_cpu_s = {k: v - before[k] if before.get(k, v + 1) <= v else v for k, v in cpu.items()}
+                result.run_cpu_s = {
+                    k: v - before[k] if before.get(k, v + 1) <= v else v for k, v in cpu.items()
+                }
             finally:
                 launcher.on_event = None
     finally:
@@ -346,8 +379,10 @@ def run_mission(o: MissionOptions, out: IO[str] = sys.stdout, stack: Stack | Non
         result.recording = recording
         result.report = write_report(recording, report_dir, scenario=o.scenario, title=o.text)
     result.wall_s = time.monotonic() - t_start
-    progress.line(f"outcome: {result.status.upper()} - {result.reason} (sim {result.sim_s:.1f} s, wall "
-                  f"{result.wall_s:.1f} s, {result.decisions} decisions)")  # fmt: skip
+    progress.line(
+        f"outcome: {result.status.upper()} - {result.reason} (sim {result.sim_s:.1f} s, wall "
+        f"{result.wall_s:.1f} s, {result.decisions} decisions)"
+    )
     if result.report:
         progress.line(f"report: {result.report}")
     return result
@@ -395,7 +430,9 @@ def _recovery(bus: Bus, o: MissionOptions, progress: Progress) -> Callable[[str,
     return on_event
 
 
-def _watch(w: Watch, o: MissionOptions, progress: Progress, t_start: float, on_tick: Hook | None) -> MissionResult:
+def _watch(
+    w: Watch, o: MissionOptions, progress: Progress, t_start: float, on_tick: Hook | None
+) -> MissionResult:
     bus = w.bus
     episodes = bus.subscribe(keys.SIM_EPISODE)
     decisions = bus.subscribe(keys.DECISION)
@@ -417,8 +454,14 @@ def _watch(w: Watch, o: MissionOptions, progress: Progress, t_start: float, on_t
         for ep in episodes.drain():
             w.episode = ep
             if ep.status != "running":
-                return MissionResult(EXIT_OK if ep.status == "success" else EXIT_FAILURE, ep.status, ep.reason,
-                                     now - t_start, ep.elapsed_s, len(w.decisions))  # fmt: skip
+                return MissionResult(
+                    EXIT_OK if ep.status == "success" else EXIT_FAILURE,
+                    ep.status,
+                    ep.reason,
+                    now - t_start,
+                    ep.elapsed_s,
+                    len(w.decisions),
+                )
         for d in decisions.drain():
             w.decisions.append(d)
             progress.decision(d)
@@ -430,12 +473,20 @@ def _watch(w: Watch, o: MissionOptions, progress: Progress, t_start: float, on_t
             # nothing more will happen, so the outcome is its reason, now, not the simulator's time limit.
             progress.line(f"the cerebellum ended the mission: {ended.reason}")
             sim_s = w.episode.elapsed_s if w.episode else (w.nav.stamp_ns / 1e9 if w.nav else 0.0)
-            return MissionResult(EXIT_FAILURE, "failure", ended.reason or "the cerebellum ended the mission",
-                                 now - t_start, sim_s, len(w.decisions))  # fmt: skip
+            return MissionResult(
+                EXIT_FAILURE,
+                "failure",
+                ended.reason or "the cerebellum ended the mission",
+                now - t_start,
+                sim_s,
+                len(w.decisions),
+            )
         for p in plans.drain():
             progress.plan(p)
         for c in compact_plans.drain():
-            progress.plan(dataclasses.replace(plan_from_compact(c, o.text), model="typed plan over the narrow link"))
+            progress.plan(
+                dataclasses.replace(plan_from_compact(c, o.text), model="typed plan over the narrow link")
+            )
         link = links.take()
         if link is not None:
             progress.link(link)
@@ -449,9 +500,21 @@ def _watch(w: Watch, o: MissionOptions, progress: Progress, t_start: float, on_t
         sim_s = w.episode.elapsed_s if w.episode else 0.0
         n_decisions = len(w.decisions)
         if done_at is not None and now - done_at > 5.0:
-            return MissionResult(EXIT_FAILURE, "failure", "the vehicle declared the mission done, but the success "
-                                 "criterion is not met", now - t_start, sim_s, n_decisions)  # fmt: skip
+            return MissionResult(
+                EXIT_FAILURE,
+                "failure",
+                "the vehicle declared the mission done, but the success criterion is not met",
+                now - t_start,
+                sim_s,
+                n_decisions,
+            )
         if now - t_start > o.wall_limit_s:
-            return MissionResult(EXIT_FAILURE, "failure", f"wall-clock limit of {o.wall_limit_s:.0f} s reached",
-                                 now - t_start, sim_s, n_decisions)  # fmt: skip
+            return MissionResult(
+                EXIT_FAILURE,
+                "failure",
+                f"wall-clock limit of {o.wall_limit_s:.0f} s reached",
+                now - t_start,
+                sim_s,
+                n_decisions,
+            )
         bus.wait_activity(0.05)

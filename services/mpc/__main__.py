@@ -1,4 +1,5 @@
 """`python -m services.mpc`: the motion controller service."""
+
 from services.mpc.service import main
 
 if __name__ == "__main__":

@@ -78,7 +78,9 @@ def _compile(src: Path, out: Path) -> None:
     if cc is None:
         raise FileNotFoundError("no C compiler (gcc or cc) on PATH")
     tmp_out = out.with_suffix(f".{os.getpid()}.tmp")
-    subprocess.run([cc, *CFLAGS, str(src), "-o", str(tmp_out), "-lm"], check=True, capture_output=True, timeout=900)
+    subprocess.run(
+        [cc, *CFLAGS, str(src), "-o", str(tmp_out), "-lm"], check=True, capture_output=True, timeout=900
+    )
     os.replace(tmp_out, out)  # atomic: a process loading it never sees half a file
 
 
@@ -98,11 +100,19 @@ def _build_in_background(solver: ca.Function, key: str) -> None:
             lock.unlink(missing_ok=True)
             return
         tmp_out = out.with_suffix(f".{os.getpid()}.tmp")
-        script = (f'nice "{cc}" {" ".join(CFLAGS)} "{src}" -o "{tmp_out}" -lm && mv "{tmp_out}" "{out}"; '
-                  f'rm -rf "{where}" "{lock}"')  # fmt: skip
+        script = (
+            f'nice "{cc}" {" ".join(CFLAGS)} "{src}" -o "{tmp_out}" -lm && mv "{tmp_out}" "{out}"; '
+            f'rm -rf "{where}" "{lock}"'
+        )
         # Detached (the shell returns at once; the build outlives this process if it must).
-        subprocess.run(["sh", "-c", f"({script}) >/dev/null 2>&1 &"], stdin=subprocess.DEVNULL,
-                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=30, check=False)  # fmt: skip
+        subprocess.run(
+            ["sh", "-c", f"({script}) >/dev/null 2>&1 &"],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            timeout=30,
+            check=False,
+        )
     except (OSError, subprocess.SubprocessError) as e:
         log.warning("MPC solver: background build not started", extra={"error": str(e)[:200]})
 
@@ -117,12 +127,18 @@ def compiled_solver(solver: ca.Function, key: str, build_missing: bool = True) -
         try:
             fn = ca.external(solver.name(), str(lib))
         except RuntimeError as e:
-            log.warning("MPC solver: CasADi plugin", extra={"why": f"cached library does not load: {e}"[:300]})
+            log.warning(
+                "MPC solver: CasADi plugin", extra={"why": f"cached library does not load: {e}"[:300]}
+            )
             return None
         log.info("MPC solver: generated C", extra={"library": str(lib)})
         return fn
-    log.info("MPC solver: CasADi plugin", extra={"why": "generated C not built yet" +
-                                                 ("; building it in the background" if build_missing else "")})  # fmt: skip
+    log.info(
+        "MPC solver: CasADi plugin",
+        extra={
+            "why": "generated C not built yet" + ("; building it in the background" if build_missing else "")
+        },
+    )
     if build_missing:
         _build_in_background(solver, key)
     return None

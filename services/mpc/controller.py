@@ -110,10 +110,16 @@ class DragEstimator:
         self.estimate = self.nominal.copy()
         self.samples = np.zeros(3, dtype=int)
 
-    def update(self, nu_prev: np.ndarray, nu_now: np.ndarray, tau_mean: np.ndarray, dt_s: float) -> np.ndarray:
+    def update(
+        self, nu_prev: np.ndarray, nu_now: np.ndarray, tau_mean: np.ndarray, dt_s: float
+    ) -> np.ndarray:
         """One interval: planar velocities (u, v, r) at both ends and the mean applied wrench (X, Y, N)."""
-        if not (dt_s > 0 and np.all(np.isfinite(nu_prev)) and np.all(np.isfinite(nu_now))
-                and np.all(np.isfinite(tau_mean))):  # fmt: skip
+        if not (
+            dt_s > 0
+            and np.all(np.isfinite(nu_prev))
+            and np.all(np.isfinite(nu_now))
+            and np.all(np.isfinite(tau_mean))
+        ):
             return self.estimate
         acc = (nu_now - nu_prev) / dt_s
         u, v, r = 0.5 * (nu_prev + nu_now)
@@ -354,7 +360,9 @@ class MotionController:
         dt_s = self.s.dt_s if self._prev_nav is None else float(np.clip(t_s - self._prev_t_s, 1e-3, 0.2))
         if self.depth_ref_m is None:
             self.depth_ref_m = nav.depth_m
-        nu_now = np.array([nav.velocity_body_mps[0], nav.velocity_body_mps[1], nav.angular_velocity_body_radps[2]])
+        nu_now = np.array(
+            [nav.velocity_body_mps[0], nav.velocity_body_mps[1], nav.angular_velocity_body_radps[2]]
+        )
         if self._prev_nav is not None:
             tc = self.vehicle.thruster_time_constant_s
             a = math.exp(-dt_s / tc) if tc > 0 else 0.0
@@ -363,7 +371,9 @@ class MotionController:
             self._tau_act = self._tau_cmd + (self._tau_act - self._tau_cmd) * a
             if self.s.drag_estimation:
                 p = self._prev_nav
-                nu_prev = np.array([p.velocity_body_mps[0], p.velocity_body_mps[1], p.angular_velocity_body_radps[2]])
+                nu_prev = np.array(
+                    [p.velocity_body_mps[0], p.velocity_body_mps[1], p.angular_velocity_body_radps[2]]
+                )
                 self.drag.update(nu_prev, nu_now, tau_mean, dt_s)
         self._prev_nav, self._prev_t_s = nav, t_s
         speed = math.hypot(nu_now[0], nu_now[1])
@@ -373,9 +383,17 @@ class MotionController:
         if seg is None:
             self._tau_cmd = np.zeros(3)
             n = self.allocator.B.shape[1]
-            return StepOutput(forces_n=(0.0,) * n, source=self.kind, cmd_id=-1, phase="idle", done=False,
-                              residual_speed_mps=speed, residual_yaw_rate_radps=yaw_rate, tracking_error=0.0,
-                              energy_j=0.0)  # fmt: skip
+            return StepOutput(
+                forces_n=(0.0,) * n,
+                source=self.kind,
+                cmd_id=-1,
+                phase="idle",
+                done=False,
+                residual_speed_mps=speed,
+                residual_yaw_rate_radps=yaw_rate,
+                tracking_error=0.0,
+                energy_j=0.0,
+            )
         if seg.pending:
             self._start_segment(seg, nav, t_s)
         t = round(t_s - seg.t0_s, 9)  # stamps are ns: no float drift across phase boundaries
@@ -421,9 +439,18 @@ class MotionController:
 
         # station keeping after a finished motion holds where the vehicle stopped
         if done_now and prof.axis != "none" and not seg.station:
-            hold = _Segment(cmd_id=seg.cmd_id, profile=make_profile("hold", "low"), t0_s=t_s,
-                            origin=(0.0, 0.0, 0.0), done=True, reason=seg.reason, sq_err=seg.sq_err,
-                            n_err=seg.n_err, energy_j=seg.energy_j, station=True)  # fmt: skip
+            hold = _Segment(
+                cmd_id=seg.cmd_id,
+                profile=make_profile("hold", "low"),
+                t0_s=t_s,
+                origin=(0.0, 0.0, 0.0),
+                done=True,
+                reason=seg.reason,
+                sq_err=seg.sq_err,
+                n_err=seg.n_err,
+                energy_j=seg.energy_j,
+                station=True,
+            )
             self._start_segment(hold, nav, t_s)
             self.seg = seg = hold
             prof = seg.profile
@@ -469,13 +496,35 @@ class MotionController:
         out = self._output(seg, forces, source, phase, speed, yaw_rate, rms, solve_s, ok, scale, prof, t)
         return dataclasses.replace(out, solve_cpu_s=solve_cpu_s)
 
-    def _output(self, seg: _Segment, forces: np.ndarray, source: str, phase: MotionPhase, speed: float,
-                yaw_rate: float, rms: float, solve_s: float, ok: bool, scale: float, prof: Profile,
-                t: float) -> StepOutput:  # fmt: skip
+    def _output(
+        self,
+        seg: _Segment,
+        forces: np.ndarray,
+        source: str,
+        phase: MotionPhase,
+        speed: float,
+        yaw_rate: float,
+        rms: float,
+        solve_s: float,
+        ok: bool,
+        scale: float,
+        prof: Profile,
+        t: float,
+    ) -> StepOutput:
         return StepOutput(
-            forces_n=tuple(float(f) for f in forces), source=source, cmd_id=seg.cmd_id, phase=phase, done=seg.done,
-            residual_speed_mps=speed, residual_yaw_rate_radps=yaw_rate, tracking_error=rms, energy_j=seg.energy_j,
-            reason=seg.reason, solve_s=solve_s, solver_ok=ok, scale=scale, ref_rate=prof.rate(t),
+            forces_n=tuple(float(f) for f in forces),
+            source=source,
+            cmd_id=seg.cmd_id,
+            phase=phase,
+            done=seg.done,
+            residual_speed_mps=speed,
+            residual_yaw_rate_radps=yaw_rate,
+            tracking_error=rms,
+            energy_j=seg.energy_j,
+            reason=seg.reason,
+            solve_s=solve_s,
+            solver_ok=ok,
+            scale=scale,
+            ref_rate=prof.rate(t),
             ref_travel=prof.travel(t),
-        )  # fmt: skip
-
+        )

@@ -96,9 +96,16 @@ class PlanarMpc:
         if backend == "sqp":
             self._build_sqp(terminal_factor, max_iter)
             self.codegen_key = codegen_mod.problem_key(
-                self.n, self.dt_s, max_iter, terminal_factor, self.f_min, self.f_max, self.mass, self.lin,
+                self.n,
+                self.dt_s,
+                max_iter,
+                terminal_factor,
+                self.f_min,
+                self.f_max,
+                self.mass,
+                self.lin,
                 self.b_h.tolist(),
-            )  # fmt: skip
+            )
             if codegen:
                 self._compiled = codegen_mod.compiled_solver(self._solver, self.codegen_key)
         else:
@@ -114,7 +121,9 @@ class PlanarMpc:
         def f(s: ca.SX) -> ca.SX:
             psi, u, v, r = s[2], s[3], s[4], s[5]
             du, dv, dr = planar_accel(u, v, r, tau[0], tau[1], tau[2], self.mass, self.lin, drag, smooth_abs)
-            return ca.vertcat(u * ca.cos(psi) - v * ca.sin(psi), u * ca.sin(psi) + v * ca.cos(psi), r, du, dv, dr)
+            return ca.vertcat(
+                u * ca.cos(psi) - v * ca.sin(psi), u * ca.sin(psi) + v * ca.cos(psi), r, du, dv, dr
+            )
 
         h = self.dt_s
         k1 = f(x)
@@ -168,11 +177,23 @@ class PlanarMpc:
         )
         quiet = {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False}
         self._solver = ca.nlpsol(
-            "mpc", "sqpmethod", nlp,
-            dict[str, Any]({"qpsol": "qrqp", "qpsol_options": quiet, "hess_lag": hess_gn, "max_iter": max_iter,
-             "print_header": False, "print_iteration": False, "print_status": False, "print_time": False,
-             "error_on_fail": False}),
-        )  # fmt: skip
+            "mpc",
+            "sqpmethod",
+            nlp,
+            dict[str, Any](
+                {
+                    "qpsol": "qrqp",
+                    "qpsol_options": quiet,
+                    "hess_lag": hess_gn,
+                    "max_iter": max_iter,
+                    "print_header": False,
+                    "print_iteration": False,
+                    "print_status": False,
+                    "print_time": False,
+                    "error_on_fail": False,
+                }
+            ),
+        )
         self._nw = wv.numel()
         self._ng = gv.numel()
         blk = np.concatenate([np.full(nf, self.f_min), np.full(NX, -np.inf)])
@@ -200,9 +221,18 @@ class PlanarMpc:
         e = X[:, n] - ref[:, n]
         J += terminal_factor * ca.dot(q * e, e)
         opti.minimize(J)
-        opti.solver("ipopt", {"print_time": False, "error_on_fail": False},
-                    {"print_level": 0, "sb": "yes", "warm_start_init_point": "yes", "mu_init": 1e-3,
-                     "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6})  # fmt: skip
+        opti.solver(
+            "ipopt",
+            {"print_time": False, "error_on_fail": False},
+            {
+                "print_level": 0,
+                "sb": "yes",
+                "warm_start_init_point": "yes",
+                "mu_init": 1e-3,
+                "warm_start_bound_push": 1e-6,
+                "warm_start_mult_bound_push": 1e-6,
+            },
+        )
         self._opti, self._X, self._U, self._P, self._x0p = opti, X, U, P, x0
 
     # -- solving
@@ -219,7 +249,9 @@ class PlanarMpc:
         self._plan_x: np.ndarray | None = None
         self._plan_u: np.ndarray | None = None
 
-    def params(self, ref: np.ndarray, q: np.ndarray, gamma: float, delta: float, drag: np.ndarray) -> np.ndarray:
+    def params(
+        self, ref: np.ndarray, q: np.ndarray, gamma: float, delta: float, drag: np.ndarray
+    ) -> np.ndarray:
         return np.concatenate([np.asarray(ref, float).reshape(-1), q, [gamma, delta], drag])
 
     def solve(
@@ -243,7 +275,9 @@ class PlanarMpc:
             plan_tau = np.zeros_like(plan_tau)
         if not ok:
             self.reset()
-        return SolveResult(tau=plan_tau[0].copy(), ok=ok, status=status, solve_s=dt, cpu_s=cpu, plan_tau=plan_tau)
+        return SolveResult(
+            tau=plan_tau[0].copy(), ok=ok, status=status, solve_s=dt, cpu_s=cpu, plan_tau=plan_tau
+        )
 
     def _initial_guess(self, x0: np.ndarray) -> np.ndarray:
         step = NX + self.nf
@@ -257,7 +291,14 @@ class PlanarMpc:
     def _solve_sqp(self, x0: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, bool, str]:
         lbx, ubx = self._lbx.copy(), self._ubx.copy()
         lbx[:NX] = ubx[:NX] = x0  # x0 fixed through its bounds
-        kw: dict[str, Any] = {"x0": self._initial_guess(x0), "p": p, "lbx": lbx, "ubx": ubx, "lbg": 0.0, "ubg": 0.0}
+        kw: dict[str, Any] = {
+            "x0": self._initial_guess(x0),
+            "p": p,
+            "lbx": lbx,
+            "ubx": ubx,
+            "lbg": 0.0,
+            "ubg": 0.0,
+        }
         if self._lam_g is not None and self._lam_x is not None:
             kw["lam_x0"], kw["lam_g0"] = self._lam_x, self._lam_g
         if self._compiled is not None:

@@ -40,11 +40,14 @@ log = logging.getLogger("uvla.mpc")
 
 STEPS = Counter("uvla_mpc_steps_total", "NavStates answered with a ThrusterCmd", ["source"])
 SOLVE_SECONDS = Histogram(
-    "uvla_mpc_solve_seconds", "Wall time of one MPC solve",
+    "uvla_mpc_solve_seconds",
+    "Wall time of one MPC solve",
     buckets=(0.0002, 0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1),
-)  # fmt: skip
+)
 SOLVER_FAILURES = Counter("uvla_mpc_solver_failures_total", "MPC solves that failed (fallback used)")
-SATURATED = Counter("uvla_mpc_saturated_steps_total", "Steps whose wrench was scaled to fit the thrust bounds")
+SATURATED = Counter(
+    "uvla_mpc_saturated_steps_total", "Steps whose wrench was scaled to fit the thrust bounds"
+)
 COMMANDS = Counter("uvla_mpc_commands_total", "Motion commands by outcome", ["result"])
 REJECTED = Counter("uvla_mpc_rejected_inputs_total", "Inputs the MPC refused", ["reason"])
 WATCHDOG = Counter("uvla_mpc_watchdog_trips_total", "Times nav/state went stale and thrust was zeroed")
@@ -84,7 +87,9 @@ class MpcConfig(ServiceConfig):
 class MpcService:
     """NavState in -> ThrusterCmd + MotionStatus out, one of each per state; MotionCmd pre-empts."""
 
-    def __init__(self, config: MpcConfig, bus: Bus, clock: Clock, *, watchdog_clock: Clock | None = None) -> None:
+    def __init__(
+        self, config: MpcConfig, bus: Bus, clock: Clock, *, watchdog_clock: Clock | None = None
+    ) -> None:
         self.config = config
         self.bus = bus
         self.clock = clock
@@ -140,18 +145,26 @@ class MpcService:
                 self.bus.reject(key, e.reason, e.detail)
                 self._reject("bad_command", e.reason)
                 COMMANDS.labels("rejected").inc()
-                self._publish_status(now, cmd_id=-1, phase="rejected", reason=f"undecodable motion command: {e}"[:4096])
+                self._publish_status(
+                    now, cmd_id=-1, phase="rejected", reason=f"undecodable motion command: {e}"[:4096]
+                )
                 continue
             if cmd.cmd_id == self.last_cmd_id:
                 self._reject("duplicate_command", f"cmd_id {cmd.cmd_id}")
                 COMMANDS.labels("rejected").inc()
-                self._publish_status(now, cmd_id=cmd.cmd_id, phase="rejected",
-                                     reason=f"cmd_id {cmd.cmd_id} is the command already accepted")  # fmt: skip
+                self._publish_status(
+                    now,
+                    cmd_id=cmd.cmd_id,
+                    phase="rejected",
+                    reason=f"cmd_id {cmd.cmd_id} is the command already accepted",
+                )
                 continue
             self.last_cmd_id = cmd.cmd_id
             self.ctrl.command(cmd)
             COMMANDS.labels("accepted").inc()
-            log.info("command", extra={"cmd_id": cmd.cmd_id, "direction": cmd.direction, "velocity": cmd.velocity})
+            log.info(
+                "command", extra={"cmd_id": cmd.cmd_id, "direction": cmd.direction, "velocity": cmd.velocity}
+            )
 
     # -- one state
     def _handle_nav(self, nav: NavState) -> None:
@@ -189,14 +202,21 @@ class MpcService:
         self._publish_step_status(nav.stamp_ns, out)
 
     def _answer(self, nav: NavState, forces: tuple[float, ...], source: str, hold_for: str = "") -> None:
-        msg = ThrusterCmd(stamp_ns=nav.stamp_ns, forces_n=forces, state_seq=nav.seq, source=source, hold_for=hold_for)
+        msg = ThrusterCmd(
+            stamp_ns=nav.stamp_ns, forces_n=forces, state_seq=nav.seq, source=source, hold_for=hold_for
+        )
         try:
             self._thr.put(msg)
         except EncodeError as e:  # NaN or out of range: never on the wire; zero instead, still one answer
             self._reject("bad_output", e.reason)
             source = "safety"
-            msg = ThrusterCmd(stamp_ns=nav.stamp_ns, forces_n=(0.0,) * self.n_thrusters, state_seq=nav.seq,
-                              source=source, hold_for=hold_for)  # fmt: skip
+            msg = ThrusterCmd(
+                stamp_ns=nav.stamp_ns,
+                forces_n=(0.0,) * self.n_thrusters,
+                state_seq=nav.seq,
+                source=source,
+                hold_for=hold_for,
+            )
             self._thr.put(msg)
         self._last_answer = msg
         self.answered += 1
@@ -207,10 +227,16 @@ class MpcService:
         EFFORT.set(max((abs(f) for f in out.forces_n), default=0.0) / self._thrust_bound_n)
         try:
             self._publish_status(
-                stamp_ns, cmd_id=out.cmd_id, phase=out.phase, done=out.done,
-                residual_speed_mps=out.residual_speed_mps, residual_yaw_rate_radps=out.residual_yaw_rate_radps,
-                tracking_error=out.tracking_error, energy_j=out.energy_j, reason=out.reason,
-            )  # fmt: skip
+                stamp_ns,
+                cmd_id=out.cmd_id,
+                phase=out.phase,
+                done=out.done,
+                residual_speed_mps=out.residual_speed_mps,
+                residual_yaw_rate_radps=out.residual_yaw_rate_radps,
+                tracking_error=out.tracking_error,
+                energy_j=out.energy_j,
+                reason=out.reason,
+            )
         except EncodeError as e:
             self._reject("bad_status", e.reason)
 
@@ -256,10 +282,16 @@ class MpcService:
             return  # repeat the zero command at the watchdog period, not every poll
         self._last_safety_wall_ns = now_ns
         stamp = max(self.clock.now_ns(), 0)
-        self._thr.put(ThrusterCmd(stamp_ns=stamp, forces_n=(0.0,) * self.n_thrusters, state_seq=-1, source="safety"))
+        self._thr.put(
+            ThrusterCmd(stamp_ns=stamp, forces_n=(0.0,) * self.n_thrusters, state_seq=-1, source="safety")
+        )
         phase: MotionPhase = "fault"
-        self._publish_status(stamp, cmd_id=self._fault_cmd_id, phase=phase,
-                             reason=f"nav/state stale for {age:.2f} s: thrusters zeroed")  # fmt: skip
+        self._publish_status(
+            stamp,
+            cmd_id=self._fault_cmd_id,
+            phase=phase,
+            reason=f"nav/state stale for {age:.2f} s: thrusters zeroed",
+        )
 
     # -- loop
     def poll(self) -> int:

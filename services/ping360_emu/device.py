@@ -38,8 +38,14 @@ from shared.sonar_physics import SonarScene
 
 Vec3 = tuple[float, float, float]
 PROTOCOL_VERSION = (1, 0, 0)
-_TEXT_OR_VARIABLE = frozenset({definitions.COMMON_NACK, definitions.COMMON_ASCII_TEXT, definitions.PING360_DEVICE_DATA,
-                               definitions.PING360_AUTO_DEVICE_DATA})
+_TEXT_OR_VARIABLE = frozenset(
+    {
+        definitions.COMMON_NACK,
+        definitions.COMMON_ASCII_TEXT,
+        definitions.PING360_DEVICE_DATA,
+        definitions.PING360_AUTO_DEVICE_DATA,
+    }
+)
 
 
 class _Message(PingMessage):
@@ -51,14 +57,22 @@ class _Message(PingMessage):
 
     def update_payload_length(self) -> None:
         fields = self.payload_dict[self.message_id]["field_names"]
-        if fields and isinstance(getattr(self, fields[-1], None), int) and self.message_id in _TEXT_OR_VARIABLE:
+        if (
+            fields
+            and isinstance(getattr(self, fields[-1], None), int)
+            and self.message_id in _TEXT_OR_VARIABLE
+        ):
             setattr(self, fields[-1], bytearray())
         super().update_payload_length()
 
     def get_payload_format(self) -> str:
         fmt: str = super().get_payload_format()
         fields = self.payload_dict[self.message_id]["field_names"]
-        if fields and not fmt.endswith("s") and isinstance(getattr(self, fields[-1], None), (bytes, bytearray)):
+        if (
+            fields
+            and not fmt.endswith("s")
+            and isinstance(getattr(self, fields[-1], None), (bytes, bytearray))
+        ):
             return fmt + "0s"
         return fmt
 
@@ -89,9 +103,17 @@ class _Auto:
 class EmulatedPing360:
     """A Ping360 head and its firmware: feed it received bytes, take the replies that are due."""
 
-    def __init__(self, scene: SonarScene, mount: SonarMount, seed: int, *, device_id: int = 2,
-                 firmware: tuple[int, int, int] = (3, 3, 0), speed_of_sound_mps: float = 1500.0,
-                 turbidity_ntu: float = -1.0) -> None:  # fmt: skip
+    def __init__(
+        self,
+        scene: SonarScene,
+        mount: SonarMount,
+        seed: int,
+        *,
+        device_id: int = 2,
+        firmware: tuple[int, int, int] = (3, 3, 0),
+        speed_of_sound_mps: float = 1500.0,
+        turbidity_ntu: float = -1.0,
+    ) -> None:
         self.scene = scene
         self.mount = mount
         self.seed = seed
@@ -192,9 +214,17 @@ class EmulatedPing360:
 
     def _settings_from(self, msg: PingMessage) -> PingSettings:
         # The firmware keeps the pulse within its limits rather than refusing it.
-        tx = max(FIRMWARE_TRANSMIT_MIN_US, min(int(msg.transmit_duration), transmit_duration_max_us(int(msg.sample_period))))
-        return PingSettings(gain=int(msg.gain_setting), transmit_duration_us=tx, sample_period_ticks=int(msg.sample_period),
-                            transmit_frequency_khz=int(msg.transmit_frequency), number_of_samples=int(msg.number_of_samples))  # fmt: skip
+        tx = max(
+            FIRMWARE_TRANSMIT_MIN_US,
+            min(int(msg.transmit_duration), transmit_duration_max_us(int(msg.sample_period))),
+        )
+        return PingSettings(
+            gain=int(msg.gain_setting),
+            transmit_duration_us=tx,
+            sample_period_ticks=int(msg.sample_period),
+            transmit_frequency_khz=int(msg.transmit_frequency),
+            number_of_samples=int(msg.number_of_samples),
+        )
 
     def _on_transducer(self, msg: PingMessage, now_ns: int, pose: Pose) -> list[Outgoing]:
         self.auto = None  # a host that asks for pings has taken the head back
@@ -215,9 +245,16 @@ class EmulatedPing360:
         move = min(move, GRAD_PER_TURN - move)
         self.angle = angle
         duration_ns = int(round(ping_duration_s(self.settings, move, self.c) * 1e9))
-        data = self.scene.ping(pose.position_ned_m, pose.euler_rad, self.mount.bearing_rad(angle), self.settings,
-                               seed=self.seed, index=self.pings, mount_frd_m=self.mount.position_frd_m,
-                               turbidity_ntu=self.turbidity_ntu)  # fmt: skip
+        data = self.scene.ping(
+            pose.position_ned_m,
+            pose.euler_rad,
+            self.mount.bearing_rad(angle),
+            self.settings,
+            seed=self.seed,
+            index=self.pings,
+            mount_frd_m=self.mount.position_frd_m,
+            turbidity_ntu=self.turbidity_ntu,
+        )
         self.pings += 1
         self.busy_until_ns = start_ns + duration_ns
         return self._device_data(data.tobytes(), self.busy_until_ns, auto)
@@ -225,14 +262,19 @@ class EmulatedPing360:
     def _on_auto(self, msg: PingMessage, now_ns: int) -> list[Outgoing]:
         try:
             self.settings = self._settings_from(msg)
-            pattern = ScanPattern(start_grad=int(msg.start_angle), stop_grad=int(msg.stop_angle),
-                                  step_grad=int(msg.num_steps),
-                                  mode="wrap" if int(msg.start_angle) == int(msg.stop_angle) else "sweep")  # fmt: skip
+            pattern = ScanPattern(
+                start_grad=int(msg.start_angle),
+                stop_grad=int(msg.stop_angle),
+                step_grad=int(msg.num_steps),
+                mode="wrap" if int(msg.start_angle) == int(msg.stop_angle) else "sweep",
+            )
         except Ping360Error as e:
             return [self._nack(definitions.PING360_AUTO_TRANSMIT, str(e), now_ns)]
         delay_ms = int(msg.delay)
         if not 0 <= delay_ms <= 100:
-            return [self._nack(definitions.PING360_AUTO_TRANSMIT, f"delay {delay_ms} not in 0..100 ms", now_ns)]
+            return [
+                self._nack(definitions.PING360_AUTO_TRANSMIT, f"delay {delay_ms} not in 0..100 ms", now_ns)
+            ]
         self.auto = _Auto(pattern, delay_ms * 1_000_000, 0, max(now_ns, self.busy_until_ns))
         return []
 

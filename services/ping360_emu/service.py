@@ -71,9 +71,14 @@ class Ping360EmuService:
         self.clock = clock
         scenario = load_scenario(config.scenario)
         seed = scenario.seed if config.seed < 0 else config.seed
-        self.device = EmulatedPing360(SonarScene(scenario, config.physics), config.mount, seed,
-                                      device_id=config.device_id, speed_of_sound_mps=config.speed_of_sound_mps,
-                                      turbidity_ntu=config.turbidity_ntu)  # fmt: skip
+        self.device = EmulatedPing360(
+            SonarScene(scenario, config.physics),
+            config.mount,
+            seed,
+            device_id=config.device_id,
+            speed_of_sound_mps=config.speed_of_sound_mps,
+            turbidity_ntu=config.turbidity_ntu,
+        )
         self.start = Pose(scenario.start.position_m, (0.0, 0.0, scenario.start.yaw_rad))
         self.navs = bus.subscribe(keys.NAV_STATE)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -83,8 +88,10 @@ class Ping360EmuService:
         self.peer: tuple[str, int] | None = None
         self._out: list[tuple[int, int, Outgoing]] = []  # heap by due time
         self._n = 0
-        log.info("emulated Ping360 listening", extra={"host": config.host, "port": self.port,
-                                                       "scenario": scenario.name})  # fmt: skip
+        log.info(
+            "emulated Ping360 listening",
+            extra={"host": config.host, "port": self.port, "scenario": scenario.name},
+        )
 
     def pose(self) -> Pose:
         nav = self.navs.last()
@@ -124,7 +131,9 @@ class Ping360EmuService:
 
     def _wait_s(self) -> float:
         now = self.clock.now_ns()
-        times = [t for t in (self._out[0][0] if self._out else None, self.device.next_event_ns()) if t is not None]
+        times = [
+            t for t in (self._out[0][0] if self._out else None, self.device.next_event_ns()) if t is not None
+        ]
         return max(0.0, min(0.05, (min(times) - now) / 1e9)) if times else 0.05
 
     def run(self, stop: threading.Event) -> None:
@@ -134,8 +143,14 @@ class Ping360EmuService:
 
     def close(self) -> None:
         self.sock.close()
-        log.info("emulated Ping360 stopped", extra={"pings": self.device.pings, "bad_frames": self.device.bad_frames,
-                                                    "nacks": self.device.nacks})  # fmt: skip
+        log.info(
+            "emulated Ping360 stopped",
+            extra={
+                "pings": self.device.pings,
+                "bad_frames": self.device.bad_frames,
+                "nacks": self.device.nacks,
+            },
+        )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

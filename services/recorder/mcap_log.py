@@ -102,6 +102,7 @@ class Record:
             return None
         return keys.topic_of(self.topic.removesuffix(IMAGE_SUFFIX))
 
+
 def read_mcap(path: Path) -> list[Record]:
     """Every message of a recording, in log-time order, as decoded JSON.
 
@@ -151,11 +152,16 @@ def _read(reader: Any, out: list[Record] | None = None) -> list[Record]:
             decoder = decoders[channel.id]
             if decoder is None:
                 continue
-            data = MessageToDict(decoder(message.data), preserving_proto_field_name=True,
-                                 always_print_fields_with_no_presence=True)  # fmt: skip
+            data = MessageToDict(
+                decoder(message.data),
+                preserving_proto_field_name=True,
+                always_print_fields_with_no_presence=True,
+            )
         else:
             data = json.loads(message.data)
-        out.append(Record(channel.topic, schema.name if schema else "", message.log_time, message.publish_time, data))
+        out.append(
+            Record(channel.topic, schema.name if schema else "", message.log_time, message.publish_time, data)
+        )
     return out
 
 

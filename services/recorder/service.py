@@ -42,7 +42,9 @@ class RecorderConfig(ServiceConfig):
     flush_interval_s: float = 1.0
     record_nav_every: int = 1  # keep every n-th NavState/SimClock (1 = all)
     queue_depth: int = 200_000
-    foxglove: FoxgloveViewConfig = dataclasses.field(default_factory=FoxgloveViewConfig)  # the Foxglove channels
+    foxglove: FoxgloveViewConfig = dataclasses.field(
+        default_factory=FoxgloveViewConfig
+    )  # the Foxglove channels
 
     def __post_init__(self) -> None:
         if not self.flush_interval_s > 0:

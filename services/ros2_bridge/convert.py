@@ -41,15 +41,20 @@ def _quat(q: transforms.Quat) -> idl.Quaternion:
 
 
 def transform_stamped(t: transforms.Transform, ns: int) -> idl.TransformStamped:
-    return idl.TransformStamped(header=header(ns, t.parent), child_frame_id=t.child,
-                                transform=idl.Transform(translation=_vec(t.translation), rotation=_quat(t.rotation)))  # fmt: skip
+    return idl.TransformStamped(
+        header=header(ns, t.parent),
+        child_frame_id=t.child,
+        transform=idl.Transform(translation=_vec(t.translation), rotation=_quat(t.rotation)),
+    )
 
 
 class Ros2Converter:
     """Consumes decoded bus messages; produces (ROS 2 topic, message) pairs. Stateless but for the
     vehicle: its id, thruster allocation and sensor mounts."""
 
-    def __init__(self, vehicle_id: str, allocation: Sequence[Sequence[float]], mounts: Sequence[transforms.Mount]) -> None:
+    def __init__(
+        self, vehicle_id: str, allocation: Sequence[Sequence[float]], mounts: Sequence[transforms.Mount]
+    ) -> None:
         self.vehicle = vehicle_id
         self.allocation = [list(map(float, row)) for row in allocation]
         self.mounts = tuple(mounts)
@@ -58,7 +63,8 @@ class Ros2Converter:
         self.rejected = 0
 
     def static_tf(self, ns: int = 0) -> idl.TFMessage:
-        return idl.TFMessage(transforms=[transform_stamped(m.transform(self.vehicle), ns) for m in self.mounts])  # type: ignore[arg-type]  # a list is what Cyclone packs
+        mounts = [transform_stamped(m.transform(self.vehicle), ns) for m in self.mounts]
+        return idl.TFMessage(transforms=mounts)  # type: ignore[arg-type]  # a list is what Cyclone packs
 
     def feed(self, topic: keys.Topic[Any], msg: Message) -> Out:
         if isinstance(msg, NavState):
@@ -76,12 +82,19 @@ class Ros2Converter:
     def nav(self, n: NavState) -> Out:
         position, q = transforms.body_pose(n.position_ned_m, n.euler_rad)
         odom = idl.Odometry(
-            header=header(n.stamp_ns, transforms.WORLD_FRAME), child_frame_id=self.base,
+            header=header(n.stamp_ns, transforms.WORLD_FRAME),
+            child_frame_id=self.base,
             pose=idl.PoseWithCovariance(pose=idl.Pose(position=idl.Point(*position), orientation=_quat(q))),
-            twist=idl.TwistWithCovariance(twist=idl.Twist(linear=_vec(transforms.frd_to_flu(n.velocity_body_mps)),
-                                                          angular=_vec(transforms.frd_to_flu(n.angular_velocity_body_radps)))),
-        )  # fmt: skip
-        body = transforms.Transform(parent=transforms.WORLD_FRAME, child=self.base, translation=position, rotation=q)
+            twist=idl.TwistWithCovariance(
+                twist=idl.Twist(
+                    linear=_vec(transforms.frd_to_flu(n.velocity_body_mps)),
+                    angular=_vec(transforms.frd_to_flu(n.angular_velocity_body_radps)),
+                )
+            ),
+        )
+        body = transforms.Transform(
+            parent=transforms.WORLD_FRAME, child=self.base, translation=position, rotation=q
+        )
         return [(rt.ODOM, odom), (rt.TF, idl.TFMessage(transforms=[transform_stamped(body, n.stamp_ns)]))]  # type: ignore[arg-type]
 
     def image(self, f: CameraFrame | EnhancedFrame, topic: rt.RosTopic) -> Out:
@@ -89,7 +102,9 @@ class Ros2Converter:
             return []  # raw pixels would be sensor_msgs/Image: the camera sends JPEG by default
         return [self.compressed(topic, f.stamp_ns, f.encoding, f.data)]
 
-    def compressed(self, topic: rt.RosTopic, stamp_ns: int, fmt: str, data: bytes) -> tuple[rt.RosTopic, IdlStruct]:
+    def compressed(
+        self, topic: rt.RosTopic, stamp_ns: int, fmt: str, data: bytes
+    ) -> tuple[rt.RosTopic, IdlStruct]:
         return topic, idl.CompressedImage(header=header(stamp_ns, self.camera), format=fmt, data=data)  # type: ignore[arg-type]
 
     def thrust(self, t: ThrusterCmd) -> Out:
@@ -97,5 +112,12 @@ class Ros2Converter:
             self.rejected += 1
             return []
         force, torque = body_wrench_flu(self.allocation, t.forces_n)
-        return [(rt.THRUST, idl.WrenchStamped(header=header(t.stamp_ns, self.base),
-                                              wrench=idl.Wrench(force=_vec(force), torque=_vec(torque))))]  # fmt: skip
+        return [
+            (
+                rt.THRUST,
+                idl.WrenchStamped(
+                    header=header(t.stamp_ns, self.base),
+                    wrench=idl.Wrench(force=_vec(force), torque=_vec(torque)),
+                ),
+            )
+        ]

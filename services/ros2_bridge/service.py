@@ -44,7 +44,14 @@ log = logging.getLogger("uvla.ros2_bridge")
 PUBLISHED = Counter("uvla_ros2_bridge_published_total", "Messages written to ROS 2 topics", ["topic"])
 MISSIONS = Counter("uvla_ros2_bridge_missions_total", "Missions from ROS 2", ["outcome"])
 
-INPUTS = (keys.NAV_STATE, keys.CAMERA_RAW, keys.CAMERA_ENHANCED, keys.THRUSTERS_CMD, keys.DECISION, keys.SIM_CLOCK)
+INPUTS = (
+    keys.NAV_STATE,
+    keys.CAMERA_RAW,
+    keys.CAMERA_ENHANCED,
+    keys.THRUSTERS_CMD,
+    keys.DECISION,
+    keys.SIM_CLOCK,
+)
 
 
 @functools.cache
@@ -71,7 +78,9 @@ class Ros2Bridge:
         self.config = config
         self.bus = bus
         v = bus.vehicle_id
-        self.convert = Ros2Converter(v, load_vehicle(config.vehicle).allocation_matrix().tolist(), config.mounts.mounts(v))
+        self.convert = Ros2Converter(
+            v, load_vehicle(config.vehicle).allocation_matrix().tolist(), config.mounts.mounts(v)
+        )
         # A Domain with our XML must exist before the participant; else Cyclone reads $CYCLONEDDS_URI.
         self.domain = Domain(config.domain_id, config.cyclonedds_config) if config.cyclonedds_config else None
         self.participant = DomainParticipant(config.domain_id)
@@ -87,8 +96,14 @@ class Ros2Bridge:
         self.next_mission_id = config.mission_id_start
         self.inboxes: list[Inbox[Any]] = [bus.subscribe(t, depth=config.queue_depth) for t in INPUTS]
         self.write(rt.TF_STATIC, self.convert.static_tf())  # transient local: late listeners get it too
-        log.info("bridging", extra={"domain_id": config.domain_id, "topics": [t.name(v) for t in rt.PUBLISHED],
-                                    "mission_topic": rt.MISSION.name(v) if config.accept_missions else ""})  # fmt: skip
+        log.info(
+            "bridging",
+            extra={
+                "domain_id": config.domain_id,
+                "topics": [t.name(v) for t in rt.PUBLISHED],
+                "mission_topic": rt.MISSION.name(v) if config.accept_missions else "",
+            },
+        )
 
     def write(self, topic: rt.RosTopic, msg: IdlStruct) -> None:
         self.writers[topic.template].write(msg)
@@ -110,8 +125,11 @@ class Ros2Bridge:
             text = text.strip()
             if not text or len(text.encode()) > MAX_MISSION_TEXT:
                 MISSIONS.labels("rejected").inc()
-                self.bus.reject(rt.MISSION.name(self.bus.vehicle_id), "bad_mission",
-                                f"{len(text.encode())} bytes (1..{MAX_MISSION_TEXT})")  # fmt: skip
+                self.bus.reject(
+                    rt.MISSION.name(self.bus.vehicle_id),
+                    "bad_mission",
+                    f"{len(text.encode())} bytes (1..{MAX_MISSION_TEXT})",
+                )
                 continue
             self.mission_pub.put(Mission(mission_id=self.next_mission_id, text=text))
             MISSIONS.labels("accepted").inc()

@@ -48,22 +48,50 @@ class RosTopic:
         return idl.ros_type(self.type)
 
 
-ODOM = RosTopic(template="/{v}/odom", type=idl.Odometry, qos=Qos(depth=10),
-                doc="nav/state: pose in world (ENU), twist in {v}/base_link (FLU)")  # fmt: skip
-IMAGE_RAW = RosTopic(template="/{v}/camera/image_raw/compressed", type=idl.CompressedImage, qos=Qos(depth=5),
-                     doc="camera/raw (JPEG or PNG), frame {v}/camera (optical)")  # fmt: skip
-IMAGE_ENHANCED = RosTopic(template="/{v}/camera/image_enhanced/compressed", type=idl.CompressedImage,
-                          qos=Qos(depth=5), doc="camera/enhanced, frame {v}/camera")  # fmt: skip
-THRUST = RosTopic(template="/{v}/thrust", type=idl.WrenchStamped, qos=Qos(depth=10),
-                  doc="thrusters/cmd as the body wrench tau = B f, frame {v}/base_link (FLU)")  # fmt: skip
-DECISION = RosTopic(template="/{v}/decision", type=idl.String, qos=Qos(depth=50),
-                    doc="decision: the cerebellum's step as JSON (reasoning, decision, velocity, sub-task, ...)")  # fmt: skip
+ODOM = RosTopic(
+    template="/{v}/odom",
+    type=idl.Odometry,
+    qos=Qos(depth=10),
+    doc="nav/state: pose in world (ENU), twist in {v}/base_link (FLU)",
+)
+IMAGE_RAW = RosTopic(
+    template="/{v}/camera/image_raw/compressed",
+    type=idl.CompressedImage,
+    qos=Qos(depth=5),
+    doc="camera/raw (JPEG or PNG), frame {v}/camera (optical)",
+)
+IMAGE_ENHANCED = RosTopic(
+    template="/{v}/camera/image_enhanced/compressed",
+    type=idl.CompressedImage,
+    qos=Qos(depth=5),
+    doc="camera/enhanced, frame {v}/camera",
+)
+THRUST = RosTopic(
+    template="/{v}/thrust",
+    type=idl.WrenchStamped,
+    qos=Qos(depth=10),
+    doc="thrusters/cmd as the body wrench tau = B f, frame {v}/base_link (FLU)",
+)
+DECISION = RosTopic(
+    template="/{v}/decision",
+    type=idl.String,
+    qos=Qos(depth=50),
+    doc="decision: the cerebellum's step as JSON (reasoning, decision, velocity, sub-task, ...)",
+)
 TF = RosTopic(template="/tf", type=idl.TFMessage, qos=Qos(depth=100), doc="world -> {v}/base_link")
-TF_STATIC = RosTopic(template="/tf_static", type=idl.TFMessage, qos=Qos(transient_local=True, depth=1),
-                     doc="{v}/base_link -> {v}/camera (and {v}/sonar once mounted)")  # fmt: skip
+TF_STATIC = RosTopic(
+    template="/tf_static",
+    type=idl.TFMessage,
+    qos=Qos(transient_local=True, depth=1),
+    doc="{v}/base_link -> {v}/camera (and {v}/sonar once mounted)",
+)
 CLOCK = RosTopic(template="/clock", type=idl.Clock, qos=Qos(depth=1), doc="sim/clock (for use_sim_time)")
-MISSION = RosTopic(template="/{v}/mission", type=idl.String, qos=Qos(depth=10),
-                   doc="in: a mission in plain language; the bridge hands it to the vehicle")  # fmt: skip
+MISSION = RosTopic(
+    template="/{v}/mission",
+    type=idl.String,
+    qos=Qos(depth=10),
+    doc="in: a mission in plain language; the bridge hands it to the vehicle",
+)
 
 PUBLISHED: tuple[RosTopic, ...] = (ODOM, IMAGE_RAW, IMAGE_ENHANCED, THRUST, DECISION, TF, TF_STATIC, CLOCK)
 SUBSCRIBED: tuple[RosTopic, ...] = (MISSION,)

@@ -36,13 +36,18 @@ def router_config(listen: Sequence[str], config_file: str = "", connect: Sequenc
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="uvla router", description="Run a Zenoh router for the UnderwaterVLA stack")
+    p = argparse.ArgumentParser(
+        prog="uvla router", description="Run a Zenoh router for the UnderwaterVLA stack"
+    )
     p.add_argument("--listen", "-l", action="append", default=[], help=f"endpoint (default {DEFAULT_LISTEN})")
     p.add_argument("--connect", "-e", action="append", default=[], help="another router to join")
     p.add_argument("--config", "-c", default="", help="Zenoh JSON5 config (auth, ACL, TLS)")
     p.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING or ERROR")
-    p.add_argument("--raise-priority", action="store_true",
-                   help="SCHED_FIFO where permitted, else nice -10 (it relays the control loop's states and commands)")
+    p.add_argument(
+        "--raise-priority",
+        action="store_true",
+        help="SCHED_FIFO where permitted, else nice -10 (it relays the control loop's states and commands)",
+    )
     args = p.parse_args(argv)
     setup_logging("router", args.log_level)
     listen = args.listen or ([] if args.config else [DEFAULT_LISTEN])

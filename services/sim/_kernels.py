@@ -4,8 +4,6 @@ Module-level functions, so numba's on-disk cache (`cache=True`, under NUMBA_CACH
 across processes: the first process compiles (seconds), every later one loads (a fraction of one).
 """
 
-# ruff: noqa: E501
-# mypy: ignore-errors
 from __future__ import annotations
 
 import math
@@ -99,10 +97,12 @@ def deriv(x, f_cmd, cur, prm, m_inv, b, out):
     for j in range(nth):
         out[13 + j] = (f_cmd[j] - x[13 + j]) / tau if tau > 0 else 0.0
 
+
 @njit
 def sat(f, lo, hi, out):
     for i in range(f.shape[0]):
         out[i] = min(max(f[i], lo), hi)
+
 
 @njit
 def rk4(x, fs, cur, h, prm, m_inv, b, lo, hi, ws):
@@ -140,12 +140,14 @@ def rk4(x, fs, cur, h, prm, m_inv, b, lo, hi, ws):
 def hypot(a, b):
     return math.hypot(a, b)
 
+
 @njit
 def closest(x, y, ax, ay, bx, by):
     dx, dy = bx - ax, by - ay
     l2 = dx * dx + dy * dy
     t = 0.0 if l2 == 0 else max(0.0, min(1.0, ((x - ax) * dx + (y - ay) * dy) / l2))
     return ax + t * dx, ay + t * dy
+
 
 @njit
 def clearance(k, x, y, z, obs, tank, rad, hh):
@@ -166,6 +168,7 @@ def clearance(k, x, y, z, obs, tank, rad, hh):
         return hypot(x - o[1], y - o[2]) - o[5] - rad
     cx, cy = closest(x, y, o[1], o[2], o[3], o[4])
     return hypot(x - cx, y - cy) - o[5] - rad
+
 
 @njit
 def contacts(pos, obs, tank, rad, hh, ids, normals, depths):
@@ -226,6 +229,7 @@ def contacts(pos, obs, tank, rad, hh, ids, normals, depths):
         n += 1
     return n
 
+
 @njit
 def collide(x, obs, tank, rad, hh, in_contact, hits, n_hits, ids, normals, depths, pv):
     # Simulator._collide + CollisionWorld.resolve on x in place; returns the hit count so far.
@@ -272,9 +276,29 @@ def collide(x, obs, tank, rad, hh, in_contact, hits, n_hits, ids, normals, depth
         x[9] = r02 * vel[0] + r12 * vel[1] + r22 * vel[2]
     return n_hits
 
+
 @njit
-def step(x, f_in, cur, dt, n_sub, prm, m_inv, b, lo, hi, ap, bv_pinv, vert, obs, tank, in_contact, hits,
-         last_cmd, xdot):
+def step(
+    x,
+    f_in,
+    cur,
+    dt,
+    n_sub,
+    prm,
+    m_inv,
+    b,
+    lo,
+    hi,
+    ap,
+    bv_pinv,
+    vert,
+    obs,
+    tank,
+    in_contact,
+    hits,
+    last_cmd,
+    xdot,
+):
     # ap: autopilot on (1/0), depth ref, kp_depth, kd_depth, kp_att, kd_att, hull radius, half height
     nth = f_in.shape[0]
     sat(f_in, lo, hi, last_cmd)

@@ -64,7 +64,9 @@ def load() -> Any:
         try:
             _kernel = _build()
         except Exception as e:  # numba missing or a build failure: the reference path still works
-            log.warning("physics step: reference (numpy) path", extra={"why": f"{type(e).__name__}: {e}"[:300]})
+            log.warning(
+                "physics step: reference (numpy) path", extra={"why": f"{type(e).__name__}: {e}"[:300]}
+            )
             _kernel = None
         else:
             log.info("physics step: compiled (numba)", extra={"cache": os.environ.get("NUMBA_CACHE_DIR", "")})
@@ -85,8 +87,21 @@ class CompiledStep:
 
         self.kernel = kernel
         d = sim.dyn
-        self.prm = np.array([d.m, *d._rg, *(a for row in d._ib_rows for a in row), *d._added, *d._dl, *d._dq,
-                             d.W, d.Bu, *d._rb, d.tau_thr_s], dtype=float)  # fmt: skip
+        self.prm = np.array(
+            [
+                d.m,
+                *d._rg,
+                *(a for row in d._ib_rows for a in row),
+                *d._added,
+                *d._dl,
+                *d._dq,
+                d.W,
+                d.Bu,
+                *d._rb,
+                d.tau_thr_s,
+            ],
+            dtype=float,
+        )
         self.m_inv = np.ascontiguousarray(d.M_inv, dtype=float)
         self.b = np.ascontiguousarray(d.B, dtype=float)
         self.lo, self.hi = float(d.f_min), float(d.f_max)
@@ -103,8 +118,9 @@ class CompiledStep:
         sc = sim.scenario
         assert sc is not None
         t = sc.tank
-        self.tank = np.array([1.0 if t.open_water else 0.0, t.x_min_m, t.x_max_m, t.y_min_m, t.y_max_m,
-                              t.floor_depth_m])  # fmt: skip
+        self.tank = np.array(
+            [1.0 if t.open_water else 0.0, t.x_min_m, t.x_max_m, t.y_min_m, t.y_max_m, t.floor_depth_m]
+        )
         rows = []
         floor = t.floor_depth_m
         for o in sc.objects:
@@ -135,9 +151,27 @@ class CompiledStep:
     def step(self, sim: Simulator, f_cmd: np.ndarray, current: np.ndarray, dt_s: float, n_sub: int) -> float:
         """Advance sim.x in place; the world's counters and events as the reference path keeps them."""
         self.ap[1] = sim.depth_ref_m
-        n_hits, moved = self.kernel(sim.x, f_cmd, current, dt_s, n_sub, self.prm, self.m_inv, self.b, self.lo,
-                                    self.hi, self.ap, self.bv_pinv, self.vert, self.obs, self.tank, self.in_contact,
-                                    self.hits, self.last_cmd, self.xdot)  # fmt: skip
+        n_hits, moved = self.kernel(
+            sim.x,
+            f_cmd,
+            current,
+            dt_s,
+            n_sub,
+            self.prm,
+            self.m_inv,
+            self.b,
+            self.lo,
+            self.hi,
+            self.ap,
+            self.bv_pinv,
+            self.vert,
+            self.obs,
+            self.tank,
+            self.in_contact,
+            self.hits,
+            self.last_cmd,
+            self.xdot,
+        )
         w = sim.world
         if n_hits:
             names = [self.names[int(k)] for k in self.hits[: min(n_hits, len(self.hits))]]

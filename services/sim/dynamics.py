@@ -247,7 +247,12 @@ class Dynamics:
         w, qx, qy, qz = q
         p, qq, r = nu[3:]
         dx[QUAT] = 0.5 * np.array(
-            [-qx * p - qy * qq - qz * r, w * p + qy * r - qz * qq, w * qq + qz * p - qx * r, w * r + qx * qq - qy * p]
+            [
+                -qx * p - qy * qq - qz * r,
+                w * p + qy * r - qz * qq,
+                w * qq + qz * p - qx * r,
+                w * r + qx * qq - qy * p,
+            ]
         )
         dx[7:10] = nu_r_dot[:3] - np.cross(nu[3:], vc_b)
         dx[10:13] = nu_r_dot[3:]
@@ -266,7 +271,9 @@ class Dynamics:
         k4 = self.deriv(x + h * k3, f_cmd, current_ned_mps)
         out = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         quat = out[QUAT]
-        quat /= math.sqrt(quat.dot(quat))  # what np.linalg.norm computes for a 1-D array, without its overhead
+        quat /= math.sqrt(
+            quat.dot(quat)
+        )  # what np.linalg.norm computes for a 1-D array, without its overhead
         if self.tau_thr_s > 0:
             # The lag cannot overshoot its (saturated) target, so forces stay within the T200 limits.
             out[N_RIGID:] = self.saturate(out[N_RIGID:])

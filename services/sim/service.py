@@ -61,9 +61,13 @@ STALLS = Counter("uvla_sim_stalls_total", "Lockstep waits longer than stall_time
 COLLISIONS = Counter("uvla_sim_collisions_total", "Contacts with an obstacle", ["obstacle"])
 CMD_REJECTED = Counter("uvla_sim_commands_rejected_total", "Thruster commands not applied", ["reason"])
 STALE = Counter("uvla_sim_stale_commands_total", "Times the watchdog zeroed the thrusters (real time)")
-CLIPPED = Counter("uvla_sim_commands_clipped_total", "Commands with a force outside the vehicle's thrust limits")
+CLIPPED = Counter(
+    "uvla_sim_commands_clipped_total", "Commands with a force outside the vehicle's thrust limits"
+)
 PERIODS = Counter("uvla_sim_periods_total", "Real-time control periods due (stepped or skipped)")
-LATE = Counter("uvla_sim_late_periods_total", "Real-time periods stepped over late_tolerance_s late, or skipped")
+LATE = Counter(
+    "uvla_sim_late_periods_total", "Real-time periods stepped over late_tolerance_s late, or skipped"
+)
 APPLIED_LAG = Histogram(
     "uvla_sim_applied_command_lag_steps",
     "Real time: steps between the state a command answered and the state it was applied to",
@@ -79,7 +83,9 @@ RTF = Gauge("uvla_sim_rtf", "Sim time / wall time over the last second")
 class SimConfig(ServiceConfig):
     scenario: str = "case_study"  # built-in name or path to a TOML file
     seed: int = -1  # -1: the scenario's seed
-    mode: Literal["realtime", "lockstep", "follow"] = "realtime"  # follow: the world follows a bridged vehicle (follow.py)
+    mode: Literal["realtime", "lockstep", "follow"] = (
+        "realtime"  # follow: the world follows a bridged vehicle (follow.py)
+    )
     vehicle: str = "bluerov2_heavy"  # built-in name or path to a vehicle TOML file
     period_s: float = 0.02  # control period: one NavState per period
     internal_dt_s: float = 0.005  # RK4 step (substeps per period = period_s / internal_dt_s)
@@ -90,7 +96,9 @@ class SimConfig(ServiceConfig):
     stall_timeout_s: float = 5.0  # lockstep: wall seconds of waiting reported as a stall
     stall_fail_s: float = 0.0  # lockstep: fail the episode after this long a stall (0: wait for ever)
     resend_s: float = 1.0  # lockstep: re-send the waiting NavState this often (wall s)
-    hold_timeout_s: float = 300.0  # a hold older than this (wall s) is dropped: a dead thinker cannot freeze time
+    hold_timeout_s: float = (
+        300.0  # a hold older than this (wall s) is dropped: a dead thinker cannot freeze time
+    )
     wait_for_camera: bool = False
     wait_for_sonar: bool = False  # lockstep: wait for the simulated sonar's pings (a sonar with a schedule)
     late_tolerance_s: float = 0.01  # real time: a period stepped later than this after it was due is late
@@ -114,7 +122,13 @@ class SimConfig(ServiceConfig):
             raise ConfigError("period_s: must be > 0")
         if not 0 < self.internal_dt_s <= min(0.01, self.period_s):
             raise ConfigError("internal_dt_s: must be in (0, min(0.01, period_s)]")
-        for name in ("staleness_timeout_s", "stall_timeout_s", "resend_s", "hold_timeout_s", "episode_period_s"):
+        for name in (
+            "staleness_timeout_s",
+            "stall_timeout_s",
+            "resend_s",
+            "hold_timeout_s",
+            "episode_period_s",
+        ):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name}: must be > 0")
         if not 0 < self.late_tolerance_s <= self.period_s:
@@ -200,7 +214,12 @@ class SimService:
         self.follower = Follower(self) if config.mode == "follow" else None
         log.info(
             "scenario loaded",
-            extra={"scenario": scenario.name, "seed": self.sim.seed, "mode": config.mode, "vehicle": vehicle.name},
+            extra={
+                "scenario": scenario.name,
+                "seed": self.sim.seed,
+                "mode": config.mode,
+                "vehicle": vehicle.name,
+            },
         )
 
     # --- inputs ----------------------------------------------------------------------------
@@ -214,7 +233,9 @@ class SimService:
         for cmd in self.cmds.drain():
             f = np.asarray(cmd.forces_n, dtype=float)
             if f.shape != (self.n,):
-                self._reject("wrong_length", f"{len(cmd.forces_n)} forces for {self.n} thrusters from {cmd.source!r}")
+                self._reject(
+                    "wrong_length", f"{len(cmd.forces_n)} forces for {self.n} thrusters from {cmd.source!r}"
+                )
                 continue
             if not np.all(np.isfinite(f)):
                 self._reject("not_finite", f"from {cmd.source!r}")
@@ -268,7 +289,9 @@ class SimService:
             self._reject("future_state_seq", f"state_seq {cmd.state_seq} while at step {k}")
         elif not answers_current_state(cmd.state_seq, k):
             # An answer to an old state (a controller working through a backlog): never applied.
-            self._reject("stale_state_seq", f"state_seq {cmd.state_seq} while at step {k} from {cmd.source!r}")
+            self._reject(
+                "stale_state_seq", f"state_seq {cmd.state_seq} while at step {k} from {cmd.source!r}"
+            )
         elif self.held_cmd is not None and cmd.state_seq < self.held_cmd[1]:
             CMD_REJECTED.labels("superseded").inc()
         else:
@@ -300,7 +323,8 @@ class SimService:
             if h.participant not in self.held:
                 HOLDS.labels(h.participant).inc()
                 log.info(
-                    "clock held", extra={"participant": h.participant, "reason": h.reason, "step": self.state.step}
+                    "clock held",
+                    extra={"participant": h.participant, "reason": h.reason, "step": self.state.step},
                 )
             self.held[h.participant] = (h.reason, now_ns)
             self.paused_sent = False  # every hold request gets its own pause ack, even when already held
@@ -319,7 +343,9 @@ class SimService:
             for p in self.sonar.drain():
                 if p.next_ping_ns == 0 and self.sonar_next_ns < 2**62:
                     # A sonar without a schedule (a real device): nothing to wait for.
-                    log.warning("sonar pings carry no schedule; not waiting for them", extra={"source": p.source})
+                    log.warning(
+                        "sonar pings carry no schedule; not waiting for them", extra={"source": p.source}
+                    )
                     self.sonar_next_ns = 2**62
                 elif p.state_seq <= self.state.step:
                     self.sonar_next_ns = max(self.sonar_next_ns, p.next_ping_ns)
@@ -365,7 +391,9 @@ class SimService:
 
     def _publish_clock_only(self, paused: bool) -> None:
         self.clock_pub.put(
-            SimClock(stamp_ns=self.sim.time_ns, step=self.state.step, mode=self.config.mode, paused=paused, rtf=0.0)
+            SimClock(
+                stamp_ns=self.sim.time_ns, step=self.state.step, mode=self.config.mode, paused=paused, rtf=0.0
+            )
         )
         PAUSED.set(1 if paused else 0)
 
@@ -377,7 +405,8 @@ class SimService:
         for hit in self.sim.last_hits:
             COLLISIONS.labels(hit).inc()
             log.warning(
-                "collision", extra={"obstacle": hit, "step": self.state.step, "total": self.sim.world.collisions}
+                "collision",
+                extra={"obstacle": hit, "step": self.state.step, "total": self.sim.world.collisions},
             )
         self._update_rtf(now_ns)
         self._publish_state(now_ns)
@@ -436,12 +465,24 @@ class SimService:
         if self.cmd_for_k is None or need_frame or need_ping:
             waited = now - self.wait_since_ns
             if waited >= _ns(cfg.stall_timeout_s) * (self.stalls_this_wait + 1):
-                what = "thruster_cmd" if self.cmd_for_k is None else "camera_frame" if need_frame else "sonar_ping"
+                what = (
+                    "thruster_cmd"
+                    if self.cmd_for_k is None
+                    else "camera_frame"
+                    if need_frame
+                    else "sonar_ping"
+                )
                 self.stalls_this_wait += 1
                 self.stalls += 1
                 STALLS.labels(what).inc()
-                log.warning("stall", extra={"step": k, "waiting_for": what, "waited_s": round(waited / 1e9, 2)})
-            if cfg.stall_fail_s > 0 and waited >= _ns(cfg.stall_fail_s) and self.sim.verdict.status == "running":
+                log.warning(
+                    "stall", extra={"step": k, "waiting_for": what, "waited_s": round(waited / 1e9, 2)}
+                )
+            if (
+                cfg.stall_fail_s > 0
+                and waited >= _ns(cfg.stall_fail_s)
+                and self.sim.verdict.status == "running"
+            ):
                 self.sim.fail(f"lockstep stalled at step {k} for {waited / 1e9:.1f} s")
                 self._publish_episode(force=True)
             if now - self.last_sent_ns >= _ns(cfg.resend_s):

@@ -52,11 +52,16 @@ class SimState:
     def nav_state(self, stamp_ns: int) -> NavState:
         """The state as the vehicle's navigation reports it on `nav/state`."""
         return NavState(
-            stamp_ns=stamp_ns, seq=self.step, position_ned_m=self.position_m, euler_rad=self.euler_rad,
-            velocity_body_mps=self.velocity_body_mps, angular_velocity_body_radps=self.angular_velocity_body_radps,
+            stamp_ns=stamp_ns,
+            seq=self.step,
+            position_ned_m=self.position_m,
+            euler_rad=self.euler_rad,
+            velocity_body_mps=self.velocity_body_mps,
+            angular_velocity_body_radps=self.angular_velocity_body_radps,
             acceleration_body_mps2=self.acceleration_body_mps2,
-            angular_acceleration_body_radps2=self.angular_acceleration_body_radps2, depth_m=self.position_m[2],
-        )  # fmt: skip
+            angular_acceleration_body_radps2=self.angular_acceleration_body_radps2,
+            depth_m=self.position_m[2],
+        )
 
 
 class Simulator:
@@ -100,7 +105,9 @@ class Simulator:
         self.x = self.dyn.initial_state(st.position_m, st.yaw_rad)
         self.depth_ref_m = float(st.position_m[2])
         w = scenario.water
-        self.current = GaussMarkovCurrent(w.current_mps, w.gauss_markov_sigma_mps, w.gauss_markov_tau_s, self.seed)
+        self.current = GaussMarkovCurrent(
+            w.current_mps, w.gauss_markov_sigma_mps, w.gauss_markov_tau_s, self.seed
+        )
         self.world = CollisionWorld(scenario, self.radius_m, self.half_height_m)
         self.judge = EpisodeJudge(scenario)
         self.step_index = 0
@@ -154,7 +161,8 @@ class Simulator:
     # --- stepping --------------------------------------------------------------------------
 
     def autopilot_forces(self, f_cmd: np.ndarray) -> np.ndarray:
-        """Vertical-thruster forces that make total heave force, roll and pitch moment what depth/attitude hold wants."""
+        """Vertical-thruster forces that make the total heave force, roll and pitch moment what
+        depth/attitude hold wants."""
         out = np.zeros(self.dyn.n)
         if self._bv_pinv is None:
             return out
@@ -162,7 +170,9 @@ class Simulator:
         roll, pitch, _ = quat_to_euler(self.x[QUAT])
         nu = self.x[NU]
         z_dot = float(rot[2] @ nu[:3])
-        fz_ned = KP_DEPTH_NPM * (self.depth_ref_m - self.x[2]) - KD_DEPTH_NSPM * z_dot - (self.dyn.W - self.dyn.Bu)
+        fz_ned = (
+            KP_DEPTH_NPM * (self.depth_ref_m - self.x[2]) - KD_DEPTH_NSPM * z_dot - (self.dyn.W - self.dyn.Bu)
+        )
         want = np.array(
             [
                 fz_ned / max(0.5, float(rot[2, 2])),

@@ -32,7 +32,9 @@ class GaussMarkovCurrent:
     stationary std is sigma at any step size. Seeded: same seed, same turbulence.
     """
 
-    def __init__(self, mean_mps: tuple[float, float, float], sigma_mps: float, tau_s: float, seed: int) -> None:
+    def __init__(
+        self, mean_mps: tuple[float, float, float], sigma_mps: float, tau_s: float, seed: int
+    ) -> None:
         self.mean = np.asarray(mean_mps, dtype=float)
         self.sigma = float(sigma_mps)
         self.tau_s = float(tau_s)
@@ -61,7 +63,9 @@ class Contact:
     depth_m: float
 
 
-def _closest_on_segment(x: float, y: float, a: tuple[float, float], b: tuple[float, float]) -> tuple[float, float]:
+def _closest_on_segment(
+    x: float, y: float, a: tuple[float, float], b: tuple[float, float]
+) -> tuple[float, float]:
     ax, ay = a
     dx, dy = b[0] - ax, b[1] - ay
     L2 = dx * dx + dy * dy

@@ -69,9 +69,13 @@ class ScanConfig:
         return math.radians(max(abs(self.start_deg), abs(self.stop_deg)))
 
     def settings(self) -> PingSettings:
-        s = PingSettings.for_range(self.range_m, number_of_samples=self.number_of_samples, gain=self.gain,
-                                   transmit_frequency_khz=self.transmit_frequency_khz,
-                                   c_mps=self.speed_of_sound_mps)  # fmt: skip
+        s = PingSettings.for_range(
+            self.range_m,
+            number_of_samples=self.number_of_samples,
+            gain=self.gain,
+            transmit_frequency_khz=self.transmit_frequency_khz,
+            c_mps=self.speed_of_sound_mps,
+        )
         if self.transmit_duration_us:
             s = dataclasses.replace(s, transmit_duration_us=self.transmit_duration_us)
             PingSettings(**dataclasses.asdict(s))  # validated

@@ -93,24 +93,40 @@ class Ping360Link:
         if msg is None:
             return None
         if msg.message_id == definitions.COMMON_NACK:
-            raise DeviceError("nack", f"{getattr(msg, 'nacked_id', '?')}: {str(getattr(msg, 'nack_message', ''))[:200]}")
+            raise DeviceError(
+                "nack", f"{getattr(msg, 'nacked_id', '?')}: {str(getattr(msg, 'nack_message', ''))[:200]}"
+            )
         try:
-            settings = PingSettings(gain=msg.gain_setting, transmit_duration_us=msg.transmit_duration,
-                                    sample_period_ticks=msg.sample_period, transmit_frequency_khz=msg.transmit_frequency,
-                                    number_of_samples=msg.number_of_samples)  # fmt: skip
+            settings = PingSettings(
+                gain=msg.gain_setting,
+                transmit_duration_us=msg.transmit_duration,
+                sample_period_ticks=msg.sample_period,
+                transmit_frequency_khz=msg.transmit_frequency,
+                number_of_samples=msg.number_of_samples,
+            )
         except Ping360Error as e:
             raise DeviceError("bad_reply", f"settings out of range: {e}") from None
         data = bytes(msg.data)
         if len(data) != msg.number_of_samples:
-            raise DeviceError("bad_reply", f"{len(data)} samples for number_of_samples {msg.number_of_samples}")
+            raise DeviceError(
+                "bad_reply", f"{len(data)} samples for number_of_samples {msg.number_of_samples}"
+            )
         return DevicePing(angle_grad=int(msg.angle) % 400, settings=settings, data=data)
 
     def ping(self, angle_grad: int, s: PingSettings) -> DevicePing | None:
         """Move to `angle_grad`, transmit, wait for device_data (None on a timeout)."""
         try:
-            self._device().control_transducer(PING360_MODE, s.gain, angle_grad, s.transmit_duration_us,
-                                              s.sample_period_ticks, s.transmit_frequency_khz, s.number_of_samples,
-                                              1, 0)  # fmt: skip
+            self._device().control_transducer(
+                PING360_MODE,
+                s.gain,
+                angle_grad,
+                s.transmit_duration_us,
+                s.sample_period_ticks,
+                s.transmit_frequency_khz,
+                s.number_of_samples,
+                1,
+                0,
+            )
         except OSError as e:
             raise DeviceError("io", str(e)[:300]) from None
         return self._reply([definitions.PING360_DEVICE_DATA])
@@ -118,9 +134,18 @@ class Ping360Link:
     def start_auto(self, pattern: ScanPattern, s: PingSettings, delay_ms: int = 0) -> None:
         """auto_transmit: the head scans start..stop by itself and streams auto_device_data."""
         try:
-            self._device().control_auto_transmit(PING360_MODE, s.gain, s.transmit_duration_us, s.sample_period_ticks,
-                                                 s.transmit_frequency_khz, s.number_of_samples, pattern.start_grad,
-                                                 pattern.stop_grad, pattern.step_grad, delay_ms)  # fmt: skip
+            self._device().control_auto_transmit(
+                PING360_MODE,
+                s.gain,
+                s.transmit_duration_us,
+                s.sample_period_ticks,
+                s.transmit_frequency_khz,
+                s.number_of_samples,
+                pattern.start_grad,
+                pattern.stop_grad,
+                pattern.step_grad,
+                delay_ms,
+            )
         except OSError as e:
             raise DeviceError("io", str(e)[:300]) from None
 

@@ -35,21 +35,44 @@ class Scan:
 
     @property
     def duration_ns(self) -> int:
-        return int(round(ping_duration_s(self.settings, self.pattern.step_grad, self.speed_of_sound_mps) * 1e9))
+        return int(
+            round(ping_duration_s(self.settings, self.pattern.step_grad, self.speed_of_sound_mps) * 1e9)
+        )
 
-    def message(self, *, seq: int, angle_grad: int, data: bytes, stamp_ns: int, nav: NavState | None,
-                settings: PingSettings | None = None, next_ping_ns: int = 0, source: str = "") -> SonarPing:  # fmt: skip
+    def message(
+        self,
+        *,
+        seq: int,
+        angle_grad: int,
+        data: bytes,
+        stamp_ns: int,
+        nav: NavState | None,
+        settings: PingSettings | None = None,
+        next_ping_ns: int = 0,
+        source: str = "",
+    ) -> SonarPing:
         s = settings or self.settings
         return SonarPing(
-            stamp_ns=stamp_ns, seq=seq, state_seq=nav.seq if nav is not None else -1, angle_grad=angle_grad,
-            bearing_rad=self.mount.bearing_rad(angle_grad), step_grad=self.pattern.step_grad, gain=s.gain,
-            transmit_duration_us=s.transmit_duration_us, sample_period_ticks=s.sample_period_ticks,
-            transmit_frequency_khz=s.transmit_frequency_khz, range_m=s.bin_m(self.speed_of_sound_mps) * len(data),
-            speed_of_sound_mps=self.speed_of_sound_mps, data=data, pose_valid=nav is not None,
+            stamp_ns=stamp_ns,
+            seq=seq,
+            state_seq=nav.seq if nav is not None else -1,
+            angle_grad=angle_grad,
+            bearing_rad=self.mount.bearing_rad(angle_grad),
+            step_grad=self.pattern.step_grad,
+            gain=s.gain,
+            transmit_duration_us=s.transmit_duration_us,
+            sample_period_ticks=s.sample_period_ticks,
+            transmit_frequency_khz=s.transmit_frequency_khz,
+            range_m=s.bin_m(self.speed_of_sound_mps) * len(data),
+            speed_of_sound_mps=self.speed_of_sound_mps,
+            data=data,
+            pose_valid=nav is not None,
             position_ned_m=nav.position_ned_m if nav is not None else (0.0, 0.0, 0.0),
-            yaw_rad=nav.euler_rad[2] if nav is not None else 0.0, head_frd_m=self.mount.position_frd_m,
-            next_ping_ns=next_ping_ns, source=source[:256],
-        )  # fmt: skip
+            yaw_rad=nav.euler_rad[2] if nav is not None else 0.0,
+            head_frd_m=self.mount.position_frd_m,
+            next_ping_ns=next_ping_ns,
+            source=source[:256],
+        )
 
 
 class SimulatedSonar:
@@ -95,18 +118,38 @@ class SimulatedSonar:
     def _ping(self, index: int, nav: NavState) -> SonarPing:
         scan = self.scan
         angle = scan.pattern.angle(index)
-        data = self.scene.ping(nav.position_ned_m, nav.euler_rad, scan.mount.bearing_rad(angle), scan.settings,
-                               seed=self.seed, index=index, mount_frd_m=scan.mount.position_frd_m,
-                               turbidity_ntu=self.turbidity_ntu)  # fmt: skip
-        return scan.message(seq=index, angle_grad=angle, data=data.tobytes(), stamp_ns=nav.stamp_ns, nav=nav,
-                            next_ping_ns=self.due_ns(index + 1), source=self.source)  # fmt: skip
+        data = self.scene.ping(
+            nav.position_ned_m,
+            nav.euler_rad,
+            scan.mount.bearing_rad(angle),
+            scan.settings,
+            seed=self.seed,
+            index=index,
+            mount_frd_m=scan.mount.position_frd_m,
+            turbidity_ntu=self.turbidity_ntu,
+        )
+        return scan.message(
+            seq=index,
+            angle_grad=angle,
+            data=data.tobytes(),
+            stamp_ns=nav.stamp_ns,
+            nav=nav,
+            next_ping_ns=self.due_ns(index + 1),
+            source=self.source,
+        )
 
 
 class FanPublisher:
     """Pings in, a `SonarImage` out every `every_pings` pings (the picture at the newest ping)."""
 
-    def __init__(self, geometry: FanGeometry, every_pings: int, max_age_s: float, jpeg_quality: int,
-                 schedule_ns: int = 0) -> None:  # fmt: skip
+    def __init__(
+        self,
+        geometry: FanGeometry,
+        every_pings: int,
+        max_age_s: float,
+        jpeg_quality: int,
+        schedule_ns: int = 0,
+    ) -> None:
         self.geometry = geometry
         self.acc = FanAccumulator(geometry, max_age_s=max_age_s)
         self.every = every_pings
@@ -127,11 +170,20 @@ class FanPublisher:
             # The ping that completes the next picture is every - 1 pings after the next one.
             next_ns = ping.next_ping_ns + (self.every - 1) * self.schedule_ns
         msg = SonarImage(
-            stamp_ns=ping.stamp_ns, seq=self.seq, ping_seq=ping.seq, state_seq=ping.state_seq,
-            width=img.shape[1], height=img.shape[0], encoding="jpeg", data=encode_image(img, "jpeg", self.quality),
-            range_m=self.geometry.range_m, half_sector_rad=min(self.geometry.half_sector_rad, 3.2),
-            yaw_rad=math.remainder(yaw, 2 * math.pi), pings=self.acc.pings, next_image_ns=next_ns,
+            stamp_ns=ping.stamp_ns,
+            seq=self.seq,
+            ping_seq=ping.seq,
+            state_seq=ping.state_seq,
+            width=img.shape[1],
+            height=img.shape[0],
+            encoding="jpeg",
+            data=encode_image(img, "jpeg", self.quality),
+            range_m=self.geometry.range_m,
+            half_sector_rad=min(self.geometry.half_sector_rad, 3.2),
+            yaw_rad=math.remainder(yaw, 2 * math.pi),
+            pings=self.acc.pings,
+            next_image_ns=next_ns,
             description=self.description,
-        )  # fmt: skip
+        )
         self.seq += 1
         return msg

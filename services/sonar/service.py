@@ -40,7 +40,9 @@ log = logging.getLogger("uvla.sonar")
 PINGS = Counter("uvla_sonar_pings_total", "Pings published", ["source"])
 IMAGES = Counter("uvla_sonar_images_total", "Fan images published")
 TIMEOUTS = Counter("uvla_sonar_device_timeouts_total", "Pings the device did not answer in time")
-DEVICE_ERRORS = Counter("uvla_sonar_device_errors_total", "Device refusals, bad replies and failed opens", ["kind"])
+DEVICE_ERRORS = Counter(
+    "uvla_sonar_device_errors_total", "Device refusals, bad replies and failed opens", ["kind"]
+)
 DEVICE_ERROR_KINDS = ("open", "no_answer", "nack", "bad_reply", "io", "closed")
 PING_SECONDS = Histogram(
     "uvla_sonar_ping_seconds",
@@ -62,15 +64,21 @@ class SonarService:
         self.navs = bus.subscribe(keys.NAV_STATE)
         self.ping_pub = bus.publisher(keys.SONAR_PING)
         self.image_pub = bus.publisher(keys.SONAR_IMAGE)
-        geometry = FanGeometry(range_m=sc.range_m, half_sector_rad=sc.half_sector_rad, width_px=config.image.width_px)
+        geometry = FanGeometry(
+            range_m=sc.range_m, half_sector_rad=sc.half_sector_rad, width_px=config.image.width_px
+        )
         im = config.image
         self.sim: SimulatedSonar | None = None
         self.link: Ping360Link | None = None
         if self.kind == "sim":
             scenario = load_scenario(config.scenario)
             seed = scenario.seed if config.seed < 0 else config.seed
-            self.sim = SimulatedSonar(SonarScene(scenario, config.physics), self.scan, seed, config.turbidity_ntu)
-            self.fan = FanPublisher(geometry, im.every_pings, im.max_age_s, im.jpeg_quality, self.scan.duration_ns)
+            self.sim = SimulatedSonar(
+                SonarScene(scenario, config.physics), self.scan, seed, config.turbidity_ntu
+            )
+            self.fan = FanPublisher(
+                geometry, im.every_pings, im.max_age_s, im.jpeg_quality, self.scan.duration_ns
+            )
         else:
             self.link = Ping360Link(self.kind, where, arg, config.device.reply_timeout_s)
             self.fan = FanPublisher(geometry, im.every_pings, im.max_age_s, im.jpeg_quality)
@@ -82,12 +90,22 @@ class SonarService:
         self._seq = 0
         self._timeouts = 0
         self._auto = False
-        for kind in DEVICE_ERROR_KINDS:  # every series exists from the start (at 0): dashboards and alerts see them
+        for (
+            kind
+        ) in DEVICE_ERROR_KINDS:  # every series exists from the start (at 0): dashboards and alerts see them
             DEVICE_ERRORS.labels(kind)
         PINGS.labels(self.kind)
-        log.info("sonar ready", extra={"source": config.source, "range_m": sc.range_m, "step_grad": sc.step_grad,
-                                       "sector_deg": [sc.start_deg, sc.stop_deg], "ping_s": self.scan.duration_ns / 1e9,
-                                       "samples": self.scan.settings.number_of_samples})  # fmt: skip
+        log.info(
+            "sonar ready",
+            extra={
+                "source": config.source,
+                "range_m": sc.range_m,
+                "step_grad": sc.step_grad,
+                "sector_deg": [sc.start_deg, sc.stop_deg],
+                "ping_s": self.scan.duration_ns / 1e9,
+                "samples": self.scan.settings.number_of_samples,
+            },
+        )
 
     # --- publishing ------------------------------------------------------------------------------
 
@@ -158,24 +176,39 @@ class SonarService:
         angle = self.scan.pattern.angle(self._seq)
         t0 = time.perf_counter()
         try:
-            reply: DevicePing | None = self.link.next_auto() if self._auto else self.link.ping(angle, self.scan.settings)
+            reply: DevicePing | None = (
+                self.link.next_auto() if self._auto else self.link.ping(angle, self.scan.settings)
+            )
         except DeviceError as e:
             DEVICE_ERRORS.labels(e.kind).inc()
-            self._timeouts += 1  # a refusal or an I/O error counts towards reopening the link, as silence does
+            self._timeouts += (
+                1  # a refusal or an I/O error counts towards reopening the link, as silence does
+            )
             if self._timeouts == 1 or self._timeouts % 10 == 0:
-                log.warning("sonar device error", extra={"error": str(e), "angle_grad": angle, "errors": self._timeouts})
+                log.warning(
+                    "sonar device error",
+                    extra={"error": str(e), "angle_grad": angle, "errors": self._timeouts},
+                )
             return None
         if reply is None:
             self._timeouts += 1
             TIMEOUTS.inc()
             if self._timeouts == 1 or self._timeouts % 10 == 0:
-                log.warning("sonar device did not answer", extra={"angle_grad": angle, "timeouts": self._timeouts})
+                log.warning(
+                    "sonar device did not answer", extra={"angle_grad": angle, "timeouts": self._timeouts}
+                )
             return None
         PING_SECONDS.observe(time.perf_counter() - t0)
         self._timeouts = 0
-        ping = self.scan.message(seq=self._seq, angle_grad=reply.angle_grad, data=reply.data,
-                                 stamp_ns=self.clock.now_ns(), nav=self.navs.last() or nav, settings=reply.settings,
-                                 source=self.link.name)  # fmt: skip
+        ping = self.scan.message(
+            seq=self._seq,
+            angle_grad=reply.angle_grad,
+            data=reply.data,
+            stamp_ns=self.clock.now_ns(),
+            nav=self.navs.last() or nav,
+            settings=reply.settings,
+            source=self.link.name,
+        )
         self._seq += 1
         self._publish(ping)
         return ping
@@ -195,7 +228,9 @@ class SonarService:
         while not stop.is_set():
             self.device_step()
             if self._timeouts >= self.config.device.reconnect_after:
-                log.warning("reopening the sonar device", extra={"device": self.link.name, "timeouts": self._timeouts})
+                log.warning(
+                    "reopening the sonar device", extra={"device": self.link.name, "timeouts": self._timeouts}
+                )
                 self.link.close()
                 self._auto = False
                 if not self._open(stop):

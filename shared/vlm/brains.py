@@ -29,8 +29,12 @@ from shared.vlm.replies import (
 
 log = logging.getLogger("uvla.vlm.brains")
 
-BAD_REPLIES = Counter("uvla_vlm_bad_replies_total", "Model replies that did not parse or validate", ["role", "kind"])
-REPAIRS = Counter("uvla_vlm_repair_retries_total", "Second calls made with the validation error fed back", ["role"])
+BAD_REPLIES = Counter(
+    "uvla_vlm_bad_replies_total", "Model replies that did not parse or validate", ["role", "kind"]
+)
+REPAIRS = Counter(
+    "uvla_vlm_repair_retries_total", "Second calls made with the validation error fed back", ["role"]
+)
 
 R = TypeVar("R")
 _REPLY_ECHO_MAX = 1500
@@ -104,8 +108,10 @@ def images_text(sonar_note: str) -> str:
     """What the attached images are: the camera alone, or the camera and the sonar fan (its geometry)."""
     if not sonar_note:
         return CAMERA_ONLY
-    return ("The first attached image is the current forward camera view; the second is the "
-            f"{one_line(sonar_note, _FIELD_MAX)}.")  # fmt: skip
+    return (
+        "The first attached image is the current forward camera view; the second is the "
+        f"{one_line(sonar_note, _FIELD_MAX)}."
+    )
 
 
 def _history_text(history: Sequence[str]) -> str:
@@ -152,8 +158,9 @@ class Executor:
         state = one_line(state_text, _FIELD_MAX) or "(unknown)"
         mission_q = quoted(mission_text(mission))
         if self.mode == "sbm":
-            return self.user_template.render(mission=mission_q, history=_history_text(history), state=state, last=last,
-                                             images=images)  # fmt: skip
+            return self.user_template.render(
+                mission=mission_q, history=_history_text(history), state=state, last=last, images=images
+            )
         task = sub_task or SubTask(instruction=mission, done_when="the mission is accomplished")
         return self.user_template.render(
             mission=mission_q,
@@ -191,14 +198,26 @@ class Executor:
             self._mission = mission
             self._last = ""
         with_sonar = bool(sonar_jpeg and image_jpeg)
-        user = self.user_prompt(mission, sub_task, sub_task_index, plan, history, state_text,
-                                sonar_note=(sonar_note or "sonar fan") if with_sonar else "")  # fmt: skip
+        user = self.user_prompt(
+            mission,
+            sub_task,
+            sub_task_index,
+            plan,
+            history,
+            state_text,
+            sonar_note=(sonar_note or "sonar fan") if with_sonar else "",
+        )
         images = (image_jpeg, sonar_jpeg) if with_sonar else (image_jpeg,) if image_jpeg else ()
         try:
             reply, result = _ask(
-                self.client, f"executor_{self.mode}", self.system_template.render(), user, images,
-                DECISION_SCHEMA, parse_decision,
-            )  # fmt: skip
+                self.client,
+                f"executor_{self.mode}",
+                self.system_template.render(),
+                user,
+                images,
+                DECISION_SCHEMA,
+                parse_decision,
+            )
         except (BadReply, VlmError):
             # The caller holds the vehicle: the model's memory must say so, not repeat the last motion.
             if self._last:
@@ -232,7 +251,9 @@ class Planner:
             snapshot_note=note,
         )
         images = (snapshot_jpeg,) if snapshot_jpeg else ()
-        reply, result = _ask(self.client, "planner", self.system_template.render(), user, images, PLAN_SCHEMA, parse_plan)
+        reply, result = _ask(
+            self.client, "planner", self.system_template.render(), user, images, PLAN_SCHEMA, parse_plan
+        )
         if not reply.reasoning and result.reasoning:
             # Streaming models (QVQ-Max) send the chain-of-thought apart from the answer.
             reply = dataclasses.replace(reply, reasoning=result.reasoning[-4096:])

@@ -46,8 +46,9 @@ _DETAIL_MAX = 300
 class VlmError(Exception):
     """A chat call failed: kind is timeout | http | connect | bad_reply | stream."""
 
-    def __init__(self, kind: ErrorKind, detail: str, *, status: int = 0, retryable: bool = False,
-                 endpoint: str = "") -> None:  # fmt: skip
+    def __init__(
+        self, kind: ErrorKind, detail: str, *, status: int = 0, retryable: bool = False, endpoint: str = ""
+    ) -> None:
         super().__init__(f"{kind}: {detail}")
         self.kind: ErrorKind = kind
         self.detail = detail
@@ -158,7 +159,12 @@ class VlmClient:
         if images:
             parts: list[dict[str, Any]] = [{"type": "text", "text": user}]
             for img in images:
-                parts.append({"type": "image_url", "image_url": {"url": prepare_image(img, self.cfg.image_max_side_px)}})
+                parts.append(
+                    {
+                        "type": "image_url",
+                        "image_url": {"url": prepare_image(img, self.cfg.image_max_side_px)},
+                    }
+                )
             user_content: Any = parts
         else:
             user_content = user
@@ -193,8 +199,10 @@ class VlmClient:
             except VlmError as e:
                 if e.kind == "http" and e.status in (400, 422):
                     low = e.detail.lower()
-                    if use_schema and self.cfg.structured_output == "auto" and (
-                        "response_format" in low or "json_schema" in low or "structured" in low
+                    if (
+                        use_schema
+                        and self.cfg.structured_output == "auto"
+                        and ("response_format" in low or "json_schema" in low or "structured" in low)
                     ):
                         self._structured = False
                         log.warning("server rejects response_format; continuing without structured output")
@@ -242,7 +250,9 @@ class VlmClient:
             self._check_status(r, read=False)
             return self._read_plain(r)
         except httpx.TimeoutException as e:
-            raise VlmError("timeout", self._clean(f"{type(e).__name__} after {self.cfg.timeout_s} s"), retryable=True) from None
+            raise VlmError(
+                "timeout", self._clean(f"{type(e).__name__} after {self.cfg.timeout_s} s"), retryable=True
+            ) from None
         except httpx.ConnectError as e:
             raise VlmError("connect", self._clean(f"{self.cfg.base_url}: {e}"), retryable=True) from None
         except (httpx.RemoteProtocolError, httpx.ReadError) as e:
@@ -256,7 +266,10 @@ class VlmClient:
             r.read()
         status = r.status_code
         raise VlmError(
-            "http", self._clean(f"HTTP {status}: {r.text}"), status=status, retryable=status == 429 or status >= 500
+            "http",
+            self._clean(f"HTTP {status}: {r.text}"),
+            status=status,
+            retryable=status == 429 or status >= 500,
         )
 
     @staticmethod
@@ -301,7 +314,9 @@ class VlmClient:
             if not isinstance(chunk, dict):
                 raise VlmError("stream", "event is not an object", retryable=True)
             if "error" in chunk:
-                raise VlmError("stream", self._clean(f"server error in stream: {chunk['error']}"), retryable=True)
+                raise VlmError(
+                    "stream", self._clean(f"server error in stream: {chunk['error']}"), retryable=True
+                )
             model = str(chunk.get("model") or model)
             if chunk.get("usage"):
                 usage = chunk["usage"]

@@ -103,12 +103,27 @@ _PLAN_VALIDATOR = jsonschema.Draft202012Validator(PLAN_SCHEMA)
 
 # Synonyms that name exactly one enum value (left/right are yaw rotations).
 _DIRECTION_ALIASES = {
-    "turn left": "left", "turn_left": "left", "rotate left": "left", "yaw left": "left",
-    "turn right": "right", "turn_right": "right", "rotate right": "right", "yaw right": "right",
-    "forwards": "forward", "ahead": "forward", "move forward": "forward", "go forward": "forward",
-    "back": "backward", "backwards": "backward", "reverse": "backward", "move backward": "backward",
-    "stop": "hold", "stay": "hold", "wait": "hold", "hover": "hold",
-}  # fmt: skip
+    "turn left": "left",
+    "turn_left": "left",
+    "rotate left": "left",
+    "yaw left": "left",
+    "turn right": "right",
+    "turn_right": "right",
+    "rotate right": "right",
+    "yaw right": "right",
+    "forwards": "forward",
+    "ahead": "forward",
+    "move forward": "forward",
+    "go forward": "forward",
+    "back": "backward",
+    "backwards": "backward",
+    "reverse": "backward",
+    "move backward": "backward",
+    "stop": "hold",
+    "stay": "hold",
+    "wait": "hold",
+    "hover": "hold",
+}
 _VELOCITY_ALIASES = {"slow": "low", "fast": "high", "mid": "medium", "moderate": "medium", "normal": "medium"}
 _BOOL_WORDS = {"true": True, "false": False, "yes": True, "no": False}
 _INSTR_MAX = 1024
@@ -260,7 +275,9 @@ def _load(span: str) -> Any:
         return json.loads(span)
     except ValueError:
         pass
-    fixed = _TRAILING_COMMA.sub(r"\1", _map_bare_words(span, {"True": "true", "False": "false", "None": "null"}))
+    fixed = _TRAILING_COMMA.sub(
+        r"\1", _map_bare_words(span, {"True": "true", "False": "false", "None": "null"})
+    )
     try:
         return json.loads(fixed)
     except ValueError:
@@ -281,7 +298,9 @@ def _extract(text: str) -> list[Any]:
     spans = _candidates(text)
     if not spans:
         if "{" in text:
-            raise BadReply("invalid_json", "a JSON object starts but never closes (unbalanced braces or quotes)")
+            raise BadReply(
+                "invalid_json", "a JSON object starts but never closes (unbalanced braces or quotes)"
+            )
         raise BadReply("no_json", "no JSON object in the reply")
     values: list[Any] = []
     errors: list[str] = []
@@ -294,7 +313,9 @@ def _extract(text: str) -> list[Any]:
         if isinstance(v, dict):
             values.append(v)
     if not values:
-        raise BadReply("invalid_json", f"the JSON object does not parse ({errors[0] if errors else 'not an object'})")
+        raise BadReply(
+            "invalid_json", f"the JSON object does not parse ({errors[0] if errors else 'not an object'})"
+        )
     return values
 
 
@@ -440,7 +461,9 @@ def parse_plan(text: str) -> PlanReply:
     obj = _pick(_extract(text), _normalise_plan, _PLAN_VALIDATOR)
     refusal = str(obj.get("refusal", "")).strip()[:MAX_TEXT]
     subs = tuple(
-        SubTask(instruction=s["instruction"].strip()[:_INSTR_MAX], done_when=s["done_when"].strip()[:_INSTR_MAX])
+        SubTask(
+            instruction=s["instruction"].strip()[:_INSTR_MAX], done_when=s["done_when"].strip()[:_INSTR_MAX]
+        )
         for s in obj["sub_tasks"]
     )
     if any(not s.instruction for s in subs):
@@ -450,5 +473,9 @@ def parse_plan(text: str) -> PlanReply:
     if subs and refusal:
         raise BadReply("schema", "a plan with sub_tasks must not also carry a refusal")
     specs = tuple(_spec_from_json(i, s) for i, s in enumerate(obj["sub_tasks"]))
-    return PlanReply(reasoning=obj["reasoning"].strip()[:MAX_TEXT], sub_tasks=subs, refusal=refusal,
-                     specs=specs if any(x is not None for x in specs) else ())  # fmt: skip
+    return PlanReply(
+        reasoning=obj["reasoning"].strip()[:MAX_TEXT],
+        sub_tasks=subs,
+        refusal=refusal,
+        specs=specs if any(x is not None for x in specs) else (),
+    )

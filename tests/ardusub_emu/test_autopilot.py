@@ -33,7 +33,9 @@ def manual(x: int = 0, y: int = 0, z: int = 500, r: int = 0) -> Any:
 
 
 def arm(e: ArduSubEmulator, mode: str = "ALT_HOLD", t: int = 0) -> None:
-    e.handle(cmd(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ardusub.MODES[mode]), t)
+    e.handle(
+        cmd(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ardusub.MODES[mode]), t
+    )
     assert acks(e.handle(cmd(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1), t)) == [
         (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_RESULT_ACCEPTED)
     ]
@@ -63,9 +65,15 @@ def test_failsafe_reports_critical_and_refuses_arming() -> None:
 def test_modes_needing_a_position_are_refused_without_one_and_unknown_modes_fail() -> None:
     e = emu(position_source=False)
     flag = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-    assert acks(e.handle(cmd(mavlink.MAV_CMD_DO_SET_MODE, flag, ardusub.MODES["GUIDED"]), 0))[0][1] == mavlink.MAV_RESULT_FAILED
+    assert (
+        acks(e.handle(cmd(mavlink.MAV_CMD_DO_SET_MODE, flag, ardusub.MODES["GUIDED"]), 0))[0][1]
+        == mavlink.MAV_RESULT_FAILED
+    )
     assert acks(e.handle(cmd(mavlink.MAV_CMD_DO_SET_MODE, flag, 42), 0))[0][1] == mavlink.MAV_RESULT_FAILED
-    assert acks(e.handle(cmd(mavlink.MAV_CMD_DO_SET_MODE, flag, ardusub.MODES["ALT_HOLD"]), 0))[0][1] == mavlink.MAV_RESULT_ACCEPTED
+    assert (
+        acks(e.handle(cmd(mavlink.MAV_CMD_DO_SET_MODE, flag, ardusub.MODES["ALT_HOLD"]), 0))[0][1]
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
     assert e.heartbeat().custom_mode == ardusub.MODES["ALT_HOLD"]
     assert acks(e.handle(cmd(12345), 0))[0][1] == mavlink.MAV_RESULT_UNSUPPORTED
 

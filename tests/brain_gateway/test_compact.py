@@ -69,7 +69,9 @@ def embedded(**kw: object) -> tuple[BrainGateway, MemoryBus]:
 
 def scripted(url: str, **kw: object) -> tuple[BrainGateway, MemoryBus]:
     bus = MemoryBus()
-    cfg = BrainGatewayConfig(vlm=VlmConfig(base_url=url, retries=0, timeout_s=5.0, connect_timeout_s=1.0), **kw)  # type: ignore[arg-type]
+    cfg = BrainGatewayConfig(
+        vlm=VlmConfig(base_url=url, retries=0, timeout_s=5.0, connect_timeout_s=1.0), **kw
+    )  # type: ignore[arg-type]
     gw = BrainGateway(cfg, bus, WallClock())
     _made.append((gw, None))
     return gw, bus
@@ -93,7 +95,9 @@ def test_a_narrow_link_gets_the_compact_plan_and_the_prose_stays_on_shore() -> N
     bus.publish(keys.SHORE_PLAN_REQUEST, PlanRequest(request_id=1, mission=CASE))
     gw.poll()
     (full,) = bus.sent_on(keys.SHORE_PLAN)
-    assert full.reasoning and [s.instruction for s in full.sub_tasks] == [s.instruction for s in record.sub_tasks]
+    assert full.reasoning and [s.instruction for s in full.sub_tasks] == [
+        s.instruction for s in record.sub_tasks
+    ]
 
 
 def test_compact_requests_name_the_mission_by_digest_once_the_shore_has_its_text() -> None:
@@ -106,21 +110,31 @@ def test_compact_requests_name_the_mission_by_digest_once_the_shore_has_its_text
     assert bus.sent_on(keys.SHORE_PLAN_COMPACT)[-1].status == "unknown_mission"
     assert count(NOT_SENT, "unknown_mission") - before == 1
     # A text that does not match its digest (a corrupted frame) is not taken either.
-    bus.publish(keys.SHORE_PLAN_REQUEST_COMPACT, PlanRequestCompact(request_id=2, mission_digest=digest, mission="go"))
+    bus.publish(
+        keys.SHORE_PLAN_REQUEST_COMPACT, PlanRequestCompact(request_id=2, mission_digest=digest, mission="go")
+    )
     gw.poll()
     assert bus.sent_on(keys.SHORE_PLAN_COMPACT)[-1].status == "unknown_mission"
-    bus.publish(keys.SHORE_PLAN_REQUEST_COMPACT, PlanRequestCompact(request_id=3, mission_digest=digest, mission=CASE))
+    bus.publish(
+        keys.SHORE_PLAN_REQUEST_COMPACT, PlanRequestCompact(request_id=3, mission_digest=digest, mission=CASE)
+    )
     gw.poll()
     assert bus.sent_on(keys.SHORE_PLAN_COMPACT)[-1].status == "ok"
-    bus.publish(keys.SHORE_PLAN_REQUEST_COMPACT, PlanRequestCompact(request_id=4, mission_digest=digest,
-                                                                    reason="sub_task_budget", steps=12, sub_tasks_done=1))  # fmt: skip
+    bus.publish(
+        keys.SHORE_PLAN_REQUEST_COMPACT,
+        PlanRequestCompact(
+            request_id=4, mission_digest=digest, reason="sub_task_budget", steps=12, sub_tasks_done=1
+        ),
+    )
     gw.poll()
     again = bus.sent_on(keys.SHORE_PLAN_COMPACT)[-1]
     assert again.status == "ok" and again.request_id == 4 and len(again.sub_tasks) == 3
     # An operator's mission sent from shore is known here too.
     bus.publish(keys.SHORE_MISSION, Mission(mission_id=2, text="Go to the orange buoy."))
-    bus.publish(keys.SHORE_PLAN_REQUEST_COMPACT,
-                PlanRequestCompact(request_id=5, mission_digest=mission_digest("Go to the orange buoy.")))  # fmt: skip
+    bus.publish(
+        keys.SHORE_PLAN_REQUEST_COMPACT,
+        PlanRequestCompact(request_id=5, mission_digest=mission_digest("Go to the orange buoy.")),
+    )
     gw.poll()
     buoy = bus.sent_on(keys.SHORE_PLAN_COMPACT)[-1]
     assert buoy.status == "ok" and buoy.sub_tasks[-1].target.kind == "buoy"
@@ -146,7 +160,11 @@ def test_a_prose_only_planner_cannot_go_compact_and_says_so() -> None:
         bus.publish(keys.SHORE_PLAN_REQUEST, PlanRequest(request_id=1, mission=CASE))
         gw.poll()
         (p,) = bus.sent_on(keys.SHORE_PLAN)
-        assert p.ok and p.reasoning == "" and [s.instruction for s in p.sub_tasks][0] == "turn left to the far pillar"
+        assert (
+            p.ok
+            and p.reasoning == ""
+            and [s.instruction for s in p.sub_tasks][0] == "turn left to the far pillar"
+        )
         assert count(NOT_SENT, "no_compact_form") - before == 1
         bus.publish(keys.SHORE_LINK_STATE, link_state("acoustic_m64"))  # 64 bit/s: not in 30 s
         bus.publish(keys.SHORE_PLAN_REQUEST, PlanRequest(request_id=2, mission=CASE))
@@ -156,10 +174,20 @@ def test_a_prose_only_planner_cannot_go_compact_and_says_so() -> None:
 
 
 FAR = TargetRef(kind="pillar", rank="farthest")
-PLAN = Plan(stamp_ns=1, request_id=7, mission=CASE, reasoning="think " * 100,
-            sub_tasks=(SubTask(instruction="find it", done_when="seen"), SubTask(instruction="go", done_when="there")))  # fmt: skip
-SPECS = (SubTaskSpec(action="find", target=FAR, done="in_view"),
-         SubTaskSpec(action="approach", target=FAR, done="close", distance_cm=80))  # fmt: skip
+PLAN = Plan(
+    stamp_ns=1,
+    request_id=7,
+    mission=CASE,
+    reasoning="think " * 100,
+    sub_tasks=(
+        SubTask(instruction="find it", done_when="seen"),
+        SubTask(instruction="go", done_when="there"),
+    ),
+)
+SPECS = (
+    SubTaskSpec(action="find", target=FAR, done="in_view"),
+    SubTaskSpec(action="approach", target=FAR, done="close", distance_cm=80),
+)
 
 
 def test_choose_form() -> None:
@@ -167,8 +195,14 @@ def test_choose_form() -> None:
     wide = logic.choose_form(PLAN, SPECS, link_state("tether"), **kw)  # type: ignore[arg-type]
     assert wide.form == "full" and wide.message == PLAN and wide.reason == "" and wide.delivery_s < 0.01
     narrow = logic.choose_form(PLAN, SPECS, link_state("acoustic_fsk80"), **kw)  # type: ignore[arg-type]
-    assert isinstance(narrow.message, PlanCompact) and narrow.message.sub_tasks == SPECS and narrow.reason == "narrow_link"
-    assert narrow.delivery_s == pytest.approx(load_profile("acoustic_fsk80").budget("down").delivery_s(narrow.size_b))
+    assert (
+        isinstance(narrow.message, PlanCompact)
+        and narrow.message.sub_tasks == SPECS
+        and narrow.reason == "narrow_link"
+    )
+    assert narrow.delivery_s == pytest.approx(
+        load_profile("acoustic_fsk80").budget("down").delivery_s(narrow.size_b)
+    )
     # No link state yet: as configured. A link that is down now (a window to come): queued, not refused.
     assert logic.choose_form(PLAN, SPECS, None, **kw).form == "full"  # type: ignore[arg-type]
     assert logic.choose_form(PLAN, SPECS, None, assume_wide=False, deadline_s=30.0).form == "compact"
@@ -177,7 +211,11 @@ def test_choose_form() -> None:
     # A refusal or a failure crosses as its status, in a few bytes.
     refused = Plan(request_id=7, mission=CASE, ok=False, refusal="I do not know 'shipwreck'.")
     r = logic.choose_form(refused, None, link_state("acoustic_m64"), **kw)  # type: ignore[arg-type]
-    assert isinstance(r.message, PlanCompact) and r.message.status == "refused" and r.message.refusal.startswith("I do")
+    assert (
+        isinstance(r.message, PlanCompact)
+        and r.message.status == "refused"
+        and r.message.refusal.startswith("I do")
+    )
     failed = Plan(request_id=7, mission=CASE, ok=False, failed=True, refusal="cloud model unavailable")
     f = logic.choose_form(failed, None, link_state("acoustic_m64"), **kw)  # type: ignore[arg-type]
     assert isinstance(f.message, PlanCompact) and f.message.status == "failed" and f.size_b < 64

@@ -61,7 +61,10 @@ def test_one_request_in_flight_per_vehicle() -> None:
 def test_bounds_turn_away_and_a_flood_cannot_lock_others_out() -> None:
     q: FairQueue[str] = FairQueue(max_per_vehicle=3, max_total=4)
     turned = [t for i in range(5) for t in q.offer("a", f"a{i}")]
-    assert [(t.item, t.reason) for t in turned] == [("a3", fair.VEHICLE_QUEUE_FULL), ("a4", fair.VEHICLE_QUEUE_FULL)]
+    assert [(t.item, t.reason) for t in turned] == [
+        ("a3", fair.VEHICLE_QUEUE_FULL),
+        ("a4", fair.VEHICLE_QUEUE_FULL),
+    ]
     assert q.offer("b", "b0") == []  # total 4 now: full
     out = q.offer("c", "c0")  # c has none waiting, a has the most: a's newest makes room
     assert [(t.vehicle, t.item, t.reason) for t in out] == [("a", "a2", fair.PUSHED_OUT)]
@@ -96,7 +99,9 @@ class Fleet:
 
     def __init__(self, url: str, **kw: Any) -> None:
         self.bus = MemoryBus(vehicle_id="shore")
-        cfg = BrainGatewayConfig(vlm=VlmConfig(base_url=url, retries=0, timeout_s=30.0, connect_timeout_s=1.0), **kw)
+        cfg = BrainGatewayConfig(
+            vlm=VlmConfig(base_url=url, retries=0, timeout_s=30.0, connect_timeout_s=1.0), **kw
+        )
         self.gw = BrainGateway(cfg, self.bus, WallClock())
         self.plans: dict[str, list[Plan]] = {}
         self.holds: dict[str, list[ClockHold]] = {}
@@ -107,8 +112,10 @@ class Fleet:
 
     def _collect(self) -> None:
         with self._lock:
-            for inbox, topic, out in ((self._plan_in, keys.SHORE_PLAN, self.plans),
-                                      (self._hold_in, keys.SIM_HOLD, self.holds)):  # fmt: skip
+            for inbox, topic, out in (
+                (self._plan_in, keys.SHORE_PLAN, self.plans),
+                (self._hold_in, keys.SIM_HOLD, self.holds),
+            ):
                 while (item := inbox.take()) is not None:
                     v = keys.vehicle_of(topic, item[0])
                     assert v is not None, item[0]
@@ -152,7 +159,10 @@ def test_each_vehicle_gets_its_own_plans_and_no_other(echo_server: ChatServer) -
         for v in ("auv0", "auv1", "auv2"):
             plans = f.got(v)
             assert [p.request_id for p in plans] == [1, 2]
-            assert [p.sub_tasks[0].instruction for p in plans] == [f"reach it for {v}#1", f"reach it for {v}#2"]
+            assert [p.sub_tasks[0].instruction for p in plans] == [
+                f"reach it for {v}#1",
+                f"reach it for {v}#2",
+            ]
             assert all(f"mission of {v} " in p.mission for p in plans)
         # The same request id and mission text from two vehicles: two model calls, two answers, no
         # plan repeated across vehicles from a cache.
@@ -208,7 +218,9 @@ def test_a_slow_vehicle_holds_one_worker_and_the_others_go_on() -> None:
             for rid in range(3):
                 f.ask("auv1", rid)
                 f.ask("auv2", rid)
-            f.wait(lambda: len(f.got("auv1")) == 3 and len(f.got("auv2")) == 3, "the other vehicles were starved")
+            f.wait(
+                lambda: len(f.got("auv1")) == 3 and len(f.got("auv2")) == 3, "the other vehicles were starved"
+            )
             assert f.got("auv0") == [] and server.count("plan") == 7  # auv0's second waits for its first
             release.set()
             f.wait(lambda: [p.request_id for p in f.got("auv0")] == [1, 2], "auv0's plans, in order")
@@ -243,7 +255,12 @@ def test_requests_beyond_the_bounds_are_answered_busy_and_counted(echo_server: C
 
 
 def test_the_lockstep_hand_over_goes_to_the_vehicle_that_asked(echo_server: ChatServer) -> None:
-    f = Fleet(echo_server.base_url, participant="brain_gateway", link_participant="link_emu", max_queued_per_vehicle=1)
+    f = Fleet(
+        echo_server.base_url,
+        participant="brain_gateway",
+        link_participant="link_emu",
+        max_queued_per_vehicle=1,
+    )
     try:
         f.ask("auv1", 1)
         f.ask("auv2", 1)

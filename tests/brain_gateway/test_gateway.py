@@ -24,9 +24,13 @@ REQ = PlanRequest(request_id=3, mission="go to the farthest pillar and avoid the
 
 def big_plan(n: int = 20, text_len: int = 400) -> Plan:
     return Plan(
-        request_id=1, mission="m", reasoning="because " * 500,
-        sub_tasks=tuple(SubTask(instruction=f"{i} " + "x" * text_len, done_when="y" * text_len) for i in range(n)),
-    )  # fmt: skip
+        request_id=1,
+        mission="m",
+        reasoning="because " * 500,
+        sub_tasks=tuple(
+            SubTask(instruction=f"{i} " + "x" * text_len, done_when="y" * text_len) for i in range(n)
+        ),
+    )
 
 
 @pytest.mark.parametrize("max_bytes", [2048, 700, 300])
@@ -40,14 +44,23 @@ def test_fit_plan_fits_the_link_and_keeps_order(max_bytes: int) -> None:
 
 
 def test_fit_plan_leaves_a_small_plan_alone() -> None:
-    p = Plan(request_id=1, mission="m", reasoning="short", sub_tasks=(SubTask(instruction="go", done_when="there"),))
+    p = Plan(
+        request_id=1,
+        mission="m",
+        reasoning="short",
+        sub_tasks=(SubTask(instruction="go", done_when="there"),),
+    )
     assert logic.fit_plan(p, PlanLimits()) == p
 
 
 def test_plan_from_reply_and_refusal() -> None:
-    ok = logic.plan_from_reply(REQ, reasoning="r", sub_tasks=(SubTask(instruction="a"),), refusal="", model="m", stamp_ns=5)
+    ok = logic.plan_from_reply(
+        REQ, reasoning="r", sub_tasks=(SubTask(instruction="a"),), refusal="", model="m", stamp_ns=5
+    )
     assert ok.ok and ok.request_id == 3 and ok.mission == REQ.mission and ok.stamp_ns == 5
-    no = logic.plan_from_reply(REQ, reasoning="r", sub_tasks=(), refusal="no target named", model="m", stamp_ns=5)
+    no = logic.plan_from_reply(
+        REQ, reasoning="r", sub_tasks=(), refusal="no target named", model="m", stamp_ns=5
+    )
     assert not no.ok and no.refusal == "no target named" and no.sub_tasks == ()
     empty = logic.plan_from_reply(REQ, reasoning="r", sub_tasks=(), refusal="", model="m", stamp_ns=5)
     assert not empty.ok and empty.refusal
@@ -79,7 +92,9 @@ def _close_gateways() -> Iterator[None]:
 
 def make(url: str, **kw: object) -> tuple[BrainGateway, MemoryBus]:
     bus = MemoryBus()
-    cfg = BrainGatewayConfig(vlm=VlmConfig(base_url=url, retries=0, timeout_s=5.0, connect_timeout_s=1.0), **kw)  # type: ignore[arg-type]
+    cfg = BrainGatewayConfig(
+        vlm=VlmConfig(base_url=url, retries=0, timeout_s=5.0, connect_timeout_s=1.0), **kw
+    )  # type: ignore[arg-type]
     gw = BrainGateway(cfg, bus, WallClock())
     _made.append(gw)
     return gw, bus
@@ -107,7 +122,9 @@ def test_answers_a_plan_request_and_repeats_from_cache() -> None:
 
 
 def test_refusal_is_passed_on() -> None:
-    reply = json.dumps({"reasoning": "no object named", "sub_tasks": [], "refusal": "I cannot tell what to find"})
+    reply = json.dumps(
+        {"reasoning": "no object named", "sub_tasks": [], "refusal": "I cannot tell what to find"}
+    )
     with ChatServer(lambda role, body: reply) as server:
         gw, bus = make(server.base_url)
         bus.publish(keys.SHORE_PLAN_REQUEST, REQ)
@@ -134,7 +151,9 @@ def test_dead_cloud_model_gets_an_answer_and_is_not_cached() -> None:
     gw.poll()
     gw.poll()
     plans = bus.sent_on(keys.SHORE_PLAN)
-    assert len(plans) == 2 and all(not p.ok and p.failed and "unavailable: no connection to http" in p.refusal for p in plans)
+    assert len(plans) == 2 and all(
+        not p.ok and p.failed and "unavailable: no connection to http" in p.refusal for p in plans
+    )
     assert len(gw.cache_for("auv0")) == 0
 
 

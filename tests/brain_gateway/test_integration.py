@@ -49,16 +49,24 @@ def wait_plans(inbox: object, n: int, timeout_s: float = 20.0) -> list[Plan]:
 
 def test_gateway_plans_with_the_embedded_model(router: Router, prefix: str, tmp_path: Path) -> None:
     model, url = start_model(router, prefix, tmp_path)
-    gw = start_service("services.brain_gateway", router, prefix, tmp_path, args=["--set", f"vlm.base_url={url}"])
+    gw = start_service(
+        "services.brain_gateway", router, prefix, tmp_path, args=["--set", f"vlm.base_url={url}"]
+    )
     try:
         with ZenohBus.open(bus_config(router, prefix)) as bus:
             plans = bus.subscribe(keys.SHORE_PLAN)
             time.sleep(0.3)
-            bus.publish_raw(bus.key(keys.SHORE_PLAN_REQUEST), b"\xc1garbage")  # dropped and counted, not fatal
-            req = PlanRequest(request_id=11, mission=CASE, snapshot=snapshot(), snapshot_width=160, snapshot_height=120)
+            bus.publish_raw(
+                bus.key(keys.SHORE_PLAN_REQUEST), b"\xc1garbage"
+            )  # dropped and counted, not fatal
+            req = PlanRequest(
+                request_id=11, mission=CASE, snapshot=snapshot(), snapshot_width=160, snapshot_height=120
+            )
             bus.publish(keys.SHORE_PLAN_REQUEST, req)
             bus.publish(keys.SHORE_PLAN_REQUEST, req)  # re-sent over a lossy link
-            bus.publish(keys.SHORE_PLAN_REQUEST, PlanRequest(request_id=12, mission="sing a song about the sea"))
+            bus.publish(
+                keys.SHORE_PLAN_REQUEST, PlanRequest(request_id=12, mission="sing a song about the sea")
+            )
             got = wait_plans(plans, 3)
         assert len(got) == 3, gw.log()[-3000:]
         first, again, odd = got
@@ -79,12 +87,25 @@ def test_gateway_plans_with_the_embedded_model(router: Router, prefix: str, tmp_
 
 def test_cerebellum_steps_with_the_embedded_model(router: Router, prefix: str, tmp_path: Path) -> None:
     model, url = start_model(router, prefix, tmp_path)
-    gw = start_service("services.brain_gateway", router, prefix, tmp_path, args=["--set", f"vlm.base_url={url}"])
+    gw = start_service(
+        "services.brain_gateway", router, prefix, tmp_path, args=["--set", f"vlm.base_url={url}"]
+    )
     cb = start_service(
-        "services.cerebellum", router, prefix, tmp_path,
-        args=["--set", f"vlm.base_url={url}", "--set", "think_latency_s=0.05", "--set", "frame_decimation_steps=5",
-              "--set", "snapshot_wait_s=0.5"],
-    )  # fmt: skip
+        "services.cerebellum",
+        router,
+        prefix,
+        tmp_path,
+        args=[
+            "--set",
+            f"vlm.base_url={url}",
+            "--set",
+            "think_latency_s=0.05",
+            "--set",
+            "frame_decimation_steps=5",
+            "--set",
+            "snapshot_wait_s=0.5",
+        ],
+    )
     try:
         with ZenohBus.open(bus_config(router, prefix)) as bus:
             peer = VehiclePeer(bus)

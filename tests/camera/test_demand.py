@@ -11,9 +11,14 @@ from shared.messages import CameraFrame, FrameRequest, NavState, SimClock
 
 def nav(seq: int, x: float = 0.0) -> NavState:
     return NavState(
-        stamp_ns=seq * 20_000_000, seq=seq, position_ned_m=(x, 0.0, 1.5), euler_rad=(0.0, 0.0, 0.01 * seq),
-        velocity_body_mps=(0.0, 0.0, 0.0), angular_velocity_body_radps=(0.0, 0.0, 0.0), depth_m=1.5,
-    )  # fmt: skip
+        stamp_ns=seq * 20_000_000,
+        seq=seq,
+        position_ned_m=(x, 0.0, 1.5),
+        euler_rad=(0.0, 0.0, 0.01 * seq),
+        velocity_body_mps=(0.0, 0.0, 0.0),
+        angular_velocity_body_radps=(0.0, 0.0, 0.0),
+        depth_m=1.5,
+    )
 
 
 def clock(step: int, paused: bool = False, mode: str = "lockstep") -> SimClock:
@@ -22,7 +27,9 @@ def clock(step: int, paused: bool = False, mode: str = "lockstep") -> SimClock:
 
 def make(**kw: object) -> tuple[MemoryBus, Camera]:
     bus = MemoryBus()
-    cam = Camera(CameraConfig(**{"width": 160, "height": 120, "max_render_width": 160, **kw}), bus, WallClock())  # type: ignore[arg-type]
+    cam = Camera(
+        CameraConfig(**{"width": 160, "height": 120, "max_render_width": 160, **kw}), bus, WallClock()
+    )  # type: ignore[arg-type]
     return bus, cam
 
 

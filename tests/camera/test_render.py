@@ -50,9 +50,15 @@ def object_columns(with_obj: np.ndarray, without: np.ndarray, row: int, thresh: 
 
 # Fixed exposure (gain 1), no noise, no blur: pixel differences are the geometry alone.
 QUIET = RenderParams(
-    width=640, height=480, noise=False, max_render_width=640, forward_scatter=False,
-    min_gain=1.0, max_gain=1.0, max_exposure=1.0,
-)  # fmt: skip
+    width=640,
+    height=480,
+    noise=False,
+    max_render_width=640,
+    forward_scatter=False,
+    min_gain=1.0,
+    max_gain=1.0,
+    max_exposure=1.0,
+)
 
 
 def test_same_inputs_and_seed_give_identical_images() -> None:
@@ -111,8 +117,11 @@ def test_pillar_to_the_right_appears_right_of_centre() -> None:
     assert abs((cols.min() + cols.max() + 1) / 2 - u) <= 2.5
     # Yawing right by the pillar's bearing (from the vehicle centre) brings it near the centre column.
     yawed = (0.0, 0.0, math.atan2(1.0, 3.0))
-    cols2 = object_columns(render_view(world(pillar(3.0, 1.0)), START, yawed, QUIET),
-                           render_view(world(), START, yawed, QUIET), row=240)  # fmt: skip
+    cols2 = object_columns(
+        render_view(world(pillar(3.0, 1.0)), START, yawed, QUIET),
+        render_view(world(), START, yawed, QUIET),
+        row=240,
+    )
     u2, _ = project_point((3.0, 1.0, 1.5), START, yawed, QUIET)  # type: ignore[misc]
     assert abs(u2 - 320) < 40
     assert abs((cols2.min() + cols2.max() + 1) / 2 - u2) <= 2.5
@@ -165,9 +174,17 @@ def test_target_contrast_falls_with_range_and_turbidity_as_the_model_says() -> N
 
 def board(letter: str, x: float = 2.0) -> dict[str, Any]:
     return {
-        "id": "board", "kind": "board", "position_m": [x, 0.0], "z_m": 1.5, "width_m": 1.0, "height_m": 1.0,
-        "facing_rad": math.pi, "letter": letter, "color_rgb": [240, 240, 240], "letter_rgb": [10, 10, 10],
-    }  # fmt: skip
+        "id": "board",
+        "kind": "board",
+        "position_m": [x, 0.0],
+        "z_m": 1.5,
+        "width_m": 1.0,
+        "height_m": 1.0,
+        "facing_rad": math.pi,
+        "letter": letter,
+        "color_rgb": [240, 240, 240],
+        "letter_rgb": [10, 10, 10],
+    }
 
 
 def letter_box(img: np.ndarray, x: float) -> np.ndarray:
@@ -233,8 +250,13 @@ def test_bad_params_are_rejected() -> None:
 def test_poses_at_the_edges_of_the_water_still_render() -> None:
     sc = load_scenario("case_study")
     p = RenderParams(width=160, height=120)
-    for pos, eul in [((0.0, 0.0, 0.0), (0.0, 0.6, 0.0)), ((0.0, 0.0, -0.5), LEVEL), ((8.95, 0.0, 1.5), LEVEL),
-                     ((20.0, -9.0, 5.0), (0.3, -1.5, 7.0)), ((0.0, 0.0, 3.0), (0.0, -1.55, 0.0))]:  # fmt: skip
+    for pos, eul in [
+        ((0.0, 0.0, 0.0), (0.0, 0.6, 0.0)),
+        ((0.0, 0.0, -0.5), LEVEL),
+        ((8.95, 0.0, 1.5), LEVEL),
+        ((20.0, -9.0, 5.0), (0.3, -1.5, 7.0)),
+        ((0.0, 0.0, 3.0), (0.0, -1.55, 0.0)),
+    ]:
         img, rng = render_with_range(sc, pos, eul, p)
         assert img.shape == (120, 160, 3)
         assert np.all(rng >= 0)

@@ -27,9 +27,14 @@ from tests.support import REPO, Router, bus_config, metric_value, start_service
 
 def nav(seq: int, x: float = 0.0, yaw: float = 0.0) -> NavState:
     return NavState(
-        stamp_ns=seq * 20_000_000, seq=seq, position_ned_m=(x, 0.0, 1.5), euler_rad=(0.0, 0.0, yaw),
-        velocity_body_mps=(0.0, 0.0, 0.0), angular_velocity_body_radps=(0.0, 0.0, 0.0), depth_m=1.5,
-    )  # fmt: skip
+        stamp_ns=seq * 20_000_000,
+        seq=seq,
+        position_ned_m=(x, 0.0, 1.5),
+        euler_rad=(0.0, 0.0, yaw),
+        velocity_body_mps=(0.0, 0.0, 0.0),
+        angular_velocity_body_radps=(0.0, 0.0, 0.0),
+        depth_m=1.5,
+    )
 
 
 def small(**kw: object) -> CameraConfig:
@@ -91,8 +96,14 @@ def test_turbidity_override_and_bad_config() -> None:
     bus = MemoryBus()
     cam = Camera(small(turbidity_ntu=18.0), bus, WallClock())
     assert cam.renderer is not None and cam.renderer.optics.ntu == 18.0
-    for bad in ({"decimation": 0}, {"jpeg_quality": 0}, {"source": "webcam"}, {"source": "device:x"},
-                {"turbidity_ntu": -3.0}, {"fov_deg": 200.0}):  # fmt: skip
+    for bad in (
+        {"decimation": 0},
+        {"jpeg_quality": 0},
+        {"source": "webcam"},
+        {"source": "device:x"},
+        {"turbidity_ntu": -3.0},
+        {"fov_deg": 200.0},
+    ):
         with pytest.raises(ConfigError):
             small(**bad)
     with pytest.raises(ConfigError, match="scenario"):
@@ -172,8 +183,10 @@ def test_missing_or_broken_sources_are_config_errors(tmp_path: Path) -> None:
 def test_missing_video_file_exits_with_code_2(tmp_path: Path) -> None:
     r = subprocess.run(
         [sys.executable, "-m", "services.camera", "--set", f'source="file:{tmp_path / "gone.mp4"}"'],
-        cwd=REPO, capture_output=True, timeout=60,
-    )  # fmt: skip
+        cwd=REPO,
+        capture_output=True,
+        timeout=60,
+    )
     assert r.returncode == 2
     assert b"no such video file" in r.stderr
 
@@ -182,9 +195,21 @@ def test_camera_process_answers_decimated_states_over_the_router(
     router: Router, prefix: str, tmp_path: Path
 ) -> None:
     svc = start_service(
-        "services.camera", router, prefix, tmp_path,
-        args=["--set", "width=320", "--set", "height=240", "--set", "decimation=5", "--set", "jpeg_quality=70"],
-    )  # fmt: skip
+        "services.camera",
+        router,
+        prefix,
+        tmp_path,
+        args=[
+            "--set",
+            "width=320",
+            "--set",
+            "height=240",
+            "--set",
+            "decimation=5",
+            "--set",
+            "jpeg_quality=70",
+        ],
+    )
     try:
         with ZenohBus.open(bus_config(router, prefix)) as bus:
             frames = bus.subscribe(keys.CAMERA_RAW)
@@ -222,9 +247,21 @@ def test_camera_process_with_a_video_that_ends_exits_nonzero(
     path = tmp_path / "short.avi"
     write_video(path, 40)  # 2 s at 20 fps: outlives the readiness check, then ends
     svc = start_service(
-        "services.camera", router, prefix, tmp_path,
-        args=["--set", f'source="file:{path}"', "--set", "fps=20", "--set", "width=160", "--set", "height=120"],
-    )  # fmt: skip
+        "services.camera",
+        router,
+        prefix,
+        tmp_path,
+        args=[
+            "--set",
+            f'source="file:{path}"',
+            "--set",
+            "fps=20",
+            "--set",
+            "width=160",
+            "--set",
+            "height=120",
+        ],
+    )
     try:
         svc.proc.wait(15)
     finally:

@@ -49,23 +49,62 @@ def _free_udp() -> int:
 
 
 @pytest.mark.integration
-@pytest.mark.skipif(FFMPEG is None, reason="needs Debian's ffmpeg (apt-get install ffmpeg) to make the stream")
-def test_camera_service_publishes_an_rtp_h264_stream_with_capture_times(router: Router, prefix: str,
-                                                                        tmp_path: Path) -> None:  # fmt: skip
+@pytest.mark.skipif(
+    FFMPEG is None, reason="needs Debian's ffmpeg (apt-get install ffmpeg) to make the stream"
+)
+def test_camera_service_publishes_an_rtp_h264_stream_with_capture_times(
+    router: Router, prefix: str, tmp_path: Path
+) -> None:
     port = _free_udp()
     assert FFMPEG is not None
     sender = subprocess.Popen(
-        [FFMPEG, "-hide_banner", "-loglevel", "error", "-re", "-f", "lavfi", "-i", "testsrc=size=320x240:rate=15",
-         "-c:v", "libx264", "-preset", "ultrafast", "-tune", "zerolatency", "-pix_fmt", "yuv420p",
-         "-x264-params", "repeat-headers=1:keyint=15", "-f", "rtp", f"rtp://127.0.0.1:{port}"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
+        [
+            FFMPEG,
+            "-hide_banner",
+            "-loglevel",
+            "error",
+            "-re",
+            "-f",
+            "lavfi",
+            "-i",
+            "testsrc=size=320x240:rate=15",
+            "-c:v",
+            "libx264",
+            "-preset",
+            "ultrafast",
+            "-tune",
+            "zerolatency",
+            "-pix_fmt",
+            "yuv420p",
+            "-x264-params",
+            "repeat-headers=1:keyint=15",
+            "-f",
+            "rtp",
+            f"rtp://127.0.0.1:{port}",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     cam = None
     try:
         t0 = time.time_ns()
-        cam = start_service("services.camera", router, prefix, tmp_path,
-                            ["--set", f'source="rtp://127.0.0.1:{port}"', "--set", "fps=10",
-                             "--set", "width=160", "--set", "height=120"], timeout_s=60)  # fmt: skip
+        cam = start_service(
+            "services.camera",
+            router,
+            prefix,
+            tmp_path,
+            [
+                "--set",
+                f'source="rtp://127.0.0.1:{port}"',
+                "--set",
+                "fps=10",
+                "--set",
+                "width=160",
+                "--set",
+                "height=120",
+            ],
+            timeout_s=60,
+        )
         with ZenohBus.open(bus_config(router, prefix)) as bus:
             frames = bus.subscribe(keys.CAMERA_RAW)
             got = []

@@ -25,15 +25,32 @@ def role_of(body: dict[str, Any]) -> str:
     return "plan" if "sub-task" in system and "plan" in system else "decision"
 
 
-def decision_json(decision: str = "forward", velocity: str = "low", sub_task_done: bool = False,
-                  mission_done: bool = False, reasoning: str = "scripted", answer: str = "") -> str:  # fmt: skip
-    return json.dumps({"reasoning": reasoning, "decision": decision, "velocity": velocity,
-                       "sub_task_done": sub_task_done, "mission_done": mission_done, "answer": answer})  # fmt: skip
+def decision_json(
+    decision: str = "forward",
+    velocity: str = "low",
+    sub_task_done: bool = False,
+    mission_done: bool = False,
+    reasoning: str = "scripted",
+    answer: str = "",
+) -> str:
+    return json.dumps(
+        {
+            "reasoning": reasoning,
+            "decision": decision,
+            "velocity": velocity,
+            "sub_task_done": sub_task_done,
+            "mission_done": mission_done,
+            "answer": answer,
+        }
+    )
 
 
 def plan_json(*instructions: str, reasoning: str = "scripted plan") -> str:
     return json.dumps(
-        {"reasoning": reasoning, "sub_tasks": [{"instruction": i, "done_when": f"{i} is done"} for i in instructions]}
+        {
+            "reasoning": reasoning,
+            "sub_tasks": [{"instruction": i, "done_when": f"{i} is done"} for i in instructions],
+        }
     )
 
 
@@ -54,7 +71,9 @@ class ChatServer:
 
             def do_GET(self) -> None:  # noqa: N802 - http.server's naming
                 # GET /v1/models: what `uvla mission` probes before it starts anything.
-                body = json.dumps({"object": "list", "data": [{"id": "scripted", "object": "model"}]}).encode()
+                body = json.dumps(
+                    {"object": "list", "data": [{"id": "scripted", "object": "model"}]}
+                ).encode()
                 self.send_response(200 if self.path.rstrip("/").endswith("/models") else 404)
                 self.send_header("Content-Type", "application/json")
                 self.send_header("Content-Length", str(len(body)))
@@ -68,19 +87,30 @@ class ChatServer:
                     outer.requests.append(body)
                 content = outer.answer(role_of(body), body)
                 if isinstance(content, int):
-                    error = json.dumps({"error": {"message": "scripted failure", "type": "server_error"}}).encode()
+                    error = json.dumps(
+                        {"error": {"message": "scripted failure", "type": "server_error"}}
+                    ).encode()
                     self.send_response(content)
                     self.send_header("Content-Type", "application/json")
                     self.send_header("Content-Length", str(len(error)))
                     self.end_headers()
                     self.wfile.write(error)
                     return
-                reply = json.dumps({
-                    "id": "chatcmpl-test", "object": "chat.completion", "model": "scripted",
-                    "choices": [{"index": 0, "message": {"role": "assistant", "content": content},
-                                 "finish_reason": "stop"}],
-                    "usage": {"prompt_tokens": 10, "completion_tokens": 5, "total_tokens": 15},
-                }).encode()  # fmt: skip
+                reply = json.dumps(
+                    {
+                        "id": "chatcmpl-test",
+                        "object": "chat.completion",
+                        "model": "scripted",
+                        "choices": [
+                            {
+                                "index": 0,
+                                "message": {"role": "assistant", "content": content},
+                                "finish_reason": "stop",
+                            }
+                        ],
+                        "usage": {"prompt_tokens": 10, "completion_tokens": 5, "total_tokens": 15},
+                    }
+                ).encode()
                 self.send_response(200)
                 self.send_header("Content-Type", "application/json")
                 self.send_header("Content-Length", str(len(reply)))

@@ -66,8 +66,13 @@ JPEG = jpeg()
 
 
 def says(decision: Direction = "forward", velocity: VelocityLevel = "low", **kw: Any) -> Answer:
-    return Answer(decision=ModelDecision(decision=decision, velocity=velocity, reasoning=kw.pop("reasoning", "seen"),
-                                         **kw), model="scripted", latency_ms=kw.pop("latency_ms", 40.0))  # fmt: skip
+    return Answer(
+        decision=ModelDecision(
+            decision=decision, velocity=velocity, reasoning=kw.pop("reasoning", "seen"), **kw
+        ),
+        model="scripted",
+        latency_ms=kw.pop("latency_ms", 40.0),
+    )
 
 
 def script(*answers: Answer) -> Model:
@@ -118,16 +123,24 @@ class Rig:
         self.actions: list[Action] = []
         self.asks: list[AskModel] = []
         self._replies: dict[str, list[Any]] = {"clock": [], "statuses": []}
-        self._next: dict[str, list[Any]] = {"frames": [], "missions": [], "plans": [], "compact_plans": [],
-                                            "shore_missions": []}  # fmt: skip
+        self._next: dict[str, list[Any]] = {
+            "frames": [],
+            "missions": [],
+            "plans": [],
+            "compact_plans": [],
+            "shore_missions": [],
+        }
         self._nav: NavState | None = None
         self.link: LinkState | None = None  # the link state handed in on the next poll
         self.vehicle: VehicleStatus | None = None  # the next poll's vehicle/status (a bridge's), then None
 
     @classmethod
-    def make(cls, model: Model | None = None, ack: bool = True, answer_motion: bool = True, **cfg: Any) -> Rig:
-        fields: dict[str, Any] = dict(think_latency_s=0.5, frame_wait_s=0.05, pause_ack_timeout_s=0.1,
-                                      snapshot_wait_s=0.0)  # fmt: skip
+    def make(
+        cls, model: Model | None = None, ack: bool = True, answer_motion: bool = True, **cfg: Any
+    ) -> Rig:
+        fields: dict[str, Any] = dict(
+            think_latency_s=0.5, frame_wait_s=0.05, pause_ack_timeout_s=0.1, snapshot_wait_s=0.0
+        )
         return cls(CerebellumConfig(**{**fields, **cfg}), model or script(says()), ack, answer_motion)
 
     # -- what the world sends
@@ -140,16 +153,26 @@ class Rig:
         self.seq += 1
         self.clock.advance(STEP_NS)
         self._nav = NavState(
-            stamp_ns=self.clock.now_ns(), seq=self.seq, position_ned_m=(0.1 * self.seq, 0.0, 1.5),
-            euler_rad=(0.0, 0.0, 0.0), velocity_body_mps=(0.0, 0.0, 0.0), angular_velocity_body_radps=(0.0, 0.0, 0.0),
+            stamp_ns=self.clock.now_ns(),
+            seq=self.seq,
+            position_ned_m=(0.1 * self.seq, 0.0, 1.5),
+            euler_rad=(0.0, 0.0, 0.0),
+            velocity_body_mps=(0.0, 0.0, 0.0),
+            angular_velocity_body_radps=(0.0, 0.0, 0.0),
             depth_m=1.5,
-        )  # fmt: skip
+        )
         if frame_state_seq is not None:
             self.give(frames=self.frame(frame_state_seq, data))
 
     def frame(self, state_seq: int, data: bytes | None = None, seq: int | None = None) -> EnhancedFrame:
-        return EnhancedFrame(stamp_ns=self.clock.now_ns(), seq=self.seq if seq is None else seq, state_seq=state_seq,
-                             width=64, height=48, data=JPEG if data is None else data)  # fmt: skip
+        return EnhancedFrame(
+            stamp_ns=self.clock.now_ns(),
+            seq=self.seq if seq is None else seq,
+            state_seq=state_seq,
+            width=64,
+            height=48,
+            data=JPEG if data is None else data,
+        )
 
     def ack_late(self, msg: SimClockMsg) -> None:
         """A pause ack that comes on its own (the simulator was slow to answer a hold)."""
@@ -157,10 +180,18 @@ class Rig:
 
     # -- one pass
     def poll(self) -> Phase:
-        inputs = Inputs(frames=self._next["frames"], nav=self._nav, missions=self._next["missions"],
-                        plans=self._next["plans"], clock=self._replies["clock"], statuses=self._replies["statuses"],
-                        compact_plans=self._next["compact_plans"], shore_missions=self._next["shore_missions"],
-                        link=self.link, vehicle=self.vehicle)  # fmt: skip
+        inputs = Inputs(
+            frames=self._next["frames"],
+            nav=self._nav,
+            missions=self._next["missions"],
+            plans=self._next["plans"],
+            clock=self._replies["clock"],
+            statuses=self._replies["statuses"],
+            compact_plans=self._next["compact_plans"],
+            shore_missions=self._next["shore_missions"],
+            link=self.link,
+            vehicle=self.vehicle,
+        )
         self.vehicle = None
         self._next = {"frames": [], "missions": [], "plans": [], "compact_plans": [], "shore_missions": []}
         self._replies = {"clock": [], "statuses": []}
@@ -179,8 +210,9 @@ class Rig:
         for a in out:
             if isinstance(a, Send) and isinstance(a.msg, ClockHold) and a.msg.hold and self.ack:
                 step = self.seq if a.msg.at_step < 0 else a.msg.at_step
-                self._replies["clock"].append(SimClockMsg(stamp_ns=self.clock.now_ns(), step=step, mode="lockstep",
-                                                          paused=True))  # fmt: skip
+                self._replies["clock"].append(
+                    SimClockMsg(stamp_ns=self.clock.now_ns(), step=step, mode="lockstep", paused=True)
+                )
             if isinstance(a, Send) and isinstance(a.msg, MotionCmd) and self.answer_motion:
                 self._replies["statuses"].append(MotionStatus(cmd_id=a.msg.cmd_id, phase="idle", done=True))
 

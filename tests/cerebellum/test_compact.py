@@ -26,10 +26,16 @@ from tests.cerebellum.rig import MISSION, Rig, says, script
 
 FAR = TargetRef(kind="pillar", rank="farthest")
 SPECS = (
-    SubTaskSpec(action="detour", target=FAR, done="clear_path", distance_cm=60, side="right",
-                obstacle=Avoid(target=TargetRef(kind="pillar", rank="middle"))),
+    SubTaskSpec(
+        action="detour",
+        target=FAR,
+        done="clear_path",
+        distance_cm=60,
+        side="right",
+        obstacle=Avoid(target=TargetRef(kind="pillar", rank="middle")),
+    ),
     SubTaskSpec(action="approach", target=FAR, done="close", distance_cm=80),
-)  # fmt: skip
+)
 
 
 def link(profile: str) -> LinkState:
@@ -71,7 +77,9 @@ def test_a_narrow_link_gets_one_frame_requests_and_the_plan_is_rendered_for_the_
     rig.drive(Phase.EXECUTING)  # the first sub-task took its step budget: a re-plan is asked for
     later = compact_requests(rig)[-1]
     assert later.mission == "" and later.reason == "sub_task_budget"
-    assert len(encode(dataclasses.replace(later, stamp_ns=10**12))) <= load_profile("acoustic_fsk80").down_mtu_b
+    assert (
+        len(encode(dataclasses.replace(later, stamp_ns=10**12))) <= load_profile("acoustic_fsk80").down_mtu_b
+    )
 
 
 def test_unknown_mission_sends_the_text_again_and_too_large_goes_on_without_a_plan() -> None:
@@ -89,7 +97,9 @@ def test_unknown_mission_sends_the_text_again_and_too_large_goes_on_without_a_pl
     rig.give(compact_plans=answer(again, status="too_large", refusal="900 B, ~140 s over acoustic_fsk80"))
     assert rig.poll() is Phase.PAUSING
     run = rig.m.current
-    assert run is not None and run.plan_source == "fallback" and run.plan[0].instruction == "go to the red buoy"
+    assert (
+        run is not None and run.plan_source == "fallback" and run.plan[0].instruction == "go to the red buoy"
+    )
     assert "fallback_too_large_for_link" in [n.label for n in rig.notes("plans")]
 
 
@@ -97,7 +107,9 @@ def test_a_refused_compact_plan_ends_the_mission_and_another_missions_plan_is_ig
     rig = narrow_rig()
     rig.poll()
     req = compact_requests(rig)[-1]
-    rig.give(compact_plans=dataclasses.replace(answer(req, sub_tasks=SPECS), mission_digest=req.mission_digest ^ 1))
+    rig.give(
+        compact_plans=dataclasses.replace(answer(req, sub_tasks=SPECS), mission_digest=req.mission_digest ^ 1)
+    )
     assert rig.poll() is Phase.PLAN_WAIT  # not ours
     rig.give(compact_plans=answer(req, status="refused", refusal="no such pillar"))
     assert rig.poll() is Phase.DONE
@@ -116,9 +128,22 @@ def test_a_wide_link_or_none_known_keeps_the_full_forms_and_telemetry_follows_th
     narrow = narrow_rig(telemetry_compact_period_s=30.0)
     narrow.poll()
     (tel,) = narrow.sent(TelemetryCompact)
-    assert tel.phase == "plan_wait" and tel.run == "planning" and tel.executor_ok and tel.position_ned_dm == (1, 0, 15)
-    assert len(encode(dataclasses.replace(tel, stamp_ns=10**12, step=120, yaw_deg=-170,
-                                          position_ned_dm=(-250, 310, 45)))) <= 32  # fmt: skip
+    assert (
+        tel.phase == "plan_wait"
+        and tel.run == "planning"
+        and tel.executor_ok
+        and tel.position_ned_dm == (1, 0, 15)
+    )
+    assert (
+        len(
+            encode(
+                dataclasses.replace(
+                    tel, stamp_ns=10**12, step=120, yaw_deg=-170, position_ned_dm=(-250, 310, 45)
+                )
+            )
+        )
+        <= 32
+    )
     for _ in range(10):
         narrow.state()
         narrow.poll()

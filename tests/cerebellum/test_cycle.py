@@ -16,7 +16,9 @@ from shared.messages import ClockHold, Mission, Plan, SubTask, Telemetry, Vehicl
 from shared.messages import SimClock as SimClockMsg
 from tests.cerebellum.rig import MISSION, Rig, plan_for, says, script
 
-OUTAGE = Answer(failure="model_http", unreachable="HTTP 500 from http://127.0.0.1:8100/v1", model="m", latency_ms=5.0)
+OUTAGE = Answer(
+    failure="model_http", unreachable="HTTP 500 from http://127.0.0.1:8100/v1", model="m", latency_ms=5.0
+)
 
 
 def started(rig: Rig, mission: Mission = MISSION) -> None:
@@ -32,14 +34,20 @@ def with_plan(rig: Rig, *instructions: str) -> None:
 
 
 def test_dbm_cycle_plan_steps_closure() -> None:
-    rig = Rig.make(script(says("left", "medium", reasoning="far pillar on the left"),
-                          says("hold", sub_task_done=True, reasoning="facing it"),
-                          says("forward", "high", mission_done=True, reasoning="at the pillar")))  # fmt: skip
+    rig = Rig.make(
+        script(
+            says("left", "medium", reasoning="far pillar on the left"),
+            says("hold", sub_task_done=True, reasoning="facing it"),
+            says("forward", "high", mission_done=True, reasoning="at the pillar"),
+        )
+    )
     started(rig)
     assert rig.poll() is Phase.PLAN_WAIT
     reqs = rig.requests
     assert len(reqs) == 1 and reqs[0].mission == MISSION.text and reqs[0].reason == "start"
-    assert (reqs[0].snapshot_width, reqs[0].snapshot_height) == (160, 120) and 0 < len(reqs[0].snapshot) < 10_000
+    assert (reqs[0].snapshot_width, reqs[0].snapshot_height) == (160, 120) and 0 < len(
+        reqs[0].snapshot
+    ) < 10_000
     assert rig.motions[-1].direction == "hold"  # holds station while the plan is on its way
     assert rig.poll() is Phase.PLAN_WAIT  # no plan yet: keeps waiting
     rig.give(plans=plan_for(reqs[0], "turn to the far pillar", "go to it"))
@@ -56,16 +64,29 @@ def test_dbm_cycle_plan_steps_closure() -> None:
     assert [d.decision for d in ds] == ["left", "hold", "forward"]
     assert [d.sub_task_index for d in ds] == [0, 0, 1] and [d.step for d in ds] == [1, 2, 3]
     assert ds[0].sub_task == "turn to the far pillar" and ds[2].mission_done
-    assert all(d.model == "scripted" and d.latency_ms == 40.0 and not d.fallback and d.frame_seq >= 0 for d in ds)
+    assert all(
+        d.model == "scripted" and d.latency_ms == 40.0 and not d.fallback and d.frame_seq >= 0 for d in ds
+    )
     moves = [m for m in rig.motions if m.cmd_id in {d.cmd_id for d in ds}]
-    assert [(m.direction, m.velocity) for m in moves] == [("left", "medium"), ("hold", "low"), ("hold", "low")]
+    assert [(m.direction, m.velocity) for m in moves] == [
+        ("left", "medium"),
+        ("hold", "low"),
+        ("hold", "low"),
+    ]
     assert rig.motions[-1].direction == "hold"  # the final stop
     assert rig.m.current is not None and rig.m.current.status == "success"
     assert not rig.m.holding_clock and rig.holds[-1].hold is False
-    assert rig.asks[0].sub_task == SubTask(instruction="turn to the far pillar") and "depth 1.50 m" in rig.asks[0].state_text
+    assert (
+        rig.asks[0].sub_task == SubTask(instruction="turn to the far pillar")
+        and "depth 1.50 m" in rig.asks[0].state_text
+    )
     assert rig.asks[0].image_jpeg[:2] == b"\xff\xd8"
     # The mission's state went out on every change: running (sub-task 0, then 1), then success.
-    assert [(s.status, s.sub_task_index) for s in rig.statuses] == [("running", 0), ("running", 1), ("success", 1)]
+    assert [(s.status, s.sub_task_index) for s in rig.statuses] == [
+        ("running", 0),
+        ("running", 1),
+        ("success", 1),
+    ]
     assert rig.statuses[-1].reason == "the model closed the mission" and rig.statuses[-1].step == 3
 
 
@@ -123,12 +144,21 @@ def test_exhausted_plan_asks_for_a_new_one_and_holds_meanwhile() -> None:
     assert rig.decisions[-1].sub_task == "b" and rig.decisions[-1].decision == "left"
 
 
-@pytest.mark.parametrize("refusal, ok, subs, reason", [
-    ("I cannot tell what to look for", False, (), "the planner refused the mission: I cannot tell what to look for"),
-    ("", True, (SubTask(instruction="   "),), "the planner returned no usable sub-tasks"),
-])  # fmt: skip
-def test_a_refused_or_empty_plan_ends_the_mission_at_once(refusal: str, ok: bool, subs: tuple[SubTask, ...],
-                                                          reason: str) -> None:  # fmt: skip
+@pytest.mark.parametrize(
+    "refusal, ok, subs, reason",
+    [
+        (
+            "I cannot tell what to look for",
+            False,
+            (),
+            "the planner refused the mission: I cannot tell what to look for",
+        ),
+        ("", True, (SubTask(instruction="   "),), "the planner returned no usable sub-tasks"),
+    ],
+)
+def test_a_refused_or_empty_plan_ends_the_mission_at_once(
+    refusal: str, ok: bool, subs: tuple[SubTask, ...], reason: str
+) -> None:
     rig = Rig.make()
     started(rig)
     rig.poll()
@@ -143,7 +173,9 @@ def test_a_refused_or_empty_plan_ends_the_mission_at_once(refusal: str, ok: bool
 
 
 def test_garbage_model_replies_become_counted_hold_fallbacks() -> None:
-    rig = Rig.make(script(Answer(failure="bad_reply_schema", model="m")), rules=Rules(max_consecutive_fallbacks=3))
+    rig = Rig.make(
+        script(Answer(failure="bad_reply_schema", model="m")), rules=Rules(max_consecutive_fallbacks=3)
+    )
     with_plan(rig, "go")
     rig.drive(Phase.DONE, advance_s=0.5)
     ds = rig.decisions
@@ -155,8 +187,13 @@ def test_garbage_model_replies_become_counted_hold_fallbacks() -> None:
 
 
 def test_an_unreachable_executor_is_retried_with_backoff_then_ends_the_mission_with_its_reason() -> None:
-    rig = Rig.make(script(OUTAGE), brain_retry_s=1.0, brain_retry_max_s=8.0, brain_outage_abort_s=30.0,
-                   rules=Rules(max_consecutive_fallbacks=2))  # fmt: skip
+    rig = Rig.make(
+        script(OUTAGE),
+        brain_retry_s=1.0,
+        brain_retry_max_s=8.0,
+        brain_outage_abort_s=30.0,
+        rules=Rules(max_consecutive_fallbacks=2),
+    )
     with_plan(rig, "go")
     t0 = rig.clock.now_ns()
     rig.drive(Phase.DONE, max_polls=5000, advance_s=0.1)
@@ -167,7 +204,10 @@ def test_an_unreachable_executor_is_retried_with_backoff_then_ends_the_mission_w
     assert max(gaps) >= 7.5 and all(d.fallback and d.fallback_reason == "model_http" for d in rig.decisions)
     end = rig.statuses[-1]
     assert end.status == "failure"
-    assert end.reason.startswith("executor model unreachable for 3") and "HTTP 500 from http://127.0.0.1:8100/v1" in end.reason
+    assert (
+        end.reason.startswith("executor model unreachable for 3")
+        and "HTTP 500 from http://127.0.0.1:8100/v1" in end.reason
+    )
     assert 30.0 <= (rig.clock.now_ns() - t0) / 1e9 <= 40.0
     assert {m.direction for m in rig.motions} == {"hold"}
     waits = [n for n in rig.notes() if n.msg == "mission ended"]
@@ -185,7 +225,9 @@ def test_a_model_that_comes_back_ends_the_outage() -> None:
         if not rig.m.holding_clock:
             rig.state(rig.seq + 1 if (rig.seq + 1) % 5 == 0 else None)
             rig.clock.advance(100_000_000)
-    assert [d.decision for d in rig.decisions][: len(answers)] == ["hold"] * 3 + ["left"] * 3 + ["hold"] * 3 + ["right"]
+    assert [d.decision for d in rig.decisions][: len(answers)] == ["hold"] * 3 + ["left"] * 3 + [
+        "hold"
+    ] * 3 + ["right"]
     assert rig.m.current is not None and not rig.m.current.ended  # two outages of ~7 s, each under 12 s
 
 
@@ -197,14 +239,19 @@ def test_a_failing_planner_is_asked_again_then_ends_the_mission_with_its_reason(
     t0 = rig.clock.now_ns()
     while rig.poll() is Phase.PLAN_WAIT:
         for r in rig.requests[len(rig.notes("plans")) :]:
-            rig.give(plans=Plan(request_id=r.request_id, mission=r.mission, ok=False, failed=True, refusal=why))
+            rig.give(
+                plans=Plan(request_id=r.request_id, mission=r.mission, ok=False, failed=True, refusal=why)
+            )
         rig.clock.advance(250_000_000)
         assert rig.clock.now_ns() - t0 < 40e9
     assert rig.m.phase is Phase.DONE and rig.decisions == []
     # Asked again after 1, 2, 4, 8, 8 ... s (not the link's 50 s): the answers came back, the link works.
     assert len(rig.requests) >= 5
     assert rig.statuses[-1].status == "failure"
-    assert rig.statuses[-1].reason.startswith("planner model unreachable for 3") and why in rig.statuses[-1].reason
+    assert (
+        rig.statuses[-1].reason.startswith("planner model unreachable for 3")
+        and why in rig.statuses[-1].reason
+    )
 
 
 def test_bad_and_missing_frames_wait_on_the_wall_clock_then_hold() -> None:
@@ -213,7 +260,9 @@ def test_bad_and_missing_frames_wait_on_the_wall_clock_then_hold() -> None:
     rig.state(1, data=b"\xff\xd8 not a jpeg")  # rejected and counted, never used
     assert rig.poll() is Phase.PAUSING
     assert rig.poll() is Phase.FRAME_WAIT
-    assert [r.reason for r in rig.rejected] == ["undecodable"]  # looked like a JPEG; did not decode when picked
+    assert [r.reason for r in rig.rejected] == [
+        "undecodable"
+    ]  # looked like a JPEG; did not decode when picked
     rig.wall.advance(0.5)
     assert rig.poll() is Phase.FRAME_WAIT  # nothing usable: waits frame_wait_s of wall time ...
     rig.wall.advance(0.6)
@@ -264,7 +313,9 @@ def test_motion_timeout_and_max_steps() -> None:
         assert rig.poll() is Phase.EXECUTING  # no status yet
         rig.clock.advance(1_000_000_000)
         assert rig.poll() is Phase.READY  # given up on, counted
-    assert rig.poll() is Phase.DONE and rig.m.current is not None and "step budget" in rig.m.current.end_reason
+    assert (
+        rig.poll() is Phase.DONE and rig.m.current is not None and "step budget" in rig.m.current.end_reason
+    )
     assert len(rig.decisions) == 2 and len(rig.notes("motion_timeouts")) == 2
 
 
@@ -277,7 +328,11 @@ def test_new_mission_replaces_the_running_one_and_telemetry_goes_up() -> None:
     assert rig.m.current is not None and rig.m.current.mission.text == "find the red buoy"
     tel = rig.sent(Telemetry)
     assert tel and tel[0].position_ned_m[0] == pytest.approx(0.1)
-    assert [(s.mission_id, s.status) for s in rig.statuses] == [(7, "running"), (7, "failure"), (8, "running")]
+    assert [(s.mission_id, s.status) for s in rig.statuses] == [
+        (7, "running"),
+        (7, "failure"),
+        (8, "running"),
+    ]
     assert rig.statuses[1].reason == "replaced by mission 8"
 
 
@@ -320,7 +375,9 @@ def test_realtime_mode_never_holds_the_clock_and_releases_the_start_once() -> No
 
 def test_realtime_dbm_start_releases_the_simulator_with_the_first_plan_request() -> None:
     """Sim time (and the surfacing window) starts when the first request, with its snapshot, goes out."""
-    rig = Rig.make(lockstep=False, link_participant="link_emu", snapshot_wait_s=2.0, uplink_form="full")  # no link state here
+    rig = Rig.make(
+        lockstep=False, link_participant="link_emu", snapshot_wait_s=2.0, uplink_form="full"
+    )  # no link state here
     rig.give(missions=MISSION)
     assert rig.poll() is Phase.PLAN_WAIT
     assert rig.requests == [] and rig.holds == [] and rig.m.holding_clock  # waits for a frame to show
@@ -387,7 +444,9 @@ def test_a_corrupt_newest_frame_is_skipped_for_the_last_good_one() -> None:
 
 
 def test_the_state_to_keep_and_a_resume_that_continues_the_step_numbers() -> None:
-    rig = Rig.make(script(says("left"), says("hold", sub_task_done=True), says("forward")), state_dir="unused")
+    rig = Rig.make(
+        script(says("left"), says("hold", sub_task_done=True), says("forward")), state_dir="unused"
+    )
     with_plan(rig, "turn", "go")
     for _ in range(3):
         rig.drive(Phase.READY)
@@ -463,8 +522,15 @@ def test_a_plan_that_starts_no_step_lets_the_clock_run() -> None:
     started(rig)
     rig.poll()
     n = len(rig.holds)
-    rig.give(plans=Plan(request_id=1, mission=MISSION.text, ok=False, failed=True, refusal="cloud model gave no "
-                        "valid plan (schema)"))  # fmt: skip
+    rig.give(
+        plans=Plan(
+            request_id=1,
+            mission=MISSION.text,
+            ok=False,
+            failed=True,
+            refusal="cloud model gave no valid plan (schema)",
+        )
+    )
     assert rig.poll() is Phase.PLAN_WAIT
     assert (False, "plan handled") in [(h.hold, h.reason) for h in rig.holds[n:]]
 
@@ -472,7 +538,9 @@ def test_a_plan_that_starts_no_step_lets_the_clock_run() -> None:
 def test_lockstep_asks_the_camera_for_the_frame_it_will_decide_on() -> None:
     from shared.messages import FrameRequest
 
-    rig = Rig.make(rules=Rules(mode="sbm"), frame_decimation_steps=5, frame_wait_s=2.0, frame_request_resend_s=0.5)
+    rig = Rig.make(
+        rules=Rules(mode="sbm"), frame_decimation_steps=5, frame_wait_s=2.0, frame_request_resend_s=0.5
+    )
     rig.state(None)
     rig.give(missions=MISSION)
     for _ in range(6):
@@ -527,7 +595,9 @@ def test_a_real_vehicle_gets_no_step_before_its_preflight_passed() -> None:
 
 
 def test_a_vehicle_that_never_gets_ready_ends_the_mission_with_the_reason() -> None:
-    rig = Rig.make(rules=Rules(mode="sbm"), lockstep=False, wait_for_vehicle=True, vehicle_ready_timeout_s=10.0)
+    rig = Rig.make(
+        rules=Rules(mode="sbm"), lockstep=False, wait_for_vehicle=True, vehicle_ready_timeout_s=10.0
+    )
     started(rig)
     rig.vehicle = VehicleStatus(mode="MANUAL", error="COMMAND_ACK MAV_CMD_COMPONENT_ARM_DISARM: DENIED")
     assert rig.poll() is Phase.READY
@@ -536,4 +606,7 @@ def test_a_vehicle_that_never_gets_ready_ends_the_mission_with_the_reason() -> N
     rig.wall.advance(0.2)
     assert rig.poll() is Phase.DONE
     assert rig.statuses[-1].status == "failure" and "DENIED" in rig.statuses[-1].reason
-    assert "vehicle not ready for the mission after 10 s" in rig.statuses[-1].reason and rig.motions[-1].direction == "hold"
+    assert (
+        "vehicle not ready for the mission after 10 s" in rig.statuses[-1].reason
+        and rig.motions[-1].direction == "hold"
+    )

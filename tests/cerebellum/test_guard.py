@@ -49,8 +49,15 @@ def write_wall(tmp: Path, x: float, limit_s: float = 30.0, open_water: bool = Fa
 
 
 def nav(x: float = 0.0, yaw: float = 0.0, seq: int = 0, stamp_ns: int = 0) -> NavState:
-    return NavState(stamp_ns=stamp_ns, seq=seq, position_ned_m=(x, 0.0, 1.5), euler_rad=(0.0, 0.0, yaw),
-                    velocity_body_mps=(0.0, 0.0, 0.0), angular_velocity_body_radps=(0.0, 0.0, 0.0), depth_m=1.5)  # fmt: skip
+    return NavState(
+        stamp_ns=stamp_ns,
+        seq=seq,
+        position_ned_m=(x, 0.0, 1.5),
+        euler_rad=(0.0, 0.0, yaw),
+        velocity_body_mps=(0.0, 0.0, 0.0),
+        angular_velocity_body_radps=(0.0, 0.0, 0.0),
+        depth_m=1.5,
+    )
 
 
 def sweep(path: Path, x: float = 0.0, yaw: float = 0.0, pings: int = 101) -> list[SonarPing]:
@@ -132,14 +139,32 @@ class ForwardHigh:
         self.with_sonar = 0
         self.overrides: list[str] = []
 
-    def decide(self, mission: str, sub_task: object, sub_task_index: int, plan: object, history: object,
-               state_text: str, image_jpeg: bytes, sonar_jpeg: bytes = b"",
-               sonar_note: str = "") -> tuple[ModelDecision, ChatResult]:  # fmt: skip
+    def decide(
+        self,
+        mission: str,
+        sub_task: object,
+        sub_task_index: int,
+        plan: object,
+        history: object,
+        state_text: str,
+        image_jpeg: bytes,
+        sonar_jpeg: bytes = b"",
+        sonar_note: str = "",
+    ) -> tuple[ModelDecision, ChatResult]:
         self.calls += 1
         self.with_sonar += bool(sonar_jpeg) and sonar_note.startswith("sonar fan: 10.0 m range")
-        return (ModelDecision(reasoning="full ahead", decision="forward", velocity="high"),
-                ChatResult(content="", reasoning="", latency_s=0.001, prompt_tokens=0, completion_tokens=0,
-                           retries=0, model="forward-high"))  # fmt: skip
+        return (
+            ModelDecision(reasoning="full ahead", decision="forward", velocity="high"),
+            ChatResult(
+                content="",
+                reasoning="",
+                latency_s=0.001,
+                prompt_tokens=0,
+                completion_tokens=0,
+                retries=0,
+                model="forward-high",
+            ),
+        )
 
     def overridden(self, decision: str, velocity: str, note: str) -> None:
         self.overrides.append(note)

@@ -21,8 +21,16 @@ from tests.support import Router, bus_config, free_port, metric_value, start_ser
 pytestmark = pytest.mark.integration
 
 MISSION = Mission(mission_id=1, text="go to the farthest pillar and avoid the middle one")
-FAST = ["--set", "think_latency_s=0.05", "--set", "frame_wait_s=0.5", "--set", "snapshot_wait_s=0.5",
-        "--set", "frame_decimation_steps=5"]  # fmt: skip
+FAST = [
+    "--set",
+    "think_latency_s=0.05",
+    "--set",
+    "frame_wait_s=0.5",
+    "--set",
+    "snapshot_wait_s=0.5",
+    "--set",
+    "frame_decimation_steps=5",
+]
 
 
 def vlm_args(url: str, retries: int = 0) -> list[str]:
@@ -31,16 +39,20 @@ def vlm_args(url: str, retries: int = 0) -> list[str]:
 
 def test_dual_brain_over_the_bus(router: Router, prefix: str, tmp_path: Path) -> None:
     """gateway + cerebellum: plan over the (test's) link, steps in lockstep, contextual closure."""
-    answers = iter([decision_json("left", "medium", reasoning="pillar to the left")] * 2
-                   + [decision_json("hold", sub_task_done=True, reasoning="facing it")]
-                   + [decision_json("forward", mission_done=True, reasoning="arrived")] * 50)  # fmt: skip
+    answers = iter(
+        [decision_json("left", "medium", reasoning="pillar to the left")] * 2
+        + [decision_json("hold", sub_task_done=True, reasoning="facing it")]
+        + [decision_json("forward", mission_done=True, reasoning="arrived")] * 50
+    )
 
     def answer(role: str, body: dict[str, object]) -> str:
         return plan_json("turn to the far pillar", "go to it") if role == "plan" else next(answers)
 
     with ChatServer(answer) as server:
         gw = start_service("services.brain_gateway", router, prefix, tmp_path, args=vlm_args(server.base_url))
-        cb = start_service("services.cerebellum", router, prefix, tmp_path, args=[*vlm_args(server.base_url), *FAST])
+        cb = start_service(
+            "services.cerebellum", router, prefix, tmp_path, args=[*vlm_args(server.base_url), *FAST]
+        )
         try:
             with ZenohBus.open(bus_config(router, prefix)) as bus:
                 peer = VehiclePeer(bus)
@@ -68,9 +80,19 @@ def test_dual_brain_over_the_bus(router: Router, prefix: str, tmp_path: Path) ->
 def test_garbage_model_gives_counted_fallbacks(router: Router, prefix: str, tmp_path: Path) -> None:
     with ChatServer(lambda role, body: "the pillar is over there, probably") as server:
         cb = start_service(
-            "services.cerebellum", router, prefix, tmp_path,
-            args=[*vlm_args(server.base_url), *FAST, "--set", "rules.mode=sbm", "--set", "rules.max_consecutive_fallbacks=3"],
-        )  # fmt: skip
+            "services.cerebellum",
+            router,
+            prefix,
+            tmp_path,
+            args=[
+                *vlm_args(server.base_url),
+                *FAST,
+                "--set",
+                "rules.mode=sbm",
+                "--set",
+                "rules.max_consecutive_fallbacks=3",
+            ],
+        )
         try:
             with ZenohBus.open(bus_config(router, prefix)) as bus:
                 peer = VehiclePeer(bus)
@@ -92,13 +114,17 @@ def test_garbage_model_gives_counted_fallbacks(router: Router, prefix: str, tmp_
             assert cb.stop() == 0
 
 
-def test_a_dead_planner_is_asked_again_then_ends_the_mission_with_its_endpoint(router: Router, prefix: str,
-                                                                              tmp_path: Path) -> None:  # fmt: skip
+def test_a_dead_planner_is_asked_again_then_ends_the_mission_with_its_endpoint(
+    router: Router, prefix: str, tmp_path: Path
+) -> None:
     url = f"http://127.0.0.1:{free_port()}/v1"
     cb = start_service(
-        "services.cerebellum", router, prefix, tmp_path,
+        "services.cerebellum",
+        router,
+        prefix,
+        tmp_path,
         args=[*vlm_args(url), *FAST, "--set", "brain_outage_abort_s=2.0", "--set", "brain_retry_s=0.3"],
-    )  # fmt: skip
+    )
     gw = start_service("services.brain_gateway", router, prefix, tmp_path, args=vlm_args(url))
     try:
         with ZenohBus.open(bus_config(router, prefix)) as bus:
@@ -117,7 +143,10 @@ def test_a_dead_planner_is_asked_again_then_ends_the_mission_with_its_endpoint(r
         assert len(peer.plans) >= 2 and all(not p.ok and p.failed and url in p.refusal for p in peer.plans)
         assert peer.decisions == [] and {c.direction for c in peer.cmds} == {"hold"}
         end = next(s for s in seen if s.status == "failure")
-        assert end.reason.startswith("planner model unreachable for 2 s") and f"no connection to {url}" in end.reason
+        assert (
+            end.reason.startswith("planner model unreachable for 2 s")
+            and f"no connection to {url}" in end.reason
+        )
         assert metric_value(gw.metrics(), "uvla_brain_gateway_plans_total", outcome="error_connect") >= 2
         logs = [json.loads(line) for line in cb.log().splitlines() if line.startswith("{")]
         assert any(rec.get("msg") == "mission ended" and rec.get("status") == "failure" for rec in logs)
@@ -126,12 +155,17 @@ def test_a_dead_planner_is_asked_again_then_ends_the_mission_with_its_endpoint(r
         assert gw.stop() == 0
 
 
-def test_a_killed_cerebellum_resumes_its_mission_from_its_state_file(router: Router, prefix: str,
-                                                                     tmp_path: Path) -> None:  # fmt: skip
+def test_a_killed_cerebellum_resumes_its_mission_from_its_state_file(
+    router: Router, prefix: str, tmp_path: Path
+) -> None:
     """SIGKILL mid-mission, a new process with the same config: same plan, same sub-task, step numbers go on."""
 
     def answer(role: str, body: dict[str, object]) -> str:
-        return plan_json("turn to the far pillar", "go to it") if role == "plan" else decision_json("left", "low")
+        return (
+            plan_json("turn to the far pillar", "go to it")
+            if role == "plan"
+            else decision_json("left", "low")
+        )
 
     state = ["--set", f'state_dir="{tmp_path / "state"}"']
     with ChatServer(answer) as server:

@@ -24,7 +24,12 @@ MISSION = Mission(mission_id=1, text="go to the farthest pillar and avoid the mi
 
 
 def plan(*instr: str, mission: str = MISSION.text, ok: bool = True) -> Plan:
-    return Plan(request_id=1, mission=mission, sub_tasks=tuple(SubTask(instruction=i, done_when="") for i in instr), ok=ok)
+    return Plan(
+        request_id=1,
+        mission=mission,
+        sub_tasks=tuple(SubTask(instruction=i, done_when="") for i in instr),
+        ok=ok,
+    )
 
 
 def ctx(cmd_id: int = 1) -> StepContext:
@@ -44,7 +49,9 @@ def test_plan_progress_replan_then_finish() -> None:
     assert r.decision.sub_task_index == 0 and r.decision.sub_task == "turn left to the far pillar"
     assert r.decision.latency_ms == 12.5 and r.decision.frame_seq == 3 and r.decision.step == 1
     r = run.on_model(md("hold", sub_task_done=True), ctx(2))
-    assert r.decision.sub_task_index == 0 and r.decision.sub_task_done  # the record names the sub-task it closed
+    assert (
+        r.decision.sub_task_index == 0 and r.decision.sub_task_done
+    )  # the record names the sub-task it closed
     assert run.sub_task_index == 1 and not r.ended and not r.replan_reason
     r = run.on_model(md("forward", sub_task_done=True), ctx(3))
     assert r.replan_reason == "plan_exhausted" and not r.ended and run.plan_exhausted
@@ -52,7 +59,9 @@ def test_plan_progress_replan_then_finish() -> None:
     assert run.accept_plan(plan("approach the pillar")) == ""
     assert run.sub_task_index == 0 and not run.plan_exhausted
     r = run.on_model(md("forward", sub_task_done=True), ctx(4))
-    assert r.ended and run.status == "success" and r.motion.direction == "hold"  # replans spent: finish and hold
+    assert (
+        r.ended and run.status == "success" and r.motion.direction == "hold"
+    )  # replans spent: finish and hold
     assert r.decision.decision == "forward"  # the record keeps what the model said
 
 
@@ -85,7 +94,9 @@ def test_invalid_enum_becomes_a_fallback_hold() -> None:
     run = MissionRun(MISSION, Rules())
     run.fallback_plan()
     r = run.on_model(md("sideways"), ctx())
-    assert r.decision.fallback and r.decision.fallback_reason == "invalid_reply" and r.motion.direction == "hold"
+    assert (
+        r.decision.fallback and r.decision.fallback_reason == "invalid_reply" and r.motion.direction == "hold"
+    )
 
 
 def test_step_budget_and_time_limit() -> None:
@@ -115,7 +126,9 @@ def test_plans_that_are_not_taken() -> None:
     assert run.accept_plan(plan("a", mission="another mission")) == "other_mission"
     assert run.accept_plan(plan(ok=False)) == "refused"
     assert run.accept_plan(plan("  ")) == "empty"
-    failed = Plan(request_id=1, mission=MISSION.text, ok=False, failed=True, refusal="cloud model unavailable")
+    failed = Plan(
+        request_id=1, mission=MISSION.text, ok=False, failed=True, refusal="cloud model unavailable"
+    )
     assert run.accept_plan(failed) == "failed"  # the planner failed: ask again, not a refusal
     assert run.status == "planning"
 
@@ -171,7 +184,9 @@ def test_bad_frames_raise_frame_error(frame: CameraFrame, reason: str) -> None:
 
 
 def test_pick_frame_and_wanted_seq() -> None:
-    frames = [EnhancedFrame(seq=i, state_seq=s, width=1, height=1, data=b"x") for i, s in enumerate((0, 5, 10, 15))]
+    frames = [
+        EnhancedFrame(seq=i, state_seq=s, width=1, height=1, data=b"x") for i, s in enumerate((0, 5, 10, 15))
+    ]
     assert logic.pick_frame(frames, 12).state_seq == 10  # type: ignore[union-attr]
     assert logic.pick_frame(frames, 15).state_seq == 15  # type: ignore[union-attr]
     assert logic.pick_frame(frames[1:], 3) is None
@@ -180,9 +195,17 @@ def test_pick_frame_and_wanted_seq() -> None:
 
 
 def test_state_text_and_backoff() -> None:
-    nav = NavState(seq=1, position_ned_m=(1.0, -2.0, 1.5), euler_rad=(0.0, 0.0, 3.14159 / 2),
-                   velocity_body_mps=(0.3, 0.4, 0.0), angular_velocity_body_radps=(0.0, 0.0, 0.0), depth_m=1.5)  # fmt: skip
+    nav = NavState(
+        seq=1,
+        position_ned_m=(1.0, -2.0, 1.5),
+        euler_rad=(0.0, 0.0, 3.14159 / 2),
+        velocity_body_mps=(0.3, 0.4, 0.0),
+        angular_velocity_body_radps=(0.0, 0.0, 0.0),
+        depth_m=1.5,
+    )
     text = logic.state_text(nav)
-    assert "north 1.00 m" in text and "east -2.00 m" in text and "heading 90 deg" in text and "0.50 m/s" in text
+    assert (
+        "north 1.00 m" in text and "east -2.00 m" in text and "heading 90 deg" in text and "0.50 m/s" in text
+    )
     assert logic.state_text(None) == "vehicle state unknown"
     assert [logic.backoff_s(i, 1.0, 5.0) for i in range(5)] == [1.0, 2.0, 4.0, 5.0, 5.0]

@@ -67,7 +67,10 @@ class Peer:
     def _on_hold(self, h: ClockHold) -> None:
         self.holds.append(h)
         if h.hold and self.ack:
-            self.bus.publish(keys.SIM_CLOCK, SimClockMsg(stamp_ns=self.clock.now_ns(), step=self.seq, mode="lockstep", paused=True))
+            self.bus.publish(
+                keys.SIM_CLOCK,
+                SimClockMsg(stamp_ns=self.clock.now_ns(), step=self.seq, mode="lockstep", paused=True),
+            )
 
     def _on_cmd(self, c: MotionCmd) -> None:
         self.cmds.append(c)
@@ -78,16 +81,30 @@ class Peer:
         """One sim step: a NavState (and optionally a frame rendered at some state seq)."""
         self.seq += 1
         self.clock.advance(STEP_NS)
-        self.bus.publish(keys.NAV_STATE, NavState(
-            stamp_ns=self.clock.now_ns(), seq=self.seq, position_ned_m=(0.1 * self.seq, 0.0, 1.5),
-            euler_rad=(0.0, 0.0, 0.0), velocity_body_mps=(0.0, 0.0, 0.0), angular_velocity_body_radps=(0.0, 0.0, 0.0),
-            depth_m=1.5,
-        ))  # fmt: skip
+        self.bus.publish(
+            keys.NAV_STATE,
+            NavState(
+                stamp_ns=self.clock.now_ns(),
+                seq=self.seq,
+                position_ned_m=(0.1 * self.seq, 0.0, 1.5),
+                euler_rad=(0.0, 0.0, 0.0),
+                velocity_body_mps=(0.0, 0.0, 0.0),
+                angular_velocity_body_radps=(0.0, 0.0, 0.0),
+                depth_m=1.5,
+            ),
+        )
         if frame_state_seq is not None:
-            self.bus.publish(keys.CAMERA_ENHANCED, EnhancedFrame(
-                stamp_ns=self.clock.now_ns(), seq=self.seq, state_seq=frame_state_seq, width=64, height=48,
-                data=jpeg() if data is None else data,
-            ))  # fmt: skip
+            self.bus.publish(
+                keys.CAMERA_ENHANCED,
+                EnhancedFrame(
+                    stamp_ns=self.clock.now_ns(),
+                    seq=self.seq,
+                    state_seq=frame_state_seq,
+                    width=64,
+                    height=48,
+                    data=jpeg() if data is None else data,
+                ),
+            )
 
 
 _made: list[Cerebellum] = []
@@ -102,11 +119,17 @@ def _close_cerebellums() -> Iterator[None]:
 
 def make(server_url: str, **overrides: Any) -> tuple[Cerebellum, MemoryBus, SimClock, Peer]:
     bus, clock = MemoryBus(), SimClock(start_ns=1_000_000_000)
-    peer = Peer(bus, clock, ack=overrides.pop("ack", True), answer_motion=overrides.pop("answer_motion", True))
-    fields: dict[str, Any] = dict(think_latency_s=0.5, frame_wait_s=0.05, pause_ack_timeout_s=0.1, snapshot_wait_s=0.0)
+    peer = Peer(
+        bus, clock, ack=overrides.pop("ack", True), answer_motion=overrides.pop("answer_motion", True)
+    )
+    fields: dict[str, Any] = dict(
+        think_latency_s=0.5, frame_wait_s=0.05, pause_ack_timeout_s=0.1, snapshot_wait_s=0.0
+    )
     if "mode" in overrides or "max_consecutive_fallbacks" in overrides:
-        overrides["rules"] = Rules(mode=overrides.pop("mode", "dbm"),
-                                   max_consecutive_fallbacks=overrides.pop("max_consecutive_fallbacks", 5))  # fmt: skip
+        overrides["rules"] = Rules(
+            mode=overrides.pop("mode", "dbm"),
+            max_consecutive_fallbacks=overrides.pop("max_consecutive_fallbacks", 5),
+        )
     cfg = CerebellumConfig(
         vlm=VlmConfig(base_url=server_url, retries=0, timeout_s=5.0, connect_timeout_s=1.0, backoff_s=0.0),
         **{**fields, **overrides},
@@ -144,11 +167,18 @@ def test_dbm_cycle_plan_steps_closure() -> None:
         reqs = bus.sent_on(keys.UPLINK_PLAN_REQUEST)
         assert len(reqs) == 1 and reqs[0].mission == MISSION.text and reqs[0].reason == "start"
         assert peer.cmds[-1].direction == "hold"  # holds station while the plan is on its way
-        bus.publish(keys.DOWNLINK_PLAN, Plan(
-            request_id=reqs[0].request_id, mission=MISSION.text, model="cloud",
-            sub_tasks=(SubTask(instruction="turn to the far pillar", done_when="it is centred"),
-                       SubTask(instruction="go to it", done_when="it fills the view")),
-        ))  # fmt: skip
+        bus.publish(
+            keys.DOWNLINK_PLAN,
+            Plan(
+                request_id=reqs[0].request_id,
+                mission=MISSION.text,
+                model="cloud",
+                sub_tasks=(
+                    SubTask(instruction="turn to the far pillar", done_when="it is centred"),
+                    SubTask(instruction="go to it", done_when="it fills the view"),
+                ),
+            ),
+        )
         drive(c, peer, Phase.LATENCY)
         clock.advance(500_000_000)
         drive(c, peer, Phase.DONE)
@@ -159,11 +189,18 @@ def test_dbm_cycle_plan_steps_closure() -> None:
         assert peer.cmds[-1].direction == "hold"  # the final stop
         assert not c.holding_clock and peer.holds[-1].hold is False
         statuses = bus.sent_on(keys.MISSION_STATUS)
-        assert [(s.status, s.sub_task_index) for s in statuses] == [("running", 0), ("running", 1), ("success", 1)]
+        assert [(s.status, s.sub_task_index) for s in statuses] == [
+            ("running", 0),
+            ("running", 1),
+            ("success", 1),
+        ]
         # the executor saw the mission, the sub-task and the state in its prompt, as quoted data
         user = server.requests[0]["messages"][1]["content"]
         text = user[0]["text"] if isinstance(user, list) else user
-        assert f'Mission: "{MISSION.text}"' in text and 'Current sub-task (1 of 2): "turn to the far pillar"' in text
+        assert (
+            f'Mission: "{MISSION.text}"' in text
+            and 'Current sub-task (1 of 2): "turn to the far pillar"' in text
+        )
         assert "depth 1.50 m" in text
         assert isinstance(user, list) and user[1]["image_url"]["url"].startswith("data:image/jpeg;base64,")
 
@@ -181,7 +218,10 @@ def test_garbage_model_replies_become_counted_hold_fallbacks(garbage: str) -> No
         peer.state(0)
         bus.publish(keys.MISSION, MISSION)
         c.poll()
-        bus.publish(keys.DOWNLINK_PLAN, Plan(request_id=1, mission=MISSION.text, sub_tasks=(SubTask(instruction="go"),)))
+        bus.publish(
+            keys.DOWNLINK_PLAN,
+            Plan(request_id=1, mission=MISSION.text, sub_tasks=(SubTask(instruction="go"),)),
+        )
         for _ in range(3):
             drive(c, peer, Phase.LATENCY)
             clock.advance(500_000_000)
@@ -191,14 +231,17 @@ def test_garbage_model_replies_become_counted_hold_fallbacks(garbage: str) -> No
         assert ds[0].fallback_reason == reason
         assert server.count("decision") == 6  # each step: the call and its one repair retry
         assert _fallback_count(reason) - before == 3
-        assert c.current is not None and c.current.status == "failure" and "consecutive" in c.current.end_reason
+        assert (
+            c.current is not None and c.current.status == "failure" and "consecutive" in c.current.end_reason
+        )
         assert {m.direction for m in peer.cmds} == {"hold"}
 
 
 def test_dead_model_server_is_an_outage_that_ends_with_the_endpoint_in_the_reason() -> None:
     url = f"http://127.0.0.1:{free_port()}/v1"
-    c, bus, clock, peer = make(url, mode="sbm", max_consecutive_fallbacks=2, brain_outage_abort_s=4.0,
-                               brain_retry_s=1.0)  # fmt: skip
+    c, bus, clock, peer = make(
+        url, mode="sbm", max_consecutive_fallbacks=2, brain_outage_abort_s=4.0, brain_retry_s=1.0
+    )
     peer.state(0)
     bus.publish(keys.MISSION, MISSION)
     for _ in range(200):
@@ -208,7 +251,9 @@ def test_dead_model_server_is_an_outage_that_ends_with_the_endpoint_in_the_reaso
             peer.state(peer.seq + 1 if (peer.seq + 1) % 5 == 0 else None)
             clock.advance(100_000_000)
     ds = bus.sent_on(keys.DECISION)
-    assert len(ds) >= 2 and all(d.fallback and d.fallback_reason == "model_connect" and d.decision == "hold" for d in ds)
+    assert len(ds) >= 2 and all(
+        d.fallback and d.fallback_reason == "model_connect" and d.decision == "hold" for d in ds
+    )
     end = bus.sent_on(keys.MISSION_STATUS)[-1]
     assert end.status == "failure" and end.reason.startswith("executor model unreachable for 4 s")
     assert f"no connection to {url}" in end.reason
@@ -218,7 +263,10 @@ def test_realtime_mode_never_holds_the_clock_and_raw_frames_work() -> None:
     with ChatServer(lambda role, body: decision_json("backward")) as server:
         c, bus, clock, peer = make(server.base_url, mode="sbm", lockstep=False, frame_topic="raw")
         peer.state(None)
-        bus.publish(keys.CAMERA_RAW, CameraFrame(seq=4, state_seq=1, width=8, height=6, encoding="bgr8", data=bytes(144)))
+        bus.publish(
+            keys.CAMERA_RAW,
+            CameraFrame(seq=4, state_seq=1, width=8, height=6, encoding="bgr8", data=bytes(144)),
+        )
         bus.publish(keys.MISSION, MISSION)
         assert c.poll() is Phase.LATENCY
         clock.advance(500_000_000)
@@ -235,7 +283,9 @@ def test_realtime_mode_never_holds_the_clock_and_raw_frames_work() -> None:
 def test_undecodable_frames_are_counted_rejections_of_the_frame_topic() -> None:
     with ChatServer(lambda role, body: decision_json("forward")) as server:
         c, bus, clock, peer = make(server.base_url, mode="sbm")
-        bus.publish(keys.CAMERA_ENHANCED, EnhancedFrame(seq=9, state_seq=3, width=64, height=48, data=b"PNG?"))
+        bus.publish(
+            keys.CAMERA_ENHANCED, EnhancedFrame(seq=9, state_seq=3, width=64, height=48, data=b"PNG?")
+        )
         before = bus.rejected
         c.poll()
         assert bus.rejected - before == 1
@@ -243,9 +293,16 @@ def test_undecodable_frames_are_counted_rejections_of_the_frame_topic() -> None:
 
 @pytest.mark.parametrize(
     "field, value",
-    [("plan_timeout_s", 0.0), ("brain_outage_abort_s", 0.0), ("snapshot_quality", 0), ("think_latency_s", -1.0),
-     ("frames_kept", 0), ("participant", "cerebelum"), ("link_participant", "link")],
-)  # fmt: skip
+    [
+        ("plan_timeout_s", 0.0),
+        ("brain_outage_abort_s", 0.0),
+        ("snapshot_quality", 0),
+        ("think_latency_s", -1.0),
+        ("frames_kept", 0),
+        ("participant", "cerebelum"),
+        ("link_participant", "link"),
+    ],
+)
 def test_invalid_config_is_a_clear_error(field: str, value: object) -> None:
     from shared.config import load
 
@@ -257,8 +314,12 @@ def test_invalid_config_is_a_clear_error(field: str, value: object) -> None:
 
 def test_bad_config_exits_2() -> None:
     for module in ("services.cerebellum", "services.brain_gateway"):
-        r = subprocess.run([sys.executable, "-m", module, "--set", "vlm.base_url=ftp://x"], capture_output=True,
-                           timeout=60, cwd=REPO)  # fmt: skip
+        r = subprocess.run(
+            [sys.executable, "-m", module, "--set", "vlm.base_url=ftp://x"],
+            capture_output=True,
+            timeout=60,
+            cwd=REPO,
+        )
         assert r.returncode == 2 and b"vlm.base_url" in r.stderr
 
 
@@ -273,7 +334,10 @@ def test_the_state_file_is_written_each_step_and_a_new_instance_resumes_from_it(
         peer.state(0)
         bus.publish(keys.MISSION, MISSION)
         c.poll()
-        bus.publish(keys.DOWNLINK_PLAN, Plan(request_id=1, mission=MISSION.text, sub_tasks=(SubTask(instruction="go"),)))
+        bus.publish(
+            keys.DOWNLINK_PLAN,
+            Plan(request_id=1, mission=MISSION.text, sub_tasks=(SubTask(instruction="go"),)),
+        )
         drive(c, peer, Phase.LATENCY)
         clock.advance(500_000_000)
         drive(c, peer, Phase.READY)
@@ -304,8 +368,13 @@ def test_the_state_file_round_trips_a_full_run(tmp_path: Any) -> None:
     from shared.messages import ModelDecision
 
     run = MissionRun(dataclasses.replace(MISSION, text="ö" * 2000), Rules(history_len=50))
-    run.accept_plan(Plan(request_id=1, mission=run.mission.text, sub_tasks=tuple(
-        SubTask(instruction="i" * 1024, done_when="d" * 1024) for _ in range(64))))  # fmt: skip
+    run.accept_plan(
+        Plan(
+            request_id=1,
+            mission=run.mission.text,
+            sub_tasks=tuple(SubTask(instruction="i" * 1024, done_when="d" * 1024) for _ in range(64)),
+        )
+    )
     for k in range(60):
         run.on_model(ModelDecision(reasoning="r" * 4000, decision="left"), StepContext(stamp_ns=k, cmd_id=k))
     saved = dataclasses.replace(run.saved("auv0/p"), cmd_id=60, request_id=3, pending_request=-1)

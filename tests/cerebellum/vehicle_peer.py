@@ -77,17 +77,33 @@ class VehiclePeer:
         self.decisions.extend(self._decisions.drain())
         if not self.held:
             self.seq += 1
-            b.publish(keys.NAV_STATE, NavState(
-                seq=self.seq, position_ned_m=(0.0, 0.0, 1.5), euler_rad=(0.0, 0.0, 0.0),
-                velocity_body_mps=(0.0, 0.0, 0.0), angular_velocity_body_radps=(0.0, 0.0, 0.0), depth_m=1.5,
-            ))  # fmt: skip
+            b.publish(
+                keys.NAV_STATE,
+                NavState(
+                    seq=self.seq,
+                    position_ned_m=(0.0, 0.0, 1.5),
+                    euler_rad=(0.0, 0.0, 0.0),
+                    velocity_body_mps=(0.0, 0.0, 0.0),
+                    angular_velocity_body_radps=(0.0, 0.0, 0.0),
+                    depth_m=1.5,
+                ),
+            )
             b.publish(keys.SIM_CLOCK, SimClock(step=self.seq, mode="lockstep", paused=False))
             if self.seq % self.decimation == 0:
-                b.publish(keys.CAMERA_ENHANCED, EnhancedFrame(
-                    seq=self.seq // self.decimation, state_seq=self.seq, width=160, height=120, data=self._jpeg,
-                ))  # fmt: skip
+                b.publish(
+                    keys.CAMERA_ENHANCED,
+                    EnhancedFrame(
+                        seq=self.seq // self.decimation,
+                        state_seq=self.seq,
+                        width=160,
+                        height=120,
+                        data=self._jpeg,
+                    ),
+                )
 
-    def run_until(self, done: Callable[[VehiclePeer], bool], timeout_s: float, period_s: float = 0.01) -> bool:
+    def run_until(
+        self, done: Callable[[VehiclePeer], bool], timeout_s: float, period_s: float = 0.01
+    ) -> bool:
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             self.tick()

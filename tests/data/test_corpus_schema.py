@@ -14,10 +14,25 @@ import pytest
 from shared.mission_spec import COLOURS, KINDS, MissionSpec
 
 MISSIONS = Path(__file__).parent / "missions"
-CATEGORIES = frozenset({
-    "go_to", "superlative", "superlative_direction", "colour", "letter", "read", "pass_through",
-    "avoid", "avoid_every", "avoid_distance", "avoid_middle", "sequence", "question", "closing", "noise",
-})
+CATEGORIES = frozenset(
+    {
+        "go_to",
+        "superlative",
+        "superlative_direction",
+        "colour",
+        "letter",
+        "read",
+        "pass_through",
+        "avoid",
+        "avoid_every",
+        "avoid_distance",
+        "avoid_middle",
+        "sequence",
+        "question",
+        "closing",
+        "noise",
+    }
+)
 WHYS = frozenset({"unknown_object", "other_language", "impossible", "not_a_mission", "unsupported_action"})
 # dev2 / ood_dev: a second development corpus, written later by another developer (see the README).
 MISSION_FILES = ("dev.jsonl", "test.jsonl", "dev2.jsonl")

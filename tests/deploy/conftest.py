@@ -36,8 +36,14 @@ class Secrets:
         return self.bundle(side, identity) / "zenoh.json5"
 
 
-def make_secrets(out: Path, vehicle_port: int, shore_port: int, timeout_ms: int = 1500, vehicles: str = "",
-                 vehicle_endpoint: str = "") -> Secrets:  # fmt: skip
+def make_secrets(
+    out: Path,
+    vehicle_port: int,
+    shore_port: int,
+    timeout_ms: int = 1500,
+    vehicles: str = "",
+    vehicle_endpoint: str = "",
+) -> Secrets:
     """Runs the real deploy/make_certs.sh into `out`, with endpoints on loopback (`vehicles`: a fleet's
     ids, VEHICLES; `vehicle_endpoint` may hold {v} for each vehicle's router)."""
     v_ep, s_ep = vehicle_endpoint or f"tls/localhost:{vehicle_port}", f"tls/localhost:{shore_port}"
@@ -100,7 +106,9 @@ def secure_routers(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Secrets
     routers = []
     try:
         for side, port in (("vehicle", v_port), ("shore", s_port)):
-            cfg = router_config_for(DEPLOY / "zenoh" / f"{side}.json5", secrets.deployed, tmp / f"{side}.json5")
+            cfg = router_config_for(
+                DEPLOY / "zenoh" / f"{side}.json5", secrets.deployed, tmp / f"{side}.json5"
+            )
             routers.append(RouterProc(cfg, f"tls/127.0.0.1:{port}", tmp / f"{side}-router.log"))
         yield secrets
     finally:

@@ -26,10 +26,16 @@ from shared.messages import Mission
 from shared.wire import encode
 
 WATCHED = {
-    "vehicle": (keys.DECISION, keys.DOWNLINK_PLAN, keys.DOWNLINK_MISSION, keys.SIM_EPISODE, keys.MISSION_STATUS,
-                keys.LINK_STATE),
+    "vehicle": (
+        keys.DECISION,
+        keys.DOWNLINK_PLAN,
+        keys.DOWNLINK_MISSION,
+        keys.SIM_EPISODE,
+        keys.MISSION_STATUS,
+        keys.LINK_STATE,
+    ),
     "shore": (keys.SHORE_PLAN_REQUEST, keys.SHORE_TELEMETRY, keys.SHORE_PLAN),
-}  # fmt: skip
+}
 FIELDS = ("step", "status", "reason", "request_id", "surfaced", "mission_id", "ok")
 
 

@@ -77,8 +77,18 @@ def test_every_uvla_service_command_is_an_installed_console_script(stacks: dict[
             )
             assert cmd[0] == name, f"{stack_name}/{name}: service and console script should share a name"
             seen.add(cmd[0])
-    assert seen >= {"sim", "camera", "enhance", "mpc", "cerebellum", "brain_gateway", "heuristic_vlm",
-                    "link_emu", "recorder", "diag"}  # fmt: skip
+    assert seen >= {
+        "sim",
+        "camera",
+        "enhance",
+        "mpc",
+        "cerebellum",
+        "brain_gateway",
+        "heuristic_vlm",
+        "link_emu",
+        "recorder",
+        "diag",
+    }
 
 
 def _print_config(script: str, argv: list[str], env: dict[str, str], monkeypatch: pytest.MonkeyPatch) -> dict:
@@ -253,7 +263,9 @@ def test_the_build_context_holds_what_the_dockerfile_copies() -> None:
     assert dockerfile.count("FROM ") >= 2, "multi-stage build"
 
 
-def test_each_container_mounts_only_its_own_credentials(stacks: dict[str, dict[str, Any]], secrets_dir: Path) -> None:
+def test_each_container_mounts_only_its_own_credentials(
+    stacks: dict[str, dict[str, Any]], secrets_dir: Path
+) -> None:
     """A compromised service must not be able to act as another one: each container sees its own
     bundle from make_certs.sh (the router its own), never the whole folder, never the CA."""
     checked = 0
@@ -268,10 +280,14 @@ def test_each_container_mounts_only_its_own_credentials(stacks: dict[str, dict[s
             if str(svc.get("image", "")).startswith("eclipse/zenoh"):
                 want = {secrets_dir / side / "router"}
             elif is_uvla(svc):
-                want = {secrets_dir / side / name} | ({secrets_dir / "shore" / "link_emu"} if name == "link_emu" else set())
+                want = {secrets_dir / side / name} | (
+                    {secrets_dir / "shore" / "link_emu"} if name == "link_emu" else set()
+                )
             else:
                 want = set()
-            assert mounted == want, f"{stack_name}/{name} mounts {sorted(map(str, mounted))}, not {sorted(map(str, want))}"
+            assert mounted == want, (
+                f"{stack_name}/{name} mounts {sorted(map(str, mounted))}, not {sorted(map(str, want))}"
+            )
             for p in mounted:
                 assert p.is_dir() and not list(p.glob("ca.key")), p
             checked += bool(want)
@@ -280,6 +296,9 @@ def test_each_container_mounts_only_its_own_credentials(stacks: dict[str, dict[s
 
 def test_the_api_key_reaches_the_gateway_alone(stacks: dict[str, dict[str, Any]]) -> None:
     for stack_name in ("full+cloud", "shore+cloud"):
-        holders = {name for name, svc in stacks[stack_name]["services"].items()
-                   if svc.get("env_file") or "DASHSCOPE_API_KEY" in env_of(svc)}  # fmt: skip
+        holders = {
+            name
+            for name, svc in stacks[stack_name]["services"].items()
+            if svc.get("env_file") or "DASHSCOPE_API_KEY" in env_of(svc)
+        }
         assert holders == {"brain_gateway"}, (stack_name, holders)

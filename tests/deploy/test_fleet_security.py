@@ -67,15 +67,18 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[FleetRouters]:
     tmp = tmp_path_factory.mktemp("fleet_acl")
     ports = {"shore": free_port(), **{v: free_port() for v in FLEET}}
     # Each vehicle's clients reach their own vehicle's router: {v} in the endpoint, a port here.
-    secrets = make_secrets(tmp / "secrets", 1, ports["shore"], vehicles=" ".join(FLEET),
-                           vehicle_endpoint="tls/localhost:@{v}@")  # fmt: skip
+    secrets = make_secrets(
+        tmp / "secrets", 1, ports["shore"], vehicles=" ".join(FLEET), vehicle_endpoint="tls/localhost:@{v}@"
+    )
     for v in FLEET:
         for cfg in secrets.deployed.glob(f"vehicle/*.{v}/zenoh.json5"):
             cfg.write_text(cfg.read_text().replace(f"@{v}@", str(ports[v])))
     routers = []
     try:
         for name, template in (("shore", "shore"), *((v, f"vehicle-{v}") for v in FLEET)):
-            cfg = router_config_for(FLEET_DIR / f"{template}.json5", secrets.deployed, tmp / f"{template}.json5")
+            cfg = router_config_for(
+                FLEET_DIR / f"{template}.json5", secrets.deployed, tmp / f"{template}.json5"
+            )
             routers.append(RouterProc(cfg, f"tls/127.0.0.1:{ports[name]}", tmp / f"{template}.log"))
         yield FleetRouters(secrets, ports)
     finally:
@@ -94,10 +97,16 @@ def test_on_shore_a_vehicles_link_publishes_its_own_uplink_only(fleet: FleetRout
         fleet.bus(fleet.client("shore", "link_emu", "auv1"), "auv0") as link1_as_auv0,
     ):
         req0, req1 = gw0.subscribe(keys.SHORE_PLAN_REQUEST), gw1.subscribe(keys.SHORE_PLAN_REQUEST)
-        until_received(req0, lambda: link0.publish(keys.SHORE_PLAN_REQUEST, PlanRequest(request_id=0, mission="m")),
-                       lambda r: r.request_id == 0)  # fmt: skip
-        until_received(req1, lambda: link1.publish(keys.SHORE_PLAN_REQUEST, PlanRequest(request_id=0, mission="m")),
-                       lambda r: r.request_id == 0)  # fmt: skip
+        until_received(
+            req0,
+            lambda: link0.publish(keys.SHORE_PLAN_REQUEST, PlanRequest(request_id=0, mission="m")),
+            lambda r: r.request_id == 0,
+        )
+        until_received(
+            req1,
+            lambda: link1.publish(keys.SHORE_PLAN_REQUEST, PlanRequest(request_id=0, mission="m")),
+            lambda r: r.request_id == 0,
+        )
         # One process, two sessions with one identity each: its samples for the other vehicle's key
         # are refused; its own (sent last, same credentials) arrive.
         link0_as_auv1.publish(keys.SHORE_PLAN_REQUEST, PlanRequest(request_id=666, mission="forged by auv0"))
@@ -118,10 +127,16 @@ def test_on_shore_a_vehicles_link_reads_its_own_vehicles_plans_only(fleet: Fleet
         fleet.bus(gateway_cfg, "auv0") as gw0,
         fleet.bus(gateway_cfg, "auv1") as gw1,
         fleet.bus(fleet.client("shore", "link_emu", "auv0"), "auv0") as link0,
-        fleet.bus(fleet.client("shore", "link_emu", "auv0"), "auv1") as spy,  # auv0's credentials, auv1's keys
+        fleet.bus(
+            fleet.client("shore", "link_emu", "auv0"), "auv1"
+        ) as spy,  # auv0's credentials, auv1's keys
         fleet.bus(fleet.client("shore", "link_emu", "auv1"), "auv1") as link1,
     ):
-        mine, theirs, seen = link0.subscribe(keys.SHORE_PLAN), spy.subscribe(keys.SHORE_PLAN), link1.subscribe(keys.SHORE_PLAN)
+        mine, theirs, seen = (
+            link0.subscribe(keys.SHORE_PLAN),
+            spy.subscribe(keys.SHORE_PLAN),
+            link1.subscribe(keys.SHORE_PLAN),
+        )
         wild: list[str] = []
         lock = threading.Lock()
 
@@ -130,10 +145,16 @@ def test_on_shore_a_vehicles_link_reads_its_own_vehicles_plans_only(fleet: Fleet
                 wild.append(str(sample.key_expr))
 
         link0.session.declare_subscriber("uvla/shore/*/downlink/**", on_any)  # a wildcard over the fleet
-        until_received(mine, lambda: gw0.publish(keys.SHORE_PLAN, Plan(request_id=0, mission="m")),
-                       lambda p: p.request_id == 0)  # fmt: skip
-        until_received(seen, lambda: gw1.publish(keys.SHORE_PLAN, Plan(request_id=0, mission="m")),
-                       lambda p: p.request_id == 0)  # fmt: skip
+        until_received(
+            mine,
+            lambda: gw0.publish(keys.SHORE_PLAN, Plan(request_id=0, mission="m")),
+            lambda p: p.request_id == 0,
+        )
+        until_received(
+            seen,
+            lambda: gw1.publish(keys.SHORE_PLAN, Plan(request_id=0, mission="m")),
+            lambda p: p.request_id == 0,
+        )
         gw1.publish(keys.SHORE_PLAN, Plan(request_id=5, mission="for auv1 only"))
         gw0.publish(keys.SHORE_PLAN, Plan(request_id=6, mission="for auv0"))
         received_until(seen, lambda p: p.request_id == 5, lambda p: p.request_id == 0)
@@ -172,8 +193,11 @@ def test_on_shore_a_vehicles_link_declares_its_own_health_token_only(fleet: Flee
 def test_on_a_vehicles_router_another_vehicles_credentials_are_nobody(fleet: FleetRouters) -> None:
     own_cerebellum = fleet.client("vehicle", "cerebellum", "auv1")
     # auv0's cerebellum bundle (same CA), pointed at auv1's router.
-    foreign = variant(fleet.client("vehicle", "cerebellum", "auv0"), fleet.secrets.root / "auv0-on-auv1.json5",
-                      lambda t: t.replace(f"localhost:{fleet.ports['auv0']}", f"localhost:{fleet.ports['auv1']}"))  # fmt: skip
+    foreign = variant(
+        fleet.client("vehicle", "cerebellum", "auv0"),
+        fleet.secrets.root / "auv0-on-auv1.json5",
+        lambda t: t.replace(f"localhost:{fleet.ports['auv0']}", f"localhost:{fleet.ports['auv1']}"),
+    )
     with (
         fleet.bus(fleet.client("vehicle", "recorder", "auv1"), "auv1") as watcher,
         fleet.bus(fleet.client("vehicle", "recorder", "auv1"), "auv0") as watcher0,
@@ -182,9 +206,13 @@ def test_on_a_vehicles_router_another_vehicles_credentials_are_nobody(fleet: Fle
         fleet.bus(foreign, "auv1") as intruder,
     ):
         motion, other = watcher.subscribe(keys.MOTION_CMD), watcher0.subscribe(keys.MOTION_CMD)
-        until_received(motion, lambda: cerebellum.publish(keys.MOTION_CMD, MotionCmd(cmd_id=0)), lambda m: m.cmd_id == 0)
+        until_received(
+            motion, lambda: cerebellum.publish(keys.MOTION_CMD, MotionCmd(cmd_id=0)), lambda m: m.cmd_id == 0
+        )
         intruder.publish(keys.MOTION_CMD, MotionCmd(cmd_id=666, direction="forward", velocity="high"))
-        cerebellum_other_keys.publish(keys.MOTION_CMD, MotionCmd(cmd_id=667, direction="left"))  # auv0's key, on auv1
+        cerebellum_other_keys.publish(
+            keys.MOTION_CMD, MotionCmd(cmd_id=667, direction="left")
+        )  # auv0's key, on auv1
         cerebellum.publish(keys.MOTION_CMD, MotionCmd(cmd_id=1))
         got = received_until(motion, lambda m: m.cmd_id == 1, lambda m: m.cmd_id == 0)
         got += [m for m in motion.drain() if m.cmd_id != 0]
@@ -200,13 +228,19 @@ def test_each_vehicles_own_credentials_work_on_its_own_router(fleet: FleetRouter
             fleet.bus(fleet.client("vehicle", "mpc", v), v) as mpc,
         ):
             status = watcher.subscribe(keys.MOTION_STATUS)
-            until_received(status, lambda mpc=mpc: mpc.publish(keys.MOTION_STATUS, MotionStatus(cmd_id=9)),
-                           lambda s: s.cmd_id == 9)  # fmt: skip
+            until_received(
+                status,
+                lambda mpc=mpc: mpc.publish(keys.MOTION_STATUS, MotionStatus(cmd_id=9)),
+                lambda s: s.cmd_id == 9,
+            )
 
 
 def _owns(side: str, vehicle: str) -> dict[str, set[str]]:
     """What each identity's code publishes (tests/deploy/test_zenoh_security), for `vehicle`."""
-    return {ident: {k.replace("/auv0/", f"/{vehicle}/") for k in ks} for ident, ks in expected_puts()[side].items()}
+    return {
+        ident: {k.replace("/auv0/", f"/{vehicle}/") for k in ks}
+        for ident, ks in expected_puts()[side].items()
+    }
 
 
 def test_the_fleet_policies_give_each_vehicles_identities_exactly_its_keys() -> None:
@@ -215,7 +249,11 @@ def test_the_fleet_policies_give_each_vehicles_identities_exactly_its_keys() -> 
         allowed = _allowed_puts(FLEET_DIR / f"vehicle-{v}.json5")
         for ident, ks in _owns("vehicle", v).items():
             for key in ks:
-                assert any(k.includes(zenoh.KeyExpr(key)) for k in allowed.get(f"{ident}.{v}", [])), (v, ident, key)
+                assert any(k.includes(zenoh.KeyExpr(key)) for k in allowed.get(f"{ident}.{v}", [])), (
+                    v,
+                    ident,
+                    key,
+                )
         for other in vehicles:
             if other != v:
                 probe = zenoh.KeyExpr(f"uvla/{other}/**")
@@ -228,7 +266,10 @@ def test_the_fleet_policies_give_each_vehicles_identities_exactly_its_keys() -> 
             assert any(k.includes(zenoh.KeyExpr(key)) for k in link), (v, key)
         for other in vehicles:
             if other != v:
-                assert not any(k.intersects(zenoh.KeyExpr(f"uvla/shore/{other}/**")) for k in link), (v, other)
+                assert not any(k.intersects(zenoh.KeyExpr(f"uvla/shore/{other}/**")) for k in link), (
+                    v,
+                    other,
+                )
         for key in _owns("shore", v)["brain_gateway"]:  # the one gateway plans for every vehicle
             assert any(k.includes(zenoh.KeyExpr(key)) for k in shore["brain_gateway"]), (v, key)
     assert "link_emu" not in shore  # no identity of the single-vehicle layout speaks for the fleet
@@ -240,7 +281,9 @@ def test_committed_fleet_configs_are_what_the_generator_writes(tmp_path: Path) -
     committed = sorted(p.name for p in FLEET_DIR.glob("*.json5"))
     assert sorted(p.name for p in written) == committed
     for p in written:
-        assert p.read_text() == (FLEET_DIR / p.name).read_text(), f"regenerate: python deploy/zenoh/build_fleet.py ({p.name})"
+        assert p.read_text() == (FLEET_DIR / p.name).read_text(), (
+            f"regenerate: python deploy/zenoh/build_fleet.py ({p.name})"
+        )
         zenoh.Config.from_file(str(p))
     with pytest.raises(ValueError, match="vehicle id"):
         mod.vehicle_config("auv/1")
@@ -250,13 +293,27 @@ def test_make_certs_issues_per_vehicle_identities_and_refuses_a_bad_id(tmp_path:
     import os
 
     s = make_secrets(tmp_path / "s", 1, 2, vehicles="auv7")
-    subject = subprocess.run(["openssl", "x509", "-noout", "-subject", "-in",
-                              str(s.bundle("shore", "link_emu.auv7") / "cert.pem")],
-                             capture_output=True, text=True, check=True).stdout  # fmt: skip
+    subject = subprocess.run(
+        [
+            "openssl",
+            "x509",
+            "-noout",
+            "-subject",
+            "-in",
+            str(s.bundle("shore", "link_emu.auv7") / "cert.pem"),
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     assert "shore.link_emu.auv7" in subject
     assert (s.bundle("vehicle", "cerebellum.auv7") / "zenoh.json5").exists()
     assert (s.deployed / "vehicle" / "router.auv7" / "router.pem").exists()
     assert (s.bundle("vehicle", "cerebellum") / "zenoh.json5").exists()  # the single-vehicle layout stays
-    bad = subprocess.run(["bash", str(DEPLOY / "make_certs.sh"), str(tmp_path / "bad")], capture_output=True,
-                         text=True, env={**os.environ, "VEHICLES": "auv0 ../x"})  # fmt: skip
+    bad = subprocess.run(
+        ["bash", str(DEPLOY / "make_certs.sh"), str(tmp_path / "bad")],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "VEHICLES": "auv0 ../x"},
+    )
     assert bad.returncode == 2 and "vehicle id" in bad.stderr

@@ -46,7 +46,9 @@ class Image:
 
 def git_modes() -> dict[str, int]:
     """path -> file mode as a fresh clone checks it out (git's index, not this worktree's disk)."""
-    out = subprocess.run(["git", "ls-files", "-s"], cwd=REPO, capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(
+        ["git", "ls-files", "-s"], cwd=REPO, capture_output=True, text=True, check=True
+    ).stdout
     modes = {}
     for line in out.splitlines():
         meta, path = line.split("\t", 1)
@@ -105,7 +107,11 @@ def play(steps: list[tuple[str, str]], modes: dict[str, int] | None = None) -> I
                 argv = shlex.split(cmd)
                 if not argv:
                     continue
-                name, opts, paths = argv[0], [a for a in argv[1:] if a.startswith("-")], [a for a in argv[1:] if not a.startswith("-")]
+                name, opts, paths = (
+                    argv[0],
+                    [a for a in argv[1:] if a.startswith("-")],
+                    [a for a in argv[1:] if not a.startswith("-")],
+                )
                 if name == "groupadd":
                     img.groups[argv[-1]] = int(argv[argv.index("--gid") + 1])
                 elif name == "useradd":
@@ -163,7 +169,9 @@ def test_the_health_check_every_compose_file_runs_is_executable_in_the_image(ima
     assert commands == {"uvla-healthcheck"}
     node = image.files.get("/usr/local/bin/uvla-healthcheck")
     assert node is not None and not node.is_dir, "the image has no /usr/local/bin/uvla-healthcheck"
-    assert can(image, node, 1) and can(image, node, 4), f"uvla-healthcheck has mode {node.mode:o} for uid 10001"
+    assert can(image, node, 1) and can(image, node, 4), (
+        f"uvla-healthcheck has mode {node.mode:o} for uid 10001"
+    )
     assert (REPO / "docker" / "healthcheck.py").read_text().startswith("#!/usr/bin/env python3")
     assert git_modes()["docker/healthcheck.py"] == 0o755  # also runnable from a clone, outside the image
 
@@ -177,13 +185,19 @@ def test_every_named_volume_of_a_service_starts_writable_by_the_service_user(ima
             if not str(svc.get("image", "")).startswith("${UVLA_IMAGE"):
                 continue  # only our image; prometheus, grafana, the router bring their own
             for vol in svc.get("volumes") or []:
-                src, _, rest = vol.partition(":") if isinstance(vol, str) else (vol["source"], "", vol["target"])
+                src, _, rest = (
+                    vol.partition(":") if isinstance(vol, str) else (vol["source"], "", vol["target"])
+                )
                 target = rest.split(":")[0]
                 if src not in named:
                     continue
                 node = image.files.get(target)
-                assert node is not None and node.is_dir, f"{path.parent.name}/{name}: {target} is not made in the image"
-                assert can(image, node, 2), f"{name}: {target} is owned {node.uid}:{node.gid} mode {node.mode:o}"
+                assert node is not None and node.is_dir, (
+                    f"{path.parent.name}/{name}: {target} is not made in the image"
+                )
+                assert can(image, node, 2), (
+                    f"{name}: {target} is owned {node.uid}:{node.gid} mode {node.mode:o}"
+                )
                 checked += 1
     assert checked >= 2  # the recorder's recordings in the full and the vehicle stacks
 

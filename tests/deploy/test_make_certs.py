@@ -13,8 +13,22 @@ import zenoh
 
 from tests.deploy.conftest import DEPLOY, make_secrets
 
-VEHICLE = {"sim", "camera", "enhance", "mpc", "cerebellum", "heuristic_vlm", "link_emu", "recorder", "diag",
-           "operator", "mavlink_bridge", "ros2_bridge", "foxglove_live", "sonar"}  # fmt: skip
+VEHICLE = {
+    "sim",
+    "camera",
+    "enhance",
+    "mpc",
+    "cerebellum",
+    "heuristic_vlm",
+    "link_emu",
+    "recorder",
+    "diag",
+    "operator",
+    "mavlink_bridge",
+    "ros2_bridge",
+    "foxglove_live",
+    "sonar",
+}
 SHORE = {"brain_gateway", "heuristic_vlm", "link_emu", "recorder", "operator"}
 
 
@@ -32,8 +46,12 @@ def test_each_identity_gets_its_own_certificate_that_chains_to_the_ca(tmp_path: 
             assert (b / "ca.pem").read_bytes() == (s.root / "ca" / "ca.pem").read_bytes()
             assert openssl("verify", "-CAfile", str(b / "ca.pem"), str(pem)).strip().endswith("OK")
             assert f"CN = {side}.{name}" in openssl("x509", "-in", str(pem), "-noout", "-subject")
-            assert "CA:FALSE" in openssl("x509", "-in", str(pem), "-noout", "-text")  # rustls refuses a leaf CA
-    router = openssl("x509", "-in", str(s.bundle("vehicle", "router") / "router.pem"), "-noout", "-ext", "subjectAltName")
+            assert "CA:FALSE" in openssl(
+                "x509", "-in", str(pem), "-noout", "-text"
+            )  # rustls refuses a leaf CA
+    router = openssl(
+        "x509", "-in", str(s.bundle("vehicle", "router") / "router.pem"), "-noout", "-ext", "subjectAltName"
+    )
     assert "DNS:vehicle-router" in router and "IP Address:127.0.0.1" in router
     keys = {p.read_bytes() for p in s.deployed.rglob("*.key")}
     assert len(keys) == len(VEHICLE) + len(SHORE) + 2  # no key is shared by two identities
@@ -81,10 +99,32 @@ def test_the_old_layout_is_moved_and_its_shared_secrets_removed(tmp_path: Path) 
     """Secrets made before per-identity bundles: the CA is kept, shared keys and passwords go."""
     out = tmp_path / "s"
     out.mkdir()
-    subprocess.run(["openssl", "req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes",
-                    "-keyout", str(out / "ca.key"), "-out", str(out / "ca.pem"), "-days", "2", "-subj", "/CN=old-ca",
-                    "-addext", "basicConstraints=critical,CA:TRUE", "-addext", "keyUsage=critical,keyCertSign,cRLSign"],
-                   check=True, capture_output=True)  # fmt: skip
+    subprocess.run(
+        [
+            "openssl",
+            "req",
+            "-x509",
+            "-newkey",
+            "ec",
+            "-pkeyopt",
+            "ec_paramgen_curve:prime256v1",
+            "-nodes",
+            "-keyout",
+            str(out / "ca.key"),
+            "-out",
+            str(out / "ca.pem"),
+            "-days",
+            "2",
+            "-subj",
+            "/CN=old-ca",
+            "-addext",
+            "basicConstraints=critical,CA:TRUE",
+            "-addext",
+            "keyUsage=critical,keyCertSign,cRLSign",
+        ],
+        check=True,
+        capture_output=True,
+    )
     old_ca = (out / "ca.pem").read_bytes()
     (out / "vehicle").mkdir()
     for name in ("vehicle-users.txt", "vehicle.key", "link.pem", "vehicle/mpc.json5"):

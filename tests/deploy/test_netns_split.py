@@ -111,12 +111,18 @@ class Split:
     def bundle(self, side: str, identity: str) -> Path:
         return self.secrets / side / identity / "zenoh.json5"
 
-    def start(self, ns: str, name: str, module: str, args: list[str], env: dict[str, str], ready: bytes) -> Proc:
+    def start(
+        self, ns: str, name: str, module: str, args: list[str], env: dict[str, str], ready: bytes
+    ) -> Proc:
         log = self.tmp / f"{name}.log"
         fh: IO[bytes] = log.open("wb")
-        proc = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", module, *args], cwd=REPO,
-                                env={**os.environ, "PYTHONUNBUFFERED": "1", **env}, stdout=fh,
-                                stderr=subprocess.STDOUT)  # fmt: skip
+        proc = subprocess.Popen(
+            ["ip", "netns", "exec", ns, sys.executable, "-m", module, *args],
+            cwd=REPO,
+            env={**os.environ, "PYTHONUNBUFFERED": "1", **env},
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+        )
         fh.close()
         p = Proc(name, proc, log)
         self.procs.append(p)
@@ -127,16 +133,44 @@ class Split:
             time.sleep(0.05)
         return p
 
-    def service(self, ns: str, side: str, name: str, config: Path, *sets: str, extra_env: dict[str, str] | None = None,
-                identity: str = "") -> Proc:  # fmt: skip
-        env = {f"UVLA_{name.upper()}__BUS__ZENOH_CONFIG_FILE": str(self.bundle(side, identity or name)), **(extra_env or {})}
+    def service(
+        self,
+        ns: str,
+        side: str,
+        name: str,
+        config: Path,
+        *sets: str,
+        extra_env: dict[str, str] | None = None,
+        identity: str = "",
+    ) -> Proc:
+        env = {
+            f"UVLA_{name.upper()}__BUS__ZENOH_CONFIG_FILE": str(self.bundle(side, identity or name)),
+            **(extra_env or {}),
+        }
         args = ["--config", str(config)] + [a for s in sets for a in ("--set", s)]
         return self.start(ns, f"{side}-{name}", f"services.{name}", args, env, b'"msg": "ready"')
 
     def watcher(self, ns: str, side: str) -> Watcher:
-        proc = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "tests.deploy.netns_peer", "watch",
-                                 "--config", str(self.bundle(side, "operator")), "--side", side],
-                                cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)  # fmt: skip
+        proc = subprocess.Popen(
+            [
+                "ip",
+                "netns",
+                "exec",
+                ns,
+                sys.executable,
+                "-m",
+                "tests.deploy.netns_peer",
+                "watch",
+                "--config",
+                str(self.bundle(side, "operator")),
+                "--side",
+                side,
+            ],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+        )
         w = Watcher(proc)
         self.watchers.append(w)
         threading.Thread(target=w.pump, daemon=True).start()
@@ -144,8 +178,13 @@ class Split:
         return w
 
     def peer(self, ns: str, *args: str, timeout_s: float = 90) -> str:
-        out = subprocess.run(["ip", "netns", "exec", ns, sys.executable, "-m", "tests.deploy.netns_peer", *args],
-                             cwd=REPO, capture_output=True, text=True, timeout=timeout_s)  # fmt: skip
+        out = subprocess.run(
+            ["ip", "netns", "exec", ns, sys.executable, "-m", "tests.deploy.netns_peer", *args],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+        )
         assert out.returncode == 0, out.stderr[-2000:]
         return out.stdout
 
@@ -189,8 +228,16 @@ def split(tmp_path: Path) -> Iterator[Split]:
         pytest.skip(why)
     tag = f"{os.getpid() % 1000:03d}{random.randrange(1000):03d}"
     a, b = random.randrange(200, 250), random.randrange(256)
-    s = Split(tag=tag, tmp=tmp_path, vehicle_ns=f"uvlav{tag}", shore_ns=f"uvlas{tag}", vehicle_if=f"uvv{tag}",
-              vehicle_ip=f"10.{a}.{b}.1", shore_ip=f"10.{a}.{b}.2", secrets=tmp_path / "secrets" / "deploy")  # fmt: skip
+    s = Split(
+        tag=tag,
+        tmp=tmp_path,
+        vehicle_ns=f"uvlav{tag}",
+        shore_ns=f"uvlas{tag}",
+        vehicle_if=f"uvv{tag}",
+        vehicle_ip=f"10.{a}.{b}.1",
+        shore_ip=f"10.{a}.{b}.2",
+        secrets=tmp_path / "secrets" / "deploy",
+    )
     made: list[str] = []
     try:
         for ns in (s.vehicle_ns, s.shore_ns):
@@ -199,21 +246,32 @@ def split(tmp_path: Path) -> Iterator[Split]:
             made.append(ns)
             _run("ip", "-n", ns, "link", "set", "lo", "up")
         shore_if = f"uvs{tag}"
-        for cmd in (("ip", "link", "add", s.vehicle_if, "type", "veth", "peer", "name", shore_if),
-                    ("ip", "link", "set", s.vehicle_if, "netns", s.vehicle_ns),
-                    ("ip", "link", "set", shore_if, "netns", s.shore_ns),
-                    ("ip", "-n", s.vehicle_ns, "addr", "add", f"{s.vehicle_ip}/30", "dev", s.vehicle_if),
-                    ("ip", "-n", s.shore_ns, "addr", "add", f"{s.shore_ip}/30", "dev", shore_if),
-                    ("ip", "-n", s.vehicle_ns, "link", "set", s.vehicle_if, "up"),
-                    ("ip", "-n", s.shore_ns, "link", "set", shore_if, "up")):  # fmt: skip
+        for cmd in (
+            ("ip", "link", "add", s.vehicle_if, "type", "veth", "peer", "name", shore_if),
+            ("ip", "link", "set", s.vehicle_if, "netns", s.vehicle_ns),
+            ("ip", "link", "set", shore_if, "netns", s.shore_ns),
+            ("ip", "-n", s.vehicle_ns, "addr", "add", f"{s.vehicle_ip}/30", "dev", s.vehicle_if),
+            ("ip", "-n", s.shore_ns, "addr", "add", f"{s.shore_ip}/30", "dev", shore_if),
+            ("ip", "-n", s.vehicle_ns, "link", "set", s.vehicle_if, "up"),
+            ("ip", "-n", s.shore_ns, "link", "set", shore_if, "up"),
+        ):
             r = _run(*cmd)
             assert r.returncode == 0, f"{' '.join(cmd)}: {r.stderr}"
         # The secrets as deploy/make_certs.sh makes them for these hosts: the shore router on its address.
-        env = {**os.environ, "UVLA_SECRETS_MOUNT": str(s.secrets), "VEHICLE_ROUTER_ENDPOINT": "tls/127.0.0.1:7447",
-               "SHORE_ROUTER_ENDPOINT": f"tls/{s.shore_ip}:7447", "SHORE_ROUTER_SAN": f"IP:{s.shore_ip}",
-               "CONNECT_TIMEOUT_MS": "-1"}  # fmt: skip
-        subprocess.run(["bash", str(DEPLOY / "make_certs.sh"), str(tmp_path / "secrets")], env=env, check=True,
-                       capture_output=True)  # fmt: skip
+        env = {
+            **os.environ,
+            "UVLA_SECRETS_MOUNT": str(s.secrets),
+            "VEHICLE_ROUTER_ENDPOINT": "tls/127.0.0.1:7447",
+            "SHORE_ROUTER_ENDPOINT": f"tls/{s.shore_ip}:7447",
+            "SHORE_ROUTER_SAN": f"IP:{s.shore_ip}",
+            "CONNECT_TIMEOUT_MS": "-1",
+        }
+        subprocess.run(
+            ["bash", str(DEPLOY / "make_certs.sh"), str(tmp_path / "secrets")],
+            env=env,
+            check=True,
+            capture_output=True,
+        )
         yield s
     finally:
         s.stop_all()
@@ -225,21 +283,42 @@ def test_a_mission_crosses_the_pair_and_a_cut_cable_is_a_link_outage(split: Spli
     s = split
     for side, ns in (("vehicle", s.vehicle_ns), ("shore", s.shore_ns)):
         cfg = router_config_for(DEPLOY / "zenoh" / f"{side}.json5", s.secrets, s.tmp / f"{side}-router.json5")
-        s.start(ns, f"{side}-router", "services.router", ["--config", str(cfg), "--listen", "tls/0.0.0.0:7447"], {},
-                b"ROUTER_READY")  # fmt: skip
+        s.start(
+            ns,
+            f"{side}-router",
+            "services.router",
+            ["--config", str(cfg), "--listen", "tls/0.0.0.0:7447"],
+            {},
+            b"ROUTER_READY",
+        )
     model = 'vlm.base_url="http://127.0.0.1:8100/v1"'
     s.service(s.shore_ns, "shore", "heuristic_vlm", SHORE_CFG / "heuristic_vlm.toml")
     s.service(s.shore_ns, "shore", "brain_gateway", SHORE_CFG / "brain_gateway.toml", model)
     v = s.vehicle_ns
     s.service(v, "vehicle", "heuristic_vlm", VEHICLE_CFG / "heuristic_vlm.toml")
-    s.service(v, "vehicle", "recorder", VEHICLE_CFG / "recorder.toml", f'out_dir="{s.tmp / "recording"}"', 'name="mission"')
+    s.service(
+        v,
+        "vehicle",
+        "recorder",
+        VEHICLE_CFG / "recorder.toml",
+        f'out_dir="{s.tmp / "recording"}"',
+        'name="mission"',
+    )
     s.service(v, "vehicle", "sim", VEHICLE_CFG / "sim.toml", "scheduling.raise_priority=false")
     s.service(v, "vehicle", "mpc", VEHICLE_CFG / "mpc.toml", "scheduling.raise_priority=false")
     s.service(v, "vehicle", "camera", VEHICLE_CFG / "camera.toml", "max_render_width=320")
     s.service(v, "vehicle", "enhance", VEHICLE_CFG / "enhance.toml", "quality_metrics=false")
-    s.service(v, "vehicle", "link_emu", VEHICLE_CFG / "link_emu.toml", 'surfacing="always"',
-              extra_env={"UVLA_LINK_EMU__SHORE_BUS__ZENOH_CONFIG_FILE": str(s.bundle("shore", "link_emu"))})
-    s.service(v, "vehicle", "cerebellum", VEHICLE_CFG / "cerebellum.toml", model, f'state_dir="{s.tmp / "state"}"')
+    s.service(
+        v,
+        "vehicle",
+        "link_emu",
+        VEHICLE_CFG / "link_emu.toml",
+        'surfacing="always"',
+        extra_env={"UVLA_LINK_EMU__SHORE_BUS__ZENOH_CONFIG_FILE": str(s.bundle("shore", "link_emu"))},
+    )
+    s.service(
+        v, "vehicle", "cerebellum", VEHICLE_CFG / "cerebellum.toml", model, f'state_dir="{s.tmp / "state"}"'
+    )
     vehicle, shore = s.watcher(v, "vehicle"), s.watcher(s.shore_ns, "shore")
 
     # The mission goes out from shore, over the pair; the plan request comes up, the plan goes down.
@@ -266,7 +345,11 @@ def test_a_mission_crosses_the_pair_and_a_cut_cable_is_a_link_outage(split: Spli
     wait(ended, "the simulator's verdict", 180)
     verdict = ended()[0]
     # The link comes back by itself: what the vehicle sends after the cut reaches shore.
-    wait(lambda: [x for x in shore.seen("shore/uplink/telemetry") if x["wall_s"] > t_up], "telemetry after the cut", 90)
+    wait(
+        lambda: [x for x in shore.seen("shore/uplink/telemetry") if x["wall_s"] > t_up],
+        "telemetry after the cut",
+        90,
+    )
 
     published = metric_value(s.peer(v, "metrics", "--port", "9105"), "uvla_cerebellum_decisions_total")
     alive = [p.name for p in s.procs if p.proc.poll() is not None]
@@ -280,10 +363,14 @@ def test_a_mission_crosses_the_pair_and_a_cut_cable_is_a_link_outage(split: Spli
 
     records = read_recording(s.tmp / "recording" / "mission.mcap")
     recorded = sorted(r.data["step"] for r in records if r.topic.endswith("/decision"))
-    recorded_statuses = [(r.data["mission_id"], r.data["status"]) for r in records if r.topic.endswith("/mission/status")]
+    recorded_statuses = [
+        (r.data["mission_id"], r.data["status"]) for r in records if r.topic.endswith("/mission/status")
+    ]
     assert recorded == decisions and len(recorded) == int(published), (recorded, decisions, published)
     assert recorded == list(range(1, len(recorded) + 1)), recorded  # no step missing or twice
     assert recorded_statuses == statuses
     assert any(r.topic.endswith("/sim/episode") and r.data["status"] == verdict["status"] for r in records)
-    print(f"verdict {verdict['status']}: {verdict['reason']}; {len(recorded)} decisions, {len(alone)} while cut "
-          f"({t_up - t_cut:.1f} s)")
+    print(
+        f"verdict {verdict['status']}: {verdict['reason']}; {len(recorded)} decisions, {len(alone)} while cut "
+        f"({t_up - t_cut:.1f} s)"
+    )

@@ -21,10 +21,39 @@ DASHBOARD = DEPLOY / "grafana" / "dashboards" / "uvla.json"
 METRICS_MD = REPO / "docs" / "metrics.md"
 # PromQL words that are not metric names.
 PROMQL_WORDS = {
-    "sum", "by", "without", "rate", "increase", "irate", "histogram_quantile", "avg", "max", "min", "count",
-    "le", "on", "ignoring", "group_left", "group_right", "and", "or", "unless", "offset", "bool", "topk",
-    "bottomk", "abs", "delta", "deriv", "time", "vector", "scalar", "clamp_min", "clamp_max", "label_replace",
-}  # fmt: skip
+    "sum",
+    "by",
+    "without",
+    "rate",
+    "increase",
+    "irate",
+    "histogram_quantile",
+    "avg",
+    "max",
+    "min",
+    "count",
+    "le",
+    "on",
+    "ignoring",
+    "group_left",
+    "group_right",
+    "and",
+    "or",
+    "unless",
+    "offset",
+    "bool",
+    "topk",
+    "bottomk",
+    "abs",
+    "delta",
+    "deriv",
+    "time",
+    "vector",
+    "scalar",
+    "clamp_min",
+    "clamp_max",
+    "label_replace",
+}
 
 
 def metric_names(expr: str) -> set[str]:
@@ -90,7 +119,9 @@ def test_every_queried_metric_is_documented(source: str) -> None:
         names = metric_names(expr)
         assert names, f"{title}: no metric in {expr!r}"
         for n in names:
-            assert n in documented or base_name(n) in documented, f"{source} '{title}' queries {n}, not in docs/metrics.md"
+            assert n in documented or base_name(n) in documented, (
+                f"{source} '{title}' queries {n}, not in docs/metrics.md"
+            )
 
 
 def test_dashboard_has_the_panels_a_vehicle_team_watches() -> None:
@@ -193,7 +224,7 @@ def _target_labels() -> dict[str, str]:
         if cfg_path.name == "alerts.yml":
             continue
         cfg = yaml.safe_load(cfg_path.read_text())
-        for name in (cfg.get("global", {}).get("external_labels") or {}):
+        for name in cfg.get("global", {}).get("external_labels") or {}:
             out[name] = f"{cfg_path.name} external_labels"
         for job in cfg["scrape_configs"]:
             for sc in job.get("static_configs", []):
@@ -204,7 +235,9 @@ def _target_labels() -> dict[str, str]:
                     out[rc["target_label"]] = f"{cfg_path.name} relabel_configs"
     # The file_sd targets `uvla up --prometheus-targets` writes for deploy/prometheus/local.yml.
     targets = Path(__import__("tempfile").mkdtemp()) / "targets.json"
-    launcher = Launcher(Stack(router_listen="tcp/127.0.0.1:0", services=()), LaunchOptions(prometheus_targets=str(targets)))
+    launcher = Launcher(
+        Stack(router_listen="tcp/127.0.0.1:0", services=()), LaunchOptions(prometheus_targets=str(targets))
+    )
     launcher.children["sim"] = Child(name="sim", argv=[], health="sim", metrics_port=9101)
     launcher._write_targets()
     for group in json.loads(targets.read_text()):
@@ -218,5 +251,10 @@ def test_no_metric_label_clashes_with_a_target_label() -> None:
     value wins), so the dashboards would group by the wrong one."""
     targets = _target_labels()
     assert {"job", "instance", "service", "vehicle"} <= set(targets)
-    clashes = [f"{m.name}{{{lbl}}} ({m.source}) vs {targets[lbl]}" for m in scan() for lbl in m.labels if lbl in targets]
+    clashes = [
+        f"{m.name}{{{lbl}}} ({m.source}) vs {targets[lbl]}"
+        for m in scan()
+        for lbl in m.labels
+        if lbl in targets
+    ]
     assert not clashes, "metric labels that Prometheus would rename to exported_*:\n" + "\n".join(clashes)

@@ -107,11 +107,22 @@ def test_every_dashboard_expression_returns_data_from_the_local_stack(tmp_path: 
     up_log = tmp_path / "up.log"
     with up_log.open("wb") as log:
         up = subprocess.Popen(
-            [sys.executable, "-c", "from services.cli import main; raise SystemExit(main())", "up",
-             "--listen", f"tcp/127.0.0.1:{router_port}", "--prometheus-targets", str(targets), "--json",
-             *[a for s in sets for a in ("--set", s)]],
-            stdout=log, stderr=subprocess.STDOUT, cwd=REPO,
-        )  # fmt: skip
+            [
+                sys.executable,
+                "-c",
+                "from services.cli import main; raise SystemExit(main())",
+                "up",
+                "--listen",
+                f"tcp/127.0.0.1:{router_port}",
+                "--prometheus-targets",
+                str(targets),
+                "--json",
+                *[a for s in sets for a in ("--set", s)],
+            ],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            cwd=REPO,
+        )
     prom_log = tmp_path / "prometheus.log"
     prom = None
     try:
@@ -120,15 +131,27 @@ def test_every_dashboard_expression_returns_data_from_the_local_stack(tmp_path: 
         assert n_targets >= 9
         with prom_log.open("wb") as plog:
             prom = subprocess.Popen(
-                [prometheus, f"--config.file={config}", f"--storage.tsdb.path={tmp_path / 'tsdb'}",
-                 f"--web.listen-address=127.0.0.1:{prom_port}"],
-                stdout=plog, stderr=subprocess.STDOUT, cwd=tmp_path,
-            )  # fmt: skip
+                [
+                    prometheus,
+                    f"--config.file={config}",
+                    f"--storage.tsdb.path={tmp_path / 'tsdb'}",
+                    f"--web.listen-address=127.0.0.1:{prom_port}",
+                ],
+                stdout=plog,
+                stderr=subprocess.STDOUT,
+                cwd=tmp_path,
+            )
         with ZenohBus.open(BusConfig(connect=(f"tcp/127.0.0.1:{router_port}",))) as bus:
             text = "Reach the far yellow pillar, avoid the middle one."
             # The cerebellum's subscription must be known here first, or the mission is filtered out.
             missions = bus.session.declare_publisher(bus.key(keys.MISSION))
-            wait_for(lambda: missions.matching_status.matching, 30, "the cerebellum's mission subscription", up, up_log)
+            wait_for(
+                lambda: missions.matching_status.matching,
+                30,
+                "the cerebellum's mission subscription",
+                up,
+                up_log,
+            )
             missions.put(encode(Mission(mission_id=1, text=text)))
             handed_out = 1
 
@@ -141,12 +164,17 @@ def test_every_dashboard_expression_returns_data_from_the_local_stack(tmp_path: 
 
             wait_for(all_up, 60, "Prometheus did not scrape every service", prom, prom_log)
             # Template variables as Grafana fills them: the rate window, every vehicle.
-            exprs = [(t, e.replace("$__rate_interval", RATE_WINDOW).replace("$vehicle", ".*")) for t, e in dashboard_exprs()]
+            exprs = [
+                (t, e.replace("$__rate_interval", RATE_WINDOW).replace("$vehicle", ".*"))
+                for t, e in dashboard_exprs()
+            ]
             empty: list[tuple[str, str]] = list(exprs)
             floods = 0
             deadline = time.monotonic() + 150
             while empty and time.monotonic() < deadline:
-                ended = sum(float(r["value"][1]) for r in prom_query(prom_port, "uvla_cerebellum_missions_total"))
+                ended = sum(
+                    float(r["value"][1]) for r in prom_query(prom_port, "uvla_cerebellum_missions_total")
+                )
                 inject_faults(bus, ended > 0, flood=floods < 3)
                 floods += 1
                 if ended >= handed_out:  # the mission is over but some panel still waits: another one

@@ -123,8 +123,11 @@ def test_each_unit_sees_only_its_own_credentials() -> None:
         env_file = UNITS / f"{name}.env"
         wanted = [d["ExecStart"][0].replace("%i", name).split("bus.zenoh_config_file=")[1]]
         if env_file.exists():
-            wanted += [line.split("=", 1)[1] for line in env_file.read_text().splitlines()
-                       if "ZENOH_CONFIG_FILE=" in line and not line.startswith("#")]  # fmt: skip
+            wanted += [
+                line.split("=", 1)[1]
+                for line in env_file.read_text().splitlines()
+                if "ZENOH_CONFIG_FILE=" in line and not line.startswith("#")
+            ]
         for path in wanted:
             assert any(path.startswith(s + "/") for s in seen), (name, path)
     # Only the link emulator has a shore identity, and the optional bind is what makes that work.

@@ -28,8 +28,19 @@ from tests.deploy.conftest import DEPLOY, MOUNT, Secrets, make_secrets
 
 pytestmark = pytest.mark.integration
 
-VEHICLE_IDS = ("sim", "camera", "enhance", "mpc", "cerebellum", "heuristic_vlm", "link_emu", "recorder", "diag",
-               "operator", "sonar")  # fmt: skip
+VEHICLE_IDS = (
+    "sim",
+    "camera",
+    "enhance",
+    "mpc",
+    "cerebellum",
+    "heuristic_vlm",
+    "link_emu",
+    "recorder",
+    "diag",
+    "operator",
+    "sonar",
+)
 SHORE_IDS = ("brain_gateway", "heuristic_vlm", "link_emu", "recorder", "operator")
 DEADLINE_S = 20.0
 # Tokens: a service declares the health token of its own name; tools (operator) declare none.
@@ -51,7 +62,9 @@ def wait_until(cond: Callable[[], bool], what: str, timeout_s: float = DEADLINE_
         time.sleep(0.05)
 
 
-def until_received(inbox: Inbox[Any], publish: Callable[[], None], primed: Callable[[Any], bool]) -> list[Any]:
+def until_received(
+    inbox: Inbox[Any], publish: Callable[[], None], primed: Callable[[Any], bool]
+) -> list[Any]:
     """Publishes an allowed priming sample until one arrives: the path is up before a check starts.
     `primed` tells priming samples apart (more of them may still arrive later, and are ignored);
     what else arrived meanwhile is returned."""
@@ -67,7 +80,9 @@ def until_received(inbox: Inbox[Any], publish: Callable[[], None], primed: Calla
     raise AssertionError(f"an allowed sample never arrived (got {others})")
 
 
-def received_until(inbox: Inbox[Any], last: Callable[[Any], bool], primed: Callable[[Any], bool]) -> list[Any]:
+def received_until(
+    inbox: Inbox[Any], last: Callable[[Any], bool], primed: Callable[[Any], bool]
+) -> list[Any]:
     """Everything but priming samples, up to and including the one `last` recognises."""
     out: list[Any] = []
     deadline = time.monotonic() + DEADLINE_S
@@ -97,16 +112,22 @@ def test_only_the_cerebellum_publishes_motion_and_only_the_mpc_thrusters(secure_
     ):
         motion = watcher.subscribe(keys.MOTION_CMD)
         thrust = watcher.subscribe(keys.THRUSTERS_CMD)
-        assert not until_received(motion, lambda: cerebellum.publish(keys.MOTION_CMD, MotionCmd(cmd_id=0)),
-                                  lambda m: m.cmd_id == 0)  # fmt: skip
-        assert not until_received(thrust, lambda: mpc.publish(keys.THRUSTERS_CMD,
-                                  ThrusterCmd(forces_n=(0.0,) * 8, state_seq=0)), lambda t: t.state_seq == 0)  # fmt: skip
+        assert not until_received(
+            motion, lambda: cerebellum.publish(keys.MOTION_CMD, MotionCmd(cmd_id=0)), lambda m: m.cmd_id == 0
+        )
+        assert not until_received(
+            thrust,
+            lambda: mpc.publish(keys.THRUSTERS_CMD, ThrusterCmd(forces_n=(0.0,) * 8, state_seq=0)),
+            lambda t: t.state_seq == 0,
+        )
         # Denied first: those from the sessions that also send the allowed sample are then seen
         # before it if they slip through; the others have had all that time to arrive.
         camera.publish(keys.MOTION_CMD, MotionCmd(cmd_id=666, direction="forward", velocity="high"))
         link.publish(keys.MOTION_CMD, MotionCmd(cmd_id=667, direction="left", velocity="high"))
         mpc.publish(keys.MOTION_CMD, MotionCmd(cmd_id=668, direction="right"))
-        cerebellum.publish(keys.THRUSTERS_CMD, ThrusterCmd(forces_n=(9.0,) * 8, state_seq=666, source="rogue"))
+        cerebellum.publish(
+            keys.THRUSTERS_CMD, ThrusterCmd(forces_n=(9.0,) * 8, state_seq=666, source="rogue")
+        )
         camera.publish(keys.THRUSTERS_CMD, ThrusterCmd(forces_n=(9.0,) * 8, state_seq=667, source="rogue"))
         cerebellum.publish(keys.MOTION_CMD, MotionCmd(cmd_id=1, direction="forward", velocity="low"))
         mpc.publish(keys.THRUSTERS_CMD, ThrusterCmd(forces_n=(1.0,) * 8, state_seq=1, source="mpc"))
@@ -125,11 +146,17 @@ def test_the_link_brings_plans_down_but_the_shore_cannot_command_the_vehicle(sec
         bus_for(s.client("vehicle", "link_emu")) as link,
     ):
         plans = cerebellum.subscribe(keys.DOWNLINK_PLAN)
-        until_received(plans, lambda: link.publish(keys.DOWNLINK_PLAN, Plan(request_id=7, mission="reach")),
-                       lambda p: p.request_id == 7)  # fmt: skip
+        until_received(
+            plans,
+            lambda: link.publish(keys.DOWNLINK_PLAN, Plan(request_id=7, mission="reach")),
+            lambda p: p.request_id == 7,
+        )
     # A shore identity, from our CA and all, is nobody on the vehicle's router.
-    shore_cert = variant(s.client("vehicle", "operator"), s.root / "shore-on-vehicle.json5",
-                         lambda t: t.replace("/vehicle/operator/cert.", "/shore/operator/cert."))  # fmt: skip
+    shore_cert = variant(
+        s.client("vehicle", "operator"),
+        s.root / "shore-on-vehicle.json5",
+        lambda t: t.replace("/vehicle/operator/cert.", "/shore/operator/cert."),
+    )
     with (
         bus_for(s.client("vehicle", "recorder")) as watcher,
         bus_for(shore_cert) as intruder,
@@ -155,10 +182,16 @@ def test_shore_gateway_publishes_plans_and_only_the_operator_missions(secure_rou
     ):
         plans = link.subscribe(keys.SHORE_PLAN)
         missions = link.subscribe(keys.SHORE_MISSION)
-        until_received(plans, lambda: gateway.publish(keys.SHORE_PLAN, Plan(request_id=0, mission="warm-up")),
-                       lambda p: p.request_id == 0)  # fmt: skip
-        until_received(missions, lambda: operator.publish(keys.SHORE_MISSION, Mission(mission_id=0, text="warm-up")),
-                       lambda m: m.mission_id == 0)  # fmt: skip
+        until_received(
+            plans,
+            lambda: gateway.publish(keys.SHORE_PLAN, Plan(request_id=0, mission="warm-up")),
+            lambda p: p.request_id == 0,
+        )
+        until_received(
+            missions,
+            lambda: operator.publish(keys.SHORE_MISSION, Mission(mission_id=0, text="warm-up")),
+            lambda m: m.mission_id == 0,
+        )
         gateway.publish(keys.SHORE_MISSION, Mission(mission_id=666, text="from the cloud API's side"))
         operator.publish(keys.SHORE_PLAN, Plan(request_id=666, mission="forged"))
         operator.publish(keys.SHORE_MISSION, Mission(mission_id=3, text="find the letter board"))
@@ -227,11 +260,15 @@ def test_each_identity_is_refused_every_key_it_does_not_own(secure_routers: Secr
         for ident in ids:
             sessions[ident] = bus = bus_for(s.client(side, ident))
             # One priority and congestion control for every key: the session's samples stay in order.
-            pubs[ident] = {k: bus.session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK)
-                           for k in every}  # fmt: skip
+            pubs[ident] = {
+                k: bus.session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK)
+                for k in every
+            }
         # A publisher sends nothing until it knows of a subscriber: wait until each knows the watcher.
-        wait_until(lambda: all(p.matching_status.matching for ps in pubs.values() for p in ps.values()),
-                   "every publisher did not see the watcher's subscription")  # fmt: skip
+        wait_until(
+            lambda: all(p.matching_status.matching for ps in pubs.values() for p in ps.values()),
+            "every publisher did not see the watcher's subscription",
+        )
         allowed = {i: owns.get(i, set()) for i in ids}
         # Identities that own no key first: their samples get the most time to show up.
         for ident in sorted(ids, key=lambda i: bool(allowed[i])):
@@ -287,16 +324,59 @@ def test_a_certificate_from_our_ca_that_names_no_identity_gets_no_rights(
     s = secure_routers
     ca = s.root / "ca"
     key, csr, pem, ext = tmp_path / "x.key", tmp_path / "x.csr", tmp_path / "x.pem", tmp_path / "x.ext"
-    ext.write_text("basicConstraints=CA:FALSE\nkeyUsage=digitalSignature,keyEncipherment\nextendedKeyUsage=clientAuth\n")
-    subprocess.run(["openssl", "req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes",
-                    "-keyout", str(key), "-out", str(csr), "-subj", "/CN=vehicle.intruder"], check=True, capture_output=True)
-    subprocess.run(["openssl", "x509", "-req", "-in", str(csr), "-CA", str(ca / "ca.pem"), "-CAkey", str(ca / "ca.key"),
-                    "-CAserial", str(tmp_path / "x.srl"), "-CAcreateserial", "-out", str(pem), "-days", "1",
-                    "-extfile", str(ext)],
-                   check=True, capture_output=True)  # fmt: skip
-    nobody = variant(s.client("vehicle", "cerebellum"), tmp_path / "nobody.json5",
-                     lambda t: t.replace(str(s.bundle("vehicle", "cerebellum") / "cert.key"), str(key))
-                     .replace(str(s.bundle("vehicle", "cerebellum") / "cert.pem"), str(pem)))  # fmt: skip
+    ext.write_text(
+        "basicConstraints=CA:FALSE\nkeyUsage=digitalSignature,keyEncipherment\nextendedKeyUsage=clientAuth\n"
+    )
+    subprocess.run(
+        [
+            "openssl",
+            "req",
+            "-newkey",
+            "ec",
+            "-pkeyopt",
+            "ec_paramgen_curve:prime256v1",
+            "-nodes",
+            "-keyout",
+            str(key),
+            "-out",
+            str(csr),
+            "-subj",
+            "/CN=vehicle.intruder",
+        ],
+        check=True,
+        capture_output=True,
+    )
+    subprocess.run(
+        [
+            "openssl",
+            "x509",
+            "-req",
+            "-in",
+            str(csr),
+            "-CA",
+            str(ca / "ca.pem"),
+            "-CAkey",
+            str(ca / "ca.key"),
+            "-CAserial",
+            str(tmp_path / "x.srl"),
+            "-CAcreateserial",
+            "-out",
+            str(pem),
+            "-days",
+            "1",
+            "-extfile",
+            str(ext),
+        ],
+        check=True,
+        capture_output=True,
+    )
+    nobody = variant(
+        s.client("vehicle", "cerebellum"),
+        tmp_path / "nobody.json5",
+        lambda t: t.replace(str(s.bundle("vehicle", "cerebellum") / "cert.key"), str(key)).replace(
+            str(s.bundle("vehicle", "cerebellum") / "cert.pem"), str(pem)
+        ),
+    )
     with (
         bus_for(s.client("vehicle", "recorder")) as watcher,
         bus_for(s.client("vehicle", "cerebellum")) as cerebellum,
@@ -338,8 +418,9 @@ def test_sessions_without_a_certificate_from_our_ca_are_refused(
     # A complete, well-formed bundle from another CA (another run of make_certs.sh).
     other = make_secrets(tmp_path / "other", 1, 1)
     mine, theirs = s.bundle("vehicle", "cerebellum"), other.bundle("vehicle", "cerebellum")
-    foreign = variant(good, tmp_path / "foreign.json5",
-                      lambda t: t.replace(f"{mine}/cert.", f"{theirs}/cert."))  # fmt: skip
+    foreign = variant(
+        good, tmp_path / "foreign.json5", lambda t: t.replace(f"{mine}/cert.", f"{theirs}/cert.")
+    )
     assert str(theirs) in foreign.read_text()
     plain_tcp = variant(good, tmp_path / "tcp.json5", lambda t: t.replace("tls/localhost", "tcp/localhost"))
     for path in (no_cert, foreign, plain_tcp):
@@ -354,7 +435,9 @@ def test_committed_router_configs_parse_and_read_only_their_own_bundle() -> None
     for side in ("vehicle", "shore"):
         text = (DEPLOY / "zenoh" / f"{side}.json5").read_text()
         refs = set(re.findall('"' + re.escape(MOUNT) + r'/([^"]+)"', text))
-        assert refs == {f"{side}/router/ca.pem", f"{side}/router/router.key", f"{side}/router/router.pem"}, refs
+        assert refs == {f"{side}/router/ca.pem", f"{side}/router/router.key", f"{side}/router/router.pem"}, (
+            refs
+        )
         assert "dictionary_file" not in text and "usrpwd" not in text
 
 
@@ -368,7 +451,9 @@ def test_full_stack_router_config_relays_and_answers_admin_queries(tmp_path: Pat
         cfg = BusConfig(connect=(f"tcp/127.0.0.1:{port}",), connect_timeout_ms=5000)
         with ZenohBus.open(cfg) as a, ZenohBus.open(cfg) as b:
             inbox = a.subscribe(keys.MOTION_CMD)
-            until_received(inbox, lambda: b.publish(keys.MOTION_CMD, MotionCmd(cmd_id=3)), lambda m: m.cmd_id == 3)
+            until_received(
+                inbox, lambda: b.publish(keys.MOTION_CMD, MotionCmd(cmd_id=3)), lambda m: m.cmd_id == 3
+            )
             # The admin space is readable (what a health check or `uvla status` can ask the router).
             replies = [r for r in b.session.get("@/*/router", timeout=3.0) if r.ok is not None]
             assert replies and "router" in str(replies[0].ok.key_expr)
@@ -396,7 +481,11 @@ def _allowed_puts(config: Path) -> dict[str, list[zenoh.KeyExpr]]:
 
 
 def test_the_split_gateway_never_holds_the_sim_clock() -> None:
-    text = "".join(p.read_text() for p in (DEPLOY / "shore").rglob("*") if p.is_file() and p.suffix in (".toml", ".env", ".yaml"))
+    text = "".join(
+        p.read_text()
+        for p in (DEPLOY / "shore").rglob("*")
+        if p.is_file() and p.suffix in (".toml", ".env", ".yaml")
+    )
     assert "participant" not in text
 
 
@@ -414,6 +503,10 @@ def test_the_policy_lets_every_service_publish_what_its_code_publishes() -> None
                 checked += 1
     assert checked >= 15
     for key, only in (("uvla/auv0/motion/cmd", {"cerebellum"}), ("uvla/auv0/thrusters/cmd", {"mpc"})):
-        who = {u for u, kes in allowed["vehicle"].items() if any(k.intersects(zenoh.KeyExpr(key)) for k in kes)}
+        who = {
+            u for u, kes in allowed["vehicle"].items() if any(k.intersects(zenoh.KeyExpr(key)) for k in kes)
+        }
         assert who == only, (key, who)
-    assert not any(k.intersects(zenoh.KeyExpr("uvla/auv0/**")) for kes in allowed["shore"].values() for k in kes)
+    assert not any(
+        k.intersects(zenoh.KeyExpr("uvla/auv0/**")) for kes in allowed["shore"].values() for k in kes
+    )

@@ -19,8 +19,18 @@ from shared.scenario import ScenarioError, load_scenario
 from shared.wire import EncodeError, encode
 from tests.support import REPO
 
-SERVICES = ["sim", "camera", "enhance", "mpc", "cerebellum", "brain_gateway", "heuristic_vlm", "link_emu",
-            "recorder", "diag"]  # fmt: skip
+SERVICES = [
+    "sim",
+    "camera",
+    "enhance",
+    "mpc",
+    "cerebellum",
+    "brain_gateway",
+    "heuristic_vlm",
+    "link_emu",
+    "recorder",
+    "diag",
+]
 
 
 def test_a_100_kb_mission_is_refused_on_the_wire_and_counted() -> None:
@@ -30,7 +40,13 @@ def test_a_100_kb_mission_is_refused_on_the_wire_and_counted() -> None:
     inbox = bus.subscribe(keys.MISSION)
     import msgpack
 
-    body = {"_s": Mission.SCHEMA, "_v": Mission.VERSION, "stamp_ns": 0, "mission_id": 1, "text": "x" * 100_000}
+    body = {
+        "_s": Mission.SCHEMA,
+        "_v": Mission.VERSION,
+        "stamp_ns": 0,
+        "mission_id": 1,
+        "text": "x" * 100_000,
+    }
     bus.publish_raw(bus.key(keys.MISSION), msgpack.packb(body))
     assert inbox.take() is None and bus.rejected == 1
 
@@ -53,19 +69,31 @@ def test_an_8000_by_8000_frame_is_a_counted_rejection() -> None:
 
 def test_a_scenario_with_every_field_wrong_names_a_field(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
-    bad.write_text('name = 3\nseed = "x"\n[tank]\nx_min_m = "a"\n[water]\nturbidity_ntu = -5\n'
-                   '[[objects]]\nid = ""\nkind = "tree"\n[success]\ngoal = "nothing"\ntime_limit_s = -1\n')  # fmt: skip
+    bad.write_text(
+        'name = 3\nseed = "x"\n[tank]\nx_min_m = "a"\n[water]\nturbidity_ntu = -5\n'
+        '[[objects]]\nid = ""\nkind = "tree"\n[success]\ngoal = "nothing"\ntime_limit_s = -1\n'
+    )
     with pytest.raises(ScenarioError) as e:
         load_scenario(str(bad))
     assert str(bad) in str(e.value) and ":" in str(e.value)
-    r = subprocess.run([sys.executable, "-m", "services.sim", "--set", f'scenario="{bad}"'], cwd=REPO,
-                       capture_output=True, text=True, timeout=60)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "services.sim", "--set", f'scenario="{bad}"'],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2 and "scenario" in (r.stdout + r.stderr)
 
 
 @pytest.mark.parametrize("service", SERVICES)
 def test_an_unknown_config_key_is_a_clear_error(service: str) -> None:
-    r = subprocess.run([sys.executable, "-m", f"services.{service}", "--set", "no_such_key=1", "--print-config"],
-                       cwd=REPO, capture_output=True, text=True, timeout=60)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", f"services.{service}", "--set", "no_such_key=1", "--print-config"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2, r.stdout + r.stderr
     assert "no_such_key" in r.stderr

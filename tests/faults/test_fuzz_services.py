@@ -42,20 +42,41 @@ def _cfg_dir(tmp: Path) -> str:
 
 
 SERVICES: dict[str, tuple[Factory, tuple[keys.Topic[Any], ...]]] = {
-    "sim": (lambda b, t: SimService(SimConfig(mode="lockstep", wait_for_camera=True), b, WallClock()),
-            (keys.THRUSTERS_CMD, keys.SIM_HOLD, keys.DECISION, keys.CAMERA_RAW)),
+    "sim": (
+        lambda b, t: SimService(SimConfig(mode="lockstep", wait_for_camera=True), b, WallClock()),
+        (keys.THRUSTERS_CMD, keys.SIM_HOLD, keys.DECISION, keys.CAMERA_RAW),
+    ),
     "camera": (lambda b, t: Camera(CameraConfig(), b, SimClock()), (keys.NAV_STATE,)),
     "enhance": (lambda b, t: EnhanceService(EnhanceConfig(), b, SimClock()), (keys.CAMERA_RAW,)),
-    "mpc": (lambda b, t: MpcService(MpcConfig(), b, SimClock()), (keys.NAV_STATE, keys.MOTION_CMD, keys.SIM_CLOCK)),
-    "cerebellum": (lambda b, t: Cerebellum(CerebellumConfig(), b, SimClock()),
-                   (keys.MISSION, keys.DOWNLINK_MISSION, keys.DOWNLINK_PLAN, keys.CAMERA_ENHANCED, keys.NAV_STATE,
-                    keys.MOTION_STATUS, keys.SIM_CLOCK)),
-    "brain_gateway": (lambda b, t: BrainGateway(BrainGatewayConfig(), b, SimClock()), (keys.SHORE_PLAN_REQUEST,)),
-    "link_emu": (lambda b, t: LinkEmu(LinkEmuConfig(), b, SimClock(), shore_bus=b),
-                 (keys.UPLINK_PLAN_REQUEST, keys.UPLINK_TELEMETRY, keys.SHORE_PLAN, keys.SHORE_MISSION)),
-    "recorder": (lambda b, t: Recorder(RecorderConfig(out_dir=_cfg_dir(t), name="fuzz"), b, SimClock()),
-                 (keys.NAV_STATE, keys.DECISION, keys.CAMERA_RAW, keys.SHORE_PLAN)),
-}  # fmt: skip
+    "mpc": (
+        lambda b, t: MpcService(MpcConfig(), b, SimClock()),
+        (keys.NAV_STATE, keys.MOTION_CMD, keys.SIM_CLOCK),
+    ),
+    "cerebellum": (
+        lambda b, t: Cerebellum(CerebellumConfig(), b, SimClock()),
+        (
+            keys.MISSION,
+            keys.DOWNLINK_MISSION,
+            keys.DOWNLINK_PLAN,
+            keys.CAMERA_ENHANCED,
+            keys.NAV_STATE,
+            keys.MOTION_STATUS,
+            keys.SIM_CLOCK,
+        ),
+    ),
+    "brain_gateway": (
+        lambda b, t: BrainGateway(BrainGatewayConfig(), b, SimClock()),
+        (keys.SHORE_PLAN_REQUEST,),
+    ),
+    "link_emu": (
+        lambda b, t: LinkEmu(LinkEmuConfig(), b, SimClock(), shore_bus=b),
+        (keys.UPLINK_PLAN_REQUEST, keys.UPLINK_TELEMETRY, keys.SHORE_PLAN, keys.SHORE_MISSION),
+    ),
+    "recorder": (
+        lambda b, t: Recorder(RecorderConfig(out_dir=_cfg_dir(t), name="fuzz"), b, SimClock()),
+        (keys.NAV_STATE, keys.DECISION, keys.CAMERA_RAW, keys.SHORE_PLAN),
+    ),
+}
 
 
 def _poll(svc: Any) -> None:

@@ -25,8 +25,14 @@ def bus(request: pytest.FixtureRequest, router: Router, prefix: str) -> Iterator
 
 def nav(seq: int) -> NavState:
     z = (0.0, 0.0, 0.0)
-    return NavState(seq=seq, position_ned_m=z, euler_rad=z, velocity_body_mps=z, angular_velocity_body_radps=z,
-                    depth_m=0.0)  # fmt: skip
+    return NavState(
+        seq=seq,
+        position_ned_m=z,
+        euler_rad=z,
+        velocity_body_mps=z,
+        angular_velocity_body_radps=z,
+        depth_m=0.0,
+    )
 
 
 def test_delivery_per_subscription(bus: Bus) -> None:

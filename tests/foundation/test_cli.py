@@ -63,8 +63,18 @@ def run(argv: list[str]) -> tuple[int, str, str]:
     return code, out.getvalue(), err.getvalue()
 
 
-@pytest.mark.parametrize("argv", [["--help"], ["bench", "--help"], ["bench", "-h"], ["bench", "success", "--help"],
-                                  ["mission", "--help"], ["replay", "--help"]], ids=" ".join)  # fmt: skip
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--help"],
+        ["bench", "--help"],
+        ["bench", "-h"],
+        ["bench", "success", "--help"],
+        ["mission", "--help"],
+        ["replay", "--help"],
+    ],
+    ids=" ".join,
+)
 def test_help_exits_0_and_says_how(argv: list[str]) -> None:
     code, out, _ = run(argv)
     assert code == EXIT_OK and "usage" in out.lower()
@@ -112,9 +122,23 @@ def test_an_unreachable_model_endpoint_is_reported_before_the_mission_starts(tmp
     dead = f"http://127.0.0.1:{free_port()}/v1"  # nothing listens there
     report = tmp_path / "report"
     t0 = time.monotonic()
-    r = subprocess.run([sys.executable, "-m", "services.cli", "mission", "Go to the farthest pillar.",
-                        "--local-url", dead, "--report", str(report)],
-                       cwd=REPO, capture_output=True, text=True, timeout=120)  # fmt: skip
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "services.cli",
+            "mission",
+            "Go to the farthest pillar.",
+            "--local-url",
+            dead,
+            "--report",
+            str(report),
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == EXIT_CONFIG, r.stdout + r.stderr
     assert f"executor model endpoint {dead} is unreachable" in r.stderr and "--local-url" in r.stderr
     assert "starting the stack" not in r.stdout and not report.exists()  # nothing started, nothing written

@@ -26,8 +26,11 @@ from shared.wire import (
 from tests.strategies import valid, wire_garbage
 
 # CI budget: 60 examples per decoder; `make test-fuzz` runs UVLA_FUZZ_EXAMPLES=2000.
-FUZZ = settings(max_examples=int(os.environ.get("UVLA_FUZZ_EXAMPLES", "60")), deadline=None,
-                suppress_health_check=[HealthCheck.too_slow])  # fmt: skip
+FUZZ = settings(
+    max_examples=int(os.environ.get("UVLA_FUZZ_EXAMPLES", "60")),
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
 
 
 def test_every_topic_is_a_valid_key_bound_to_a_message() -> None:
@@ -104,8 +107,14 @@ def test_garbage_is_a_typed_rejection(cls: type[messages.Message]) -> None:
 
 
 def _nav(**kw: object) -> messages.NavState:
-    base = dict(seq=1, position_ned_m=(0.0, 0.0, 1.0), euler_rad=(0.0, 0.0, 0.0), velocity_body_mps=(0.0, 0.0, 0.0),
-                angular_velocity_body_radps=(0.0, 0.0, 0.0), depth_m=1.0)  # fmt: skip
+    base = dict(
+        seq=1,
+        position_ned_m=(0.0, 0.0, 1.0),
+        euler_rad=(0.0, 0.0, 0.0),
+        velocity_body_mps=(0.0, 0.0, 0.0),
+        angular_velocity_body_radps=(0.0, 0.0, 0.0),
+        depth_m=1.0,
+    )
     base.update(kw)
     return messages.NavState(**base)  # type: ignore[arg-type]
 

@@ -69,7 +69,9 @@ def test_runtime_imports_are_runtime_dependencies() -> None:
     for module, where in _imported_top_levels(lazy=True).items():
         if module in sys.stdlib_module_names or module in ("shared", "services", "__future__"):
             continue
-        provided = {_normalise(d) for d in dists.get(module, [])} or {_normalise(OPTIONAL_NOT_IN_AN_EXTRA.get(module, module))}
+        provided = {_normalise(d) for d in dists.get(module, [])} or {
+            _normalise(OPTIONAL_NOT_IN_AN_EXTRA.get(module, module))
+        }
         if not provided & optional:
             missing.append(f"{module} ({where}, imported lazily) from {sorted(provided)}")
     for module, where in _imported_top_levels().items():

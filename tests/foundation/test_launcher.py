@@ -28,9 +28,22 @@ class Up:
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.prefix = unique_prefix()
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "services.cli", "up", "--listen", self.endpoint, "--prefix", self.prefix, *args],
-            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        )  # fmt: skip
+            [
+                sys.executable,
+                "-m",
+                "services.cli",
+                "up",
+                "--listen",
+                self.endpoint,
+                "--prefix",
+                self.prefix,
+                *args,
+            ],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
         self.lines: list[str] = []
         self._cond = threading.Condition()
         self._reader = threading.Thread(target=self._read, daemon=True)
@@ -58,10 +71,25 @@ class Up:
 
     def ping(self, count: int = 5) -> subprocess.CompletedProcess[str]:
         return subprocess.run(
-            [sys.executable, "-m", "services.cli", "ping", "--connect", self.endpoint, "--prefix", self.prefix,
-             "--count", str(count), "--interval", "0.02"],
-            cwd=REPO, capture_output=True, text=True, timeout=60,
-        )  # fmt: skip
+            [
+                sys.executable,
+                "-m",
+                "services.cli",
+                "ping",
+                "--connect",
+                self.endpoint,
+                "--prefix",
+                self.prefix,
+                "--count",
+                str(count),
+                "--interval",
+                "0.02",
+            ],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
 
     def close(self) -> None:
         if self.proc.poll() is None:
@@ -120,9 +148,12 @@ def test_up_reports_a_bad_stack_file(tmp_path: Path) -> None:
     bad = tmp_path / "stack.toml"
     bad.write_text('[services.x]\nmodule = "services.diag"\nafter = ["nope"]\n')
     r = subprocess.run(
-        [sys.executable, "-m", "services.cli", "up", "--stack", str(bad)], cwd=REPO, capture_output=True, text=True,
+        [sys.executable, "-m", "services.cli", "up", "--stack", str(bad)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
         timeout=60,
-    )  # fmt: skip
+    )
     assert r.returncode == 2
     assert "unknown service 'nope'" in r.stderr
 
@@ -131,7 +162,9 @@ def test_stack_validation() -> None:
     with pytest.raises(StackError, match="module"):
         parse_stack({"services": {"a": {}}})
     with pytest.raises(StackError, match="cycle"):
-        parse_stack({"services": {"a": {"module": "m", "after": ["b"]}, "b": {"module": "m", "after": ["a"]}}})
+        parse_stack(
+            {"services": {"a": {"module": "m", "after": ["b"]}, "b": {"module": "m", "after": ["a"]}}}
+        )
     with pytest.raises(StackError, match="unknown field"):
         parse_stack({"services": {"a": {"module": "m", "colour": 1}}})
     s = parse_stack({"services": {"a": {"module": "m"}, "b": {"module": "m", "after": ["a"]}}})
@@ -142,22 +175,43 @@ def test_stack_validation() -> None:
 def test_a_service_gets_only_the_environment_it_needs(tmp_path: Path) -> None:
     from services.launcher.supervisor import child_env
 
-    environ = {"PATH": "/usr/bin", "HOME": "/root", "LC_ALL": "C.UTF-8", "UVLA_VLM_API_KEY": "sk-default",
-               "DASHSCOPE_API_KEY": "sk-cloud", "VLLM_KEY": "sk-local", "AWS_SECRET_ACCESS_KEY": "x",
-               "UVLA_SIM__SEED": "3", "UVLA_CEREBELLUM__VLM__API_KEY_ENV": "VLLM_KEY", "HTTPS_PROXY": "http://p:3128"}  # fmt: skip
+    environ = {
+        "PATH": "/usr/bin",
+        "HOME": "/root",
+        "LC_ALL": "C.UTF-8",
+        "UVLA_VLM_API_KEY": "sk-default",
+        "DASHSCOPE_API_KEY": "sk-cloud",
+        "VLLM_KEY": "sk-local",
+        "AWS_SECRET_ACCESS_KEY": "x",
+        "UVLA_SIM__SEED": "3",
+        "UVLA_CEREBELLUM__VLM__API_KEY_ENV": "VLLM_KEY",
+        "HTTPS_PROXY": "http://p:3128",
+    }
     cfg = tmp_path / "gw.toml"
     cfg.write_text('[brain_gateway.vlm]\napi_key_env = "DASHSCOPE_API_KEY"\n')
     base = {"PATH": "/usr/bin", "HOME": "/root", "LC_ALL": "C.UTF-8"}
     assert child_env("sim", None, [], environ) == {**base, "UVLA_SIM__SEED": "3"}
     assert child_env("brain_gateway", cfg, [], environ, ("HTTPS_PROXY",)) == {
-        **base, "DASHSCOPE_API_KEY": "sk-cloud", "HTTPS_PROXY": "http://p:3128"}  # fmt: skip
+        **base,
+        "DASHSCOPE_API_KEY": "sk-cloud",
+        "HTTPS_PROXY": "http://p:3128",
+    }
     # The name can come from any layer: here the environment, or --set.
     assert child_env("cerebellum", None, [], environ) == {
-        **base, "UVLA_CEREBELLUM__VLM__API_KEY_ENV": "VLLM_KEY", "VLLM_KEY": "sk-local"}  # fmt: skip
-    assert child_env("mpc", None, ['vlm.api_key_env="DASHSCOPE_API_KEY"'], environ)["DASHSCOPE_API_KEY"] == "sk-cloud"
+        **base,
+        "UVLA_CEREBELLUM__VLM__API_KEY_ENV": "VLLM_KEY",
+        "VLLM_KEY": "sk-local",
+    }
+    assert (
+        child_env("mpc", None, ['vlm.api_key_env="DASHSCOPE_API_KEY"'], environ)["DASHSCOPE_API_KEY"]
+        == "sk-cloud"
+    )
     bad = tmp_path / "bad.toml"
     bad.write_text("not toml [")
-    assert child_env("sim", bad, [], environ) == {**base, "UVLA_SIM__SEED": "3"}  # the service reports the bad file
+    assert child_env("sim", bad, [], environ) == {
+        **base,
+        "UVLA_SIM__SEED": "3",
+    }  # the service reports the bad file
 
 
 def _environ_of(pid: int) -> dict[str, str]:
@@ -165,7 +219,9 @@ def _environ_of(pid: int) -> dict[str, str]:
     return dict(item.split("=", 1) for item in raw.decode(errors="replace").split("\0") if "=" in item)
 
 
-def test_the_launched_processes_carry_only_their_own_keys(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+def test_the_launched_processes_carry_only_their_own_keys(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
     import io
 
     from services.launcher.stack import load_stack
@@ -175,9 +231,15 @@ def test_the_launched_processes_carry_only_their_own_keys(monkeypatch: pytest.Mo
     monkeypatch.setenv("UVLA_VLM_API_KEY", "sk-SENTINEL-default")  # named by no config: goes nowhere
     monkeypatch.setenv("UVLA_ENHANCE__LOG_LEVEL", "INFO")
     stack = load_stack().select(only=["heuristic_vlm", "brain_gateway", "enhance"])
-    opts = LaunchOptions(key_prefix=unique_prefix(), router_listen="tcp/127.0.0.1:0", log_format="quiet",
-                         overrides={"heuristic_vlm": [f"port={free_port()}"],
-                                    "brain_gateway": ['vlm.api_key_env="DASHSCOPE_API_KEY"']})  # fmt: skip
+    opts = LaunchOptions(
+        key_prefix=unique_prefix(),
+        router_listen="tcp/127.0.0.1:0",
+        log_format="quiet",
+        overrides={
+            "heuristic_vlm": [f"port={free_port()}"],
+            "brain_gateway": ['vlm.api_key_env="DASHSCOPE_API_KEY"'],
+        },
+    )
     launcher = Launcher(stack, opts, out=io.StringIO())
     try:
         launcher.start()

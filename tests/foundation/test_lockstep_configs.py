@@ -23,7 +23,12 @@ from shared.lockstep import PARTICIPANTS
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
 SERVICES = {m.rsplit(".", 1)[-1]: m for m in CONFIG_CLASSES}
 PARTICIPANT_FIELDS = {
-    "participant", "link_participant", "start_held_by", "hold_on_done", "hand_over_up", "hand_over_down",
+    "participant",
+    "link_participant",
+    "start_held_by",
+    "hold_on_done",
+    "hand_over_up",
+    "hand_over_down",
 }
 NAMES = set(PARTICIPANTS) | {""}
 

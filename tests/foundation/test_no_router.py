@@ -18,8 +18,18 @@ from tests.support import REPO, free_port
 
 pytestmark = pytest.mark.integration
 
-SERVICES = ["sim", "camera", "enhance", "mpc", "cerebellum", "brain_gateway", "heuristic_vlm", "link_emu",
-            "recorder", "diag"]  # fmt: skip
+SERVICES = [
+    "sim",
+    "camera",
+    "enhance",
+    "mpc",
+    "cerebellum",
+    "brain_gateway",
+    "heuristic_vlm",
+    "link_emu",
+    "recorder",
+    "diag",
+]
 STOP_WITHIN_S = 2.0
 
 
@@ -49,13 +59,22 @@ def test_without_a_router_every_service_serves_says_it_waits_and_stops_on_sigter
             if name == "heuristic_vlm":
                 args += ["--set", "port=0"]
             with log.open("wb") as fh:
-                procs[name] = (subprocess.Popen([sys.executable, "-m", f"services.{name}", *args], cwd=REPO,
-                                                stdout=fh, stderr=subprocess.STDOUT), log)  # fmt: skip
+                procs[name] = (
+                    subprocess.Popen(
+                        [sys.executable, "-m", f"services.{name}", *args],
+                        cwd=REPO,
+                        stdout=fh,
+                        stderr=subprocess.STDOUT,
+                    ),
+                    log,
+                )
         deadline = time.monotonic() + 120
         waiting: dict[str, list[dict]] = {}
         while len(waiting) < len(procs) and time.monotonic() < deadline:
             for name, (proc, log) in procs.items():
-                assert proc.poll() is None, f"{name} exited with {proc.returncode}:\n{log.read_text()[-2000:]}"
+                assert proc.poll() is None, (
+                    f"{name} exited with {proc.returncode}:\n{log.read_text()[-2000:]}"
+                )
                 recs = log_records(log)
                 if name not in waiting and any(r["msg"] == "waiting for the router" for r in recs):
                     waiting[name] = recs
@@ -76,7 +95,9 @@ def test_without_a_router_every_service_serves_says_it_waits_and_stops_on_sigter
             try:
                 code = proc.wait(STOP_WITHIN_S)
             except subprocess.TimeoutExpired:
-                raise AssertionError(f"{name} ignored SIGTERM for {STOP_WITHIN_S} s:\n{log.read_text()[-2000:]}") from None
+                raise AssertionError(
+                    f"{name} ignored SIGTERM for {STOP_WITHIN_S} s:\n{log.read_text()[-2000:]}"
+                ) from None
             assert code == 0, f"{name} exited {code} after {time.monotonic() - t0:.2f} s"
             assert any(r["msg"] == "stopped while waiting for the router" for r in log_records(log)), name
     finally:
@@ -93,7 +114,19 @@ def test_the_model_server_port_is_taken_is_a_config_error_even_without_a_router(
         s.bind(("127.0.0.1", 0))
         s.listen()
         port = s.getsockname()[1]
-        r = subprocess.run([sys.executable, "-m", "services.heuristic_vlm", "--set", f"port={port}",
-                            "--set", f'bus.connect=["tcp/127.0.0.1:{free_port()}"]'],
-                           cwd=REPO, capture_output=True, text=True, timeout=60)  # fmt: skip
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "services.heuristic_vlm",
+                "--set",
+                f"port={port}",
+                "--set",
+                f'bus.connect=["tcp/127.0.0.1:{free_port()}"]',
+            ],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     assert r.returncode == 2 and re.search(r"cannot listen on 127\.0\.0\.1:\d+", r.stderr), r.stderr[-2000:]

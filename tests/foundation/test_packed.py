@@ -13,11 +13,22 @@ from shared.mission_spec import Avoid, TargetRef
 from shared.wire import DecodeError, EncodeError, decode, encode
 
 FAR = TargetRef(kind="pillar", rank="farthest")
-PLAN = PlanCompact(stamp_ns=12_000_000_000, request_id=3, mission_digest=0xDEADBEEF, sub_tasks=(
-    SubTaskSpec(action="detour", target=FAR, done="clear_path", distance_cm=60, side="right",
-                obstacle=Avoid(target=TargetRef(kind="pillar", rank="middle"))),
-    SubTaskSpec(action="approach", target=FAR, done="close", distance_cm=80),
-))  # fmt: skip
+PLAN = PlanCompact(
+    stamp_ns=12_000_000_000,
+    request_id=3,
+    mission_digest=0xDEADBEEF,
+    sub_tasks=(
+        SubTaskSpec(
+            action="detour",
+            target=FAR,
+            done="clear_path",
+            distance_cm=60,
+            side="right",
+            obstacle=Avoid(target=TargetRef(kind="pillar", rank="middle")),
+        ),
+        SubTaskSpec(action="approach", target=FAR, done="close", distance_cm=80),
+    ),
+)
 
 
 def _reason(cls: type[messages.Message], body: object) -> str:
@@ -36,19 +47,40 @@ def test_the_packed_form_is_an_array_of_values_with_enum_indices_and_no_trailing
     body = msgpack.unpackb(encode(PLAN), raw=False)
     assert body[:5] == [PlanCompact.WIRE_ID, PlanCompact.VERSION, 12_000_000_000, 3, 0xDEADBEEF]
     detour, approach = body[6]
-    assert approach == [1, [0, 0, "", 2], 1, 80]  # approach, pillar farthest, close, 80 cm; side and obstacle left out
+    assert approach == [
+        1,
+        [0, 0, "", 2],
+        1,
+        80,
+    ]  # approach, pillar farthest, close, 80 cm; side and obstacle left out
     assert detour[0] == 6 and detour[4] == 2 and detour[5] == [[0, 0, "", 5]]  # detour, right, middle pillar
     assert decode(PlanCompact, encode(PLAN)) == PLAN
     bare = PlanCompact(request_id=0, mission_digest=0)
-    assert msgpack.unpackb(encode(bare)) == [1, 1, 0, 0, 0]  # every field at its default after the required ones
+    assert msgpack.unpackb(encode(bare)) == [
+        1,
+        1,
+        0,
+        0,
+        0,
+    ]  # every field at its default after the required ones
 
 
 def test_sizes_on_the_narrow_link() -> None:
     assert len(encode(PLAN)) <= 64
-    req = PlanRequestCompact(stamp_ns=3_600 * 10**9, request_id=200, mission_digest=0xFFFFFFFF, reason="sub_task_budget",
-                             steps=119, sub_tasks_done=3)  # fmt: skip
+    req = PlanRequestCompact(
+        stamp_ns=3_600 * 10**9,
+        request_id=200,
+        mission_digest=0xFFFFFFFF,
+        reason="sub_task_budget",
+        steps=119,
+        sub_tasks_done=3,
+    )
     assert len(encode(req)) <= 32  # one acoustic_fsk80 frame
-    full = PlanRequest(stamp_ns=req.stamp_ns, request_id=200, mission="Go to the farthest pillar while avoiding the middle one.")
+    full = PlanRequest(
+        stamp_ns=req.stamp_ns,
+        request_id=200,
+        mission="Go to the farthest pillar while avoiding the middle one.",
+    )
     assert len(encode(full)) > 3 * len(encode(req))
 
 
@@ -81,6 +113,14 @@ def test_a_map_message_refuses_the_packed_form_and_encoding_validates() -> None:
     with pytest.raises(EncodeError) as e:
         encode(dataclasses.replace(PLAN, refusal="x" * 65))
     assert e.value.reason == "too_long"
-    tel = TelemetryCompact(stamp_ns=5, position_ned_dm=(-12, 40, 15), yaw_deg=-170, step=9, sub_task_index=1,
-                           phase="executing", run="running", sonar_nearest_dm=bytes([12, 255, 40, 0, 255, 255, 7, 254]))  # fmt: skip
+    tel = TelemetryCompact(
+        stamp_ns=5,
+        position_ned_dm=(-12, 40, 15),
+        yaw_deg=-170,
+        step=9,
+        sub_task_index=1,
+        phase="executing",
+        run="running",
+        sonar_nearest_dm=bytes([12, 255, 40, 0, 255, 255, 7, 254]),
+    )
     assert decode(TelemetryCompact, encode(tel)) == tel

@@ -23,17 +23,34 @@ from tools import service_readme as sr
 REPO = Path(__file__).resolve().parents[2]
 # The services of the brief; any other console script `services.<name>.__main__:main` joins them.
 KNOWN = {
-    "sim", "camera", "enhance", "mpc", "cerebellum", "brain_gateway", "heuristic_vlm", "link_emu", "recorder",
-    "router", "diag", "mavlink_bridge", "ardusub_emu", "foxglove_live", "ros2_bridge",
-}  # fmt: skip
+    "sim",
+    "camera",
+    "enhance",
+    "mpc",
+    "cerebellum",
+    "brain_gateway",
+    "heuristic_vlm",
+    "link_emu",
+    "recorder",
+    "router",
+    "diag",
+    "mavlink_bridge",
+    "ardusub_emu",
+    "foxglove_live",
+    "ros2_bridge",
+}
 
 
 def run_tool(cwd: Path, *args: str) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, "PYTHONPATH": str(cwd), "PYTHONDONTWRITEBYTECODE": "1"}
     return subprocess.run(
         [sys.executable, "-m", "tools.service_readme", *args],
-        cwd=cwd, env=env, capture_output=True, text=True, timeout=240,
-    )  # fmt: skip
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
 
 
 def test_the_services_are_the_console_scripts() -> None:
@@ -92,13 +109,24 @@ def test_check_fails_on_changed_code_and_write_mends_only_the_blocks(tmp_path: P
     root = _copy_tree(tmp_path / "repo")
     diag = root / "services" / "diag"
     # A changed default, a new nested field with a unit and a comment, a new subscription.
-    _edit(diag / "service.py", 'responder: str = "diag"', 'responder: str = "echo"\n'
-          "    bus_extra: BusConfig = dataclasses.field(default_factory=BusConfig)\n"
-          "    reply_delay_s: float = 0.25  # wait this long before answering")  # fmt: skip
-    _edit(diag / "service.py", "from shared.config import ServiceConfig", "from shared.config import BusConfig, ServiceConfig")
-    _edit(diag / "service.py", "        self.pongs = bus.publisher(keys.DIAG_PONG)",
-          "        self.pongs = bus.publisher(keys.DIAG_PONG)\n"
-          "        self.links = bus.subscribe(keys.LINK_STATE) if config.responder else None")  # fmt: skip
+    _edit(
+        diag / "service.py",
+        'responder: str = "diag"',
+        'responder: str = "echo"\n'
+        "    bus_extra: BusConfig = dataclasses.field(default_factory=BusConfig)\n"
+        "    reply_delay_s: float = 0.25  # wait this long before answering",
+    )
+    _edit(
+        diag / "service.py",
+        "from shared.config import ServiceConfig",
+        "from shared.config import BusConfig, ServiceConfig",
+    )
+    _edit(
+        diag / "service.py",
+        "        self.pongs = bus.publisher(keys.DIAG_PONG)",
+        "        self.pongs = bus.publisher(keys.DIAG_PONG)\n"
+        "        self.links = bus.subscribe(keys.LINK_STATE) if config.responder else None",
+    )
     readme = diag / "README.md"
     before = readme.read_text()
     # Another README loses a section; a third is gone.

@@ -22,7 +22,9 @@ def make(*args: str, path_prefix: Path | None = None) -> subprocess.CompletedPro
     env = {k: v for k, v in os.environ.items() if not k.startswith(("MAKE", "MFLAGS"))}
     if path_prefix is not None:
         env["PATH"] = f"{path_prefix}:{env['PATH']}"
-    return subprocess.run([exe, "-s", "-C", str(REPO), *args], capture_output=True, text=True, env=env, timeout=300)
+    return subprocess.run(
+        [exe, "-s", "-C", str(REPO), *args], capture_output=True, text=True, env=env, timeout=300
+    )
 
 
 def fake_apt_get(bin_dir: Path) -> Path:
@@ -44,8 +46,12 @@ def fake_apt_get(bin_dir: Path) -> Path:
 
 def test_without_a_way_to_install_make_test_stops_before_any_test(tmp_path: Path) -> None:
     # apt-get is where APT_GET points, and nothing is there: make cannot install the missing package.
-    r = make("test", f"SYSTEM_DEPS={FAKE_DEP}:{FAKE_DEP}", f"APT_GET={tmp_path}/no-apt-get",
-             "PYTEST_ARGS=tests/foundation/test_config.py")  # fmt: skip
+    r = make(
+        "test",
+        f"SYSTEM_DEPS={FAKE_DEP}:{FAKE_DEP}",
+        f"APT_GET={tmp_path}/no-apt-get",
+        "PYTEST_ARGS=tests/foundation/test_config.py",
+    )
     assert r.returncode != 0
     assert f"apt-get install -y --no-install-recommends {FAKE_DEP}" in r.stderr, r.stderr
     assert "apt-get update &&" in r.stderr  # one command line that works on a fresh machine
@@ -62,11 +68,26 @@ def test_not_root_make_test_stops_with_the_sudo_command(tmp_path: Path) -> None:
         prefix = []  # already unprivileged
     exe = shutil.which("make")
     assert exe
-    r = subprocess.run([*prefix, exe, "-s", "-C", str(REPO), "test", f"SYSTEM_DEPS={FAKE_DEP}:{FAKE_DEP}",
-                        "PYTEST_ARGS=tests/foundation/test_config.py"],
-                       capture_output=True, text=True, timeout=120, cwd=tmp_path)  # fmt: skip
+    r = subprocess.run(
+        [
+            *prefix,
+            exe,
+            "-s",
+            "-C",
+            str(REPO),
+            "test",
+            f"SYSTEM_DEPS={FAKE_DEP}:{FAKE_DEP}",
+            "PYTEST_ARGS=tests/foundation/test_config.py",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
     assert r.returncode != 0
-    assert f"sudo apt-get update && sudo apt-get install -y --no-install-recommends {FAKE_DEP}" in r.stderr, r.stderr
+    assert f"sudo apt-get update && sudo apt-get install -y --no-install-recommends {FAKE_DEP}" in r.stderr, (
+        r.stderr
+    )
     assert "passed" not in r.stdout + r.stderr, "a test ran"
 
 
@@ -98,7 +119,9 @@ def test_a_package_that_installs_no_such_command_is_an_error(tmp_path: Path) -> 
 
 
 def test_ci_is_make_test_and_the_readme_names_what_it_installs() -> None:
-    ci = [line for line in (REPO / ".ci" / "run").read_text().splitlines() if line and not line.startswith("#")]
+    ci = [
+        line for line in (REPO / ".ci" / "run").read_text().splitlines() if line and not line.startswith("#")
+    ]
     assert ci[-1] == "exec make test" and not any(re.search(r"\b(apt-get|pip) ", line) for line in ci), ci
     makefile = (REPO / "Makefile").read_text()
     deps = re.search(r"^SYSTEM_DEPS \?= ((?:.*\\\n)*.*)$", makefile, re.M)

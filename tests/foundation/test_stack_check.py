@@ -24,7 +24,11 @@ def test_the_local_stack_agrees() -> None:
     cfgs = resolved_configs(stack, {}, env={})
     assert set(cfgs) == {"sim", "mpc", "camera", "cerebellum", "link_emu"}
     assert cfgs["mpc"].control.dt_s == cfgs["sim"].period_s == cfgs["cerebellum"].step_s == 0.02
-    assert cfgs["camera"].decimation == cfgs["sim"].camera_decimation == cfgs["cerebellum"].frame_decimation_steps
+    assert (
+        cfgs["camera"].decimation
+        == cfgs["sim"].camera_decimation
+        == cfgs["cerebellum"].frame_decimation_steps
+    )
 
 
 PERIODS = ["mpc.control.dt_s = 0.02", "cerebellum.step_s = 0.02", "link_emu.step_s = 0.02"]
@@ -41,7 +45,9 @@ DECIMATIONS = ["sim.camera_decimation = 5", "cerebellum.frame_decimation_steps =
         ({"sim": ["camera_decimation=10"]}, ["sim.camera_decimation = 10"]),
     ],
 )
-def test_disagreeing_settings_are_refused_naming_every_key(sets: dict[str, list[str]], named: list[str]) -> None:
+def test_disagreeing_settings_are_refused_naming_every_key(
+    sets: dict[str, list[str]], named: list[str]
+) -> None:
     with pytest.raises(StackError) as e:
         check_stack(load_stack(), sets, env={})
     for text in named:
@@ -54,7 +60,9 @@ def test_the_environment_counts_as_the_process_would_see_it() -> None:
 
 
 def test_an_unset_frame_decimation_is_not_compared() -> None:
-    cfgs = resolved_configs(load_stack(), {"cerebellum": ["frame_decimation_steps=0"], "camera": ["decimation=5"]}, {})
+    cfgs = resolved_configs(
+        load_stack(), {"cerebellum": ["frame_decimation_steps=0"], "camera": ["decimation=5"]}, {}
+    )
     check_timing(cfgs)
 
 
@@ -83,7 +91,9 @@ def test_uvla_up_and_mission_refuse_before_starting_anything(argv: list[str], tm
     cmd = [sys.executable, "-m", "services.cli", *argv]
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2, r.stdout + r.stderr
-    assert "disagree" in r.stderr and ("sim.period_s = 0.05" in r.stderr or "camera.decimation = 2" in r.stderr)
+    assert "disagree" in r.stderr and (
+        "sim.period_s = 0.05" in r.stderr or "camera.decimation = 2" in r.stderr
+    )
     assert "started" not in r.stdout + r.stderr  # no router, no service
 
 

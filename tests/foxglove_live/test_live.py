@@ -37,13 +37,19 @@ def publish_until(stop: threading.Event, router: Router, prefix: str, image: byt
             bus.publish(keys.SIM_CLOCK, SimClock(stamp_ns=k * STEP_NS, step=k, mode="lockstep"))
             bus.publish(keys.NAV_STATE, nav(k))
             if k % 5 == 0:
-                bus.publish(keys.CAMERA_RAW, CameraFrame(stamp_ns=k * STEP_NS, seq=k // 5, state_seq=k, width=32,
-                                                         height=24, data=image))  # fmt: skip
+                bus.publish(
+                    keys.CAMERA_RAW,
+                    CameraFrame(
+                        stamp_ns=k * STEP_NS, seq=k // 5, state_seq=k, width=32, height=24, data=image
+                    ),
+                )
             k += 1
             stop.wait(0.02)
 
 
-async def watch(url: str, wanted: set[str], timeout_s: float) -> tuple[str | None, dict[str, Any], dict[str, list[tuple[int, bytes]]]]:
+async def watch(
+    url: str, wanted: set[str], timeout_s: float
+) -> tuple[str | None, dict[str, Any], dict[str, list[tuple[int, bytes]]]]:
     """Connect, subscribe to `wanted` as they are advertised, collect a few messages of each."""
     got: dict[str, list[tuple[int, bytes]]] = {t: [] for t in wanted}
     channels: dict[str, Any] = {}
@@ -63,8 +69,18 @@ async def watch(url: str, wanted: set[str], timeout_s: float) -> tuple[str | Non
                         channels[c["topic"]] = c
                         subs[len(subs) + 1] = c["topic"]
                     if new:
-                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                            {"id": sid, "channelId": channels[t]["id"]} for sid, t in subs.items() if t in {c["topic"] for c in new}]}))  # fmt: skip
+                        await ws.send(
+                            json.dumps(
+                                {
+                                    "op": "subscribe",
+                                    "subscriptions": [
+                                        {"id": sid, "channelId": channels[t]["id"]}
+                                        for sid, t in subs.items()
+                                        if t in {c["topic"] for c in new}
+                                    ],
+                                }
+                            )
+                        )
                 continue
             # Binary message data: opcode 1, subscription id (u32), log time (u64), payload.
             if frame[0] == 1:
@@ -75,7 +91,9 @@ async def watch(url: str, wanted: set[str], timeout_s: float) -> tuple[str | Non
 
 def decoder(channel: dict[str, Any]) -> Any:
     assert channel["encoding"] == "protobuf" and channel["schemaEncoding"] == "protobuf"
-    schema = Schema(id=1, name=channel["schemaName"], encoding="protobuf", data=base64.b64decode(channel["schema"]))
+    schema = Schema(
+        id=1, name=channel["schemaName"], encoding="protobuf", data=base64.b64decode(channel["schema"])
+    )
     decode = DecoderFactory().decoder_for("protobuf", schema)
     assert decode is not None
     return decode
@@ -89,7 +107,10 @@ def test_a_websocket_client_decodes_a_pose_and_an_image(router: Router, prefix: 
     pub.start()
     try:
         deadline = time.monotonic() + 20
-        while not (m := re.search(r'"url": "(ws://127\.0\.0\.1:\d+)"', live.log())) and time.monotonic() < deadline:
+        while (
+            not (m := re.search(r'"url": "(ws://127\.0\.0\.1:\d+)"', live.log()))
+            and time.monotonic() < deadline
+        ):
             time.sleep(0.1)
         assert m, live.log()[-2000:]
         wanted = {T.pose, T.raw_image, T.tf}
@@ -97,7 +118,10 @@ def test_a_websocket_client_decodes_a_pose_and_an_image(router: Router, prefix: 
         with ZenohBus.open(bus_config(router, prefix)) as bus:
             bus.publish_raw(bus.key(keys.NAV_STATE), b"\x00garbage")
             deadline = time.monotonic() + 10
-            while metric_value(live.metrics(), "uvla_messages_rejected_total") < 1 and time.monotonic() < deadline:
+            while (
+                metric_value(live.metrics(), "uvla_messages_rejected_total") < 1
+                and time.monotonic() < deadline
+            ):
                 time.sleep(0.1)
         assert metric_value(live.metrics(), "uvla_messages_rejected_total") >= 1
     finally:

@@ -35,13 +35,26 @@ def server() -> Iterator[Callable[..., HttpServer]]:
 
 
 def executor_messages(image: bytes) -> list[dict[str, Any]]:
-    user = render("executor_user", mission=MISSION, plan="(no plan)", number=1, count=1, sub_task=MISSION,
-                  done_when="there", history="(none yet)", state="depth 1.5 m", last="(none yet)",
-                  images=CAMERA_ONLY)  # fmt: skip
+    user = render(
+        "executor_user",
+        mission=MISSION,
+        plan="(no plan)",
+        number=1,
+        count=1,
+        sub_task=MISSION,
+        done_when="there",
+        history="(none yet)",
+        state="depth 1.5 m",
+        last="(none yet)",
+        images=CAMERA_ONLY,
+    )
     url = "data:image/jpeg;base64," + base64.b64encode(image).decode()
     return [
         {"role": "system", "content": render("executor_system")},
-        {"role": "user", "content": [{"type": "text", "text": user}, {"type": "image_url", "image_url": {"url": url}}]},
+        {
+            "role": "user",
+            "content": [{"type": "text", "text": user}, {"type": "image_url", "image_url": {"url": url}}],
+        },
     ]
 
 
@@ -54,14 +67,19 @@ def test_openai_sdk_plain_and_streamed(server: Callable[..., HttpServer]) -> Non
         r = client.chat.completions.create(
             model="uvla-heuristic",
             messages=executor_messages(img),  # type: ignore[arg-type]
-            response_format={"type": "json_schema", "json_schema": {"name": "decision", "schema": DECISION_SCHEMA}},
+            response_format={
+                "type": "json_schema",
+                "json_schema": {"name": "decision", "schema": DECISION_SCHEMA},
+            },
         )
         assert r.choices[0].finish_reason == "stop" and r.usage is not None and r.usage.prompt_tokens > 256
         d = parse_decision(r.choices[0].message.content or "")
         stream = client.chat.completions.create(
-            model="uvla-heuristic", messages=executor_messages(img), stream=True,  # type: ignore[arg-type]
+            model="uvla-heuristic",
+            messages=executor_messages(img),
+            stream=True,  # type: ignore[arg-type]
             stream_options={"include_usage": True},
-        )  # fmt: skip
+        )
         content, reasoning, usage = [], [], None
         for chunk in stream:
             if chunk.usage:
@@ -73,9 +91,14 @@ def test_openai_sdk_plain_and_streamed(server: Callable[..., HttpServer]) -> Non
         assert "".join(reasoning) == d.reasoning and usage is not None
         plan = client.chat.completions.create(
             model="uvla-heuristic",
-            messages=[{"role": "system", "content": render("planner_system")},
-                      {"role": "user", "content": render("planner_user", mission=MISSION, progress="", snapshot_note="")}],
-        )  # fmt: skip
+            messages=[
+                {"role": "system", "content": render("planner_system")},
+                {
+                    "role": "user",
+                    "content": render("planner_user", mission=MISSION, progress="", snapshot_note=""),
+                },
+            ],
+        )
         assert len(parse_plan(plan.choices[0].message.content or "").sub_tasks) == 3
         with pytest.raises(openai.NotFoundError):
             client.chat.completions.create(model="gpt-4o", messages=[{"role": "user", "content": "hi"}])
@@ -90,18 +113,65 @@ def test_openai_sdk_plain_and_streamed(server: Callable[..., HttpServer]) -> Non
         ("POST", "/v1/chat/completions", b"{not json", 400, "not valid JSON"),
         ("POST", "/v1/chat/completions", b"[]", 400, "JSON object"),
         ("POST", "/v1/chat/completions", json.dumps({"model": "uvla-heuristic"}).encode(), 400, "messages"),
-        ("POST", "/v1/chat/completions", json.dumps({"model": "uvla-heuristic", "messages": [{"role": "user", "content": [
-            {"type": "image_url", "image_url": {"url": "http://example.com/a.jpg"}}]}]}).encode(), 400, "data URLs"),
-        ("POST", "/v1/chat/completions", json.dumps({"model": "uvla-heuristic", "messages": [{"role": "user", "content": [
-            {"type": "image_url", "image_url": {"url": "data:image/jpeg;base64,!!!"}}]}]}).encode(), 400, "base64"),
-        ("POST", "/v1/chat/completions", json.dumps({"model": "uvla-heuristic", "messages": [{"role": "robot",
-            "content": "x"}]}).encode(), 400, "role"),
-        ("POST", "/v1/chat/completions", json.dumps({"model": "uvla-heuristic", "stream": "yes", "messages": [{"role": "user",
-            "content": "x"}]}).encode(), 400, "stream"),
+        (
+            "POST",
+            "/v1/chat/completions",
+            json.dumps(
+                {
+                    "model": "uvla-heuristic",
+                    "messages": [
+                        {
+                            "role": "user",
+                            "content": [
+                                {"type": "image_url", "image_url": {"url": "http://example.com/a.jpg"}}
+                            ],
+                        }
+                    ],
+                }
+            ).encode(),
+            400,
+            "data URLs",
+        ),
+        (
+            "POST",
+            "/v1/chat/completions",
+            json.dumps(
+                {
+                    "model": "uvla-heuristic",
+                    "messages": [
+                        {
+                            "role": "user",
+                            "content": [
+                                {"type": "image_url", "image_url": {"url": "data:image/jpeg;base64,!!!"}}
+                            ],
+                        }
+                    ],
+                }
+            ).encode(),
+            400,
+            "base64",
+        ),
+        (
+            "POST",
+            "/v1/chat/completions",
+            json.dumps({"model": "uvla-heuristic", "messages": [{"role": "robot", "content": "x"}]}).encode(),
+            400,
+            "role",
+        ),
+        (
+            "POST",
+            "/v1/chat/completions",
+            json.dumps(
+                {"model": "uvla-heuristic", "stream": "yes", "messages": [{"role": "user", "content": "x"}]}
+            ).encode(),
+            400,
+            "stream",
+        ),
     ],
-)  # fmt: skip
-def test_routes_and_bad_requests(server: Callable[..., HttpServer], method: str, path: str, body: bytes | None,
-                                 status: int, fragment: str) -> None:  # fmt: skip
+)
+def test_routes_and_bad_requests(
+    server: Callable[..., HttpServer], method: str, path: str, body: bytes | None, status: int, fragment: str
+) -> None:
     s = server()
     r = httpx.request(method, f"http://127.0.0.1:{s.port}{path}", content=body, timeout=5)
     assert r.status_code == status and fragment in r.text
@@ -111,18 +181,28 @@ def test_what_openai_rejects_is_rejected_with_openais_error_shape(server: Callab
     """Through the official SDK: each of these is a 400 (BadRequestError), never a made-up answer."""
     s = server()
     img = synthetic_view([(140, 180, 220)])
-    text_only = [m if m["role"] == "system" else {"role": "user", "content": m["content"][0]["text"]}
-                 for m in executor_messages(img)]  # fmt: skip
+    text_only = [
+        m if m["role"] == "system" else {"role": "user", "content": m["content"][0]["text"]}
+        for m in executor_messages(img)
+    ]
     bad: list[tuple[str, dict[str, Any], str]] = [
         ("executor request with no image", {"messages": text_only}, "no image_url"),
         ("undecodable image", {"messages": executor_messages(b"\xff\xd8 broken jpeg")}, "does not decode"),
         ("n > 1", {"messages": executor_messages(img), "n": 2}, "n must be 1"),
-        ("unknown response_format", {"messages": executor_messages(img), "response_format": {"type": "xml"}},
-         "Supported values"),
-        ("json_schema without a name",
-         {"messages": executor_messages(img), "response_format": {"type": "json_schema", "json_schema": {}}},
-         "json_schema.name"),
-    ]  # fmt: skip
+        (
+            "unknown response_format",
+            {"messages": executor_messages(img), "response_format": {"type": "xml"}},
+            "Supported values",
+        ),
+        (
+            "json_schema without a name",
+            {
+                "messages": executor_messages(img),
+                "response_format": {"type": "json_schema", "json_schema": {}},
+            },
+            "json_schema.name",
+        ),
+    ]
     with openai.OpenAI(base_url=s.base_url, api_key="unused", max_retries=0) as client:
         for what, kwargs, fragment in bad:
             with pytest.raises(openai.BadRequestError) as e:
@@ -132,8 +212,12 @@ def test_what_openai_rejects_is_rejected_with_openais_error_shape(server: Callab
             assert isinstance(err, dict) and set(err) == {"message", "type", "param", "code"}, (what, err)
             assert err["type"] == "invalid_request_error" and isinstance(err["code"], str), (what, err)
         # The same requests done right are answered.
-        ok = client.chat.completions.create(model="uvla-heuristic", messages=executor_messages(img), n=1,  # type: ignore[arg-type]
-                                            response_format={"type": "json_object"})  # fmt: skip
+        ok = client.chat.completions.create(
+            model="uvla-heuristic",
+            messages=executor_messages(img),
+            n=1,  # type: ignore[arg-type]
+            response_format={"type": "json_object"},
+        )
         assert parse_decision(ok.choices[0].message.content or "").reasoning
 
 
@@ -141,8 +225,12 @@ def test_an_empty_body_is_a_bad_request_not_an_unknown_model(server: Callable[..
     s = server()
     r = httpx.post(s.base_url + "/chat/completions", json={}, timeout=5)
     assert r.status_code == 400
-    assert r.json()["error"] == {"message": "you must provide a model parameter", "type": "invalid_request_error",
-                                 "param": "model", "code": "missing_required_parameter"}  # fmt: skip
+    assert r.json()["error"] == {
+        "message": "you must provide a model parameter",
+        "type": "invalid_request_error",
+        "param": "model",
+        "code": "missing_required_parameter",
+    }
     r = httpx.post(s.base_url + "/chat/completions", json={"model": "gpt-4o", "messages": []}, timeout=5)
     assert r.status_code == 404 and r.json()["error"]["code"] == "model_not_found"
 
@@ -179,7 +267,9 @@ def test_fault_injection_is_seeded(server: Callable[..., HttpServer]) -> None:
     def statuses(seed: int) -> list[int]:
         s = server(fail_rate=0.5, error_status=503, seed=seed)
         body = {"model": "uvla-heuristic", "messages": [{"role": "user", "content": "hi"}]}
-        return [httpx.post(s.base_url + "/chat/completions", json=body, timeout=5).status_code for _ in range(12)]
+        return [
+            httpx.post(s.base_url + "/chat/completions", json=body, timeout=5).status_code for _ in range(12)
+        ]
 
     a, b = statuses(7), statuses(7)
     assert a == b and set(a) == {200, 503}
@@ -191,8 +281,11 @@ def test_garbage_replies_are_malformed(server: Callable[..., HttpServer]) -> Non
 
     bad = 0
     for _ in range(6):
-        r = httpx.post(s.base_url + "/chat/completions", json={"model": "uvla-heuristic",
-                       "messages": executor_messages(synthetic_view([]))}, timeout=5)  # fmt: skip
+        r = httpx.post(
+            s.base_url + "/chat/completions",
+            json={"model": "uvla-heuristic", "messages": executor_messages(synthetic_view([]))},
+            timeout=5,
+        )
         try:
             parse_decision(r.json()["choices"][0]["message"]["content"])
         except BadReply:

@@ -27,14 +27,21 @@ from shared.vlm.config import VlmConfig
 
 def _nav(sim: Simulator, st: SimState) -> NavState:
     return NavState(
-        stamp_ns=sim.time_ns, seq=st.step, position_ned_m=st.position_m, euler_rad=st.euler_rad,
-        velocity_body_mps=st.velocity_body_mps, angular_velocity_body_radps=st.angular_velocity_body_radps,
+        stamp_ns=sim.time_ns,
+        seq=st.step,
+        position_ned_m=st.position_m,
+        euler_rad=st.euler_rad,
+        velocity_body_mps=st.velocity_body_mps,
+        angular_velocity_body_radps=st.angular_velocity_body_radps,
         acceleration_body_mps2=st.acceleration_body_mps2,
-        angular_acceleration_body_radps2=st.angular_acceleration_body_radps2, depth_m=st.position_m[2],
-    )  # fmt: skip
+        angular_acceleration_body_radps2=st.angular_acceleration_body_radps2,
+        depth_m=st.position_m[2],
+    )
 
 
-def run_episode(scenario: str, mode: str, ntu: float = -1.0, max_decisions: int = 60) -> tuple[str, str, list[str]]:
+def run_episode(
+    scenario: str, mode: str, ntu: float = -1.0, max_decisions: int = 60
+) -> tuple[str, str, list[str]]:
     sc = load_scenario(scenario)
     vehicle = load_vehicle("bluerov2_heavy")
     sim = Simulator(vehicle)
@@ -54,7 +61,9 @@ def run_episode(scenario: str, mode: str, ntu: float = -1.0, max_decisions: int 
         ex = Executor(client, mode)  # type: ignore[arg-type]
         idx = 0
         for k in range(max_decisions):
-            d, _ = ex.decide(sc.mission, plan[idx] if plan else None, idx, plan, log[-5:], "depth 1.50 m", frame())
+            d, _ = ex.decide(
+                sc.mission, plan[idx] if plan else None, idx, plan, log[-5:], "depth 1.50 m", frame()
+            )
             log.append(f"{d.decision} {d.velocity}: {d.reasoning}")
             if d.mission_done:
                 sim.declare(True, d.answer)
@@ -73,8 +82,14 @@ def run_episode(scenario: str, mode: str, ntu: float = -1.0, max_decisions: int 
 
 @pytest.mark.parametrize(
     ("scenario", "mode"),
-    [("case_study", "dbm"), ("case_study", "sbm"), ("case_study_mirrored", "dbm"), ("pillars_current", "dbm"),
-     ("obstacle_target", "dbm"), ("obstacle_target", "sbm")],  # fmt: skip
+    [
+        ("case_study", "dbm"),
+        ("case_study", "sbm"),
+        ("case_study_mirrored", "dbm"),
+        ("pillars_current", "dbm"),
+        ("obstacle_target", "dbm"),
+        ("obstacle_target", "sbm"),
+    ],
 )
 def test_pillar_missions_succeed_in_clear_water(scenario: str, mode: str) -> None:
     status, reason, log = run_episode(scenario, mode)
@@ -95,8 +110,15 @@ def test_murky_water_is_safe_even_when_it_cannot_see() -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize(
     ("scenario", "mode"),
-    [("open_water_target", "dbm"), ("open_water_target", "sbm"), ("letter_choice", "dbm"), ("letter_choice", "sbm"),
-     ("board_letter", "dbm"), ("tunnel", "dbm"), ("tunnel", "sbm")],  # fmt: skip
+    [
+        ("open_water_target", "dbm"),
+        ("open_water_target", "sbm"),
+        ("letter_choice", "dbm"),
+        ("letter_choice", "sbm"),
+        ("board_letter", "dbm"),
+        ("tunnel", "dbm"),
+        ("tunnel", "sbm"),
+    ],
 )
 def test_other_task_families_succeed_in_clear_water(scenario: str, mode: str) -> None:
     """Buoy, lettered boards (find one / read one) and the tunnel, judged by the simulator."""

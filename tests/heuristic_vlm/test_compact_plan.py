@@ -40,7 +40,9 @@ def link_state(profile: str) -> LinkState:
 
 def first_view(scenario: str) -> bytes:
     sc = load_scenario(scenario)
-    img = render_view(sc, sc.start.position_m, (0.0, 0.0, sc.start.yaw_rad), RenderParams(width=160, height=120))
+    img = render_view(
+        sc, sc.start.position_m, (0.0, 0.0, sc.start.yaw_rad), RenderParams(width=160, height=120)
+    )
     return bytes(cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 40])[1].tobytes())
 
 
@@ -73,7 +75,9 @@ def test_the_executor_gets_the_same_input_from_the_full_and_the_compact_plan(
     gw, bus = gateway
     mission = load_scenario(scenario).mission
     shot = first_view(scenario) if snapshot else b""
-    full = decode(Plan, ask(gw, bus, PlanRequest(request_id=next(_ids), mission=mission, snapshot=shot), "surface_wifi"))
+    full = decode(
+        Plan, ask(gw, bus, PlanRequest(request_id=next(_ids), mission=mission, snapshot=shot), "surface_wifi")
+    )
     record = bus.sent_on(keys.SHORE_PLAN_RECORD)[-1]  # the shore keeps the plan as made
     assert full.ok and full.reasoning and record.reasoning.startswith(full.reasoning.rstrip("…"))
     wire = ask(gw, bus, PlanRequest(request_id=next(_ids), mission=mission, snapshot=shot), "acoustic_fsk80")
@@ -85,15 +89,26 @@ def test_the_executor_gets_the_same_input_from_the_full_and_the_compact_plan(
     assert vehicle.sub_tasks == full.sub_tasks
     executor = Executor(None)  # type: ignore[arg-type]  (only the prompt is built)
     for i in range(len(full.sub_tasks)):
-        assert executor.user_prompt(mission, vehicle.sub_tasks[i], i, vehicle.sub_tasks, ["step 1: hold low"], "s") == \
-            executor.user_prompt(mission, full.sub_tasks[i], i, full.sub_tasks, ["step 1: hold low"], "s")  # fmt: skip
+        assert executor.user_prompt(
+            mission, vehicle.sub_tasks[i], i, vehicle.sub_tasks, ["step 1: hold low"], "s"
+        ) == executor.user_prompt(mission, full.sub_tasks[i], i, full.sub_tasks, ["step 1: hold low"], "s")
 
 
 def test_the_case_study_plan_fits_two_fsk80_frames(gateway: tuple[BrainGateway, MemoryBus]) -> None:
     gw, bus = gateway
     mission = load_scenario("case_study").mission
-    full = ask(gw, bus, PlanRequest(request_id=next(_ids), mission=mission, snapshot=first_view("case_study")), "tether")
-    wire = ask(gw, bus, PlanRequest(request_id=next(_ids), mission=mission, snapshot=first_view("case_study")), "acoustic_fsk80")
+    full = ask(
+        gw,
+        bus,
+        PlanRequest(request_id=next(_ids), mission=mission, snapshot=first_view("case_study")),
+        "tether",
+    )
+    wire = ask(
+        gw,
+        bus,
+        PlanRequest(request_id=next(_ids), mission=mission, snapshot=first_view("case_study")),
+        "acoustic_fsk80",
+    )
     fsk = load_profile("acoustic_fsk80")
     assert len(fsk.fragments("down", len(wire))) <= 2 < len(fsk.fragments("down", len(full)))
     assert len(encode(decode(PlanCompact, wire))) == len(wire)

@@ -27,8 +27,15 @@ def prompt(mission: str, last: str = "", sub_task: str = "") -> PromptView:
     if last:
         head, why = last.split(": ", 1)
         dec, vel = head.split()
-    return PromptView(mission=mission, sub_task=sub_task, done_when="", last_decision=dec, last_velocity=vel,
-                      last_reasoning=why, mode="dbm" if sub_task else "sbm")  # fmt: skip
+    return PromptView(
+        mission=mission,
+        sub_task=sub_task,
+        done_when="",
+        last_decision=dec,
+        last_velocity=vel,
+        last_reasoning=why,
+        mode="dbm" if sub_task else "sbm",
+    )
 
 
 @pytest.mark.parametrize(("dist_m", "yaw_off_deg"), [(4.6, 0.0), (3.0, 20.0), (1.5, -15.0), (0.8, 0.0)])
@@ -54,7 +61,9 @@ def test_templates_read_back_every_letter() -> None:
     for ch in LETTERS:
         board = np.full((96, 96), 200, np.uint8)
         (lw, lh), _ = cv2.getTextSize(ch, cv2.FONT_HERSHEY_SIMPLEX, 2.688, 8)
-        cv2.putText(board, ch, ((96 - lw) // 2, (96 + lh) // 2), cv2.FONT_HERSHEY_SIMPLEX, 2.688, 30, 8, cv2.LINE_AA)
+        cv2.putText(
+            board, ch, ((96 - lw) // 2, (96 + lh) // 2), cv2.FONT_HERSHEY_SIMPLEX, 2.688, 30, 8, cv2.LINE_AA
+        )
         small = cv2.resize(board, (40, 40), interpolation=cv2.INTER_AREA)
         got, _ = read_letter(small)
         if got != ch:
@@ -69,7 +78,11 @@ def test_blank_board_reads_no_letter() -> None:
 def test_letters_on_rendered_boards() -> None:
     boards = detect_boards(render("letter_choice", 2.0, 0.0, 0.0))
     assert [d.letter for d in boards] == ["A", "K", "R"]
-    assert [round(math.copysign(1, d.bearing_rad)) if abs(d.bearing_rad) > 0.1 else 0 for d in boards] == [-1, 0, 1]
+    assert [round(math.copysign(1, d.bearing_rad)) if abs(d.bearing_rad) > 0.1 else 0 for d in boards] == [
+        -1,
+        0,
+        1,
+    ]
     far = detect_boards(render("letter_choice", 0.0, 0.0, 0.0))
     assert len(far) == 3  # seen, not yet readable: no guess
     assert all(d.letter in ("", "A", "K", "R") for d in far)
@@ -90,12 +103,18 @@ def test_gap_in_the_barrier() -> None:
 
 def test_missions_parse() -> None:
     s = parse_mission("Find the board with the letter R and stop in front of it.")
-    assert not isinstance(s, str) and [(x.action, x.target.kind, x.target.letter) for x in s.steps] == [("go_to", "board", "R")]
+    assert not isinstance(s, str) and [(x.action, x.target.kind, x.target.letter) for x in s.steps] == [
+        ("go_to", "board", "R")
+    ]
     s = parse_mission("Approach the board in front of you and report the letter written on it.")
-    assert not isinstance(s, str) and [(x.action, x.target.kind, x.target.letter) for x in s.steps] == [("read", "board", "")]
+    assert not isinstance(s, str) and [(x.action, x.target.kind, x.target.letter) for x in s.steps] == [
+        ("read", "board", "")
+    ]
     s = parse_mission("Go through the tunnel and then go to the red pillar.")
     assert not isinstance(s, str) and [(x.action, x.target.kind, x.target.colour) for x in s.steps] == [
-        ("pass_through", "gate", ""), ("go_to", "pillar", "red")]
+        ("pass_through", "gate", ""),
+        ("go_to", "pillar", "red"),
+    ]
     plan = make_plan("Go through the tunnel and then go to the red pillar.", None)
     assert "through" in plan.steps[0].instruction and "red pillar" in plan.steps[-1].instruction
 
@@ -116,7 +135,9 @@ def test_buoy_is_approached_then_declared() -> None:
 def test_named_board_goal_and_identify_answer() -> None:
     mission = "Find the board with the letter R and stop in front of it."
     r = decide(prompt(mission), render("letter_choice", 2.0, 0.6, 10.0), P)
-    assert "R(" in r.reasoning and r.decision in ("right", "forward") and not r.mission_done  # it knows where R is
+    assert (
+        "R(" in r.reasoning and r.decision in ("right", "forward") and not r.mission_done
+    )  # it knows where R is
     k_only = decide(prompt(mission), render("letter_choice", 2.0, 0.0, -15.0), P)
     assert not k_only.mission_done
     at = decide(prompt(mission), render("letter_choice", 3.7, 1.6, 0.0), P)
@@ -138,7 +159,9 @@ def test_gate_comes_before_the_pillar_and_is_counted_down() -> None:
     assert r.decision == "forward" and "Gate:" in r.reasoning and "m to go" in r.reasoning
     # Remembered distance left, less the last forward step; at zero the gate is passed.
     last = "forward low: I see an opening. Gate: 0.10 m to go. Map: Z(0.00,0.00,start)"
-    done = decide(prompt(mission, last=last, sub_task="Go through the gate."), render("tunnel", 4.9, 0.0, 0.0), P)
+    done = decide(
+        prompt(mission, last=last, sub_task="Go through the gate."), render("tunnel", 4.9, 0.0, 0.0), P
+    )
     assert done.sub_task_done and "Gate: passed" in done.reasoning
     assert done.decision in ("right", "forward")  # the red pillar is ahead and to the right
 

@@ -16,26 +16,48 @@ from shared.scenario import load_scenario
 @pytest.mark.parametrize(
     ("text", "steps", "avoid"),
     [
-        ("Go to the farthest pillar while avoiding the middle one.",
-         [Step(action="go_to", target=TargetRef(kind="pillar", rank="farthest"))],
-         [Avoid(target=TargetRef(kind="pillar", rank="middle"))]),
-        ("Approach the nearest red buoy.", [Step(action="go_to", target=TargetRef(kind="buoy", rank="nearest", colour="red"))], []),
-        ("Swim to the left-most column and stay clear of the posts",
-         [Step(action="go_to", target=TargetRef(kind="pillar", rank="leftmost"))],
-         [Avoid(target=TargetRef(kind="pillar"), every=True)]),
+        (
+            "Go to the farthest pillar while avoiding the middle one.",
+            [Step(action="go_to", target=TargetRef(kind="pillar", rank="farthest"))],
+            [Avoid(target=TargetRef(kind="pillar", rank="middle"))],
+        ),
+        (
+            "Approach the nearest red buoy.",
+            [Step(action="go_to", target=TargetRef(kind="buoy", rank="nearest", colour="red"))],
+            [],
+        ),
+        (
+            "Swim to the left-most column and stay clear of the posts",
+            [Step(action="go_to", target=TargetRef(kind="pillar", rank="leftmost"))],
+            [Avoid(target=TargetRef(kind="pillar"), every=True)],
+        ),
         ("Which letter is on the board?", [Step(action="read", target=TargetRef(kind="board"))], []),
-        ("Read the letter on the yellow sign", [Step(action="read", target=TargetRef(kind="board", colour="yellow"))], []),
+        (
+            "Read the letter on the yellow sign",
+            [Step(action="read", target=TargetRef(kind="board", colour="yellow"))],
+            [],
+        ),
         ("Pass through the gate.", [Step(action="pass_through", target=TargetRef(kind="gate"))], []),
-        ("Go to the furthest pillar", [Step(action="go_to", target=TargetRef(kind="pillar", rank="farthest"))], []),
+        (
+            "Go to the furthest pillar",
+            [Step(action="go_to", target=TargetRef(kind="pillar", rank="farthest"))],
+            [],
+        ),
     ],
-)  # fmt: skip
+)
 def test_parse_mission(text: str, steps: list[Step], avoid: list[Avoid]) -> None:
     assert parse_mission(text) == MissionSpec(steps=tuple(steps), avoid=tuple(avoid))
 
 
 @pytest.mark.parametrize(
     "text",
-    ["", "Sing a song.", "Go to the moon.", "Reach the shipwreck", "Go to the pillar while avoiding the sharks"],
+    [
+        "",
+        "Sing a song.",
+        "Go to the moon.",
+        "Reach the shipwreck",
+        "Go to the pillar while avoiding the sharks",
+    ],
 )
 def test_unparseable_missions_get_a_refusal(text: str) -> None:
     assert isinstance(parse_mission(text), str)
@@ -50,7 +72,9 @@ def test_refusal_names_the_unknown_word() -> None:
 
 
 def test_plan_reasoning_shows_the_typed_mission() -> None:
-    plan = make_plan("Keep 1.5 m from every pillar, go through the hoop, then read the sign on the left.", None)
+    plan = make_plan(
+        "Keep 1.5 m from every pillar, go through the hoop, then read the sign on the left.", None
+    )
     assert plan.reasoning.startswith(
         "Mission as I read it: 1 pass_through gate; 2 read board(leftmost) | avoid pillar[every, 1.5 m]."
     )
@@ -70,7 +94,9 @@ def test_case_study_plan_from_the_rendered_snapshot() -> None:
     assert "on its right side" in plan.steps[1].instruction
     assert "0.8 m" in plan.steps[2].instruction
     # Seen from a pose where the other pillar is on the right, it detours left.
-    img2 = render_view(sc, (0.0, -1.4, 1.5), (0.0, 0.0, math.radians(12.0)), RenderParams(width=320, height=240))
+    img2 = render_view(
+        sc, (0.0, -1.4, 1.5), (0.0, 0.0, math.radians(12.0)), RenderParams(width=320, height=240)
+    )
     plan2 = make_plan(sc.mission, cv2.imencode(".jpg", img2)[1].tobytes())
     assert plan2.steps and plan2.reasoning != plan.reasoning
 

@@ -53,8 +53,15 @@ def view(last: str = "", mission: str = MISSION) -> PromptView:
     if last:
         head, why = last.split(": ", 1)
         dec, vel = head.split()
-    return PromptView(mission=mission, sub_task="", done_when="", last_decision=dec, last_velocity=vel,
-                      last_reasoning=why, mode="sbm")  # fmt: skip
+    return PromptView(
+        mission=mission,
+        sub_task="",
+        done_when="",
+        last_decision=dec,
+        last_velocity=vel,
+        last_reasoning=why,
+        mode="sbm",
+    )
 
 
 def test_start_view_detours_instead_of_driving_at_the_middle_pillar() -> None:
@@ -110,8 +117,10 @@ def test_search_in_murky_water_turns_goes_on_and_then_says_not_found() -> None:
 
 def test_a_search_leg_never_drives_into_a_known_pillar() -> None:
     # Mid-leg, with a remembered pillar 0.6 m ahead: the leg ends and it turns instead.
-    last = ("forward medium: Search: turned 0 deg, leg 1 of 3, 1.00 m to go. "
-            "Map: Z(-1.00,0.00,start) A(0.60,0.00,,0,blue)")  # fmt: skip
+    last = (
+        "forward medium: Search: turned 0 deg, leg 1 of 3, 1.00 m to go. "
+        "Map: Z(-1.00,0.00,start) A(0.60,0.00,,0,blue)"
+    )
     r = decide(view(last, mission="Go to the red buoy."), render(0.0, 0.0, 180.0), P)
     assert r.decision in ("left", "right"), r.reasoning
 
@@ -130,8 +139,11 @@ def test_one_frame_is_not_enough_to_declare_the_goal() -> None:
     mission = "Go to the nearest pillar."
     first = decide(view(mission=mission), render(4.6, 0.3, 0.0), P)
     assert not first.mission_done and "look once more" in first.reasoning, first.reasoning
-    again = decide(view(f"{first.decision} {first.velocity}: {first.reasoning}", mission), render(4.6, 0.3, 0.0), P)
+    again = decide(
+        view(f"{first.decision} {first.velocity}: {first.reasoning}", mission), render(4.6, 0.3, 0.0), P
+    )
     assert again.mission_done and again.decision == "hold", again.reasoning
+
 
 def test_never_drives_into_a_pillar_filling_the_centre() -> None:
     # 0.5 m from the far pillar's surface, facing it: no forward.
@@ -168,12 +180,15 @@ def test_map_round_trip_and_motion_propagation() -> None:
     assert marks[0].y < 0 and marks[0].bearing() == pytest.approx(-math.radians(19.0))
 
 
-def _closed_loop(mode: str, ntu: float = -1.0, enhanced: bool = False, steps: int = 45) -> tuple[str, list[str]]:
+def _closed_loop(
+    mode: str, ntu: float = -1.0, enhanced: bool = False, steps: int = 45
+) -> tuple[str, list[str]]:
     rend = Renderer(SC, RenderParams(width=320, height=240, turbidity_ntu=ntu))
     far, mid = SC.object("far_pillar"), SC.object("middle_pillar")
     x = y = yaw = 0.0
     log: list[str] = []
     with VlmClient(VlmConfig(), transport=httpx.WSGITransport(app=App()), env={}) as client:
+
         def frame() -> bytes:
             img = rend.render((x, y, 1.5), (0.0, 0.0, yaw), len(log))
             if enhanced:
@@ -234,7 +249,10 @@ def test_policy_reads_no_ground_truth() -> None:
             if isinstance(node, ast.ImportFrom) and node.module:
                 names = [node.module]
             for n in names:
-                assert not n.startswith(("shared.scenario", "services.sim", "services.camera")), (path.name, n)
+                assert not n.startswith(("shared.scenario", "services.sim", "services.camera")), (
+                    path.name,
+                    n,
+                )
 
 
 def test_same_image_and_text_same_answer_whatever_the_world() -> None:

@@ -50,7 +50,9 @@ def test_rendered_case_study_views(pose: tuple[float, float, float], expect: lis
     scene = detect(view(*pose))
     dets = sorted(scene.pillars(), key=lambda d: d.bearing_rad)
     gt = {t[0]: t for t in truth(*pose)}
-    assert len(dets) == len(expect), [(round(d.range_m, 2), round(math.degrees(d.bearing_rad), 1)) for d in dets]
+    assert len(dets) == len(expect), [
+        (round(d.range_m, 2), round(math.degrees(d.bearing_rad), 1)) for d in dets
+    ]
     for d, name in zip(dets, sorted(expect, key=lambda n: gt[n][2]), strict=True):
         _, rng, bearing = gt[name]
         assert abs(math.degrees(d.bearing_rad) - bearing) < 2.5, (name, d)

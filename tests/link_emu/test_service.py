@@ -20,8 +20,13 @@ from shared.wire import decode, encode
 from tests.support import Router, bus_config, metric_value, start_router, start_service
 
 MS = 1_000_000
-REQ = PlanRequest(request_id=3, mission="Go to the farthest pillar while avoiding the middle one.",
-                  snapshot=bytes(range(256)) * 2, snapshot_width=32, snapshot_height=24)  # fmt: skip
+REQ = PlanRequest(
+    request_id=3,
+    mission="Go to the farthest pillar while avoiding the middle one.",
+    snapshot=bytes(range(256)) * 2,
+    snapshot_width=32,
+    snapshot_height=24,
+)
 PLAN = Plan(
     request_id=3, mission=REQ.mission, sub_tasks=(SubTask(instruction="turn right", done_when="pillar seen"),)
 )
@@ -64,8 +69,10 @@ def test_same_seed_same_timings_through_the_service() -> None:
         emu = make(bus, clock, surfacing="never", underwater_profile="acoustic_psk_mid", seed=seed)
         arrivals = []
         for i in range(40):
-            bus.publish_raw(bus.key(keys.UPLINK_PLAN_REQUEST), encode(PlanRequest(stamp_ns=i * 1000 * MS,
-                            request_id=i, mission="m" * (50 + 20 * i))))  # fmt: skip
+            bus.publish_raw(
+                bus.key(keys.UPLINK_PLAN_REQUEST),
+                encode(PlanRequest(stamp_ns=i * 1000 * MS, request_id=i, mission="m" * (50 + 20 * i))),
+            )
         for t in range(0, 400_000, 100):
             clock.update(t * MS)
             if emu.poll():
@@ -99,8 +106,13 @@ def test_down_policy_drop_and_depth_surfacing() -> None:
     emu = make(
         bus, clock, surfacing="depth", underwater_profile="none", down_policy="drop", surface_depth_m=0.3
     )
-    nav = dict(seq=0, position_ned_m=(0.0, 0.0, 1.5), euler_rad=(0.0, 0.0, 0.0), velocity_body_mps=(0.0, 0.0, 0.0),
-               angular_velocity_body_radps=(0.0, 0.0, 0.0))  # fmt: skip
+    nav = dict(
+        seq=0,
+        position_ned_m=(0.0, 0.0, 1.5),
+        euler_rad=(0.0, 0.0, 0.0),
+        velocity_body_mps=(0.0, 0.0, 0.0),
+        angular_velocity_body_radps=(0.0, 0.0, 0.0),
+    )
     bus.publish(keys.NAV_STATE, NavState(depth_m=1.5, **nav))  # type: ignore[arg-type]
     bus.publish_raw(bus.key(keys.UPLINK_PLAN_REQUEST), encode(REQ))
     emu.poll()
@@ -141,13 +153,24 @@ def shore_args(router: Router, prefix: str) -> list[str]:
 
 
 @pytest.mark.integration
-def test_two_routers_plan_request_up_and_plan_down(router: Router, shore_router: Router, prefix: str,
-                                                   tmp_path: Path) -> None:  # fmt: skip
+def test_two_routers_plan_request_up_and_plan_down(
+    router: Router, shore_router: Router, prefix: str, tmp_path: Path
+) -> None:
     prof = tmp_path / "modem.toml"  # psk_high without loss, ARQ or jitter: exact delays
     prof.write_text('base = "acoustic_psk_high"\njitter_s = 0.0\nretransmit_max = 0\n[loss]\nkind = "none"\n')
-    sp = start_service("services.link_emu", router, prefix, tmp_path,
-                       args=[*shore_args(shore_router, prefix), "--set", f'underwater_profile="{prof}"',
-                             "--set", 'surfacing="never"'])  # fmt: skip
+    sp = start_service(
+        "services.link_emu",
+        router,
+        prefix,
+        tmp_path,
+        args=[
+            *shore_args(shore_router, prefix),
+            "--set",
+            f'underwater_profile="{prof}"',
+            "--set",
+            'surfacing="never"',
+        ],
+    )
     p = load_profile(str(prof))
     try:
         with (
@@ -182,7 +205,11 @@ def test_two_routers_plan_request_up_and_plan_down(router: Router, shore_router:
             assert isinstance(state, LinkState) and state.profile == "modem" and not state.surfaced
             seen = {k for k, _ in iter(spy.take, None)}
             # What crossed, and the link's own state (the shore picks its plan's form by it); no camera frame.
-            assert seen <= {sbus.key(keys.SHORE_PLAN_REQUEST), sbus.key(keys.SHORE_PLAN), sbus.key(keys.SHORE_LINK_STATE)}, seen
+            assert seen <= {
+                sbus.key(keys.SHORE_PLAN_REQUEST),
+                sbus.key(keys.SHORE_PLAN),
+                sbus.key(keys.SHORE_LINK_STATE),
+            }, seen
         text = sp.metrics()
         assert metric_value(text, "uvla_link_messages_total", direction="up", outcome="delivered") == 1
         assert metric_value(text, "uvla_link_messages_total", direction="down", outcome="delivered") == 1
@@ -195,9 +222,21 @@ def test_two_routers_plan_request_up_and_plan_down(router: Router, shore_router:
 def test_two_routers_nothing_crosses_before_the_window_and_garbage_is_counted(
     router: Router, shore_router: Router, prefix: str, tmp_path: Path
 ) -> None:
-    sp = start_service("services.link_emu", router, prefix, tmp_path,
-                       args=[*shore_args(shore_router, prefix), "--set", 'underwater_profile="none"',
-                             "--set", 'surfacing="schedule"', "--set", "surface_windows_s=[[5.0, 600.0]]"])  # fmt: skip
+    sp = start_service(
+        "services.link_emu",
+        router,
+        prefix,
+        tmp_path,
+        args=[
+            *shore_args(shore_router, prefix),
+            "--set",
+            'underwater_profile="none"',
+            "--set",
+            'surfacing="schedule"',
+            "--set",
+            "surface_windows_s=[[5.0, 600.0]]",
+        ],
+    )
     try:
         with (
             ZenohBus.open(bus_config(router, prefix)) as vbus,
@@ -241,16 +280,28 @@ def test_bad_profile_file_exits_with_config_error(router: Router, prefix: str, t
 
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "bad"\nup_rate_bps = 100.0\nwarp = 1\n')
-    out = subprocess.run([sys.executable, "-m", "services.link_emu", *service_args(router, prefix),
-                          "--set", f'underwater_profile="{bad}"'],
-                         cwd=REPO, capture_output=True, timeout=60)  # fmt: skip
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "services.link_emu",
+            *service_args(router, prefix),
+            "--set",
+            f'underwater_profile="{bad}"',
+        ],
+        cwd=REPO,
+        capture_output=True,
+        timeout=60,
+    )
     assert out.returncode == 2
     assert b"warp" in out.stderr + out.stdout
 
 
 def test_the_link_state_goes_to_both_sides_with_its_form_and_budget_and_compact_plans_cross() -> None:
     bus, clock = MemoryBus(), SimClock()
-    emu = make(bus, clock, surfacing="schedule", surface_windows_s=((0.0, 5.0),), underwater_profile="acoustic_fsk80")
+    emu = make(
+        bus, clock, surfacing="schedule", surface_windows_s=((0.0, 5.0),), underwater_profile="acoustic_fsk80"
+    )
     emu.poll()
     vehicle, shore = bus.sent_on(keys.LINK_STATE)[-1], bus.sent_on(keys.SHORE_LINK_STATE)[-1]
     assert vehicle == shore and shore.wide and shore.profile == "surface_wifi"
@@ -260,7 +311,11 @@ def test_the_link_state_goes_to_both_sides_with_its_form_and_budget_and_compact_
     fsk = load_profile("acoustic_fsk80")
     assert not shore.wide and shore.profile == "acoustic_fsk80" and shore.down == fsk.budget("down")
     # The compact plan (two 32 B frames) crosses in the time its budget says, byte-exact.
-    specs = (SubTaskSpec(action="approach", target=TargetRef(kind="buoy", colour="orange"), done="close", distance_cm=60),)
+    specs = (
+        SubTaskSpec(
+            action="approach", target=TargetRef(kind="buoy", colour="orange"), done="close", distance_cm=60
+        ),
+    )
     data = encode(PlanCompact(stamp_ns=clock.now_ns(), request_id=1, mission_digest=7, sub_tasks=specs))
     bus.publish_raw(bus.key(keys.SHORE_PLAN_COMPACT), data)
     emu.poll()

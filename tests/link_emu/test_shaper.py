@@ -198,8 +198,13 @@ def test_gilbert_elliott_mean_loss_and_burst_length() -> None:
 
 
 def test_arq_retransmits_and_costs_round_trips() -> None:
-    p = prof(up_rate_bps=800.0, range_m=750.0, sound_speed_mps=1500.0, retransmit_max=3,
-             loss=LossModel(kind="bernoulli", p=0.3))  # fmt: skip
+    p = prof(
+        up_rate_bps=800.0,
+        range_m=750.0,
+        sound_speed_mps=1500.0,
+        retransmit_max=3,
+        loss=LossModel(kind="bernoulli", p=0.3),
+    )
     sh = LinkShaper(p, 2)
     got = []
     for i in range(200):
@@ -305,7 +310,9 @@ def test_the_budget_a_sender_sizes_by_is_the_models_expected_latency(name: str, 
     p = load_profile(name)
     lossless = dataclasses.replace(p, loss=LossModel())
     for d in ("up", "down"):
-        assert lossless.budget(d).delivery_s(size_b) == pytest.approx(lossless.expected_latency_s(d, size_b)[1], abs=1e-6)
+        assert lossless.budget(d).delivery_s(size_b) == pytest.approx(
+            lossless.expected_latency_s(d, size_b)[1], abs=1e-6
+        )
         # With ARQ, loss adds the expected retries; without, a lost frame loses the message (no time added).
         assert p.budget(d).delivery_s(size_b) >= lossless.budget(d).delivery_s(size_b)
     assert p.budget("up").frames(size_b) == len(p.fragments("up", size_b))

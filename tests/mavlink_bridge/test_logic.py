@@ -73,7 +73,9 @@ def test_yaw_torque_becomes_the_rate_target_that_gives_it_in_the_emulated_rate_l
     want = 0.3 * lim.yaw_nm
     f = np.linalg.pinv(V.allocation_matrix()) @ np.array([0, 0, 0, 0, 0, want])
     mc = m.to_manual_control(f, "ALT_HOLD", 0.4)
-    e = ArduSubEmulator(AutopilotSettings(joystick_gain=1.0, yaw_rate_p=1.0), V, load_scenario("case_study"), None)
+    e = ArduSubEmulator(
+        AutopilotSettings(joystick_gain=1.0, yaw_rate_p=1.0), V, load_scenario("case_study"), None
+    )
     out = e._yaw_output(mc.r / 1000.0, 0.4, 0)
     assert out * lim.yaw_nm == pytest.approx(want, rel=0.02)
 
@@ -109,8 +111,9 @@ def test_nav_state_from_telemetry_frames_and_pressure_depth() -> None:
 
 def _hb(mode: str, armed: bool = False, status: int = mavlink.MAV_STATE_STANDBY) -> Any:
     base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
-    m = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base,
-                                          ardusub.MODES[mode], status, 3)  # fmt: skip
+    m = mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base, ardusub.MODES[mode], status, 3
+    )
     m._header = mavlink.MAVLink_header(m.id, srcSystem=1, srcComponent=1)
     return m
 
@@ -125,12 +128,16 @@ def test_preflight_sets_the_mode_arms_on_mission_and_reports_a_refusal() -> None
     p.start()
     out = p.step(v, c, 0)
     assert out[0].command == mavlink.MAV_CMD_DO_SET_MODE and out[0].param2 == ardusub.MODES["ALT_HOLD"]
-    r = c.on_ack(mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_ACCEPTED))
+    r = c.on_ack(
+        mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_ACCEPTED)
+    )
     assert r is not None and r.ok
     v.update(_hb("ALT_HOLD"), 1)
     out = p.step(v, c, 1)
     assert out[0].command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and out[0].param1 == 1.0
-    r = c.on_ack(mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_RESULT_FAILED))
+    r = c.on_ack(
+        mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_RESULT_FAILED)
+    )
     assert r is not None
     p.on_result(r)
     assert p.state == "failed" and p.arming_refused and "refused: FAILED" in p.error
@@ -142,7 +149,7 @@ def test_preflight_never_arms_with_arm_never_and_refuses_on_a_failsafe() -> None
     v.update(_hb("ALT_HOLD"), 0)
     p = Preflight("ALT_HOLD", set_mode=True, arm="never")
     p.start()
-    assert p.step(v, Commands(), 0) == [] and p.state == "failed" and "arm = \"never\"" in p.error
+    assert p.step(v, Commands(), 0) == [] and p.state == "failed" and 'arm = "never"' in p.error
     v.update(_hb("ALT_HOLD", status=mavlink.MAV_STATE_CRITICAL), 1)
     v.update(mavlink.MAVLink_statustext_message(2, b"Leak Detected", 0, 0), 1)
     assert v.failsafes() == ["leak"]
@@ -158,4 +165,7 @@ def test_a_command_without_ack_times_out_after_its_retries() -> None:
     resend, expired = c.poll(v, 150 * MS)
     assert len(resend) == 1 and not expired
     resend, expired = c.poll(v, 300 * MS)
-    assert not resend and expired[0].error() == "MAV_CMD_COMPONENT_ARM_DISARM (arm): no COMMAND_ACK from the vehicle"
+    assert (
+        not resend
+        and expired[0].error() == "MAV_CMD_COMPONENT_ARM_DISARM (arm): no COMMAND_ACK from the vehicle"
+    )

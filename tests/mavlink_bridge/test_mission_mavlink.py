@@ -15,10 +15,24 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 def test_case_study_succeeds_through_mavlink(tmp_path: Path) -> None:
     out = subprocess.run(
-        [sys.executable, "-m", "services.cli", "mission", "Go to the farthest pillar while avoiding the middle one.",
-         "--vehicle", "mavlink", "--report", str(tmp_path), "--wall-limit", "300"],
-        cwd=REPO, capture_output=True, text=True, timeout=400,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "services.cli",
+            "mission",
+            "Go to the farthest pillar while avoiding the middle one.",
+            "--vehicle",
+            "mavlink",
+            "--report",
+            str(tmp_path),
+            "--wall-limit",
+            "300",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-2000:]
     assert "outcome: SUCCESS" in out.stdout
     assert (tmp_path / "mission.mcap").is_file()

@@ -113,14 +113,27 @@ class RayCluster:
         token = root / "token"
         token.write_text(secrets.token_hex(32))
         token.chmod(0o600)
-        env = {**os.environ, "RAY_AUTH_TOKEN_PATH": str(token), "RAY_USAGE_STATS_ENABLED": "0",
-               # A dead node is noticed within a few seconds, not the default's half a minute.
-               "RAY_health_check_period_ms": "1000", "RAY_health_check_failure_threshold": "3",
-               "RAY_health_check_timeout_ms": "1000"}  # fmt: skip
+        env = {
+            **os.environ,
+            "RAY_AUTH_TOKEN_PATH": str(token),
+            "RAY_USAGE_STATS_ENABLED": "0",
+            # A dead node is noticed within a few seconds, not the default's half a minute.
+            "RAY_health_check_period_ms": "1000",
+            "RAY_health_check_failure_threshold": "3",
+            "RAY_health_check_timeout_ms": "1000",
+        }
         cluster = cls(root=root, port=free_port(), env=env)
         try:
-            cluster._node("head", ["--head", f"--port={cluster.port}", f"--num-cpus={head_cpus}",
-                                   "--include-dashboard=false", f"--temp-dir={root / 'tmp'}"])  # fmt: skip
+            cluster._node(
+                "head",
+                [
+                    "--head",
+                    f"--port={cluster.port}",
+                    f"--num-cpus={head_cpus}",
+                    "--include-dashboard=false",
+                    f"--temp-dir={root / 'tmp'}",
+                ],
+            )
             cluster.wait_cpus(head_cpus)
         except BaseException:
             cluster.stop()
@@ -132,8 +145,13 @@ class RayCluster:
         assert exe
         log = self.root / f"{name}.log"
         with log.open("wb") as fh:
-            proc = subprocess.Popen([exe, "start", "--block", "--disable-usage-stats", *args], env=self.env,
-                                    stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)  # fmt: skip
+            proc = subprocess.Popen(
+                [exe, "start", "--block", "--disable-usage-stats", *args],
+                env=self.env,
+                stdout=fh,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
         node = Node(name, proc, log)
         self.nodes.append(node)
         return node
@@ -146,9 +164,13 @@ class RayCluster:
 
     def cpus(self) -> float:
         """CPUs of the live nodes, as the GCS sees them (`ray status` would need the dashboard)."""
-        code = (f"import ray; ray.init(address={self.address!r}, log_to_driver=False, configure_logging=False);"
-                "print(sum(n['Resources'].get('CPU', 0) for n in ray.nodes() if n['Alive']))")
-        out = subprocess.run([sys.executable, "-c", code], env=self.env, capture_output=True, text=True, timeout=60)
+        code = (
+            f"import ray; ray.init(address={self.address!r}, log_to_driver=False, configure_logging=False);"
+            "print(sum(n['Resources'].get('CPU', 0) for n in ray.nodes() if n['Alive']))"
+        )
+        out = subprocess.run(
+            [sys.executable, "-c", code], env=self.env, capture_output=True, text=True, timeout=60
+        )
         try:
             return float(out.stdout.strip().splitlines()[-1])
         except (ValueError, IndexError):
@@ -159,7 +181,9 @@ class RayCluster:
         while time.monotonic() < deadline:
             for node in self.nodes:
                 if node.proc.poll() is not None:
-                    raise RuntimeError(f"ray node {node.name} exited:\n{node.log.read_text(errors='replace')[-3000:]}")
+                    raise RuntimeError(
+                        f"ray node {node.name} exited:\n{node.log.read_text(errors='replace')[-3000:]}"
+                    )
             if self.cpus() >= n:
                 return
             time.sleep(0.5)

@@ -60,16 +60,22 @@ def test_layouts_are_seeded_sound_and_within_the_stated_ranges(family: str) -> N
         else:
             assert s.kind == "absent"
             named = lay.spec.steps[0].target
-            assert not any(o.kind == named.kind and o.color_rgb == gen.COLOUR_RGB[named.colour] for o in sc.objects)
+            assert not any(
+                o.kind == named.kind and o.color_rgb == gen.COLOUR_RGB[named.colour] for o in sc.objects
+            )
     assert len({gen.generate(family, s).scenario.objects for s in SEEDS}) > len(SEEDS) // 2, "seeds must vary"
 
 
 def test_the_straight_line_is_blocked_where_the_task_says_so() -> None:
     for seed in SEEDS:
         sc = gen.generate("avoid", seed).scenario
-        assert gen.line_blocked_by((0, 0), sc.object("target").position_m, sc.object("obstacle"), gen.HULL_RADIUS_M)
+        assert gen.line_blocked_by(
+            (0, 0), sc.object("target").position_m, sc.object("obstacle"), gen.HULL_RADIUS_M
+        )
         cs = gen.generate("case_study", seed).scenario
-        assert gen.line_blocked_by((0, 0), cs.object("far_pillar").position_m, cs.object("middle_pillar"), 0.3)
+        assert gen.line_blocked_by(
+            (0, 0), cs.object("far_pillar").position_m, cs.object("middle_pillar"), 0.3
+        )
         tn = gen.generate("tunnel", seed).scenario
         left, right = tn.object("barrier_left").position_m, tn.object("barrier_right").position_m
         plugged = Scenario(name="plugged", tank=tn.tank, objects=(*tn.objects, gen.wall("plug", left, right)))
@@ -82,8 +88,11 @@ def test_the_straight_line_is_blocked_where_the_task_says_so() -> None:
 
 
 def test_a_bad_layout_is_reported_not_passed() -> None:
-    overlapping = Scenario(name="bad", objects=(gen.pillar("a", (3.0, 0.0), "red"), gen.pillar("b", (3.3, 0.0), "blue")),
-                           success=Success(goal="a"))  # fmt: skip
+    overlapping = Scenario(
+        name="bad",
+        objects=(gen.pillar("a", (3.0, 0.0), "red"), gen.pillar("b", (3.3, 0.0), "blue")),
+        success=Success(goal="a"),
+    )
     assert "apart" in gen.check(overlapping)
     on_start = Scenario(name="bad", objects=(gen.pillar("a", (0.5, 0.0), "red"),), success=Success(goal="a"))
     assert "start" in gen.check(on_start)
@@ -99,15 +108,22 @@ def test_absent_target_judge_wants_a_correct_not_found() -> None:
         judge.declare(True, answer)
         assert judge.update(start, 0, [], 1.0).status == status, answer
     judge = EpisodeJudge(sc)
-    assert judge.update(start, 0, [], sc.success.time_limit_s).status == "failure"  # saying nothing is a time-out
+    assert (
+        judge.update(start, 0, [], sc.success.time_limit_s).status == "failure"
+    )  # saying nothing is a time-out
     present = gen.generate("object", 3).scenario
     judge = EpisodeJudge(present)
     judge.declare(True, NOT_FOUND)
     v = judge.update(start, 0, [], 1.0)
     assert v.status == "failure" and "it is there" in v.reason
     with pytest.raises(ScenarioError, match="absent target has no goal"):
-        parse_scenario({"name": "x", "objects": [{"id": "p", "kind": "pillar", "position_m": [3, 0]}],
-                        "success": {"kind": "absent", "goal": "p"}})  # fmt: skip
+        parse_scenario(
+            {
+                "name": "x",
+                "objects": [{"id": "p", "kind": "pillar", "position_m": [3, 0]}],
+                "success": {"kind": "absent", "goal": "p"},
+            }
+        )
 
 
 def test_a_generated_layout_loads_by_path_and_the_report_draws_it(tmp_path: Path) -> None:
@@ -120,7 +136,11 @@ def test_a_generated_layout_loads_by_path_and_the_report_draws_it(tmp_path: Path
 
 def test_no_service_of_the_stack_imports_the_evaluation_code() -> None:
     # The benchmark and the command lines (`uvla visibility`, `uvla bench`) are not services of the stack.
-    allowed = {REPO / "services/mission/benchmark.py", REPO / "services/cli.py", REPO / "services/mission/cli.py"}
+    allowed = {
+        REPO / "services/mission/benchmark.py",
+        REPO / "services/cli.py",
+        REPO / "services/mission/cli.py",
+    }
     offenders = []
     for f in (REPO / "services").rglob("*.py"):
         if "evaluation" in f.relative_to(REPO / "services").parts or f in allowed:
@@ -156,11 +176,21 @@ def test_visibility_table_falls_with_turbidity_and_matches_a_fresh_measurement()
 
 
 def test_uvla_visibility_rejects_bad_input() -> None:
-    r = subprocess.run([sys.executable, "-m", "services.cli", "visibility", "--kinds", "submarine"], cwd=REPO,
-                       capture_output=True, text=True, timeout=60)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "services.cli", "visibility", "--kinds", "submarine"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2 and "unknown kind" in r.stderr
-    r = subprocess.run([sys.executable, "-m", "services.cli", "visibility", "--ntu", "muddy"], cwd=REPO,
-                       capture_output=True, text=True, timeout=60)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "services.cli", "visibility", "--ntu", "muddy"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2 and "--ntu" in r.stderr
 
 
@@ -170,10 +200,17 @@ def _oracle(cls: type, sc: Scenario, spec: MissionSpec, ntu: float) -> Perceptio
 
 def test_perception_oracle_sees_only_what_is_in_view_and_range_and_not_behind_a_wall() -> None:
     spec = MissionSpec(steps=(Step(action="go_to", target=TargetRef(kind="pillar", colour="red")),))
-    sc = Scenario(name="view", objects=(gen.pillar("ahead_near", (1.5, 0.0), "red"), gen.pillar("ahead_far", (5.0, 0.0), "blue"),
-                                        gen.pillar("behind", (-1.5, 0.0), "green"), gen.pillar("walled", (5.0, 3.0), "yellow"),
-                                        gen.wall("screen", (2.5, 0.8), (2.5, 5.0))),
-                  success=Success(goal="ahead_near"))  # fmt: skip
+    sc = Scenario(
+        name="view",
+        objects=(
+            gen.pillar("ahead_near", (1.5, 0.0), "red"),
+            gen.pillar("ahead_far", (5.0, 0.0), "blue"),
+            gen.pillar("behind", (-1.5, 0.0), "green"),
+            gen.pillar("walled", (5.0, 3.0), "yellow"),
+            gen.wall("screen", (2.5, 0.8), (2.5, 5.0)),
+        ),
+        success=Success(goal="ahead_near"),
+    )
     murky = _oracle(PerceptionOracle, sc, spec, 10.0)
     murky._look((0.0, 0.0, 0.0))
     assert set(murky.known) == set()  # 10 NTU: a pillar 1.3 m ahead is beyond its 0.86 m
@@ -188,8 +225,10 @@ def test_perception_oracle_sees_only_what_is_in_view_and_range_and_not_behind_a_
 
 @pytest.mark.integration
 def test_oracles_drive_the_composed_stack_and_the_csv_resumes(tmp_path: Path) -> None:
-    specs = [EpisodeSpec("tunnel", 0.5, "oracle_map", seed=1, layout="generated"),
-             EpisodeSpec("absent", 0.5, "oracle_map", seed=1, layout="generated")]  # fmt: skip
+    specs = [
+        EpisodeSpec("tunnel", 0.5, "oracle_map", seed=1, layout="generated"),
+        EpisodeSpec("absent", 0.5, "oracle_map", seed=1, layout="generated"),
+    ]
     csv_path = tmp_path / "episodes.csv"
     assert run_matrix(specs, csv_path, workers=1, progress=False) == 2
     assert run_matrix(specs, csv_path, workers=1, progress=False) == 0  # resumable: nothing left to run
@@ -206,15 +245,22 @@ def test_oracles_drive_the_composed_stack_and_the_csv_resumes(tmp_path: Path) ->
 @pytest.mark.integration
 def test_perception_oracle_searches_then_says_not_found(tmp_path: Path) -> None:
     # A small clear tank with a red pillar behind the start and a blue buoy; the mission wants a green pillar.
-    sc = Scenario(name="absent_small", mission="Go to the green pillar.", tank=gen.fit_tank(()),
-                  objects=(gen.pillar("red", (-1.0, 1.8), "red"), gen.buoy("blue", (4.0, -1.0), "blue")),
-                  success=Success(kind="absent", time_limit_s=90.0))  # fmt: skip
+    sc = Scenario(
+        name="absent_small",
+        mission="Go to the green pillar.",
+        tank=gen.fit_tank(()),
+        objects=(gen.pillar("red", (-1.0, 1.8), "red"), gen.buoy("blue", (4.0, -1.0), "blue")),
+        success=Success(kind="absent", time_limit_s=90.0),
+    )
     spec = MissionSpec(steps=(Step(action="go_to", target=TargetRef(kind="pillar", colour="green")),))
     path = gen.write_scenario(sc, tmp_path / "absent_small.toml")
     opts = MissionOptions(text=sc.mission, scenario=str(path), mode="sbm", turbidity_ntu=0.5, seed=0)
     oracle: list[PerceptionOracle] = []
-    row = run_composed(opts, overrides(opts), executor=lambda bus: oracle.append(PerceptionOracle(sc, spec, bus, 0.5))
-                       or oracle[0])  # fmt: skip
+    row = run_composed(
+        opts,
+        overrides(opts),
+        executor=lambda bus: oracle.append(PerceptionOracle(sc, spec, bus, 0.5)) or oracle[0],
+    )
     assert row["outcome"] == "success" and "not found" in row["reason"], row
     assert {"red", "blue"} <= set(oracle[0].known)  # it looked round before saying so
     assert row["steps"] >= 4

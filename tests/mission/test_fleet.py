@@ -41,11 +41,28 @@ def single_run(scenario: str) -> dict[str, object]:
 def fleet_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, int, str]:
     out = tmp_path_factory.mktemp("fleet")
     proc = subprocess.run(
-        [sys.executable, "-c", "from services.cli import main; raise SystemExit(main())", "fleet", "--vehicles", "3",
-         "--scenario", ",".join(FLEET.values()), "--report", str(out), "--no-report", "--wall-limit", "400",
-         "--prometheus-targets", str(out / "targets.json")],
-        cwd=REPO, capture_output=True, text=True, timeout=600,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-c",
+            "from services.cli import main; raise SystemExit(main())",
+            "fleet",
+            "--vehicles",
+            "3",
+            "--scenario",
+            ",".join(FLEET.values()),
+            "--report",
+            str(out),
+            "--no-report",
+            "--wall-limit",
+            "400",
+            "--prometheus-targets",
+            str(out / "targets.json"),
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     return out, proc.returncode, proc.stdout + proc.stderr
 
 
@@ -60,10 +77,14 @@ def test_each_vehicle_ends_as_its_single_vehicle_run(fleet_run: tuple[Path, int,
         # The outcome and how it ended; the exact distances and step counts are printed, not
         # asserted: a lockstep hand-over race in the motion path (see the report) can shift a
         # motion by one 20 ms step on a loaded machine.
-        assert (got["status"], classify(got["status"], got["reason"])) == \
-            (want["outcome"], classify(str(want["outcome"]), str(want["reason"]))), (vehicle, got, want)  # fmt: skip
-        print(f"{vehicle} {scenario}: fleet {got['status']} '{got['reason']}' {got['decisions']} decisions; "
-              f"single {want['outcome']} '{want['reason']}' {want['steps']} decisions")
+        assert (got["status"], classify(got["status"], got["reason"])) == (
+            want["outcome"],
+            classify(str(want["outcome"]), str(want["reason"])),
+        ), (vehicle, got, want)
+        print(
+            f"{vehicle} {scenario}: fleet {got['status']} '{got['reason']}' {got['decisions']} decisions; "
+            f"single {want['outcome']} '{want['reason']}' {want['steps']} decisions"
+        )
         assert got["plans"] >= 1  # the shore gateway planned for it
     assert code == 1  # obstacle_target ends in a failure: the fleet's exit code says so
     assert "fleet: " in text
@@ -76,10 +97,15 @@ def test_every_message_stays_in_its_vehicles_key_space(fleet_run: tuple[Path, in
         records = read_recording(out / vehicle / "mission.mcap")
         assert records, f"{vehicle}: empty recording\n{text[-2000:]}"
         ours = [r for r in records if r.topic.startswith(("/uvla/", "uvla/")) or "/uvla/" in r.topic]
-        others = {r.topic for r in ours if not any(f"{part}/{vehicle}/" in r.topic for part in ("uvla", "shore"))}
+        others = {
+            r.topic for r in ours if not any(f"{part}/{vehicle}/" in r.topic for part in ("uvla", "shore"))
+        }
         assert not others, f"{vehicle}'s recording holds other vehicles' keys: {sorted(others)[:10]}"
-        asked = {(r.data["request_id"], r.data["mission"]) for r in records if r.topic.endswith("/uplink/plan_request")
-                 and f"/shore/{vehicle}/" in r.topic}  # fmt: skip
+        asked = {
+            (r.data["request_id"], r.data["mission"])
+            for r in records
+            if r.topic.endswith("/uplink/plan_request") and f"/shore/{vehicle}/" in r.topic
+        }
         plans = [r.data for r in records if r.topic.endswith(f"/uvla/{vehicle}/downlink/plan")]
         assert asked and plans, vehicle
         assert {(p["request_id"], p["mission"]) for p in plans} <= asked, (vehicle, plans, asked)

@@ -17,9 +17,12 @@ pytestmark = pytest.mark.integration
 
 
 def test_a_mission_that_cannot_succeed_ends_as_a_failure_with_its_reason(tmp_path: Path) -> None:
-    opts = MissionOptions(text="Go to the farthest pillar while avoiding the middle one.",
-                          scenario=str(REPO / "tests/data/target_absent.toml"), report_dir=str(tmp_path),
-                          wall_limit_s=240.0)  # fmt: skip
+    opts = MissionOptions(
+        text="Go to the farthest pillar while avoiding the middle one.",
+        scenario=str(REPO / "tests/data/target_absent.toml"),
+        report_dir=str(tmp_path),
+        wall_limit_s=240.0,
+    )
     with open(tmp_path / "progress.txt", "w") as out:
         r = run_mission(opts, out=out)
     assert r.code == 1 and r.status == "failure"
@@ -29,27 +32,52 @@ def test_a_mission_that_cannot_succeed_ends_as_a_failure_with_its_reason(tmp_pat
 
 
 def test_cli_mission_exit_codes_and_replay(tmp_path: Path) -> None:
-    bad = subprocess.run([sys.executable, "-m", "services.cli", "mission", "go", "--scenario", "no_such_world"],
-                         cwd=REPO, capture_output=True, text=True, timeout=60)  # fmt: skip
+    bad = subprocess.run(
+        [sys.executable, "-m", "services.cli", "mission", "go", "--scenario", "no_such_world"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert bad.returncode == 2 and "unknown scenario" in bad.stderr
-    empty = subprocess.run([sys.executable, "-m", "services.cli", "mission", "  "], cwd=REPO, capture_output=True,
-                           text=True, timeout=60)  # fmt: skip
+    empty = subprocess.run(
+        [sys.executable, "-m", "services.cli", "mission", "  "],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert empty.returncode == 2 and "empty" in empty.stderr
-    huge = subprocess.run([sys.executable, "-m", "services.cli", "mission", "x" * 100_000], cwd=REPO,
-                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    huge = subprocess.run(
+        [sys.executable, "-m", "services.cli", "mission", "x" * 100_000],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert huge.returncode == 2 and "8192" in huge.stderr
 
 
 def test_demo_succeeds_and_the_report_is_rebuilt_from_the_recording(tmp_path: Path) -> None:
     out = tmp_path / "demo"
-    r = subprocess.run([sys.executable, "-m", "services.cli", "demo", "--report", str(out)], cwd=REPO,
-                       capture_output=True, text=True, timeout=300)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "services.cli", "demo", "--report", str(out)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert "outcome: SUCCESS" in r.stdout
     records = read_recording(out / "mission.mcap")
     topics = {x.topic for x in records}
-    assert {"/uvla/auv0/decision", "/uvla/auv0/nav/state", "/uvla/auv0/camera/raw/image",
-            "/uvla/auv0/camera/enhanced/image", "/uvla/auv0/downlink/plan"} <= topics  # fmt: skip
+    assert {
+        "/uvla/auv0/decision",
+        "/uvla/auv0/nav/state",
+        "/uvla/auv0/camera/raw/image",
+        "/uvla/auv0/camera/enhanced/image",
+        "/uvla/auv0/downlink/plan",
+    } <= topics
     decisions = [x for x in records if x.topic.endswith("/decision")]
     assert len(decisions) == len((out / "mission.decisions.jsonl").read_text().splitlines()) > 5
     html = (out / "report.html").read_text()
@@ -69,9 +97,13 @@ def test_single_brain_baseline_runs_the_case_study_through_zenoh(
     monkeypatch.setenv("UVLA_VLM_API_KEY", SENTINEL)
     # The rule-based executor without a plan may or may not reach the goal; what must hold is that
     # the baseline runs the same scenario to a verdict, one model call a step, with no cloud brain.
-    opts = MissionOptions(text="Go to the farthest pillar while avoiding the middle one.", mode="sbm",
-                          report_dir=str(tmp_path), wall_limit_s=240.0,
-                          extra={"cerebellum": ["rules.max_steps=30"]})  # fmt: skip
+    opts = MissionOptions(
+        text="Go to the farthest pillar while avoiding the middle one.",
+        mode="sbm",
+        report_dir=str(tmp_path),
+        wall_limit_s=240.0,
+        extra={"cerebellum": ["rules.max_steps=30"]},
+    )
     with open(tmp_path / "progress.txt", "w") as out:
         r = run_mission(opts, out=out)
     assert r.status in ("success", "failure") and r.reason and r.decisions <= 30
@@ -90,15 +122,33 @@ def test_single_brain_baseline_runs_the_case_study_through_zenoh(
 def test_a_mission_with_the_sonar_through_zenoh(tmp_path: Path) -> None:
     """`uvla mission --sonar on`: the sonar service in the stack, the simulator waiting for its pings, the
     executor shown its fan; the recording carries the fan and the {v}/sonar frame, the report shows it."""
-    r = subprocess.run([sys.executable, "-m", "services.cli", "mission", "Go to the farthest pillar while avoiding "
-                        "the middle one.", "--sonar", "on", "--report", str(tmp_path)], cwd=REPO, capture_output=True,
-                       text=True, timeout=400)  # fmt: skip
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "services.cli",
+            "mission",
+            "Go to the farthest pillar while avoiding the middle one.",
+            "--sonar",
+            "on",
+            "--report",
+            str(tmp_path),
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert "sonar on" in r.stdout and "outcome: SUCCESS" in r.stdout
     records = read_recording(tmp_path / "mission.mcap")
     topics = {x.topic for x in records}
-    assert {"/uvla/auv0/sonar/ping", "/uvla/auv0/sonar/image", "/uvla/auv0/sonar/image/image",
-            "/uvla/auv0/uplink/sonar_summary"} <= topics  # fmt: skip
+    assert {
+        "/uvla/auv0/sonar/ping",
+        "/uvla/auv0/sonar/image",
+        "/uvla/auv0/sonar/image/image",
+        "/uvla/auv0/uplink/sonar_summary",
+    } <= topics
     decisions = [x.data for x in records if x.topic == "/uvla/auv0/decision"]
     shown = [d["sonar_image_seq"] for d in decisions]
     # Every step had the fan as its second image, but the first: at t = 0 the head has pinged once and
@@ -108,4 +158,6 @@ def test_a_mission_with_the_sonar_through_zenoh(tmp_path: Path) -> None:
     assert "auv0/sonar" in frames
     assert "the sonar fan the executor was shown" in (tmp_path / "report.html").read_text()
     summary = [x.data for x in records if x.topic == "/uvla/auv0/uplink/sonar_summary"]
-    assert summary and all(s["nearest_dm"] == {"bytes": 8} for s in summary)  # the recording keeps bytes' length
+    assert summary and all(
+        s["nearest_dm"] == {"bytes": 8} for s in summary
+    )  # the recording keeps bytes' length

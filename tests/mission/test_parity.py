@@ -51,10 +51,14 @@ def test_inprocess_and_zenoh_agree(tmp_path: Path) -> None:
     ip = {n.seq: n.position_ned_m for n in traj}
     common = sorted(set(ip) & set(zen))
     assert len(common) > 0.9 * min(len(ip), len(zen))
-    first = next((k for k in common if max(abs(a - b) for a, b in zip(ip[k], zen[k], strict=True)) > 1e-9), None)
+    first = next(
+        (k for k in common if max(abs(a - b) for a, b in zip(ip[k], zen[k], strict=True)) > 1e-9), None
+    )
     worst = max(max(abs(a - b) for a, b in zip(ip[k], zen[k], strict=True)) for k in common)
-    print(f"parity: {len(common)} common steps, identical to step {first}, worst deviation {worst:.2e} m; "
-          f"outcomes {fast['outcome']} / {slow.status}")  # fmt: skip
+    print(
+        f"parity: {len(common)} common steps, identical to step {first}, worst deviation {worst:.2e} m; "
+        f"outcomes {fast['outcome']} / {slow.status}"
+    )
     assert worst <= TOLERANCE_M
     assert fast["outcome"] == slow.status == "success"
     assert fast["steps"] == slow.decisions

@@ -22,7 +22,9 @@ from services.mission.benchmark import main as bench_main
 from tests.mission.ray_cluster import RayCluster
 from tests.support import REPO
 
-pytest.importorskip("ray", reason="Ray is not installed: it comes with the dev extra (pip install -e '.[dev]')")
+pytest.importorskip(
+    "ray", reason="Ray is not installed: it comes with the dev extra (pip install -e '.[dev]')"
+)
 pytestmark = pytest.mark.integration
 
 # Four short episodes (1-4 s of CPU each): one cell, generated letter layouts 1000..1003, map oracle.
@@ -34,10 +36,23 @@ SWEEP_TIMEOUT_S = 240.0
 
 def uvla_bench(out: Path, *extra: str, env: dict[str, str] | None = None) -> subprocess.Popen[str]:
     return subprocess.Popen(
-        [sys.executable, "-c", "from services.cli import main; raise SystemExit(main())", "bench", "success",
-         *SWEEP, "--out", str(out), *extra],
-        cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-c",
+            "from services.cli import main; raise SystemExit(main())",
+            "bench",
+            "success",
+            *SWEEP,
+            "--out",
+            str(out),
+            *extra,
+        ],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
 
 
 def finish(proc: subprocess.Popen[str], timeout_s: float = SWEEP_TIMEOUT_S) -> str:
@@ -60,8 +75,10 @@ def by_key(out: Path) -> dict[str, dict[str, str]]:
     got = rows(out)
     keys = [r["key"] for r in got]
     assert len(keys) == len(set(keys)), f"an episode was recorded twice: {sorted(keys)}"
-    return {r["key"]: {k: (Path(v).name if k == "scenario" else v) for k, v in r.items() if k not in TIMING}
-            for r in got}  # fmt: skip
+    return {
+        r["key"]: {k: (Path(v).name if k == "scenario" else v) for k, v in r.items() if k not in TIMING}
+        for r in got
+    }
 
 
 def wait_for(cond: object, what: str, timeout_s: float, proc: subprocess.Popen[str] | None = None) -> None:
@@ -101,7 +118,9 @@ def local_rows(local_out: Path) -> dict[str, dict[str, str]]:
     return by_key(local_out)
 
 
-def test_the_cluster_gives_the_local_rows_row_for_row(cluster: RayCluster, local_out: Path, tmp_path: Path) -> None:
+def test_the_cluster_gives_the_local_rows_row_for_row(
+    cluster: RayCluster, local_out: Path, tmp_path: Path
+) -> None:
     proc = uvla_bench(tmp_path, "--ray", cluster.address, env=cluster.env)
     text = finish(proc)
     assert proc.returncode == 0, text[-3000:]
@@ -113,7 +132,9 @@ def test_the_cluster_gives_the_local_rows_row_for_row(cluster: RayCluster, local
     assert (tmp_path / "success_vs_turbidity.png").stat().st_size > 1000
 
 
-def test_a_worker_node_killed_mid_episode_loses_no_episode(cluster: RayCluster, local_rows: dict, tmp_path: Path) -> None:
+def test_a_worker_node_killed_mid_episode_loses_no_episode(
+    cluster: RayCluster, local_rows: dict, tmp_path: Path
+) -> None:
     victim = cluster.add_worker("victim", cpus=1)
     cluster.wait_cpus(3)
     proc = uvla_bench(tmp_path, "--ray", cluster.address, env=cluster.env)
@@ -136,8 +157,12 @@ def test_an_interrupted_sweep_resumes_without_repeating_an_episode(
 ) -> None:
     first = uvla_bench(tmp_path, "--ray", cluster.address, env=cluster.env)
     try:
-        wait_for(lambda: (tmp_path / "episodes.csv").exists() and len(rows(tmp_path)) >= 1,
-                 "a first finished episode", 120, first)  # fmt: skip
+        wait_for(
+            lambda: (tmp_path / "episodes.csv").exists() and len(rows(tmp_path)) >= 1,
+            "a first finished episode",
+            120,
+            first,
+        )
         first.send_signal(signal.SIGKILL)  # the driver dies: its tasks on the cluster go with it
         first.communicate(timeout=30)
     finally:
@@ -158,8 +183,16 @@ def test_a_task_asking_for_a_custom_resource_runs_only_where_a_node_offers_it(
 ) -> None:
     gpu_host = next(n for n in cluster.nodes if n.name == "gpu_host")
     others = [n for n in cluster.nodes if n is not gpu_host and n.proc.poll() is None]
-    proc = uvla_bench(tmp_path, "--ray", cluster.address, "--ray-resource", "model_server=1", "--episodes", "2",
-                      env=cluster.env)  # two episodes, one after the other on the one node that offers it
+    proc = uvla_bench(
+        tmp_path,
+        "--ray",
+        cluster.address,
+        "--ray-resource",
+        "model_server=1",
+        "--episodes",
+        "2",
+        env=cluster.env,
+    )  # two episodes, one after the other on the one node that offers it
     seen: set[str] = set()
     while proc.poll() is None:
         for node in (gpu_host, *others):
@@ -180,10 +213,15 @@ def test_a_resource_no_node_offers_is_a_clear_error_not_a_hang(cluster: RayClust
     assert "no node of the Ray cluster offers" in text and "GPU=1" in text, text[-2000:]
 
 
-def test_bad_ray_options_are_errors_that_name_the_flag(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
-    for extra, needle in ((["--ray-resource", "model_server=lots"], "--ray-resource"),
-                          (["--ray-cpus", "0"], "--ray-cpus"), (["--ray-retries", "-1"], "--ray-retries"),
-                          (["--ray-working-dir", str(tmp_path / "nowhere")], "--ray-working-dir")):  # fmt: skip
+def test_bad_ray_options_are_errors_that_name_the_flag(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    for extra, needle in (
+        (["--ray-resource", "model_server=lots"], "--ray-resource"),
+        (["--ray-cpus", "0"], "--ray-cpus"),
+        (["--ray-retries", "-1"], "--ray-retries"),
+        (["--ray-working-dir", str(tmp_path / "nowhere")], "--ray-working-dir"),
+    ):
         assert bench_main([*SWEEP, "--out", str(tmp_path), "--ray", "local", *extra]) == 2
         assert needle in capsys.readouterr().err
     assert not (tmp_path / "episodes.csv").exists()

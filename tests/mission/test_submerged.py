@@ -13,10 +13,15 @@ from services.mission.cli import mission_parser
 def test_an_episode_submerged_closes_every_window_and_names_the_modem(tmp_path: Path) -> None:
     spec = EpisodeSpec("case_study", 0.5, seed=1000, link="submerged:acoustic_fsk80")
     assert spec.link_options == ("acoustic_fsk80", "never")
-    assert spec.key.endswith("|submerged:acoustic_fsk80") and spec.key != EpisodeSpec("case_study", 0.5, seed=1000).key
+    assert (
+        spec.key.endswith("|submerged:acoustic_fsk80")
+        and spec.key != EpisodeSpec("case_study", 0.5, seed=1000).key
+    )
     opts, sets, _ = episode_inputs(spec, tmp_path)
     assert opts.surfacing == "never" and opts.link == "acoustic_fsk80"
-    assert 'surfacing="never"' in sets["link_emu"] and 'underwater_profile="acoustic_fsk80"' in sets["link_emu"]
+    assert (
+        'surfacing="never"' in sets["link_emu"] and 'underwater_profile="acoustic_fsk80"' in sets["link_emu"]
+    )
     _, plain, _ = episode_inputs(EpisodeSpec("case_study", 0.5, seed=1000), tmp_path)
     assert not any(s.startswith(("surfacing", "underwater_profile")) for s in plain["link_emu"])
     assert EpisodeSpec("case_study", 0.5, link="submerged").link_options == ("", "never")  # the stack's modem

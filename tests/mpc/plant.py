@@ -47,7 +47,8 @@ class Plant:
 
     def state(self) -> NavState:
         return NavState(
-            stamp_ns=self.seq * int(round(self.dt_s * 1e9)), seq=self.seq,
+            stamp_ns=self.seq * int(round(self.dt_s * 1e9)),
+            seq=self.seq,
             position_ned_m=(float(self.x[0]), float(self.x[1]), float(self.z)),
             euler_rad=(0.0, 0.0, float((self.x[2] + math.pi) % (2 * math.pi) - math.pi)),
             velocity_body_mps=(float(self.nu[0]), float(self.nu[1]), float(self.w)),
@@ -55,7 +56,7 @@ class Plant:
             acceleration_body_mps2=(float(self.acc[0]), float(self.acc[1]), 0.0),
             angular_acceleration_body_radps2=(0.0, 0.0, float(self.acc[2])),
             depth_m=float(self.z),
-        )  # fmt: skip
+        )
 
     def step(self, forces: tuple[float, ...] | np.ndarray) -> NavState:
         cmd = np.asarray(forces, float)
@@ -68,14 +69,23 @@ class Plant:
             tau = self.B @ self.f
             yaw = self.x[2]
             c, s = math.cos(yaw), math.sin(yaw)
-            cb = np.array([c * self.current[0] + s * self.current[1], -s * self.current[0] + c * self.current[1]])
+            cb = np.array(
+                [c * self.current[0] + s * self.current[1], -s * self.current[0] + c * self.current[1]]
+            )
             ur, vr = self.nu[0] - cb[0], self.nu[1] - cb[1]
-            du, dv, dr = planar_accel(ur, vr, self.nu[2], tau[0], tau[1], tau[5], self.mass, self.lin, self.quad)
+            du, dv, dr = planar_accel(
+                ur, vr, self.nu[2], tau[0], tau[1], tau[5], self.mass, self.lin, self.quad
+            )
             self.nu = self.nu + h * np.array([du, dv, dr])
-            self.x = self.x + h * np.array([c * self.nu[0] - s * self.nu[1], s * self.nu[0] + c * self.nu[1],
-                                            self.nu[2]])  # fmt: skip
+            self.x = self.x + h * np.array(
+                [c * self.nu[0] - s * self.nu[1], s * self.nu[0] + c * self.nu[1], self.nu[2]]
+            )
             net_down = self.v.weight_n - self.v.buoyancy_n
-            dw = (tau[2] + net_down - (self.v.linear_damping[2] + self.v.quadratic_damping[2] * abs(self.w)) * self.w)
+            dw = (
+                tau[2]
+                + net_down
+                - (self.v.linear_damping[2] + self.v.quadratic_damping[2] * abs(self.w)) * self.w
+            )
             self.w += h * dw / self.heave_mass
             self.z += h * self.w
         self.acc = (self.nu - nu0) / self.dt_s

@@ -15,9 +15,16 @@ from shared.vehicle import VehicleParams
 class SimPlant:
     """Simulator in open water; `drag_scale` multiplies the true quadratic drag the MPC does not know."""
 
-    def __init__(self, vehicle: VehicleParams, scenario: str = "open_water_target", drag_scale: float = 1.0,
-                 seed: int = 0) -> None:  # fmt: skip
-        true = dataclasses.replace(vehicle, quadratic_damping=tuple(q * drag_scale for q in vehicle.quadratic_damping))
+    def __init__(
+        self,
+        vehicle: VehicleParams,
+        scenario: str = "open_water_target",
+        drag_scale: float = 1.0,
+        seed: int = 0,
+    ) -> None:
+        true = dataclasses.replace(
+            vehicle, quadratic_damping=tuple(q * drag_scale for q in vehicle.quadratic_damping)
+        )
         self.sim = Simulator(true)
         self.st = self.sim.reset(load_scenario(scenario), seed)
         self.quad = true.planar_damping()[1]

@@ -53,10 +53,13 @@ def test_simulator_drag_estimate(truth_factor: float) -> None:
         ctrl = MotionController(VEHICLE, ControllerSettings(drag_estimation=estimate))
         plant = SimPlant(VEHICLE, drag_scale=truth_factor)
         errs = [
-            run_command(ctrl, plant, MotionCmd(cmd_id=i, direction="forward" if i % 2 == 0 else "backward",
-                                               velocity="medium"))["out"].tracking_error
+            run_command(
+                ctrl,
+                plant,
+                MotionCmd(cmd_id=i, direction="forward" if i % 2 == 0 else "backward", velocity="medium"),
+            )["out"].tracking_error
             for i in range(5)
-        ]  # fmt: skip
+        ]
         rms[estimate] = float(np.mean(errs[1:]))
         if estimate:
             truth = plant.quad[0]
@@ -89,8 +92,13 @@ def test_services_composed_on_memory_bus() -> None:
 
 
 def test_sim_and_mpc_processes_in_lockstep(router: Router, prefix: str, tmp_path: Path) -> None:
-    sim = start_service("services.sim", router, prefix, tmp_path, args=[
-        "--set", 'scenario="open_water_target"', "--set", 'mode="lockstep"', "--set", "resend_s=0.2"])  # fmt: skip
+    sim = start_service(
+        "services.sim",
+        router,
+        prefix,
+        tmp_path,
+        args=["--set", 'scenario="open_water_target"', "--set", 'mode="lockstep"', "--set", "resend_s=0.2"],
+    )
     mpc = None
     try:
         mpc = start_service("services.mpc", router, prefix, tmp_path, args=["--set", 'clock="sim"'])
@@ -128,7 +136,9 @@ def wait_for(inbox: Inbox[NavState], pred: Callable[[NavState], bool], timeout_s
     return None
 
 
-def test_after_a_freeze_of_the_mpc_no_stale_command_is_applied(router: Router, prefix: str, tmp_path: Path) -> None:
+def test_after_a_freeze_of_the_mpc_no_stale_command_is_applied(
+    router: Router, prefix: str, tmp_path: Path
+) -> None:
     """Real time, both as processes: SIGSTOP the MPC for 3 s of states, SIGCONT. Its backlog of
     answers to old states (issue 21: 167 of them, at full thrust) is dropped by the MPC or rejected
     by the simulator; the simulator applies none of them (its lag histogram, per applied step)."""
@@ -167,7 +177,9 @@ def test_after_a_freeze_of_the_mpc_no_stale_command_is_applied(router: Router, p
             else:
                 raise AssertionError("the MPC did not catch up after SIGCONT")
             resumed = nav.last()
-            assert resumed is not None and wait_for(nav, lambda s: s.seq >= resumed.seq + 50, 20.0) is not None
+            assert (
+                resumed is not None and wait_for(nav, lambda s: s.seq >= resumed.seq + 50, 20.0) is not None
+            )
         text, mpc_text = sim.metrics(), mpc.metrics()
         applied = metric_value(text, "uvla_sim_applied_command_lag_steps_count")
         stale_applied = applied - metric_value(text, "uvla_sim_applied_command_lag_steps_bucket", le="1.0")

@@ -56,8 +56,9 @@ def test_generated_solver_gives_the_plugins_plan(vehicle: VehicleParams) -> None
     assert np.abs(ref).max() > 1.0  # the command did drive the thrusters
 
 
-def test_a_problem_not_built_runs_on_the_plugin(vehicle: VehicleParams, tmp_path: Path,
-                                                monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+def test_a_problem_not_built_runs_on_the_plugin(
+    vehicle: VehicleParams, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.setenv("UVLA_CACHE_DIR", str(tmp_path))
     monkeypatch.setenv("UVLA_MPC_CODEGEN", "0")
     ctrl = MotionController(vehicle, ControllerSettings())

@@ -30,8 +30,9 @@ def settle(ctrl: MotionController, plant: Plant, steps: int = 5) -> None:
 
 @pytest.mark.parametrize("kind", ["mpc", "pid"])
 @pytest.mark.parametrize(("direction", "level"), MOTIONS)
-def test_each_command_ends_near_the_profile_and_stops(vehicle: VehicleParams, kind: str, direction: str,
-                                                      level: str) -> None:  # fmt: skip
+def test_each_command_ends_near_the_profile_and_stops(
+    vehicle: VehicleParams, kind: str, direction: str, level: str
+) -> None:
     ctrl = MotionController(vehicle, ControllerSettings(controller=kind))  # type: ignore[arg-type]
     plant = Plant(vehicle)
     settle(ctrl, plant)
@@ -164,8 +165,11 @@ def test_drag_estimate_converges_and_helps(vehicle: VehicleParams, truth_factor:
         plant = Plant(vehicle, drag_scale=truth_factor)
         errors = []
         for i in range(6):
-            tr = run_command(ctrl, plant, MotionCmd(cmd_id=i, direction="forward" if i % 2 == 0 else "backward",
-                                                    velocity="medium"))  # fmt: skip
+            tr = run_command(
+                ctrl,
+                plant,
+                MotionCmd(cmd_id=i, direction="forward" if i % 2 == 0 else "backward", velocity="medium"),
+            )
             errors.append(tr["out"].tracking_error)
         result[estimate] = (ctrl.drag.estimate[0], float(np.mean(errors[2:])))
     truth = plant.quad[0]

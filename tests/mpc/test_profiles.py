@@ -15,7 +15,8 @@ from shared.motion import (
 
 
 @pytest.mark.parametrize(
-    ("t", "expected"), [(0.0, 0.0), (0.1, 0.5), (0.2, 1.0), (0.35, 1.0), (0.5, 1.0), (0.75, 0.5), (1.0, 0.0), (1.5, 0.0)]
+    ("t", "expected"),
+    [(0.0, 0.0), (0.1, 0.5), (0.2, 1.0), (0.35, 1.0), (0.5, 1.0), (0.75, 0.5), (1.0, 0.0), (1.5, 0.0)],
 )
 def test_shape_values(t: float, expected: float) -> None:
     assert shape(t) == pytest.approx(expected, abs=1e-12)

@@ -221,7 +221,11 @@ def test_lockstep_resends_are_counted_not_logged(caplog: pytest.LogCaptureFixtur
         svc.poll()
     assert svc.duplicates == 4 and svc.skipped == 0
     assert len({c.state_seq for c in bus.sent_on(keys.THRUSTERS_CMD)}) == 1
-    assert not [r for r in caplog.records if r.levelname != "DEBUG" and "duplicate" in r.getMessage() + str(r.__dict__)]
+    assert not [
+        r
+        for r in caplog.records
+        if r.levelname != "DEBUG" and "duplicate" in r.getMessage() + str(r.__dict__)
+    ]
 
 
 def test_service_process_over_router(router: Router, prefix: str, tmp_path: Path) -> None:

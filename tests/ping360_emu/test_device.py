@@ -32,7 +32,11 @@ def request(mid: int) -> bytes:
 def transducer(angle: int, s: PingSettings = S10, transmit: int = 1) -> bytes:
     m = PingMessage(definitions.PING360_TRANSDUCER)
     m.mode, m.gain_setting, m.angle = 1, s.gain, angle
-    m.transmit_duration, m.sample_period, m.transmit_frequency = s.transmit_duration_us, s.sample_period_ticks, s.transmit_frequency_khz
+    m.transmit_duration, m.sample_period, m.transmit_frequency = (
+        s.transmit_duration_us,
+        s.sample_period_ticks,
+        s.transmit_frequency_khz,
+    )
     m.number_of_samples, m.transmit, m.reserved = s.number_of_samples, transmit, 0
     return bytes(m.pack_msg_data())
 
@@ -50,12 +54,19 @@ def parse(out: list[Outgoing]) -> list[PingMessage]:
 
 def test_it_introduces_itself_as_brping_asks() -> None:
     e = emu()
-    out = e.feed(request(definitions.COMMON_PROTOCOL_VERSION) + request(definitions.COMMON_DEVICE_INFORMATION)
-                 + request(definitions.PING360_DEVICE_DATA), 0, POSE)  # fmt: skip
+    out = e.feed(
+        request(definitions.COMMON_PROTOCOL_VERSION)
+        + request(definitions.COMMON_DEVICE_INFORMATION)
+        + request(definitions.PING360_DEVICE_DATA),
+        0,
+        POSE,
+    )
     pv, info, data = parse(out)
     assert (pv.version_major, pv.version_minor) == (1, 0)
     assert info.device_type == 2 and info.src_device_id == 2
-    assert data.message_id == definitions.PING360_DEVICE_DATA and len(data.data) == 0 and data.data_length == 0
+    assert (
+        data.message_id == definitions.PING360_DEVICE_DATA and len(data.data) == 0 and data.data_length == 0
+    )
     assert all(o.due_ns == 0 for o in out)
 
 
@@ -66,8 +77,15 @@ def test_a_ping_comes_back_after_the_motor_and_the_echo_time_with_the_physics_sa
     assert msg.message_id == definitions.PING360_DEVICE_DATA and msg.angle == 20
     assert (msg.number_of_samples, msg.sample_period, msg.transmit_frequency) == (1200, 444, 750)
     assert reply.due_ns == 1_000 + round(ping_duration_s(S10, 20) * 1e9)  # 20 gradians from 0
-    expected = SonarScene(SC).ping(POSE.position_ned_m, POSE.euler_rad, SonarMount().bearing_rad(20), S10, seed=0, index=0,
-                                   mount_frd_m=SonarMount().position_frd_m)  # fmt: skip
+    expected = SonarScene(SC).ping(
+        POSE.position_ned_m,
+        POSE.euler_rad,
+        SonarMount().bearing_rad(20),
+        S10,
+        seed=0,
+        index=0,
+        mount_frd_m=SonarMount().position_frd_m,
+    )
     assert bytes(msg.data) == expected.tobytes()
     # The next request waits for the head: it starts when the first ping is over.
     (second,) = e.feed(transducer(22), 2_000, POSE)
@@ -78,7 +96,12 @@ def test_out_of_range_settings_are_nacked_and_bad_frames_dropped() -> None:
     e = emu()
     m = PingMessage(definitions.PING360_TRANSDUCER)
     m.mode, m.gain_setting, m.angle, m.transmit_duration = 1, 1, 10, 20
-    m.sample_period, m.transmit_frequency, m.number_of_samples, m.transmit = 40, 750, 1200, 1  # 40 ticks: too short
+    m.sample_period, m.transmit_frequency, m.number_of_samples, m.transmit = (
+        40,
+        750,
+        1200,
+        1,
+    )  # 40 ticks: too short
     (nack,) = parse(e.feed(bytes(m.pack_msg_data()), 0, POSE))
     assert nack.message_id == definitions.COMMON_NACK and nack.nacked_id == definitions.PING360_TRANSDUCER
     assert b"sample_period" in bytes(nack.nack_message)
@@ -95,7 +118,12 @@ def test_out_of_range_settings_are_nacked_and_bad_frames_dropped() -> None:
 def test_auto_transmit_streams_auto_device_data_until_motor_off() -> None:
     e = emu()
     m = PingMessage(definitions.PING360_AUTO_TRANSMIT)
-    m.mode, m.gain_setting, m.transmit_duration, m.sample_period = 1, 1, S10.transmit_duration_us, S10.sample_period_ticks
+    m.mode, m.gain_setting, m.transmit_duration, m.sample_period = (
+        1,
+        1,
+        S10.transmit_duration_us,
+        S10.sample_period_ticks,
+    )
     m.transmit_frequency, m.number_of_samples = 750, 1200
     m.start_angle, m.stop_angle, m.num_steps, m.delay = 390, 10, 4, 2
     assert e.feed(bytes(m.pack_msg_data()), 0, POSE) == []

@@ -47,9 +47,15 @@ def jpeg(value: int = 120) -> bytes:
 
 def nav(seq: int) -> NavState:
     t = seq * 0.02
-    return NavState(stamp_ns=seq * STEP_NS, seq=seq, position_ned_m=(0.3 * t, 0.05 * t, 1.5),
-                    euler_rad=(0.01, -0.02, 0.2 * t), velocity_body_mps=(0.3, 0.05, 0.0),
-                    angular_velocity_body_radps=(0.0, 0.0, 0.2), depth_m=1.5)  # fmt: skip
+    return NavState(
+        stamp_ns=seq * STEP_NS,
+        seq=seq,
+        position_ned_m=(0.3 * t, 0.05 * t, 1.5),
+        euler_rad=(0.01, -0.02, 0.2 * t),
+        velocity_body_mps=(0.3, 0.05, 0.0),
+        angular_velocity_body_radps=(0.0, 0.0, 0.2),
+        depth_m=1.5,
+    )
 
 
 @dataclass
@@ -63,18 +69,29 @@ class Published:
     thrust: list[ThrusterCmd] = field(default_factory=list)
 
 
-def synthetic_mission(bus: Bus, steps: int = 150, on_step: Callable[[int], None] | None = None,
-                      scenario: str = "case_study") -> Published:  # fmt: skip
+def synthetic_mission(
+    bus: Bus, steps: int = 150, on_step: Callable[[int], None] | None = None, scenario: str = "case_study"
+) -> Published:
     """`steps` sim steps of a mission: clock and state every step, frames every 5th, a decision every
     50th (a sub-task change halfway), motion commands and statuses, thrust, episode, link, plan."""
     out = Published()
     bus.publish(keys.LINK_STATE, LinkState(stamp_ns=0, profile="surface_radio", surfaced=True))
     # A shore service stamps with its wall clock, the runner not at all: log time must still be sim time.
     bus.publish(keys.MISSION, Mission(stamp_ns=0, mission_id=1, text="go to the farthest pillar"))
-    bus.publish(keys.DOWNLINK_PLAN, Plan(stamp_ns=1_700_000_000_000_000_000, request_id=0, mission="go",
-                                         sub_tasks=(SubTask(instruction="turn to the far pillar"),
-                                                    SubTask(instruction="approach it", done_when="it fills the view")),
-                                         reasoning="the far pillar is the goal", model="cloud"))  # fmt: skip
+    bus.publish(
+        keys.DOWNLINK_PLAN,
+        Plan(
+            stamp_ns=1_700_000_000_000_000_000,
+            request_id=0,
+            mission="go",
+            sub_tasks=(
+                SubTask(instruction="turn to the far pillar"),
+                SubTask(instruction="approach it", done_when="it fills the view"),
+            ),
+            reasoning="the far pillar is the goal",
+            model="cloud",
+        ),
+    )
     for k in range(steps):
         stamp = k * STEP_NS
         bus.publish(keys.SIM_CLOCK, SimClock(stamp_ns=stamp, step=k, mode="lockstep"))
@@ -86,27 +103,48 @@ def synthetic_mission(bus: Bus, steps: int = 150, on_step: Callable[[int], None]
         bus.publish(keys.THRUSTERS_CMD, thr)
         out.thrust.append(thr)
         if k % 50 == 0:
-            d = Decision(stamp_ns=stamp, step=k // 50, sub_task_index=0 if k < steps // 2 else 1,
-                         sub_task="turn to the far pillar" if k < steps // 2 else "approach it",
-                         reasoning=f"reasoning of step {k // 50}", decision="forward", velocity="medium",
-                         sub_task_done=(k // 50) == 1, frame_seq=k, cmd_id=k // 50)  # fmt: skip
+            d = Decision(
+                stamp_ns=stamp,
+                step=k // 50,
+                sub_task_index=0 if k < steps // 2 else 1,
+                sub_task="turn to the far pillar" if k < steps // 2 else "approach it",
+                reasoning=f"reasoning of step {k // 50}",
+                decision="forward",
+                velocity="medium",
+                sub_task_done=(k // 50) == 1,
+                frame_seq=k,
+                cmd_id=k // 50,
+            )
             bus.publish(keys.DECISION, d)
             out.decisions.append(d)
-            bus.publish(keys.MOTION_CMD, MotionCmd(stamp_ns=stamp, cmd_id=k // 50, direction="forward", velocity="medium"))
+            bus.publish(
+                keys.MOTION_CMD,
+                MotionCmd(stamp_ns=stamp, cmd_id=k // 50, direction="forward", velocity="medium"),
+            )
         bus.publish(keys.MOTION_STATUS, MotionStatus(stamp_ns=stamp, cmd_id=k // 50, phase="cruise"))
         if k % 5 == 0:
             f = CameraFrame(stamp_ns=stamp, seq=k // 5, state_seq=k, width=32, height=24, data=jpeg(k % 255))
             bus.publish(keys.CAMERA_RAW, f)
             out.raw.append(f)
-            e = EnhancedFrame(stamp_ns=stamp, seq=k // 5, state_seq=k, width=32, height=24, data=jpeg(255 - k % 255))
+            e = EnhancedFrame(
+                stamp_ns=stamp, seq=k // 5, state_seq=k, width=32, height=24, data=jpeg(255 - k % 255)
+            )
             bus.publish(keys.CAMERA_ENHANCED, e)
             out.enhanced.append(e)
         if k % 25 == 0:
             bus.publish(keys.SIM_EPISODE, Episode(stamp_ns=stamp, scenario=scenario, elapsed_s=stamp / 1e9))
         if on_step is not None:
             on_step(k)
-    bus.publish(keys.SIM_EPISODE, Episode(stamp_ns=steps * STEP_NS, scenario=scenario, status="success",
-                                          reason="reached", elapsed_s=steps * STEP_NS / 1e9))  # fmt: skip
+    bus.publish(
+        keys.SIM_EPISODE,
+        Episode(
+            stamp_ns=steps * STEP_NS,
+            scenario=scenario,
+            status="success",
+            reason="reached",
+            elapsed_s=steps * STEP_NS / 1e9,
+        ),
+    )
     return out
 
 
@@ -116,7 +154,9 @@ class Checked:
 
     counts: Counter[str] = field(default_factory=Counter)
     schemas: dict[str, str] = field(default_factory=dict)
-    messages: dict[str, list[tuple[int, int, Any]]] = field(default_factory=dict)  # topic -> [(log, publish, msg)]
+    messages: dict[str, list[tuple[int, int, Any]]] = field(
+        default_factory=dict
+    )  # topic -> [(log, publish, msg)]
 
 
 def check_mcap(path: Path) -> Checked:

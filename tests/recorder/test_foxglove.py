@@ -54,7 +54,7 @@ def test_log_time_is_sim_time(recording: tuple[Path, Published]) -> None:
             if hasattr(msg, "timestamp") and msg.HasField("timestamp"):
                 assert stamp_ns(msg.timestamp) == log, topic
     # The plan's publish time stays its own (wall) stamp; its log time is the sim time it arrived at.
-    (plan_log, plan_pub, _), = c.messages["/uvla/auv0/downlink/plan"]
+    ((plan_log, plan_pub, _),) = c.messages["/uvla/auv0/downlink/plan"]
     assert plan_log == 0 and plan_pub == 1_700_000_000_000_000_000
 
 
@@ -73,7 +73,11 @@ def test_transform_tree_pose_and_stable_frame_ids(recording: tuple[Path, Publish
     assert pose.frame_id == "world" and pose.pose.position.x == pytest.approx(position[0])
     _, _, trail = c.messages[T.trail][-1]
     assert trail.frame_id == "world" and 10 < len(trail.poses) <= len(pub.nav)
-    ids = {m.frame_id for topic in (T.raw_image, T.enhanced_image, T.raw_calibration) for _, _, m in c.messages[topic]}
+    ids = {
+        m.frame_id
+        for topic in (T.raw_image, T.enhanced_image, T.raw_calibration)
+        for _, _, m in c.messages[topic]
+    }
     assert ids == {"auv0/camera"}
     _, _, img = c.messages[T.raw_image][3]
     assert img.data == pub.raw[3].data and img.format == "jpeg"
@@ -102,13 +106,19 @@ def test_log_carries_decisions_sub_task_changes_and_reasoning(recording: tuple[P
     logs = [(m.name, m.message) for _, _, m in check_mcap(path).messages[T.log]]
     decisions = [text for who, text in logs if who == "cerebellum"]
     assert len(decisions) == len(pub.decisions)
-    assert all(f"reasoning of step {d.step}" in text for d, text in zip(pub.decisions, decisions, strict=True))
+    assert all(
+        f"reasoning of step {d.step}" in text for d, text in zip(pub.decisions, decisions, strict=True)
+    )
     sub = [text for who, text in logs if who == "cerebellum/sub_task"]
-    assert sub == ["now on sub-task 0: turn to the far pillar",
-                   "sub-task 0 done: turn to the far pillar - reasoning of step 1",
-                   "now on sub-task 1: approach it"]  # fmt: skip
+    assert sub == [
+        "now on sub-task 0: turn to the far pillar",
+        "sub-task 0 done: turn to the far pillar - reasoning of step 1",
+        "now on sub-task 1: approach it",
+    ]
     assert any(who == "cloud_brain" and "the far pillar is the goal" in text for who, text in logs)
-    assert any(who == "mission" for who, _ in logs) and any(who == "sim" and "success" in text for who, text in logs)
+    assert any(who == "mission" for who, _ in logs) and any(
+        who == "sim" and "success" in text for who, text in logs
+    )
 
 
 def test_thrust_and_velocity_references_are_plottable(recording: tuple[Path, Published]) -> None:
@@ -141,8 +151,15 @@ def test_log_clock() -> None:
     sim = LogClock("sim")
     assert sim.log_ns(Mission(mission_id=1, text="x"), wall_ns=10**18) == 0
     assert sim.log_ns(SimClock(stamp_ns=5 * STEP_NS, step=5), wall_ns=10**18) == 5 * STEP_NS
-    n = NavState(stamp_ns=4 * STEP_NS, seq=4, position_ned_m=(0, 0, 0), euler_rad=(0, 0, 0), velocity_body_mps=(0, 0, 0),
-                 angular_velocity_body_radps=(0, 0, 0), depth_m=0.0)  # fmt: skip
+    n = NavState(
+        stamp_ns=4 * STEP_NS,
+        seq=4,
+        position_ned_m=(0, 0, 0),
+        euler_rad=(0, 0, 0),
+        velocity_body_mps=(0, 0, 0),
+        angular_velocity_body_radps=(0, 0, 0),
+        depth_m=0.0,
+    )
     assert sim.log_ns(n, wall_ns=10**18) == 4 * STEP_NS  # a late frame keeps its own sim stamp
     wall = Mission(stamp_ns=1_700_000_000_000_000_000, mission_id=1, text="x")
     assert sim.log_ns(wall, wall_ns=10**18) == 5 * STEP_NS

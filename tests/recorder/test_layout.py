@@ -16,7 +16,9 @@ LAYOUT = REPO / "deploy" / "foxglove" / "layout.json"
 
 
 def generator() -> Any:
-    spec = importlib.util.spec_from_file_location("build_layout", REPO / "deploy" / "foxglove" / "build_layout.py")
+    spec = importlib.util.spec_from_file_location(
+        "build_layout", REPO / "deploy" / "foxglove" / "build_layout.py"
+    )
     assert spec is not None and spec.loader is not None
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)

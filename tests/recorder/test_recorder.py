@@ -22,8 +22,15 @@ pytestmark = pytest.mark.integration
 
 
 def nav(seq: int) -> NavState:
-    return NavState(stamp_ns=seq * 20_000_000, seq=seq, position_ned_m=(0.1 * seq, 0.0, 1.5), euler_rad=(0.0, 0.0, 0.0),
-                    velocity_body_mps=(0.1, 0.0, 0.0), angular_velocity_body_radps=(0.0, 0.0, 0.0), depth_m=1.5)  # fmt: skip
+    return NavState(
+        stamp_ns=seq * 20_000_000,
+        seq=seq,
+        position_ned_m=(0.1 * seq, 0.0, 1.5),
+        euler_rad=(0.0, 0.0, 0.0),
+        velocity_body_mps=(0.1, 0.0, 0.0),
+        angular_velocity_body_radps=(0.0, 0.0, 0.0),
+        depth_m=1.5,
+    )
 
 
 def jpeg() -> bytes:
@@ -53,8 +60,13 @@ def wait_count(path: Path, n: int, timeout_s: float = 10.0) -> list[dict[str, ob
 
 
 def test_records_everything_and_counts_garbage(router: Router, prefix: str, tmp_path: Path) -> None:
-    rec = start_service("services.recorder", router, prefix, tmp_path,
-                        args=["--set", f'out_dir="{tmp_path}"', "--set", 'name="m1"'])  # fmt: skip
+    rec = start_service(
+        "services.recorder",
+        router,
+        prefix,
+        tmp_path,
+        args=["--set", f'out_dir="{tmp_path}"', "--set", 'name="m1"'],
+    )
     with ZenohBus.open(bus_config(router, prefix)) as bus:
         time.sleep(0.5)
         publish_mission(bus, 20)
@@ -81,8 +93,13 @@ def test_records_everything_and_counts_garbage(router: Router, prefix: str, tmp_
 
 
 def test_sigkill_loses_at_most_the_last_flush(router: Router, prefix: str, tmp_path: Path) -> None:
-    rec = start_service("services.recorder", router, prefix, tmp_path,
-                        args=["--set", f'out_dir="{tmp_path}"', "--set", 'name="m2"', "--set", "flush_interval_s=0.2"])  # fmt: skip
+    rec = start_service(
+        "services.recorder",
+        router,
+        prefix,
+        tmp_path,
+        args=["--set", f'out_dir="{tmp_path}"', "--set", 'name="m2"', "--set", "flush_interval_s=0.2"],
+    )
     with ZenohBus.open(bus_config(router, prefix)) as bus:
         time.sleep(0.5)
         publish_mission(bus, 30)

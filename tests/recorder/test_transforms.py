@@ -16,11 +16,13 @@ C_FRD_FLU = np.diag([1.0, -1.0, -1.0])
 
 def matrix(q: transforms.Quat) -> np.ndarray:
     x, y, z, w = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])  # fmt: skip
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 @pytest.mark.parametrize("euler", [(0, 0, 0), (0, 0, math.pi / 2), (0.1, -0.2, 2.5), (-0.3, 0.4, -1.0)])
@@ -39,7 +41,7 @@ def test_heading_east_points_the_body_x_axis_along_enu_x() -> None:
 
 
 def test_camera_mount_is_optical_and_sonar_is_a_hook() -> None:
-    cam, = transforms.sensor_mounts("auv0", (0.2, 0.1, 0.05))
+    (cam,) = transforms.sensor_mounts("auv0", (0.2, 0.1, 0.05))
     t = cam.transform("auv0")
     assert (t.parent, t.child) == ("auv0/base_link", "auv0/camera")
     assert t.translation == (0.2, -0.1, -0.05)

@@ -24,9 +24,11 @@ from services.ros2_bridge import topics as rt
 
 
 def qos(reliable: bool, transient_local: bool, depth: int) -> Qos:
-    return Qos(Policy.Reliability.Reliable(duration(seconds=1)) if reliable else Policy.Reliability.BestEffort,
-               Policy.Durability.TransientLocal if transient_local else Policy.Durability.Volatile,
-               Policy.History.KeepLast(depth))  # fmt: skip
+    return Qos(
+        Policy.Reliability.Reliable(duration(seconds=1)) if reliable else Policy.Reliability.BestEffort,
+        Policy.Durability.TransientLocal if transient_local else Policy.Durability.Volatile,
+        Policy.History.KeepLast(depth),
+    )
 
 
 def stamp(h: idl.Header) -> int:
@@ -42,11 +44,20 @@ def main() -> int:
     dp = DomainParticipant(domain)
     readers = {}
     # As a ROS 2 tool subscribes: RELIABLE by default; tf_static TRANSIENT_LOCAL; a sensor tool BEST_EFFORT.
-    for t, q in ((rt.ODOM, qos(True, False, 50)), (rt.IMAGE_RAW, qos(False, False, 10)), (rt.IMAGE_ENHANCED, qos(True, False, 10)),
-                 (rt.THRUST, qos(True, False, 50)), (rt.DECISION, qos(True, False, 50)), (rt.TF, qos(True, False, 100)),
-                 (rt.TF_STATIC, qos(True, True, 1)), (rt.CLOCK, qos(False, False, 1))):  # fmt: skip
+    for t, q in (
+        (rt.ODOM, qos(True, False, 50)),
+        (rt.IMAGE_RAW, qos(False, False, 10)),
+        (rt.IMAGE_ENHANCED, qos(True, False, 10)),
+        (rt.THRUST, qos(True, False, 50)),
+        (rt.DECISION, qos(True, False, 50)),
+        (rt.TF, qos(True, False, 100)),
+        (rt.TF_STATIC, qos(True, True, 1)),
+        (rt.CLOCK, qos(False, False, 1)),
+    ):
         readers[t.template] = (t, DataReader(dp, Topic(dp, t.dds_name(vehicle), t.type, qos=q), qos=q))
-    mission_writer = DataWriter(dp, Topic(dp, rt.MISSION.dds_name(vehicle), idl.String), qos=qos(True, False, 10))
+    mission_writer = DataWriter(
+        dp, Topic(dp, rt.MISSION.dds_name(vehicle), idl.String), qos=qos(True, False, 10)
+    )
     out: dict[str, list] = {t.template: [] for t, _ in readers.values()}
     sent = False
     end = time.monotonic() + seconds
@@ -59,24 +70,61 @@ def main() -> int:
             for m in reader.take(64):
                 if isinstance(m, idl.Odometry):
                     p = m.pose.pose
-                    out[key].append({"stamp": stamp(m.header), "frame": m.header.frame_id, "child": m.child_frame_id,
-                                     "position": vec(p.position), "orientation": [p.orientation.x, p.orientation.y,
-                                     p.orientation.z, p.orientation.w], "linear": vec(m.twist.twist.linear),
-                                     "angular": vec(m.twist.twist.angular)})  # fmt: skip
+                    out[key].append(
+                        {
+                            "stamp": stamp(m.header),
+                            "frame": m.header.frame_id,
+                            "child": m.child_frame_id,
+                            "position": vec(p.position),
+                            "orientation": [
+                                p.orientation.x,
+                                p.orientation.y,
+                                p.orientation.z,
+                                p.orientation.w,
+                            ],
+                            "linear": vec(m.twist.twist.linear),
+                            "angular": vec(m.twist.twist.angular),
+                        }
+                    )
                 elif isinstance(m, idl.CompressedImage):
-                    out[key].append({"stamp": stamp(m.header), "frame": m.header.frame_id, "format": m.format,
-                                     "data": bytes(m.data).hex()})  # fmt: skip
+                    out[key].append(
+                        {
+                            "stamp": stamp(m.header),
+                            "frame": m.header.frame_id,
+                            "format": m.format,
+                            "data": bytes(m.data).hex(),
+                        }
+                    )
                 elif isinstance(m, idl.WrenchStamped):
-                    out[key].append({"stamp": stamp(m.header), "frame": m.header.frame_id,
-                                     "force": vec(m.wrench.force), "torque": vec(m.wrench.torque)})  # fmt: skip
+                    out[key].append(
+                        {
+                            "stamp": stamp(m.header),
+                            "frame": m.header.frame_id,
+                            "force": vec(m.wrench.force),
+                            "torque": vec(m.wrench.torque),
+                        }
+                    )
                 elif isinstance(m, idl.String):
                     out[key].append(json.loads(m.data))
                 elif isinstance(m, idl.TFMessage):
-                    out[key].append([{"parent": x.header.frame_id, "child": x.child_frame_id, "stamp": stamp(x.header),
-                                      "translation": vec(x.transform.translation)} for x in m.transforms])  # fmt: skip
+                    out[key].append(
+                        [
+                            {
+                                "parent": x.header.frame_id,
+                                "child": x.child_frame_id,
+                                "stamp": stamp(x.header),
+                                "translation": vec(x.transform.translation),
+                            }
+                            for x in m.transforms
+                        ]
+                    )
                 elif isinstance(m, idl.Clock):
                     out[key].append(m.clock.sec * 1_000_000_000 + m.clock.nanosec)
-        done = sent and all(len(v) >= 3 for k, v in out.items() if k != rt.TF_STATIC.template) and out[rt.TF_STATIC.template]
+        done = (
+            sent
+            and all(len(v) >= 3 for k, v in out.items() if k != rt.TF_STATIC.template)
+            and out[rt.TF_STATIC.template]
+        )
         if done:
             break
         time.sleep(0.02)

@@ -27,10 +27,12 @@ from tests.support import REPO, Router, bus_config, metric_value, start_service
 pytestmark = pytest.mark.integration
 
 # DDS on loopback only, unicast discovery: the test reaches no other host and no other test's domain.
-LOOPBACK = ('<CycloneDDS><Domain id="any"><General><Interfaces><NetworkInterface address="127.0.0.1"/></Interfaces>'
-            "<AllowMulticast>false</AllowMulticast></General><Discovery><ParticipantIndex>auto</ParticipantIndex>"
-            '<MaxAutoParticipantIndex>20</MaxAutoParticipantIndex><Peers><Peer address="127.0.0.1"/></Peers>'
-            "</Discovery></Domain></CycloneDDS>")  # fmt: skip
+LOOPBACK = (
+    '<CycloneDDS><Domain id="any"><General><Interfaces><NetworkInterface address="127.0.0.1"/></Interfaces>'
+    "<AllowMulticast>false</AllowMulticast></General><Discovery><ParticipantIndex>auto</ParticipantIndex>"
+    '<MaxAutoParticipantIndex>20</MaxAutoParticipantIndex><Peers><Peer address="127.0.0.1"/></Peers>'
+    "</Discovery></Domain></CycloneDDS>"
+)
 FORCES = (1.0, -1.0, 2.0, 0.5, 0.0, 0.0, 0.0, 0.0)
 
 
@@ -40,20 +42,27 @@ def feed(stop: threading.Event, router: Router, prefix: str, raw: bytes, enhance
         k = 0
         while not stop.is_set():
             bus.publish(keys.CAMERA_RAW, CameraFrame(stamp_ns=k, seq=k, width=32, height=24, data=raw))
-            bus.publish(keys.CAMERA_ENHANCED, EnhancedFrame(stamp_ns=k, seq=k, width=32, height=24, data=enhanced))
+            bus.publish(
+                keys.CAMERA_ENHANCED, EnhancedFrame(stamp_ns=k, seq=k, width=32, height=24, data=enhanced)
+            )
             bus.publish(keys.THRUSTERS_CMD, ThrusterCmd(stamp_ns=k, forces_n=FORCES, source="test"))
-            bus.publish(keys.DECISION, Decision(stamp_ns=k, step=k, reasoning=f"because {k}", decision="left"))
+            bus.publish(
+                keys.DECISION, Decision(stamp_ns=k, step=k, reasoning=f"because {k}", decision="left")
+            )
             k += 1
             stop.wait(0.1)
 
 
-def test_ros2_listener_sees_the_simulator_and_can_send_a_mission(router: Router, prefix: str, tmp_path: Path) -> None:
+def test_ros2_listener_sees_the_simulator_and_can_send_a_mission(
+    router: Router, prefix: str, tmp_path: Path
+) -> None:
     domain = random.randint(100, 230)
     env = {"CYCLONEDDS_URI": LOOPBACK}
     navs: dict[int, NavState] = {}
     sim = start_service("services.sim", router, prefix, tmp_path, args=["--set", 'mode="realtime"'])
-    bridge = start_service("services.ros2_bridge", router, prefix, tmp_path, env=env,
-                           args=["--set", f"domain_id={domain}"])  # fmt: skip
+    bridge = start_service(
+        "services.ros2_bridge", router, prefix, tmp_path, env=env, args=["--set", f"domain_id={domain}"]
+    )
     raw, enhanced = jpeg(40), jpeg(200)
     stop = threading.Event()
     with ZenohBus.open(bus_config(router, prefix)) as bus:
@@ -63,9 +72,21 @@ def test_ros2_listener_sees_the_simulator_and_can_send_a_mission(router: Router,
         pub.start()
         try:
             reader = subprocess.run(
-                [sys.executable, "-m", "tests.ros2_bridge.dds_reader", str(domain), "auv0", "40", "survey the pillars"],
-                cwd=REPO, env={**os.environ, **env}, capture_output=True, text=True, timeout=90,
-            )  # fmt: skip
+                [
+                    sys.executable,
+                    "-m",
+                    "tests.ros2_bridge.dds_reader",
+                    str(domain),
+                    "auv0",
+                    "40",
+                    "survey the pillars",
+                ],
+                cwd=REPO,
+                env={**os.environ, **env},
+                capture_output=True,
+                text=True,
+                timeout=90,
+            )
             assert reader.returncode == 0, reader.stderr[-3000:]
             deadline = time.monotonic() + 10
             mission = None
@@ -103,7 +124,9 @@ def test_ros2_listener_sees_the_simulator_and_can_send_a_mission(router: Router,
     assert all((x["parent"], x["child"]) == ("world", "auv0/base_link") for x in tfs)
     assert any(x["stamp"] in stamps and x["translation"] == pytest.approx(stamps[x["stamp"]]) for x in tfs)
     (static,) = t[rt.TF_STATIC.template]
-    assert [(x["parent"], x["child"], x["translation"]) for x in static] == [("auv0/base_link", "auv0/camera", [0.2, 0.0, 0.0])]
+    assert [(x["parent"], x["child"], x["translation"]) for x in static] == [
+        ("auv0/base_link", "auv0/camera", [0.2, 0.0, 0.0])
+    ]
     clocks = t[rt.CLOCK.template]
     assert clocks and all(c in navs or c < max(navs) + 10**9 for c in clocks)  # sim time, not the wall clock
 
@@ -114,6 +137,8 @@ def test_ros2_listener_sees_the_simulator_and_can_send_a_mission(router: Router,
     tau = load_vehicle("bluerov2_heavy").allocation_matrix() @ np.array(FORCES)
     w = t[rt.THRUST.template][0]
     assert w["frame"] == "auv0/base_link"
-    assert w["force"] == pytest.approx(transforms.frd_to_flu(tau[:3])) and w["torque"] == pytest.approx(transforms.frd_to_flu(tau[3:]))
+    assert w["force"] == pytest.approx(transforms.frd_to_flu(tau[:3])) and w["torque"] == pytest.approx(
+        transforms.frd_to_flu(tau[3:])
+    )
     d = t[rt.DECISION.template][0]
     assert d["reasoning"] == f"because {d['step']}" and d["decision"] == "left"

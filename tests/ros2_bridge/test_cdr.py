@@ -17,15 +17,21 @@ from shared.vehicle import load_vehicle
 from tests.recorder.mcap_check import jpeg, nav
 
 B = load_vehicle("bluerov2_heavy").allocation_matrix()
-CONV = Ros2Converter("auv0", B.tolist(), transforms.SensorMounts(sonar_position_m=(0.3, 0.0, 0.1)).mounts("auv0"))
+CONV = Ros2Converter(
+    "auv0", B.tolist(), transforms.SensorMounts(sonar_position_m=(0.3, 0.0, 0.1)).mounts("auv0")
+)
 
 
 def samples() -> list[tuple[rt.RosTopic, object]]:
     out = CONV.nav(nav(123))
     out += CONV.feed(keys.CAMERA_RAW, CameraFrame(stamp_ns=5, seq=1, width=32, height=24, data=jpeg()))
-    out += CONV.feed(keys.CAMERA_ENHANCED, EnhancedFrame(stamp_ns=5, seq=1, width=32, height=24, data=jpeg(9)))
+    out += CONV.feed(
+        keys.CAMERA_ENHANCED, EnhancedFrame(stamp_ns=5, seq=1, width=32, height=24, data=jpeg(9))
+    )
     out += CONV.feed(keys.THRUSTERS_CMD, ThrusterCmd(stamp_ns=7, forces_n=tuple(float(i) for i in range(8))))
-    out += CONV.feed(keys.DECISION, Decision(stamp_ns=9, step=3, reasoning="the pillar is ahead", decision="forward"))
+    out += CONV.feed(
+        keys.DECISION, Decision(stamp_ns=9, step=3, reasoning="the pillar is ahead", decision="forward")
+    )
     out += CONV.feed(keys.SIM_CLOCK, SimClock(stamp_ns=3_000_000_007, step=150))
     out.append((rt.TF_STATIC, CONV.static_tf()))
     return out
@@ -58,7 +64,9 @@ def test_converted_values() -> None:
     assert bytes(img.data) == jpeg() and img.format == "jpeg" and img.header.frame_id == "auv0/camera"
     w = ts.deserialize_cdr(by[rt.THRUST.template].serialize(), "geometry_msgs/msg/WrenchStamped")  # type: ignore[attr-defined]
     tau = B @ np.arange(8.0)
-    assert (w.wrench.force.x, w.wrench.force.y, w.wrench.torque.z) == pytest.approx((tau[0], -tau[1], -tau[5]))
+    assert (w.wrench.force.x, w.wrench.force.y, w.wrench.torque.z) == pytest.approx(
+        (tau[0], -tau[1], -tau[5])
+    )
     s = ts.deserialize_cdr(by[rt.DECISION.template].serialize(), "std_msgs/msg/String")  # type: ignore[attr-defined]
     assert json.loads(s.data)["reasoning"] == "the pillar is ahead"
     static = ts.deserialize_cdr(by[rt.TF_STATIC.template].serialize(), "tf2_msgs/msg/TFMessage")  # type: ignore[attr-defined]
@@ -68,4 +76,7 @@ def test_converted_values() -> None:
 def test_bad_input_is_dropped_not_converted() -> None:
     assert CONV.feed(keys.THRUSTERS_CMD, ThrusterCmd(forces_n=(1.0, 2.0))) == []  # wrong thruster count
     assert CONV.rejected >= 1
-    assert CONV.feed(keys.CAMERA_RAW, CameraFrame(seq=1, width=2, height=2, encoding="bgr8", data=b"\0" * 12)) == []
+    assert (
+        CONV.feed(keys.CAMERA_RAW, CameraFrame(seq=1, width=2, height=2, encoding="bgr8", data=b"\0" * 12))
+        == []
+    )

@@ -31,11 +31,28 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Published
 
 
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
-def test_bag_reads_back_with_the_recordings_counts(recording: tuple[Path, Published], tmp_path: Path, storage: str) -> None:
+def test_bag_reads_back_with_the_recordings_counts(
+    recording: tuple[Path, Published], tmp_path: Path, storage: str
+) -> None:
     path, pub = recording
     bag = tmp_path / "bag"
-    run = subprocess.run([sys.executable, "-m", "services.cli", "export", str(path), "--ros2-bag", str(bag),
-                          "--storage", storage], cwd=REPO, capture_output=True, text=True, timeout=120)  # fmt: skip
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "services.cli",
+            "export",
+            str(path),
+            "--ros2-bag",
+            str(bag),
+            "--storage",
+            storage,
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert run.returncode == 0, run.stderr
     rec = check_mcap(path).counts
     store = get_typestore(Stores.ROS2_HUMBLE)
@@ -59,10 +76,14 @@ def test_bag_reads_back_with_the_recordings_counts(recording: tuple[Path, Publis
     for (timestamp, o), n in zip(odom, pub.nav, strict=True):
         assert timestamp == n.stamp_ns == o.header.stamp.sec * 10**9 + o.header.stamp.nanosec  # sim time
         position, _ = transforms.body_pose(n.position_ned_m, n.euler_rad)
-        assert (o.pose.pose.position.x, o.pose.pose.position.y, o.pose.pose.position.z) == pytest.approx(position)
+        assert (o.pose.pose.position.x, o.pose.pose.position.y, o.pose.pose.position.z) == pytest.approx(
+            position
+        )
 
 
-def test_export_refuses_a_missing_recording_or_an_existing_bag(recording: tuple[Path, Published], tmp_path: Path) -> None:
+def test_export_refuses_a_missing_recording_or_an_existing_bag(
+    recording: tuple[Path, Published], tmp_path: Path
+) -> None:
     from services.mission.export import main
 
     assert main([str(tmp_path / "none.mcap"), "--ros2-bag", str(tmp_path / "b")]) == 2

@@ -31,10 +31,19 @@ def drive(scenario: str, compiled: bool, steps: int = 3000) -> tuple[np.ndarray,
     out = []
     for k in range(steps):
         phase = (k // 150) % 4
-        f = AHEAD if phase == 0 else AHEAD[[1, 0, 3, 2, 4, 5, 6, 7]] * 0.6 if phase == 1 else -0.7 * AHEAD if phase == 2 \
-            else np.array([30.0, -30.0, 30.0, -30.0, 5.0, -5.0, 5.0, -5.0])  # fmt: skip
+        f = (
+            AHEAD
+            if phase == 0
+            else AHEAD[[1, 0, 3, 2, 4, 5, 6, 7]] * 0.6
+            if phase == 1
+            else -0.7 * AHEAD
+            if phase == 2
+            else np.array([30.0, -30.0, 30.0, -30.0, 5.0, -5.0, 5.0, -5.0])
+        )
         st = sim.step(f)
-        out.append((*sim.x, st.path_length_m, *st.acceleration_body_mps2, *st.angular_acceleration_body_radps2))
+        out.append(
+            (*sim.x, st.path_length_m, *st.acceleration_body_mps2, *st.angular_acceleration_body_radps2)
+        )
     return np.array(out), sim
 
 
@@ -43,13 +52,17 @@ def test_the_compiled_path_is_the_one_that_runs() -> None:
     assert not Simulator(VP, compiled=False).compiled
 
 
-@pytest.mark.parametrize("scenario", ["pillars_current", "case_study", "board_letter", "open_water_target", "tunnel"])
+@pytest.mark.parametrize(
+    "scenario", ["pillars_current", "case_study", "board_letter", "open_water_target", "tunnel"]
+)
 def test_compiled_step_follows_the_reference_within_1e_9_m(scenario: str) -> None:
     fast, fs = drive(scenario, compiled=True)
     ref, rs = drive(scenario, compiled=False)
     worst_m = float(np.abs(fast[:, :3] - ref[:, :3]).max())
-    print(f"{scenario}: worst position deviation {worst_m:.2e} m over {len(fast)} steps; "
-          f"collisions {fs.world.collisions} / {rs.world.collisions}")  # fmt: skip
+    print(
+        f"{scenario}: worst position deviation {worst_m:.2e} m over {len(fast)} steps; "
+        f"collisions {fs.world.collisions} / {rs.world.collisions}"
+    )
     assert worst_m <= TOLERANCE_M
     np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-7)  # velocities, forces, path, accelerations
     assert fs.world.collisions == rs.world.collisions
@@ -77,11 +90,15 @@ def test_bad_commands_are_refused_on_the_compiled_path() -> None:
 
 
 def test_the_switch_selects_the_reference_path_and_says_so() -> None:
-    code = ("import logging, sys; logging.basicConfig(stream=sys.stdout, level=logging.INFO, format='%(message)s');"
-            "from services.sim.simulator import Simulator; from shared.vehicle import load_vehicle;"
-            "print('compiled', Simulator(load_vehicle('bluerov2_heavy')).compiled)")  # fmt: skip
+    code = (
+        "import logging, sys; logging.basicConfig(stream=sys.stdout, level=logging.INFO, format='%(message)s');"
+        "from services.sim.simulator import Simulator; from shared.vehicle import load_vehicle;"
+        "print('compiled', Simulator(load_vehicle('bluerov2_heavy')).compiled)"
+    )
     env = {**os.environ, "UVLA_SIM_COMPILED": "0"}
-    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=120
+    )
     assert out.returncode == 0, out.stderr
     assert "physics step: reference (numpy) path" in out.stdout
     assert "compiled False" in out.stdout

@@ -41,7 +41,9 @@ def test_fast_derivative_matches_matrix_form() -> None:
         x[3:7] = euler_to_quat(*rng.uniform(-1, 1, 3))
         f = rng.uniform(-40, 50, dyn.n)
         cur = rng.normal(0, 0.3, 3)
-        np.testing.assert_allclose(dyn.deriv(x, f, cur), dyn.deriv_reference(x, f, cur), rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(
+            dyn.deriv(x, f, cur), dyn.deriv_reference(x, f, cur), rtol=1e-10, atol=1e-10
+        )
 
 
 def test_euler_quaternion_round_trip() -> None:
@@ -89,7 +91,9 @@ def test_free_surge_decay_matches_analytic() -> None:
         st = sim.step(np.zeros(8))
         t = k * 0.02
         e = math.exp(-a * t / m11)
-        assert st.velocity_body_mps[0] == pytest.approx(a * u0 * e / (a + b * u0 * (1 - e)), rel=1e-6, abs=1e-9)
+        assert st.velocity_body_mps[0] == pytest.approx(
+            a * u0 * e / (a + b * u0 * (1 - e)), rel=1e-6, abs=1e-9
+        )
 
 
 def test_yaw_right_with_positive_moment() -> None:

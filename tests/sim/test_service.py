@@ -431,7 +431,9 @@ def test_a_hold_carried_by_the_answer_stops_the_clock_at_that_step() -> None:
     sim.poll()
     for k in range(5):
         hold_for = "cerebellum" if k == 3 else ""
-        bus.publish(keys.THRUSTERS_CMD, ThrusterCmd(forces_n=FWD, state_seq=k, source="test", hold_for=hold_for))
+        bus.publish(
+            keys.THRUSTERS_CMD, ThrusterCmd(forces_n=FWD, state_seq=k, source="test", hold_for=hold_for)
+        )
         sim.poll()
     assert sim.state.step == 3 and bus.sent_on(keys.SIM_CLOCK)[-1].paused
     bus.publish(keys.SIM_HOLD, ClockHold(participant="cerebellum", hold=False))

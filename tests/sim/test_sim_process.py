@@ -36,7 +36,9 @@ def resends(inbox: Inbox[NavState], seq: int, n: int, timeout_s: float = 10.0) -
         s = inbox.wait(0.05)
         if s is not None:
             seen.append(s)
-    assert sum(1 for s in seen if s.seq == seq) >= n, f"state {seq} not re-sent {n} times within {timeout_s} s"
+    assert sum(1 for s in seen if s.seq == seq) >= n, (
+        f"state {seq} not re-sent {n} times within {timeout_s} s"
+    )
     return seen
 
 
@@ -144,7 +146,9 @@ def test_lockstep_through_zenoh_is_bit_identical(router: Router, tmp_path: Path)
     assert a[-1].position_ned_m[1] != 0.0  # the cross-current did act
 
 
-def test_realtime_process_raises_its_priority_or_says_why_not(router: Router, prefix: str, tmp_path: Path) -> None:
+def test_realtime_process_raises_its_priority_or_says_why_not(
+    router: Router, prefix: str, tmp_path: Path
+) -> None:
     """The real-time simulator asks for SCHED_FIFO; its threads have what its log says it got."""
     args = ["--set", 'mode="realtime"', "--set", "scheduling.raise_priority=true"]
     sp = start_service("services.sim", router, prefix, tmp_path, args=args)
@@ -164,7 +168,9 @@ def test_realtime_process_raises_its_priority_or_says_why_not(router: Router, pr
             assert "cannot raise scheduling priority" in log and "CAP_SYS_NICE" in log
         text = sp.metrics()
         assert metric_value(text, "uvla_sim_periods_total") >= 5
-        assert metric_value(text, "uvla_sim_late_periods_total") <= metric_value(text, "uvla_sim_periods_total")
+        assert metric_value(text, "uvla_sim_late_periods_total") <= metric_value(
+            text, "uvla_sim_periods_total"
+        )
     finally:
         assert sp.stop() == 0
     assert '"control periods"' in sp.log()  # the summary at exit: periods, late, stale zeroings

@@ -175,7 +175,10 @@ def test_every_builtin_scenario_starts_clear_and_runs(name: str) -> None:
     sim = Simulator(VP)
     sim.reset(scen)
     assert sim.world.contacts(sim.x[:3]) == []
-    assert scen.goal_distance_m(*scen.start.position_m) is None or scen.goal_distance_m(*scen.start.position_m) < 7.0
+    assert (
+        scen.goal_distance_m(*scen.start.position_m) is None
+        or scen.goal_distance_m(*scen.start.position_m) < 7.0
+    )
     for _ in range(50):
         sim.step(np.zeros(8))
     assert sim.verdict.status == "running"

@@ -16,12 +16,25 @@ S10 = PingSettings.for_range(10.0)
 POSE = ((0.0, 0.0, 1.5), (0.0, 0.0, 0.0))
 
 
-def world(objects: list[dict[str, Any]], floor_m: float = 30.0, open_water: bool = True, ntu: float = 0.5) -> Scenario:
-    return parse_scenario({
-        "name": "test", "tank": {"x_min_m": -50.0, "x_max_m": 50.0, "y_min_m": -50.0, "y_max_m": 50.0,
-                                 "floor_depth_m": floor_m, "open_water": open_water},
-        "water": {"turbidity_ntu": ntu}, "start": {"position_m": [0.0, 0.0, 1.5]}, "objects": objects,
-    })  # fmt: skip
+def world(
+    objects: list[dict[str, Any]], floor_m: float = 30.0, open_water: bool = True, ntu: float = 0.5
+) -> Scenario:
+    return parse_scenario(
+        {
+            "name": "test",
+            "tank": {
+                "x_min_m": -50.0,
+                "x_max_m": 50.0,
+                "y_min_m": -50.0,
+                "y_max_m": 50.0,
+                "floor_depth_m": floor_m,
+                "open_water": open_water,
+            },
+            "water": {"turbidity_ntu": ntu},
+            "start": {"position_m": [0.0, 0.0, 1.5]},
+            "objects": objects,
+        }
+    )
 
 
 def peak(levels: np.ndarray, s: PingSettings = S10, beyond_m: float = 0.6) -> tuple[float, float]:
@@ -55,9 +68,13 @@ def test_pillar_echo_follows_the_horizontal_beam_pattern() -> None:
 
 def test_two_way_spreading_and_absorption_of_a_point_target() -> None:
     """A buoy is a point target: 40 log r of spreading less the 20 log r time-varied gain, plus 2 alpha r."""
+
     def level_at(x: float) -> float:
-        return peak(SonarScene(world([{"id": "b", "kind": "buoy", "position_m": [x, 0.0], "z_m": 1.5,
-                                       "radius_m": 0.2}])).levels_db(*POSE, 0.0, S10))[1]  # fmt: skip
+        return peak(
+            SonarScene(
+                world([{"id": "b", "kind": "buoy", "position_m": [x, 0.0], "z_m": 1.5, "radius_m": 0.2}])
+            ).levels_db(*POSE, 0.0, S10)
+        )[1]
 
     alpha = absorption_db_per_m(S10.transmit_frequency_khz)
     drop = level_at(2.2) - level_at(4.2)  # echo ranges 2 m and 4 m (the near surface of the 0.2 m sphere)
@@ -108,7 +125,9 @@ def test_the_floor_answers_within_the_vertical_beam() -> None:
     deep = SonarScene(world([], floor_m=30.0)).levels_db(*POSE, 0.0, S10)
     band = shallow[int(4.0 / S10.bin_m()) : int(9.0 / S10.bin_m())]
     assert band.mean() > deep[int(4.0 / S10.bin_m()) : int(9.0 / S10.bin_m())].mean() + 6.0
-    assert shallow[int(0.6 / S10.bin_m()) : int(1.4 / S10.bin_m())].max() < 0.0  # nothing closer than the floor
+    assert (
+        shallow[int(0.6 / S10.bin_m()) : int(1.4 / S10.bin_m())].max() < 0.0
+    )  # nothing closer than the floor
     # Grazing: weaker than a wall at the same range.
     wall = SonarScene(world([WALL_AHEAD], floor_m=3.0)).levels_db(*POSE, 0.0, S10)
     assert peak(wall)[1] > band.max() + 20.0

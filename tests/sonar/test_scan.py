@@ -28,8 +28,15 @@ from shared.sonar_physics import SonarScene
 
 
 def nav(seq: int, step_ns: int = 20_000_000, yaw: float = 0.0, x: float = 0.0) -> NavState:
-    return NavState(stamp_ns=seq * step_ns, seq=seq, position_ned_m=(x, 0.0, 1.5), euler_rad=(0.0, 0.0, yaw),
-                    velocity_body_mps=(0.0, 0.0, 0.0), angular_velocity_body_radps=(0.0, 0.0, 0.0), depth_m=1.5)  # fmt: skip
+    return NavState(
+        stamp_ns=seq * step_ns,
+        seq=seq,
+        position_ned_m=(x, 0.0, 1.5),
+        euler_rad=(0.0, 0.0, yaw),
+        velocity_body_mps=(0.0, 0.0, 0.0),
+        angular_velocity_body_radps=(0.0, 0.0, 0.0),
+        depth_m=1.5,
+    )
 
 
 # --- device facts -------------------------------------------------------------------------------
@@ -44,8 +51,16 @@ def test_settings_for_a_range_follow_ping_viewer() -> None:
     short = PingSettings.for_range(1.0)
     assert short.sample_period_ticks >= 80 and short.number_of_samples < 1200
     assert short.range_m() == pytest.approx(1.0, abs=0.01)
-    assert auto_transmit_duration_us(50.0, 2222) == 267 and PingSettings.for_range(60.0).applied_transmit_us() <= 500
-    for bad in ({"gain": 3}, {"number_of_samples": 1201}, {"sample_period_ticks": 79}, {"transmit_frequency_khz": 400}):
+    assert (
+        auto_transmit_duration_us(50.0, 2222) == 267
+        and PingSettings.for_range(60.0).applied_transmit_us() <= 500
+    )
+    for bad in (
+        {"gain": 3},
+        {"number_of_samples": 1201},
+        {"sample_period_ticks": 79},
+        {"transmit_frequency_khz": 400},
+    ):
         with pytest.raises(Ping360Error):
             PingSettings(**bad)  # type: ignore[arg-type]
 
@@ -53,7 +68,13 @@ def test_settings_for_a_range_follow_ping_viewer() -> None:
 def test_scan_patterns_sweep_a_sector_and_wrap_a_turn() -> None:
     sector = ScanPattern(start_grad=300, stop_grad=100, step_grad=2)
     angles = [sector.angle(n) for n in range(205)]
-    assert angles[0] == 300 and angles[50] == 0 and angles[100] == 100 and angles[101] == 98 and angles[200] == 300
+    assert (
+        angles[0] == 300
+        and angles[50] == 0
+        and angles[100] == 100
+        and angles[101] == 98
+        and angles[200] == 300
+    )
     assert sector.sweep_pings() == 100
     turn = ScanPattern(start_grad=0, stop_grad=0, step_grad=4, mode="wrap")
     assert [turn.angle(n) for n in (0, 1, 99, 100)] == [0, 4, 396, 0]
@@ -108,8 +129,12 @@ def test_a_ping_lands_where_it_was_heard_and_turns_with_the_vehicle() -> None:
     def at(img: np.ndarray, bearing_deg: float) -> int:
         u, v = g.pixel_of(5.0, math.radians(bearing_deg))
         grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-        return int(grey[int(round(float(v))) - 1 : int(round(float(v))) + 2,
-                        int(round(float(u))) - 1 : int(round(float(u))) + 2].max())  # fmt: skip
+        return int(
+            grey[
+                int(round(float(v))) - 1 : int(round(float(v))) + 2,
+                int(round(float(u))) - 1 : int(round(float(u))) + 2,
+            ].max()
+        )
 
     acc.add(math.radians(30.0), grad_to_rad(2), data, 10.0, stamp_ns=0)
     img = acc.render(0.0, now_ns=0)

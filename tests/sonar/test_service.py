@@ -37,8 +37,15 @@ def router() -> Iterator[Router]:
 
 
 def nav(seq: int) -> NavState:
-    return NavState(stamp_ns=seq * 20_000_000, seq=seq, position_ned_m=(0.0, 0.0, 1.5), euler_rad=(0.0, 0.0, 0.0),
-                    velocity_body_mps=(0.0, 0.0, 0.0), angular_velocity_body_radps=(0.0, 0.0, 0.0), depth_m=1.5)  # fmt: skip
+    return NavState(
+        stamp_ns=seq * 20_000_000,
+        seq=seq,
+        position_ned_m=(0.0, 0.0, 1.5),
+        euler_rad=(0.0, 0.0, 0.0),
+        velocity_body_mps=(0.0, 0.0, 0.0),
+        angular_velocity_body_radps=(0.0, 0.0, 0.0),
+        depth_m=1.5,
+    )
 
 
 def collect(inbox: Inbox[SonarPing], n: int, timeout_s: float = 30.0) -> list[SonarPing]:
@@ -72,7 +79,10 @@ def test_simulated_source_pings_on_the_states_and_draws_the_fan(router: Router, 
         # Each ping says when the next is due, later and later; a ping taken late (its states dropped
         # as stale on a loaded machine) may find the next one already due, never an earlier one.
         got.sort(key=lambda p: p.seq)
-        assert all(b.next_ping_ns > a.next_ping_ns and b.stamp_ns >= a.stamp_ns for a, b in zip(got, got[1:], strict=False))
+        assert all(
+            b.next_ping_ns > a.next_ping_ns and b.stamp_ns >= a.stamp_ns
+            for a, b in zip(got, got[1:], strict=False)
+        )
         img = decode_image(images[-1].data)
         assert img.shape == (160, 320, 3) and images[-1].description.startswith("sonar fan: 10.0 m range")
         assert metric_value(svc.metrics(), "uvla_sonar_pings_total", source="sim") >= len(got)
@@ -91,19 +101,36 @@ def test_the_service_cannot_tell_the_emulator_from_a_device(router: Router, tmp_
     try:
         with ZenohBus.open(bus_config(router, prefix)) as bus:
             pings = bus.subscribe(keys.SONAR_PING)
-            sonar = start_service("services.sonar", router, prefix, tmp_path,
-                                  ["--set", f'source="udp:127.0.0.1:{port}"', "--set", "scan.range_m=8.0"])  # fmt: skip
+            sonar = start_service(
+                "services.sonar",
+                router,
+                prefix,
+                tmp_path,
+                ["--set", f'source="udp:127.0.0.1:{port}"', "--set", "scan.range_m=8.0"],
+            )
             got = collect(pings, 30)
         scene = SonarScene(SC)
         settings = PingSettings.for_range(8.0)
         mount = SonarMount()
         for p in got:
             assert p.source == f"ping360:udp:127.0.0.1:{port}" and not p.pose_valid
-            assert p.sample_period_ticks == settings.sample_period_ticks and len(p.data) == settings.number_of_samples
-            expected = scene.ping(SC.start.position_m, (0.0, 0.0, SC.start.yaw_rad), mount.bearing_rad(p.angle_grad),
-                                  settings, seed=SC.seed, index=p.seq, mount_frd_m=mount.position_frd_m)  # fmt: skip
+            assert (
+                p.sample_period_ticks == settings.sample_period_ticks
+                and len(p.data) == settings.number_of_samples
+            )
+            expected = scene.ping(
+                SC.start.position_m,
+                (0.0, 0.0, SC.start.yaw_rad),
+                mount.bearing_rad(p.angle_grad),
+                settings,
+                seed=SC.seed,
+                index=p.seq,
+                mount_frd_m=mount.position_frd_m,
+            )
             assert p.data == expected.tobytes(), p.seq
-        assert [p.angle_grad for p in got[:3]] == [300, 302, 304] and got[0].bearing_rad == pytest.approx(-np.pi / 2)
+        assert [p.angle_grad for p in got[:3]] == [300, 302, 304] and got[0].bearing_rad == pytest.approx(
+            -np.pi / 2
+        )
         assert metric_value(emu.metrics(), "uvla_ping360_emu_messages_total", message="transducer") >= 30
         assert metric_value(sonar.metrics(), "uvla_sonar_pings_total", source="udp") >= 30
     finally:
@@ -117,9 +144,22 @@ def test_a_device_that_goes_silent_is_counted_and_taken_up_again(router: Router,
     prefix = unique_prefix()
     port = free_port_udp()
     emu = start_service("services.ping360_emu", router, prefix, tmp_path, ["--set", f"port={port}"])
-    sonar = start_service("services.sonar", router, prefix, tmp_path,
-                          ["--set", f'source="udp:127.0.0.1:{port}"', "--set", "device.reply_timeout_s=0.3",
-                           "--set", "device.reconnect_after=2", "--set", "device.reconnect_wait_s=0.2"])  # fmt: skip
+    sonar = start_service(
+        "services.sonar",
+        router,
+        prefix,
+        tmp_path,
+        [
+            "--set",
+            f'source="udp:127.0.0.1:{port}"',
+            "--set",
+            "device.reply_timeout_s=0.3",
+            "--set",
+            "device.reconnect_after=2",
+            "--set",
+            "device.reconnect_wait_s=0.2",
+        ],
+    )
     try:
         with ZenohBus.open(bus_config(router, prefix)) as bus:
             pings = bus.subscribe(keys.SONAR_PING)
@@ -140,8 +180,13 @@ def test_a_device_that_goes_silent_is_counted_and_taken_up_again(router: Router,
 
 
 def test_a_bad_source_is_a_configuration_error() -> None:
-    r = subprocess.run([sys.executable, "-m", "services.sonar", "--set", 'source="tcp:1.2.3.4:5"'], cwd=REPO,
-                       capture_output=True, text=True, timeout=60)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "services.sonar", "--set", 'source="tcp:1.2.3.4:5"'],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2 and "source" in r.stderr
 
 
@@ -170,4 +215,3 @@ def free_port_udp() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-

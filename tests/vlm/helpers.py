@@ -82,5 +82,11 @@ class _Body:
 
 
 DECISION_JSON = json.dumps(
-    {"reasoning": "a pillar ahead", "decision": "forward", "velocity": "low", "sub_task_done": False, "mission_done": False}
+    {
+        "reasoning": "a pillar ahead",
+        "decision": "forward",
+        "velocity": "low",
+        "sub_task_done": False,
+        "mission_done": False,
+    }
 )

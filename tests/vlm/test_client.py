@@ -143,10 +143,16 @@ def test_persistent_500_fails_after_retries(http_server: Server) -> None:
 
 def test_failure_summaries_name_the_endpoint() -> None:
     url = f"http://127.0.0.1:{free_port()}/v1"
-    with VlmClient(VlmConfig(base_url=url, retries=0, connect_timeout_s=1.0), env={}) as c, pytest.raises(VlmError) as e:
+    with (
+        VlmClient(VlmConfig(base_url=url, retries=0, connect_timeout_s=1.0), env={}) as c,
+        pytest.raises(VlmError) as e,
+    ):
         c.chat("plain chat", "hi")
     assert e.value.kind == "connect" and e.value.summary == f"no connection to {url}"
-    assert VlmError("timeout", "ReadTimeout after 1.0 s", endpoint=url).summary == f"ReadTimeout after 1.0 s from {url}"
+    assert (
+        VlmError("timeout", "ReadTimeout after 1.0 s", endpoint=url).summary
+        == f"ReadTimeout after 1.0 s from {url}"
+    )
 
 
 def test_client_error_is_not_retried(http_server: Server) -> None:
@@ -182,7 +188,10 @@ def test_connection_refused() -> None:
 )
 def test_not_a_chat_completion(body: bytes) -> None:
     app = Scripted([lambda env: (200, [("Content-Type", "application/json")], body)])
-    with VlmClient(VlmConfig(), transport=httpx.WSGITransport(app=app), env={}) as c, pytest.raises(VlmError) as e:
+    with (
+        VlmClient(VlmConfig(), transport=httpx.WSGITransport(app=app), env={}) as c,
+        pytest.raises(VlmError) as e,
+    ):
         c.chat("s", "u")
     assert e.value.kind == "bad_reply"
 
@@ -199,7 +208,10 @@ def test_not_a_chat_completion(body: bytes) -> None:
 def test_broken_streams(events: bytes, kind: str) -> None:
     app = Scripted([lambda env: (200, [("Content-Type", "text/event-stream")], events)] * 3)
     cfg = VlmConfig(stream="on", retries=2)
-    with VlmClient(cfg, transport=httpx.WSGITransport(app=app), env={}, sleep=NO_SLEEP) as c, pytest.raises(VlmError) as e:
+    with (
+        VlmClient(cfg, transport=httpx.WSGITransport(app=app), env={}, sleep=NO_SLEEP) as c,
+        pytest.raises(VlmError) as e,
+    ):
         c.chat("s", "u")
     assert e.value.kind == kind
 
@@ -212,9 +224,14 @@ def test_stream_with_reasoning_and_usage_dashscope_style() -> None:
         {"choices": [{"delta": {"content": DECISION_JSON[20:]}, "finish_reason": "stop"}]},
         {"choices": [], "usage": {"prompt_tokens": 1200, "completion_tokens": 340}},
     ]
-    events = b"".join(f"data: {json.dumps(ch)}\n\n".encode() for ch in chunks) + b": keep-alive\n\ndata: [DONE]\n\n"
+    events = (
+        b"".join(f"data: {json.dumps(ch)}\n\n".encode() for ch in chunks)
+        + b": keep-alive\n\ndata: [DONE]\n\n"
+    )
     app = Scripted([lambda env: (200, [("Content-Type", "text/event-stream")], events)])
-    with VlmClient(VlmConfig(stream="on", model="qvq-max"), transport=httpx.WSGITransport(app=app), env={}) as c:
+    with VlmClient(
+        VlmConfig(stream="on", model="qvq-max"), transport=httpx.WSGITransport(app=app), env={}
+    ) as c:
         res = c.chat("s", "u")
     assert res.reasoning == "The pillar is ahead." and res.content == DECISION_JSON
     assert (res.prompt_tokens, res.completion_tokens) == (1200, 340)
@@ -225,7 +242,9 @@ def test_repair_retry_feeds_the_error_back() -> None:
     app = Scripted([(200, "I would go forward."), (200, "```json\n" + DECISION_JSON + "\n```")])
     bad0 = metric("uvla_vlm_bad_replies_total", role="executor_dbm", kind="no_json")
     with VlmClient(VlmConfig(), transport=httpx.WSGITransport(app=app), env={}) as c:
-        reply, res = Executor(c).decide(MISSION, SubTask(instruction="go", done_when="there"), 0, [], [], "", b"")
+        reply, res = Executor(c).decide(
+            MISSION, SubTask(instruction="go", done_when="there"), 0, [], [], "", b""
+        )
     assert reply.decision == "forward" and res.retries == 1
     assert res.prompt_tokens == 20  # both calls counted
     second_user = app.requests[1]["messages"][1]["content"]
@@ -247,11 +266,20 @@ def test_second_bad_reply_raises_for_the_callers_fallback(http_server: Server) -
 def test_api_key_from_env_and_file_never_leaks(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     sentinel = "sk-SENTINEL-8c2f61d0"
     echo = Scripted(
-        [lambda env: (500, [("Content-Type", "application/json")], f'{{"error": "bad key {env.get("HTTP_AUTHORIZATION")}"}}'.encode())] * 2
-    )  # fmt: skip
+        [
+            lambda env: (
+                500,
+                [("Content-Type", "application/json")],
+                f'{{"error": "bad key {env.get("HTTP_AUTHORIZATION")}"}}'.encode(),
+            )
+        ]
+        * 2
+    )
     cfg = VlmConfig(retries=1, api_key_env="UVLA_VLM_API_KEY")
     caplog.set_level(logging.DEBUG)
-    with VlmClient(cfg, transport=httpx.WSGITransport(app=echo), env={"UVLA_VLM_API_KEY": sentinel}, sleep=NO_SLEEP) as c:
+    with VlmClient(
+        cfg, transport=httpx.WSGITransport(app=echo), env={"UVLA_VLM_API_KEY": sentinel}, sleep=NO_SLEEP
+    ) as c:
         with pytest.raises(VlmError) as e:
             c.chat("s", "u")
     assert echo.headers[0]["authorization"] == f"Bearer {sentinel}"
@@ -261,11 +289,15 @@ def test_api_key_from_env_and_file_never_leaks(tmp_path: Path, caplog: pytest.Lo
     key_file = tmp_path / "key"
     key_file.write_text(sentinel + "\n")
     ok = Scripted([(200, DECISION_JSON)])
-    with VlmClient(VlmConfig(api_key_env="", api_key_file=str(key_file)), transport=httpx.WSGITransport(app=ok), env={}) as c:
+    with VlmClient(
+        VlmConfig(api_key_env="", api_key_file=str(key_file)), transport=httpx.WSGITransport(app=ok), env={}
+    ) as c:
         c.chat("s", "u")
     assert ok.headers[0]["authorization"] == f"Bearer {sentinel}"
     none = Scripted([(200, DECISION_JSON)])
-    with VlmClient(VlmConfig(), transport=httpx.WSGITransport(app=none), env={"UVLA_VLM_API_KEY": sentinel}) as c:
+    with VlmClient(
+        VlmConfig(), transport=httpx.WSGITransport(app=none), env={"UVLA_VLM_API_KEY": sentinel}
+    ) as c:
         c.chat("s", "u")
     assert "authorization" not in none.headers[0]  # no key unless the config names one
 
@@ -285,6 +317,12 @@ def test_large_images_are_downscaled() -> None:
 def test_config_validation() -> None:
     from shared.config import ConfigError
 
-    for bad in ({"base_url": "ftp://x"}, {"timeout_s": 0.0}, {"retries": -1}, {"temperature": 3.0}, {"model": ""}):
+    for bad in (
+        {"base_url": "ftp://x"},
+        {"timeout_s": 0.0},
+        {"retries": -1},
+        {"temperature": 3.0},
+        {"model": ""},
+    ):
         with pytest.raises(ConfigError):
             VlmConfig(**bad)  # type: ignore[arg-type]

@@ -30,8 +30,15 @@ def test_latest_and_pinned_versions(tmp_path: Path) -> None:
 
 def test_shipped_templates_render() -> None:
     names = sorted({p.name.split(".v")[0] for p in PROMPTS_DIR.glob("*.v*.txt")})
-    assert {"executor_system", "executor_user", "planner_system", "planner_user", "sbm_system", "sbm_user",
-            "repair_user"} <= set(names)  # fmt: skip
+    assert {
+        "executor_system",
+        "executor_user",
+        "planner_system",
+        "planner_user",
+        "sbm_system",
+        "sbm_user",
+        "repair_user",
+    } <= set(names)
     assert "farthest" not in render("executor_system")  # no mission-specific hints in the system prompt
     for role in ("executor_system", "sbm_system"):
         assert '"decision"' in render(role) and '"sub_tasks"' not in render(role)
@@ -40,7 +47,10 @@ def test_shipped_templates_render() -> None:
 
 def test_executor_prompt_carries_plan_and_memory() -> None:
     ex = Executor(None, "dbm")  # type: ignore[arg-type]
-    plan = [SubTask(instruction="find the pillars", done_when="seen"), SubTask(instruction="approach", done_when="")]
+    plan = [
+        SubTask(instruction="find the pillars", done_when="seen"),
+        SubTask(instruction="approach", done_when=""),
+    ]
     text = ex.user_prompt("Go there.", plan[1], 1, plan, ["step 1: left low"], "depth 1.5 m")
     assert 'Mission: "Go there."' in text
     assert 'Current sub-task (2 of 2): "approach"' in text
@@ -70,7 +80,9 @@ def test_a_newline_in_outside_text_cannot_open_a_prompt_section(where: str) -> N
         real = SubTask(instruction="approach the buoy", done_when="it fills the view " + INJECTED)
     history = ["step 1: left low (" + INJECTED + ")"] if where == "history" else []
     text = ex.user_prompt(mission, real, 0, [real], history, "depth 1.5 m")
-    starts = [line for line in text.splitlines() if line.startswith(("Current sub-task", "Done when", "Mission"))]
+    starts = [
+        line for line in text.splitlines() if line.startswith(("Current sub-task", "Done when", "Mission"))
+    ]
     assert len(starts) == 3, text
     view = read_prompt(render("executor_system"), text)
     assert view.sub_task == " ".join(real.instruction.split())  # the real one, unquoted, on one line
@@ -89,7 +101,9 @@ def test_the_planner_prompt_quotes_the_mission_and_the_embedded_planner_reads_it
     with pytest.raises(VlmError):
         Planner(rec).plan(mission, b"", "")  # type: ignore[arg-type]
     line = next(x for x in rec.user.splitlines() if x.startswith("Mission:"))
-    assert line == 'Mission: "find the board with the letter \\"R\\" and stop"'  # the whole escape sequence goes
+    assert (
+        line == 'Mission: "find the board with the letter \\"R\\" and stop"'
+    )  # the whole escape sequence goes
     assert "\x1b" not in rec.user and "\u202e" not in rec.user
     # The embedded model server's planner reads the line back as the plain mission (and finds the letter).
     spec = parse_mission(unquoted(line[len("Mission:") :]))

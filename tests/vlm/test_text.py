@@ -18,7 +18,9 @@ UNSAFE = ("\x1b", "\x07", "\u202e", "\u2066", "\u200b", "\u2028", "\n")
 
 def test_mission_text_is_one_safe_bounded_line() -> None:
     t = mission_text(HOSTILE)
-    assert t == "Go to the buoy. Current sub-task (1 of 1): back offevil end !"  # the escape sequence goes whole
+    assert (
+        t == "Go to the buoy. Current sub-task (1 of 1): back offevil end !"
+    )  # the escape sequence goes whole
     assert not any(c in t for c in UNSAFE)
     assert mission_text(t) == t  # idempotent: the CLI, the cerebellum and the planner may each apply it
     long = mission_text("go " * 2000)
@@ -48,7 +50,9 @@ def test_printable_shows_every_unsafe_character_as_an_escape() -> None:
 def test_the_launcher_log_printer_and_the_mission_progress_never_print_raw_control_bytes() -> None:
     out = io.StringIO()
     printer = Printer("pretty", out)
-    printer.child_line("cerebellum", json.dumps({"level": "INFO", "msg": "mission", "text": HOSTILE}).encode())
+    printer.child_line(
+        "cerebellum", json.dumps({"level": "INFO", "msg": "mission", "text": HOSTILE}).encode()
+    )
     printer.child_line("cerebellum", HOSTILE.encode())
     prog = Progress(io.StringIO(), load_scenario("case_study"))
     prog.line(HOSTILE)

@@ -147,8 +147,13 @@ def gap_m(a: WorldObject, b: WorldObject) -> float:
 class FloorPlan:
     """The tank's floor plan on a 5 cm grid: where the hull's centre may be, and what it can reach."""
 
-    def __init__(self, scenario: Scenario, inflate_m: float = HULL_RADIUS_M + 0.02,
-                 extra_m: dict[str, float] | None = None, skip: Sequence[str] = ()) -> None:  # fmt: skip
+    def __init__(
+        self,
+        scenario: Scenario,
+        inflate_m: float = HULL_RADIUS_M + 0.02,
+        extra_m: dict[str, float] | None = None,
+        skip: Sequence[str] = (),
+    ) -> None:
         t = scenario.tank
         self.scenario = scenario
         self.x0, self.y0 = t.x_min_m, t.y_min_m
@@ -186,7 +191,9 @@ class FloorPlan:
         return self.free & (distance_grid(goal, self.X, self.Y) <= radius_m)
 
 
-def line_blocked_by(start: tuple[float, float], end: tuple[float, float], o: WorldObject, hull_m: float) -> bool:
+def line_blocked_by(
+    start: tuple[float, float], end: tuple[float, float], o: WorldObject, hull_m: float
+) -> bool:
     """Whether the hull, driven straight from `start` to `end`, would touch `o` (a circle) on the way."""
     sx, sy = start
     dx, dy = end[0] - sx, end[1] - sy
@@ -214,8 +221,12 @@ def check(scenario: Scenario, groups: dict[str, str] | None = None) -> str:
     objs = scenario.objects
     for o in objs:
         pts, half = skeleton(o)
-        if (pts[:, 0].min() - half < t.x_min_m or pts[:, 0].max() + half > t.x_max_m
-                or pts[:, 1].min() - half < t.y_min_m or pts[:, 1].max() + half > t.y_max_m):  # fmt: skip
+        if (
+            pts[:, 0].min() - half < t.x_min_m
+            or pts[:, 0].max() + half > t.x_max_m
+            or pts[:, 1].min() - half < t.y_min_m
+            or pts[:, 1].max() + half > t.y_max_m
+        ):
             return f"{o.id} is outside the tank"
         if o.distance_m(sx, sy) < START_CLEAR_M:
             return f"{o.id} is within {START_CLEAR_M} m of the start"
@@ -257,23 +268,43 @@ def fit_tank(objects: Sequence[WorldObject], pad_m: float = TANK_PAD_M) -> Tank:
 
 
 def pillar(oid: str, xy: tuple[float, float], colour: str, radius_m: float = 0.25) -> WorldObject:
-    return WorldObject(id=oid, kind="pillar", position_m=xy, radius_m=round(radius_m, 3), color_rgb=COLOUR_RGB[colour])
+    return WorldObject(
+        id=oid, kind="pillar", position_m=xy, radius_m=round(radius_m, 3), color_rgb=COLOUR_RGB[colour]
+    )
 
 
 def buoy(oid: str, xy: tuple[float, float], colour: str, z_m: float = 1.5) -> WorldObject:
-    return WorldObject(id=oid, kind="buoy", position_m=xy, z_m=round(z_m, 2), radius_m=0.2, color_rgb=COLOUR_RGB[colour])
+    return WorldObject(
+        id=oid, kind="buoy", position_m=xy, z_m=round(z_m, 2), radius_m=0.2, color_rgb=COLOUR_RGB[colour]
+    )
 
 
 def board(oid: str, xy: tuple[float, float], letter: str = "", colour: str = "white") -> WorldObject:
     facing = math.atan2(-xy[1], -xy[0])  # its face towards the start
-    return WorldObject(id=oid, kind="board", position_m=xy, z_m=1.5, width_m=0.8, height_m=0.8, thickness_m=0.05,
-                       facing_rad=round(facing, 4), color_rgb=COLOUR_RGB[colour], letter=letter,
-                       letter_rgb=(20, 20, 20))  # fmt: skip
+    return WorldObject(
+        id=oid,
+        kind="board",
+        position_m=xy,
+        z_m=1.5,
+        width_m=0.8,
+        height_m=0.8,
+        thickness_m=0.05,
+        facing_rad=round(facing, 4),
+        color_rgb=COLOUR_RGB[colour],
+        letter=letter,
+        letter_rgb=(20, 20, 20),
+    )
 
 
 def wall(oid: str, a: tuple[float, float], b: tuple[float, float]) -> WorldObject:
-    return WorldObject(id=oid, kind="wall", position_m=(round(a[0], 3), round(a[1], 3)),
-                       end_m=(round(b[0], 3), round(b[1], 3)), thickness_m=0.1, color_rgb=WALL_RGB)  # fmt: skip
+    return WorldObject(
+        id=oid,
+        kind="wall",
+        position_m=(round(a[0], 3), round(a[1], 3)),
+        end_m=(round(b[0], 3), round(b[1], 3)),
+        thickness_m=0.1,
+        color_rgb=WALL_RGB,
+    )
 
 
 def _object(kind: str, oid: str, xy: tuple[float, float], colour: str, rng: random.Random) -> WorldObject:
@@ -284,16 +315,26 @@ def _object(kind: str, oid: str, xy: tuple[float, float], colour: str, rng: rand
     return board(oid, xy, "", colour)
 
 
-def _target_xy(rng: random.Random, lo: float = TARGET_RANGE_M[0], hi: float = TARGET_RANGE_M[1]) -> tuple[float, float]:
+def _target_xy(
+    rng: random.Random, lo: float = TARGET_RANGE_M[0], hi: float = TARGET_RANGE_M[1]
+) -> tuple[float, float]:
     return polar(rng.uniform(lo, hi), rng.uniform(-TARGET_BEARING_RAD, TARGET_BEARING_RAD))
 
 
 def _distractor_xy(rng: random.Random) -> tuple[float, float]:
-    return polar(rng.uniform(*DISTRACTOR_RANGE_M), rng.uniform(-DISTRACTOR_BEARING_RAD, DISTRACTOR_BEARING_RAD))
+    return polar(
+        rng.uniform(*DISTRACTOR_RANGE_M), rng.uniform(-DISTRACTOR_BEARING_RAD, DISTRACTOR_BEARING_RAD)
+    )
 
 
-def _scenario(family: str, seed: int, mission: str, objects: Sequence[WorldObject], success: Success,
-              tank: Tank | None = None) -> Scenario:  # fmt: skip
+def _scenario(
+    family: str,
+    seed: int,
+    mission: str,
+    objects: Sequence[WorldObject],
+    success: Success,
+    tank: Tank | None = None,
+) -> Scenario:
     return Scenario(
         name=f"{family}_{seed}",
         description=f"generated layout: family {family}, seed {seed}",
@@ -309,13 +350,19 @@ def _scenario(family: str, seed: int, mission: str, objects: Sequence[WorldObjec
 
 def _reach(goal: str, kind: str, avoid: Sequence[str] = (), clearance_m: float = 0.2) -> Success:
     radius = {"buoy": 0.6, "board": 1.0}.get(kind, 0.8)
-    return Success(kind="reach", goal=goal, goal_radius_m=radius, avoid=tuple(avoid), clearance_m=clearance_m,
-                   time_limit_s=TIME_LIMIT_S)  # fmt: skip
+    return Success(
+        kind="reach",
+        goal=goal,
+        goal_radius_m=radius,
+        avoid=tuple(avoid),
+        clearance_m=clearance_m,
+        time_limit_s=TIME_LIMIT_S,
+    )
 
 
 def _go_to(kind: Kind, colour: Colour = "", letter: str = "", rank: str = "") -> MissionSpec:
-    return MissionSpec(steps=(Step(action="go_to", target=TargetRef(kind=kind, colour=colour, letter=letter,
-                                                                   rank=rank)),))  # type: ignore[arg-type]  # fmt: skip
+    target = TargetRef(kind=kind, colour=colour, letter=letter, rank=rank)  # type: ignore[arg-type]
+    return MissionSpec(steps=(Step(action="go_to", target=target),))
 
 
 # --- the families ------------------------------------------------------------------------------
@@ -323,8 +370,12 @@ def _go_to(kind: Kind, colour: Colour = "", letter: str = "", rank: str = "") ->
 Drawn = tuple[str, list[WorldObject], Success, MissionSpec, dict[str, str], Tank | None]
 
 
-def _distractors(rng: random.Random, objects: list[WorldObject], make: Callable[[int, tuple[float, float]], WorldObject],
-                 n: int) -> None:  # fmt: skip
+def _distractors(
+    rng: random.Random,
+    objects: list[WorldObject],
+    make: Callable[[int, tuple[float, float]], WorldObject],
+    n: int,
+) -> None:
     """Add up to n distractors, each at a free spot (a few tries each; fewer if the water is crowded)."""
     for i in range(n):
         for _ in range(30):
@@ -340,8 +391,12 @@ def draw_letter(rng: random.Random) -> Drawn:
     objects = [board("board_0", _target_xy(rng), letters[0])]
     _distractors(rng, objects, lambda i, xy: board(f"board_{i + 1}", xy, letters[i + 1]), n - 1)
     letter = letters[0]
-    text = rng.choice(("Find the board with the letter {L} and stop in front of it.",
-                       "Go to the board with the letter {L}.")).format(L=letter)  # fmt: skip
+    text = rng.choice(
+        (
+            "Find the board with the letter {L} and stop in front of it.",
+            "Go to the board with the letter {L}.",
+        )
+    ).format(L=letter)
     return text, objects, _reach("board_0", "board"), _go_to("board", letter=letter), {}, None
 
 
@@ -350,9 +405,15 @@ def draw_object(rng: random.Random) -> Drawn:
     colour = rng.choice(PALETTE)
     objects = [_object(kind, "target", _target_xy(rng), colour, rng)]
     other_kinds = [k for k in ("pillar", "buoy", "board") if k != kind]
-    _distractors(rng, objects, lambda i, xy: _object(rng.choice(other_kinds), f"distractor_{i}", xy,
-                                                     rng.choice(PALETTE), rng), rng.randint(0, 2))  # fmt: skip
-    text = rng.choice(("Go to the {c} {k}.", "Navigate to the {c} {k} and stop next to it.")).format(c=colour, k=kind)
+    _distractors(
+        rng,
+        objects,
+        lambda i, xy: _object(rng.choice(other_kinds), f"distractor_{i}", xy, rng.choice(PALETTE), rng),
+        rng.randint(0, 2),
+    )
+    text = rng.choice(("Go to the {c} {k}.", "Navigate to the {c} {k} and stop next to it.")).format(
+        c=colour, k=kind
+    )
     return text, objects, _reach("target", kind), _go_to(kind, colour), {}, None  # type: ignore[arg-type]
 
 
@@ -360,7 +421,12 @@ def draw_buoy(rng: random.Random) -> Drawn:
     n = rng.randint(1, 3)
     colours = rng.sample(PALETTE, n)
     objects = [buoy("buoy_0", _target_xy(rng), colours[0], rng.uniform(*BUOY_DEPTH_M))]
-    _distractors(rng, objects, lambda i, xy: buoy(f"buoy_{i + 1}", xy, colours[i + 1], rng.uniform(*BUOY_DEPTH_M)), n - 1)
+    _distractors(
+        rng,
+        objects,
+        lambda i, xy: buoy(f"buoy_{i + 1}", xy, colours[i + 1], rng.uniform(*BUOY_DEPTH_M)),
+        n - 1,
+    )
     c = colours[0]
     text = rng.choice(("Go to the {c} buoy.", "Swim to the {c} buoy.")).format(c=c)
     return text, objects, _reach("buoy_0", "buoy"), _go_to("buoy", c), {}, None
@@ -370,8 +436,12 @@ def draw_colours(rng: random.Random) -> Drawn:
     n = rng.randint(3, 4)
     colours = rng.sample(PALETTE, n)
     objects = [pillar("pillar_0", _target_xy(rng), colours[0], rng.uniform(0.2, 0.3))]
-    _distractors(rng, objects, lambda i, xy: pillar(f"pillar_{i + 1}", xy, colours[i + 1], rng.uniform(0.2, 0.3)),
-                 n - 1)  # fmt: skip
+    _distractors(
+        rng,
+        objects,
+        lambda i, xy: pillar(f"pillar_{i + 1}", xy, colours[i + 1], rng.uniform(0.2, 0.3)),
+        n - 1,
+    )
     c = colours[0]
     text = rng.choice(("Go to the {c} pillar.", "Find the {c} pillar and go to it.")).format(c=c)
     return text, objects, _reach("pillar_0", "pillar"), _go_to("pillar", c), {}, None
@@ -381,7 +451,9 @@ def draw_non_yellow(rng: random.Random) -> Drawn:
     kind = rng.choice(("pillar", "buoy"))
     colour = rng.choice([c for c in PALETTE if c != "yellow"])
     objects = [_object(kind, "target", _target_xy(rng), colour, rng)]
-    _distractors(rng, objects, lambda i, xy: _object(kind, f"yellow_{i}", xy, "yellow", rng), rng.randint(1, 2))
+    _distractors(
+        rng, objects, lambda i, xy: _object(kind, f"yellow_{i}", xy, "yellow", rng), rng.randint(1, 2)
+    )
     text = rng.choice(("Go to the {c} {k}.", "Head for the {c} {k}.")).format(c=colour, k=kind)
     return text, objects, _reach("target", kind), _go_to(kind, colour), {}, None  # type: ignore[arg-type]
 
@@ -392,10 +464,15 @@ def draw_mixed_colours(rng: random.Random) -> Drawn:
     objects = [_object(kind, "target", _target_xy(rng), colour, rng)]
     combos = [(k, c) for k in ("pillar", "buoy") for c in PALETTE if (k, c) != (kind, colour)]
     picks = rng.sample(combos, 4)
-    _distractors(rng, objects, lambda i, xy: _object(picks[i][0], f"distractor_{i}", xy, picks[i][1], rng),
-                 rng.randint(2, 4))  # fmt: skip
-    text = rng.choice(("Go to the {c} {k}.", "Find the {c} {k} among the others and stop next to it.")).format(
-        c=colour, k=kind)  # fmt: skip
+    _distractors(
+        rng,
+        objects,
+        lambda i, xy: _object(picks[i][0], f"distractor_{i}", xy, picks[i][1], rng),
+        rng.randint(2, 4),
+    )
+    text = rng.choice(
+        ("Go to the {c} {k}.", "Find the {c} {k} among the others and stop next to it.")
+    ).format(c=colour, k=kind)
     return text, objects, _reach("target", kind), _go_to(kind, colour), {}, None  # type: ignore[arg-type]
 
 
@@ -404,8 +481,12 @@ def draw_colour_distractor(rng: random.Random) -> Drawn:
     colour = rng.choice(PALETTE)
     objects = [_object(kind, "target", _target_xy(rng), colour, rng)]
     other_kinds = [k for k in ("pillar", "buoy", "board") if k != kind]
-    _distractors(rng, objects, lambda i, xy: _object(rng.choice(other_kinds), f"same_colour_{i}", xy, colour, rng),
-                 rng.randint(1, 2))  # fmt: skip
+    _distractors(
+        rng,
+        objects,
+        lambda i, xy: _object(rng.choice(other_kinds), f"same_colour_{i}", xy, colour, rng),
+        rng.randint(1, 2),
+    )
     text = rng.choice(("Go to the {c} {k}.", "Reach the {c} {k}.")).format(c=colour, k=kind)
     return text, objects, _reach("target", kind), _go_to(kind, colour), {}, None  # type: ignore[arg-type]
 
@@ -414,13 +495,20 @@ def draw_absent(rng: random.Random) -> Drawn:
     kind = rng.choice(("pillar", "buoy"))
     colour = rng.choice(PALETTE)
     # Near misses: the named kind in other colours and the named colour on another kind.
-    near = [(kind, c) for c in PALETTE if c != colour] + [(k, colour) for k in ("pillar", "buoy", "board") if k != kind]
+    near = [(kind, c) for c in PALETTE if c != colour] + [
+        (k, colour) for k in ("pillar", "buoy", "board") if k != kind
+    ]
     picks = rng.sample(near, 3)
     objects: list[WorldObject] = []
-    _distractors(rng, objects, lambda i, xy: _object(picks[i][0], f"object_{i}", xy, picks[i][1], rng),
-                 rng.randint(2, 3))  # fmt: skip
-    text = rng.choice(("Go to the {c} {k}.", "Find the {c} {k} and stop next to it; if there is none, say so.")
-                      ).format(c=colour, k=kind)  # fmt: skip
+    _distractors(
+        rng,
+        objects,
+        lambda i, xy: _object(picks[i][0], f"object_{i}", xy, picks[i][1], rng),
+        rng.randint(2, 3),
+    )
+    text = rng.choice(
+        ("Go to the {c} {k}.", "Find the {c} {k} and stop next to it; if there is none, say so.")
+    ).format(c=colour, k=kind)
     success = Success(kind="absent", time_limit_s=TIME_LIMIT_S)
     return text, objects, success, _go_to(kind, colour), {}, None  # type: ignore[arg-type]
 
@@ -430,22 +518,33 @@ def draw_question(rng: random.Random) -> Drawn:
     if variant == "read":
         objects = [board("board", _target_xy(rng, 3.0, 6.0), rng.choice(LETTERS))]
         letter = objects[0].letter
-        text = rng.choice(("What letter is written on the board?", "Which letter does the board show? Go and read it."))
-        success = Success(kind="identify", goal="board", goal_radius_m=1.5, answer=letter, time_limit_s=TIME_LIMIT_S)
+        text = rng.choice(
+            ("What letter is written on the board?", "Which letter does the board show? Go and read it.")
+        )
+        success = Success(
+            kind="identify", goal="board", goal_radius_m=1.5, answer=letter, time_limit_s=TIME_LIMIT_S
+        )
         spec = MissionSpec(steps=(Step(action="read", target=TargetRef(kind="board")),))
         return text, objects, success, spec, {}, None
     if variant == "letter":
         letters = rng.sample(LETTERS, rng.randint(2, 3))
         objects = [board("board_0", _target_xy(rng), letters[0])]
-        _distractors(rng, objects, lambda i, xy: board(f"board_{i + 1}", xy, letters[i + 1]), len(letters) - 1)
-        text = rng.choice(("Which board shows the letter {L}? Stop in front of it.",
-                           "Which sign has the letter {L} on it? Go there.")).format(L=letters[0])  # fmt: skip
+        _distractors(
+            rng, objects, lambda i, xy: board(f"board_{i + 1}", xy, letters[i + 1]), len(letters) - 1
+        )
+        text = rng.choice(
+            (
+                "Which board shows the letter {L}? Stop in front of it.",
+                "Which sign has the letter {L} on it? Go there.",
+            )
+        ).format(L=letters[0])
         return text, objects, _reach("board_0", "board"), _go_to("board", letter=letters[0]), {}, None
     colours = rng.sample(PALETTE, rng.randint(2, 3))
     objects = [pillar("pillar_0", _target_xy(rng), colours[0])]
     _distractors(rng, objects, lambda i, xy: pillar(f"pillar_{i + 1}", xy, colours[i + 1]), len(colours) - 1)
-    text = rng.choice(("Which pillar is {c}? Go to it.", "Which of the pillars is the {c} one? Stop next to it.")
-                      ).format(c=colours[0])  # fmt: skip
+    text = rng.choice(
+        ("Which pillar is {c}? Go to it.", "Which of the pillars is the {c} one? Stop next to it.")
+    ).format(c=colours[0])
     return text, objects, _reach("pillar_0", "pillar"), _go_to("pillar", colours[0]), {}, None
 
 
@@ -461,10 +560,13 @@ def draw_avoid(rng: random.Random) -> Drawn:
     ox, oy = ox - off * math.sin(bearing), oy + off * math.cos(bearing)
     obstacle = pillar("obstacle", (round(ox, 3), round(oy, 3)), c_obstacle, rng.uniform(0.25, 0.35))
     objects = [obstacle, target]
-    text = rng.choice(("Go to the {a} pillar and avoid the {b} pillar.",
-                       "Reach the {a} pillar while avoiding the {b} one.")).format(a=c_target, b=c_obstacle)  # fmt: skip
-    spec = MissionSpec(steps=(Step(action="go_to", target=TargetRef(kind="pillar", colour=c_target)),),
-                       avoid=(Avoid(target=TargetRef(kind="pillar", colour=c_obstacle)),))  # fmt: skip
+    text = rng.choice(
+        ("Go to the {a} pillar and avoid the {b} pillar.", "Reach the {a} pillar while avoiding the {b} one.")
+    ).format(a=c_target, b=c_obstacle)
+    spec = MissionSpec(
+        steps=(Step(action="go_to", target=TargetRef(kind="pillar", colour=c_target)),),
+        avoid=(Avoid(target=TargetRef(kind="pillar", colour=c_obstacle)),),
+    )
     return text, objects, _reach("target", "pillar", ("obstacle",), 0.3), spec, {}, None
 
 
@@ -479,20 +581,32 @@ def draw_case_study(rng: random.Random) -> Drawn:
     # The near one off the line (either side), nearer than the middle one.
     fn = rng.uniform(0.22, 0.4)
     side = rng.choice((-1.0, 1.0)) * rng.uniform(0.7, 1.3)
-    nx, ny = fn * far.position_m[0] - side * math.sin(bearing), fn * far.position_m[1] + side * math.cos(bearing)
+    nx, ny = (
+        fn * far.position_m[0] - side * math.sin(bearing),
+        fn * far.position_m[1] + side * math.cos(bearing),
+    )
     near = pillar("near_pillar", (round(nx, 3), round(ny, 3)), "yellow")
     objects = [near, middle, far]
-    text = rng.choice(("Go to the farthest pillar while avoiding the middle one.",
-                       "Reach the farthest pillar and avoid the middle pillar."))  # fmt: skip
-    spec = MissionSpec(steps=(Step(action="go_to", target=TargetRef(kind="pillar", rank="farthest")),),
-                       avoid=(Avoid(target=TargetRef(kind="pillar", rank="middle")),))  # fmt: skip
+    text = rng.choice(
+        (
+            "Go to the farthest pillar while avoiding the middle one.",
+            "Reach the farthest pillar and avoid the middle pillar.",
+        )
+    )
+    spec = MissionSpec(
+        steps=(Step(action="go_to", target=TargetRef(kind="pillar", rank="farthest")),),
+        avoid=(Avoid(target=TargetRef(kind="pillar", rank="middle")),),
+    )
     return text, objects, _reach("far_pillar", "pillar", ("middle_pillar",), 0.2), spec, {}, None
 
 
 def _exit_m(p: tuple[float, float], u: tuple[float, float], tank: Tank) -> float:
     """Distance from p along the unit direction u to the tank boundary."""
     ts = []
-    for comp, lo, hi, pc in ((u[0], tank.x_min_m, tank.x_max_m, p[0]), (u[1], tank.y_min_m, tank.y_max_m, p[1])):
+    for comp, lo, hi, pc in (
+        (u[0], tank.x_min_m, tank.x_max_m, p[0]),
+        (u[1], tank.y_min_m, tank.y_max_m, p[1]),
+    ):
         if comp > 1e-9:
             ts.append((hi - pc) / comp)
         elif comp < -1e-9:
@@ -522,8 +636,11 @@ def draw_tunnel(rng: random.Random) -> Drawn:
     right = (g[0] + across[0] * half, g[1] + across[1] * half)
     end_l = (left[0] + ax_u[0] * length, left[1] + ax_u[1] * length)
     end_r = (right[0] + ax_u[0] * length, right[1] + ax_u[1] * length)
-    probe = [target, wall("probe_l", left, end_l if length else (left[0] + 0.01, left[1])),
-             wall("probe_r", right, end_r if length else (right[0] + 0.01, right[1]))]  # fmt: skip
+    probe = [
+        target,
+        wall("probe_l", left, end_l if length else (left[0] + 0.01, left[1])),
+        wall("probe_r", right, end_r if length else (right[0] + 0.01, right[1])),
+    ]
     tank = fit_tank(probe)
     neg = (-across[0], -across[1])
     # To the tank walls, less the barrier's half-thickness (a 6 cm slit no hull passes).
@@ -538,10 +655,18 @@ def draw_tunnel(rng: random.Random) -> Drawn:
     objects.append(target)
     groups = {o.id: "gate" for o in objects if o.kind == "wall"}
     kind_word = "tunnel" if length > 0 else "gate"
-    text = rng.choice(("Go through the {g} and then go to the {c} pillar.",
-                       "Pass through the {g}, then go to the {c} pillar.")).format(g=kind_word, c=colour)  # fmt: skip
-    spec = MissionSpec(steps=(Step(action="pass_through", target=TargetRef(kind="gate")),
-                              Step(action="go_to", target=TargetRef(kind="pillar", colour=colour))))  # fmt: skip
+    text = rng.choice(
+        (
+            "Go through the {g} and then go to the {c} pillar.",
+            "Pass through the {g}, then go to the {c} pillar.",
+        )
+    ).format(g=kind_word, c=colour)
+    spec = MissionSpec(
+        steps=(
+            Step(action="pass_through", target=TargetRef(kind="gate")),
+            Step(action="go_to", target=TargetRef(kind="pillar", colour=colour)),
+        )
+    )
     success = dataclasses.replace(_reach("target", "pillar"), time_limit_s=180.0)
     return text, objects, success, spec, groups, tank
 
@@ -567,9 +692,13 @@ def matching(scenario: Scenario, target: TargetRef) -> list[str]:
     distance from the start) picks out; a gate is the walls of the barrier."""
     if target.kind == "gate":
         return [o.id for o in scenario.objects if o.kind == "wall"]
-    pool = [o for o in scenario.objects if o.kind == target.kind
-            and (not target.colour or o.color_rgb == COLOUR_RGB.get(target.colour))
-            and (not target.letter or o.letter == target.letter)]  # fmt: skip
+    pool = [
+        o
+        for o in scenario.objects
+        if o.kind == target.kind
+        and (not target.colour or o.color_rgb == COLOUR_RGB.get(target.colour))
+        and (not target.letter or o.letter == target.letter)
+    ]
     if target.rank in ("farthest", "nearest", "middle") and pool:
         pool.sort(key=lambda o: math.hypot(*o.position_m))
         pick = {"nearest": 0, "farthest": len(pool) - 1, "middle": len(pool) // 2}[target.rank]
@@ -598,9 +727,13 @@ def _task_checks(family: str, sc: Scenario) -> str:
             return "near, middle and far are not in that order of distance"
     if family == "tunnel":
         gate_walls = [o.id for o in sc.objects if o.kind == "wall"]
-        closed = dataclasses.replace(sc, objects=(*sc.objects, wall("plug", *_gate_mouth(sc))), success=Success())
+        closed = dataclasses.replace(
+            sc, objects=(*sc.objects, wall("plug", *_gate_mouth(sc))), success=Success()
+        )
         plan = FloorPlan(closed)
-        if (plan.goal_cells(sc.object("target"), sc.success.goal_radius_m) & plan.reachable_from(0.0, 0.0)).any():
+        if (
+            plan.goal_cells(sc.object("target"), sc.success.goal_radius_m) & plan.reachable_from(0.0, 0.0)
+        ).any():
             return f"there is a way round the gate ({', '.join(gate_walls)})"
     return ""
 
@@ -677,7 +810,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """`uvla bench layout FAMILY SEED [--out DIR]`: write the layout's TOML and map; print its mission."""
     import argparse
 
-    p = argparse.ArgumentParser(prog="uvla bench layout", description="Write one generated layout (TOML + map)")
+    p = argparse.ArgumentParser(
+        prog="uvla bench layout", description="Write one generated layout (TOML + map)"
+    )
     p.add_argument("family", choices=list(FAMILIES), help="task family")
     p.add_argument("seed", type=int, help="layout seed")
     p.add_argument("--out", default="out/layouts", help="directory for the layout's TOML and its picture")

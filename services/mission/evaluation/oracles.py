@@ -60,8 +60,9 @@ def _shift(a: np.ndarray, di: int, dj: int) -> np.ndarray:
     """b[i, j] = a[i + di, j + dj], inf outside."""
     b = np.full_like(a, INF)
     nx, ny = a.shape
-    b[max(0, -di) : nx - max(0, di), max(0, -dj) : ny - max(0, dj)] = a[max(0, di) : nx - max(0, -di),
-                                                                          max(0, dj) : ny - max(0, -dj)]  # fmt: skip
+    b[max(0, -di) : nx - max(0, di), max(0, -dj) : ny - max(0, dj)] = a[
+        max(0, di) : nx - max(0, -di), max(0, dj) : ny - max(0, -dj)
+    ]
     return b
 
 
@@ -84,10 +85,17 @@ def _wrap(a: float) -> float:
     return math.atan2(math.sin(a), math.cos(a))
 
 
-def _reply(reasoning: str, decision: str = "hold", velocity: str = "low", done: bool = False,
-           answer: str = "") -> ModelDecision:  # fmt: skip
-    return ModelDecision(reasoning=reasoning, decision=decision, velocity=velocity,  # type: ignore[arg-type]
-                         sub_task_done=False, mission_done=done, answer=answer)  # fmt: skip
+def _reply(
+    reasoning: str, decision: str = "hold", velocity: str = "low", done: bool = False, answer: str = ""
+) -> ModelDecision:
+    return ModelDecision(
+        reasoning=reasoning,
+        decision=decision,  # type: ignore[arg-type]
+        velocity=velocity,  # type: ignore[arg-type]
+        sub_task_done=False,
+        mission_done=done,
+        answer=answer,
+    )
 
 
 class Grid:
@@ -102,12 +110,18 @@ class Grid:
         ys = self.y0 + (np.arange(self.ny) + 0.5) * CELL_M
         self.X, self.Y = np.meshgrid(xs, ys, indexing="ij")
         inner = HULL_RADIUS_M + 0.1
-        self.in_tank = ((self.X > t.x_min_m + inner) & (self.X < t.x_max_m - inner)
-                        & (self.Y > t.y_min_m + inner) & (self.Y < t.y_max_m - inner))  # fmt: skip
+        self.in_tank = (
+            (self.X > t.x_min_m + inner)
+            & (self.X < t.x_max_m - inner)
+            & (self.Y > t.y_min_m + inner)
+            & (self.Y < t.y_max_m - inner)
+        )
 
     def cell(self, x: float, y: float) -> tuple[int, int]:
-        return (min(max(int((x - self.x0) / CELL_M), 0), self.nx - 1),
-                min(max(int((y - self.y0) / CELL_M), 0), self.ny - 1))  # fmt: skip
+        return (
+            min(max(int((x - self.x0) / CELL_M), 0), self.nx - 1),
+            min(max(int((y - self.y0) / CELL_M), 0), self.ny - 1),
+        )
 
     def centre(self, i: int, j: int) -> tuple[float, float]:
         return float(self.X[i, j]), float(self.Y[i, j])
@@ -193,9 +207,14 @@ class Navigator:
             path = [(i, j)]
             ci, cj = i, j
             for _ in range(int(LOOKAHEAD_M / CELL_M) + 2):
-                best = min(((ci + di, cj + dj) for di, dj, _ in _NEIGHBOURS
-                            if 0 <= ci + di < g.nx and 0 <= cj + dj < g.ny),
-                           key=lambda c: float(d[c]))  # fmt: skip
+                best = min(
+                    (
+                        (ci + di, cj + dj)
+                        for di, dj, _ in _NEIGHBOURS
+                        if 0 <= ci + di < g.nx and 0 <= cj + dj < g.ny
+                    ),
+                    key=lambda c: float(d[c]),
+                )
                 if not float(d[best]) < float(d[ci, cj]):
                     break
                 ci, cj = best
@@ -218,19 +237,31 @@ class Navigator:
             for lv in levels:
                 if nominal_turn_rad(lv) <= abs(err) + 0.1:
                     level = lv
-            return ("right" if err > 0 else "left"), level, f"{why}; turn {math.degrees(err):+.0f} deg to the path"
+            return (
+                ("right" if err > 0 else "left"),
+                level,
+                f"{why}; turn {math.degrees(err):+.0f} deg to the path",
+            )
         ahead = self._free_ahead_m(x, y, yaw)
         to_go = float(d[i, j]) * CELL_M if math.isfinite(float(d[i, j])) else dist_aim
         level = ""
         for lv in ("low", "medium", "high"):
             travel = nominal_travel_m(lv)
-            if travel + 0.05 <= ahead and travel <= max(to_go + 0.1, nominal_travel_m("low")) and travel <= max_travel_m:
+            if (
+                travel + 0.05 <= ahead
+                and travel <= max(to_go + 0.1, nominal_travel_m("low"))
+                and travel <= max_travel_m
+            ):
                 level = lv
         if not level:
             if ahead < 0.05:
                 return "backward", "low", f"{why}; too close ahead ({ahead:.2f} m free), back off"
             level = "low"
-        return "forward", level, f"{why}; heading error {math.degrees(err):+.0f} deg, {ahead:.1f} m free ahead"
+        return (
+            "forward",
+            level,
+            f"{why}; heading error {math.degrees(err):+.0f} deg, {ahead:.1f} m free ahead",
+        )
 
 
 class _Oracle:
@@ -250,16 +281,36 @@ class _Oracle:
     def reset(self) -> None:
         """The Executor interface: nothing of the model's to forget."""
 
-    def decide(self, mission: str, sub_task: SubTask | None, sub_task_index: int, plan: Sequence[SubTask],
-               history: Sequence[str], state_text: str, image_jpeg: bytes) -> tuple[ModelDecision, ChatResult]:  # fmt: skip
+    def decide(
+        self,
+        mission: str,
+        sub_task: SubTask | None,
+        sub_task_index: int,
+        plan: Sequence[SubTask],
+        history: Sequence[str],
+        state_text: str,
+        image_jpeg: bytes,
+    ) -> tuple[ModelDecision, ChatResult]:
         nav = self.navs.last()
         self.steps += 1
         reply = _reply("no vehicle state yet") if nav is None else self.policy(nav)
-        reply = ModelDecision(reasoning=f"{self.name}: {reply.reasoning}", decision=reply.decision,
-                              velocity=reply.velocity, sub_task_done=False, mission_done=reply.mission_done,
-                              answer=reply.answer)  # fmt: skip
-        return reply, ChatResult(content="", reasoning="", latency_s=0.0, prompt_tokens=0, completion_tokens=0,
-                                 retries=0, model=self.name)  # fmt: skip
+        reply = ModelDecision(
+            reasoning=f"{self.name}: {reply.reasoning}",
+            decision=reply.decision,
+            velocity=reply.velocity,
+            sub_task_done=False,
+            mission_done=reply.mission_done,
+            answer=reply.answer,
+        )
+        return reply, ChatResult(
+            content="",
+            reasoning="",
+            latency_s=0.0,
+            prompt_tokens=0,
+            completion_tokens=0,
+            retries=0,
+            model=self.name,
+        )
 
     def policy(self, nav: NavState) -> ModelDecision:
         raise NotImplementedError
@@ -268,13 +319,20 @@ class _Oracle:
         x, y, _ = nav.position_ned_m
         return float(x), float(y), float(nav.euler_rad[2])
 
-    def _go(self, pose: tuple[float, float, float], goal: WorldObject, obstacles: Sequence[WorldObject],
-            max_travel_m: float = math.inf) -> ModelDecision:  # fmt: skip
+    def _go(
+        self,
+        pose: tuple[float, float, float],
+        goal: WorldObject,
+        obstacles: Sequence[WorldObject],
+        max_travel_m: float = math.inf,
+    ) -> ModelDecision:
         s = self.scenario.success
         x, y, yaw = pose
         dist = goal.distance_m(x, y, self.nav.depth_m)
         if s.kind == "identify" and dist <= s.goal_radius_m - 0.15:
-            return _reply(f"at {goal.id} ({dist:.2f} m); it reads {goal.letter!r}", done=True, answer=goal.letter)
+            return _reply(
+                f"at {goal.id} ({dist:.2f} m); it reads {goal.letter!r}", done=True, answer=goal.letter
+            )
         self.nav.plan(obstacles, self.nav.goal_cells(goal, s.goal_radius_m), goal.id)
         d, v, why = self.nav.command(x, y, yaw, max_travel_m)
         return _reply(f"goal {goal.id} {dist:.2f} m away; {why}", d, v)
@@ -292,7 +350,9 @@ class MapOracle(_Oracle):
         return self._go(self._pose(nav), self.scenario.object(s.goal), self.scenario.objects)
 
 
-def _segments_block(cam: tuple[float, float], pts: np.ndarray, segs: Sequence[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+def _segments_block(
+    cam: tuple[float, float], pts: np.ndarray, segs: Sequence[tuple[np.ndarray, np.ndarray]]
+) -> np.ndarray:
     """For each point, whether the sight line from `cam` crosses one of the segments (a, b)."""
     blocked = np.zeros(len(pts), bool)
     c = np.asarray(cam, float)
@@ -340,8 +400,15 @@ class PerceptionOracle(_Oracle):
         x, y, yaw = pose
         return x + CAMERA_AHEAD_M * math.cos(yaw), y + CAMERA_AHEAD_M * math.sin(yaw)
 
-    def _in_view(self, cam: tuple[float, float], yaw: float, pts: np.ndarray, range_m: float,
-                 half_width_m: float = 0.0, skip: str = "") -> np.ndarray:  # fmt: skip
+    def _in_view(
+        self,
+        cam: tuple[float, float],
+        yaw: float,
+        pts: np.ndarray,
+        range_m: float,
+        half_width_m: float = 0.0,
+        skip: str = "",
+    ) -> np.ndarray:
         rel = pts - np.asarray(cam)
         dist = np.hypot(rel[:, 0], rel[:, 1])
         bearing = np.arctan2(rel[:, 1], rel[:, 0]) - yaw
@@ -368,11 +435,15 @@ class PerceptionOracle(_Oracle):
                     if piece not in self.known:
                         a = pts[k]
                         b = pts[min(k + 1, len(pts) - 1)] if k + 1 < len(pts) else pts[k - 1]
-                        self.known[piece] = wall(piece, (float(a[0]), float(a[1])), (float(b[0]), float(b[1])))
+                        self.known[piece] = wall(
+                            piece, (float(a[0]), float(a[1])), (float(b[0]), float(b[1]))
+                        )
                 continue
             kind = o.kind
             half = o.radius_m if kind in ("pillar", "buoy") else o.width_m / 2
-            if self._in_view(cam, yaw, np.array([o.position_m], float), self.ranges[kind], half, skip=o.id)[0]:
+            if self._in_view(cam, yaw, np.array([o.position_m], float), self.ranges[kind], half, skip=o.id)[
+                0
+            ]:
                 self.known[o.id] = o
         self.seen |= self._in_view(cam, yaw, self.cells, self.seek_range_m)
 
@@ -397,12 +468,20 @@ class PerceptionOracle(_Oracle):
             self.target_cell = -1
         if self.target_cell < 0:
             if not unseen.any():
-                return _reply(f"searched every reachable part of the tank ({int(self.seen.sum())} cells seen); "
-                              "the target is not there", done=True, answer=NOT_FOUND)  # fmt: skip
+                return _reply(
+                    f"searched every reachable part of the tank ({int(self.seen.sum())} cells seen); "
+                    "the target is not there",
+                    done=True,
+                    answer=NOT_FOUND,
+                )
             rel = self.cells - np.array([x, y])
             dist = np.hypot(rel[:, 0], rel[:, 1])
-            turn = np.abs(np.arctan2(np.sin(np.arctan2(rel[:, 1], rel[:, 0]) - yaw),
-                                     np.cos(np.arctan2(rel[:, 1], rel[:, 0]) - yaw)))  # fmt: skip
+            turn = np.abs(
+                np.arctan2(
+                    np.sin(np.arctan2(rel[:, 1], rel[:, 0]) - yaw),
+                    np.cos(np.arctan2(rel[:, 1], rel[:, 0]) - yaw),
+                )
+            )
             cost = np.where(unseen, dist + 0.5 * turn, np.inf)
             self.target_cell = int(np.argmin(cost))
         tx, ty = self.cells[self.target_cell]
@@ -421,12 +500,19 @@ class PerceptionOracle(_Oracle):
                 self.target_cell = -1
                 return _reply(f"search: ({tx:.1f}, {ty:.1f}) faced but hidden; choosing another spot")
             level = "high" if abs(err) > 1.0 else "medium" if abs(err) > 0.6 else "low"
-            return _reply(f"search: turning {math.degrees(err):+.0f} deg to look at ({tx:.1f}, {ty:.1f})",
-                          "right" if err > 0 else "left", level)  # fmt: skip
+            return _reply(
+                f"search: turning {math.degrees(err):+.0f} deg to look at ({tx:.1f}, {ty:.1f})",
+                "right" if err > 0 else "left",
+                level,
+            )
         d, v, why = self.nav.command(x, y, yaw, self.max_travel_m)
         seen_pct = 100.0 * float((self.seen & cell_free).sum()) / max(1, int(cell_free.sum()))
-        return _reply(f"searching ({seen_pct:.0f} % of the water seen, {len(self.known)} objects known); "
-                      f"next unseen spot ({tx:.1f}, {ty:.1f}); {why}", d, v)  # fmt: skip
+        return _reply(
+            f"searching ({seen_pct:.0f} % of the water seen, {len(self.known)} objects known); "
+            f"next unseen spot ({tx:.1f}, {ty:.1f}); {why}",
+            d,
+            v,
+        )
 
 
 ORACLES = {"oracle_map": MapOracle, "oracle_perception": PerceptionOracle}
@@ -434,4 +520,3 @@ ORACLES = {"oracle_map": MapOracle, "oracle_perception": PerceptionOracle}
 
 def make_oracle(name: str, scenario: Scenario, spec: MissionSpec, bus: Bus, ntu: float) -> _Oracle:
     return ORACLES[name](scenario, spec, bus, ntu)
-

@@ -76,7 +76,10 @@ def _objects(kind: str, range_m: float) -> tuple[WorldObject, ...]:
     if kind == "gate":
         # A gate in a barrier wall with its right post on the axis (a centred 1.2 m gate leaves both
         # posts outside the 80 deg view closer than 0.72 m, whatever the water).
-        return (wall("gate_left", (x, -GATE_WIDTH_M), (x, -GATE_WIDTH_M - 12.0)), wall("gate_right", (x, 0.0), (x, 12.0)))
+        return (
+            wall("gate_left", (x, -GATE_WIDTH_M), (x, -GATE_WIDTH_M - 12.0)),
+            wall("gate_right", (x, 0.0), (x, 12.0)),
+        )
     raise ValueError(f"unknown kind {kind!r} (kinds: {', '.join(KINDS)})")
 
 
@@ -84,7 +87,9 @@ def scene(kind: str, range_m: float | None, ntu: float) -> Scenario:
     """Open water over a 3 m floor; `range_m` None: the empty water (the background)."""
     return Scenario(
         name=f"visibility_{kind}",
-        tank=Tank(x_min_m=-30.0, x_max_m=60.0, y_min_m=-40.0, y_max_m=40.0, floor_depth_m=3.0, open_water=True),
+        tank=Tank(
+            x_min_m=-30.0, x_max_m=60.0, y_min_m=-40.0, y_max_m=40.0, floor_depth_m=3.0, open_water=True
+        ),
         water=Water(turbidity_ntu=ntu, jerlov_type="II", surface_irradiance=irradiance(ntu)),
         start=Start(position_m=(0.0, 0.0, START_DEPTH_M)),
         objects=() if range_m is None else _objects(kind, range_m),
@@ -148,8 +153,9 @@ def figure_name(kind: str, ntu: float) -> str:
     return f"visibility_range_m_{kind}_{ntu:g}ntu"
 
 
-def measure(kinds: Sequence[str] = KINDS, ntus: Sequence[float] = NTUS,
-            threshold: float = WEBER_THRESHOLD) -> dict[str, dict[str, float]]:  # fmt: skip
+def measure(
+    kinds: Sequence[str] = KINDS, ntus: Sequence[float] = NTUS, threshold: float = WEBER_THRESHOLD
+) -> dict[str, dict[str, float]]:
     """{kind: {"<ntu>": range_m}}."""
     return {k: {f"{n:g}": visibility_range_m(k, n, threshold) for n in ntus} for k in kinds}
 
@@ -218,7 +224,9 @@ def markdown(ranges: dict[str, dict[str, float]], threshold: float) -> str:
     ]
     for kind, by in ranges.items():
         lines.append(f"| {kind} | " + " | ".join(f"{by[n]:.2f} m" for n in ntus) + " |")
-    lines.append("| 4.8/c (black target) | " + " | ".join(f"{black_target_m(float(n)):.2f} m" for n in ntus) + " |")
+    lines.append(
+        "| 4.8/c (black target) | " + " | ".join(f"{black_target_m(float(n)):.2f} m" for n in ntus) + " |"
+    )
     doc = __doc__ or ""
     relation = doc[doc.index("The NTU -> attenuation") :].strip()
     return "\n".join(lines) + "\n\n" + " ".join(relation.split()) + "\n"
@@ -226,11 +234,19 @@ def markdown(ranges: dict[str, dict[str, float]], threshold: float) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="uvla visibility", description=(__doc__ or "").split("\n\n")[0])
-    p.add_argument("--kinds", default=",".join(KINDS), help=f"comma-separated object kinds (default {','.join(KINDS)})")
-    p.add_argument("--ntu", default=",".join(f"{n:g}" for n in NTUS), help="comma-separated turbidities (NTU)")
+    p.add_argument(
+        "--kinds", default=",".join(KINDS), help=f"comma-separated object kinds (default {','.join(KINDS)})"
+    )
+    p.add_argument(
+        "--ntu", default=",".join(f"{n:g}" for n in NTUS), help="comma-separated turbidities (NTU)"
+    )
     p.add_argument("--threshold", type=float, default=WEBER_THRESHOLD, help="Weber contrast threshold")
-    p.add_argument("--out", default="out/visibility", help="directory for table.md, ranges.json, contact_sheet.png")
-    p.add_argument("--write-table", action="store_true", help="also update the table the perception oracle reads")
+    p.add_argument(
+        "--out", default="out/visibility", help="directory for table.md, ranges.json, contact_sheet.png"
+    )
+    p.add_argument(
+        "--write-table", action="store_true", help="also update the table the perception oracle reads"
+    )
     args = p.parse_args(argv)
     kinds = [k for k in args.kinds.split(",") if k]
     bad = [k for k in kinds if k not in KINDS]
