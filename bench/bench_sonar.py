@@ -11,9 +11,11 @@ success on the library scenarios in murky water with the sonar on and off.
   loopback) with ping360_emu answering, median; `_overhead_ms` is that less the ping's own 25.4 ms.
 - `guard_collisions_{on,off}`, `guard_interventions_forward_high`: the in-process stack (simulator,
   sonar, MPC, cerebellum) with a model that always says "forward high", a wall 4 m ahead, 30 sim s.
-- `success_rate_<task>_<ntu>ntu_dbm_sonar` (and `_nosonar`, the same episodes without the sonar):
-  the library scenarios (not the procedural layouts, which the benchmark's generator gives) at 10
-  and 18 NTU, `EPISODES` seeds a cell; `collisions_<ntu>ntu_dbm_{sonar,nosonar}` their sum.
+- `success_rate_<family>_<ntu>ntu_dbm_sonar` (and `_nosonar`, the same episodes without the sonar):
+  the procedural layouts of the pillar ("object"), buoy and avoid families
+  (services/mission/evaluation/generators.py, seeds SEED0..) at 10 and 18 NTU, `EPISODES` layouts a
+  cell (few: `make bench`'s budget; `uvla bench success --sonar` is not there yet, so a longer run is
+  this module with EPISODES raised); `collisions_<ntu>ntu_dbm_{sonar,nosonar}` their sum.
 """
 
 from __future__ import annotations
@@ -43,9 +45,9 @@ from shared.scenario import load_scenario
 from shared.sonar_physics import SonarScene
 from shared.vlm.client import ChatResult
 
-TASKS = ("object", "avoid", "case_study", "tunnel", "letter")
+TASKS = ("object", "buoy", "avoid")
 NTUS = (10.0, 18.0)
-EPISODES = 1
+EPISODES = 2
 SEED0 = 1000
 
 
@@ -152,7 +154,7 @@ def guard_runs(tmp: Path) -> dict[str, dict[str, Any]]:
 
 def _episode(args: tuple[str, float, int, bool]) -> dict[str, Any]:
     task, ntu, seed, sonar = args
-    row = run_episode(EpisodeSpec(task, ntu, seed=seed), sonar=sonar)
+    row = run_episode(EpisodeSpec(task, ntu, seed=seed, layout="generated"), sonar=sonar)
     return {**row, "task": task, "ntu": ntu, "seed": seed, "sonar": sonar}
 
 

@@ -143,12 +143,12 @@ def test_a_mission_with_the_sonar_through_zenoh(tmp_path: Path) -> None:
     assert "sonar on" in r.stdout and "outcome: SUCCESS" in r.stdout
     records = read_recording(tmp_path / "mission.mcap")
     topics = {x.topic for x in records}
-    assert {
-        "/uvla/auv0/sonar/ping",
-        "/uvla/auv0/sonar/image",
-        "/uvla/auv0/sonar/image/image",
-        "/uvla/auv0/uplink/sonar_summary",
-    } <= topics
+    assert {"/uvla/auv0/sonar/ping", "/uvla/auv0/sonar/image", "/uvla/auv0/sonar/image/image"} <= topics
+    # The sonar summary goes up on its own over a wide link, inside the compact telemetry over a narrow one.
+    compact = [x.data for x in records if x.topic == "/uvla/auv0/uplink/telemetry_compact"]
+    assert "/uvla/auv0/uplink/sonar_summary" in topics or any(t.get("sonar_nearest_dm") for t in compact), (
+        topics
+    )
     decisions = [x.data for x in records if x.topic == "/uvla/auv0/decision"]
     shown = [d["sonar_image_seq"] for d in decisions]
     # Every step had the fan as its second image, but the first: at t = 0 the head has pinged once and
