@@ -20,6 +20,7 @@ success on the library scenarios in murky water with the sonar on and off.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import multiprocessing as mp
 import statistics
@@ -30,8 +31,8 @@ from pathlib import Path
 from typing import Any
 
 from bench.common import median, record
-from services.mission.benchmark import EpisodeSpec
-from services.mission.inprocess import run_composed, run_episode
+from services.mission.benchmark import LOW_LIGHT_IRRADIANCE, EpisodeSpec, episode_inputs
+from services.mission.inprocess import run_composed
 from services.mission.runner import MissionOptions, overrides
 from services.ping360_emu.service import Ping360EmuConfig, Ping360EmuService
 from services.sonar.config import SonarConfig
@@ -154,7 +155,14 @@ def guard_runs(tmp: Path) -> dict[str, dict[str, Any]]:
 
 def _episode(args: tuple[str, float, int, bool]) -> dict[str, Any]:
     task, ntu, seed, sonar = args
-    row = run_episode(EpisodeSpec(task, ntu, seed=seed, layout="generated"), sonar=sonar)
+    spec = EpisodeSpec(task, ntu, seed=seed, layout="generated")
+    with tempfile.TemporaryDirectory(prefix="uvla-bench-sonar-layout-") as d:
+        opts, _, _ = episode_inputs(spec, Path(d))  # the generated layout, written for the episode
+        opts = dataclasses.replace(opts, sonar=sonar)
+        sets = overrides(opts)
+        if spec.low_light:
+            sets["camera"].append(f"irradiance_scale={LOW_LIGHT_IRRADIANCE}")
+        row = run_composed(opts, sets)
     return {**row, "task": task, "ntu": ntu, "seed": seed, "sonar": sonar}
 
 
