@@ -128,6 +128,9 @@ class SavedRun(Struct):
     accept_from_id: int = spec(1, ge=0)
     pending_request: int = spec(-1, ge=-1, doc="request_id of the plan waited for, -1 none")
     waiting_for_plan: bool = False
+    # The executor's last reply as its next prompt carries it (its short-term memory: the embedded
+    # brain keeps its map there); set by the service from its executor, given back on a resume.
+    executor_memory: str = spec("", max_len=2 * MAX_TEXT)
     plan_reason: str = spec("start", max_len=64)
     mission_started_ns: int = spec(0, unit="ns", ge=0)
 

@@ -20,6 +20,7 @@ file that lets a restarted cerebellum go on with its mission. `poll()` is one no
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 from collections.abc import Callable, Sequence
@@ -44,9 +45,10 @@ from services.cerebellum.state import StateError, load_state, save_state, state_
 from shared import keys, lockstep
 from shared.bus import Bus, Publisher
 from shared.clock import Clock, perf_ns
-from shared.messages import ClockHold, Decision
+from shared.messages import MAX_TEXT, ClockHold, Decision
 from shared.runtime import run_service
 from shared.sched import raise_priority
+from shared.text import clip
 from shared.vlm.brains import Executor
 from shared.vlm.client import VlmClient, VlmError
 from shared.vlm.replies import BadReply
@@ -355,6 +357,9 @@ class Cerebellum:
             return
         if self.machine.resume(saved):
             STATE_EVENTS.labels("resumed").inc()
+            restore = getattr(self.executor, "restore", None)
+            if callable(restore) and saved.executor_memory:
+                restore(saved.executor_memory)
             log.info(
                 "resuming the saved mission",
                 extra={
@@ -373,6 +378,9 @@ class Cerebellum:
     def _save(self, state: logic.SavedRun) -> None:
         if self._state_path is None:
             return
+        memory = getattr(self.executor, "memory", "")
+        if isinstance(memory, str) and memory:
+            state = dataclasses.replace(state, executor_memory=clip(memory, 2 * MAX_TEXT))
         try:
             save_state(self._state_path, state)
             STATE_EVENTS.labels("saved").inc()

@@ -119,6 +119,9 @@ def _history_text(history: Sequence[str]) -> str:
     return "\n".join(f"- {one_line(h, _FIELD_MAX)}" for h in recent) if recent else "(none yet)"
 
 
+_RESUMED = "\x00resumed"  # Executor._mission of a resumed run: its memory is kept for the next call
+
+
 class Executor:
     """One decision per call from the current image. mode dbm: the current sub-task of a plan;
     sbm (single-brain baseline): the whole mission, no plan and no sub-task state."""
@@ -138,6 +141,16 @@ class Executor:
     def reset(self) -> None:
         """Forget the last reply (a new mission or a new plan from scratch)."""
         self._last = ""
+
+    @property
+    def memory(self) -> str:
+        """The last reply as the next prompt carries it (kept across a restart by the cerebellum)."""
+        return self._last
+
+    def restore(self, memory: str) -> None:
+        """Take up the memory of a run that is resumed: kept for the next call, whatever its mission text."""
+        self._last = memory
+        self._mission = _RESUMED
 
     @property
     def prompt_id(self) -> str:
@@ -195,8 +208,9 @@ class Executor:
         """`sonar_jpeg`: the sonar fan, sent as a second image after the camera's; `sonar_note` says
         what it is (shared/sonar_fan.py FanGeometry.describe and its age)."""
         if mission != self._mission:
+            if self._mission is not _RESUMED:
+                self._last = ""
             self._mission = mission
-            self._last = ""
         with_sonar = bool(sonar_jpeg and image_jpeg)
         user = self.user_prompt(
             mission,

@@ -108,3 +108,28 @@ def test_the_planner_prompt_quotes_the_mission_and_the_embedded_planner_reads_it
     # The embedded model server's planner reads the line back as the plain mission (and finds the letter).
     spec = parse_mission(unquoted(line[len("Mission:") :]))
     assert not isinstance(spec, str) and spec.steps[-1].target.letter == "R"
+
+
+def test_a_resumed_executor_keeps_its_memory_and_a_new_mission_still_forgets_it() -> None:
+    """The embedded brain keeps its map in its last reply: after a restart the cerebellum gives that
+    memory back (SavedRun.executor_memory), and the first prompt carries it (the kill_cerebellum fault)."""
+    from shared.vlm.client import VlmClient
+    from shared.vlm.config import VlmConfig
+    from tests.cerebellum.chat_server import ChatServer, decision_json
+
+    def user_text(body: dict) -> str:
+        content = body["messages"][-1]["content"]
+        return " ".join(p.get("text", "") for p in content) if isinstance(content, list) else str(content)
+
+    with ChatServer(lambda role, body: decision_json(reasoning="Map: A(1.00,2.00,pillar)")) as srv:
+        with VlmClient(VlmConfig(base_url=srv.base_url, retries=0), env={}) as client:
+            first = Executor(client, "sbm")
+            first.decide("Go there.", None, 0, [], [], "", b"")
+            memory = first.memory
+            assert memory == "forward low: Map: A(1.00,2.00,pillar)"
+            resumed = Executor(client, "sbm")  # a new process
+            resumed.restore(memory)
+            resumed.decide("Go there, as normalised by the new process.", None, 0, [], [], "", b"")
+            assert "Your last decision: forward low: Map: A(1.00,2.00,pillar)" in user_text(srv.requests[-1])
+            resumed.decide("Another mission.", None, 0, [], [], "", b"")
+            assert "Your last decision: (none yet)" in user_text(srv.requests[-1])
