@@ -405,8 +405,10 @@ def _declared_failure(statuses: list[MissionStatus]) -> MissionStatus | None:
 def _recovery(bus: Bus, o: MissionOptions, progress: Progress) -> Callable[[str, str], None]:
     """What the runner does when a service goes or comes back (liveliness, from the launcher).
 
-    A participant that died cannot release the sim clock it held: release it on its behalf. A
-    restarted cerebellum has lost its mission: give it the mission again (it plans anew).
+    A participant that died cannot release the sim clock it held: release it on its behalf, when it
+    goes and again when it is back (a hold placed in its name while it was down, the link
+    emulator's with a delivery, was for a message the new process never got). A restarted
+    cerebellum has lost its mission: give it the mission again (it plans anew).
     """
     hold = bus.publisher(keys.SIM_HOLD)
     mission = bus.publisher(keys.MISSION)
@@ -422,6 +424,8 @@ def _recovery(bus: Bus, o: MissionOptions, progress: Progress) -> Callable[[str,
             restarted.add(service)
         elif event == "up" and service in restarted:
             restarted.discard(service)
+            if service in THINKERS:
+                hold.put(ClockHold(participant=service, hold=False, reason=f"{service} is back"))
             if service == "cerebellum" and progress.started:
                 # The same mission (same id): a cerebellum that resumed it from its state file goes on.
                 mission.put(Mission(mission_id=MISSION_ID, text=o.text))
