@@ -651,27 +651,11 @@ class StepMachine:
         for compact in inputs.compact_plans:
             self._on_compact_plan(compact)
         now = self._poll_now = self._now()
-        not_deciding = self.phase in (
-            Phase.RESUMING,
-            Phase.PLAN_WAIT,
-            Phase.BRAIN_WAIT,
-            Phase.DONE,
-            Phase.IDLE,
-        )
-        if not_deciding and any(s.done for s in self._take_statuses()):
+        if self.phase in (Phase.RESUMING, Phase.PLAN_WAIT, Phase.BRAIN_WAIT, Phase.DONE, Phase.IDLE) and any(
+            s.done for s in self._take_statuses()
+        ):
             # The MPC holds the clock for us when a motion ends; we are not deciding now, so let it run.
             self._hold_clock(False, "not deciding")
-        elif (
-            not_deciding
-            and self.config.lockstep
-            and not self.holding_clock
-            and any(c.paused for c in self._clock_in)
-        ):
-            # The MPC's hold rides on its thruster answer, our release on its status: on a loaded bus
-            # the release can reach the simulator first and the hold then stands for ever (seen while
-            # a failed planner was being asked again). Time standing still while we hold nothing of
-            # our own is let go again; a release of a participant that holds nothing is a no-op.
-            self._hold_clock(False, "not deciding (time stands still)")
         if self.current is not None:
             if self.phase is Phase.RESUMING:
                 self._poll_resuming()

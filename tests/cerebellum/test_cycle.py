@@ -254,23 +254,6 @@ def test_a_failing_planner_is_asked_again_then_ends_the_mission_with_its_reason(
     )
 
 
-def test_a_hold_that_lands_after_our_release_is_let_go_while_not_deciding() -> None:
-    """Lockstep, waiting for a plan again: the MPC's hold-on-done reached the simulator after the release
-    the cerebellum sent on the motion's status, and time stood still for ever (`uvla faults`
-    model_garbage). A paused clock while the cerebellum holds nothing of its own gets a release."""
-    rig = Rig.make(plan_retry_s=50.0, plan_retry_max_s=50.0, plan_timeout_s=200.0)
-    started(rig)
-    rig.poll()
-    rig.poll()  # the hold motion's status (done) came and went: its release is sent
-    assert rig.m.phase is Phase.PLAN_WAIT and not rig.m.holding_clock
-    before = len(rig.holds)
-    assert rig.poll() is Phase.PLAN_WAIT and len(rig.holds) == before  # nothing new: nothing sent
-    rig.ack_late(SimClockMsg(stamp_ns=rig.clock.now_ns(), step=52, mode="lockstep", paused=True))
-    assert rig.poll() is Phase.PLAN_WAIT
-    assert [(h.participant, h.hold) for h in rig.holds[before:]] == [("cerebellum", False)]
-    assert rig.poll() is Phase.PLAN_WAIT and len(rig.holds) == before + 1  # only while time stands still
-
-
 def test_bad_and_missing_frames_wait_on_the_wall_clock_then_hold() -> None:
     rig = Rig.make(rules=Rules(mode="sbm"), frame_wait_s=1.0)
     rig.give(missions=MISSION)
