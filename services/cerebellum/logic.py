@@ -651,11 +651,13 @@ class StepMachine:
         for compact in inputs.compact_plans:
             self._on_compact_plan(compact)
         now = self._poll_now = self._now()
-        if self.phase in (Phase.RESUMING, Phase.PLAN_WAIT, Phase.BRAIN_WAIT, Phase.DONE, Phase.IDLE) and any(
-            s.done for s in self._take_statuses()
-        ):
-            # The MPC holds the clock for us when a motion ends; we are not deciding now, so let it run.
-            self._hold_clock(False, "not deciding")
+        if self.phase in (Phase.RESUMING, Phase.PLAN_WAIT, Phase.BRAIN_WAIT, Phase.DONE, Phase.IDLE):
+            done = [st for st in self._take_statuses() if st.done]
+            if done:
+                # The MPC holds the clock for us when a motion ends; we are not deciding now, so let it
+                # run. Stamped at least at the motion's end: a hold that reaches the simulator after
+                # this release (it rides on the MPC's thruster answer) is then known as answered.
+                self._hold_clock(False, "not deciding", stamp_ns=max(st.stamp_ns for st in done))
         if self.current is not None:
             if self.phase is Phase.RESUMING:
                 self._poll_resuming()
@@ -733,7 +735,7 @@ class StepMachine:
         self.cmd_id += 1
         return self.cmd_id
 
-    def _hold_clock(self, hold: bool, reason: str) -> None:
+    def _hold_clock(self, hold: bool, reason: str, stamp_ns: int | None = None) -> None:
         # A release is always sent: the clock may be held on our behalf by others (the simulator
         # starts held for us, the MPC holds when a motion ends), not only by our own hold.
         if not self.config.lockstep:
@@ -746,7 +748,8 @@ class StepMachine:
         if hold and self.holding_clock:
             return
         who = self.config.participant
-        msg = lockstep.hold(who, reason, self._now()) if hold else lockstep.release(who, reason, self._now())
+        now = self._now() if stamp_ns is None else max(self._now(), stamp_ns)
+        msg = lockstep.hold(who, reason, now) if hold else lockstep.release(who, reason, now)
         self._emit(Send("hold", msg))
         self.holding_clock = hold
 

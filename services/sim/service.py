@@ -188,6 +188,9 @@ class SimService:
         self.frame_seq = -1
         self.held: dict[str, tuple[str, int]] = {}  # participant -> (reason, since wall ns)
         self.pending_holds: dict[str, tuple[int, str]] = {}  # participant -> (hold at this step, reason)
+        # participant -> stamp of its newest release: a hold-on-done for a step at or before it is
+        # already answered (the thinker saw the motion end and let time run before the hold got here).
+        self.released_ns: dict[str, int] = {}
         self.paused_sent = False
         self.wait_since_ns = 0
         self.last_sent_ns = 0
@@ -248,7 +251,13 @@ class SimService:
             if cmd.state_seq == k:
                 if self.cmd_for_k is None:
                     self.cmd_for_k = f
-                    if cmd.hold_for:
+                    if cmd.hold_for and self.released_ns.get(cmd.hold_for, -1) >= cmd.stamp_ns:
+                        # The thinker's release for this very step came first (its own path, the
+                        # motion's status, overtook this answer): holding now would stop time for ever.
+                        log.debug(
+                            "hold-on-done already released", extra={"participant": cmd.hold_for, "step": k}
+                        )
+                    elif cmd.hold_for:
                         # Carried in the answer itself, so no other message can overtake it.
                         self.pending_holds[cmd.hold_for] = (k, f"{cmd.source}: motion done")
                 else:
@@ -314,6 +323,8 @@ class SimService:
                 log.info("clock released", extra={"participant": h.participant, "step": self.state.step})
             return
         self.pending_holds.pop(h.participant, None)
+        if not h.hold:
+            self.released_ns[h.participant] = max(self.released_ns.get(h.participant, -1), h.stamp_ns)
         if h.hold and h.at_step > self.state.step:
             # A hold for later (the link emulator's next delivery): time runs until that step.
             self.pending_holds[h.participant] = (h.at_step, h.reason)

@@ -439,3 +439,38 @@ def test_a_hold_carried_by_the_answer_stops_the_clock_at_that_step() -> None:
     bus.publish(keys.SIM_HOLD, ClockHold(participant="cerebellum", hold=False))
     sim.poll()
     assert sim.state.step == 4
+
+
+def test_a_hold_carried_by_an_answer_the_thinker_already_released_does_not_stop_the_clock() -> None:
+    """The cerebellum releases on the motion's status, stamped at the motion's end; that release can
+    reach the simulator before the MPC's answer carrying the hold (`uvla faults` model_garbage: time
+    then stood still for ever). A hold-on-done for a step the thinker has released is not taken."""
+    sim, bus, clock = make()
+    sim.poll()
+    for k in range(3):
+        bus.publish(keys.THRUSTERS_CMD, ThrusterCmd(forces_n=FWD, state_seq=k, source="test"))
+        sim.poll()
+    t3 = bus.sent_on(keys.NAV_STATE)[-1].stamp_ns  # state 3, the one the hold-on-done answers
+    assert bus.sent_on(keys.NAV_STATE)[-1].seq == 3
+    bus.publish(
+        keys.SIM_HOLD, ClockHold(stamp_ns=t3, participant="cerebellum", hold=False, reason="not deciding")
+    )
+    sim.poll()  # the release is taken first, while the simulator still waits for step 3's answer
+    assert sim.state.step == 3
+    bus.publish(
+        keys.THRUSTERS_CMD,
+        ThrusterCmd(stamp_ns=t3, forces_n=FWD, state_seq=3, source="test", hold_for="cerebellum"),
+    )
+    sim.poll()
+    assert sim.state.step == 4 and not bus.sent_on(keys.SIM_CLOCK)[-1].paused
+    # A later motion's hold (stamped after the release) still stops the clock.
+    for k in range(4, 6):
+        hold_for = "cerebellum" if k == 5 else ""
+        stamp = bus.sent_on(keys.NAV_STATE)[-1].stamp_ns
+        bus.publish(
+            keys.THRUSTERS_CMD,
+            ThrusterCmd(stamp_ns=stamp, forces_n=FWD, state_seq=k, source="test", hold_for=hold_for),
+        )
+        sim.poll()
+    sim.poll()
+    assert sim.state.step == 5 and bus.sent_on(keys.SIM_CLOCK)[-1].paused
