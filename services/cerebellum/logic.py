@@ -27,7 +27,7 @@ import math
 import typing
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -968,8 +968,14 @@ class StepMachine:
             yaw_rad=yaw_of(nav) if nav else 0.0,
             progress=self.current.progress_text(),
         )
+        return self._plan_request_sent("plan_request", req, reason, snapshot_bytes=len(snapshot))
+
+    def _plan_request_sent(
+        self, output: Output, req: PlanRequest | PlanRequestCompact, reason: str, **extra: Any
+    ) -> int:
+        """Hand a plan request (either form) to the link, noted and saved; returns its size in bytes."""
         self._hand_to_link()
-        self._emit(Send("plan_request", req))
+        self._emit(Send(output, req))
         if self.plan_attempts == 0:
             self._hold_clock(False, "plan requested")  # the link emulator holds it now
         self.pending_request = self.request_id
@@ -979,7 +985,7 @@ class StepMachine:
             label=reason,
             request_id=self.request_id,
             reason=reason,
-            snapshot_bytes=len(snapshot),
+            **extra,
         )
         self._save()
         return len(encode(req))
@@ -998,22 +1004,9 @@ class StepMachine:
             sub_tasks_done=max(0, min(run.sub_task_index, len(run.plan))),
             mission="" if self.shore_has_mission else text,
         )
-        self._hand_to_link()
-        self._emit(Send("plan_request_compact", req))
-        if self.plan_attempts == 0:
-            self._hold_clock(False, "plan requested")  # the link emulator holds it now
-        self.pending_request = self.request_id
-        self._note(
-            "plan requested",
-            count="plan_requests",
-            label=reason,
-            request_id=self.request_id,
-            reason=reason,
-            form="compact",
-            with_text=bool(req.mission),
+        return self._plan_request_sent(
+            "plan_request_compact", req, reason, form="compact", with_text=bool(req.mission)
         )
-        self._save()
-        return len(encode(req))
 
     def _on_compact_plan(self, c: PlanCompact) -> None:
         run = self.current

@@ -26,6 +26,7 @@ and the typed mission, so language understanding is not part of either ceiling.
 
 from __future__ import annotations
 
+import abc
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -264,7 +265,7 @@ class Navigator:
         )
 
 
-class _Oracle:
+class _Oracle(abc.ABC):
     """The executor interface (`decide`) on top of the true pose from the bus."""
 
     name = "oracle"
@@ -278,7 +279,7 @@ class _Oracle:
         self.nav = Navigator(scenario, self.grid, scenario.start.position_m[2])
         self.steps = 0
 
-    def reset(self) -> None:
+    def reset(self) -> None:  # noqa: B027 - a no-op of the Executor interface, not an abstract hook
         """The Executor interface: nothing of the model's to forget."""
 
     def decide(
@@ -312,8 +313,9 @@ class _Oracle:
             model=self.name,
         )
 
+    @abc.abstractmethod
     def policy(self, nav: NavState) -> ModelDecision:
-        raise NotImplementedError
+        """The decision for this state (each oracle its own)."""
 
     def _pose(self, nav: NavState) -> tuple[float, float, float]:
         x, y, _ = nav.position_ned_m
