@@ -367,7 +367,12 @@ class ZenohBus(Bus):
             except Exception:  # a handler bug must not kill the receive thread
                 log.exception("subscriber handler failed", extra={"key": key_expr})
 
-        self._entities.append(self.session.declare_subscriber(key_expr, cb))
+        # On the network thread (not one Python thread per subscriber, zenoh's default): samples reach
+        # the inboxes in arrival order across subscriptions, which lockstep relies on (a motion command
+        # sent before a clock release is in the MPC's inbox before the state that release lets out).
+        self._entities.append(
+            self.session.declare_subscriber(key_expr, zenoh.handlers.Callback(cb, indirect=False))
+        )
 
     def _declare_token(self, key: str) -> Any:
         tok = self.session.liveliness().declare_token(key)
