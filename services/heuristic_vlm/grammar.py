@@ -410,6 +410,7 @@ class Parser:
     def __init__(self, toks: list[Tok]) -> None:
         self.t = toks
         self.i = 0
+        self.notes: list[str] = []  # what was read but adds nothing to the typed mission
 
     # -- helpers
     def has(self, cat: str, k: int = 0) -> bool:
@@ -538,6 +539,8 @@ class Parser:
             return self._steps("go_to", self.need_np_list())
         if self.text() == "been" and (self.has("THROUGH", 1) or self.has("TO", 1)):
             self.i += 1  # 'after you have been through the tunnel'
+        if self.has("IF_ABSENT") or (self.has("TELL") and self._report_then_if_absent()):
+            return self.absent_clause()
         if self.has("WH") and self.val("WH") == "colour":  # 'what colour is the leftmost buoy?'
             self.i += 1
             self.skip("AUX")
@@ -694,6 +697,39 @@ class Parser:
         if n is None or not n.kind or n.pronoun or not (self.punct(",") or self.punct(":")):
             return None
         return [Event("frame", n)]
+
+    # What may follow a report verb asked for when the target is not there ('say so', 'tell me that').
+    _REPORT_OBJECT = ("so", "it", "that", "this", "me", "us", "back")
+
+    def _skip_report_object(self) -> None:
+        while not self.end() and self.text() in self._REPORT_OBJECT:
+            self.i += 1
+
+    def _report_then_if_absent(self) -> bool:
+        """'say so if there is none', 'let me know if you cannot find it'."""
+        j = 1
+        while self.text(j) in self._REPORT_OBJECT:
+            j += 1
+        return self.has("IF_ABSENT", j)
+
+    def absent_clause(self) -> list[Event]:
+        """'if there is none, say so', 'tell me if it is not there': the end the vehicle comes to
+        anyway when a search finds nothing ('target not found'), so no step; noted in the plan."""
+        said = self.t[self.i].said or self.t[self.i].text
+        if self.eat("TELL"):
+            self._skip_report_object()
+            said = self.t[self.i].said or self.t[self.i].text
+            self.need("IF_ABSENT")
+        else:
+            self.need("IF_ABSENT")
+            if self.punct(","):
+                self.i += 1
+            if self.eat("TELL"):
+                self._skip_report_object()
+        if not self._boundary():
+            raise self.fail()
+        self.notes.append(f"read '{said}': if the search finds nothing, the mission ends 'target not found'")
+        return []
 
     def letter_clause(self) -> list[Event] | None:
         """'the letter on the blue board, please': a read."""
@@ -1839,6 +1875,7 @@ def _parse_toks(toks: list[Tok], notes: list[str]) -> Parse:
             return Parse(None, f.reason, tuple(notes))
         at = " ".join(t.said or t.text for t in (toks[f.at : f.at + 4] or toks[-3:]))
         return Parse(None, f"I do not understand '{at}' here", tuple(notes))
+    notes = notes + p.notes
     try:
         spec = meaning(clauses)
     except Refuse as r:

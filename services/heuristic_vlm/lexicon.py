@@ -3962,6 +3962,44 @@ PUNCT = Entry(
     {".": (".",), ",": (",",), ";": (";",), ":": (":",), "!": ("!",), "?": ("?",)},
 )
 
+IF_ABSENT = Entry(
+    "IF_ABSENT",
+    "a condition on the target not being there ('if there is none', 'if you cannot find it'), with or "
+    "without the report asked for ('say so', 'let me know'): what the vehicle does anyway (a search that "
+    "finds nothing ends the mission as a failure 'target not found' with what was seen), so it adds no "
+    "step; the plan's reasoning says it was read",
+    {
+        "": (
+            "if there is none",
+            "if there are none",
+            "if there is not one",
+            "if there is no such thing",
+            "if there is no such object",
+            "if there is nothing there",
+            "if there is not any",
+            "if there are not any",
+            "if none is there",
+            "if none are there",
+            "if it is not there",
+            "if it is missing",
+            "if it does not exist",
+            "if it is absent",
+            "if you can not find it",
+            "if you cannot find it",
+            "if you do not find it",
+            "if you do not see it",
+            "if you can not find one",
+            "if you cannot find one",
+            "if you do not find one",
+            "if you do not see one",
+            "if you fail to find it",
+            "in case there is none",
+            "in case it is not there",
+            "in case you can not find it",
+        ),
+    },
+)
+
 ENTRIES: tuple[Entry, ...] = (
     KIND,
     COLOUR,
@@ -4036,6 +4074,7 @@ ENTRIES: tuple[Entry, ...] = (
     WHICHEVER,
     GOAL_PRED,
     TAIL_ALL,
+    IF_ABSENT,
     FILLER,
     PUNCT,
 )

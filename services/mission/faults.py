@@ -173,7 +173,11 @@ def _thrust_figures(name: str, records: list, report_dir: Path) -> tuple[float |
     log_path = report_dir / "services.log"
     text = log_path.read_text(errors="replace") if log_path.exists() else ""
     if name.startswith("realtime"):
-        ages = [float(a) for a in re.findall(r"thruster command stale; zeroing age_s=([0-9.]+)", text)]
+        # The first zeroing after the kill (one at the mission's start, when the clock is released
+        # before the first answer, is not the fault's).
+        killed = text.find(f"{FAULTS[name][1]} exited with code")
+        after = text[killed:] if killed >= 0 else ""
+        ages = [float(a) for a in re.findall(r"thruster command stale; zeroing age_s=([0-9.]+)", after)]
         return (1000 * ages[0] if ages else None), None
     # Lockstep: every NavState k+1 must follow a ThrusterCmd answering k.
     answered = {r.data["state_seq"] for r in records if r.registry_topic is keys.THRUSTERS_CMD}

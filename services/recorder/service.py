@@ -2,8 +2,9 @@
 
 Consumes every topic of `shared.keys` (raw, so one subscription per side catches them all);
 produces `<out_dir>/<name>.mcap` and `<name>.decisions.jsonl`. Messages are queued on the receive
-thread and written by `step()`; the MCAP is flushed every `flush_interval_s`, the JSONL on every
-line, so a crash loses at most the last flush interval.
+thread and written by `step()`; the MCAP is flushed every `flush_interval_s` and at the end of every
+batch that holds a decision or a motion's end (the records a mission is judged by), the JSONL on every
+line, so a crash loses at most the last flush interval of telemetry and no decided step.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from shared.bus import Bus
 from shared.clock import Clock, wall_ns
 from shared.config import ConfigError, ServiceConfig
 from shared.foxglove_view import FoxgloveViewConfig, LogClock, build_view
-from shared.messages import Decision, Episode
+from shared.messages import Decision, Episode, MotionStatus
 from shared.runtime import run_service
 from shared.wire import DecodeError, Message, decode, to_jsonable
 
@@ -84,6 +85,7 @@ class Recorder:
         ]
         self._nav_count = 0
         self._last_flush = time.monotonic()
+        self._flush_due = False  # a decision or a motion's end is written but not yet flushed
         self.episode: Episode | None = None
         self.log_clock = LogClock(config.foxglove.log_time)
         self.view = build_view(config.foxglove, bus.vehicle_id)
@@ -112,6 +114,9 @@ class Recorder:
         if isinstance(msg, Decision):
             self.jsonl.write(json.dumps(to_jsonable(msg)) + "\n")
             self.jsonl.flush()
+            self._flush_due = True
+        elif isinstance(msg, MotionStatus) and msg.done:
+            self._flush_due = True
         elif isinstance(msg, Episode):
             self.episode = msg
 
@@ -137,9 +142,10 @@ class Recorder:
                 n += 1
         QUEUE.set(sum(len(i) for i in self.inboxes))
         now = time.monotonic()
-        if now - self._last_flush >= self.config.flush_interval_s:
+        if self._flush_due or now - self._last_flush >= self.config.flush_interval_s:
             self.mcap.flush()
             self._last_flush = now
+            self._flush_due = False
         return n
 
     def run(self, stop: threading.Event) -> None:

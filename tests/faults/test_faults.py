@@ -38,3 +38,17 @@ def test_quick_faults(name: str, tmp_path: Path) -> None:
 @pytest.mark.parametrize("name", [n for n in FAULTS if n not in QUICK])
 def test_every_fault(name: str, tmp_path: Path) -> None:
     _check(name, tmp_path)
+
+
+def test_time_to_zero_thrust_is_the_first_zeroing_after_the_kill(tmp_path: Path) -> None:
+    # A zeroing at the mission's start (the clock released before the first answer) is not the fault's.
+    from services.mission.faults import _thrust_figures
+
+    (tmp_path / "services.log").write_text(
+        "         sim | WARNING thruster command stale; zeroing age_s=0.408 lag_steps=0 zeroings=1\n"
+        "    launcher | mpc exited with code -9; restarting in 0.5 s\n"
+        "         sim | WARNING thruster command stale; zeroing age_s=0.055 lag_steps=2 zeroings=2\n"
+    )
+    assert _thrust_figures("realtime_kill_mpc", [], tmp_path) == (55.0, None)
+    (tmp_path / "services.log").write_text("    launcher | mpc exited with code -9; restarting in 0.5 s\n")
+    assert _thrust_figures("realtime_kill_mpc", [], tmp_path) == (None, None)

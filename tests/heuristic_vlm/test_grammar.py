@@ -462,6 +462,32 @@ def test_chat_around_a_mission_is_set_aside_and_noted() -> None:
     )
 
 
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("Find the orange pillar and stop next to it; if there is none, say so.", "1 go_to pillar(orange)"),
+        ("Go to the red buoy, or tell me if it isn't there.", "1 go_to buoy(red)"),
+        ("Go to the green buoy and let me know if you can't find it.", "1 go_to buoy(green)"),
+        ("If there is no such thing, report it. Go to the blue pillar.", "1 go_to pillar(blue)"),
+    ],
+)
+def test_a_report_asked_for_an_absent_target_adds_no_step_and_is_noted(text: str, expected: str) -> None:
+    # The absent family's missions (services/mission/evaluation/generators.py) were refused on 'none'.
+    p = parse(text)
+    assert p.spec is not None and compact(p.spec) == expected, p.refusal
+    assert any("target not found" in n for n in p.notes)
+    # Only a condition on the target's absence: any other 'if' still refuses.
+    assert parse("Go to the red buoy if the water is clear.").spec is None
+
+
+def test_every_absent_family_mission_parses() -> None:
+    from services.mission.evaluation.generators import generate
+
+    texts = {generate("absent", seed).scenario.mission for seed in range(40)}
+    assert len(texts) >= 4
+    assert all(parse(t).spec is not None for t in texts), [t for t in texts if parse(t).spec is None]
+
+
 def test_words_normalise_numbers_contractions_and_hyphens() -> None:
     assert words("Don't touch the left-most post, keep 1,5m away!") == [
         "do",
