@@ -7,16 +7,17 @@ the brain sees it, at a range drawn in [0.3 m, min(0.8 x the kind's visibility r
 bearing in +-30 deg, with the tank's far wall 2-6 m behind the object. The brain's own pipeline
 then names it: the water class from the frame alone (`water.classify_frame`), the kind's detector
 run with every colour score (the detection nearest the true bearing), and that detection's colour
-against the water beside it (`vision.object_colour`: the colour over the local water, in HSV,
-regions per water class). An object the detector misses or whose colour it leaves unnamed counts
-as wrong.
+against the water beside it (`vision.object_colour`: the colour adapted to the local water, named
+by its nearest calibrated examples, see colour.py). An object the detector misses or whose colour
+it leaves unnamed counts as wrong.
 
 Figures: `colour_accuracy_<ntu>ntu` (share named right; targets >= 0.95 at 0.5 NTU, >= 0.85 at 5),
 `colour_accuracy_<ntu>ntu_<kind>`, and the confusion matrices in bench/colour/confusion.md.
 
-`python -m bench.bench_colour --calibrate` measures the colour regions and the water classes
+`python -m bench.bench_colour --calibrate` measures the colour examples and the water classes
 the brain uses (services/heuristic_vlm/calibration.json) on other draws (seed 1; the benchmark
-draws with seed 2), so the figures are measured on poses the calibration never saw.
+draws with seed 2; the colour method was chosen on seed 3), so the figures are measured on poses
+the calibration and the choice never saw.
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ LETTERS = "ABCDEFGHJKLMNPRSTUVWXYZ"
 CAMERA_X_M = 0.2
 DEPTH_M = 1.5
 CAL_SEED, BENCH_SEED = 1, 2
-CAL_POSES, BENCH_POSES = 8, 8  # per (class, kind, colour)
+CAL_POSES, BENCH_POSES = 24, 8  # per (class, kind, colour)
 WATER_FRAMES = 36  # generated layouts per water class for the water classifier (x2: open and near an object)
 
 
@@ -144,7 +145,7 @@ def _found(d: Draw, img: np.ndarray) -> vision.Detection | None:
     elif d.kind == "buoy":
         dets = [b for c in vision.COLOURS for b in vision.detect_blobs(img, colour=c)]
     else:
-        dets = vision.detect_boards(img)
+        dets = vision.detect_boards(img, colours=vision.COLOURS)
     near = [x for x in dets if abs(x.bearing_rad - d.bearing_rad) <= x.half_angle_rad + math.radians(4.0)]
     return min(near, key=lambda x: (abs(x.bearing_rad - d.bearing_rad), -x.contrast), default=None)
 
@@ -162,30 +163,18 @@ def read(d: Draw, img: np.ndarray, water_ntu: float) -> tuple[str, tuple[float, 
 
 
 def calibrate(path: Path = colour.CALIBRATION) -> None:
-    """Measure the colour regions (per water class, per kind and shared) and the water classifier's
-    reference frames; write them with the visibility ranges to calibration.json."""
+    """Measure the colour examples (per water class and kind) and the water classifier's reference
+    frames; write them with the visibility ranges to calibration.json."""
     t0 = time.perf_counter()
-    samples: dict[tuple[float, str, str], list[tuple[float, float, float]]] = defaultdict(list)
+    samples: list[tuple[float, str, str, np.ndarray]] = []
     for d in draws(CAL_SEED, water.WATER_CLASSES, CAL_POSES):
-        _, f = read(d, render(d), d.ntu)  # the true class: the regions are measured, not guessed
+        _, f = read(d, render(d), d.ntu)  # the true class: the examples are measured, not guessed
         if f is not None:
-            samples[(d.ntu, d.kind, d.colour)].append(f)
-    regions: dict[str, dict[str, dict[str, list[float]]]] = {}
-    for ntu in water.WATER_CLASSES:
-        by: dict[str, dict[str, list[float]]] = {}
-        for name in colour.NAMES:
-            shared = [f for k in KINDS for f in samples.get((ntu, k, name), [])]
-            if len(shared) >= 3:
-                by[name] = _region(shared)
-            for k in KINDS:
-                own = samples.get((ntu, k, name), [])
-                if len(own) >= 3:
-                    by[f"{k}:{name}"] = _region(own)
-        regions[f"{ntu:g}"] = by
+            samples.append((d.ntu, d.kind, d.colour, np.asarray(f)))
     data = {
         "about": "Measured by `python -m bench.bench_colour --calibrate` on rendered frames (services/camera/"
         "render.py), never read by the brain at run time except as this table.",
-        "colour": regions,
+        "colour": colour.calibration_entry(samples),
         "water": _water_reference(),
     }
     data["water"]["visibility"] = {
@@ -195,18 +184,8 @@ def calibrate(path: Path = colour.CALIBRATION) -> None:
     colour._table.cache_clear()
     water._table.cache_clear()
     print(
-        f"calibration written to {path} in {time.perf_counter() - t0:.0f} s "
-        f"({sum(len(v) for v in samples.values())} colour samples)"
+        f"calibration written to {path} in {time.perf_counter() - t0:.0f} s ({len(samples)} colour examples)"
     )
-
-
-def _region(fs: list[tuple[float, float, float]]) -> dict[str, list[float]]:
-    a = np.asarray(fs, np.float64)
-    return {
-        "centre": [round(float(v), 4) for v in a.mean(axis=0)],
-        "spread": [round(float(v), 4) for v in a.std(axis=0)],
-        "n": [len(fs)],
-    }
 
 
 def _water_reference() -> dict[str, object]:

@@ -2,16 +2,25 @@
 
 An object seen through water is its own colour veiled by the water's (the path radiance adds the
 water's colour, and red fades first with range), and the enhancer's colour balance moves every
-hue with the frame's content. So a colour is never read from a pixel alone: the object's mean
-colour `o` is divided by the mean colour `w` of the water right beside it (a von Kries adaptation
-to the local water, which cancels the enhancer's per-channel gains and most of the cast), and the
-corrected colour is placed in the HSV chroma plane (saturation x cos/sin hue) with its lightness
-over the water. Each named colour has a region there per water class (`water.WATER_CLASSES`): a
-centre and a spread per axis, measured on rendered frames (`python -m bench.bench_colour
---calibrate` writes `calibration.json`; the benchmark then measures on other poses). A colour is
-named when the corrected colour lies inside one region (Mahalanobis distance <= `MAX_DISTANCE`)
-and clearly nearer to it than to the next; otherwise it is left unnamed ("") and the policy waits
-for a better look.
+hue with the frame's content. So a colour is never read from a pixel alone. Five features
+describe it (`features`): the object's mean colour `o` adapted to the mean colour `w` of the water
+right beside it (`o / (w + ADAPT_FLOOR)`, a von Kries adaptation that cancels the enhancer's
+per-channel gains and most of the cast; the floor keeps a channel the water has almost none of,
+the red of clear water, from being blown up), placed in the HSV chroma plane (saturation x cos/sin
+hue); the object's own chroma in the enhanced frame; and its lightness over the water.
+
+A colour is named by its nearest calibrated examples (distance-weighted k nearest neighbours, on
+features scaled per axis): rendered frames of every colour on every kind at every water class,
+measured by `python -m bench.bench_colour --calibrate` into `calibration.json` (the benchmark then
+measures on other poses). The examples come from the water class nearest the one the frame was
+classed as and its neighbours (a frame's class is often one off), and from the object's own kind
+(a lamp-lit sphere and a flat panel differ). The colour is left unnamed ("") when the object is
+unlike every example (nearest farther than `MAX_DISTANCE`) or the vote is split (`MIN_SHARE`);
+the policy then waits for a better look.
+
+Measured on validation draws (seed 3, not the benchmark's) against the regions of one Gaussian
+per colour that this replaced: 0.88 / 0.81 / 0.89 of the objects named right at 0.5 / 5 / 10 NTU
+against 0.85 / 0.69 / 0.81 (misses of the detectors included).
 
 No I/O at import: the table is read on first use.
 """
@@ -26,11 +35,15 @@ from pathlib import Path
 
 import numpy as np
 
+from services.heuristic_vlm.water import WATER_CLASSES
+
 # The library's named colours a camera can tell apart (black objects do not occur in it).
 NAMES = ("red", "orange", "yellow", "green", "blue", "white")
 CALIBRATION = Path(__file__).resolve().parent / "calibration.json"
-MAX_DISTANCE = 3.5  # standard deviations from a colour's centre: beyond, the colour is not named
-MIN_MARGIN = 0.6  # the next colour must be this many standard deviations farther
+ADAPT_FLOOR = 60.0  # 8-bit units added to the water's colour before dividing by it
+K_NEAREST = 5
+MAX_DISTANCE = 4.0  # scaled units to the nearest example: beyond, the colour is not named
+MIN_SHARE = 0.5  # the winning colour's share of the neighbours' weight
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,14 +55,11 @@ class Reading:
     second: str = ""
 
 
-def features(o_bgr: np.ndarray, w_bgr: np.ndarray) -> np.ndarray:
-    """(s cos h, s sin h, lightness over the water) of the object's colour adapted to its water."""
-    o = np.asarray(o_bgr, np.float64)
-    w = np.maximum(np.asarray(w_bgr, np.float64), 4.0)
-    v = o / w
+def _chroma(v: np.ndarray) -> tuple[float, float]:
+    """(s cos h, s sin h) of a BGR triple (any scale)."""
     top = float(v.max())
     if top <= 1e-9:
-        return np.zeros(3)
+        return 0.0, 0.0
     b, g, r = v / top
     mx, mn = max(r, g, b), min(r, g, b)
     s = 0.0 if mx <= 1e-9 else (mx - mn) / mx
@@ -61,58 +71,105 @@ def features(o_bgr: np.ndarray, w_bgr: np.ndarray) -> np.ndarray:
         h = 60.0 * ((b - r) / (mx - mn) + 2.0)
     else:
         h = 60.0 * ((r - g) / (mx - mn) + 4.0)
+    return s * math.cos(math.radians(h)), s * math.sin(math.radians(h))
+
+
+def features(o_bgr: np.ndarray, w_bgr: np.ndarray) -> np.ndarray:
+    """(adapted chroma x, y; own chroma x, y; log lightness over the water) of an object of mean
+    colour `o_bgr` beside water of mean colour `w_bgr`."""
+    o = np.asarray(o_bgr, np.float64)
+    w = np.maximum(np.asarray(w_bgr, np.float64), 0.0)
+    ax, ay = _chroma(o / (w + ADAPT_FLOOR))
+    ox, oy = _chroma(o)
     lum_o = float(o @ (0.114, 0.587, 0.299))
-    lum_w = float(np.asarray(w_bgr, np.float64) @ (0.114, 0.587, 0.299))
-    light = math.log((lum_o + 4.0) / (lum_w + 4.0))
-    return np.array([s * math.cos(math.radians(h)), s * math.sin(math.radians(h)), light])
+    lum_w = float(w @ (0.114, 0.587, 0.299))
+    return np.array([ax, ay, ox, oy, math.log((lum_o + 4.0) / (lum_w + 4.0))])
 
 
 @dataclasses.dataclass(frozen=True)
-class Region:
-    centre: np.ndarray
-    spread: np.ndarray  # standard deviation per axis (floored)
+class Examples:
+    """Calibrated examples of one water class: features (scaled), colour index and kind of each."""
+
+    x: np.ndarray  # (n, 5), already divided by the table's scale
+    colour: np.ndarray  # (n,) index into NAMES
+    kind: np.ndarray  # (n,) str
+
+
+@dataclasses.dataclass(frozen=True)
+class Table:
+    scale: np.ndarray  # per-feature standard deviation over all examples
+    classes: dict[float, Examples]
 
 
 @functools.lru_cache(maxsize=4)
-def _table(path: Path = CALIBRATION) -> dict[float, dict[str, Region]]:
-    """{water class NTU: {colour: Region}}; empty when not calibrated yet."""
+def _table(path: Path = CALIBRATION) -> Table | None:
+    """The calibrated examples; None when not calibrated yet (or calibrated with other features)."""
     if not path.exists():
-        return {}
-    data = json.loads(path.read_text())
-    out: dict[float, dict[str, Region]] = {}
-    for cls, regions in data.get("colour", {}).items():
-        out[float(cls)] = {
-            name: Region(
-                np.asarray(r["centre"], np.float64), np.maximum(np.asarray(r["spread"], np.float64), 0.04)
-            )
-            for name, r in regions.items()
-        }
-    return out
+        return None
+    data = json.loads(path.read_text()).get("colour", {})
+    if "examples" not in data:
+        return None
+    scale = np.maximum(np.asarray(data["scale"], np.float64), 1e-6)
+    classes = {}
+    for cls, rows in data["examples"].items():
+        a = np.asarray([r[0] for r in rows], np.float64).reshape(-1, len(scale))
+        classes[float(cls)] = Examples(
+            a / scale,
+            np.asarray([NAMES.index(r[1]) for r in rows], np.int64),
+            np.asarray([r[2] for r in rows], dtype=object),
+        )
+    return Table(scale, classes)
+
+
+def _near_classes(water_ntu: float) -> list[float]:
+    """The water class nearest `water_ntu` (in log turbidity) and its neighbours."""
+    i = min(
+        range(len(WATER_CLASSES)), key=lambda j: abs(math.log((WATER_CLASSES[j] + 0.5) / (water_ntu + 0.5)))
+    )
+    return list(WATER_CLASSES[max(0, i - 1) : i + 2])
 
 
 def classify(o_bgr: np.ndarray, w_bgr: np.ndarray, water_ntu: float, kind: str = "") -> Reading:
     """The named colour of an object of mean colour `o_bgr` beside water of `w_bgr`, in water of the
-    class nearest `water_ntu`. `kind` (pillar, buoy, board) picks a kind's own regions when the
-    table has them (a lamp-lit sphere and a flat panel differ), else the class's shared ones."""
+    class nearest `water_ntu`. `kind` (pillar, buoy, board) narrows the examples to that kind's when
+    the table has them."""
     table = _table()
-    if not table:
+    if table is None:
         return _fallback(o_bgr, w_bgr)
-    cls = min(table, key=lambda c: abs(math.log((c + 0.5) / (water_ntu + 0.5))))
-    regions = table[cls]
-    own = {n.split(":", 1)[1]: r for n, r in regions.items() if n.startswith(f"{kind}:")}
-    pool = own or {n: r for n, r in regions.items() if ":" not in n}
-    f = features(o_bgr, w_bgr)
-    scored = sorted((float(np.sqrt(np.sum(((f - r.centre) / r.spread) ** 2))), n) for n, r in pool.items())
-    if not scored:
+    pools = [table.classes[c] for c in _near_classes(water_ntu) if c in table.classes]
+    if not pools:
         return Reading("", 0.0)
-    (d1, n1), (d2, n2) = scored[0], scored[1] if len(scored) > 1 else (math.inf, "")
-    conf = max(0.0, min(1.0, (d2 - d1) / 2.0)) * max(0.0, 1.0 - d1 / (2.0 * MAX_DISTANCE))
-    if d1 > MAX_DISTANCE or d2 - d1 < MIN_MARGIN:
-        return Reading("", round(conf, 2), n1)
-    return Reading(n1, round(max(conf, 0.05), 2), n2)
+    x = np.concatenate([p.x for p in pools])
+    col = np.concatenate([p.colour for p in pools])
+    kinds = np.concatenate([p.kind for p in pools])
+    own = kinds == kind
+    if own.any():
+        x, col = x[own], col[own]
+    f = features(o_bgr, w_bgr) / table.scale
+    d = np.sqrt(np.sum((x - f) ** 2, axis=1))
+    idx = np.argsort(d)[:K_NEAREST]
+    votes = np.zeros(len(NAMES))
+    for i in idx:
+        votes[col[i]] += 1.0 / (d[i] ** 2 + 1e-3)
+    order = np.argsort(-votes)
+    share = float(votes[order[0]] / votes.sum())
+    first, second = NAMES[order[0]], NAMES[order[1]] if votes[order[1]] > 0 else ""
+    conf = round(share * max(0.0, 1.0 - float(d[idx[0]]) / (2.0 * MAX_DISTANCE)), 2)
+    if float(d[idx[0]]) > MAX_DISTANCE or share < MIN_SHARE:
+        return Reading("", conf, first)
+    return Reading(first, max(conf, 0.05), second)
 
 
-# Hue ranges (deg, corrected space) used until the table is calibrated: the colour wheel's sectors.
+def calibration_entry(samples: list[tuple[float, str, str, np.ndarray]]) -> dict[str, object]:
+    """The "colour" part of calibration.json from (water class, kind, colour, features) examples."""
+    a = np.asarray([s[3] for s in samples], np.float64)
+    examples: dict[str, list[object]] = {}
+    for ntu, kind, name, f in samples:
+        examples.setdefault(f"{ntu:g}", []).append([[round(float(v), 4) for v in f], name, kind])
+    return {"scale": [round(float(v), 4) for v in a.std(axis=0)], "examples": examples}
+
+
+# Hue ranges (deg, adapted chroma) used until the table is calibrated: the colour wheel's sectors.
 _SECTORS = (
     ("red", 345, 12),
     ("orange", 12, 40),
@@ -127,7 +184,7 @@ def _fallback(o_bgr: np.ndarray, w_bgr: np.ndarray) -> Reading:
     f = features(o_bgr, w_bgr)
     s = math.hypot(f[0], f[1])
     if s < 0.25:
-        return Reading("white" if f[2] > 0.15 else "", 0.3)
+        return Reading("white" if f[4] > 0.15 else "", 0.3)
     h = math.degrees(math.atan2(f[1], f[0])) % 360.0
     for name, a, b in _SECTORS:
         if a <= h < b:

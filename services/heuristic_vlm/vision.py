@@ -76,6 +76,10 @@ EDGE_FRACTION = (
     0.35  # edges where the band falls to this share of its contrast (lower: ranges err short, the safe side)
 )
 PEAKED_EDGE_FRACTION = 0.12
+# A white body's score (its darkest channel) falls off towards its shaded rims sooner than a hue's
+# does: its edges are taken lower on the band, else it reads narrower and farther than it is
+# (measured: 25-35 % too far at 0.5-2 m, bench/bench_colour.py's low-light ranges).
+WHITE_EDGE_FRACTION = 0.15
 
 
 def decode_image(data: bytes) -> np.ndarray | None:
@@ -105,10 +109,14 @@ def colour_score(bgr: np.ndarray, colour: str) -> np.ndarray:
         return b - np.maximum(r, g)
     if colour == "green":
         return g - np.maximum(r, b)
+    if colour == "white":
+        # Bright in every channel: water is dark in red (and murk in blue), a hue in at least one.
+        lo = np.minimum(np.minimum(r, g), b)
+        return lo - 0.25 * (np.maximum(np.maximum(r, g), b) - lo)
     raise ValueError(f"no colour score for {colour!r}")
 
 
-COLOURS = ("yellow", "red", "orange", "blue", "green")
+COLOURS = ("yellow", "red", "orange", "blue", "green", "white")
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -254,7 +262,8 @@ def _detect_colour(bgr: np.ndarray, cam: CameraModel, colour: str) -> Scene:
             # An enhancer's colour cast makes soft humps in the other hues over water that is still
             # not that colour; an object of the colour scores positive in absolute terms.
             continue
-        left, right, lo, hi = _edges(rel, a, b, w, EDGE_FRACTION * contrast)
+        edge_fraction = WHITE_EDGE_FRACTION if colour == "white" else EDGE_FRACTION
+        left, right, lo, hi = _edges(rel, a, b, w, edge_fraction * contrast)
         l2, r2, lo2, hi2 = _edges(rel, a, b, w, PEAKED_EDGE_FRACTION * contrast)
         if (r2 - l2) > 1.4 * (right - left):
             # A peaked band (the lamp's hot spot on a near pillar in murky water): its flanks are
@@ -344,7 +353,8 @@ def detect_blobs(
     # Orange (240, 110, 20) is greener than it is blue, a white or grey panel is not; red is redder than green.
     hue = f[..., 1] - f[..., 0] if colour == "orange" else f[..., 2] - f[..., 1]
     warm = hue - cv2.blur(hue, (k, k), borderType=cv2.BORDER_REFLECT)
-    mask = (rel > max(0.4 * peak, 0.5 * BLOB_MIN_CONTRAST, 3.0 * noise)).astype(np.uint8)
+    cut = 0.1 if colour == "white" else 0.4  # a white sphere's rim is shaded sooner (see WHITE_EDGE_FRACTION)
+    mask = (rel > max(cut * peak, 0.5 * BLOB_MIN_CONTRAST, 3.0 * noise)).astype(np.uint8)
     n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     f_px = (w / 2.0) / math.tan(math.radians(cam.hfov_deg) / 2.0)
     out: list[Detection] = []
@@ -494,10 +504,14 @@ def read_letter(board_gray: np.ndarray) -> tuple[str, float]:
 
 
 def detect_boards(
-    bgr: np.ndarray, cam: CameraModel = DEFAULT_CAMERA, board_width_m: float = 0.8
+    bgr: np.ndarray,
+    cam: CameraModel = DEFAULT_CAMERA,
+    board_width_m: float = 0.8,
+    colours: tuple[str, ...] = (),
 ) -> list[Detection]:
-    """Bright square panels (boards) and the letter each shows, when it can be read. Range from the
-    apparent width of a board of known size seen face on."""
+    """Bright square panels (boards) and the letter each shows, when it can be read; with `colours`,
+    also panels of those colours that are no brighter than the water (a red or blue board). Range
+    from the apparent width of a board of known size seen face on."""
     h0, w0 = bgr.shape[:2]
     full_gray = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY).astype(np.float32)
     scale = 1.0
@@ -513,13 +527,25 @@ def detect_boards(
     mask: np.ndarray = (rel > thr).astype(np.uint8)
     # The letter is dark: close it into the panel.
     mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
-    n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     f_px = (w / 2.0) / math.tan(math.radians(cam.hfov_deg) / 2.0)
     out: list[Detection] = []
+    # (box, colour it was found by, local contrast): bright panels first, then panels of a colour.
+    comps: list[tuple[tuple[int, int, int, int], str, np.ndarray]] = []
+    n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     for i in range(1, n):
         x, y, bw, bh, area = (int(v) for v in stats[i])
-        if bw < 5 or bh < 5 or area < 0.6 * bw * bh or not 0.5 <= bw / bh <= 1.8:
-            continue
+        if bw >= 5 and bh >= 5 and area >= 0.6 * bw * bh and 0.5 <= bw / bh <= 1.8:
+            comps.append(((x, y, bw, bh), "white", rel))
+    for c in dict.fromkeys(colours):
+        score = cv2.GaussianBlur(colour_score(bgr, c), (3, 3), 0)
+        crel = score - cv2.blur(score, (k, k), borderType=cv2.BORDER_REFLECT)
+        # Pixel-to-pixel noise, as for the bright panels (a near panel fills the window: its |crel| is no noise).
+        cnoise = float(np.median(np.abs(np.diff(score, axis=1)))) * 1.5 + 1e-3
+        hue = ((crel > max(BOARD_MIN_CONTRAST, 4.0 * cnoise)) & (score > MIN_HUE_SCORE)).astype(np.uint8)
+        for box in _panels(cv2.morphologyEx(hue, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))):
+            if not any(_iou(box, b) > 0.5 for b, _, _ in comps):
+                comps.append((box, c, crel))
+    for (x, y, bw, bh), found_colour, rel_c in comps:
         crop = full_gray[int(y / scale) : int((y + bh) / scale), int(x / scale) : int((x + bw) / scale)]
         letter, _ = read_letter(crop.astype(np.uint8)) if bw >= 8 else ("", 0.0)
         th_l = math.atan((x - w / 2.0) / f_px)
@@ -541,11 +567,11 @@ def detect_boards(
                 half_angle_rad=half_angle,
                 range_m=rng,
                 surface_m=rng,
-                contrast=float(rel[y : y + bh, x : x + bw].max()),
+                contrast=float(rel_c[y : y + bh, x : x + bw].max()),
                 clipped=clipped,
                 occluded=False,
                 letter=letter,
-                colour="white",
+                colour=found_colour,
             )
         )
     # A bright patch inside a board's span (its letter's counter, a reflection) is not another board.
@@ -558,6 +584,33 @@ def detect_boards(
         )
     ]
     out.sort(key=lambda d: d.x0_px)
+    return out
+
+
+def _iou(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> float:
+    ix = max(0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
+    iy = max(0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    return inter / max(1, a[2] * a[3] + b[2] * b[3] - inter)
+
+
+def _panels(mask: np.ndarray) -> list[tuple[int, int, int, int]]:
+    """Boxes of the mask's regions shaped like a panel seen in perspective: a convex quadrilateral
+    (its outline simplifies to 4-6 corners, the image edge cutting one adds some; a round buoy keeps
+    more) that fills its convex hull."""
+    out = []
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    for cnt in contours:
+        x, y, bw, bh = cv2.boundingRect(cnt)
+        if bw < 5 or bh < 5 or not 0.4 <= bw / bh <= 2.2:
+            continue
+        area = cv2.contourArea(cnt)
+        hull = cv2.contourArea(cv2.convexHull(cnt))
+        if hull <= 0 or area < 0.9 * hull:
+            continue
+        corners = cv2.approxPolyDP(cnt, 0.04 * cv2.arcLength(cnt, True), True)
+        if 4 <= len(corners) <= 6:
+            out.append((x, y, bw, bh))
     return out
 
 

@@ -117,3 +117,57 @@ def test_coloured_pillars_by_the_missions_colours() -> None:
         assert not [d for d in dets if d.colour == "red" and d.range_m < 3.0]  # the red one is hidden, far
     # A yellow-only search does not report the blue pillar as yellow.
     assert all(d.colour == "yellow" for d in detect(img).detections)
+
+
+def _draw(kind: str, colour: str, range_m: float, bearing_deg: float, ntu: float = 0.5) -> object:
+    from bench.bench_colour import Draw
+
+    return Draw(kind, colour, ntu, range_m, math.radians(bearing_deg), 3.0, seed=7)
+
+
+@pytest.mark.parametrize(
+    ("kind", "colour", "range_m", "bearing_deg"),
+    [
+        ("pillar", "white", 1.5, 10.0),  # no hue to score: found by its brightness in every channel
+        ("buoy", "white", 1.2, -8.0),
+        ("board", "red", 1.8, 5.0),  # darker than the water in grey: found by its hue
+        ("board", "blue", 2.0, -10.0),
+        ("pillar", "orange", 2.5, 0.0),
+        ("buoy", "green", 1.5, 12.0),
+    ],
+)
+def test_every_colour_on_every_kind_is_found_and_named(
+    kind: str, colour: str, range_m: float, bearing_deg: float
+) -> None:
+    # The colour benchmark's own renderer and reader (bench/bench_colour.py), one pose each.
+    from bench.bench_colour import read, render
+    from services.heuristic_vlm import water
+
+    d = _draw(kind, colour, range_m, bearing_deg)
+    img = render(d)  # type: ignore[arg-type]
+    got, features = read(d, img, water.classify_frame(img))  # type: ignore[arg-type]
+    assert features is not None, "missed"
+    assert got == colour
+
+
+def test_a_white_pillars_range_is_read_to_its_rims() -> None:
+    # A white body's darkest channel falls off at its shaded rims: read at a hue's edge fraction it
+    # came out 25-35 % too far.
+    from bench.bench_colour import CAMERA_X_M, render
+    from services.heuristic_vlm.vision import detect as find
+
+    d = _draw("pillar", "white", 1.2, 0.0)
+    dets = [x for x in find(render(d), colours=("white",)).detections if x.kind == "pillar"]  # type: ignore[arg-type]
+    assert dets, "missed"
+    best = min(dets, key=lambda x: abs(x.bearing_rad))
+    # _object puts the pillar's near surface at range_m from the camera (radius 0.2-0.3 m).
+    assert 1.2 + 0.15 < best.range_m < 1.2 + 0.4, best.range_m
+    assert CAMERA_X_M == 0.2
+
+
+def test_colour_is_unnamed_when_unlike_every_example() -> None:
+    from services.heuristic_vlm import colour
+
+    # Calibrated: a black object beside water as bright as a white panel is like no example.
+    r = colour.classify(np.array([1.0, 1.0, 1.0]), np.array([250.0, 250.0, 250.0]), 0.5, "pillar")
+    assert r.name == "" and r.confidence < 0.5
