@@ -14,6 +14,7 @@ from __future__ import annotations
 import importlib.util
 import subprocess
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
@@ -140,9 +141,12 @@ def test_on_shore_a_vehicles_link_reads_its_own_vehicles_plans_only(fleet: Fleet
         wild: list[str] = []
         lock = threading.Lock()
 
+        got_wild = threading.Event()
+
         def on_any(sample: zenoh.Sample) -> None:
             with lock:
                 wild.append(str(sample.key_expr))
+            got_wild.set()
 
         link0.session.declare_subscriber("uvla/shore/*/downlink/**", on_any)  # a wildcard over the fleet
         until_received(
@@ -150,6 +154,12 @@ def test_on_shore_a_vehicles_link_reads_its_own_vehicles_plans_only(fleet: Fleet
             lambda: gw0.publish(keys.SHORE_PLAN, Plan(request_id=0, mission="m")),
             lambda p: p.request_id == 0,
         )
+        # The wildcard is declared apart from `mine` (and its callback runs on its own thread): it may
+        # join later. Publish until it has seen its own vehicle's plan too, so an empty set is a failure.
+        deadline = time.monotonic() + 30.0
+        while not got_wild.wait(0.2):
+            assert time.monotonic() < deadline, "the fleet wildcard never received auv0's own plan"
+            gw0.publish(keys.SHORE_PLAN, Plan(request_id=0, mission="m"))
         until_received(
             seen,
             lambda: gw1.publish(keys.SHORE_PLAN, Plan(request_id=0, mission="m")),
