@@ -11,7 +11,7 @@ SYSTEM_DEPS ?= prometheus:prometheus promtool:prometheus docker-compose:docker-c
 	systemd-analyze:systemd ffmpeg:ffmpeg setpriv:util-linux ip:iproute2
 APT_GET ?= apt-get
 
-.PHONY: setup system-deps test test-all test-slow test-faults test-fuzz lint demo bench bench-success clean
+.PHONY: setup system-deps test test-loaded test-all test-slow test-faults test-fuzz lint demo bench bench-success clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -56,6 +56,10 @@ system-deps:
 # 15 tests are listed at the end so that drift shows.
 test: system-deps $(STAMP)
 	$(PY) -m pytest -q -m "not slow" --durations=15 $(PYTEST_ARGS)
+
+# `make test` three times in a row with 4 CPU-bound processes beside it (RUNS=, BUSY= to change).
+test-loaded: system-deps $(STAMP)
+	MAKE="$(MAKE)" bash tools/loaded_test.sh
 
 # Longer suites (fault injection, long fuzzing, full benchmark parity) on top of `make test`.
 test-slow: system-deps $(STAMP)
