@@ -21,7 +21,7 @@ Three stages, each small and free of I/O:
 
        [quantifier | whichever] [determiner] [group] (ordinal | rank | colour | side)* [kind | one | thing]
            (colour | letter phrase | side phrase | rank phrase | "from the left" | "in the middle"
-            | "of the (three) buoys" | relative clause | "in front of you")*
+            | "of the (three) buoys" | relative clause | "in front of you" | "among the others")*
 
    and noun phrases coordinate ("the red, the yellow and the green buoy") or narrow each other
    ("the buoy - the green one"). Text that fits no rule is refused naming the words where it stopped
@@ -1325,6 +1325,15 @@ class Parser:
                 self.i += 1
             elif self.has("TO") and self.has("SELF", 1):  # "in front of you"
                 self.i += 2
+            elif (self.has("AMONG") or self.has("FROM")) and self.has("OTHER", 1):
+                # 'the orange pillar among the others', '... from the rest (of the buoys)': the group
+                # it is picked from adds nothing its own words do not say.
+                self.i += 2
+                if self.has("OF"):  # 'the rest of the pillars'
+                    self.i += 1
+                    self.skip("DET")
+                if self.has("KIND") and self.val("KIND")[0] in ("", n.kind):
+                    self.i += 1
             elif self.text() in ("in", "on", "of") and self.has("SELF", 1):
                 self.i += 2
             else:

@@ -847,6 +847,9 @@ def _search(view: PromptView, marks: Sequence[Landmark]) -> Choice:
 BOARD_STOP_RANGE_M = 0.6  # camera to a board's face: in front of it (the hull is then ~0.8 m away)
 BOARD_SURVEY_RANGE_M = 2.6  # camera to the middle of a row of boards: all letters readable
 BOARD_READ_RANGE_M = 1.1  # close enough to report its letter (the answer counts within 1.5 m of the hull)
+# The farthest a letter is reported from (camera to board): 1.5 m from the vehicle's centre less the
+# camera's 0.2 m ahead and 0.1 m for the range's error (reported from 1.4 m, answers came out 1.51-1.66 m away).
+BOARD_REPORT_RANGE_M = 1.2
 _BOARD_RADIUS_EQ_M = 0.25  # navigate() measures surfaces with the pillar radius; boards are flat faces
 
 
@@ -923,12 +926,12 @@ def _decide_board(
     if not want:
         # Identify: the board in front (the nearest one), read from close enough to report.
         near = min(boards, key=lambda d: d.range_m, default=None)
-        if near is not None and near.letter and near.range_m <= BOARD_READ_RANGE_M + 0.3:
+        if near is not None and near.letter and near.range_m <= BOARD_REPORT_RANGE_M:
             c = Choice(
                 decision="hold", velocity="low", why=f"I can read the board: the letter is {near.letter}"
             )
             return reply(c, True, near.letter)
-        read = [m for m in known.values() if m.dist() - cam.camera_ahead_m <= BOARD_READ_RANGE_M + 0.3]
+        read = [m for m in known.values() if m.dist() - cam.camera_ahead_m <= BOARD_REPORT_RANGE_M]
         if read:
             # Read a little farther away, and now close enough to report (the letter may blur up close).
             m = min(read, key=Landmark.dist)

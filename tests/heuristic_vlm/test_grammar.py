@@ -480,12 +480,27 @@ def test_a_report_asked_for_an_absent_target_adds_no_step_and_is_noted(text: str
     assert parse("Go to the red buoy if the water is clear.").spec is None
 
 
-def test_every_absent_family_mission_parses() -> None:
-    from services.mission.evaluation.generators import generate
+def test_every_generated_mission_parses() -> None:
+    # The benchmark's families (services/mission/evaluation/generators.py): 'if there is none, say so'
+    # (absent) and '... among the others' (mixed_colours) were refused, so those episodes never started.
+    from services.mission.evaluation.generators import FAMILIES, generate
 
-    texts = {generate("absent", seed).scenario.mission for seed in range(40)}
-    assert len(texts) >= 4
+    texts = {generate(fam, seed).scenario.mission for fam in FAMILIES for seed in range(40)}
+    assert len(texts) >= 30
     assert all(parse(t).spec is not None for t in texts), [t for t in texts if parse(t).spec is None]
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("Find the orange pillar among the others and stop next to it.", "1 go_to pillar(orange)"),
+        ("Go to the red buoy among the other buoys.", "1 go_to buoy(red)"),
+        ("Go to the green pillar from the rest of the pillars.", "1 go_to pillar(green)"),
+    ],
+)
+def test_the_group_a_target_is_picked_from_adds_nothing(text: str, expected: str) -> None:
+    p = parse(text)
+    assert p.spec is not None and compact(p.spec) == expected, p.refusal
 
 
 def test_words_normalise_numbers_contractions_and_hyphens() -> None:
