@@ -157,7 +157,7 @@ def test_a_mission_with_the_sonar_through_zenoh(tmp_path: Path) -> None:
     frames = {t["child_frame_id"] for x in records if x.topic == "/tf" for t in x.data["transforms"]}
     assert "auv0/sonar" in frames
     assert "the sonar fan the executor was shown" in (tmp_path / "report.html").read_text()
+    # Which form went up depends on when the first pings met a telemetry period while the link was
+    # still wide (the 'or' above); where summaries went up on their own, the recording keeps bytes' length.
     summary = [x.data for x in records if x.topic == "/uvla/auv0/uplink/sonar_summary"]
-    assert summary and all(
-        s["nearest_dm"] == {"bytes": 8} for s in summary
-    )  # the recording keeps bytes' length
+    assert all(s["nearest_dm"] == {"bytes": 8} for s in summary), summary
