@@ -366,9 +366,15 @@ def test_a_mission_crosses_the_pair_and_a_cut_cable_is_a_link_outage(split: Spli
     recorded_statuses = [
         (r.data["mission_id"], r.data["status"]) for r in records if r.topic.endswith("/mission/status")
     ]
-    assert recorded == decisions and len(recorded) == int(published), (recorded, decisions, published)
+    # The cerebellum goes on deciding until it is stopped: one decided after the count was read (and
+    # before the stop) is in the recording too. Nothing seen or counted is missing from it.
+    assert recorded[: len(decisions)] == decisions and len(recorded) >= max(int(published), len(decisions)), (
+        recorded,
+        decisions,
+        published,
+    )
     assert recorded == list(range(1, len(recorded) + 1)), recorded  # no step missing or twice
-    assert recorded_statuses == statuses
+    assert recorded_statuses[: len(statuses)] == statuses
     assert any(r.topic.endswith("/sim/episode") and r.data["status"] == verdict["status"] for r in records)
     print(
         f"verdict {verdict['status']}: {verdict['reason']}; {len(recorded)} decisions, {len(alone)} while cut "
