@@ -17,6 +17,12 @@ A sonar that has been heard and then goes silent for `sonar_timeout_s` is lost: 
 refused (reason "sonar lost") until pings come back. `enabled`: "auto" guards once pings arrive;
 "on" also refuses translations before any ping (a vehicle that must not move blind); "off".
 
+The geofence (`fence_ned_m`, the operating area as north/east bounds, e.g. a tank's walls or a
+survey box): a `forward`/`backward` whose end (nominal travel plus `overshoot_m`) would put the hull
+within `fence_clearance_m` of the fence, and nearer than it is now, is refused the same way. It needs
+only the navigation state, so it holds with the sonar off or absent (`enabled` is the sonar's switch);
+an empty `fence_ned_m` is no fence.
+
 It also makes the 8-byte sonar summary for shore (SonarSummary): the nearest return per 45-degree
 sector of the body, in decimetres.
 """
@@ -55,15 +61,25 @@ class GuardConfig:
     max_age_s: float = 10.0  # clock seconds a return is remembered
     sonar_timeout_s: float = 3.0  # clock seconds without a ping after which the sonar counts as lost
     max_points: int = 6000
+    # The operating area (geofence): [north_min, north_max, east_min, east_max], NED; [] for none.
+    fence_ned_m: tuple[float, ...] = ()
+    fence_clearance_m: float = 0.3  # hull surface to the fence at the end of a cycle's motion
 
     def __post_init__(self) -> None:
+        f = self.fence_ned_m
+        if f and (len(f) != 4 or not all(math.isfinite(v) for v in f) or not (f[0] < f[1] and f[2] < f[3])):
+            raise ConfigError(
+                "fence_ned_m: [north_min, north_max, east_min, east_max] with min < max, or [] for none"
+            )
+        if not self.fence_clearance_m >= 0:
+            raise ConfigError("fence_clearance_m: must be >= 0")
         for name in ("clearance_m", "hull_radius_m", "max_age_s", "sonar_timeout_s"):
             if not getattr(self, name) > 0:
-                raise ConfigError(f"guard.{name}: must be > 0")
+                raise ConfigError(f"{name}: must be > 0")
         if self.overshoot_m < 0 or self.blank_m < 0:
-            raise ConfigError("guard.overshoot_m, guard.blank_m: must be >= 0")
+            raise ConfigError("overshoot_m, blank_m: must be >= 0")
         if not 1 <= self.threshold <= 255 or self.min_samples < 1 or self.max_points < 10:
-            raise ConfigError("guard.threshold: 1..255, guard.min_samples >= 1, guard.max_points >= 10")
+            raise ConfigError("threshold: 1..255, min_samples >= 1, max_points >= 10")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -151,8 +167,14 @@ class CollisionGuard:
     def check(
         self, direction: Direction, velocity: VelocityLevel, nav: NavState | None, now_ns: int
     ) -> Verdict:
-        """Would this command bring the hull within the clearance of a return? (allowed / refused, why)."""
-        if not self.active or direction not in ("forward", "backward"):
+        """Would this command bring the hull within the clearance of a return or the fence? (allowed / refused, why)."""
+        if direction not in ("forward", "backward"):
+            return Verdict(True)
+        if self.config.fence_ned_m:
+            fenced = self.check_fence(direction, velocity, nav)
+            if not fenced.allowed:
+                return fenced
+        if not self.active:
             return Verdict(True)
         if self.lost(now_ns):
             age = (
@@ -184,6 +206,30 @@ class CollisionGuard:
                 path_clear,
             )
         return Verdict(True, clearance_m=path_clear)
+
+    def fence_margin_m(self, x: float, y: float) -> float:
+        """Hull surface to the nearest side of the fence at (x, y) (negative: across it)."""
+        n0, n1, e0, e1 = self.config.fence_ned_m
+        return min(x - n0, n1 - x, y - e0, e1 - y) - self.config.hull_radius_m
+
+    def check_fence(self, direction: Direction, velocity: VelocityLevel, nav: NavState | None) -> Verdict:
+        """The geofence part of `check`: the fence is convex, so the motion's end decides."""
+        c = self.config
+        if nav is None:
+            return self._refuse(f"{direction} {velocity} refused: no navigation state to check the fence")
+        x, y = float(nav.position_ned_m[0]), float(nav.position_ned_m[1])
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(_yaw(nav))):
+            return self._refuse(f"{direction} {velocity} refused: the navigation state is not finite")
+        travel = (nominal_travel_m(velocity) + c.overshoot_m) * (1.0 if direction == "forward" else -1.0)
+        now = self.fence_margin_m(x, y)
+        end = self.fence_margin_m(x + travel * math.cos(_yaw(nav)), y + travel * math.sin(_yaw(nav)))
+        if end < c.fence_clearance_m and end < now - 0.01:
+            return self._refuse(
+                f"{direction} {velocity} refused: fence {max(now, 0.0):.2f} m from the hull would come within "
+                f"{max(end, 0.0):.2f} m (clearance {c.fence_clearance_m:g} m)",
+                end,
+            )
+        return Verdict(True, clearance_m=end)
 
     def _refuse(self, reason: str, clearance_m: float = 0.0) -> Verdict:
         self.interventions += 1

@@ -534,13 +534,41 @@ def decide(
     search rotation turns or moves towards the nearest compact echo out of camera range when the
     mission goes to a pillar or a buoy (candidate targets). Without a fan (`sonar` None) nothing changes.
     """
-    reply = _decide_camera(view, image, p)
+    reply = _refused_turn(view, _decide_camera(view, image, p))
     if sonar is None:
         return reply
     spec = parse_mission(view.mission)
     kind = "" if isinstance(spec, str) else _goal(spec).kind
     # Close in on a buoy further than on a pillar: its goal radius is smaller (0.6 m against 0.8 m).
     return assist(reply, sonar, seek=kind in ("pillar", "buoy"), seek_stop_m=0.5 if kind == "buoy" else None)
+
+
+# The vehicle's collision guard (a geofence, a sonar return) replaced the last move by hold; the
+# memory it hands back starts with the reason (shared/vlm/brains.py `overridden`).
+GUARD_NOTE = "(collision guard:"
+
+
+def _refused(view: PromptView) -> bool:
+    return view.last_decision == "hold" and view.last_reasoning.startswith(GUARD_NOTE)
+
+
+def _refused_turn(view: PromptView, reply: PolicyReply) -> PolicyReply:
+    """After a refused move, do not ask for the same kind of move again at once: turn (the way it last
+    turned, else right) so the next view shows what to go round; the turn is in the reasoning."""
+    if not _refused(view) or reply.decision not in ("forward", "backward") or reply.mission_done:
+        return reply
+    turn = "left" if re.search(r": left (low|medium|high)\.", view.last_reasoning) else "right"
+    said = (
+        f"The collision guard refused my last move, so I turn {turn} instead of going "
+        f"{reply.decision} again: {turn} medium."
+    )
+    text, sep, map_text = reply.reasoning.partition("Map:")  # the map stays last (read_map)
+    return dataclasses.replace(
+        reply,
+        decision=_direction(turn),
+        velocity="medium",
+        reasoning=f"{text.rstrip()} {said} {sep}{map_text}".rstrip(),
+    )
 
 
 def _decide_camera(view: PromptView, image: np.ndarray | None, p: PolicyParams) -> PolicyReply:
@@ -798,6 +826,10 @@ def _explore(
         to_go = max(0.0, to_go - p.forward_m[lvl])
     if legs < 0:
         legs = 0 if p.visibility_m >= CLEAR_VIS_M else 3
+    if m and _refused(view) and to_go > 0.0:
+        # The guard stopped this leg at the operating area's edge: end it and turn half round, so the
+        # full turn ends facing away from the edge and the next leg goes back into the water.
+        to_go, turned = 0.0, 180
     name = f"{target.colour + ' ' if target.colour else ''}{target.kind}"
     turn = view.last_decision if view.last_decision in ("left", "right") else "right"
 

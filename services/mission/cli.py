@@ -49,6 +49,12 @@ def mission_parser(prog: str = "uvla mission") -> argparse.ArgumentParser:
         default="off",
         help="the scanning sonar: its fan as the executor's second image and the collision guard",
     )
+    p.add_argument(
+        "--fence",
+        choices=["on", "off"],
+        default="on",
+        help="the scenario's tank walls as the collision guard's geofence (default on)",
+    )
     t = p.add_mutually_exclusive_group()
     t.add_argument(
         "--lockstep", dest="lockstep", action="store_true", default=True, help="deterministic (default)"
@@ -134,6 +140,7 @@ def _options(
         think_latency_s=args.think_latency,
         wall_limit_s=args.wall_limit,
         sonar=args.sonar == "on",
+        fence=args.fence == "on",
         extra=_overrides(args.set),
     )
 

@@ -63,6 +63,9 @@ class MissionOptions:
     # The scanning sonar (services/sonar, simulated), its fan as the executor's second image and the
     # collision guard; off: the stack runs without the sonar service.
     sonar: bool = False
+    # The scenario's tank walls as the collision guard's geofence (an operator gives the operating
+    # area with the mission); off: the vehicle may drive into them.
+    fence: bool = True
     extra: dict[str, list[str]] = dataclasses.field(default_factory=dict)
 
     def validate(self) -> None:
@@ -80,6 +83,13 @@ class MissionOptions:
 
 def _q(v: str) -> str:
     return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def fence_override(scenario: Scenario) -> str:
+    """`guard.fence_ned_m` for the scenario's tank (none in open water)."""
+    t = scenario.tank
+    bounds = [] if t.open_water else [t.x_min_m, t.x_max_m, t.y_min_m, t.y_max_m]
+    return f"guard.fence_ned_m=[{', '.join(f'{v:g}' for v in bounds)}]"
 
 
 def overrides(o: MissionOptions) -> dict[str, list[str]]:
@@ -119,6 +129,8 @@ def overrides(o: MissionOptions) -> dict[str, list[str]]:
     else:
         out["sim"].append("wait_for_sonar=false")
         out["cerebellum"] += ['sonar_image="off"', 'guard.enabled="off"']
+    if o.fence:
+        out["cerebellum"].append(fence_override(load_scenario(o.scenario)))
     if o.lockstep:
         # Lockstep's outcome does not depend on wall speed: the decision path keeps the machine's
         # normal priority (the control loop, sim and MPC, decides for itself by the mode).

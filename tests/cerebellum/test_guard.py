@@ -12,6 +12,7 @@ from services.cerebellum.guard import NO_RETURN, NOT_SCANNED, CollisionGuard, Gu
 from services.mission.inprocess import run_composed
 from services.mission.runner import MissionOptions, overrides
 from services.sonar.scan import Scan, SimulatedSonar
+from shared.config import ConfigError
 from shared.messages import ModelDecision, NavState, SonarPing
 from shared.ping360 import PingSettings, ScanPattern, SonarMount
 from shared.scenario import load_scenario
@@ -97,6 +98,36 @@ def test_a_wall_close_ahead_refuses_the_fast_forward_command_only(tmp_path: Path
     # ...but backing away is not.
     assert g.check("backward", "low", close, now).allowed
     assert g.interventions == 2
+
+
+def test_the_fence_refuses_a_move_to_its_edge_and_allows_one_away(tmp_path: Path) -> None:
+    """The geofence needs no sonar: with the sonar part off it still refuses a forward that would end
+    within its clearance of the edge (and nearer than now), and allows turns and moves away."""
+    g = CollisionGuard(GuardConfig(enabled="off", fence_ned_m=(-2.0, 2.0, -3.0, 3.0), fence_clearance_m=0.3))
+    assert g.check("forward", "high", nav(x=0.0), 0).allowed  # 1.7 m of water beyond the hull
+    edge = nav(x=1.0)  # hull surface 0.7 m from the north side
+    assert g.check("forward", "low", edge, 0).allowed  # 0.18 m on: 0.52 m left
+    high = g.check("forward", "high", edge, 0)  # 0.57 m on: 0.13 m left
+    assert (
+        not high.allowed and "fence 0.70 m from the hull" in high.reason and "clearance 0.3 m" in high.reason
+    )
+    assert g.check("backward", "high", edge, 0).allowed and g.check("right", "high", edge, 0).allowed
+    # Facing the south side from close to it: forward (away) is allowed, backward (towards) is not.
+    south = nav(x=-1.5)
+    assert g.check("forward", "medium", south, 0).allowed
+    assert not g.check("backward", "low", south, 0).allowed
+    assert not g.check("forward", "low", None, 0).allowed
+    assert not g.check("forward", "low", nav(x=float("nan")), 0).allowed
+    assert g.interventions == 4
+    assert CollisionGuard(GuardConfig(enabled="off")).check("forward", "high", nav(x=100.0), 0).allowed
+
+
+@pytest.mark.parametrize(
+    "fence", [(1.0, 2.0, 3.0), (2.0, 1.0, -1.0, 1.0), (0.0, 1.0, 0.0, float("inf")), (0.0, 1.0, 1.0, 1.0)]
+)
+def test_a_malformed_fence_is_a_config_error(fence: tuple[float, ...]) -> None:
+    with pytest.raises(ConfigError, match="fence_ned_m"):
+        GuardConfig(fence_ned_m=fence)
 
 
 def test_a_silent_sonar_is_a_lost_one(tmp_path: Path) -> None:
@@ -187,3 +218,38 @@ def test_a_model_that_always_says_forward_high_at_a_wall_never_hits_it(tmp_path:
     unguarded = run_composed(opts, sets, max_wall_s=300.0, executor=lambda bus: ForwardHigh())
     assert unguarded["collisions"] >= 1 and "collision with wall" in unguarded["reason"], unguarded
     assert unguarded["guard_interventions"] == 0
+
+
+OPEN_TANK = """
+name = "fenced"
+mission = "Go forward."
+[tank]
+x_min_m = -2.0
+x_max_m = 5.0
+y_min_m = -3.0
+y_max_m = 3.0
+floor_depth_m = 3.0
+[start]
+position_m = [0.0, 0.0, 1.5]
+[success]
+kind = "reach"
+time_limit_s = 25.0
+"""
+
+
+def test_the_tank_walls_are_a_fence_without_any_sonar(tmp_path: Path) -> None:
+    """The mission runner gives the guard the scenario's tank as its fence: "forward high" for 25 s
+    stops short of the wall with no sonar at all; with `fence` off it drives into the tank."""
+    scenario = tmp_path / "fenced.toml"
+    scenario.write_text(OPEN_TANK)
+    opts = MissionOptions(text="Go forward.", scenario=str(scenario), mode="sbm")
+    assert "guard.fence_ned_m=[-2, 5, -3, 3]" in overrides(opts)["cerebellum"]
+    model = ForwardHigh()
+    fenced = run_composed(opts, overrides(opts), max_wall_s=300.0, executor=lambda bus: model)
+    assert fenced["collisions"] == 0 and fenced["reason"].startswith("time limit"), fenced
+    assert fenced["guard_interventions"] >= 5 and fenced["guard_interventions"] == len(model.overrides)
+    assert all("fence" in note for note in model.overrides) and fenced["sonar_pings"] == 0
+    loose = MissionOptions(text="Go forward.", scenario=str(scenario), mode="sbm", fence=False)
+    assert not any("fence" in s for s in overrides(loose)["cerebellum"])
+    hit = run_composed(loose, overrides(loose), max_wall_s=300.0, executor=lambda bus: ForwardHigh())
+    assert hit["collisions"] >= 1 and "collision with tank" in hit["reason"], hit

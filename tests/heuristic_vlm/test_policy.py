@@ -264,3 +264,26 @@ def test_same_image_and_text_same_answer_whatever_the_world() -> None:
     # Shown a frame with the pillars moved (another world), it answers differently: it looks.
     other = render(0.0, 0.0, 25.0)
     assert decide(view(), other, P).reasoning != a.reasoning
+
+
+GUARDED = "(collision guard: forward medium refused: fence 0.40 m from the hull would come within 0.07 m) "
+
+
+def test_after_the_guard_refused_a_move_it_turns_instead_of_asking_again() -> None:
+    """The vehicle's guard held the last forward (its memory starts with the reason): the same move
+    would only be refused again, so the policy turns and says why; the map stays last in the text."""
+    wanted = decide(view(), render(0.0, 0.0, 0.0), P)
+    assert wanted.decision == "forward", wanted.reasoning
+    r = decide(view(f"hold low: {GUARDED}{wanted.reasoning}"), render(0.0, 0.0, 0.0), P)
+    assert r.decision in ("left", "right") and r.velocity == "medium", r.reasoning
+    assert "The collision guard refused my last move" in r.reasoning
+    assert r.reasoning.index("collision guard refused") < r.reasoning.index("Map:")
+    # A hold the model chose itself is no refusal: the same view goes forward again.
+    assert decide(view(f"hold low: {wanted.reasoning}"), render(0.0, 0.0, 0.0), P).decision == "forward"
+
+
+def test_a_refused_search_leg_ends_and_the_search_turns_away_from_the_edge() -> None:
+    last = f"hold low: {GUARDED}Search: turned 0 deg, leg 1 of 3, 1.00 m to go. Map: Z(-1.00,0.00,start)"
+    r = decide(view(last, mission="Go to the red buoy."), None, P)
+    assert r.decision in ("left", "right"), r.reasoning
+    assert "Search: turned 180 deg, leg 1 of 3, 0.00 m to go." in r.reasoning, r.reasoning
