@@ -1511,7 +1511,7 @@ class StepMachine:
                 sub_task_index=run.sub_task_index,
                 plan=run.plan,
                 history=tuple(run.history),
-                state_text=state_text(self.nav),
+                state_text=state_text(self.nav, self.config.guard.fence_ned_m),
                 image_jpeg=frame[1],
                 frame_seq=frame[0].seq,
                 sonar_jpeg=sonar.data if sonar is not None else b"",
@@ -1814,17 +1814,22 @@ def yaw_of(nav: NavState) -> float:
     return nav.euler_rad[2]
 
 
-def state_text(nav: NavState | None) -> str:
-    """The vehicle state as the executor prompt reads it."""
+def state_text(nav: NavState | None, area_ned_m: Sequence[float] = ()) -> str:
+    """The vehicle state as the executor prompt reads it, with the operating area (the guard's
+    geofence) when one is set: a model can tell a detection beyond it from an object."""
     if nav is None:
         return "vehicle state unknown"
     x, y, _ = nav.position_ned_m
     u, v, _ = nav.velocity_body_mps
     yaw_deg = math.degrees(math.atan2(math.sin(yaw_of(nav)), math.cos(yaw_of(nav))))
-    return (
+    text = (
         f"position north {x:.2f} m, east {y:.2f} m; depth {nav.depth_m:.2f} m; "
-        f"heading {yaw_deg:.0f} deg; speed {math.hypot(u, v):.2f} m/s"
+        f"heading {yaw_deg:.1f} deg; speed {math.hypot(u, v):.2f} m/s"
     )
+    if len(area_ned_m) == 4:
+        n0, n1, e0, e1 = area_ned_m
+        text += f"; operating area north {n0:g} to {n1:g} m, east {e0:g} to {e1:g} m"
+    return text
 
 
 def pick_frame(frames: list[AnyFrame], max_state_seq: int) -> AnyFrame | None:

@@ -17,6 +17,7 @@ An empty stage list (`off`) passes frames through.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable, Sequence
 
 import cv2
@@ -38,6 +39,9 @@ class PipelineParams:
 
     red_alpha: float = 1.0  # Ancuti's alpha for red compensation; 0 disables it
     wb_max_gain: float = 4.0  # gray-world gain limit, so a near-monochrome frame is not blown up
+    # The enhance service's gray-world means follow the water with this time constant of frame time
+    # (WhiteBalance); 0: each frame balanced on its own means (as `enhance` without a WhiteBalance).
+    wb_time_constant_s: float = 3.0
     stretch_low: float = 0.005  # per-channel levels: these quantiles map to 0 and 255
     stretch_high: float = 0.995
     stretch_max_gain: float = 6.0  # so a nearly flat frame's noise is not blown up
@@ -63,6 +67,7 @@ class PipelineParams:
         checks = {
             "red_alpha": 0.0 <= self.red_alpha <= 4.0,
             "wb_max_gain": self.wb_max_gain >= 1.0,
+            "wb_time_constant_s": 0.0 <= self.wb_time_constant_s <= 3600.0,
             "stretch_low": 0.0 <= self.stretch_low < self.stretch_high,
             "stretch_high": self.stretch_low < self.stretch_high <= 1.0,
             "stretch_max_gain": self.stretch_max_gain >= 1.0,
@@ -122,9 +127,10 @@ def red_compensate(bgr: np.ndarray, alpha: float) -> np.ndarray:
     return cv2.merge((b, g, cv2.add(r, term)))
 
 
-def gray_world(bgr: np.ndarray, max_gain: float) -> np.ndarray:
-    """Scale each channel so its mean equals the mean over channels (gains limited to [1/max, max])."""
-    means = cv2.mean(bgr)[:3]
+def gray_world(bgr: np.ndarray, max_gain: float, means: Sequence[float] | None = None) -> np.ndarray:
+    """Scale each channel so its mean equals the mean over channels (gains limited to [1/max, max]);
+    `means`: the channel means to balance on instead of this frame's (WhiteBalance)."""
+    means = cv2.mean(bgr)[:3] if means is None else means
     gray = sum(means) / 3.0
     if gray <= 0.0:
         return bgr
@@ -134,9 +140,39 @@ def gray_world(bgr: np.ndarray, max_gain: float) -> np.ndarray:
     return cv2.LUT(bgr, lut)
 
 
-def color_balance(bgr: np.ndarray, p: PipelineParams) -> np.ndarray:
+@dataclasses.dataclass
+class WhiteBalance:
+    """Gray-world channel means that follow the water with a time constant, as a camera's auto white
+    balance does. Balanced on its own means, a frame that an object fills comes out grey: a yellow
+    pillar 0.4 m ahead in murky water turned into white lamp glow and read as a pillar 1.6 m away.
+    The water's cast changes slowly; what fills the view can change within a second."""
+
+    time_constant_s: float
+    means: tuple[float, float, float] | None = None
+    stamp_s: float = 0.0
+
+    def follow(self, means: Sequence[float], stamp_s: float) -> tuple[float, float, float]:
+        """The means to balance this frame on, after taking in its own (`stamp_s`: frame time)."""
+        new = (float(means[0]), float(means[1]), float(means[2]))
+        dt = stamp_s - self.stamp_s
+        if self.means is None or self.time_constant_s <= 0.0 or not 0.0 <= dt < 1e6:
+            self.means = new  # the first frame, or time went back (a restart): start from this one
+        else:
+            a = 1.0 - math.exp(-dt / self.time_constant_s)
+            self.means = (
+                self.means[0] + a * (new[0] - self.means[0]),
+                self.means[1] + a * (new[1] - self.means[1]),
+                self.means[2] + a * (new[2] - self.means[2]),
+            )
+        self.stamp_s = stamp_s
+        return self.means
+
+
+def color_balance(
+    bgr: np.ndarray, p: PipelineParams, wb: WhiteBalance | None = None, stamp_s: float = 0.0
+) -> np.ndarray:
     out = red_compensate(bgr, p.red_alpha) if p.red_alpha > 0.0 else bgr
-    return gray_world(out, p.wb_max_gain)
+    return gray_world(out, p.wb_max_gain, None if wb is None else wb.follow(cv2.mean(out)[:3], stamp_s))
 
 
 def _levels(counts: np.ndarray, n: int, p: PipelineParams) -> np.ndarray:
@@ -299,9 +335,20 @@ def pipeline_name(stages: Sequence[str]) -> str:
     return "+".join(stages) if stages else "off"
 
 
-def enhance(bgr: np.ndarray, stages: Sequence[str], params: PipelineParams) -> np.ndarray:
-    """Run the stages in order on an HxWx3 uint8 BGR image; returns a new uint8 BGR image."""
+def enhance(
+    bgr: np.ndarray,
+    stages: Sequence[str],
+    params: PipelineParams,
+    wb: WhiteBalance | None = None,
+    stamp_s: float = 0.0,
+) -> np.ndarray:
+    """Run the stages in order on an HxWx3 uint8 BGR image; returns a new uint8 BGR image. `wb`: the
+    colour stage balances on its followed means (a frame stream's state) instead of the frame's own."""
     out = bgr
     for name in stages:
-        out = STAGE_FNS[name](out, params)
+        out = (
+            color_balance(out, params, wb, stamp_s)
+            if name == "color" and wb is not None
+            else STAGE_FNS[name](out, params)
+        )
     return out if out is not bgr else bgr.copy()

@@ -9,6 +9,9 @@ real size from the encoded header first, so a decompression bomb is refused unde
 (empty, undecodable, over `max_pixels` or unlike their declared size) are counted in
 `uvla_enhance_frames_rejected_total{reason}` and skipped; single-colour frames, and any frame a
 stage fails on, are passed through unenhanced and counted in `uvla_enhance_frames_passthrough_total{reason}`.
+The colour stage balances each frame on gray-world means that follow the water over
+`params.wb_time_constant_s` of frame time (pipeline.WhiteBalance), as a camera's auto white balance
+does, so an object that fills the view keeps its colour.
 """
 
 from __future__ import annotations
@@ -25,7 +28,14 @@ import numpy as np
 from prometheus_client import Counter, Gauge, Histogram
 
 from services.enhance import metrics
-from services.enhance.pipeline import DEFAULT_STAGES, PipelineParams, enhance, pipeline_name, validate_stages
+from services.enhance.pipeline import (
+    DEFAULT_STAGES,
+    PipelineParams,
+    WhiteBalance,
+    enhance,
+    pipeline_name,
+    validate_stages,
+)
 from shared import frames, keys
 from shared.bus import Bus
 from shared.clock import Clock
@@ -96,6 +106,8 @@ class Enhancer:
         self._metrics_period_ns = int(round(config.metrics_period_s * 1e9))
         self._last_metrics_slot: int | None = None
         self.metrics_computed = 0
+        tc = config.params.wb_time_constant_s
+        self.white_balance = WhiteBalance(tc) if tc > 0.0 else None
 
     def metrics_due(self, stamp_ns: int) -> bool:
         """UIQM/UCIQE for a frame of this stamp? The first one in each period (any other period counts as new)."""
@@ -127,7 +139,7 @@ class Enhancer:
             out = raw
         else:
             try:
-                out = enhance(raw, cfg.stages, cfg.params)
+                out = enhance(raw, cfg.stages, cfg.params, self.white_balance, frame.stamp_ns * 1e-9)
             except (cv2.error, ValueError, ArithmeticError) as e:
                 out, name = raw, "passthrough:error"
                 PASSTHROUGH.labels("error").inc()

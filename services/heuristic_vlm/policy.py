@@ -100,6 +100,10 @@ class PromptView:
     last_velocity: str
     last_reasoning: str
     mode: str  # dbm | sbm
+    # From the "Vehicle state:" line when it says them: (north m, east m, heading rad) and the
+    # operating area (north_min, north_max, east_min, east_max), m.
+    pose: tuple[float, float, float] | None = None
+    area: tuple[float, float, float, float] | None = None
 
 
 _LAST = re.compile(
@@ -116,6 +120,8 @@ def read_prompt(system: str, user: str) -> PromptView:
 
     sub = re.search(r"^Current sub-task[^:]*:\s*(.*)$", user, re.M)
     last = _LAST.search(user)
+    state = line("Vehicle state:")
+    pm, am = _POSE.search(state), _AREA.search(state)
     return PromptView(
         mission=line("Mission:"),
         sub_task=unquoted(sub.group(1)) if sub else "",
@@ -124,6 +130,62 @@ def read_prompt(system: str, user: str) -> PromptView:
         last_velocity=last.group(2) if last else "",
         last_reasoning=last.group(3) if last else "",
         mode="dbm" if sub else "sbm",
+        pose=(float(pm[1]), float(pm[2]), math.radians(float(pm[3]))) if pm else None,
+        area=(float(am[1]), float(am[2]), float(am[3]), float(am[4])) if am else None,
+    )
+
+
+_NUM = r"(-?\d+(?:\.\d+)?)"
+_POSE = re.compile(rf"position north {_NUM} m, east {_NUM} m;.*?heading {_NUM} deg")
+_AREA = re.compile(rf"operating area north {_NUM} to {_NUM} m, east {_NUM} to {_NUM} m")
+AREA_MARGIN_M = 0.2  # a detection's centre this far inside the operating area's edge, or it is not an object
+
+
+def inside_area(view: PromptView, d: Detection, cam: CameraModel) -> bool:
+    """Whether a detection lies inside the operating area (True when the prompt gives no area, or the
+    range is only a bound: a band cut by the image edge is nearer than its width says)."""
+    if d.clipped:
+        return True
+    return body_in_area(view, *d.body_xy(cam), AREA_MARGIN_M)
+
+
+def body_in_area(view: PromptView, bx: float, by: float, margin_m: float) -> bool:
+    """Whether a body-frame point (forward, right) lies `margin_m` inside the operating area (True
+    when the prompt gives no area or no pose)."""
+    if view.pose is None or view.area is None:
+        return True
+    x, y, yaw = view.pose
+    north = x + bx * math.cos(yaw) - by * math.sin(yaw)
+    east = y + bx * math.sin(yaw) + by * math.cos(yaw)
+    n0, n1, e0, e1 = view.area
+    return n0 + margin_m < north < n1 - margin_m and e0 + margin_m < east < e1 - margin_m
+
+
+def _in_area(view: PromptView, dets: list[Detection], cam: CameraModel) -> tuple[list[Detection], str]:
+    kept = [d for d in dets if inside_area(view, d, cam)]
+    gone = len(dets) - len(kept)
+    if not gone:
+        return kept, ""
+    return kept, f"I leave out {gone} detection{'s' if gone > 1 else ''} beyond the operating area's edge."
+
+
+# A detection farther than this many times what the water lets the camera see (plus a margin for
+# the range's error) is noise of a murky frame, not an object.
+VISIBLE_FACTOR = 3.0
+VISIBLE_MARGIN_M = 0.5
+
+
+def _in_sight(dets: list[Detection], water_ntu: float) -> tuple[list[Detection], str]:
+    kept = [
+        d
+        for d in dets
+        if d.clipped or d.range_m <= VISIBLE_FACTOR * water.visibility_m(water_ntu, d.kind) + VISIBLE_MARGIN_M
+    ]
+    gone = len(dets) - len(kept)
+    if not gone:
+        return kept, ""
+    return kept, (
+        f"I leave out {gone} detection{'s' if gone > 1 else ''} farther than this water lets me see."
     )
 
 
@@ -592,7 +654,10 @@ def _decide_camera(view: PromptView, image: np.ndarray | None, p: PolicyParams) 
         ] + blobs
         # Success is measured to the buoy's surface from the hull: come closer than to a pillar.
         p = dataclasses.replace(p, stop_surface_m=BUOY_STOP_SURFACE_M, min_surface_m=BUOY_MIN_SURFACE_M)
+    dets, outside_said = _in_area(view, dets, p.camera)
     p, water_said = _speed_from_water(view, image, p)
+    dets, unseen_said = _in_sight(dets, p.water_ntu)
+    outside_said = " ".join(x for x in (outside_said, unseen_said) if x)
     recoloured: list[str] = []
     if image is not None and not isinstance(spec, str) and _names_colour(spec):
         # A colour score also rises on a neighbouring hue (an orange buoy scores as red, a green
@@ -604,6 +669,8 @@ def _decide_camera(view: PromptView, image: np.ndarray | None, p: PolicyParams) 
     seen = "; ".join(describe(d) for d in sorted(dets, key=lambda d: d.bearing_rad)) if dets else nothing
     said = [f"I see {seen}." if scene is not None else "The image does not decode, so I see nothing."]
     said.extend(recoloured)
+    if outside_said:
+        said.append(outside_said)
     said.append(water_said)
 
     def reply(
@@ -675,7 +742,7 @@ def _finish(
         side = m.group(1)
     kind = _subtask_kind(view.sub_task) if view.sub_task else "mission"
 
-    goal, note = _choose_goal(spec, marks, p)
+    goal, note = _choose_goal(spec, marks, p, view)
     pillars = [mk for mk in marks if mk.role not in VIRTUAL]
     if goal is None:
         c, state, not_found = _explore(view, pillars, p, _goal(spec))
@@ -701,7 +768,13 @@ def _finish(
     return reply(c, sub_done or mission_done, mission_done, note)
 
 
-def _choose_goal(spec: MissionSpec, marks: list[Landmark], p: PolicyParams) -> tuple[Landmark | None, str]:
+# Where the hull's centre can go: the guard keeps its surface 0.3 m off the operating area's edge.
+HIDDEN_AREA_MARGIN_M = 0.7
+
+
+def _choose_goal(
+    spec: MissionSpec, marks: list[Landmark], p: PolicyParams, view: PromptView | None = None
+) -> tuple[Landmark | None, str]:
     pillars = [m for m in marks if m.role not in VIRTUAL]
     hidden = [m for m in marks if m.role == "hidden"]
     start = next((m for m in marks if m.role == "start"), Landmark("Z", 0.0, 0.0, "start"))
@@ -721,15 +794,23 @@ def _choose_goal(spec: MissionSpec, marks: list[Landmark], p: PolicyParams) -> t
                 marks.remove(h)
         elif hidden:
             h = hidden[0]
-            if h.dist() < 0.6:
-                marks.remove(h)  # been where it could hide: not there; search
-                return None, f"The {_goal(spec).colour} {_goal(spec).kind} was not behind it either."
+            reachable = view is None or body_in_area(view, h.x, h.y, HIDDEN_AREA_MARGIN_M)
+            if h.dist() < 0.6 or not reachable:
+                # Been where it could hide (or that place is beyond the operating area): not there.
+                # The object that could hide it is marked checked, so the next guess is another one.
+                marks.remove(h)
+                for m in others:
+                    if m.role == "hider":
+                        m.role = "checked"
+                where = "behind it either" if reachable else "behind it: that is beyond the operating area"
+                return None, f"The {_goal(spec).colour} {_goal(spec).kind} was not {where}."
             return (
                 h,
                 f"The {_goal(spec).colour} {_goal(spec).kind} may be hidden; I go round the pillar in front.",
             )
-        elif others:
-            hider = others[-1]
+        elif [m for m in others if m.role != "checked"]:
+            hider = [m for m in others if m.role != "checked"][-1]
+            hider.role = "hider"
             span = max(from_start(hider), 1e-6)
             ux, uy = (hider.x - start.x) / span, (hider.y - start.y) / span
             h = Landmark(
@@ -895,7 +976,8 @@ def _decide_board(
     """Boards: find them, read their letters (remembered by letter in the map), go to the one the
     mission names, or to the board in front to report its letter."""
     cam = p.camera
-    boards = detect_boards(image, cam) if image is not None else []
+    boards, _ = _in_area(view, detect_boards(image, cam) if image is not None else [], cam)
+    boards, _ = _in_sight(boards, p.water_ntu)
     known = {m.name: m for m in marks if m.role == "board"}
     for d in boards:
         if d.letter and not d.clipped:

@@ -8,8 +8,8 @@ structure, the median saturation and the mean level) and a 3-nearest-neighbour v
 rendered at known turbidity (`calibration.json`, written by `python -m bench.bench_colour
 --calibrate`) names the water class: 0.5 / 2 / 5 / 10 / 18 NTU-equivalent. A tie goes to the
 murkier class (the safe side: slower, and less claimed as seen). The policy smooths the class
-over its last frames (the median) because one frame with an object filling the view can look
-like another water.
+over its last frames (their upper quartile) because one frame with an object filling the view can
+look like another water.
 
 The class gives the visibility ranges of each object kind, as measured by `uvla visibility`
 (Weber contrast 0.02 in the rendered frame; copied into the calibration so the brain imports no
@@ -93,11 +93,13 @@ def classify_frame(bgr: np.ndarray) -> float:
 
 
 def smoothed(classes: list[float]) -> float:
-    """The water over the last frames: the median class (the murkier of two middle ones)."""
+    """The water over the last frames: the upper quartile of their classes. One odd frame either way
+    is outvoted, but a frame near an object in murky water often reads clearer than the water is,
+    and reading the water too clear is the unsafe side (too fast, too much claimed as seen)."""
     if not classes:
         return WATER_CLASSES[2]
     s = sorted(classes)
-    return s[len(s) // 2]
+    return s[min(len(s) - 1, int(0.75 * (len(s) - 1) + 0.5))]
 
 
 def visibility_m(water_ntu: float, kind: str = "pillar") -> float:

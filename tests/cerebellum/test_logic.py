@@ -205,7 +205,10 @@ def test_state_text_and_backoff() -> None:
     )
     text = logic.state_text(nav)
     assert (
-        "north 1.00 m" in text and "east -2.00 m" in text and "heading 90 deg" in text and "0.50 m/s" in text
+        "north 1.00 m" in text
+        and "east -2.00 m" in text
+        and "heading 90.0 deg" in text
+        and "0.50 m/s" in text
     )
     assert logic.state_text(None) == "vehicle state unknown"
     assert [logic.backoff_s(i, 1.0, 5.0) for i in range(5)] == [1.0, 2.0, 4.0, 5.0, 5.0]

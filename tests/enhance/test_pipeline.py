@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -173,3 +174,37 @@ def test_fusion_of_a_balanced_image_keeps_its_mean_colour() -> None:
     # The fused image lies between the gamma-corrected (darker) and the sharpened input of the balanced one.
     assert out.mean() < balanced.mean() + 5
     assert np.abs(out.reshape(-1, 3).mean(axis=0) - out.mean()).max() < 15  # still colour-balanced
+
+
+def _water_and_object(w: int = 160, h: int = 120) -> tuple[np.ndarray, np.ndarray]:
+    """A frame of blue-green water, and one whose left three quarters a yellow surface fills."""
+    water = np.zeros((h, w, 3), np.uint8)
+    water[:] = (150, 130, 60)  # BGR
+    near = water.copy()
+    near[:, : 3 * w // 4] = (40, 200, 220)
+    return water, near
+
+
+def test_white_balance_follows_the_water_not_the_object_that_fills_the_view() -> None:
+    water, near = _water_and_object()
+    per_frame = pipeline.color_balance(near, P)
+    wb = pipeline.WhiteBalance(3.0)
+    pipeline.color_balance(water, P, wb, 0.0)
+    followed = pipeline.color_balance(near, P, wb, 1.0)
+    b, g, r = (float(v) for v in followed[:, :80].reshape(-1, 3).mean(axis=0))
+    assert r - b > 100.0  # still yellow: blue well below red
+    b0, _, r0 = (float(v) for v in per_frame[:, :80].reshape(-1, 3).mean(axis=0))
+    assert r0 - b0 < r - b - 50.0  # balanced on its own means, the surface is pulled towards grey
+    # The means move towards the new view with the time constant, and all the way after long enough.
+    assert wb.means is not None and 60.0 < wb.means[0] < 150.0
+    pipeline.color_balance(near, P, wb, 60.0)
+    assert np.allclose(wb.means, cv2.mean(pipeline.red_compensate(near, P.red_alpha))[:3], atol=0.5)
+
+
+def test_white_balance_starts_over_when_frame_time_goes_back() -> None:
+    water, near = _water_and_object()
+    wb = pipeline.WhiteBalance(3.0)
+    wb.follow(cv2.mean(water)[:3], 10.0)
+    assert wb.follow(cv2.mean(near)[:3], 2.0) == pytest.approx(cv2.mean(near)[:3])
+    with pytest.raises(ConfigError, match="wb_time_constant_s"):
+        PipelineParams(wb_time_constant_s=-1.0)

@@ -193,3 +193,41 @@ def test_quality_metrics_come_once_per_period_of_frame_time() -> None:
     assert svc.enhancer.metrics_computed == 3
     with pytest.raises(ConfigError):
         EnhanceConfig(metrics_period_s=-1.0)
+
+
+def test_a_yellow_pillar_filling_the_view_in_murky_water_stays_near() -> None:
+    """Rendered: 10 NTU, a yellow pillar's surface 0.2 m ahead (case_study layout 1001, where the
+    vehicle drove into it). Balanced on its own means the frame turns into white lamp glow and the
+    pillar reads about 1.6 m away; with the means following the water it reads as near as it is."""
+    from services.camera.render import Renderer, RenderParams
+    from services.heuristic_vlm import vision
+    from services.mission.evaluation.generators import generate
+
+    r = Renderer(generate("case_study", 1001).scenario, RenderParams(turbidity_ntu=10.0, noise=True, seed=3))
+    yaw = math.radians(-160.0)
+    pose = (3.43, 0.21, 1.5)
+    back = (pose[0] - 1.5 * math.cos(yaw), pose[1] - 1.5 * math.sin(yaw), 1.5)
+    frames_in = [r.render(back, (0.0, 0.0, yaw), 0), r.render(pose, (0.0, 0.0, yaw), 0)]
+
+    def nearest_pillar_m(time_constant_s: float) -> float:
+        cfg = EnhanceConfig(
+            metrics_period_s=0.0,
+            params=dataclasses.replace(EnhanceConfig().params, wb_time_constant_s=time_constant_s),
+        )
+        bus = MemoryBus()
+        svc = EnhanceService(cfg, bus, WallClock())
+        out = None
+        for i, img in enumerate(frames_in):
+            bus.publish(
+                keys.CAMERA_RAW,
+                CameraFrame(
+                    stamp_ns=i * 1_000_000_000, seq=i, state_seq=i, width=640, height=480, data=jpeg(img)
+                ),
+            )
+            out = svc.poll()
+        assert isinstance(out, EnhancedFrame)
+        dets = vision.detect(decode_frame(out)).detections
+        return min((d.range_m for d in dets), default=math.inf)
+
+    assert nearest_pillar_m(3.0) < 0.9  # the centre is 0.45 m from the camera
+    assert nearest_pillar_m(0.0) > 1.2  # per frame: the wash-out this guards against

@@ -94,7 +94,8 @@ def run_episode(
 def test_pillar_missions_succeed_in_clear_water(scenario: str, mode: str) -> None:
     status, reason, log = run_episode(scenario, mode)
     assert status == "success", reason + "\n" + "\n".join(log)
-    assert len(log) <= 30
+    # 30 with the water's median; its upper quartile reads frames beside a pillar as murkier (slower).
+    assert len(log) <= 34
 
 
 def test_slightly_turbid_case_study_succeeds() -> None:

@@ -8,6 +8,7 @@ decision going through the VLM client, the prompts and the HTTP API of the embed
 from __future__ import annotations
 
 import ast
+import dataclasses
 import math
 from pathlib import Path
 
@@ -18,17 +19,24 @@ import pytest
 
 from services.camera.render import Renderer, RenderParams
 from services.enhance.pipeline import DEFAULT_STAGES, PipelineParams, enhance
+from services.heuristic_vlm import water
 from services.heuristic_vlm.app import App
+from services.heuristic_vlm.grammar import parse_mission
 from services.heuristic_vlm.policy import (
     Landmark,
     PolicyParams,
     PromptView,
+    _choose_goal,
+    _in_sight,
     decide,
+    inside_area,
     propagate,
     read_map,
+    read_prompt,
     speed_cap,
     write_map,
 )
+from services.heuristic_vlm.vision import Detection
 from shared.messages import SubTask
 from shared.scenario import load_scenario
 from shared.vlm.brains import Executor, Planner
@@ -287,3 +295,78 @@ def test_a_refused_search_leg_ends_and_the_search_turns_away_from_the_edge() -> 
     r = decide(view(last, mission="Go to the red buoy."), None, P)
     assert r.decision in ("left", "right"), r.reasoning
     assert "Search: turned 180 deg, leg 1 of 3, 0.00 m to go." in r.reasoning, r.reasoning
+
+
+def _det(range_m: float, bearing_deg: float = 0.0, clipped: bool = False) -> Detection:
+    half = math.asin(min(1.0, 0.25 / range_m))
+    return Detection(
+        kind="pillar",
+        x0_px=150.0,
+        x1_px=170.0,
+        width_px=320,
+        bearing_rad=math.radians(bearing_deg),
+        half_angle_rad=half,
+        range_m=range_m,
+        surface_m=range_m - 0.25,
+        contrast=50.0,
+        clipped=clipped,
+        occluded=False,
+    )
+
+
+def test_the_operating_area_and_the_pose_come_from_the_vehicle_state_line() -> None:
+    user = (
+        'Mission: "Go to the red pillar."\n'
+        "Vehicle state: position north 1.00 m, east -2.00 m; depth 1.50 m; heading 90.0 deg; "
+        "speed 0.00 m/s; operating area north -2 to 7 m, east -5.5 to 5.5 m\n"
+    )
+    v = read_prompt("", user)
+    assert v.pose is not None and v.pose[:2] == (1.0, -2.0) and v.pose[2] == pytest.approx(math.pi / 2)
+    assert v.area == (-2.0, 7.0, -5.5, 5.5)
+    # Heading east from (1, -2): 6 m ahead is east 4.2 (inside), 8 m ahead is east 6.2 (beyond the wall).
+    assert inside_area(v, _det(6.0), P.camera) and not inside_area(v, _det(8.0), P.camera)
+    assert inside_area(v, _det(8.0, clipped=True), P.camera)  # a cut band's range is only a bound
+    assert read_prompt("", 'Mission: "x"\nVehicle state: vehicle state unknown\n').area is None
+
+
+def test_detections_beyond_the_area_or_the_waters_reach_are_left_out_and_said() -> None:
+    v = dataclasses.replace(view(), pose=(0.0, 0.0, 0.0), area=(-5.0, 3.0, -8.0, 8.0))
+    img = render(0.0, 0.0, 0.0)
+    near = decide(dataclasses.replace(v, area=(-5.0, 15.0, -8.0, 8.0)), img, P)
+    assert "operating area" not in near.reasoning
+    r = decide(v, img, P)  # the case study's pillars stand 4.5-8 m ahead: beyond north 3 m
+    assert "beyond the operating area's edge" in r.reasoning and "Map: Z(0.00,0.00,start)" in r.reasoning
+    kept, said = _in_sight([_det(1.0), _det(4.0), _det(4.0, clipped=True)], water_ntu=10.0)
+    assert [d.range_m for d in kept] == [1.0, 4.0] and kept[1].clipped and "farther than this water" in said
+    assert len(_in_sight([_det(4.0)], water_ntu=0.5)[0]) == 1
+
+
+def test_a_place_already_looked_behind_is_not_guessed_again() -> None:
+    """A coloured target not in view may be hidden behind another object; once the vehicle has been
+    there (or the place is beyond the operating area) that object is marked checked and not used
+    again, so the guesses end and the search (then "not found") takes over."""
+    spec = parse_mission("Go to the red pillar.")
+    assert not isinstance(spec, str)
+    marks = [Landmark("Z", -2.0, 0.0, "start"), Landmark("A", 2.0, 0.0, colour="orange", hits=3)]
+    goal, note = _choose_goal(spec, marks, P)
+    assert goal is not None and goal.role == "hidden" and "hidden behind" in note
+    assert marks[1].role == "hider"
+    goal.x, goal.y = 0.3, 0.0  # arrived where it could hide
+    goal, note = _choose_goal(spec, marks, P)
+    assert goal is None and "not behind it either" in note and marks[1].role == "checked"
+    assert not any(m.role == "hidden" for m in marks)
+    goal, note = _choose_goal(spec, marks, P)
+    assert goal is None and not any(m.role == "hidden" for m in marks)  # no new guess: search
+    # A guessed place beyond the area's edge is dropped at once.
+    v = dataclasses.replace(view(), pose=(0.0, 0.0, 0.0), area=(-5.0, 4.5, -8.0, 8.0))
+    marks = [Landmark("Z", -2.0, 0.0, "start"), Landmark("A", 3.0, 0.0, colour="orange", hits=3)]
+    first, _ = _choose_goal(spec, marks, P, v)  # the guess: 2 m beyond A, north 5.9
+    assert first is not None and first.role == "hidden"
+    again, note = _choose_goal(spec, marks, P, v)
+    assert again is None and "beyond the operating area" in note and marks[1].role == "checked"
+
+
+def test_the_water_is_its_upper_quartile_over_the_last_frames() -> None:
+    assert water.smoothed([0.5, 0.5, 0.5, 0.5, 18.0]) == 0.5  # one odd frame is outvoted
+    assert water.smoothed([10.0, 10.0, 5.0, 2.0, 0.5]) == 10.0  # frames near objects read clearer
+    assert water.smoothed([5.0]) == 5.0 and water.smoothed([0.5, 10.0]) == 10.0

@@ -26,8 +26,8 @@ pytestmark = pytest.mark.integration
 # The fleet itself: about 3 minutes on 2 loaded cores (21 service processes start): `make test-slow`.
 slow = pytest.mark.slow
 
-# Short missions, one that succeeds on a board, one in open water, one the brain ends early (a
-# failure is an outcome to reproduce too).
+# Short missions: one on a board, one in open water, one past an obstacle (each as its single
+# run ends it, success or failure).
 FLEET = {"auv0": "letter_choice", "auv1": "open_water_target", "auv2": "obstacle_target"}
 
 
@@ -86,7 +86,8 @@ def test_each_vehicle_ends_as_its_single_vehicle_run(fleet_run: tuple[Path, int,
             f"single {want['outcome']} '{want['reason']}' {want['steps']} decisions"
         )
         assert got["plans"] >= 1  # the shore gateway planned for it
-    assert code == 1  # obstacle_target ends in a failure: the fleet's exit code says so
+    # The fleet's exit code is 0 only when every vehicle succeeded.
+    assert code == (0 if all(r["status"] == "success" for r in results.values()) else 1), text[-2000:]
     assert "fleet: " in text
 
 
