@@ -161,12 +161,14 @@ def body_in_area(view: PromptView, bx: float, by: float, margin_m: float) -> boo
     return n0 + margin_m < north < n1 - margin_m and e0 + margin_m < east < e1 - margin_m
 
 
-def _in_area(view: PromptView, dets: list[Detection], cam: CameraModel) -> tuple[list[Detection], str]:
-    kept = [d for d in dets if inside_area(view, d, cam)]
+def _left_out(dets: list[Detection], kept: list[Detection], why: str) -> tuple[list[Detection], str]:
+    """`kept`, and the sentence that says how many of `dets` were left out and why ("" if none)."""
     gone = len(dets) - len(kept)
-    if not gone:
-        return kept, ""
-    return kept, f"I leave out {gone} detection{'s' if gone > 1 else ''} beyond the operating area's edge."
+    return kept, (f"I leave out {gone} detection{'s' if gone > 1 else ''} {why}." if gone else "")
+
+
+def _in_area(view: PromptView, dets: list[Detection], cam: CameraModel) -> tuple[list[Detection], str]:
+    return _left_out(dets, [d for d in dets if inside_area(view, d, cam)], "beyond the operating area's edge")
 
 
 # A detection farther than this many times what the water lets the camera see (plus a margin for
@@ -181,12 +183,7 @@ def _in_sight(dets: list[Detection], water_ntu: float) -> tuple[list[Detection],
         for d in dets
         if d.clipped or d.range_m <= VISIBLE_FACTOR * water.visibility_m(water_ntu, d.kind) + VISIBLE_MARGIN_M
     ]
-    gone = len(dets) - len(kept)
-    if not gone:
-        return kept, ""
-    return kept, (
-        f"I leave out {gone} detection{'s' if gone > 1 else ''} farther than this water lets me see."
-    )
+    return _left_out(dets, kept, "farther than this water lets me see")
 
 
 _MAP_ENTRY = re.compile(
@@ -788,6 +785,7 @@ def _choose_goal(
     if _goal(spec).colour:
         # A coloured target: only that colour qualifies; everything else is an obstacle.
         others = sorted((m for m in pillars if m.colour != _goal(spec).colour), key=from_start)
+        unchecked = [m for m in others if m.role != "checked"]
         pillars = [m for m in pillars if m.colour == _goal(spec).colour]
         if pillars:
             for h in hidden:
@@ -808,8 +806,8 @@ def _choose_goal(
                 h,
                 f"The {_goal(spec).colour} {_goal(spec).kind} may be hidden; I go round the pillar in front.",
             )
-        elif [m for m in others if m.role != "checked"]:
-            hider = [m for m in others if m.role != "checked"][-1]
+        elif unchecked:
+            hider = unchecked[-1]
             hider.role = "hider"
             span = max(from_start(hider), 1e-6)
             ux, uy = (hider.x - start.x) / span, (hider.y - start.y) / span
