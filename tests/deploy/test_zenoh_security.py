@@ -391,8 +391,9 @@ def test_a_certificate_from_our_ca_that_names_no_identity_gets_no_rights(
 
         forged = until_received(motion, forge_then_send, lambda m: m.cmd_id == 1)
         forged += [m for m in motion.drain() if m.cmd_id != 1]
-        # What it reads is only its own sample (delivered inside its session), nothing the router sent.
-        assert [m.cmd_id for m in spy.drain()] in ([], [666])
+        # What it reads is only its own samples (delivered inside its session; the priming loop may
+        # have sent the forgery more than once), nothing the router sent.
+        assert {m.cmd_id for m in spy.drain()} <= {666}
     assert not forged
 
 
