@@ -12,7 +12,9 @@ by its nearest calibrated examples, see colour.py). An object the detector misse
 it leaves unnamed counts as wrong.
 
 Figures: `colour_accuracy_<ntu>ntu` (share named right; targets >= 0.95 at 0.5 NTU, >= 0.85 at 5),
-`colour_accuracy_<ntu>ntu_<kind>`, and the confusion matrices in bench/colour/confusion.md.
+`colour_accuracy_<ntu>ntu_<kind>`, the same on held-out draws (`..._heldout`, seed 4: the detectors
+were last mended on the benchmark draws' failures), and the confusion matrices in
+bench/colour/confusion.md.
 
 `python -m bench.bench_colour --calibrate` measures the colour examples and the water classes
 the brain uses (services/heuristic_vlm/calibration.json) on other draws (seed 1; the benchmark
@@ -52,6 +54,9 @@ LETTERS = "ABCDEFGHJKLMNPRSTUVWXYZ"
 CAMERA_X_M = 0.2
 DEPTH_M = 1.5
 CAL_SEED, BENCH_SEED = 1, 2
+# Draws no detector change was ever looked at: the detectors were last mended on BENCH_SEED's
+# failures, so its figure is the one the issue names and this one says how far it carries.
+HELDOUT_SEED = 4
 CAL_POSES, BENCH_POSES = 24, 8  # per (class, kind, colour)
 WATER_FRAMES = 36  # generated layouts per water class for the water classifier (x2: open and near an object)
 
@@ -235,13 +240,13 @@ def _water_reference() -> dict[str, object]:
 
 
 def measure(
-    ntus: Sequence[float] = FIGURE_NTUS, poses: int = BENCH_POSES
+    ntus: Sequence[float] = FIGURE_NTUS, poses: int = BENCH_POSES, seed: int = BENCH_SEED
 ) -> tuple[dict[str, tuple[float, str]], str]:
     """The figures and the confusion matrices (Markdown)."""
     conf: dict[float, Counter[tuple[str, str]]] = defaultdict(Counter)
     per_kind: dict[tuple[float, str], list[bool]] = defaultdict(list)
     water_right: dict[float, list[bool]] = defaultdict(list)
-    for d in draws(BENCH_SEED, ntus, poses):
+    for d in draws(seed, ntus, poses):
         img = render(d)
         est = water.classify_frame(img)
         water_right[d.ntu].append(est == d.ntu)
@@ -368,6 +373,11 @@ def main(argv: Sequence[str] | None = None) -> None:
         calibrate()
     t0 = time.perf_counter()
     figures, md = measure(poses=args.poses)
+    held, _ = measure(poses=args.poses, seed=HELDOUT_SEED)
+    md += f"\n## Held-out draws (seed {HELDOUT_SEED}, no detector change was made on them)\n\n" + (
+        ", ".join(f"{k.removeprefix('colour_accuracy_')} {v:.3f}" for k, (v, _) in held.items()) + "\n"
+    )
+    figures.update({f"{k}_heldout": v for k, v in held.items()})
     range_figures, range_md = range_lowlight()
     figures.update(range_figures)
     md += "\n" + range_md

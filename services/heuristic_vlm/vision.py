@@ -230,10 +230,20 @@ def detect(
     return dataclasses.replace(first, detections=tuple(merged), filled=any(sc.filled for sc in scenes))
 
 
+def _white_over_water(bgr: np.ndarray, rows: slice) -> np.ndarray:
+    """How much brighter than the water under its column each pixel is in its least-raised channel.
+    A white object takes the water's cast with range (red fades first: at 3 m it is cyan), so whiteness
+    is measured against the water per channel, not as a grey pixel."""
+    f = bgr.astype(np.float32)
+    base = np.stack([_baseline(np.median(f[rows, :, c], axis=0)) for c in range(3)], axis=-1)
+    return np.min(f - base[None, :, :], axis=2)
+
+
 def _detect_colour(bgr: np.ndarray, cam: CameraModel, colour: str) -> Scene:
     h, w = bgr.shape[:2]
-    y = colour_score(bgr, colour)
-    band = y[int(0.1 * h) : max(int(0.9 * h), int(0.1 * h) + 1)]
+    rows = slice(int(0.1 * h), max(int(0.9 * h), int(0.1 * h) + 1))
+    y = _white_over_water(bgr, rows) if colour == "white" else colour_score(bgr, colour)
+    band = y[rows]
     prof = np.median(band, axis=0)
     prof = cv2.GaussianBlur(prof.reshape(1, -1).astype(np.float32), (3, 1), 0).ravel()
     # Things of the opposite hue (a blue pillar on a red score) dip far below the water; they must
@@ -542,7 +552,10 @@ def detect_boards(
         # Pixel-to-pixel noise, as for the bright panels (a near panel fills the window: its |crel| is no noise).
         cnoise = float(np.median(np.abs(np.diff(score, axis=1)))) * 1.5 + 1e-3
         hue = ((crel > max(BOARD_MIN_CONTRAST, 4.0 * cnoise)) & (score > MIN_HUE_SCORE)).astype(np.uint8)
-        for box in _panels(cv2.morphologyEx(hue, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))):
+        # Closed over the letter and the speckle's holes, then opened so a ragged outline (the sensor
+        # noise on a far, dim panel) does not read as a shape with many corners.
+        closed = cv2.morphologyEx(hue, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+        for box in _panels(cv2.morphologyEx(closed, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))):
             if not any(_iou(box, b) > 0.5 for b, _, _ in comps):
                 comps.append((box, c, crel))
     for (x, y, bw, bh), found_colour, rel_c in comps:
@@ -594,6 +607,9 @@ def _iou(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> float:
     return inter / max(1, a[2] * a[3] + b[2] * b[3] - inter)
 
 
+PANEL_MIN_FILL = 0.75  # of a panel's outline its mask covers: a board's letter leaves less of a hole
+
+
 def _panels(mask: np.ndarray) -> list[tuple[int, int, int, int]]:
     """Boxes of the mask's regions shaped like a panel seen in perspective: a convex quadrilateral
     (its outline simplifies to 4-6 corners, the image edge cutting one adds some; a round buoy keeps
@@ -608,6 +624,8 @@ def _panels(mask: np.ndarray) -> list[tuple[int, int, int, int]]:
         hull = cv2.contourArea(cv2.convexHull(cnt))
         if hull <= 0 or area < 0.9 * hull:
             continue
+        if np.count_nonzero(mask[y : y + bh, x : x + bw]) < PANEL_MIN_FILL * area:
+            continue  # a frame around something (the water around a near board), not a panel
         corners = cv2.approxPolyDP(cnt, 0.04 * cv2.arcLength(cnt, True), True)
         if 4 <= len(corners) <= 6:
             out.append((x, y, bw, bh))

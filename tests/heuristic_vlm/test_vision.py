@@ -134,6 +134,9 @@ def _draw(kind: str, colour: str, range_m: float, bearing_deg: float, ntu: float
         ("board", "blue", 2.0, -10.0),
         ("pillar", "orange", 2.5, 0.0),
         ("buoy", "green", 1.5, 12.0),
+        ("pillar", "white", 3.5, 8.0),  # red gone at range: cyan, brighter than the water in every channel
+        ("board", "blue", 5.5, 12.0),  # far and dim: the sensor noise frays its outline
+        ("board", "yellow", 0.95, 16.0),  # near: the water round it is one blue frame, not a panel
     ],
 )
 def test_every_colour_on_every_kind_is_found_and_named(
