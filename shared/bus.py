@@ -189,11 +189,21 @@ class Bus(abc.ABC):
         self.publisher(topic).put(msg)
 
     def subscribe(
-        self, topic: Topic[M], depth: int | None = None, *, delivery: Delivery | None = None
+        self,
+        topic: Topic[M],
+        depth: int | None = None,
+        *,
+        delivery: Delivery | None = None,
+        wake: bool = True,
     ) -> Inbox[M]:
-        """An inbox for `topic`; `delivery` None takes the topic's default (latest-only or queued)."""
+        """An inbox for `topic`; `delivery` None takes the topic's default (latest-only or queued).
+
+        `wake=False`: an arrival does not set `activity` (a value read when the service next runs,
+        such as the clock's mode beside the states it answers, need not wake it 50 times a second).
+        """
         key = self.key(topic)
-        inbox: Inbox[M] = Inbox(topic, key, depth or self.queue_depth, self.activity, delivery)
+        activity = self.activity if wake else threading.Event()
+        inbox: Inbox[M] = Inbox(topic, key, depth or self.queue_depth, activity, delivery)
         received = metrics.MESSAGES_RECEIVED.labels(key)
 
         def on_payload(sample_key: str, data: bytes) -> None:
@@ -250,6 +260,10 @@ class Bus(abc.ABC):
     # -- liveliness
     def declare_token(self, service: str) -> Any:
         return self._declare_token(self.health_key(service))
+
+    @abc.abstractmethod
+    def on_liveliness(self, key_expr: str, handler: Callable[[str, bool], None]) -> None:
+        """handler(key, alive) for tokens appearing (those already there included) and disappearing."""
 
     def alive_services(self, timeout_s: float = 1.0) -> set[str]:
         """Names of services whose health token is visible (on this bus's vehicle and prefix)."""
@@ -387,8 +401,6 @@ class ZenohBus(Bus):
         return out
 
     def on_liveliness(self, key_expr: str, handler: Callable[[str, bool], None]) -> None:
-        """handler(key, alive) for tokens appearing (with history) and disappearing."""
-
         def cb(sample: zenoh.Sample) -> None:
             handler(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
@@ -440,13 +452,20 @@ class MemoryBus(Bus):
         ] = []
         self._matching: dict[str, list[Any]] = {}  # key -> its subscribers, rebuilt when one is added
         self._tokens: set[str] = set()
+        self._token_watchers: list[tuple[zenoh.KeyExpr, Callable[[str, bool], None]]] = []
         self.sent: list[tuple[str, bytes]] = []
 
     def subscribe(
-        self, topic: Topic[M], depth: int | None = None, *, delivery: Delivery | None = None
+        self,
+        topic: Topic[M],
+        depth: int | None = None,
+        *,
+        delivery: Delivery | None = None,
+        wake: bool = True,
     ) -> Inbox[M]:
         key = self.key(topic)
-        inbox: Inbox[M] = Inbox(topic, key, depth or self.queue_depth, self.activity, delivery)
+        activity = self.activity if wake else threading.Event()
+        inbox: Inbox[M] = Inbox(topic, key, depth or self.queue_depth, activity, delivery)
         self._subscribe_typed(key, topic.msg, inbox._push)
         return inbox
 
@@ -500,7 +519,18 @@ class MemoryBus(Bus):
 
     def _declare_token(self, key: str) -> Any:
         self._tokens.add(key)
+        ke = zenoh.KeyExpr(key)
+        for watched, handler in list(self._token_watchers):
+            if watched.intersects(ke):
+                handler(key, True)
         return key
+
+    def on_liveliness(self, key_expr: str, handler: Callable[[str, bool], None]) -> None:
+        ke = zenoh.KeyExpr(key_expr)
+        self._token_watchers.append((ke, handler))
+        for t in sorted(self._tokens):
+            if ke.intersects(zenoh.KeyExpr(t)):
+                handler(t, True)
 
     def _liveliness_get(self, key_expr: str, timeout_s: float) -> list[str]:
         ke = zenoh.KeyExpr(key_expr)

@@ -778,7 +778,10 @@ class StepMachine:
                 return
             self._frame_req_attempt += 1
         else:
-            self._frame_req, self._frame_req_attempt = want, 0
+            # Before any frame has arrived, the one wanted may have been published before this service
+            # subscribed (the recorder's frame of step 0, rendered while the stack started): ask for it
+            # as a re-send (attempt 1), which the camera answers even for a frame it already published.
+            self._frame_req, self._frame_req_attempt = want, 0 if self.recent_frames else 1
         self._frame_req_wall_ns = wall
         self._emit(
             Send(

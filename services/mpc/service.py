@@ -109,7 +109,7 @@ class MpcService:
         self._priority_decided = False
         self._cmds = bus.subscribe_raw(bus.key(keys.MOTION_CMD))
         self._cmd_key = bus.key(keys.MOTION_CMD)
-        self._sim_clock = bus.subscribe(keys.SIM_CLOCK)
+        self._sim_clock = bus.subscribe(keys.SIM_CLOCK, wake=False)  # its mode is read with each state
         self._thr = bus.publisher(keys.THRUSTERS_CMD)
         self._status = bus.publisher(keys.MOTION_STATUS)
         self._held_for = -1

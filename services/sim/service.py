@@ -10,8 +10,9 @@ step), `nav/state` (NavState, 50 Hz) and `sim/episode` (Episode, on change and e
 Lockstep: publish NavState k, then advance only when a ThrusterCmd with state_seq == k is in,
 no participant holds the clock, (with `wait_for_camera`, on steps k % camera_decimation == 0)
 the frame of step k has arrived and (with `wait_for_sonar`) the simulated sonar's pings due by
-step k's time have (each ping says when the next is due). While waiting, NavState k is re-sent every `resend_s` (a
-controller that started late still gets it) and a wait longer than `stall_timeout_s` is logged
+step k's time have (each ping says when the next is due). While waiting, NavState k is re-sent every `resend_s`, and
+at once when a service's health token appears (a controller or camera that started late gets it without
+waiting for the next re-send), and a wait longer than `stall_timeout_s` is logged
 and counted as a stall (the protocol: shared/lockstep.py).
 
 Real time: `start_held_by` holds step 0 (state re-sent every `resend_s`, SimClock paused) until
@@ -183,6 +184,11 @@ class SimService:
         self.clock_pub = bus.publisher(keys.SIM_CLOCK)
         self.episode_pub = bus.publisher(keys.SIM_EPISODE)
         self.episode_every = max(1, round(config.episode_period_s / config.period_s))
+        # A service that joins while the clock waits (the MPC and the camera start after step 0 is
+        # published) gets the state at once rather than at the next resend_s: its health token
+        # appears once its subscriptions are declared, so the re-sent state reaches them.
+        self._joined = False
+        bus.on_liveliness(keys.health_wildcard(bus.key_prefix), self._on_token)
         # Lockstep bookkeeping.
         self.cmd_for_k: np.ndarray | None = None
         self.frame_seq = -1
@@ -226,6 +232,11 @@ class SimService:
         )
 
     # --- inputs ----------------------------------------------------------------------------
+
+    def _on_token(self, key: str, alive: bool) -> None:  # on the receive thread: flag and wake only
+        if alive:
+            self._joined = True
+            self.bus.activity.set()
 
     def _reject(self, reason: str, detail: str) -> None:
         self.rejected += 1
@@ -453,6 +464,9 @@ class SimService:
 
     def _poll_lockstep(self, now: int) -> bool:
         cfg = self.config
+        if self._joined:
+            self._joined = False
+            self._publish_state(now, paused=bool(self.held))
         if self.held:
             if self.paused_sent and now - self.last_sent_ns >= _ns(cfg.resend_s):
                 # Re-send the state too: a participant that started after it (the camera of the
@@ -516,7 +530,8 @@ class SimService:
     def _poll_realtime(self, now: int) -> bool:
         assert self.next_step_ns is not None
         if self.held:  # the start hold: step 0 waits for the mission (nothing is late meanwhile)
-            if not self.paused_sent or now - self.last_sent_ns >= _ns(self.config.resend_s):
+            if not self.paused_sent or self._joined or now - self.last_sent_ns >= _ns(self.config.resend_s):
+                self._joined = False
                 # Re-sent (a camera or controller that started later still gets it), its clock
                 # paused: the MPC's stale-state watchdog waits while time stands.
                 self._publish_state(now, paused=True)

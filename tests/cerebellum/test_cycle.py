@@ -547,15 +547,35 @@ def test_lockstep_asks_the_camera_for_the_frame_it_will_decide_on() -> None:
         rig.state(None)  # at step 7: no frame rendered (an on-demand camera renders nothing unasked)
     assert rig.poll() is Phase.PAUSING
     assert rig.poll() is Phase.FRAME_WAIT  # the ack: paused at step 7
-    assert [(r.state_seq, r.max_state_seq, r.attempt) for r in rig.sent(FrameRequest)] == [(5, 7, 0)]
+    # No frame has arrived yet: the wanted one may have been published before we listened, so the
+    # first request asks for a re-send (attempt 1).
+    assert [(r.state_seq, r.max_state_seq, r.attempt) for r in rig.sent(FrameRequest)] == [(5, 7, 1)]
     assert rig.poll() is Phase.FRAME_WAIT
     assert len(rig.sent(FrameRequest)) == 1  # not again within frame_request_resend_s
     rig.wall.advance(0.6)
     assert rig.poll() is Phase.FRAME_WAIT
-    assert [r.attempt for r in rig.sent(FrameRequest)] == [0, 1]  # asked again (a camera that restarted)
+    assert [r.attempt for r in rig.sent(FrameRequest)] == [1, 2]  # asked again (a camera that restarted)
     rig.give(frames=rig.frame(state_seq=5))
     assert rig.poll() is Phase.LATENCY  # the asked-for frame came: decided on it
     assert rig.asks[-1].frame_seq >= 0
+
+
+def test_once_frames_arrive_a_new_frame_request_is_a_first_attempt() -> None:
+    from shared.messages import FrameRequest
+
+    rig = Rig.make(
+        rules=Rules(mode="sbm"), frame_decimation_steps=5, frame_wait_s=2.0, frame_request_resend_s=0.5
+    )
+    rig.state(None)
+    rig.give(frames=rig.frame(state_seq=0))  # the camera's frame of step 0 reached us
+    rig.give(missions=MISSION)
+    for _ in range(6):
+        rig.state(None)
+    assert rig.poll() is Phase.PAUSING
+    assert rig.poll() is Phase.FRAME_WAIT
+    # A frame came before: had the wanted one been published, it would have come too (attempt 0, so a
+    # camera that already published it does not publish it twice).
+    assert [(r.state_seq, r.max_state_seq, r.attempt) for r in rig.sent(FrameRequest)] == [(5, 7, 0)]
 
 
 def test_the_first_plan_request_asks_for_its_snapshot() -> None:

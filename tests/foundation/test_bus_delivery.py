@@ -66,3 +66,30 @@ def test_delivery_per_subscription(bus: Bus) -> None:
     assert len(rest) <= 1 and all(c.cmd_id == 5 for c in rest) and newest_cmd.received == 5
     if isinstance(bus, MemoryBus):  # synchronous delivery: all five were in before anyone took one
         assert taken == 0 and len(rest) == 1
+
+
+def test_a_subscription_that_does_not_wake_still_receives(bus: Bus) -> None:
+    """wake=False: the message is in the inbox, but `activity` (what a service's loop waits on) stays clear."""
+    quiet = bus.subscribe(keys.NAV_STATE, wake=False)
+    end = time.monotonic() + 10
+    seq = 0
+    while quiet.last() is None:  # a Zenoh subscription takes a moment to reach the router
+        assert time.monotonic() < end, "no subscription reached within 10 s"
+        bus.publish(keys.NAV_STATE, nav(seq))
+        seq += 1
+        time.sleep(0.01)
+    bus.activity.clear()
+    bus.publish(keys.NAV_STATE, nav(1000))
+    end = time.monotonic() + 10
+    while (s := quiet.last()) is None or s.seq != 1000:
+        assert time.monotonic() < end, "the message did not arrive within 10 s"
+        time.sleep(0.01)
+    assert not bus.activity.is_set()
+    loud = bus.subscribe(keys.MOTION_CMD)
+    assert not bus.wait_activity(0.05)
+    end = time.monotonic() + 10
+    while not bus.activity.is_set():  # a waking subscription sets it
+        assert time.monotonic() < end, "activity was not set within 10 s"
+        bus.publish(keys.MOTION_CMD, MotionCmd(cmd_id=1, direction="forward", velocity="low"))
+        time.sleep(0.01)
+    assert loud.last() is not None

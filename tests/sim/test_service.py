@@ -375,6 +375,27 @@ def test_start_held_by_waits_for_the_thinker_at_step_zero() -> None:
     assert sim.state.step >= 1
 
 
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_a_service_that_joins_while_the_clock_waits_gets_the_state_at_once(mode: str) -> None:
+    """Not at the next resend_s: the MPC and the camera start after step 0 is published, and the
+    mission's first frame needs the camera to have that state (a 1 s stall at every start)."""
+    sim, bus, clock = make(mode, start_held_by=("cerebellum",), resend_s=1.0)
+    sim.poll()  # step 0 published, before anyone listens
+    clock.advance_s(0.1)
+    sim.poll()
+    late = bus.subscribe(keys.NAV_STATE)  # the camera subscribes ...
+    clock.advance_s(0.1)
+    sim.poll()
+    assert late.take() is None  # ... and nothing tells the simulator yet
+    bus.declare_token("camera")  # its health token: it is listening now
+    clock.advance_s(0.02)
+    sim.poll()  # 0.22 s after step 0: well inside resend_s
+    got = late.take()
+    assert got is not None and got.seq == 0
+    assert bus.sent_on(keys.SIM_CLOCK)[-1].paused  # still held: the clock says so
+    assert sim.state.step == 0
+
+
 def test_realtime_start_waits_for_the_mission_then_ignores_holds() -> None:
     """Real time: sim time (surfacing windows, the time limit) starts with the mission, not the process."""
     sim, bus, clock = make("realtime", start_held_by=("cerebellum",), resend_s=1.0)
