@@ -455,7 +455,7 @@ def _watch(
     plans = bus.subscribe(keys.DOWNLINK_PLAN)
     compact_plans = bus.subscribe(keys.DOWNLINK_PLAN_COMPACT)
     links = bus.subscribe(keys.LINK_STATE)
-    nav = bus.subscribe(keys.NAV_STATE)
+    nav = bus.subscribe(keys.NAV_STATE, wake=False)  # shown in the progress line only: no 50 Hz wake-ups
     statuses = bus.subscribe(keys.MISSION_STATUS)
     mission = bus.publisher(keys.MISSION)
     time.sleep(0.2)

@@ -186,6 +186,9 @@ class PlanarMpc:
                     "qpsol_options": quiet,
                     "hess_lag": hess_gn,
                     "max_iter": max_iter,
+                    # Real-time iteration takes the full step (a line search only costs an evaluation
+                    # at the candidate, which RTI accepts anyway); iterating to convergence keeps it.
+                    **({"max_iter_ls": 0} if max_iter == 1 else {}),
                     "print_header": False,
                     "print_iteration": False,
                     "print_status": False,
