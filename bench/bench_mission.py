@@ -2,9 +2,10 @@
 paths (same scenario and seed, the same work), where that time goes, and the benchmark's throughput.
 
 - episode_wall_s_per_sim_min_zenoh(_running): the demo through Zenoh in lockstep (with / without
-  starting and stopping the processes). episode_wall_s_per_sim_min_inprocess: the same episode in
-  one process doing the same work (recorder on, so the same frames rendered and enhanced, the same
-  metrics, the same records); _inprocess_norecord: as the benchmark sweep runs it (no recording).
+  starting and stopping the processes), medians of ZENOH_RUNS; the median run gives the breakdown.
+  episode_wall_s_per_sim_min_inprocess: the same episode in one process doing the same work
+  (recorder on, so the same frames rendered and enhanced, the same metrics, the same records);
+  _inprocess_norecord: as the benchmark sweep runs it (no recording).
   Medians of IN_PROCESS_RUNS; zenoh_vs_inprocess_ratio from the same run.
 - lockstep_ms_per_sim_s_zenoh_<process>: CPU milliseconds each process spent per simulated second
   over the Zenoh episode (from /proc, hand-out to verdict); _zenoh_wall: wall ms per sim s;
@@ -56,6 +57,7 @@ HERE = Path(__file__).resolve().parent
 SMOKE_EPISODES = 1
 SMOKE_NTU = (0.5, 10.0)
 IN_PROCESS_RUNS = 3
+ZENOH_RUNS = 3  # the Zenoh episode's speed varies with the machine's load more than the in-process one's
 BENCH_EPISODES = 8
 
 
@@ -85,13 +87,27 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="uvla-bench-mission-"))
     try:
         sc = load_scenario("case_study")
-        t0 = time.perf_counter()
-        demo = run_mission(MissionOptions(text=sc.mission, report_dir=str(tmp / "demo")), out=io.StringIO())
-        figs["demo_wall_s"] = (time.perf_counter() - t0, "s")
-        figs["demo_success"] = (1.0 if demo.status == "success" else 0.0, "bool")
-        figs["episode_wall_s_per_sim_min_zenoh"] = (per_sim_minute(demo.wall_s, demo.sim_s), "s")
+        demos, demo_walls = [], []
+        for i in range(ZENOH_RUNS):
+            t0 = time.perf_counter()
+            demos.append(
+                run_mission(
+                    MissionOptions(text=sc.mission, report_dir=str(tmp / f"demo{i}")), out=io.StringIO()
+                )
+            )
+            demo_walls.append(time.perf_counter() - t0)
+        # The run of median steady-state speed speaks for all (its breakdown, its recording).
+        running = [per_sim_minute(d.run_wall_s, d.sim_s) for d in demos]
+        k = running.index(statistics.median(running))
+        demo = demos[k]
+        figs["demo_wall_s"] = (statistics.median(demo_walls), "s")
+        figs["demo_success"] = (1.0 if all(d.status == "success" for d in demos) else 0.0, "bool")
+        figs["episode_wall_s_per_sim_min_zenoh"] = (
+            statistics.median(per_sim_minute(d.wall_s, d.sim_s) for d in demos),
+            "s",
+        )
         # The same run without starting and stopping the ten processes: the steady-state figure.
-        zen_min = per_sim_minute(demo.run_wall_s, demo.sim_s)
+        zen_min = running[k]
         figs["episode_wall_s_per_sim_min_zenoh_running"] = (zen_min, "s")
         per_s = 1e3 / demo.sim_s
         for name, cpu_s in sorted(demo.run_cpu_s.items()):
