@@ -437,8 +437,13 @@ def object_features(bgr: np.ndarray, det: Detection) -> tuple[np.ndarray, np.nda
         return None
     q = (x1 - x0) // 4
     core = f[:, x0 + q : max(x1 - q, x0 + q + 1)].mean(axis=1)
-    gap = max(3, (x1 - x0) // 4)
-    side = [c for c in (*range(x0 - gap - 8, x0 - gap), *range(x1 + gap, x1 + gap + 8)) if 0 <= c < w]
+    side: list[int] = []
+    # The water a quarter of the object's width beside it; for one that nearly fills the view (a board
+    # closer than a metre), the water just beside it, the only water left in view.
+    for gap in (max(3, (x1 - x0) // 4), 3):
+        side = [c for c in (*range(x0 - gap - 8, x0 - gap), *range(x1 + gap, x1 + gap + 8)) if 0 <= c < w]
+        if side:
+            break
     if not side:
         return None
     water_rows = np.median(f[:, side], axis=1)
@@ -452,6 +457,8 @@ _GLYPH_PX = 24
 BOARD_MIN_CONTRAST = 6.0  # brightness over the local water, 8-bit units
 BOARD_MAX_RANGE_M = 7.0
 BOARD_READ_MAX_RANGE_M = 4.0  # a letter read from farther is a guess
+NEAR_PANEL_WATER_PCT = 10.0  # the water's colour score: a near board leaves at least this share of the view
+NEAR_PANEL_MIN_SHARE = 0.15  # of the view: panels this big are measured against the water, not the window
 
 
 def _glyph(binary: np.ndarray) -> np.ndarray | None:
@@ -538,7 +545,6 @@ def detect_boards(
     # The letter is dark: close it into the panel.
     mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
     f_px = (w / 2.0) / math.tan(math.radians(cam.hfov_deg) / 2.0)
-    out: list[Detection] = []
     # (box, colour it was found by, local contrast): bright panels first, then panels of a colour.
     comps: list[tuple[tuple[int, int, int, int], str, np.ndarray]] = []
     n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
@@ -546,6 +552,7 @@ def detect_boards(
         x, y, bw, bh, area = (int(v) for v in stats[i])
         if bw >= 5 and bh >= 5 and area >= 0.6 * bw * bh and 0.5 <= bw / bh <= 1.8:
             comps.append(((x, y, bw, bh), "white", rel))
+    near_comps: list[tuple[tuple[int, int, int, int], str, np.ndarray]] = []
     for c in dict.fromkeys(colours):
         score = cv2.GaussianBlur(colour_score(bgr, c), (3, 3), 0)
         crel = score - cv2.blur(score, (k, k), borderType=cv2.BORDER_REFLECT)
@@ -558,6 +565,45 @@ def detect_boards(
         for box in _panels(cv2.morphologyEx(closed, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))):
             if not any(_iou(box, b) > 0.5 for b, _, _ in comps):
                 comps.append((box, c, crel))
+        # A near panel fills the window the contrast is taken over, so only its rim stands out: against
+        # the water instead (the score's low percentile: what the panel leaves of the view), for panels
+        # too big for the window alone.
+        frel = score - float(np.percentile(score, NEAR_PANEL_WATER_PCT))
+        near = ((frel > max(BOARD_MIN_CONTRAST, 4.0 * cnoise)) & (score > MIN_HUE_SCORE)).astype(np.uint8)
+        near_closed = cv2.morphologyEx(near, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+        for box in _panels(cv2.morphologyEx(near_closed, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))):
+            bx, by, bbw, bbh = box
+            cut = bx <= 0 or by <= 0 or bx + bbw >= w or by + bbh >= h  # a near board runs out of the view
+            if cut and bbw * bbh >= NEAR_PANEL_MIN_SHARE * w * h:
+                near_comps.append((box, c, frel))
+    out = _board_detections(comps, full_gray, scale, w, f_px, board_width_m)
+    # A bright patch inside a board's span (its letter's counter, a reflection) is not another board.
+    out = [
+        d
+        for d in out
+        if not any(
+            o is not d and o.x0_px <= d.x0_px and d.x1_px <= o.x1_px and o.x1_px - o.x0_px > d.x1_px - d.x0_px
+            for o in out
+        )
+    ]
+    # Near panels only where the window found none: over a board it found, the big region is its water.
+    for d in _board_detections(near_comps, full_gray, scale, w, f_px, board_width_m):
+        if not any(d.x0_px < o.x1_px and o.x0_px < d.x1_px for o in out):
+            out.append(d)
+    out.sort(key=lambda d: d.x0_px)
+    return out
+
+
+def _board_detections(
+    comps: list[tuple[tuple[int, int, int, int], str, np.ndarray]],
+    full_gray: np.ndarray,
+    scale: float,
+    w: int,
+    f_px: float,
+    board_width_m: float,
+) -> list[Detection]:
+    """Detections of panel boxes (analysis pixels): bearing, range from the apparent width, letter."""
+    out: list[Detection] = []
     for (x, y, bw, bh), found_colour, rel_c in comps:
         crop = full_gray[int(y / scale) : int((y + bh) / scale), int(x / scale) : int((x + bw) / scale)]
         letter, _ = read_letter(crop.astype(np.uint8)) if bw >= 8 else ("", 0.0)
@@ -587,23 +633,18 @@ def detect_boards(
                 colour=found_colour,
             )
         )
-    # A bright patch inside a board's span (its letter's counter, a reflection) is not another board.
-    out = [
-        d
-        for d in out
-        if not any(
-            o is not d and o.x0_px <= d.x0_px and d.x1_px <= o.x1_px and o.x1_px - o.x0_px > d.x1_px - d.x0_px
-            for o in out
-        )
-    ]
-    out.sort(key=lambda d: d.x0_px)
     return out
 
 
-def _iou(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> float:
+def _overlap(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> int:
+    """Pixels two (x, y, w, h) boxes share."""
     ix = max(0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
     iy = max(0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
-    inter = ix * iy
+    return ix * iy
+
+
+def _iou(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> float:
+    inter = _overlap(a, b)
     return inter / max(1, a[2] * a[3] + b[2] * b[3] - inter)
 
 

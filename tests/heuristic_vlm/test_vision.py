@@ -137,6 +137,9 @@ def _draw(kind: str, colour: str, range_m: float, bearing_deg: float, ntu: float
         ("pillar", "white", 3.5, 8.0),  # red gone at range: cyan, brighter than the water in every channel
         ("board", "blue", 5.5, 12.0),  # far and dim: the sensor noise frays its outline
         ("board", "yellow", 0.95, 16.0),  # near: the water round it is one blue frame, not a panel
+        # Nearer still, the board fills the window its contrast is taken over and runs out of the view.
+        ("board", "yellow", 0.62, -1.0),
+        ("board", "orange", 0.76, -17.0),
     ],
 )
 def test_every_colour_on_every_kind_is_found_and_named(
