@@ -14,24 +14,29 @@ success on the library scenarios in murky water with the sonar on and off.
 - `success_rate_<family>_<ntu>ntu_dbm_sonar` (and `_nosonar`, the same episodes without the sonar):
   the procedural layouts of the pillar ("object"), buoy and avoid families
   (services/mission/evaluation/generators.py, seeds SEED0..) at 10 and 18 NTU, `EPISODES` layouts a
-  cell (few: `make bench`'s budget; `uvla bench success --sonar` is not there yet, so a longer run is
-  this module with EPISODES raised); `collisions_<ntu>ntu_dbm_{sonar,nosonar}` their sum.
+  cell in `make bench` (its time budget); `collisions_<ntu>ntu_dbm_{sonar,nosonar}` their sum. The
+  seeds start at 2000: the sonar-led search was tuned on 1000-1009, and these were not looked at.
+  A longer run: `python -m bench.bench_sonar --episodes 10` (each cell printed with its Wilson 95 %
+  interval).
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
 import multiprocessing as mp
 import statistics
+import sys
 import tempfile
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from bench.common import median, record
-from services.mission.benchmark import LOW_LIGHT_IRRADIANCE, EpisodeSpec, episode_inputs
+from services.mission.benchmark import LOW_LIGHT_IRRADIANCE, EpisodeSpec, episode_inputs, wilson
 from services.mission.inprocess import run_composed
 from services.mission.runner import MissionOptions, overrides
 from services.ping360_emu.service import Ping360EmuConfig, Ping360EmuService
@@ -48,8 +53,8 @@ from shared.vlm.client import ChatResult
 
 TASKS = ("object", "buoy", "avoid")
 NTUS = (10.0, 18.0)
-EPISODES = 2
-SEED0 = 1000
+EPISODES = 4
+SEED0 = 2000
 
 
 def ping_cost_ms(samples: int) -> float:
@@ -166,13 +171,22 @@ def _episode(args: tuple[str, float, int, bool]) -> dict[str, Any]:
     return {**row, "task": task, "ntu": ntu, "seed": seed, "sonar": sonar}
 
 
-def success_rows(workers: int = 2) -> list[dict[str, Any]]:
-    jobs = [(t, n, SEED0 + i, s) for t in TASKS for n in NTUS for i in range(EPISODES) for s in (True, False)]
+def success_rows(
+    episodes: int = EPISODES, seed0: int = SEED0, ntus: Sequence[float] = NTUS, workers: int = 2
+) -> list[dict[str, Any]]:
+    jobs = [(t, n, seed0 + i, s) for t in TASKS for n in ntus for i in range(episodes) for s in (True, False)]
     with mp.get_context("spawn").Pool(workers) as pool:
         return list(pool.imap_unordered(_episode, jobs))
 
 
-def main() -> None:
+def main(argv: Sequence[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(
+        prog="python -m bench.bench_sonar", description=(__doc__ or "").split("\n\n")[0]
+    )
+    ap.add_argument("--episodes", type=int, default=EPISODES, help="layouts per (family, NTU, sonar on/off)")
+    ap.add_argument("--seed0", type=int, default=SEED0, help="first layout seed")
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args(list(argv or []))  # bench.run calls main() with its own argv left alone
     figures: dict[str, tuple[float, str]] = {
         "sonar_ping_ms_200": (ping_cost_ms(200), "ms"),
         "sonar_ping_ms_1200": (ping_cost_ms(1200), "ms"),
@@ -187,7 +201,7 @@ def main() -> None:
     figures["guard_collisions_on"] = (float(g["on"]["collisions"]), "collisions")
     figures["guard_collisions_off"] = (float(g["off"]["collisions"]), "collisions")
     figures["guard_interventions_forward_high"] = (float(g["on"]["guard_interventions"]), "holds")
-    rows = success_rows()
+    rows = success_rows(args.episodes, args.seed0, NTUS, args.workers)
     for sonar in (True, False):
         tag = "sonar" if sonar else "nosonar"
         for ntu in NTUS:
@@ -199,6 +213,12 @@ def main() -> None:
             for task in TASKS:
                 got = [r["outcome"] == "success" for r in cell if r["task"] == task]
                 figures[f"success_rate_{task}_{ntu:g}ntu_dbm_{tag}"] = (statistics.mean(got), "ratio")
+                lo, hi = wilson(sum(got), len(got))
+                coll = sum(r["collisions"] for r in cell if r["task"] == task)
+                print(
+                    f"  {task:8s} {ntu:4g} NTU sonar {'on ' if sonar else 'off'}: {sum(got)}/{len(got)} "
+                    f"[{100 * lo:.0f}, {100 * hi:.0f}] %, {coll} collisions"
+                )
     for r in sorted(rows, key=lambda r: (r["task"], r["ntu"], not r["sonar"])):
         print(
             f"  {r['task']:10s} {r['ntu']:4g} NTU sonar {'on ' if r['sonar'] else 'off'} {r['outcome']:8s} "
@@ -208,4 +228,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])

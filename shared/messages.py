@@ -230,7 +230,8 @@ class SonarPing(Message):
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class SonarImage(Message):
     """The scan so far as a picture (shared/sonar_fan.py): seen from above in the body frame at the
-    newest ping, forward up, head at the bottom centre (centre beyond 180 deg), grey = intensity."""
+    newest ping, forward up, head at the bottom centre (centre beyond 180 deg), grey = intensity;
+    each ping drawn from where it was taken when the pings carry the vehicle's pose."""
 
     SCHEMA = "uvla.SonarImage"
     seq: int = spec(ge=0)

@@ -12,8 +12,10 @@ Grey level is echo intensity (0..255 as the device sent it; the strongest sample
 The overlay (range rings, sector edges, the vehicle) is dark blue, about 50 in grey, below any echo
 worth the name, and is drawn only where the echo is weaker. Pings are kept by absolute bearing
 (head bearing + vehicle yaw at the ping), so a turning vehicle turns the picture under it instead
-of smearing it; positions are not compensated (the vehicle moves decimetres while a sector is
-scanned), and a bearing not pinged for `max_age_s` fades out.
+of smearing it, and, when the pings carry the vehicle's position, each is drawn from where it was
+taken: a vehicle closing in at 0.4 m/s moves a metre while a 180 deg sector is scanned, and an echo
+heard ahead at the start of the scan is that much nearer at its end. A bearing not pinged for
+`max_age_s` fades out.
 """
 
 from __future__ import annotations
@@ -125,11 +127,14 @@ class FanAccumulator:
         self.max_age_ns = int(max_age_s * 1e9)
         self.polar = np.zeros((self.n_b, self.n_r), np.uint8)
         self.stamp_ns = np.full(self.n_b, -1, np.int64)
+        self.origin_ne_m = np.full((self.n_b, 2), np.nan)  # where each bearing was pinged from (NaN: unknown)
+        self._last_origin = np.zeros(2)
         self.pings = 0
         h, w = geometry.height_px, geometry.width_px
         vv, uu = np.mgrid[0:h, 0:w]
         r, b = geometry.polar_of(uu, vv)
         self._inside = (r <= geometry.range_m) & (np.abs(b) <= geometry.half_sector_rad + 1e-9)
+        self._range32 = r.astype(np.float32)
         self._col = np.clip((r / geometry.m_per_px).astype(np.int64), 0, self.n_r - 1)
         self._bearing = b
         self._overlay = self._draw_overlay()
@@ -146,8 +151,10 @@ class FanAccumulator:
         intensities: np.ndarray,
         range_m: float,
         stamp_ns: int,
+        origin_ne_m: tuple[float, float] | None = None,
     ) -> None:
-        """One ping: its samples (0..range_m, uint8) over the bearings within width_rad of its own."""
+        """One ping: its samples (0..range_m, uint8) over the bearings within width_rad of its own,
+        taken from `origin_ne_m` (north, east) when the vehicle's position is known."""
         data = np.asarray(intensities, dtype=np.uint8)
         if data.size == 0 or not range_m > 0:
             return
@@ -170,14 +177,40 @@ class FanAccumulator:
         )
         self.polar[rows] = row
         self.stamp_ns[rows] = stamp_ns
+        self.origin_ne_m[rows] = origin_ne_m if origin_ne_m is not None else (math.nan, math.nan)
+        if origin_ne_m is not None:
+            self._last_origin = np.array(origin_ne_m, dtype=float)
         self.pings += 1
 
-    def render(self, yaw_rad: float, now_ns: int) -> np.ndarray:
-        """The picture (H, W, 3) uint8 BGR for the vehicle heading `yaw_rad` (NED) at `now_ns`."""
+    def render(
+        self, yaw_rad: float, now_ns: int, position_ne_m: tuple[float, float] | None = None
+    ) -> np.ndarray:
+        """The picture (H, W, 3) uint8 BGR for the vehicle heading `yaw_rad` (NED) at `now_ns`, seen
+        from `position_ne_m` when given (pings that know where they were taken are moved to it)."""
         fresh = (self.stamp_ns >= 0) & (now_ns - self.stamp_ns <= self.max_age_ns)
         polar = np.where(fresh[:, None], self.polar, 0).astype(np.uint8)
-        rows = self._row(self._bearing + yaw_rad)
-        grey = np.where(self._inside, polar[rows, self._col], 0).astype(np.uint8)
+        world = self._bearing + yaw_rad
+        rows = self._row(world)
+        col = self._col
+        if position_ne_m is not None and np.isfinite(self.origin_ne_m[:, 0]).any():
+            # Each pixel's world point, seen from the place its bearing was pinged from; the bearing
+            # from there picks the row (twice: the first guess is the bearing from here).
+            # Relative to here (float32: centimetres are plenty, and it halves the cost).
+            world32 = world.astype(np.float32)
+            pn = self._range32 * np.cos(world32)
+            pe = self._range32 * np.sin(world32)
+            # A bearing pinged without a position is taken as pinged from where the last ping was.
+            origins = np.where(np.isfinite(self.origin_ne_m), self.origin_ne_m, self._last_origin)
+            origins = (origins - np.asarray(position_ne_m, dtype=float)).astype(np.float32)
+            for _ in range(2):
+                o = origins[rows]
+                rows = self._row(np.arctan2(pe - o[..., 1], pn - o[..., 0]))
+            o = origins[rows]
+            r = np.hypot(pn - o[..., 0], pe - o[..., 1])
+            col = (r / self.geometry.m_per_px).astype(np.int64)
+            col = np.where(col < self.n_r, col, -1)
+        picked = np.where(col >= 0, polar[rows, np.clip(col, 0, self.n_r - 1)], 0)
+        grey = np.where(self._inside, picked, 0).astype(np.uint8)
         img = cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
         show = self._overlay & (grey < OVERLAY_UNDER)
         img[show] = OVERLAY_BGR

@@ -24,7 +24,18 @@ import numpy as np
 
 from services.heuristic_vlm import water
 from services.heuristic_vlm.planner import parse_mission
-from services.heuristic_vlm.sonar_view import SEARCHING, Contact, assist
+from services.heuristic_vlm.sonar_view import (
+    ECHO_RADIUS_M,
+    SAME_ECHO_M,
+    SEARCHING,
+    Contact,
+    EchoMemory,
+    assist,
+    centre_body,
+    outline_body,
+    to_body,
+    update_echoes,
+)
 from services.heuristic_vlm.vision import (
     COLOURS,
     CameraModel,
@@ -587,19 +598,25 @@ def decide(
 ) -> PolicyReply:
     """One decision from the camera image (and, when the request has a sonar fan, its contacts).
 
-    --- sonar: the only place the sonar enters the policy (sonar_view.assist) -----------------------
-    The camera decides as it always has; the sonar's contacts then change that decision in two
-    delimited ways: a forward step into an echo becomes a turn (obstacles it can only hear), and a
-    search rotation turns or moves towards the nearest compact echo out of camera range when the
-    mission goes to a pillar or a buoy (candidate targets). Without a fan (`sonar` None) nothing changes.
+    --- sonar: where the sonar enters the policy -----------------------------------------------------
+    With the navigation in the prompt, the echoes are remembered from step to step (sonar_view
+    `update_echoes`) and `_finish` uses them three ways: the camera's candidates for the target are
+    checked against them (`_check_with_sonar`: moved onto their echo, or left out where the sonar
+    hears nothing), they are obstacles to plan around, and with nothing to go for in view the search
+    closes in on each echo in turn (`_seek_echo`) before it searches blind. Then, on every reply, a
+    forward step into an echo becomes a turn (sonar_view.assist), and without the navigation a search
+    rotation turns towards the nearest echo. Without a fan (`sonar` None) nothing changes.
     """
-    reply = _refused_turn(view, _decide_camera(view, image, p))
+    echoes = update_echoes(view.last_reasoning, sonar, view.pose, view.area) if sonar and view.pose else None
+    reply = _refused_turn(view, _decide_camera(view, image, p, echoes))
     if sonar is None:
         return reply
     spec = parse_mission(view.mission)
     kind = "" if isinstance(spec, str) else _goal(spec).kind
+    # Without the navigation to remember echoes by, the search turns to the nearest one it hears.
     # Close in on a buoy further than on a pillar: its goal radius is smaller (0.6 m against 0.8 m).
-    return assist(reply, sonar, seek=kind in ("pillar", "buoy"), seek_stop_m=0.5 if kind == "buoy" else None)
+    seek = kind in ("pillar", "buoy") and echoes is None
+    return assist(reply, sonar, seek=seek, seek_stop_m=0.5 if kind == "buoy" else None)
 
 
 # The vehicle's collision guard (a geofence, a sonar return) replaced the last move by hold; the
@@ -630,7 +647,9 @@ def _refused_turn(view: PromptView, reply: PolicyReply) -> PolicyReply:
     )
 
 
-def _decide_camera(view: PromptView, image: np.ndarray | None, p: PolicyParams) -> PolicyReply:
+def _decide_camera(
+    view: PromptView, image: np.ndarray | None, p: PolicyParams, echoes: EchoMemory | None = None
+) -> PolicyReply:
     spec = parse_mission(view.mission)
     colours = _mission_colours(spec) if not isinstance(spec, str) else ("yellow",)
     scene: Scene | None = detect(image, p.camera, colours) if image is not None else None
@@ -673,8 +692,15 @@ def _decide_camera(view: PromptView, image: np.ndarray | None, p: PolicyParams) 
     def reply(
         c: Choice, sub_done: bool, mission_done: bool, extra: str = "", answer: str = ""
     ) -> PolicyReply:
+        memo = [echoes.said, echoes.text()] if echoes is not None else []
         text = " ".join(
-            [*said, extra, f"{c.why[0].upper()}{c.why[1:]}: {c.decision} {c.velocity}.", write_map(marks)]
+            [
+                *said,
+                extra,
+                *memo,
+                f"{c.why[0].upper()}{c.why[1:]}: {c.decision} {c.velocity}.",
+                write_map(marks),
+            ]
         )
         return PolicyReply(
             reasoning=" ".join(text.split()),
@@ -702,9 +728,9 @@ def _decide_camera(view: PromptView, image: np.ndarray | None, p: PolicyParams) 
         said.insert(0, "Gate: passed.")
         if gate_passed_now and re.search(r"\b(through|tunnel|gate)\b", view.sub_task.lower()):
             # The gate's sub-task is done; this step already works on the next one.
-            r = _finish(view, spec, scene, dets, marks, p, reply)
+            r = _finish(view, spec, scene, dets, marks, p, reply, echoes)
             return dataclasses.replace(r, sub_task_done=True)
-    return _finish(view, spec, scene, dets, marks, p, reply)
+    return _finish(view, spec, scene, dets, marks, p, reply, echoes)
 
 
 def _finish(
@@ -715,8 +741,10 @@ def _finish(
     marks: list[Landmark],
     p: PolicyParams,
     reply: Callable[..., PolicyReply],
+    echoes: EchoMemory | None = None,
 ) -> PolicyReply:
-    """Pillars and buoys: the goal, a path around the pillars in the way, the step along it."""
+    """Pillars and buoys: the goal, a path around the pillars in the way, the step along it; with
+    the sonar's echoes, a search that closes in on each one in turn (`_seek_echo`)."""
     if scene is not None and scene.filled:
         return reply(
             Choice(decision="backward", velocity="low", why="a surface fills the whole view; backing off"),
@@ -739,14 +767,32 @@ def _finish(
         side = m.group(1)
     kind = _subtask_kind(view.sub_task) if view.sub_task else "mission"
 
-    goal, note = _choose_goal(spec, marks, p, view)
+    # A pillar stands through the water column; a buoy floats up to 0.3 m off the vehicle's depth,
+    # 0.5 m off the head's, outside the 25 deg vertical beam within 2 m: unheard is no phantom there.
+    drop = _goal(spec).kind != "buoy"
+    sonar_note = _check_with_sonar(marks, echoes, drop) if echoes is not None else ""
+    # With the sonar, what hides behind a pillar is heard, unless it is in that pillar's acoustic
+    # shadow: a guess where the target may hide only once no echo is left to close in on.
+    guess = echoes is None or not echoes.candidates
+    goal, note = _choose_goal(spec, marks, p, view, guess_hidden=guess)
+    note = f"{sonar_note} {note}".strip()
     pillars = [mk for mk in marks if mk.role not in VIRTUAL]
+    if (goal is None or goal.role == "hidden") and echoes is not None and view.pose is not None:
+        sought = _seek_echo(view.pose, view, echoes, pillars, p, _goal(spec))
+        if sought is not None:
+            return reply(sought, False, False, note)
     if goal is None:
-        c, state, not_found = _explore(view, pillars, p, _goal(spec))
+        # A search leg keeps clear of what the sonar hears as well as of the pillars it has seen.
+        heard = _echo_obstacles(echoes, [(mk.x, mk.y) for mk in pillars]) if echoes is not None else []
+        c, state, not_found = _explore(view, [*pillars, *heard], p, _goal(spec))
         if not_found:
             return reply(c, True, True, f"{note} {state}", answer=NOT_FOUND)
         return reply(c, False, False, f"{note} {state}")
     obstacles = [mk for mk in pillars if mk is not goal]
+    if echoes is not None:
+        # What the sonar hears is in the way too, less the goal's own echo and those of the
+        # pillars the camera knows (moved onto their echoes by _check_with_sonar).
+        obstacles += _echo_obstacles(echoes, [(mk.x, mk.y) for mk in pillars])
     c = navigate(goal, obstacles, p, side, goal.role != "hidden", view.last_decision)
     far_known = any(mk.role == "far" for mk in marks)
     if c.reached and goal.hits < CONFIRM_HITS:
@@ -770,7 +816,11 @@ HIDDEN_AREA_MARGIN_M = 0.7
 
 
 def _choose_goal(
-    spec: MissionSpec, marks: list[Landmark], p: PolicyParams, view: PromptView | None = None
+    spec: MissionSpec,
+    marks: list[Landmark],
+    p: PolicyParams,
+    view: PromptView | None = None,
+    guess_hidden: bool = True,
 ) -> tuple[Landmark | None, str]:
     pillars = [m for m in marks if m.role not in VIRTUAL]
     hidden = [m for m in marks if m.role == "hidden"]
@@ -806,7 +856,7 @@ def _choose_goal(
                 h,
                 f"The {_goal(spec).colour} {_goal(spec).kind} may be hidden; I go round the pillar in front.",
             )
-        elif unchecked:
+        elif unchecked and guess_hidden:
             hider = unchecked[-1]
             hider.role = "hider"
             span = max(from_start(hider), 1e-6)
@@ -878,6 +928,120 @@ def _choose_goal(
     if sel == "middle" and len(pillars) >= 3:
         return sorted(pillars, key=Landmark.dist)[len(pillars) // 2], "The middle pillar is the goal."
     return min(pillars, key=lambda m: abs(m.bearing())), "The pillar closest to my heading is the goal."
+
+
+# The sonar-led search: hull centre to an echo's object surface where it has been to it. Inside a
+# pillar's goal radius (0.8 m) and the lamp's reach in the murkiest water (about 0.6 m of camera to
+# surface); for a buoy inside its 0.6 m (3-D, it may sit 0.3 m above or below).
+ECHO_STOP_M = {"pillar": 0.6, "buoy": 0.45}
+ECHO_GUARD_GIVE_UP_M = 1.5  # the guard stopped a move this close to the echo: it is as near as it gets
+
+
+SONAR_COVER_M = (0.6, 8.0)  # body origin to an object's centre: where the sonar's fan hears a pillar
+SONAR_COVER_RAD = math.radians(80.0)  # the fan's 180 deg sector, less its edges
+
+
+def _echo_of(m: Landmark, echoes: EchoMemory) -> tuple[float, float] | None:
+    """The centre of the compact echo at a landmark's bearing (within 12 deg) and rough range: a
+    range from a murky image's apparent width (a band cut by the frame's edge, a lamp-lit blur) errs
+    by tens of percent, its bearing by a few degrees."""
+    best: tuple[float, float] | None = None
+    for c in echoes.heard:
+        if c.kind != "object":
+            continue
+        x, y = centre_body(c)
+        off = abs(
+            math.atan2(math.sin(math.atan2(y, x) - m.bearing()), math.cos(math.atan2(y, x) - m.bearing()))
+        )
+        if off < math.radians(12.0) and abs(math.hypot(x, y) - m.dist()) < max(0.6, 0.4 * m.dist()):
+            if best is None or math.dist((x, y), (m.x, m.y)) < math.dist(best, (m.x, m.y)):
+                best = (x, y)
+    return best
+
+
+def _check_with_sonar(marks: list[Landmark], echoes: EchoMemory, drop: bool = True) -> str:
+    """The pillars the camera has seen, checked against what the sonar hears: one with an echo is
+    moved onto it (the sonar's range is good to centimetres); one where the sonar, covering that
+    place, hears nothing is a trick of the murk (the lamp's hot spot read as a white pillar, lit water
+    read as a colour) and is left out of the map: neither a goal nor an obstacle, unless `drop` is
+    off. The sentence for the reasoning."""
+    dropped = 0
+    for m in list(marks):
+        if m.role in VIRTUAL:
+            continue
+        echo = _echo_of(m, echoes)
+        if echo is not None:
+            m.x, m.y = echo
+        elif drop and SONAR_COVER_M[0] < m.dist() < SONAR_COVER_M[1] and abs(m.bearing()) < SONAR_COVER_RAD:
+            marks.remove(m)
+            dropped += 1
+    if not dropped:
+        return ""
+    return f"The sonar hears nothing where I saw {dropped} pillar(s); I leave them out as tricks of the murk."
+
+
+def _echo_obstacles(echoes: EchoMemory, known: Sequence[tuple[float, float]]) -> list[Landmark]:
+    """This step's echoes as pillar-sized points to keep clear of (body frame), less those of the
+    objects already `known` (the goal, the map's pillars): one object, one obstacle."""
+    return [
+        Landmark("_", x, y)
+        for c in echoes.heard
+        if all(math.dist(centre_body(c), k) > SAME_ECHO_M for k in known)
+        for x, y in outline_body(c)
+    ]
+
+
+def _seek_echo(
+    pose: tuple[float, float, float],
+    view: PromptView,
+    echoes: EchoMemory,
+    known: Sequence[Landmark],
+    p: PolicyParams,
+    target: TargetRef,
+) -> Choice | None:
+    """Nothing to go for in the camera's view, but the sonar hears objects it cannot see: close in
+    on the nearest one not yet checked, around the other echoes and the pillars the camera knows,
+    until the camera can tell what it is (a target in view takes over from here on, by
+    `_choose_goal`). One that has been reached, cannot be approached further or is no longer heard is
+    checked, and the next one is taken. None when no echo is left: the camera's own search goes on."""
+    stop_m = ECHO_STOP_M.get(target.kind, ECHO_STOP_M["pillar"])
+    name = f"{target.colour + ' ' if target.colour else ''}{target.kind}"
+    if echoes.goal is not None and _refused(view):
+        x, y = to_body(pose, *echoes.goal)
+        if math.hypot(x, y) - ECHO_RADIUS_M < ECHO_GUARD_GIVE_UP_M:
+            echoes.check_goal(f"The collision guard stopped me by the echo and no {name} is in view there.")
+    for _ in range(3):
+        if echoes.goal is None:
+            if not echoes.candidates:
+                return None
+
+            def cost(item: tuple[tuple[float, float], Contact]) -> float:
+                x, y = to_body(pose, *item[0])
+                return math.hypot(x, y) + TURN_COST_M_PER_RAD * abs(math.atan2(y, x))
+
+            echoes.goal = min(echoes.candidates, key=cost)[0]
+        gx, gy = to_body(pose, *echoes.goal)
+        if math.hypot(gx, gy) - ECHO_RADIUS_M <= stop_m + 0.05:
+            echoes.check_goal(f"I am by the echo {math.hypot(gx, gy):.1f} m away and see no {name} there.")
+            continue
+        obstacles = _echo_obstacles(echoes, [(gx, gy), *((k.x, k.y) for k in known)])
+        # The sonar hears what lies ahead beyond the camera's reach: the speed is not the water's.
+        pp = dataclasses.replace(p, stop_surface_m=stop_m - p.camera.camera_ahead_m, max_level=2)
+        goal = Landmark("_", gx, gy, seen=True)
+        c = navigate(goal, [*obstacles, *known], pp, "", True, view.last_decision)
+        if c.reached:
+            echoes.check_goal(f"I am by the echo {goal.dist():.1f} m away and see no {name} there.")
+            continue
+        side = math.degrees(goal.bearing())
+        where = "ahead" if abs(side) < 3 else f"{abs(side):.0f} deg {'right' if side > 0 else 'left'}"
+        return dataclasses.replace(
+            c,
+            why=(
+                f"no {name} in view; the sonar hears an object {goal.dist():.1f} m {where}, beyond what the "
+                f"camera sees, and I close in to look at it ({c.why})"
+            ),
+        )
+    return None
 
 
 _SEARCH = re.compile(r"Search: turned (\d+) deg, leg (\d+) of (\d+), (\d+(?:\.\d+)?) m to go")

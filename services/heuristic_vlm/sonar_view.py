@@ -12,19 +12,26 @@ transducer's ring-down, the floor's and the surface's arcs) is the per-range med
 away; what stands out by `margin` and reaches `threshold` is an echo; echoes closed over a few
 degrees (speckle breaks a wall into pieces) are grouped into connected components, one contact each.
 
-Steering (`assist`, the executor's only use of the sonar, called from policy.decide):
+The sonar-led search (used by policy._finish when the prompt carries the navigation): the echoes
+remembered from step to step in the world frame (`EchoMemory`, written into the reply as "Echo goal
+...; Echoes checked: ...", read back by `update_echoes`), so that the search closes in on each compact
+echo once, and gives one up when it is checked, no longer heard where it should be (not when it is
+in a nearer echo's acoustic shadow) or out of reach.
+
+Steering (`assist`, called from policy.decide on every reply):
 1. a forward step that would bring the hull within `margin_m` of an echo in its path becomes a turn
    towards the freer side: obstacles it can only hear (the margin is the collision guard's clearance);
-2. a search rotation (nothing to go for in the camera's view) turns, or moves, towards the nearest
-   compact echo beyond the camera's reach, when the mission goes to a pillar or a buoy: candidate
-   targets out of camera range. It stops seeking an echo once within `seek_stop_m` of it (less for a
-   buoy, whose goal radius is smaller), where the camera is to take over.
+2. without the navigation to remember echoes by, a search rotation (nothing to go for in the
+   camera's view) turns, or moves, towards the nearest compact echo beyond the camera's reach, when
+   the mission goes to a pillar or a buoy. It stops seeking an echo once within `seek_stop_m` of it
+   (less for a buoy, whose goal radius is smaller), where the camera is to take over.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from collections.abc import Sequence
 from typing import Literal
 
@@ -70,7 +77,10 @@ class Contact:
 class SonarParams:
     threshold: int = 120  # grey level an echo must reach
     margin: int = 45  # above the per-range median (floor, surface, ring-down)
-    blank_m: float = 0.6  # ring-down: nothing is read closer than this
+    # Nothing is read closer than this. The per-range median takes the ring-down itself away, and
+    # pings are drawn from where they were taken: an object heard from farther off stays in the
+    # picture when the vehicle has closed in on it, inside the transducer's own 0.6 m blank.
+    blank_m: float = 0.35
     bearing_step_deg: float = 1.0
     close_deg: float = 4.0  # gaps in an echo up to this wide are closed (speckle)
     min_pixels: int = 3
@@ -217,3 +227,179 @@ def _changed(reply: ModelDecision, decision: str, velocity: str, why: str) -> Mo
         velocity=velocity,  # type: ignore[arg-type]
         reasoning=f"{why} {reply.reasoning}",
     )
+
+
+# --- the echoes remembered across steps: where the sonar-led search has been -------------------------
+# In the world frame (north, east) by the prompt's navigation, not by dead reckoning: an echo heard
+# from 9 m away is still where it was after twenty steps. The reply carries it ("Echo goal ...;
+# echoes checked ..."), as the camera's map is carried, and the next step reads it back.
+
+ECHO_RADIUS_M = 0.25  # an echo's nearest point to the object's centre (pillars 0.2-0.3 m, buoys 0.2 m)
+HEAD_AHEAD_M = 0.15  # the sonar head ahead of the body origin (shared/ping360.py SonarMount)
+# An echo whose centre is this close to the operating area's edge is taken for its wall (a tank wall
+# breaks into compact pieces in speckle); objects to look for are not laid this close to the edge.
+AREA_INSET_M = 1.0
+SAME_ECHO_M = 0.8  # two echo centres closer than this are one object
+ECHO_MEMO = "Echoes checked:"  # the memory's mark in a reply
+CANDIDATE_MIN_M = 0.6  # head to an echo: nearer, it is no candidate to close in on
+MAX_UNHEARD = 3  # steps a goal in the fan's sector may go unheard before it is given up
+
+# Steps near the goal (within STALL_NEAR_M) without getting 0.15 m closer before it is given up: what
+# keeps it out of reach (a board's face, an object the camera misreads in the way) will not go away.
+MAX_STALLED = 8
+STALL_NEAR_M = 1.6
+_GOAL = re.compile(
+    r"Echo goal \((-?\d+(?:\.\d+)?),(-?\d+(?:\.\d+)?)\), unheard (\d+), "
+    r"closest (\d+(?:\.\d+)?) m, stalled (\d+)"
+)
+_CHECKED = re.compile(rf"{ECHO_MEMO}((?: \(-?\d+(?:\.\d+)?,-?\d+(?:\.\d+)?\))*)")
+_POINT = re.compile(r"\((-?\d+(?:\.\d+)?),(-?\d+(?:\.\d+)?)\)")
+
+Pose = tuple[float, float, float]  # north m, east m, heading rad
+Point = tuple[float, float]  # north m, east m
+
+
+def to_body(pose: Pose, n: float, e: float) -> tuple[float, float]:
+    """A world point in the body frame of `pose`: (forward, starboard), m."""
+    dn, de = n - pose[0], e - pose[1]
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    return c * dn + s * de, -s * dn + c * de
+
+
+def to_world(pose: Pose, x: float, y: float) -> Point:
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    return pose[0] + c * x - s * y, pose[1] + s * x + c * y
+
+
+def centre_body(c: Contact) -> tuple[float, float]:
+    """The object's centre behind its nearest echo, in the body frame."""
+    r = c.range_m + ECHO_RADIUS_M
+    return HEAD_AHEAD_M + r * math.cos(c.bearing_rad), r * math.sin(c.bearing_rad)
+
+
+def outline_body(c: Contact, spacing_m: float = 0.3) -> list[tuple[float, float]]:
+    """Points along an echo's extent across the beam (a board, a wall piece), body frame: what to keep
+    clear of. A compact echo is its centre."""
+    x, y = centre_body(c)
+    n = int(c.width_m / spacing_m)
+    if n < 1:
+        return [(x, y)]
+    r = math.hypot(x - HEAD_AHEAD_M, y)
+    ux, uy = -y / max(r, 1e-6), (x - HEAD_AHEAD_M) / max(r, 1e-6)  # across the beam
+    half = c.width_m / 2.0
+    return [(x + ux * t, y + uy * t) for t in np.linspace(-half, half, n + 1)]
+
+
+def _inside(area: tuple[float, float, float, float] | None, pt: Point, inset_m: float) -> bool:
+    if area is None:
+        return True
+    n0, n1, e0, e1 = area
+    return n0 + inset_m <= pt[0] <= n1 - inset_m and e0 + inset_m <= pt[1] <= e1 - inset_m
+
+
+@dataclasses.dataclass
+class EchoMemory:
+    """The sonar-led search's state: the echo it is closing in on and those it has been to."""
+
+    goal: Point | None = None
+    unheard: int = 0  # steps the goal was in the sector and not heard
+    closest_m: float = math.inf  # the nearest it has come to the goal
+    stalled: int = 0  # steps since it last came 0.15 m nearer
+    checked: list[Point] = dataclasses.field(default_factory=list)
+    # This step's compact echoes (world centre, contact) inside the area and not yet checked.
+    candidates: list[tuple[Point, Contact]] = dataclasses.field(default_factory=list)
+    heard: Sequence[Contact] = ()  # this step's echoes, all of them: what to keep clear of
+    said: str = ""  # what changed this step, for the reasoning
+
+    def is_checked(self, pt: Point) -> bool:
+        return any(math.hypot(pt[0] - q[0], pt[1] - q[1]) < SAME_ECHO_M for q in self.checked)
+
+    def check_goal(self, why: str) -> None:
+        if self.goal is not None:
+            self.checked.append(self.goal)
+            self.said = f"{self.said} {why}".strip()
+        self.goal, self.unheard, self.closest_m, self.stalled = None, 0, math.inf, 0
+        self.candidates = [(pt, c) for pt, c in self.candidates if not self.is_checked(pt)]
+
+    def text(self) -> str:
+        goal = (
+            f"Echo goal ({self.goal[0]:.2f},{self.goal[1]:.2f}), unheard {self.unheard}, "
+            f"closest {min(self.closest_m, 99.0):.2f} m, stalled {self.stalled}. "
+            if self.goal
+            else ""
+        )
+        checked = "".join(f" ({n:.2f},{e:.2f})" for n, e in self.checked[-12:])
+        return f"{goal}{ECHO_MEMO}{checked}."
+
+
+def read_echoes(text: str) -> EchoMemory:
+    g, k = _GOAL.search(text), _CHECKED.search(text)
+    return EchoMemory(
+        goal=(float(g[1]), float(g[2])) if g else None,
+        unheard=int(g[3]) if g else 0,
+        closest_m=float(g[4]) if g else math.inf,
+        stalled=int(g[5]) if g else 0,
+        checked=[(float(n), float(e)) for n, e in _POINT.findall(k[1])] if k else [],
+    )
+
+
+def _shadowed(contacts: Sequence[Contact], range_m: float, bearing_rad: float) -> bool:
+    """Is a point behind a nearer echo on its bearing? Sound does not pass an object: what is behind
+    it is in its acoustic shadow, unheard without being gone."""
+    for c in contacts:
+        half = max(math.radians(10.0), c.width_m / 2.0 / max(c.range_m, 0.1) + math.radians(5.0))
+        off = abs(math.atan2(math.sin(c.bearing_rad - bearing_rad), math.cos(c.bearing_rad - bearing_rad)))
+        if c.range_m < range_m - 0.3 and off < half:
+            return True
+    return False
+
+
+def update_echoes(
+    memory_text: str,
+    contacts: Sequence[Contact],
+    pose: Pose,
+    area: tuple[float, float, float, float] | None,
+    p: SonarParams | None = None,
+) -> EchoMemory:
+    """Last step's echo memory brought up to this step's fan: the goal follows its echo (or counts a
+    step unheard while the sector covers it), and the compact echoes not yet checked are the
+    candidates."""
+    p = p or SonarParams()
+    mem = read_echoes(memory_text)
+    mem.heard = contacts
+    for c in contacts:
+        # Closer than the old ring-down blank an echo is the camera's to see (or the ring-down's own).
+        if c.kind != "object" or not CANDIDATE_MIN_M < c.range_m < p.seek_max_m:
+            continue
+        pt = to_world(pose, *centre_body(c))
+        if _inside(area, pt, AREA_INSET_M) and not mem.is_checked(pt):
+            mem.candidates.append((pt, c))
+    if mem.goal is not None:
+        near = [
+            pt
+            for pt, _ in mem.candidates
+            if math.hypot(pt[0] - mem.goal[0], pt[1] - mem.goal[1]) < SAME_ECHO_M
+        ]
+        if near:
+            best = min(near, key=lambda pt: math.hypot(pt[0] - mem.goal[0], pt[1] - mem.goal[1]))  # type: ignore[index]
+            mem.goal, mem.unheard = (0.5 * (mem.goal[0] + best[0]), 0.5 * (mem.goal[1] + best[1])), 0
+        else:
+            x, y = to_body(pose, *mem.goal)
+            r, b = math.hypot(x - HEAD_AHEAD_M, y), math.atan2(y, x - HEAD_AHEAD_M)
+            if (
+                abs(b) < math.radians(75)
+                and p.blank_m + 0.4 < r < p.seek_max_m
+                and not _shadowed(contacts, r, b)
+            ):
+                mem.unheard += 1
+            if mem.unheard >= MAX_UNHEARD:
+                mem.check_goal("The echo I was closing in on is no longer heard; I leave it.")
+    if mem.goal is not None:
+        d = math.hypot(*to_body(pose, *mem.goal))
+        if d < mem.closest_m - 0.15:
+            mem.closest_m, mem.stalled = d, 0
+        elif d < STALL_NEAR_M:
+            mem.stalled += 1
+        if mem.stalled >= MAX_STALLED:
+            mem.check_goal(f"I have not got nearer the echo in {MAX_STALLED} steps; I leave it.")
+    return mem

@@ -161,10 +161,13 @@ class FanPublisher:
     def add(self, ping: SonarPing) -> SonarImage | None:
         data = np.frombuffer(ping.data, dtype=np.uint8)
         yaw = ping.yaw_rad if ping.pose_valid else 0.0
-        self.acc.add(yaw + ping.bearing_rad, grad_to_rad(ping.step_grad), data, ping.range_m, ping.stamp_ns)
+        at = (ping.position_ned_m[0], ping.position_ned_m[1]) if ping.pose_valid else None
+        self.acc.add(
+            yaw + ping.bearing_rad, grad_to_rad(ping.step_grad), data, ping.range_m, ping.stamp_ns, at
+        )
         if (self.acc.pings - 1) % self.every:
             return None  # a picture after the first ping, then every `every` pings
-        img = self.acc.render(yaw, ping.stamp_ns)
+        img = self.acc.render(yaw, ping.stamp_ns, at)
         next_ns = 0
         if self.schedule_ns and ping.next_ping_ns:
             # The ping that completes the next picture is every - 1 pings after the next one.

@@ -146,6 +146,34 @@ def test_a_ping_lands_where_it_was_heard_and_turns_with_the_vehicle() -> None:
     assert at(acc.render(0.0, now_ns=int(6e9)), 30.0) < 100
 
 
+def test_a_ping_is_drawn_from_where_it_was_taken_when_the_vehicle_has_moved_since() -> None:
+    g = FanGeometry(range_m=10.0, half_sector_rad=math.pi / 2, width_px=320)
+    acc = FanAccumulator(g, max_age_s=5.0)
+    data = np.zeros(1200, np.uint8)
+    data[int(5.0 / 10.0 * 1200)] = 250  # an echo 5 m dead ahead of where the ping was taken
+
+    def grey_at(img: np.ndarray, range_m: float, bearing_deg: float) -> int:
+        u, v = g.pixel_of(range_m, math.radians(bearing_deg))
+        grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        return int(
+            grey[
+                int(round(float(v))) - 1 : int(round(float(v))) + 2,
+                int(round(float(u))) - 1 : int(round(float(u))) + 2,
+            ].max()
+        )
+
+    acc.add(0.0, grad_to_rad(2), data, 10.0, stamp_ns=0, origin_ne_m=(0.0, 0.0))
+    # 1.2 m further north: the echo is 3.8 m ahead, not 5.
+    moved = acc.render(0.0, now_ns=0, position_ne_m=(1.2, 0.0))
+    assert grey_at(moved, 3.8, 0.0) == 250 and grey_at(moved, 5.0, 0.0) < 100
+    # 2 m to the west: the echo is now ahead and to starboard, at its true place.
+    aside = acc.render(0.0, now_ns=0, position_ne_m=(0.0, -2.0))
+    r, b = math.hypot(5.0, 2.0), math.degrees(math.atan2(2.0, 5.0))
+    assert grey_at(aside, r, b) == 250 and grey_at(aside, 5.0, 0.0) < 100
+    # Without a position the picture is the ping's as it came.
+    assert grey_at(acc.render(0.0, now_ns=0), 5.0, 0.0) == 250
+
+
 def test_publisher_announces_when_the_next_picture_comes() -> None:
     sc = load_scenario("case_study")
     scan = Scan(PingSettings.for_range(10.0), ScanPattern(), SonarMount(), 1500.0)
