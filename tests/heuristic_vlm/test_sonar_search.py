@@ -159,7 +159,6 @@ def _episode(task: str, seed: int, sonar: bool) -> dict[str, Any]:
         return run_composed(opts, overrides(opts), max_wall_s=300.0)
 
 
-@pytest.mark.slow
 def test_at_18_ntu_the_sonar_leads_round_the_pillar_to_avoid_to_the_target() -> None:
     """A generated avoid layout the search was not tuned on (seed 2001): the red pillar to avoid
     stands 3.6 m out, across the line to the green target 6.2 m away, and the camera sees 0.6 m.
