@@ -120,6 +120,18 @@ def test_fan_geometry_round_trips_and_is_described_in_one_line() -> None:
     assert ring_step_m(10.0) == 2.0 and ring_step_m(25.0) == 5.0 and ring_step_m(3.0) == 1.0
 
 
+def grey_at(g: FanGeometry, img: np.ndarray, range_m: float, bearing_deg: float) -> int:
+    """The brightest grey within a pixel of a range and body bearing in a fan picture."""
+    u, v = g.pixel_of(range_m, math.radians(bearing_deg))
+    grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    return int(
+        grey[
+            int(round(float(v))) - 1 : int(round(float(v))) + 2,
+            int(round(float(u))) - 1 : int(round(float(u))) + 2,
+        ].max()
+    )
+
+
 def test_a_ping_lands_where_it_was_heard_and_turns_with_the_vehicle() -> None:
     g = FanGeometry(range_m=10.0, half_sector_rad=math.pi / 2, width_px=320)
     acc = FanAccumulator(g, max_age_s=5.0)
@@ -127,14 +139,7 @@ def test_a_ping_lands_where_it_was_heard_and_turns_with_the_vehicle() -> None:
     data[int(5.0 / 10.0 * 1200)] = 250  # one bright sample at 5 m (between the rings at 4 and 6 m)
 
     def at(img: np.ndarray, bearing_deg: float) -> int:
-        u, v = g.pixel_of(5.0, math.radians(bearing_deg))
-        grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-        return int(
-            grey[
-                int(round(float(v))) - 1 : int(round(float(v))) + 2,
-                int(round(float(u))) - 1 : int(round(float(u))) + 2,
-            ].max()
-        )
+        return grey_at(g, img, 5.0, bearing_deg)
 
     acc.add(math.radians(30.0), grad_to_rad(2), data, 10.0, stamp_ns=0)
     img = acc.render(0.0, now_ns=0)
@@ -152,26 +157,19 @@ def test_a_ping_is_drawn_from_where_it_was_taken_when_the_vehicle_has_moved_sinc
     data = np.zeros(1200, np.uint8)
     data[int(5.0 / 10.0 * 1200)] = 250  # an echo 5 m dead ahead of where the ping was taken
 
-    def grey_at(img: np.ndarray, range_m: float, bearing_deg: float) -> int:
-        u, v = g.pixel_of(range_m, math.radians(bearing_deg))
-        grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-        return int(
-            grey[
-                int(round(float(v))) - 1 : int(round(float(v))) + 2,
-                int(round(float(u))) - 1 : int(round(float(u))) + 2,
-            ].max()
-        )
+    def at(img: np.ndarray, range_m: float, bearing_deg: float) -> int:
+        return grey_at(g, img, range_m, bearing_deg)
 
     acc.add(0.0, grad_to_rad(2), data, 10.0, stamp_ns=0, origin_ne_m=(0.0, 0.0))
     # 1.2 m further north: the echo is 3.8 m ahead, not 5.
     moved = acc.render(0.0, now_ns=0, position_ne_m=(1.2, 0.0))
-    assert grey_at(moved, 3.8, 0.0) == 250 and grey_at(moved, 5.0, 0.0) < 100
+    assert at(moved, 3.8, 0.0) == 250 and at(moved, 5.0, 0.0) < 100
     # 2 m to the west: the echo is now ahead and to starboard, at its true place.
     aside = acc.render(0.0, now_ns=0, position_ne_m=(0.0, -2.0))
     r, b = math.hypot(5.0, 2.0), math.degrees(math.atan2(2.0, 5.0))
-    assert grey_at(aside, r, b) == 250 and grey_at(aside, 5.0, 0.0) < 100
+    assert at(aside, r, b) == 250 and at(aside, 5.0, 0.0) < 100
     # Without a position the picture is the ping's as it came.
-    assert grey_at(acc.render(0.0, now_ns=0), 5.0, 0.0) == 250
+    assert at(acc.render(0.0, now_ns=0), 5.0, 0.0) == 250
 
 
 def test_publisher_announces_when_the_next_picture_comes() -> None:
