@@ -599,7 +599,7 @@ def decide(
     """One decision from the camera image (and, when the request has a sonar fan, its contacts).
 
     --- sonar: where the sonar enters the policy -----------------------------------------------------
-    With the navigation in the prompt, the echoes are remembered from step to step (sonar_view
+    With the navigation in the prompt and murky water (the camera sees less than CLEAR_VIS_M), the echoes are remembered from step to step (sonar_view
     `update_echoes`) and `_finish` uses them three ways: the camera's candidates for the target are
     checked against them (`_check_with_sonar`: moved onto their echo, or left out where the sonar
     hears nothing), they are obstacles to plan around, and with nothing to go for in view the search
@@ -613,9 +613,10 @@ def decide(
         return reply
     spec = parse_mission(view.mission)
     kind = "" if isinstance(spec, str) else _goal(spec).kind
-    # Without the navigation to remember echoes by, the search turns to the nearest one it hears.
+    # Without the navigation to remember echoes by (or in clear water, where the camera leads), the
+    # search turns to the nearest one it hears.
     # Close in on a buoy further than on a pillar: its goal radius is smaller (0.6 m against 0.8 m).
-    seek = kind in ("pillar", "buoy") and echoes is None
+    seek = kind in ("pillar", "buoy") and (echoes is None or not echoes.leading)
     return assist(reply, sonar, seek=seek, seek_stop_m=0.5 if kind == "buoy" else None)
 
 
@@ -672,6 +673,11 @@ def _decide_camera(
         p = dataclasses.replace(p, stop_surface_m=BUOY_STOP_SURFACE_M, min_surface_m=BUOY_MIN_SURFACE_M)
     dets, outside_said = _in_area(view, dets, p.camera)
     p, water_said = _speed_from_water(view, image, p)
+    if echoes is not None and p.visibility_m >= CLEAR_VIS_M:
+        # Clear water: the camera sees the tank and leads; the sonar only keeps forward steps off
+        # what it hears (sonar_view.assist), as without the navigation.
+        echoes.leading = False
+        echoes = None
     dets, unseen_said = _in_sight(dets, p.water_ntu)
     outside_said = " ".join(x for x in (outside_said, unseen_said) if x)
     recoloured: list[str] = []

@@ -310,6 +310,7 @@ class EchoMemory:
     candidates: list[tuple[Point, Contact]] = dataclasses.field(default_factory=list)
     heard: Sequence[Contact] = ()  # this step's echoes, all of them: what to keep clear of
     said: str = ""  # what changed this step, for the reasoning
+    leading: bool = True  # the sonar leads the search (murky water); off, the camera does
 
     def is_checked(self, pt: Point) -> bool:
         return any(math.hypot(pt[0] - q[0], pt[1] - q[1]) < SAME_ECHO_M for q in self.checked)
