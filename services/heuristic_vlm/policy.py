@@ -599,8 +599,9 @@ def decide(
     """One decision from the camera image (and, when the request has a sonar fan, its contacts).
 
     --- sonar: where the sonar enters the policy -----------------------------------------------------
-    With the navigation in the prompt and murky water (the camera sees less than CLEAR_VIS_M), the echoes are remembered from step to step (sonar_view
-    `update_echoes`) and `_finish` uses them three ways: the camera's candidates for the target are
+    With the navigation in the prompt and murky water (the camera sees less than CLEAR_VIS_M), the
+    echoes are remembered from step to step (sonar_view `update_echoes`) and `_finish` uses them
+    three ways: the camera's candidates for the target are
     checked against them (`_check_with_sonar`: moved onto their echo, or left out where the sonar
     hears nothing), they are obstacles to plan around, and with nothing to go for in view the search
     closes in on each echo in turn (`_seek_echo`) before it searches blind. Then, on every reply, a
