@@ -937,6 +937,11 @@ def _choose_goal(
     return min(pillars, key=lambda m: abs(m.bearing())), "The pillar closest to my heading is the goal."
 
 
+def _target_name(target: TargetRef) -> str:
+    """ "red pillar", "buoy": how the reasoning names what it looks for."""
+    return f"{target.colour + ' ' if target.colour else ''}{target.kind}"
+
+
 # The sonar-led search: hull centre to an echo's object surface where it has been to it. Inside a
 # pillar's goal radius (0.8 m) and the lamp's reach in the murkiest water (about 0.6 m of camera to
 # surface); for a buoy inside its 0.6 m (3-D, it may sit 0.3 m above or below).
@@ -1012,7 +1017,7 @@ def _seek_echo(
     `_choose_goal`). One that has been reached, cannot be approached further or is no longer heard is
     checked, and the next one is taken. None when no echo is left: the camera's own search goes on."""
     stop_m = ECHO_STOP_M.get(target.kind, ECHO_STOP_M["pillar"])
-    name = f"{target.colour + ' ' if target.colour else ''}{target.kind}"
+    name = _target_name(target)
     if echoes.goal is not None and _refused(view):
         x, y = to_body(pose, *echoes.goal)
         if math.hypot(x, y) - ECHO_RADIUS_M < ECHO_GUARD_GIVE_UP_M:
@@ -1080,7 +1085,7 @@ def _explore(
         # The guard stopped this leg at the operating area's edge: end it and turn half round, so the
         # full turn ends facing away from the edge and the next leg goes back into the water.
         to_go, turned = 0.0, 180
-    name = f"{target.colour + ' ' if target.colour else ''}{target.kind}"
+    name = _target_name(target)
     turn = view.last_decision if view.last_decision in ("left", "right") else "right"
 
     def memo(t: int, k: int, d: float) -> str:
