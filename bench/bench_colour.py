@@ -12,14 +12,15 @@ by its nearest calibrated examples, see colour.py). An object the detector misse
 it leaves unnamed counts as wrong.
 
 Figures: `colour_accuracy_<ntu>ntu` (share named right; targets >= 0.95 at 0.5 NTU, >= 0.85 at 5),
-`colour_accuracy_<ntu>ntu_<kind>`, the same on held-out draws (`..._heldout`, seed 4: the detectors
-were last mended on the benchmark draws' failures), and the confusion matrices in
-bench/colour/confusion.md.
+`colour_accuracy_<ntu>ntu_<kind>`, the same on held-out draws (`..._heldout`, seed 4, 3x the
+draws: the detectors were last mended on the benchmark draws' failures), each with its Wilson 95 %
+interval in bench/colour/confusion.md beside the confusion matrices.
 
 `python -m bench.bench_colour --calibrate` measures the colour examples and the water classes
-the brain uses (services/heuristic_vlm/calibration.json) on other draws (seed 1; the benchmark
-draws with seed 2; the colour method was chosen on seed 3), so the figures are measured on poses
-the calibration and the choice never saw.
+the brain uses (services/heuristic_vlm/calibration.json) on other draws (seed 1, 192 poses per
+water class, kind and colour; the benchmark draws with seed 2), so the figures are measured on
+poses the calibration never saw. The colour method was chosen on seed 3, the table's size and
+class window on seeds 6-9; none of those draws is a figure's.
 """
 
 from __future__ import annotations
@@ -28,11 +29,14 @@ import argparse
 import dataclasses
 import json
 import math
+import os
 import random
+import re
 import sys
 import time
 from collections import Counter, defaultdict
 from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +45,7 @@ from bench.common import record
 from services.camera.render import Renderer, RenderParams
 from services.enhance.pipeline import DEFAULT_STAGES, PipelineParams, enhance
 from services.heuristic_vlm import colour, vision, water
+from services.mission.benchmark import wilson
 from services.mission.evaluation import visibility
 from services.mission.evaluation.generators import COLOUR_RGB, FAMILIES, board, buoy, generate, pillar, wall
 from shared.scenario import Scenario, Start, Tank, Water, WorldObject
@@ -57,7 +62,8 @@ CAL_SEED, BENCH_SEED = 1, 2
 # Draws no detector change was ever looked at: the detectors were last mended on BENCH_SEED's
 # failures, so its figure is the one the issue names and this one says how far it carries.
 HELDOUT_SEED = 4
-CAL_POSES, BENCH_POSES = 24, 8  # per (class, kind, colour)
+CAL_POSES, BENCH_POSES = 192, 8  # per (class, kind, colour)
+HELDOUT_POSES = 24  # the held-out figure on 3x the draws: its interval is the narrower
 WATER_FRAMES = 36  # generated layouts per water class for the water classifier (x2: open and near an object)
 
 
@@ -160,22 +166,30 @@ def read(d: Draw, img: np.ndarray, water_ntu: float) -> tuple[str, tuple[float, 
     reads it (`vision.object_features`, `colour.classify`)."""
     det = _found(d, img)
     fw = vision.object_features(img, det) if det is not None else None
-    if fw is None:
+    if det is None or fw is None:
         return "missed", None
     return colour.classify(fw[0], fw[1], water_ntu, d.kind).name, tuple(
         float(v) for v in colour.features(*fw)
     )
 
 
-def calibrate(path: Path = colour.CALIBRATION) -> None:
+def _example(d: Draw) -> tuple[float, str, str, np.ndarray] | None:
+    """One colour example: the draw's features, read in its true water class (measured, not guessed)."""
+    _, f = read(d, render(d), d.ntu)
+    return None if f is None else (d.ntu, d.kind, d.colour, np.asarray(f))
+
+
+def calibrate(path: Path = colour.CALIBRATION, workers: int = 1) -> None:
     """Measure the colour examples (per water class and kind) and the water classifier's reference
     frames; write them with the visibility ranges to calibration.json."""
     t0 = time.perf_counter()
-    samples: list[tuple[float, str, str, np.ndarray]] = []
-    for d in draws(CAL_SEED, water.WATER_CLASSES, CAL_POSES):
-        _, f = read(d, render(d), d.ntu)  # the true class: the examples are measured, not guessed
-        if f is not None:
-            samples.append((d.ntu, d.kind, d.colour, np.asarray(f)))
+    todo = draws(CAL_SEED, water.WATER_CLASSES, CAL_POSES)
+    if workers > 1:
+        with ProcessPoolExecutor(workers) as pool:
+            got = list(pool.map(_example, todo, chunksize=16))
+    else:
+        got = [_example(d) for d in todo]
+    samples = [s for s in got if s is not None]
     data = {
         "about": "Measured by `python -m bench.bench_colour --calibrate` on rendered frames (services/camera/"
         "render.py), never read by the brain at run time except as this table.",
@@ -185,7 +199,13 @@ def calibrate(path: Path = colour.CALIBRATION) -> None:
     data["water"]["visibility"] = {
         k: {f"{float(n):g}": r for n, r in by.items()} for k, by in visibility.load_table().items()
     }
-    path.write_text(json.dumps(data, indent=1) + "\n")
+    # One line per feature vector: thousands of examples stay a readable, diffable file.
+    text = re.sub(
+        r"\[\s+([^\[\]]*?)\s+\]",
+        lambda m: "[" + re.sub(r"\s+", " ", m.group(1)) + "]",
+        json.dumps(data, indent=1),
+    )
+    path.write_text(text + "\n")
     colour._table.cache_clear()
     water._table.cache_clear()
     print(
@@ -239,18 +259,28 @@ def _water_reference() -> dict[str, object]:
     }
 
 
+def _named(d: Draw) -> tuple[float, str]:
+    """(the water class the frame was named, the colour the brain named) of one draw."""
+    img = render(d)
+    est = water.classify_frame(img)
+    return est, read(d, img, est)[0]
+
+
 def measure(
-    ntus: Sequence[float] = FIGURE_NTUS, poses: int = BENCH_POSES, seed: int = BENCH_SEED
+    ntus: Sequence[float] = FIGURE_NTUS, poses: int = BENCH_POSES, seed: int = BENCH_SEED, workers: int = 1
 ) -> tuple[dict[str, tuple[float, str]], str]:
     """The figures and the confusion matrices (Markdown)."""
     conf: dict[float, Counter[tuple[str, str]]] = defaultdict(Counter)
     per_kind: dict[tuple[float, str], list[bool]] = defaultdict(list)
     water_right: dict[float, list[bool]] = defaultdict(list)
-    for d in draws(seed, ntus, poses):
-        img = render(d)
-        est = water.classify_frame(img)
+    todo = draws(seed, ntus, poses)
+    if workers > 1:
+        with ProcessPoolExecutor(workers) as pool:
+            named = list(pool.map(_named, todo, chunksize=8))
+    else:
+        named = [_named(d) for d in todo]
+    for d, (est, got) in zip(todo, named, strict=True):
         water_right[d.ntu].append(est == d.ntu)
-        got, _ = read(d, img, est)
         conf[d.ntu][(d.colour, got or "unsure")] += 1
         per_kind[(d.ntu, d.kind)].append(got == d.colour)
     figures: dict[str, tuple[float, str]] = {}
@@ -272,8 +302,9 @@ def measure(
             xs = per_kind[(ntu, k)]
             figures[f"colour_accuracy_{ntu:g}ntu_{k}"] = (sum(xs) / max(1, len(xs)), "ratio")
         wr = water_right[ntu]
+        lo, hi = wilson(sum(v for (t, g), v in c.items() if t == g), n)
         lines += [
-            f"## {ntu:g} NTU: accuracy {acc:.3f} (n={n}); "
+            f"## {ntu:g} NTU: accuracy {acc:.3f} (n={n}, Wilson 95 % {lo:.3f}-{hi:.3f}); "
             + ", ".join(f"{k} {figures[f'colour_accuracy_{ntu:g}ntu_{k}'][0]:.2f}" for k in KINDS)
             + f"; water class named right in {sum(wr) / max(1, len(wr)):.2f} of the frames",
             "",
@@ -368,14 +399,25 @@ def main(argv: Sequence[str] | None = None) -> None:
         "--calibrate", action="store_true", help="measure the brain's colour and water tables first"
     )
     p.add_argument("--poses", type=int, default=BENCH_POSES, help="draws per (NTU, kind, colour)")
+    p.add_argument(
+        "--heldout-poses",
+        type=int,
+        default=HELDOUT_POSES,
+        help="held-out draws per (NTU, kind, colour)",
+    )
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes (default: the cores)")
     args = p.parse_args(list(argv or []))  # bench.run calls main() with its own argv left alone
     if args.calibrate:
-        calibrate()
+        calibrate(workers=args.workers)
     t0 = time.perf_counter()
-    figures, md = measure(poses=args.poses)
-    held, _ = measure(poses=args.poses, seed=HELDOUT_SEED)
-    md += f"\n## Held-out draws (seed {HELDOUT_SEED}, no detector change was made on them)\n\n" + (
-        ", ".join(f"{k.removeprefix('colour_accuracy_')} {v:.3f}" for k, (v, _) in held.items()) + "\n"
+    figures, md = measure(poses=args.poses, workers=args.workers)
+    held, held_md = measure(poses=args.heldout_poses, seed=HELDOUT_SEED, workers=args.workers)
+    md += (
+        f"\n# Held-out draws (seed {HELDOUT_SEED}, {args.heldout_poses} per NTU, kind and colour; no detector"
+        " change was made on them)\n\n"
+        + ", ".join(f"{k.removeprefix('colour_accuracy_')} {v:.3f}" for k, (v, _) in held.items())
+        + "\n\n"
+        + held_md[held_md.index("## ") :]
     )
     figures.update({f"{k}_heldout": v for k, v in held.items()})
     range_figures, range_md = range_lowlight()

@@ -7,20 +7,26 @@ describe it (`features`): the object's mean colour `o` adapted to the mean colou
 right beside it (`o / (w + ADAPT_FLOOR)`, a von Kries adaptation that cancels the enhancer's
 per-channel gains and most of the cast; the floor keeps a channel the water has almost none of,
 the red of clear water, from being blown up), placed in the HSV chroma plane (saturation x cos/sin
-hue); the object's own chroma in the enhanced frame; and its lightness over the water.
+hue); the object's own chroma in the enhanced frame; and its lightness over the water. (The log of
+the detector's range as a sixth feature was tried and left out: it named no more benchmark draws
+right once the table was larger, and 11 of 60 generated layouts at 5 NTU succeeded with it against
+19 without. A likely cause, not pinned down: in a mission the range comes from the detector's
+guess of the kind, which the benchmark's draws never get wrong.)
 
 A colour is named by its nearest calibrated examples (distance-weighted k nearest neighbours, on
 features scaled per axis): rendered frames of every colour on every kind at every water class,
 measured by `python -m bench.bench_colour --calibrate` into `calibration.json` (the benchmark then
 measures on other poses). The examples come from the water class nearest the one the frame was
-classed as and its neighbours (a frame's class is often one off), and from the object's own kind
-(a lamp-lit sphere and a flat panel differ). The colour is left unnamed ("") when the object is
+classed as and its two neighbours each side (a frame's class is often off), and from the object's
+own kind (a lamp-lit sphere and a flat panel differ). The colour is left unnamed ("") when the object is
 unlike every example (nearest farther than `MAX_DISTANCE`) or the vote is split (`MIN_SHARE`);
 the policy then waits for a better look.
 
 Measured on validation draws (seed 3, not the benchmark's) against the regions of one Gaussian
 per colour that this replaced: 0.88 / 0.81 / 0.89 of the objects named right at 0.5 / 5 / 10 NTU
-against 0.85 / 0.69 / 0.81 (misses of the detectors included).
+against 0.85 / 0.69 / 0.81 (misses of the detectors included). On dev draws (seeds 6-9, 576 per
+NTU), a table of 192 poses per class, kind and colour (was 24), the wider class window and far
+pillars no longer read as buoys took that to 0.98 / 0.93 / 0.93 from 0.96 / 0.85 / 0.85.
 
 No I/O at import: the table is read on first use.
 """
@@ -44,6 +50,11 @@ ADAPT_FLOOR = 60.0  # 8-bit units added to the water's colour before dividing by
 K_NEAREST = 5
 MAX_DISTANCE = 4.0  # scaled units to the nearest example: beyond, the colour is not named
 MIN_SHARE = 0.5  # the winning colour's share of the neighbours' weight
+# A single frame's water class is right in only ~0.4 of the frames at 5-10 NTU (an object that fills
+# the view reads as murkier water), and two classes off at times: examples from two classes either
+# side named 13 more of 576 dev draws right at 5 NTU than one class either side (538 against 525).
+NEAR_CLASSES = 2
+N_FEATURES = 5  # of `features`: a table measured with other features is not used
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,7 +118,7 @@ def _table(path: Path = CALIBRATION) -> Table | None:
     if not path.exists():
         return None
     data = json.loads(path.read_text()).get("colour", {})
-    if "examples" not in data:
+    if "examples" not in data or len(data["scale"]) != N_FEATURES:
         return None
     scale = np.maximum(np.asarray(data["scale"], np.float64), 1e-6)
     classes = {}
@@ -122,11 +133,11 @@ def _table(path: Path = CALIBRATION) -> Table | None:
 
 
 def _near_classes(water_ntu: float) -> list[float]:
-    """The water class nearest `water_ntu` (in log turbidity) and its neighbours."""
+    """The water class nearest `water_ntu` (in log turbidity) and NEAR_CLASSES neighbours each side."""
     i = min(
         range(len(WATER_CLASSES)), key=lambda j: abs(math.log((WATER_CLASSES[j] + 0.5) / (water_ntu + 0.5)))
     )
-    return list(WATER_CLASSES[max(0, i - 1) : i + 2])
+    return list(WATER_CLASSES[max(0, i - NEAR_CLASSES) : i + NEAR_CLASSES + 1])
 
 
 def classify(o_bgr: np.ndarray, w_bgr: np.ndarray, water_ntu: float, kind: str = "") -> Reading:

@@ -71,6 +71,7 @@ class Scene:
 ANALYSIS_WIDTH_PX = 320
 MIN_CONTRAST = 9.0  # yellowness units (8-bit), below which a band is water texture
 MAX_RANGE_M = 12.0
+PILLAR_ASPECT = 2.5  # rows over columns of a band that stands up like a pillar, not a sphere
 MIN_HUE_SCORE = 10.0  # red/blue/...: the band must really be that hue, not just less water-coloured
 EDGE_FRACTION = (
     0.35  # edges where the band falls to this share of its contrast (lower: ranges err short, the safe side)
@@ -283,9 +284,13 @@ def _detect_colour(bgr: np.ndarray, cam: CameraModel, colour: str) -> Scene:
         mid = (lo + hi) // 2
         cols = slice(max(lo, mid - 1), min(hi + 1, mid + 2))
         column = np.median(y[:, cols], axis=1) - float(base[mid])
-        vertical = float(np.mean(column > half))
+        tall = column > half
+        vertical = float(np.mean(tall))
         clipped = left <= 0.5 or right >= w - 0.5
-        kind: Kind = "pillar" if vertical >= 0.5 else "buoy"
+        # Half the view's height, or (a far pillar spans less of it) far taller than wide: a sphere
+        # is as tall as it is wide.
+        upright = vertical >= 0.5 or np.count_nonzero(tall) >= PILLAR_ASPECT * (right - left)
+        kind: Kind = "pillar" if upright else "buoy"
         touching = (i > 0 and pieces[i - 1][1] >= a) or (i + 1 < len(pieces) and pieces[i + 1][0] <= b)
         th_l = math.atan((left - w / 2.0) / f_px)
         th_r = math.atan((right - w / 2.0) / f_px)

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -154,6 +156,53 @@ def test_every_colour_on_every_kind_is_found_and_named(
     got, features = read(d, img, water.classify_frame(img))  # type: ignore[arg-type]
     assert features is not None, "missed"
     assert got == colour
+
+
+@pytest.mark.parametrize(
+    ("kind", "colour", "range_m", "bearing_deg", "ntu"),
+    [
+        # Far in clear water a pillar spans under half the view's height: it was read as a buoy.
+        ("pillar", "blue", 5.2, -9.3, 0.5),
+        ("pillar", "blue", 5.5, 20.0, 0.5),
+        # Up close in murk the lamp's warm hot spot moves every hue: told apart by more examples, from
+        # the water classes round the frame's (a near board reads as 18 NTU).
+        ("board", "orange", 0.9, 7.5, 5.0),
+        ("pillar", "red", 0.34, -14.7, 5.0),
+        ("buoy", "orange", 0.4, 27.0, 5.0),
+        ("buoy", "yellow", 0.37, 17.3, 5.0),
+        ("pillar", "orange", 0.67, 8.4, 10.0),
+    ],
+)
+def test_far_and_near_colours_in_their_water(
+    kind: str, colour: str, range_m: float, bearing_deg: float, ntu: float
+) -> None:
+    # Each read wrong (or missed) before the table had 192 poses a cell and two water classes a side.
+    from bench.bench_colour import read, render
+    from services.heuristic_vlm import water
+
+    d = _draw(kind, colour, range_m, bearing_deg, ntu)
+    img = render(d)  # type: ignore[arg-type]
+    got, features = read(d, img, water.classify_frame(img))  # type: ignore[arg-type]
+    assert features is not None, "missed"
+    assert got == colour
+
+
+def test_the_examples_span_the_water_classes_round_the_frames() -> None:
+    from services.heuristic_vlm import colour
+
+    # A near board can make 5 NTU water read as 18: its examples must still be in the pool.
+    assert 5.0 in colour._near_classes(18.0)
+    assert colour._near_classes(0.5) == [0.5, 2.0, 5.0]
+    assert colour._near_classes(5.0) == [0.5, 2.0, 5.0, 10.0, 18.0]
+
+
+def test_a_table_of_other_features_is_not_used(tmp_path: Path) -> None:
+    from services.heuristic_vlm import colour
+
+    old = {"colour": {"scale": [1.0] * 6, "examples": {"0.5": [[[0.1] * 6, "red", "pillar"]]}}}
+    (tmp_path / "cal.json").write_text(json.dumps(old))
+    assert colour._table(tmp_path / "cal.json") is None  # falls back to the hue sectors, not a crash
+    assert colour._table() is not None  # the shipped table matches the features
 
 
 def test_a_white_pillars_range_is_read_to_its_rims() -> None:
