@@ -110,6 +110,24 @@ class Examples:
 class Table:
     scale: np.ndarray  # per-feature standard deviation over all examples
     classes: dict[float, Examples]
+    # (classes, kind) -> (features, colour index) of the examples a read compares with: built once,
+    # not concatenated from 16,000 examples on every read.
+    pools: dict[tuple[tuple[float, ...], str], tuple[np.ndarray, np.ndarray]] = dataclasses.field(
+        default_factory=dict, compare=False, repr=False
+    )
+
+    def pool(self, classes: tuple[float, ...], kind: str) -> tuple[np.ndarray, np.ndarray] | None:
+        """The examples of those water classes, narrowed to `kind`'s when the table has them."""
+        key = (classes, kind)
+        if key not in self.pools:
+            got = [self.classes[c] for c in classes if c in self.classes]
+            if not got:
+                return None
+            x = np.concatenate([p.x for p in got])
+            col = np.concatenate([p.colour for p in got])
+            own = np.concatenate([p.kind for p in got]) == kind
+            self.pools[key] = (x[own], col[own]) if own.any() else (x, col)
+        return self.pools[key]
 
 
 @functools.lru_cache(maxsize=4)
@@ -147,15 +165,10 @@ def classify(o_bgr: np.ndarray, w_bgr: np.ndarray, water_ntu: float, kind: str =
     table = _table()
     if table is None:
         return _fallback(o_bgr, w_bgr)
-    pools = [table.classes[c] for c in _near_classes(water_ntu) if c in table.classes]
-    if not pools:
+    pool = table.pool(tuple(_near_classes(water_ntu)), kind)
+    if pool is None:
         return Reading("", 0.0)
-    x = np.concatenate([p.x for p in pools])
-    col = np.concatenate([p.colour for p in pools])
-    kinds = np.concatenate([p.kind for p in pools])
-    own = kinds == kind
-    if own.any():
-        x, col = x[own], col[own]
+    x, col = pool
     f = features(o_bgr, w_bgr) / table.scale
     d = np.sqrt(np.sum((x - f) ** 2, axis=1))
     idx = np.argsort(d)[:K_NEAREST]
