@@ -35,9 +35,10 @@ import re
 import sys
 import time
 from collections import Counter, defaultdict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 
@@ -51,6 +52,7 @@ from services.mission.evaluation.generators import COLOUR_RGB, FAMILIES, board, 
 from shared.scenario import Scenario, Start, Tank, Water, WorldObject
 
 HERE = Path(__file__).resolve().parent
+T = TypeVar("T")
 # Gates are left out: the brain finds an opening by the wall's (B - G) profile and names no colour
 # for it yet (`_object` can still draw one).
 KINDS = ("pillar", "buoy", "board")
@@ -173,6 +175,15 @@ def read(d: Draw, img: np.ndarray, water_ntu: float) -> tuple[str, tuple[float, 
     )
 
 
+def _map(fn: Callable[[Draw], T], todo: list[Draw], workers: int) -> list[T]:
+    """`fn` of every draw, in order; over `workers` processes when more than one (each draw renders
+    its own frame, so the draws are independent)."""
+    if workers <= 1:
+        return [fn(d) for d in todo]
+    with ProcessPoolExecutor(workers) as pool:
+        return list(pool.map(fn, todo, chunksize=8))
+
+
 def _example(d: Draw) -> tuple[float, str, str, np.ndarray] | None:
     """One colour example: the draw's features, read in its true water class (measured, not guessed)."""
     _, f = read(d, render(d), d.ntu)
@@ -183,12 +194,7 @@ def calibrate(path: Path = colour.CALIBRATION, workers: int = 1) -> None:
     """Measure the colour examples (per water class and kind) and the water classifier's reference
     frames; write them with the visibility ranges to calibration.json."""
     t0 = time.perf_counter()
-    todo = draws(CAL_SEED, water.WATER_CLASSES, CAL_POSES)
-    if workers > 1:
-        with ProcessPoolExecutor(workers) as pool:
-            got = list(pool.map(_example, todo, chunksize=16))
-    else:
-        got = [_example(d) for d in todo]
+    got = _map(_example, draws(CAL_SEED, water.WATER_CLASSES, CAL_POSES), workers)
     samples = [s for s in got if s is not None]
     data = {
         "about": "Measured by `python -m bench.bench_colour --calibrate` on rendered frames (services/camera/"
@@ -274,12 +280,7 @@ def measure(
     per_kind: dict[tuple[float, str], list[bool]] = defaultdict(list)
     water_right: dict[float, list[bool]] = defaultdict(list)
     todo = draws(seed, ntus, poses)
-    if workers > 1:
-        with ProcessPoolExecutor(workers) as pool:
-            named = list(pool.map(_named, todo, chunksize=8))
-    else:
-        named = [_named(d) for d in todo]
-    for d, (est, got) in zip(todo, named, strict=True):
+    for d, (est, got) in zip(todo, _map(_named, todo, workers), strict=True):
         water_right[d.ntu].append(est == d.ntu)
         conf[d.ntu][(d.colour, got or "unsure")] += 1
         per_kind[(d.ntu, d.kind)].append(got == d.colour)

@@ -136,7 +136,7 @@ def _table(path: Path = CALIBRATION) -> Table | None:
     if not path.exists():
         return None
     data = json.loads(path.read_text()).get("colour", {})
-    if "examples" not in data or len(data["scale"]) != N_FEATURES:
+    if "examples" not in data or len(data.get("scale", ())) != N_FEATURES:
         return None
     scale = np.maximum(np.asarray(data["scale"], np.float64), 1e-6)
     classes = {}

@@ -128,44 +128,31 @@ def _draw(kind: str, colour: str, range_m: float, bearing_deg: float, ntu: float
 
 
 @pytest.mark.parametrize(
-    ("kind", "colour", "range_m", "bearing_deg"),
-    [
-        ("pillar", "white", 1.5, 10.0),  # no hue to score: found by its brightness in every channel
-        ("buoy", "white", 1.2, -8.0),
-        ("board", "red", 1.8, 5.0),  # darker than the water in grey: found by its hue
-        ("board", "blue", 2.0, -10.0),
-        ("pillar", "orange", 2.5, 0.0),
-        ("buoy", "green", 1.5, 12.0),
-        ("pillar", "white", 3.5, 8.0),  # red gone at range: cyan, brighter than the water in every channel
-        ("board", "blue", 5.5, 12.0),  # far and dim: the sensor noise frays its outline
-        ("board", "yellow", 0.95, 16.0),  # near: the water round it is one blue frame, not a panel
-        # Nearer still, the board fills the window its contrast is taken over and runs out of the view.
-        ("board", "yellow", 0.62, -1.0),
-        ("board", "orange", 0.76, -17.0),
-    ],
-)
-def test_every_colour_on_every_kind_is_found_and_named(
-    kind: str, colour: str, range_m: float, bearing_deg: float
-) -> None:
-    # The colour benchmark's own renderer and reader (bench/bench_colour.py), one pose each.
-    from bench.bench_colour import read, render
-    from services.heuristic_vlm import water
-
-    d = _draw(kind, colour, range_m, bearing_deg)
-    img = render(d)  # type: ignore[arg-type]
-    got, features = read(d, img, water.classify_frame(img))  # type: ignore[arg-type]
-    assert features is not None, "missed"
-    assert got == colour
-
-
-@pytest.mark.parametrize(
     ("kind", "colour", "range_m", "bearing_deg", "ntu"),
     [
+        ("pillar", "white", 1.5, 10.0, 0.5),  # no hue to score: found by its brightness in every channel
+        ("buoy", "white", 1.2, -8.0, 0.5),
+        ("board", "red", 1.8, 5.0, 0.5),  # darker than the water in grey: found by its hue
+        ("board", "blue", 2.0, -10.0, 0.5),
+        ("pillar", "orange", 2.5, 0.0, 0.5),
+        ("buoy", "green", 1.5, 12.0, 0.5),
+        (
+            "pillar",
+            "white",
+            3.5,
+            8.0,
+            0.5,
+        ),  # red gone at range: cyan, brighter than the water in every channel
+        ("board", "blue", 5.5, 12.0, 0.5),  # far and dim: the sensor noise frays its outline
+        ("board", "yellow", 0.95, 16.0, 0.5),  # near: the water round it is one blue frame, not a panel
+        # Nearer still, the board fills the window its contrast is taken over and runs out of the view.
+        ("board", "yellow", 0.62, -1.0, 0.5),
+        ("board", "orange", 0.76, -17.0, 0.5),
         # Far in clear water a pillar spans under half the view's height: it was read as a buoy.
         ("pillar", "blue", 5.2, -9.3, 0.5),
         ("pillar", "blue", 5.5, 20.0, 0.5),
-        # Up close in murk the lamp's warm hot spot moves every hue: told apart by more examples, from
-        # the water classes round the frame's (a near board reads as 18 NTU).
+        # Up close in murk the lamp's warm hot spot moves every hue: told apart by more examples
+        # (192 poses a cell), from the water classes round the frame's (a near board reads as 18 NTU).
         ("board", "orange", 0.9, 7.5, 5.0),
         ("pillar", "red", 0.34, -14.7, 5.0),
         ("buoy", "orange", 0.4, 27.0, 5.0),
@@ -173,10 +160,10 @@ def test_every_colour_on_every_kind_is_found_and_named(
         ("pillar", "orange", 0.67, 8.4, 10.0),
     ],
 )
-def test_far_and_near_colours_in_their_water(
+def test_every_colour_on_every_kind_is_found_and_named(
     kind: str, colour: str, range_m: float, bearing_deg: float, ntu: float
 ) -> None:
-    # Each read wrong (or missed) before the table had 192 poses a cell and two water classes a side.
+    # The colour benchmark's own renderer and reader (bench/bench_colour.py), one pose each.
     from bench.bench_colour import read, render
     from services.heuristic_vlm import water
 
