@@ -498,6 +498,29 @@ MIN_LETTER_SCORE = 0.55  # correlation with the best template
 MIN_LETTER_MARGIN = 0.05  # over the second best: an ambiguous read is no read
 
 
+def _ink(inner: np.ndarray) -> np.ndarray:
+    """The letter's strokes (0/1) in a board crop: dark against the board around them, not touching the crop's edge.
+
+    The board's own brightness is taken out first (the crop over its morphological closing, a kernel
+    wider than a stroke): the lamp lights a board's middle more than its rim, and one threshold over
+    the raw crop took the dim rim as ink. Ink that reaches the crop's edge is the water or the tank
+    beside a board seen at an angle, or the rim; a letter stands inside its board."""
+    f = inner.astype(np.float32)
+    k = max(3, (min(f.shape) // 4) | 1)
+    board = cv2.morphologyEx(f, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    board = cv2.GaussianBlur(board, (0, 0), k / 3)
+    rel = np.clip(f / np.maximum(board, 1.0) * 200.0, 0, 255).astype(np.uint8)
+    _, ink = cv2.threshold(rel, 0, 1, cv2.THRESH_BINARY_INV + cv2.THRESH_OTSU)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(ink, connectivity=8)
+    ih, iw = ink.shape
+    edge = np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]])
+    contact = np.bincount(edge, minlength=n)  # pixels of each component on the crop's edge
+    # (A letter's own tip may touch, as a Q's tail does: only a stretch of edge is the surroundings.)
+    keep = (contact <= 0.2 * (ih + iw) / 2) & (stats[:, cv2.CC_STAT_AREA] >= 0.002 * ih * iw)
+    keep[0] = False  # the background label
+    return keep[labels].astype(np.uint8)
+
+
 def read_letter(board_gray: np.ndarray) -> tuple[str, float]:
     """The letter on a board's face (grey crop), by correlation with the templates; ('', score) if unsure."""
     if board_gray.size == 0 or min(board_gray.shape) < 8:
@@ -508,8 +531,7 @@ def read_letter(board_gray: np.ndarray) -> tuple[str, float]:
         interpolation=cv2.INTER_CUBIC,
     )
     h, w = g.shape
-    inner = g[int(0.08 * h) : int(0.92 * h), int(0.08 * w) : int(0.92 * w)]
-    _, ink = cv2.threshold(inner, 0, 1, cv2.THRESH_BINARY_INV + cv2.THRESH_OTSU)
+    ink = _ink(g[int(0.08 * h) : int(0.92 * h), int(0.08 * w) : int(0.92 * w)])
     if not 0.03 < float(ink.mean()) < 0.6:
         return "", 0.0
     ys, xs = np.nonzero(ink)
@@ -599,6 +621,34 @@ def detect_boards(
     return out
 
 
+MERGED_PANEL_ASPECT = 1.2  # wider than this over its height, a panel box may hold two boards seen overlapping
+
+
+def _read_panel(
+    full_gray: np.ndarray, scale: float, x: int, y: int, bw: int, bh: int
+) -> tuple[int, int, str]:
+    """The letter of a panel box (analysis pixels), and the box it was read in: (x, width, letter).
+
+    A near board overlapping a farther one in view makes one box wider than a face-on board is tall.
+    Its letter then does not read, and its range from that width is too short (the vehicle thought it
+    was close enough and circled). Boards are square: a square the box's height, at its left or right
+    end, is the nearer board; the one whose letter reads is taken."""
+
+    def read(x0: int, w0: int) -> tuple[str, float]:
+        crop = full_gray[int(y / scale) : int((y + bh) / scale), int(x0 / scale) : int((x0 + w0) / scale)]
+        return read_letter(crop.astype(np.uint8)) if w0 >= 8 else ("", 0.0)
+
+    letter, _ = read(x, bw)
+    if letter or bw <= MERGED_PANEL_ASPECT * bh or bh < 8:
+        return x, bw, letter
+    # (Not the bar rule's "I": the cut through the other board's letter can be a bar.)
+    reads = [(r, x0) for x0 in (x, x + bw - bh) if (r := read(x0, bh))[0] not in ("", "I")]
+    if not reads:
+        return x, bw, ""
+    (best, _), x0 = max(reads, key=lambda r: r[0][1])
+    return x0, bh, best
+
+
 def _board_detections(
     comps: list[tuple[tuple[int, int, int, int], str, np.ndarray]],
     full_gray: np.ndarray,
@@ -610,8 +660,7 @@ def _board_detections(
     """Detections of panel boxes (analysis pixels): bearing, range from the apparent width, letter."""
     out: list[Detection] = []
     for (x, y, bw, bh), found_colour, rel_c in comps:
-        crop = full_gray[int(y / scale) : int((y + bh) / scale), int(x / scale) : int((x + bw) / scale)]
-        letter, _ = read_letter(crop.astype(np.uint8)) if bw >= 8 else ("", 0.0)
+        x, bw, letter = _read_panel(full_gray, scale, x, y, bw, bh)
         th_l = math.atan((x - w / 2.0) / f_px)
         th_r = math.atan((x + bw - w / 2.0) / f_px)
         half_angle = max((th_r - th_l) / 2.0, 1e-3)

@@ -3,6 +3,7 @@ policy's decisions on them (the other task families besides pillars)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import cv2
@@ -10,9 +11,11 @@ import numpy as np
 import pytest
 
 from services.camera.render import RenderParams, render_view
+from services.enhance.pipeline import DEFAULT_STAGES, PipelineParams, enhance
 from services.heuristic_vlm.planner import make_plan, parse_mission
 from services.heuristic_vlm.policy import PolicyParams, PromptView, decide
 from services.heuristic_vlm.vision import LETTERS, detect_blobs, detect_boards, detect_gap, read_letter
+from services.mission.evaluation.generators import generate
 from shared.scenario import load_scenario
 
 P = PolicyParams()
@@ -89,6 +92,40 @@ def test_letters_on_rendered_boards() -> None:
     near = detect_boards(render("board_letter", 2.5, 0.0, 0.0))
     assert [d.letter for d in near] == ["K"]
     assert abs(near[0].range_m - math.hypot(4.0 - 2.7, 0.3)) < 0.3
+
+
+@pytest.mark.parametrize("dist_m", [0.9, 1.3])
+@pytest.mark.parametrize("off_deg", [-20.0, 20.0])
+def test_a_near_board_seen_at_an_angle_reads_its_letter(dist_m: float, off_deg: float) -> None:
+    # The dim rim and the tank beside a board seen from 20 degrees off its axis once took the
+    # threshold as ink, and the letter did not read from closer than about 2.5 m.
+    sc = load_scenario("board_letter")
+    b = sc.object("board")
+    a = b.facing_rad + math.radians(off_deg)
+    x, y = b.position_m[0] + (dist_m + 0.2) * math.cos(a), b.position_m[1] + (dist_m + 0.2) * math.sin(a)
+    yaw = math.degrees(math.atan2(b.position_m[1] - y, b.position_m[0] - x))
+    frame = render_view(sc, (x, y, 1.5), (0.0, 0.0, math.radians(yaw)), RenderParams())
+    assert [d.letter for d in detect_boards(frame)] == ["K"]
+
+
+def test_two_boards_overlapping_in_view_read_as_the_nearer_one() -> None:
+    # Generated letter layout 1001: R (1.5 m ahead) in front of G (3.5 m), one bright box in view. It
+    # read no letter and 1.0 m, so the vehicle thought it close enough and turned to and fro for 90 steps.
+    sc = generate("letter", 1001).scenario
+    boards = detect_boards(render_view(sc, (1.28, 1.03, 1.5), (0.0, 0.0, math.radians(56.0)), RenderParams()))
+    assert [d.letter for d in boards] == ["R"]
+    assert 1.2 < boards[0].range_m < 1.8  # camera to board: 1.46 m
+
+
+@pytest.mark.parametrize("yaw_deg", [37.0, -90.0])
+def test_the_lamp_glow_in_murky_water_shows_no_letter(yaw_deg: float) -> None:
+    # In 10 NTU water the lamp's glow is a bright patch ahead in every frame; its noise read as a
+    # letter ('D'), and an identify mission answered it at once.
+    sc = generate("question", 1008).scenario
+    p = dataclasses.replace(RenderParams(), turbidity_ntu=10.0)
+    raw = render_view(sc, (0.0, 0.0, 1.5), (0.0, 0.0, math.radians(yaw_deg)), p)
+    frame = enhance(raw, DEFAULT_STAGES, PipelineParams())
+    assert [d.letter for d in detect_boards(frame)] == [""]
 
 
 def test_gap_in_the_barrier() -> None:
