@@ -19,7 +19,6 @@ import dataclasses
 import math
 import random
 
-import cv2
 import numpy as np
 
 from bench.common import record
@@ -28,6 +27,7 @@ from services.enhance.pipeline import DEFAULT_STAGES, PipelineParams, enhance
 from services.heuristic_vlm.vision import detect_boards
 from services.mission.benchmark import wilson
 from services.mission.evaluation.generators import generate
+from shared.frames import decode_image, encode_jpeg
 
 SEEDS = range(3000, 3012)
 NTUS = (0.5, 5.0, 10.0)
@@ -36,14 +36,9 @@ EMPTY_VIEWS = 4  # per layout and NTU
 CAMERA_JPEG, ENHANCED_JPEG = 85, 90  # services/camera and services/enhance defaults
 
 
-def _jpeg(img: np.ndarray, quality: int) -> np.ndarray:
-    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
-    assert ok
-    return cv2.imdecode(buf, cv2.IMREAD_COLOR)
-
-
 def _as_seen(img: np.ndarray) -> np.ndarray:
-    return _jpeg(enhance(_jpeg(img, CAMERA_JPEG), DEFAULT_STAGES, PipelineParams()), ENHANCED_JPEG)
+    raw = decode_image(encode_jpeg(img, CAMERA_JPEG))
+    return decode_image(encode_jpeg(enhance(raw, DEFAULT_STAGES, PipelineParams()), ENHANCED_JPEG))
 
 
 @dataclasses.dataclass
