@@ -56,7 +56,8 @@ from shared.text import unquoted
 LEVELS = ("low", "medium", "high")
 BUOY_STOP_SURFACE_M = 0.2  # camera to a buoy's surface: reached (the hull is then ~0.4 m from it)
 BUOY_MIN_SURFACE_M = 0.12  # the hull (0.3 m) touches at ~0.1 m
-VIRTUAL = ("hidden", "start", "board")  # map points that are not pillars (boards: named by their letter)
+VIRTUAL = ("hidden", "start", "board", "unread")  # map points that are not pillars (boards: named by their
+# letter; "unread": a board seen whose letter is not read yet, kept so that it can be gone back to)
 CONFIRM_HITS = 2  # images a pillar or buoy must be matched in before it counts as reached
 # The judge's convention (shared/scenario.py NOT_FOUND; that module describes worlds, which the
 # model does not see): the answer that ends a mission whose target is not there.
@@ -1170,6 +1171,7 @@ def _decide_board(
         return bool(d.letter) or any(math.hypot(m.x - bx, m.y - by) < 0.7 for m in known.values())
 
     unread = [d for d in boards if not is_known(d)]
+    _remember_unread(marks, unread, list(known.values()), cam)
     seen = (
         "; ".join(
             describe(d) + (f" showing the letter {d.letter}" if d.letter else " (letter not readable yet)")
@@ -1236,6 +1238,9 @@ def _decide_board(
                     decision="forward", velocity="low", why="the letter is not readable yet; edging closer"
                 )
             return reply(c, extra="I approach the board to read its letter.")
+        back = _back_to_unread(view, marks, [], p)
+        if back is not None:
+            return reply(back[0], extra=back[1])
         return reply(_search(view, marks), extra="I do not see the board yet.")
     if unread:
         # Boards stand side by side: from a couple of metres in front of the middle of those in view
@@ -1268,7 +1273,60 @@ def _decide_board(
             turn = "right"
         c = Choice(decision=turn, velocity="low", why=f"no board in view shows {want}; looking further along")
         return reply(c, extra=f"I have read {', '.join(sorted(m.name for m in others))}.")
+    back = _back_to_unread(view, marks, others, p)
+    if back is not None:
+        return reply(back[0], extra=back[1])
     return reply(_search(view, marks), extra=f"I do not see a board with the letter {want} yet.")
+
+
+UNREAD_MISS_RANGE_M = 4.0  # nearer than this an unread board in view should be found again (else: forgotten)
+
+
+def _remember_unread(
+    marks: list[Landmark], unread: Sequence[Detection], read: Sequence[Landmark], cam: CameraModel
+) -> None:
+    """Keep where the boards whose letters are not read yet were seen (map role "unread").
+
+    A board far off is found at the edge of the view and lost again head-on, where the lamp's veil
+    is brightest (a board 6.5 m straight ahead in clear water): the vehicle turned back and forth at
+    the start until the time limit. Remembered, it can be gone to. One not found again twice where
+    it should be (in view and nearer than UNREAD_MISS_RANGE_M) was not a board and is forgotten."""
+    for m in [m for m in marks if m.role == "unread"]:
+        if any(math.hypot(k.x - m.x, k.y - m.y) < 0.7 for k in read):
+            marks.remove(m)  # its letter is read now
+    for d in unread:
+        if d.clipped:
+            continue  # the range of a cut board is a bound
+        bx, by = d.body_xy(cam)
+        near = min(
+            (m for m in marks if m.role == "unread"),
+            key=lambda m: math.hypot(m.x - bx, m.y - by),
+            default=None,
+        )
+        if near is not None and math.hypot(near.x - bx, near.y - by) < max(0.7, 0.25 * d.range_m):
+            near.x, near.y, near.misses, near.seen = 0.3 * near.x + 0.7 * bx, 0.3 * near.y + 0.7 * by, 0, True
+        else:
+            marks.append(Landmark(_next_name(marks), bx, by, "unread", colour="white", seen=True))
+    half_fov = math.radians(cam.hfov_deg) / 2.0 - math.radians(4.0)
+    for m in [m for m in marks if m.role == "unread" and not m.seen]:
+        if abs(m.bearing()) < half_fov and m.x > 0.3 and m.dist() < UNREAD_MISS_RANGE_M:
+            m.misses += 1
+        if m.misses >= 2:
+            marks.remove(m)
+
+
+def _back_to_unread(
+    view: PromptView, marks: list[Landmark], others: Sequence[Landmark], p: PolicyParams
+) -> tuple[Choice, str] | None:
+    """With no board in view: towards the nearest remembered unread board, and what to say; None if none."""
+    m = min((m for m in marks if m.role == "unread"), key=Landmark.dist, default=None)
+    if m is None:
+        return None
+    c = navigate(m, others, _board_params(p, BOARD_READ_RANGE_M), "", True, view.last_decision)
+    if c.reached:  # there, and no board in view: it was not one
+        marks.remove(m)
+        return None
+    return c, f"I go back to the board I saw {m.dist():.1f} m away whose letter I could not read yet."
 
 
 GATE_EXIT_MARGIN_M = 0.5  # beyond the opening's far end before the gate counts as passed

@@ -190,6 +190,35 @@ def test_named_board_goal_and_identify_answer() -> None:
     assert near.mission_done and near.answer == "K", near.reasoning
 
 
+def test_a_board_seen_once_far_off_is_gone_back_to() -> None:
+    # Generated question layout 1000: the boards stand 6.5 and 8.3 m away. One shows at the edge of
+    # the view and is lost head-on (the lamp's veil); the vehicle turned in place until the time limit.
+    sc = generate("question", 1000).scenario
+    mission = "Which sign has the letter K on it? Go there."
+
+    def view(yaw_deg: float) -> np.ndarray:
+        return render_view(sc, (0.0, 0.0, 1.5), (0.0, 0.0, math.radians(yaw_deg)), RenderParams())
+
+    seen = decide(prompt(mission), view(75.0), P)  # a board 32 deg left, 5 m away
+    assert ",unread," in seen.reasoning, seen.reasoning
+    # Turned the other way instead (37 deg right): out of view, and the map still says where it is.
+    back = decide(prompt(mission, last=f"right medium: {seen.reasoning}"), view(112.0), P)
+    assert "I see no board" in back.reasoning
+    assert back.decision == "left" and "go back to the board" in back.reasoning, back.reasoning
+
+
+def test_an_unread_board_not_found_again_where_it_should_be_is_forgotten() -> None:
+    mission = "Which sign has the letter K on it? Go there."
+    empty = render("open_water_target", 0.0, 0.0, 180.0)  # nothing in view
+    # 2 m ahead and not seen: one miss is kept (it is gone back to), the second forgets it.
+    one = decide(
+        prompt(mission, last="forward low: x. Map: Z(0.00,0.00,start) A(2.00,0.10,unread,0,white)"), empty, P
+    )
+    assert "unread,1," in one.reasoning and "go back to the board" in one.reasoning, one.reasoning
+    two = decide(prompt(mission, last=f"{one.decision} {one.velocity}: {one.reasoning}"), empty, P)
+    assert "unread" not in two.reasoning and "go back" not in two.reasoning, two.reasoning
+
+
 def test_gate_comes_before_the_pillar_and_is_counted_down() -> None:
     mission = "Go through the tunnel and then go to the red pillar."
     r = decide(prompt(mission, sub_task="Go through the gate."), render("tunnel", 0.0, 0.0, 0.0), P)
