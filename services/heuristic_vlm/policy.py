@@ -1132,6 +1132,7 @@ def _search(view: PromptView, marks: Sequence[Landmark]) -> Choice:
     return Choice(decision=d, velocity="medium", why=f"nothing to go for in view; {SEARCHING}")
 
 
+SAME_BOARD_M = 0.7  # map points of boards nearer than this are one board
 BOARD_STOP_RANGE_M = 0.6  # camera to a board's face: in front of it (the hull is then ~0.8 m away)
 BOARD_SURVEY_RANGE_M = 2.6  # camera to the middle of a row of boards: all letters readable
 BOARD_READ_RANGE_M = 1.1  # close enough to report its letter (the answer counts within 1.5 m of the hull)
@@ -1168,7 +1169,7 @@ def _decide_board(
 
     def is_known(d: Detection) -> bool:
         bx, by = d.body_xy(cam)
-        return bool(d.letter) or any(math.hypot(m.x - bx, m.y - by) < 0.7 for m in known.values())
+        return bool(d.letter) or any(math.hypot(m.x - bx, m.y - by) < SAME_BOARD_M for m in known.values())
 
     unread = [d for d in boards if not is_known(d)]
     _remember_unread(marks, unread, list(known.values()), cam)
@@ -1292,7 +1293,7 @@ def _remember_unread(
     the start until the time limit. Remembered, it can be gone to. One not found again twice where
     it should be (in view and nearer than UNREAD_MISS_RANGE_M) was not a board and is forgotten."""
     for m in [m for m in marks if m.role == "unread"]:
-        if any(math.hypot(k.x - m.x, k.y - m.y) < 0.7 for k in read):
+        if any(math.hypot(k.x - m.x, k.y - m.y) < SAME_BOARD_M for k in read):
             marks.remove(m)  # its letter is read now
     for d in unread:
         if d.clipped:
